@@ -1,5 +1,6 @@
 # One folder = one library; dependencies point one way:
-# util -> geometry -> io -> cluster -> vocabulary, pq -> map -> matching -> pose -> localizer
+# util -> geometry -> io -> cluster -> vocabulary, pq -> map -> matching -> pose -> prior
+#   -> localizer, fusion (pose, prior; independent of the localizer)
 # sim (synthetic worlds) and eval (errors, tables, plots) sit beside them.
 function(rigloc_library name)
   cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
@@ -20,5 +21,6 @@ add_subdirectory(matching)
 add_subdirectory(pose)
 add_subdirectory(prior)
 add_subdirectory(localizer)
+add_subdirectory(fusion)
 add_subdirectory(sim)
 add_subdirectory(eval)

@@ -1,4 +1,5 @@
 #include "core/pose/generalized_absolute_pose.h"
+#include "core/pose/ray_residual.h"
 
 #include <ceres/ceres.h>
 #include <ceres/rotation.h>
@@ -186,41 +187,6 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
   return result;
 }
 
-namespace {
-
-// Residual: normalize(R_c (q * X + t) + t_c) - f  (3 components; ~ angular error for small
-// errors). Parameters: q as Eigen coefficients (x, y, z, w), t.
-struct RayResidual {
-  RayResidual(const Rigid3d& cam_from_rig, const RigCorrespondence& corr)
-      : cam_rotation(cam_from_rig.RotationMatrix()),
-        cam_translation(cam_from_rig.translation),
-        ray(corr.ray_in_cam),
-        point(corr.point_in_world) {}
-
-  template <typename T>
-  bool operator()(const T* q_coeffs, const T* translation, T* residual) const {
-    const Eigen::Map<const Eigen::Quaternion<T>> rotation(q_coeffs);
-    const Eigen::Map<const Eigen::Matrix<T, 3, 1>> t(translation);
-    const Eigen::Matrix<T, 3, 1> in_rig = rotation * point.cast<T>() + t;
-    const Eigen::Matrix<T, 3, 1> in_cam = cam_rotation.cast<T>() * in_rig + cam_translation.cast<T>();
-    const T norm = in_cam.norm();
-    for (int k = 0; k < 3; ++k) residual[k] = in_cam[k] / norm - T(ray[k]);
-    return true;
-  }
-
-  static ceres::CostFunction* Create(const Rigid3d& cam_from_rig, const RigCorrespondence& corr) {
-    return new ceres::AutoDiffCostFunction<RayResidual, 3, 4, 3>(
-        new RayResidual(cam_from_rig, corr));
-  }
-
-  Eigen::Matrix3d cam_rotation;
-  Eigen::Vector3d cam_translation;
-  Eigen::Vector3d ray;
-  Eigen::Vector3d point;
-};
-
-}  // namespace
-
 Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
                       const std::vector<RigCorrespondence>& correspondences,
                       const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world,
@@ -232,7 +198,8 @@ Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     problem.AddResidualBlock(
-        RayResidual::Create(cams_from_rig[correspondences[i].camera], correspondences[i]),
+        RayResidual::Create(cams_from_rig[correspondences[i].camera], correspondences[i].ray_in_cam,
+                            correspondences[i].point_in_world),
         new ceres::CauchyLoss(loss_scale), rotation.coeffs().data(), translation.data());
     ++used;
   }

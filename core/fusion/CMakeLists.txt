@@ -1,0 +1,2 @@
+rigloc_library(fusion SOURCES vio_buffer.cc sliding_window.cc pose_fusion.cc
+               DEPS rigloc::io rigloc::pose rigloc::prior Ceres::ceres)

@@ -1,0 +1,190 @@
+#include "core/fusion/sliding_window.h"
+
+#include <ceres/ceres.h>
+
+#include <cmath>
+#include <sstream>
+
+#include "core/pose/ray_residual.h"
+#include "core/util/error.h"
+#include "core/util/timer.h"
+
+namespace rigloc {
+namespace {
+
+// r = [2 vec(q_meas^-1 q_pred); R_meas^T (t_pred - s t_meas)] whitened, with
+// pred = rig_i_from_world * (rig_j_from_world)^-1 and meas = the VIO's rig_i_from_rig_j.
+struct RelativePoseResidual {
+  RelativePoseResidual(const Rigid3d& i_from_j, double sigma_translation, double sigma_rotation)
+      : measured(i_from_j),
+        inverse_sigma_translation(1 / sigma_translation),
+        inverse_sigma_rotation(1 / sigma_rotation) {}
+
+  template <typename T>
+  bool operator()(const T* qi, const T* ti, const T* qj, const T* tj, const T* scale,
+                  T* residual) const {
+    const Eigen::Map<const Eigen::Quaternion<T>> rotation_i(qi), rotation_j(qj);
+    const Eigen::Map<const Eigen::Matrix<T, 3, 1>> translation_i(ti), translation_j(tj);
+    const Eigen::Quaternion<T> rotation_pred = rotation_i * rotation_j.conjugate();
+    const Eigen::Matrix<T, 3, 1> translation_pred = translation_i - rotation_pred * translation_j;
+    const Eigen::Quaternion<T> measured_inverse = measured.rotation.conjugate().cast<T>();
+    Eigen::Quaternion<T> error = measured_inverse * rotation_pred;
+    if (error.w() < T(0)) error.coeffs() = -error.coeffs();
+    const Eigen::Matrix<T, 3, 1> translation_error =
+        measured_inverse * (translation_pred - scale[0] * measured.translation.cast<T>());
+    for (int k = 0; k < 3; ++k) {
+      residual[k] = T(2 * inverse_sigma_rotation) * error.vec()[k];
+      residual[3 + k] = T(inverse_sigma_translation) * translation_error[k];
+    }
+    return true;
+  }
+
+  Rigid3d measured;
+  double inverse_sigma_translation;
+  double inverse_sigma_rotation;
+};
+
+struct ScalePriorResidual {
+  explicit ScalePriorResidual(double sigma) : inverse_sigma(1 / sigma) {}
+  template <typename T>
+  bool operator()(const T* scale, T* residual) const {
+    residual[0] = T(inverse_sigma) * (scale[0] - T(1));
+    return true;
+  }
+  double inverse_sigma;
+};
+
+}  // namespace
+
+bool SlidingWindowOptions::IsValid(std::string* error) const {
+  std::ostringstream message;
+  if (window_size < 2) message << "window_size = " << window_size << ". Violated constraint: window_size >= 2";
+  else if (!(ray_sigma_px > 0)) message << "ray_sigma_px = " << ray_sigma_px << ". Violated constraint: ray_sigma_px > 0";
+  else if (!(ray_loss_scale > 0)) message << "ray_loss_scale = " << ray_loss_scale << ". Violated constraint: ray_loss_scale > 0";
+  else if (max_observations_per_node < 3) message << "max_observations_per_node = " << max_observations_per_node << ". Violated constraint: max_observations_per_node >= 3";
+  else if (!(vio_sigma_translation_per_metre >= 0)) message << "vio_sigma_translation_per_metre = " << vio_sigma_translation_per_metre << ". Violated constraint: >= 0";
+  else if (!(vio_sigma_rotation_per_second >= 0)) message << "vio_sigma_rotation_per_second = " << vio_sigma_rotation_per_second << ". Violated constraint: >= 0";
+  else if (!(vio_scale_sigma > 0)) message << "vio_scale_sigma = " << vio_scale_sigma << ". Violated constraint: vio_scale_sigma > 0";
+  else if (max_iterations < 1) message << "max_iterations = " << max_iterations << ". Violated constraint: max_iterations >= 1";
+  else return true;
+  if (error) *error = message.str();
+  return false;
+}
+
+SlidingWindow::SlidingWindow(const RigCalibration& rig, SlidingWindowOptions options)
+    : options_(options) {
+  std::string error;
+  RIGLOC_CHECK_INPUT(options_.IsValid(&error), "sliding window options: ", error);
+  rig.Check("sliding window rig");
+  double focal = 0;
+  for (const RigCamera& camera : rig.cameras) {
+    cams_from_rig_.push_back(camera.cam_from_rig);
+    focal += camera.camera.MeanFocalLength();
+  }
+  focal /= rig.cameras.size();
+  ray_inverse_sigma_ = focal / options_.ray_sigma_px;
+}
+
+void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
+                            std::vector<RayObservation> observations,
+                            const IntegratedMotion& motion_from_previous) {
+  for (const RayObservation& observation : observations)
+    RIGLOC_ASSERT(observation.camera < cams_from_rig_.size());
+  const size_t limit = options_.max_observations_per_node;
+  if (observations.size() > limit) {
+    std::vector<RayObservation> kept;
+    kept.reserve(limit);
+    for (size_t k = 0; k < limit; ++k) kept.push_back(observations[k * observations.size() / limit]);
+    observations = std::move(kept);
+  }
+  WindowNode node;
+  node.timestamp = timestamp;
+  node.rig_from_world = rig_from_world;
+  node.observations = std::move(observations);
+  node.motion_from_previous = motion_from_previous;
+  nodes_.push_back(std::move(node));
+  if (nodes_.size() > static_cast<size_t>(options_.window_size)) {
+    nodes_.pop_front();
+    nodes_.front().fixed = true;
+  }
+}
+
+void SlidingWindow::Clear() {
+  nodes_.clear();
+  vio_scale_ = 1;
+}
+
+WindowSolveSummary SlidingWindow::Optimize() {
+  WindowSolveSummary summary;
+  if (nodes_.empty()) return summary;
+  const Timer timer;
+  ceres::Problem::Options problem_options;
+  problem_options.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  ceres::Problem problem(problem_options);
+  ceres::EigenQuaternionManifold quaternion_manifold;
+  std::vector<Eigen::Quaterniond> rotations(nodes_.size());
+  std::vector<Eigen::Vector3d> translations(nodes_.size());
+  double scale = vio_scale_;
+  for (size_t k = 0; k < nodes_.size(); ++k) {
+    rotations[k] = nodes_[k].rig_from_world.rotation;
+    translations[k] = nodes_[k].rig_from_world.translation;
+    problem.AddParameterBlock(rotations[k].coeffs().data(), 4, &quaternion_manifold);
+    problem.AddParameterBlock(translations[k].data(), 3);
+    for (const RayObservation& observation : nodes_[k].observations) {
+      problem.AddResidualBlock(
+          RayResidual::Create(cams_from_rig_[observation.camera], observation.ray_in_cam,
+                              observation.point_in_world, ray_inverse_sigma_),
+          new ceres::CauchyLoss(options_.ray_loss_scale), rotations[k].coeffs().data(),
+          translations[k].data());
+    }
+    if (k > 0) {
+      const IntegratedMotion& motion = nodes_[k].motion_from_previous;
+      const double dt = nodes_[k].timestamp - nodes_[k - 1].timestamp;
+      const double sigma_t = std::sqrt(
+          motion.sigma_translation * motion.sigma_translation +
+          std::pow(options_.vio_sigma_translation_per_metre * motion.distance, 2) + 1e-8);
+      const double sigma_r =
+          std::sqrt(motion.sigma_rotation * motion.sigma_rotation +
+                    std::pow(options_.vio_sigma_rotation_per_second * dt, 2) + 1e-10);
+      problem.AddResidualBlock(
+          new ceres::AutoDiffCostFunction<RelativePoseResidual, 6, 4, 3, 4, 3, 1>(
+              new RelativePoseResidual(motion.start_from_end, sigma_t, sigma_r)),
+          nullptr, rotations[k - 1].coeffs().data(), translations[k - 1].data(),
+          rotations[k].coeffs().data(), translations[k].data(), &scale);
+    }
+    if (nodes_[k].fixed) {
+      problem.SetParameterBlockConstant(rotations[k].coeffs().data());
+      problem.SetParameterBlockConstant(translations[k].data());
+    }
+  }
+  if (nodes_.size() > 1) {
+    problem.AddResidualBlock(
+        new ceres::AutoDiffCostFunction<ScalePriorResidual, 1, 1>(
+            new ScalePriorResidual(options_.vio_scale_sigma)),
+        nullptr, &scale);
+    if (!options_.estimate_vio_scale) problem.SetParameterBlockConstant(&scale);
+  }
+  ceres::Solver::Options solver_options;
+  solver_options.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
+  solver_options.max_num_iterations = options_.max_iterations;
+  solver_options.num_threads = 1;
+  solver_options.logging_type = ceres::SILENT;
+  ceres::Solver::Summary solver_summary;
+  ceres::Solve(solver_options, &problem, &solver_summary);
+  summary.iterations = static_cast<int>(solver_summary.iterations.size());
+  summary.initial_cost = solver_summary.initial_cost;
+  summary.final_cost = solver_summary.final_cost;
+  bool finite = std::isfinite(scale);
+  for (size_t k = 0; k < nodes_.size(); ++k)
+    finite = finite && rotations[k].coeffs().allFinite() && translations[k].allFinite();
+  summary.usable = solver_summary.IsSolutionUsable() && finite;
+  if (summary.usable) {
+    for (size_t k = 0; k < nodes_.size(); ++k)
+      nodes_[k].rig_from_world = Rigid3d(rotations[k].normalized(), translations[k]);
+    if (nodes_.size() > 1) vio_scale_ = scale;
+  }
+  summary.time_ms = timer.ElapsedMs();
+  return summary;
+}
+
+}  // namespace rigloc

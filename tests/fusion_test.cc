@@ -1,0 +1,315 @@
+// Fusion of drifting VIO with noisy, partly wrong localizations (core/fusion).
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "core/fusion/pose_fusion.h"
+#include "core/fusion/vio_buffer.h"
+#include "tests/test_support.h"
+
+namespace rigloc {
+namespace {
+
+using test::ExpectInputError;
+
+RigCalibration TwoCameraRig() {
+  RigCalibration rig;
+  for (int k = 0; k < 2; ++k) {
+    RigCamera camera;
+    camera.name = "cam" + std::to_string(k);
+    camera.camera.model = CameraModelId::kPinhole;
+    camera.camera.width = 640;
+    camera.camera.height = 480;
+    camera.camera.params = {320, 320, 320, 240};
+    // Camera z along rig +x (k = 0) or -x (k = 1); camera x along -y / +y, y along -z.
+    Eigen::Matrix3d cam_from_rig;
+    const double s = k == 0 ? 1 : -1;
+    cam_from_rig << 0, -s, 0, 0, 0, -1, s, 0, 0;
+    camera.cam_from_rig = Rigid3d(Eigen::Quaterniond(cam_from_rig), Eigen::Vector3d::Zero());
+    rig.cameras.push_back(camera);
+  }
+  return rig;
+}
+
+// Ground truth on a circle of radius 80 m at 10 m/s, the rig's x axis along the motion.
+Rigid3d TrueWorldFromRig(double t) {
+  const double radius = 80, omega = 10.0 / radius;
+  const double angle = omega * t;
+  return Rigid3d(YawRotation(angle + M_PI / 2),
+                 Eigen::Vector3d(radius * std::cos(angle), radius * std::sin(angle), 1.5));
+}
+
+struct Scenario {
+  std::vector<VioMotion> vio;          // 30 Hz, scale error, yaw bias, noise
+  std::vector<Rigid3d> vio_only;       // integrated from the true start
+};
+
+Scenario MakeVio(double duration, std::mt19937_64* rng) {
+  std::normal_distribution<double> normal(0, 1);
+  Scenario scenario;
+  const double rate = 30;
+  Rigid3d vio_world_from_rig = TrueWorldFromRig(0);
+  double yaw_bias = 0;
+  for (int k = 1; k <= duration * rate; ++k) {
+    const double t0 = (k - 1) / rate, t1 = k / rate;
+    const Rigid3d truth = TrueWorldFromRig(t0).Inverse() * TrueWorldFromRig(t1);
+    yaw_bias += 2e-6 * normal(*rng);
+    VioMotion motion;
+    motion.timestamp_prev = t0;
+    motion.timestamp_curr = t1;
+    const Eigen::Vector3d rotation_noise(2e-4 * normal(*rng), 2e-4 * normal(*rng),
+                                         2e-4 * normal(*rng) + yaw_bias);
+    motion.prev_rig_from_curr_rig = Rigid3d(
+        truth.rotation * Eigen::Quaterniond(Eigen::AngleAxisd(rotation_noise.norm(),
+                                                              rotation_noise.normalized())),
+        1.02 * truth.translation +
+            0.005 * Eigen::Vector3d(normal(*rng), normal(*rng), normal(*rng)));
+    motion.sigma_translation = 0.005;
+    motion.sigma_rotation = 2e-4;
+    scenario.vio.push_back(motion);
+    vio_world_from_rig = vio_world_from_rig * motion.prev_rig_from_curr_rig;
+    scenario.vio_only.push_back(vio_world_from_rig);
+  }
+  return scenario;
+}
+
+// Inlier rays of a localization whose pose is `world_from_rig` (the rays agree with that pose,
+// as the inliers of a wrong localization agree with the wrong pose).
+std::vector<RayObservation> Observations(const RigCalibration& rig, const Rigid3d& world_from_rig,
+                                         std::mt19937_64* rng) {
+  std::normal_distribution<double> normal(0, 1);
+  std::uniform_real_distribution<double> uniform(-1, 1);
+  std::vector<RayObservation> observations;
+  for (uint32_t c = 0; c < rig.cameras.size(); ++c) {
+    const Rigid3d world_from_cam = world_from_rig * rig.cameras[c].cam_from_rig.Inverse();
+    for (int k = 0; k < 40; ++k) {
+      const Eigen::Vector3d in_cam(8 * uniform(*rng), 4 * uniform(*rng), 10 + 20 * (uniform(*rng) + 1));
+      RayObservation observation;
+      observation.camera = c;
+      observation.point_in_world = world_from_cam * in_cam;
+      const Eigen::Vector3d noise(normal(*rng), normal(*rng), 0);
+      observation.ray_in_cam = (in_cam.normalized() + 0.7 / 320 * noise).normalized();
+      observations.push_back(observation);
+    }
+  }
+  return observations;
+}
+
+double HorizontalError(const Rigid3d& a, const Rigid3d& b) {
+  return (a.translation - b.translation).head<2>().norm();
+}
+
+TEST(VioBuffer, IntegratesWholeAndPartialMotions) {
+  std::mt19937_64 rng(test::TestSeed());
+  const Scenario scenario = MakeVio(3, &rng);
+  VioBuffer buffer;
+  for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+  // Whole motions: the composition of motions 3..44.
+  Rigid3d expected;
+  for (int k = 3; k < 45; ++k) expected = expected * scenario.vio[k].prev_rig_from_curr_rig;
+  const auto whole = buffer.Integrate(3 / 30.0, 45 / 30.0);
+  ASSERT_TRUE(whole.has_value());
+  EXPECT_LT((whole->start_from_end.translation - expected.translation).norm(), 1e-9);
+  EXPECT_LT(RotationAngle(whole->start_from_end.rotation, expected.rotation), 1e-9);
+  EXPECT_NEAR(whole->sigma_translation, 0.005 * std::sqrt(42.0), 1e-9);
+  // Halves compose to the whole.
+  const auto first = buffer.Integrate(0.2, 0.5 + 1 / 60.0);
+  const auto second = buffer.Integrate(0.5 + 1 / 60.0, 1.1);
+  const auto both = buffer.Integrate(0.2, 1.1);
+  ASSERT_TRUE(first && second && both);
+  const Rigid3d composed = first->start_from_end * second->start_from_end;
+  EXPECT_LT((composed.translation - both->start_from_end.translation).norm(), 1e-9);
+  // Not covered: before the first motion, after the last.
+  EXPECT_FALSE(buffer.Integrate(-1, 0.5).has_value());
+  EXPECT_FALSE(buffer.Integrate(2.5, 3.5).has_value());
+}
+
+TEST(VioBuffer, GapsAreNotBridged) {
+  VioBuffer buffer;
+  VioMotion motion;
+  motion.timestamp_prev = 0;
+  motion.timestamp_curr = 1;
+  buffer.Add(motion, "vio");
+  motion.timestamp_prev = 2;
+  motion.timestamp_curr = 3;
+  buffer.Add(motion, "vio");
+  EXPECT_TRUE(buffer.Integrate(0, 1).has_value());
+  EXPECT_FALSE(buffer.Integrate(0.5, 2.5).has_value());
+}
+
+TEST(VioBuffer, BadMotionsNameTheProblem) {
+  VioBuffer buffer;
+  VioMotion motion;
+  motion.timestamp_prev = 1;
+  motion.timestamp_curr = 1;
+  ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"vio 7", "must be after"});
+  motion.timestamp_curr = 2;
+  motion.prev_rig_from_curr_rig.translation.x() = NAN;
+  ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"not a finite"});
+  motion.prev_rig_from_curr_rig = Rigid3d();
+  motion.sigma_rotation = -1;
+  ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"sigmas"});
+  motion.sigma_rotation = 0;
+  buffer.Add(motion, "vio 7");
+  motion.timestamp_prev = 0.5;
+  ExpectInputError([&] { buffer.Add(motion, "vio 8"); }, {"vio 8", "time order"});
+}
+
+TEST(PoseFusion, InvalidOptionsAreNamed) {
+  PoseFusionOptions options;
+  options.window.window_size = 1;
+  ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); },
+                   {"window_size = 1", "window_size >= 2"});
+  options = PoseFusionOptions();
+  options.gate_rotation_deg = 0;
+  ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); }, {"gate_rotation_deg = 0"});
+}
+
+// Noisy localizations (0.15 m, 0.3 deg), 20 % of them wrong by 4-15 m, 1 Hz; VIO with a 2 %
+// scale error and a yaw bias random walk: the fused error stays bounded while VIO alone drifts,
+// no wrong localization enters the window, and the VIO scale is recovered.
+TEST(PoseFusion, BoundedErrorWithDriftingVioAndWrongLocalizations) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  std::uniform_real_distribution<double> uniform(0, 1);
+  const RigCalibration rig = TwoCameraRig();
+  const double duration = 120;
+  const Scenario scenario = MakeVio(duration, &rng);
+  PoseFusion fusion(rig, PoseFusionOptions());
+  size_t gated = 0, wrong = 0, wrong_accepted = 0;
+  double max_fused_error = 0, sum_squared = 0, sum_squared_localization = 0;
+  size_t fused_count = 0, localization_count = 0;
+  for (size_t k = 0; k < scenario.vio.size(); ++k) {
+    const FusedPose fused = fusion.AddVio(scenario.vio[k]);
+    const double t = scenario.vio[k].timestamp_curr;
+    if (fused.source == PoseSource::kFused) {
+      const double error = HorizontalError(fused.world_from_rig, TrueWorldFromRig(t));
+      if (t > 5) max_fused_error = std::max(max_fused_error, error);
+      sum_squared += error * error;
+      ++fused_count;
+    }
+    if ((k + 1) % 30 != 0) continue;
+    // A localization at t.
+    Rigid3d world_from_rig = TrueWorldFromRig(t);
+    const bool is_wrong = uniform(rng) < 0.2;
+    if (is_wrong) {
+      ++wrong;
+      const double angle = 2 * M_PI * uniform(rng);
+      world_from_rig.translation += (4 + 11 * uniform(rng)) * Eigen::Vector3d(std::cos(angle), std::sin(angle), 0);
+    } else {
+      world_from_rig.translation += 0.15 * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+      world_from_rig.rotation = world_from_rig.rotation * YawRotation(0.3 * M_PI / 180 * normal(rng));
+    }
+    const double localization_error = HorizontalError(world_from_rig, TrueWorldFromRig(t));
+    sum_squared_localization += localization_error * localization_error;
+    ++localization_count;
+    // The inliers of a correct localization see the true pose (its error comes from them); those
+    // of a wrong one agree with the wrong pose.
+    const FusionUpdate update = fusion.AddLocalization(
+        t, world_from_rig.Inverse(),
+        Observations(rig, is_wrong ? world_from_rig : TrueWorldFromRig(t), &rng));
+    if (update.decision == FusionDecision::kGated) ++gated;
+    if (is_wrong && (update.decision == FusionDecision::kAccepted ||
+                     update.decision == FusionDecision::kRestarted))
+      ++wrong_accepted;
+  }
+  const double fused_rmse = std::sqrt(sum_squared / fused_count);
+  const double localization_rmse = std::sqrt(sum_squared_localization / localization_count);
+  const double vio_drift = HorizontalError(scenario.vio_only.back(), TrueWorldFromRig(duration));
+  std::printf("fused RMSE %.3f m (max %.3f), localization RMSE %.3f m, VIO-only final %.2f m, "
+              "%zu wrong, %zu gated, %zu wrong accepted, scale %.4f\n",
+              fused_rmse, max_fused_error, localization_rmse, vio_drift, wrong, gated,
+              wrong_accepted, fusion.window().vio_scale());
+  EXPECT_TRUE(fusion.tracking());
+  EXPECT_GT(vio_drift, 5.0);               // the VIO alone drifts away
+  EXPECT_LT(max_fused_error, 0.5);         // the fused pose does not
+  EXPECT_LT(fused_rmse, 0.5 * localization_rmse);
+  EXPECT_EQ(wrong_accepted, 0u);
+  EXPECT_GE(gated, wrong);
+  EXPECT_NEAR(fusion.window().vio_scale(), 1 / 1.02, 0.01);
+}
+
+TEST(PoseFusion, GpsBeforeTrackingThenFused) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  const Scenario scenario = MakeVio(4, &rng);
+  PoseFusion fusion(rig, PoseFusionOptions());
+  EXPECT_EQ(fusion.AddVio(scenario.vio[0]).source, PoseSource::kNone);
+  PosePrior gps;
+  gps.position_in_world = TrueWorldFromRig(1 / 30.0).translation + Eigen::Vector3d(3, 0, 0);
+  gps.heading = YawOf(TrueWorldFromRig(1 / 30.0).rotation);
+  fusion.AddGps(1 / 30.0, gps);
+  FusedPose pose;
+  for (size_t k = 1; k < 30; ++k) pose = fusion.AddVio(scenario.vio[k]);
+  EXPECT_EQ(pose.source, PoseSource::kGps);
+  EXPECT_LT(HorizontalError(pose.world_from_rig, TrueWorldFromRig(1.0)), 4.0);
+  bool predicted = true;
+  ASSERT_TRUE(fusion.PriorFor(1.0, &predicted).has_value());
+  EXPECT_FALSE(predicted);
+  // One localization is a candidate; the second, consistent one starts tracking.
+  EXPECT_EQ(fusion.AddLocalization(1.0, TrueWorldFromRig(1.0).Inverse(),
+                                   Observations(rig, TrueWorldFromRig(1.0), &rng)).decision,
+            FusionDecision::kCandidate);
+  for (size_t k = 30; k < 60; ++k) fusion.AddVio(scenario.vio[k]);
+  EXPECT_EQ(fusion.AddLocalization(2.0, TrueWorldFromRig(2.0).Inverse(),
+                                   Observations(rig, TrueWorldFromRig(2.0), &rng)).decision,
+            FusionDecision::kAccepted);
+  EXPECT_EQ(fusion.Current().source, PoseSource::kFused);
+  EXPECT_LT(HorizontalError(fusion.Current().world_from_rig, TrueWorldFromRig(2.0)), 0.1);
+  ASSERT_TRUE(fusion.PriorFor(2.0, &predicted).has_value());
+  EXPECT_TRUE(predicted);
+  // A localization ahead of the VIO waits for it.
+  EXPECT_EQ(fusion.AddLocalization(2.5, TrueWorldFromRig(2.5).Inverse(),
+                                   Observations(rig, TrueWorldFromRig(2.5), &rng)).decision,
+            FusionDecision::kDeferred);
+  std::vector<FusionUpdate> released;
+  for (size_t k = 60; k < 76; ++k) fusion.AddVio(scenario.vio[k], &released);
+  ASSERT_EQ(released.size(), 1u);
+  EXPECT_EQ(released[0].decision, FusionDecision::kAccepted);
+  EXPECT_EQ(fusion.window().size(), 3u);
+  // Older than the newest node: stale.
+  EXPECT_EQ(fusion.AddLocalization(2.2, TrueWorldFromRig(2.2).Inverse(), {}).decision,
+            FusionDecision::kStale);
+}
+
+// The window started from two wrong (but mutually consistent) localizations; consecutive correct
+// ones are gated first, then restart the window.
+TEST(PoseFusion, RestartsFromConsistentGatedLocalizations) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  const Scenario scenario = MakeVio(10, &rng);
+  PoseFusion fusion(rig, PoseFusionOptions());
+  const Eigen::Vector3d offset(20, 0, 0);
+  std::vector<FusionDecision> decisions;
+  for (size_t k = 0; k < scenario.vio.size(); ++k) {
+    fusion.AddVio(scenario.vio[k]);
+    if ((k + 1) % 30) continue;
+    const double t = scenario.vio[k].timestamp_curr;
+    Rigid3d world_from_rig = TrueWorldFromRig(t);
+    if (t < 2.5) world_from_rig.translation += offset;
+    decisions.push_back(
+        fusion.AddLocalization(t, world_from_rig.Inverse(), Observations(rig, world_from_rig, &rng)).decision);
+  }
+  ASSERT_GE(decisions.size(), 6u);
+  EXPECT_EQ(decisions[0], FusionDecision::kCandidate);
+  EXPECT_EQ(decisions[1], FusionDecision::kAccepted);
+  EXPECT_EQ(decisions[2], FusionDecision::kGated);
+  EXPECT_EQ(decisions[3], FusionDecision::kGated);
+  EXPECT_EQ(decisions[4], FusionDecision::kRestarted);
+  EXPECT_EQ(decisions[5], FusionDecision::kAccepted);
+  EXPECT_LT(HorizontalError(fusion.Current().world_from_rig, TrueWorldFromRig(10)), 0.3);
+}
+
+TEST(PoseFusion, BadLocalizationAndGpsInput) {
+  PoseFusion fusion(TwoCameraRig(), PoseFusionOptions());
+  ExpectInputError([&] { fusion.AddLocalization(NAN, Rigid3d(), {}); }, {"timestamp"});
+  RayObservation observation;
+  observation.camera = 5;
+  ExpectInputError([&] { fusion.AddLocalization(1, Rigid3d(), {observation}); }, {"camera index"});
+  PosePrior gps;
+  gps.position_uncertainty = -1;
+  ExpectInputError([&] { fusion.AddGps(1, gps); }, {"gps fix"});
+}
+
+}  // namespace
+}  // namespace rigloc
