@@ -124,4 +124,31 @@ RigFrame FromProto(const v1::RigFrame& frame, const RigCalibration& rig, const s
   return out;
 }
 
+VioMotion FromProto(const v1::VioMotion& motion, const std::string& field) {
+  VioMotion parsed;
+  parsed.timestamp_prev = motion.timestamp_prev();
+  parsed.timestamp_curr = motion.timestamp_curr();
+  RIGLOC_CHECK_INPUT(motion.has_prev_rig_from_curr_rig(), field, ".prev_rig_from_curr_rig is missing");
+  parsed.prev_rig_from_curr_rig =
+      FromProto(motion.prev_rig_from_curr_rig(), field + ".prev_rig_from_curr_rig");
+  parsed.sigma_translation = motion.sigma_translation_m();
+  parsed.sigma_rotation = motion.sigma_rotation_rad();
+  RIGLOC_CHECK_INPUT(std::isfinite(parsed.timestamp_prev) && std::isfinite(parsed.timestamp_curr) &&
+                         parsed.timestamp_curr > parsed.timestamp_prev,
+                     field, ": timestamp_curr = ", parsed.timestamp_curr,
+                     " must be finite and after timestamp_prev = ", parsed.timestamp_prev);
+  RIGLOC_CHECK_INPUT(std::isfinite(parsed.sigma_translation) && parsed.sigma_translation >= 0 &&
+                         std::isfinite(parsed.sigma_rotation) && parsed.sigma_rotation >= 0,
+                     field, ": sigma_translation_m and sigma_rotation_rad must be finite and >= 0");
+  return parsed;
+}
+
+void ToProto(const VioMotion& motion, v1::VioMotion* out) {
+  out->set_timestamp_prev(motion.timestamp_prev);
+  out->set_timestamp_curr(motion.timestamp_curr);
+  ToProto(motion.prev_rig_from_curr_rig, out->mutable_prev_rig_from_curr_rig());
+  out->set_sigma_translation_m(motion.sigma_translation);
+  out->set_sigma_rotation_rad(motion.sigma_rotation);
+}
+
 }  // namespace rigloc

@@ -19,4 +19,8 @@ void ToProto(const RigFrame& frame, v1::RigFrame* out);
 RigFrame FromProto(const v1::RigFrame& frame, const RigCalibration& rig, const std::string& field,
                    size_t max_features_per_camera);
 
+// Throws InputError naming `field` for non-finite values or a bad interval.
+VioMotion FromProto(const v1::VioMotion& motion, const std::string& field);
+void ToProto(const VioMotion& motion, v1::VioMotion* out);
+
 }  // namespace rigloc

@@ -1,7 +1,8 @@
-add_library(rigloc_service localization_service.cc)
+add_library(rigloc_service localization_service.cc session_manager.cc api_conversion.cc)
 add_library(rigloc::service ALIAS rigloc_service)
 target_include_directories(rigloc_service PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rigloc_service PUBLIC rigloc::api rigloc::localizer rigloc::map)
+target_link_libraries(rigloc_service PUBLIC rigloc::api rigloc::localizer rigloc::fusion rigloc::map
+                      rigloc::eval)
 
 add_executable(rigloc-server main.cc)
 target_link_libraries(rigloc-server PRIVATE rigloc::service gRPC::grpc++_reflection)

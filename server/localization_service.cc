@@ -2,77 +2,158 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cmath>
+#include <deque>
+#include <mutex>
 #include <optional>
 
 #include "core/map/map_file.h"
 #include "proto/convert.h"
+#include "server/api_conversion.h"
 
 namespace rigloc {
 namespace {
 
-v1::LocalizationStatus ToProto(LocalizationStatus status) {
-  switch (status) {
-    case LocalizationStatus::kLocalized:
-      return v1::LOCALIZATION_STATUS_LOCALIZED;
-    case LocalizationStatus::kTooFewMatches:
-      return v1::LOCALIZATION_STATUS_TOO_FEW_MATCHES;
-    case LocalizationStatus::kNoPose:
-      return v1::LOCALIZATION_STATUS_NO_POSE;
-    case LocalizationStatus::kRejected:
-      return v1::LOCALIZATION_STATUS_REJECTED;
+// One Session stream: reads requests one at a time and hands them to the SessionManager; is the
+// ResponseSink of its session, writing queued responses one at a time. When the queue is full
+// the oldest queued fused pose is dropped (a fused pose is superseded by the next one).
+class SessionStream final
+    : public grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse> {
+ public:
+  SessionStream(SessionManager* manager, std::string peer, size_t max_queued)
+      : manager_(manager), sink_(std::make_shared<Sink>(this, max_queued)), peer_(std::move(peer)) {
+    StartRead(&request_);
   }
-  return v1::LOCALIZATION_STATUS_UNSPECIFIED;
-}
+
+  void OnReadDone(bool ok) override {
+    if (!ok) {  // the client half-closed or the call ended
+      if (session_) manager_->Detach(session_, sink_.get());
+      sink_->End(grpc::Status::OK);
+      return;
+    }
+    if (!session_) {
+      if (request_.message_case() != v1::SessionRequest::kOpen) {
+        sink_->End(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                "the first request of a session must be 'open'"));
+        return;
+      }
+      SessionManager::OpenResult opened = manager_->Open(request_.open(), sink_);
+      if (!opened.session) {
+        spdlog::warn("Session from {}: {}", peer_, opened.error);
+        sink_->End(grpc::Status(static_cast<grpc::StatusCode>(opened.error_code), opened.error));
+        return;
+      }
+      session_ = std::move(opened.session);
+    } else if (request_.message_case() == v1::SessionRequest::kClose) {
+      manager_->Close(session_);
+      sink_->End(grpc::Status::OK);
+      return;
+    } else {
+      manager_->Handle(session_, request_);
+    }
+    StartRead(&request_);
+  }
+
+  void OnWriteDone(bool ok) override { sink_->WriteDone(ok); }
+
+  void OnDone() override {
+    sink_->Detach();
+    if (session_) manager_->Detach(session_, sink_.get());
+    delete this;
+  }
+
+ private:
+  class Sink final : public ResponseSink {
+   public:
+    Sink(SessionStream* stream, size_t max_queued) : stream_(stream), max_queued_(max_queued) {}
+
+    void Send(v1::SessionResponse response) override {
+      std::unique_lock<std::mutex> lock(mutex_);
+      if (!stream_ || finish_requested_) return;
+      if (queue_.size() >= max_queued_) {
+        // Keep the response being written (front); drop the oldest queued fused pose, else this.
+        auto it = std::find_if(queue_.begin() + 1, queue_.end(), [](const auto& queued) {
+          return queued.message_case() == v1::SessionResponse::kFused;
+        });
+        ++dropped_;
+        if (it == queue_.end()) return;
+        queue_.erase(it);
+      }
+      queue_.push_back(std::move(response));
+      if (writing_) return;
+      writing_ = true;
+      const v1::SessionResponse* next = &queue_.front();
+      SessionStream* stream = stream_;
+      lock.unlock();
+      stream->StartWrite(next);
+    }
+
+    void End() override { End(grpc::Status::OK); }
+    void End(const grpc::Status& status) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      if (!stream_ || finish_requested_) return;
+      finish_requested_ = true;
+      status_ = status;
+      if (writing_) return;  // WriteDone finishes after the last write
+      SessionStream* stream = stream_;
+      lock.unlock();
+      stream->Finish(status);
+    }
+
+    void WriteDone(bool ok) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      queue_.pop_front();
+      if (!ok) queue_.clear();  // the stream is broken; OnDone follows
+      if (!queue_.empty()) {
+        const v1::SessionResponse* next = &queue_.front();
+        lock.unlock();
+        stream_->StartWrite(next);
+        return;
+      }
+      writing_ = false;
+      if (finish_requested_ && ok) {
+        SessionStream* stream = stream_;
+        lock.unlock();
+        stream->Finish(status_);
+      }
+    }
+
+    void Detach() {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stream_ = nullptr;
+    }
+
+    size_t dropped() const override {
+      std::lock_guard<std::mutex> lock(mutex_);
+      return dropped_;
+    }
+
+   private:
+    mutable std::mutex mutex_;
+    SessionStream* stream_;
+    const size_t max_queued_;
+    std::deque<v1::SessionResponse> queue_;  // front: being written
+    bool writing_ = false;
+    bool finish_requested_ = false;
+    grpc::Status status_;
+    size_t dropped_ = 0;
+  };
+
+  SessionManager* manager_;
+  std::shared_ptr<Sink> sink_;
+  std::string peer_;
+  v1::SessionRequest request_;
+  std::shared_ptr<rigloc::Session> session_;
+};
 
 }  // namespace
-
-void ToProto(const LocalizationResult& result, double timestamp, bool return_inliers,
-             v1::LocalizeResponse* out) {
-  out->set_timestamp(timestamp);
-  out->set_status(ToProto(result.status));
-  out->set_reason(result.reason);
-  if (result.success()) {
-    ToProto(result.world_from_rig(), out->mutable_world_from_rig());
-    ToProto(result.rig_from_world, out->mutable_rig_from_world());
-  }
-  if (return_inliers) {
-    for (const auto& inlier : result.inliers) {
-      auto* match = out->add_inliers();
-      match->set_camera_index(inlier.camera);
-      match->set_keypoint_index(inlier.keypoint);
-      match->set_point_id(inlier.point_id);
-      match->mutable_point_in_world()->set_x(inlier.point_in_world.x());
-      match->mutable_point_in_world()->set_y(inlier.point_in_world.y());
-      match->mutable_point_in_world()->set_z(inlier.point_in_world.z());
-      match->set_angular_error_deg(inlier.angular_error * 180 / M_PI);
-    }
-  }
-  const auto& s = result.stats;
-  auto* stats = out->mutable_stats();
-  stats->set_num_features(static_cast<uint32_t>(s.num_features));
-  stats->set_num_matches(static_cast<uint32_t>(s.num_matches));
-  stats->set_num_inliers(static_cast<uint32_t>(s.num_inliers));
-  stats->set_inlier_ratio(s.inlier_ratio);
-  stats->set_cameras_with_inliers(static_cast<uint32_t>(s.cameras_with_inliers));
-  for (size_t count : result.inliers_per_camera)
-    stats->add_inliers_per_camera(static_cast<uint32_t>(count));
-  stats->set_descriptor_comparisons(s.descriptor_comparisons);
-  stats->set_ransac_iterations(static_cast<uint32_t>(s.ransac_iterations));
-  stats->set_time_rays_ms(s.time_rays_ms);
-  stats->set_time_words_ms(s.time_words_ms);
-  stats->set_time_matching_ms(s.time_matching_ms);
-  stats->set_time_ransac_ms(s.time_ransac_ms);
-  stats->set_time_refine_ms(s.time_refine_ms);
-  stats->set_time_total_ms(s.time_total_ms);
-  stats->set_features_matched(static_cast<uint32_t>(s.features_matched));
-  stats->set_back_matches(static_cast<uint32_t>(s.back_matches));
-  stats->set_prior_candidates(static_cast<uint32_t>(s.prior_candidates));
-}
 
 LocalizationService::LocalizationService(std::shared_ptr<const Map> map, ServiceOptions options)
     : map_(std::move(map)), options_(std::move(options)), localizer_(*map_, options_.localizer) {
   geodetic_origin_ = MapGeodeticOrigin(*map_);
+  options_.sessions.max_features_per_camera = options_.max_features_per_camera;
+  sessions_ = std::make_unique<SessionManager>(localizer_, geodetic_origin_, options_.sessions);
   const MapStats stats = ComputeMapStats(*map_);
   map_info_.set_num_points(stats.num_points);
   map_info_.set_num_images(stats.num_images);
@@ -88,6 +169,11 @@ LocalizationService::LocalizationService(std::shared_ptr<const Map> map, Service
   for (const auto& [key, value] : map_->metadata) (*map_info_.mutable_metadata())[key] = value;
   map_info_.set_map_file_version(kMapFileVersion);
   map_info_.set_map_path(options_.map_path);
+}
+
+grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse>* LocalizationService::Session(
+    grpc::CallbackServerContext* context) {
+  return new SessionStream(sessions_.get(), context->peer(), options_.max_queued_responses);
 }
 
 grpc::Status LocalizationService::GetMapInfo(grpc::ServerContext*, const v1::GetMapInfoRequest*,
@@ -111,60 +197,12 @@ grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
   }
   std::optional<PosePrior> prior;
-  if (request->has_prior()) {
-    const auto& p = request->prior();
-    PosePrior parsed;
-    parsed.position_in_world = {p.position_in_world().x(), p.position_in_world().y(),
-                                p.position_in_world().z()};
-    if (p.has_geodetic()) {
-      if (p.has_position_in_world())
-        return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                            "prior: set either position_in_world or geodetic, not both");
-      if (!geodetic_origin_)
-        return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                            "prior.geodetic: the map has no geodetic origin (build it with "
-                            "'rigloc map build --geo-origin'); send position_in_world instead");
-      const auto& g = p.geodetic();
-      if (!(std::abs(g.latitude_deg()) <= 90 && std::abs(g.longitude_deg()) <= 180 &&
-            std::isfinite(g.altitude_m())))
-        return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                            "prior.geodetic: latitude must be within +-90, longitude within "
-                            "+-180 degrees, altitude finite");
-      parsed.position_in_world = GeodeticToEnu(
-          Geodetic{g.latitude_deg() * M_PI / 180, g.longitude_deg() * M_PI / 180, g.altitude_m()},
-          *geodetic_origin_);
-    }
-    parsed.heading = p.heading_deg() * M_PI / 180;
-    if (p.has_position_uncertainty_m()) parsed.position_uncertainty = p.position_uncertainty_m();
-    if (p.has_heading_uncertainty_deg())
-      parsed.heading_uncertainty = p.heading_uncertainty_deg() * M_PI / 180;
-    try {
-      parsed.Check("prior");
-    } catch (const InputError& error) {
-      return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
-    }
-    prior = parsed;
-  }
-  LocalizationMode mode = options_.localizer.mode;
-  switch (request->options().mode()) {
-    case v1::LOCALIZATION_MODE_UNSPECIFIED:
-      break;
-    case v1::LOCALIZATION_MODE_EXHAUSTIVE:
-      mode = LocalizationMode::kExhaustive;
-      break;
-    case v1::LOCALIZATION_MODE_RIG:
-      mode = LocalizationMode::kRig;
-      break;
-    case v1::LOCALIZATION_MODE_ACTIVE_SEARCH_GC:
-      mode = LocalizationMode::kActiveSearchGC;
-      break;
-    case v1::LOCALIZATION_MODE_ACTIVE_SEARCH_MONO:
-      mode = LocalizationMode::kActiveSearchMono;
-      break;
-    default:
-      return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                          "options.mode " + std::to_string(request->options().mode()) +
-                              " is not a known mode");
+  LocalizationMode mode;
+  try {
+    if (request->has_prior()) prior = PriorFromProto(request->prior(), geodetic_origin_, "prior");
+    mode = ModeFromProto(request->options().mode(), options_.localizer.mode, "options.mode");
+  } catch (const InputError& error) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
   }
   const bool return_inliers =
       !request->options().has_return_inliers() || request->options().return_inliers();

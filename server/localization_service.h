@@ -1,7 +1,9 @@
 // The rigloc.v1.Localization gRPC service over one in-memory map. Requests are validated field by
 // field; bad input is answered with INVALID_ARGUMENT naming the field, and never disturbs other
-// requests. Localization itself is stateless per request, so requests run concurrently on the
-// server's threads against the shared, read-only map.
+// requests. Localize is stateless per request, so requests run concurrently on the server's
+// threads against the shared, read-only map. Session streams use gRPC's callback API (no thread
+// per stream): messages go to the SessionManager, responses leave through a bounded per-stream
+// queue with one write in flight.
 #pragma once
 
 #include <memory>
@@ -11,6 +13,7 @@
 #include "core/localizer/localizer.h"
 #include "core/map/map.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
+#include "server/session_manager.h"
 
 namespace rigloc {
 
@@ -18,9 +21,13 @@ struct ServiceOptions {
   LocalizerOptions localizer;
   size_t max_features_per_camera = 20000;
   std::string map_path;
+  SessionOptions sessions;
+  // Responses queued per session stream before fused poses are dropped (a client not reading).
+  size_t max_queued_responses = 4096;
 };
 
-class LocalizationService final : public v1::Localization::Service {
+class LocalizationService final
+    : public v1::Localization::WithCallbackMethod_Session<v1::Localization::Service> {
  public:
   LocalizationService(std::shared_ptr<const Map> map, ServiceOptions options);
 
@@ -28,6 +35,10 @@ class LocalizationService final : public v1::Localization::Service {
                           v1::MapInfo* response) override;
   grpc::Status Localize(grpc::ServerContext* context, const v1::LocalizeRequest* request,
                         v1::LocalizeResponse* response) override;
+  grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse>* Session(
+      grpc::CallbackServerContext* context) override;
+
+  SessionManager& sessions() { return *sessions_; }
 
  private:
   std::shared_ptr<const Map> map_;
@@ -35,10 +46,7 @@ class LocalizationService final : public v1::Localization::Service {
   Localizer localizer_;
   v1::MapInfo map_info_;
   std::optional<Geodetic> geodetic_origin_;
+  std::unique_ptr<SessionManager> sessions_;
 };
-
-// Fills a LocalizeResponse from a localization result.
-void ToProto(const LocalizationResult& result, double timestamp, bool return_inliers,
-             v1::LocalizeResponse* out);
 
 }  // namespace rigloc

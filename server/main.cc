@@ -39,6 +39,10 @@ int main(int argc, char** argv) {
                   "default mode: rig, exhaustive, active-search-gc or active-search-mono");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
   flags.AddString("port-file", "", "write the bound port here once serving (for --listen host:0)");
+  flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
+  flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
+  flags.AddInt("max-sessions", 1000, "sessions held at once");
+  flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
   try {
     if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
       std::cout << flags.Help();
@@ -64,6 +68,12 @@ int main(int argc, char** argv) {
     options.localizer.mode = ModeFromName(flags.GetString("mode"));
     std::string error;
     RIGLOC_CHECK_INPUT(options.localizer.IsValid(&error), "localizer options: ", error);
+    RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions") >= 1, "flag --max-sessions must be >= 1");
+    options.sessions.idle_timeout_s = flags.GetDouble("session-idle-timeout");
+    options.sessions.threads = static_cast<int>(flags.GetInt("session-threads"));
+    options.sessions.max_sessions = static_cast<size_t>(flags.GetInt("max-sessions"));
+    options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
+    RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
 
     Timer timer;
     auto map = std::make_shared<const Map>(ReadMapFile(options.map_path));

@@ -145,6 +145,47 @@ TEST(PriorTest, FilteringKeepsTheTrueMatchesOnNoisyPriors) {
   EXPECT_GT(checked, 100u);
 }
 
+// A tight prior (as the fusion predicts one: 2 m, 2 deg of error within bounds of 5 m, 3 deg)
+// keeps the true matches through the matchers' fast test, and rig mode still localizes.
+TEST(PriorTest, TightPriorKeepsTheTrueMatches) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[0];
+  const Localizer localizer(small.map, LocalizerOptions());
+  const PointGrid2D grid(small.map.points_in_world, 25);
+  std::unordered_map<uint64_t, uint32_t> point_index;
+  for (uint32_t p = 0; p < small.map.num_points(); ++p) point_index[small.map.point_ids[p]] = p;
+  size_t checked = 0, kept = 0, localized_free = 0, localized_tight = 0;
+  for (size_t f = 0; f < query.traversal.frames.size(); f += 2) {
+    const auto& frame = query.traversal.frames[f];
+    const auto& rig = query.traversal.rig;
+    const LocalizationResult free = localizer.Localize(rig, frame);
+    if (!free.success()) continue;
+    ++localized_free;
+    PosePrior prior = NoisyPrior(query.ground_truth[f].world_from_rig, 2, 2 * kDeg);
+    prior.position_uncertainty = 5;
+    prior.heading_uncertainty = 3 * kDeg;
+    PriorFilterOptions options;
+    options.alpha = std::atan(4.0 / 320);
+    PriorFilter filter(small.map, grid, rig, prior, options);
+    for (uint32_t c = 0; c < rig.cameras.size(); ++c) {
+      std::vector<Eigen::Vector3d> rays;
+      const auto& features = frame.cameras[c];
+      for (size_t i = 0; i < features.size(); ++i)
+        rays.push_back(rig.cameras[c].camera.CamFromImg(
+            {features.keypoints[2 * i], features.keypoints[2 * i + 1]}));
+      filter.SetRays(c, rays);
+    }
+    for (const auto& inlier : free.inliers) {
+      ++checked;
+      kept += filter.AllowsFeature(inlier.camera, inlier.keypoint, point_index.at(inlier.point_id));
+    }
+    localized_tight += localizer.Localize(rig, frame, LocalizationMode::kRig, &prior).success();
+  }
+  EXPECT_GT(checked, 100u);
+  EXPECT_EQ(kept, checked);
+  EXPECT_GE(localized_tight, localized_free);
+}
+
 TEST(PriorTest, WrongPriorNeverGivesAConfidentWrongPose) {
   const auto& small = test::GetSmallWorld();
   const auto& query = small.world.queries[0];

@@ -6,6 +6,8 @@
 #include <spawn.h>
 #include <sys/wait.h>
 
+#include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -280,6 +282,115 @@ TEST_F(ServerTest, ConcurrentRequestsWithBadOnesInterleaved) {
   for (auto& thread : threads) thread.join();
   EXPECT_EQ(invalid.load(), 3);
   EXPECT_GE(localized.load(), 8);
+}
+
+// Two vehicles stream sessions at once through the client binary; each gets its own fused
+// trajectory with bounded error; then one reconnects and resumes.
+TEST_F(ServerTest, TwoVehicleSessionsAtOnceAndResume) {
+  const auto& small = test::GetSmallWorld();
+  const std::string dir = test::MakeTempDir("sessions");
+  const std::vector<std::pair<std::string, std::string>> vehicles = {{"car-a", "sunny"},
+                                                                     {"car-b", "overcast"}};
+  std::vector<std::string> outputs(vehicles.size());
+  std::vector<int> codes(vehicles.size());
+  std::vector<std::thread> threads;
+  for (size_t v = 0; v < vehicles.size(); ++v)
+    threads.emplace_back([&, v] {
+      codes[v] = test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " +
+                                      address_ + " --vehicle " + vehicles[v].first + " --query " +
+                                      small.folder + "/queries/" + vehicles[v].second +
+                                      " --speed 20 --out-dir " + dir + "/" + vehicles[v].first,
+                                  &outputs[v]);
+    });
+  for (auto& thread : threads) thread.join();
+  for (size_t v = 0; v < vehicles.size(); ++v) {
+    ASSERT_EQ(codes[v], 0) << outputs[v];
+    EXPECT_NE(outputs[v].find("closed by the client"), std::string::npos) << outputs[v];
+    const auto fused = ReadTumFile(dir + "/" + vehicles[v].first + "/fused.tum");
+    const auto truth = ReadTumFile(small.folder + "/queries/" + vehicles[v].second + "/groundtruth_vio.txt");
+    ASSERT_GT(fused.size(), truth.size() / 2) << outputs[v];
+    // Error of every fused pose against the truth at its timestamp (both at VIO timestamps).
+    size_t matched = 0;
+    double max_error = 0;
+    for (const auto& pose : fused) {
+      auto it = std::lower_bound(truth.begin(), truth.end(), pose.timestamp - 1e-6,
+                                 [](const StampedPose& p, double t) { return p.timestamp < t; });
+      if (it == truth.end() || std::abs(it->timestamp - pose.timestamp) > 1e-3) continue;
+      ++matched;
+      max_error = std::max(max_error, (it->world_from_rig.translation - pose.world_from_rig.translation)
+                                          .head<2>()
+                                          .norm());
+    }
+    EXPECT_EQ(matched, fused.size());
+    EXPECT_LT(max_error, 0.5) << vehicles[v].first;
+  }
+  // Detach after 5 frames, then resume: the server keeps the fusion state.
+  std::string output;
+  const std::string base = test::BinDir() + "/client/rigloc-client session --server " + address_ +
+                           " --vehicle car-c --speed 0 --linger 1 --query " + small.folder +
+                           "/queries/sunny --out-dir " + dir + "/car-c";
+  ASSERT_EQ(test::RunCommand(base + " --detach-after-frames 5", &output), 0) << output;
+  EXPECT_NE(output.find("(new)"), std::string::npos) << output;
+  ASSERT_EQ(test::RunCommand(base + " --resume --max-frames 8", &output), 0) << output;
+  EXPECT_NE(output.find("(resumed)"), std::string::npos) << output;
+  // Resuming a vehicle the server does not know: a new session needs the rig.
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + address_ +
+                                 " --vehicle car-unknown --resume --query " + small.folder +
+                                 "/queries/sunny --out-dir " + dir + "/car-unknown",
+                             &output),
+            0);
+  EXPECT_NE(output.find("open.rig is missing"), std::string::npos) << output;
+  ExpectHealthy();
+}
+
+// Protocol errors end the stream with a status; bad messages inside a session are answered with
+// SessionError while the session, and the server, go on.
+TEST_F(ServerTest, SessionStreamErrors) {
+  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  {
+    grpc::ClientContext context;
+    auto stream = Stub()->Session(&context);
+    v1::SessionRequest request;
+    ToProto(traversal.vio[0], request.mutable_vio());
+    ASSERT_TRUE(stream->Write(request));
+    stream->WritesDone();
+    v1::SessionResponse response;
+    EXPECT_FALSE(stream->Read(&response));
+    const grpc::Status status = stream->Finish();
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+    EXPECT_NE(status.error_message().find("first request"), std::string::npos);
+  }
+  grpc::ClientContext context;
+  auto stream = Stub()->Session(&context);
+  v1::SessionRequest request;
+  request.mutable_open()->set_vehicle_id("car-errors");
+  ToProto(traversal.rig, request.mutable_open()->mutable_rig());
+  ASSERT_TRUE(stream->Write(request));
+  v1::SessionResponse response;
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(response.has_opened());
+  request.Clear();
+  ToProto(traversal.frames[0], request.mutable_frame());
+  request.mutable_frame()->mutable_cameras(1)->set_descriptors("short");
+  ASSERT_TRUE(stream->Write(request));
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(response.has_error());
+  EXPECT_NE(response.error().message().find("frame.cameras[1]"), std::string::npos)
+      << response.error().message();
+  request.Clear();
+  ToProto(traversal.vio[0], request.mutable_vio());
+  ASSERT_TRUE(stream->Write(request));
+  ASSERT_TRUE(stream->Read(&response));
+  EXPECT_TRUE(response.has_fused());
+  request.Clear();
+  request.mutable_close();
+  ASSERT_TRUE(stream->Write(request));
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(response.has_closed());
+  EXPECT_EQ(response.closed().stats().errors(), 1u);
+  stream->WritesDone();
+  EXPECT_TRUE(stream->Finish().ok());
+  ExpectHealthy();
 }
 
 }  // namespace

@@ -114,8 +114,27 @@ void PoseFusion::AddGps(double timestamp, const PosePrior& gps) {
   gps_ = std::make_pair(timestamp, gps);
 }
 
+WindowSolveSummary PoseFusion::OptimizeWindow() {
+  ++window_generation_;
+  if (!optimize_) {
+    needs_optimization_ = true;
+    return WindowSolveSummary();
+  }
+  return window_.Optimize();
+}
+
+bool PoseFusion::AdoptWindow(SlidingWindow optimized, uint64_t generation) {
+  if (generation != window_generation_) return false;
+  window_ = std::move(optimized);
+  needs_optimization_ = false;
+  UpdateCurrent();
+  return true;
+}
+
 FusionUpdate PoseFusion::AddLocalization(double timestamp, const Rigid3d& rig_from_world,
-                                         std::vector<RayObservation> observations) {
+                                         std::vector<RayObservation> observations,
+                                         bool optimize) {
+  needs_optimization_ = false;
   RIGLOC_CHECK_INPUT(std::isfinite(timestamp), "localization: timestamp must be finite");
   RIGLOC_CHECK_INPUT(IsFiniteTransform(rig_from_world), "localization: rig_from_world is not finite");
   for (const RayObservation& observation : observations)
@@ -130,7 +149,10 @@ FusionUpdate PoseFusion::AddLocalization(double timestamp, const Rigid3d& rig_fr
     update.decision = FusionDecision::kDeferred;
     return update;
   }
-  return Process(std::move(pending));
+  optimize_ = optimize;
+  FusionUpdate update = Process(std::move(pending));
+  optimize_ = true;
+  return update;
 }
 
 bool PoseFusion::Consistent(const Rigid3d& predicted_world_from_rig,
@@ -172,7 +194,7 @@ void PoseFusion::Restart(std::vector<Pending> localizations, FusionUpdate* updat
                     std::move(localizations[k].observations), motion);
     ++nodes_added_;
   }
-  update->solve = window_.Optimize();
+  update->solve = OptimizeWindow();
   gated_.clear();
   candidate_.reset();
   predicted_prior_failures_ = 0;
@@ -204,6 +226,7 @@ FusionUpdate PoseFusion::Process(Pending localization) {
   if (!motion) {
     // A gap in the VIO: nothing links the localization to the window; start over from it.
     window_.Clear();
+    ++window_generation_;
     gated_.clear();
     candidate_ = std::move(localization);
     update.decision = FusionDecision::kCandidate;
@@ -214,7 +237,7 @@ FusionUpdate PoseFusion::Process(Pending localization) {
     window_.AddNode(localization.timestamp, localization.rig_from_world,
                     std::move(localization.observations), *motion);
     ++nodes_added_;
-    update.solve = window_.Optimize();
+    update.solve = OptimizeWindow();
     gated_.clear();
     predicted_prior_failures_ = 0;
     UpdateCurrent();

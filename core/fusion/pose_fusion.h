@@ -96,8 +96,16 @@ class PoseFusion {
   // pose at its end. `released` receives the updates of deferred localizations it released.
   FusedPose AddVio(const VioMotion& motion, std::vector<FusionUpdate>* released = nullptr);
   // Adds an accepted localization with its inliers. Throws InputError for non-finite input.
+  // With optimize = false the window changes but is not optimized: the caller may optimize a copy
+  // outside its lock (window(), window_generation()) and hand it back with AdoptWindow, so that
+  // VIO updates are not held up by the solve.
   FusionUpdate AddLocalization(double timestamp, const Rigid3d& rig_from_world,
-                               std::vector<RayObservation> observations);
+                               std::vector<RayObservation> observations, bool optimize = true);
+  // Takes an optimized copy of the window if the window did not change since the copy was made.
+  bool AdoptWindow(SlidingWindow optimized, uint64_t generation);
+  uint64_t window_generation() const { return window_generation_; }
+  // Whether the last AddLocalization changed the window without optimizing it.
+  bool needs_optimization() const { return needs_optimization_; }
   // Reports a frame localized with a predicted prior (PriorFor) that gave no pose: after
   // prior_fallback_after of them in a row (or gated localizations), priors come from GPS again.
   void ReportPredictedPriorFailure() { ++predicted_prior_failures_; }
@@ -129,6 +137,7 @@ class PoseFusion {
   Rigid3d Scaled(const Rigid3d& prev_from_curr) const;
   void Restart(std::vector<Pending> localizations, FusionUpdate* update);
   void UpdateCurrent();
+  WindowSolveSummary OptimizeWindow();
 
   RigCalibration rig_;
   PoseFusionOptions options_;
@@ -141,6 +150,9 @@ class PoseFusion {
   FusedPose current_;
   size_t nodes_added_ = 0;
   int predicted_prior_failures_ = 0;
+  uint64_t window_generation_ = 0;
+  bool optimize_ = true;
+  bool needs_optimization_ = false;
 };
 
 }  // namespace rigloc

@@ -3,6 +3,7 @@
 //                    INDEX NAME QW QX QY QZ TX TY TZ MODEL WIDTH HEIGHT PARAMS...  (cam_from_rig)
 //   frames.bin       rig frames: per camera keypoints (pixels) and 128-D uint8 descriptors
 //   groundtruth.txt  TUM lines of world_from_rig at the frame timestamps (synthetic data only)
+//   groundtruth_vio.txt  the same at every VIO timestamp (synthetic data only)
 //   gps.txt          GPS priors: T X Y Z HEADING_DEG SIGMA_POS_M SIGMA_HEADING_DEG (map frame)
 //   vio.txt          VIO motions: T_PREV T_CURR TX TY TZ QW QX QY QZ SIGMA_T_M SIGMA_R_RAD,
 //                    the pose prev_rig_from_curr_rig

@@ -168,9 +168,14 @@ void ActiveSearchMatcher::TryFeature(uint32_t camera, uint32_t feature,
   stats_.descriptor_comparisons += FindTwoNearestInWord(
       map_, prepared.descriptors.row(feature).data(), prepared.words[feature], table_.data(),
       &nearest, filter_, camera, feature);
-  if (nearest.best_entry < 0 || !std::isfinite(nearest.second)) return;
+  if (nearest.best_entry < 0) return;
+  // A lone candidate has no second neighbour for the ratio test. Without a prior it is rejected;
+  // with one, the prior removed its competitors, and the 3D->2D check below must vouch for it
+  // (a tight prior, e.g. predicted by the fusion, leaves many words with one candidate).
+  const bool lone = !std::isfinite(nearest.second);
+  if (lone && !(filter_ && options_.bidirectional)) return;
   const float ratio2 = static_cast<float>(options_.ratio_2d3d * options_.ratio_2d3d);
-  if (!(nearest.best < ratio2 * nearest.second)) {
+  if (!lone && !(nearest.best < ratio2 * nearest.second)) {
     ++stats_.rejected_by_ratio;
     return;
   }

@@ -360,9 +360,11 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
   // VIO: true relative motion with white noise, a scale error and a yaw-rate bias random walk.
   double yaw_bias = 0;
   Rigid3d previous = pose_at(0);
+  set.ground_truth_vio.push_back({0, previous});
   for (int k = 1; k <= num_steps; ++k) {
     const double t_prev = (k - 1) / options.vio_rate, t = k / options.vio_rate;
     const Rigid3d current = pose_at(t);
+    set.ground_truth_vio.push_back({t, current});
     const Rigid3d truth = previous.Inverse() * current;
     yaw_bias += options.vio_yaw_bias_walk * normal(rng);
     const Eigen::Vector3d rotation_noise =
@@ -594,6 +596,7 @@ void WriteWorld(const SimWorld& world, const std::string& folder, bool text_mode
     WriteRigFrames((query_folder / "frames.bin").string(), query.traversal.rig.cameras.size(),
                    query.traversal.frames);
     WriteTumFile((query_folder / "groundtruth.txt").string(), query.ground_truth);
+    WriteTumFile((query_folder / "groundtruth_vio.txt").string(), query.ground_truth_vio);
     WriteGpsPriors((query_folder / "gps.txt").string(), query.traversal.gps);
     WriteVioMotions((query_folder / "vio.txt").string(), query.traversal.vio);
   }

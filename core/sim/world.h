@@ -90,7 +90,8 @@ struct SimPoint {
 struct QuerySet {
   ConditionOptions condition;
   QueryTraversal traversal;
-  std::vector<StampedPose> ground_truth;  // at frame timestamps
+  std::vector<StampedPose> ground_truth;      // at frame timestamps
+  std::vector<StampedPose> ground_truth_vio;  // at every VIO timestamp (camera rate)
 };
 
 struct SimWorld {

@@ -8,13 +8,16 @@
 
 #include <cstdio>
 #include <cmath>
+#include <algorithm>
 #include <filesystem>
+#include <optional>
 #include <fstream>
 #include <iostream>
 #include <sstream>
 
 #include "core/eval/evaluation.h"
 #include "core/eval/plot.h"
+#include "core/eval/trajectory.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
@@ -33,7 +36,8 @@ constexpr const char* kUsage =
     "  map build  build a map from a COLMAP model and database.db\n"
     "  map info   describe a map file\n"
     "  localize   localize a query traversal offline, without the server\n"
-    "  eval       evaluate poses against ground truth: table, CSV and plot";
+    "  eval       evaluate poses against ground truth: table, CSV and plot\n"
+    "  eval fusion  ATE/RPE of fused, localization-only and VIO-only trajectories, plot";
 
 std::vector<std::string> SplitComma(const std::string& text) {
   std::vector<std::string> parts;
@@ -177,6 +181,11 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddDouble("ratio", 0.7, "2D-3D ratio test threshold");
   flags.AddString("mode", "rig", "rig, exhaustive, active-search-gc or active-search-mono");
   flags.AddBool("parallel", true, "rig mode: pose estimation on its own thread");
+  flags.AddString("prior", "", "GPS priors file (T X Y Z HEADING_DEG ...; e.g. the query's gps.txt), "
+                  "one per frame, for candidate filtering");
+  flags.AddDouble("prior-position-m", 50, "with --prior: position uncertainty d, metres");
+  flags.AddDouble("prior-heading-deg", 10, "with --prior: heading uncertainty theta, degrees");
+  flags.AddBool("verbose", false, "print why frames failed");
   if (!flags.Parse(args)) {
     std::cout << flags.Help();
     return 0;
@@ -191,12 +200,31 @@ int Localize(const std::vector<std::string>& args) {
   options.mode = mode;
   options.parallel = flags.GetBool("parallel");
   const Localizer localizer(map, options);
+  std::vector<GpsPrior> priors;
+  if (!flags.GetString("prior").empty()) {
+    priors = ReadGpsPriors(flags.GetString("prior"));
+    RIGLOC_CHECK_INPUT(priors.size() == traversal.frames.size(), flags.GetString("prior"), ": has ",
+                       priors.size(), " priors for ", traversal.frames.size(), " frames");
+  }
   std::vector<StampedPose> poses;
   std::vector<FrameStats> stats;
   Progress progress("localizing", traversal.frames.size());
   for (size_t i = 0; i < traversal.frames.size(); ++i) {
     const auto& frame = traversal.frames[i];
-    const LocalizationResult result = localizer.Localize(traversal.rig, frame);
+    std::optional<PosePrior> prior;
+    if (!priors.empty()) {
+      prior.emplace();
+      prior->position_in_world = priors[i].position_in_world;
+      prior->heading = priors[i].heading;
+      prior->position_uncertainty = flags.GetDouble("prior-position-m");
+      prior->heading_uncertainty = flags.GetDouble("prior-heading-deg") * M_PI / 180;
+      prior->Check("flag --prior-position-m / --prior-heading-deg");
+    }
+    const LocalizationResult result =
+        localizer.Localize(traversal.rig, frame, mode, prior ? &*prior : nullptr);
+    if (!result.success() && flags.GetBool("verbose"))
+      std::fprintf(stderr, "frame t=%.3f: %s: %s\n", frame.timestamp,
+                   StatusName(result.status).c_str(), result.reason.c_str());
     if (result.success()) poses.push_back({frame.timestamp, result.world_from_rig()});
     stats.push_back({frame.timestamp, StatusName(result.status), result.stats.time_total_ms,
                      result.stats.num_features, result.stats.num_matches,
@@ -210,7 +238,59 @@ int Localize(const std::vector<std::string>& args) {
   return 0;
 }
 
+int EvalFusion(const std::vector<std::string>& args) {
+  Flags flags(
+      "rigloc eval fusion --groundtruth FILE --fused FILE [--localization FILE] [--vio FILE] "
+      "[--out-dir DIR]\nATE (horizontal RMSE) and RPE of the fused, localization-only and "
+      "VIO-only trajectories (the VIO integrated from the true start); plot of both.");
+  flags.AddRequired("groundtruth", "TUM ground truth at camera rate (groundtruth_vio.txt)");
+  flags.AddRequired("fused", "TUM fused poses (rigloc-client session: fused.tum)");
+  flags.AddString("localization", "", "TUM localization-only poses (localization.tum)");
+  flags.AddString("vio", "", "VIO motions (vio.txt) for the VIO-only trajectory");
+  flags.AddDouble("rpe-delta", 1.0, "time delta of the RPE, seconds");
+  flags.AddString("name", "fusion", "name of the plot");
+  flags.AddString("out-dir", "", "folder for <name>_trajectories.{png,svg}");
+  if (!flags.Parse(args)) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  RIGLOC_CHECK_INPUT(flags.GetDouble("rpe-delta") > 0, "flag --rpe-delta must be > 0");
+  std::vector<StampedPose> ground_truth = ReadTumFile(flags.GetString("groundtruth"));
+  RIGLOC_CHECK_INPUT(!ground_truth.empty(), flags.GetString("groundtruth"), ": no poses");
+  std::sort(ground_truth.begin(), ground_truth.end(),
+            [](const auto& a, const auto& b) { return a.timestamp < b.timestamp; });
+  const double delta = flags.GetDouble("rpe-delta");
+  std::vector<std::vector<StampedPose>> poses;
+  std::vector<std::string> names;
+  poses.push_back(ReadTumFile(flags.GetString("fused")));
+  names.push_back("fused");
+  if (!flags.GetString("localization").empty()) {
+    poses.push_back(ReadTumFile(flags.GetString("localization")));
+    names.push_back("localization");
+  }
+  if (!flags.GetString("vio").empty()) {
+    poses.push_back(IntegrateVio(ground_truth.front(), ReadVioMotions(flags.GetString("vio"))));
+    names.push_back("vio-only");
+  }
+  std::vector<TrajectoryMetrics> metrics;
+  for (size_t k = 0; k < poses.size(); ++k)
+    metrics.push_back(EvaluateTrajectory(names[k], ground_truth, poses[k], delta));
+  std::cout << FormatTrajectoryTable(metrics);
+  if (!flags.GetString("out-dir").empty()) {
+    const std::filesystem::path dir = flags.GetString("out-dir");
+    std::filesystem::create_directories(dir);
+    std::vector<PlottedTrajectory> plotted;
+    for (size_t k = 0; k < poses.size(); ++k)
+      plotted.push_back({&metrics[k], &poses[k], names[k] == "localization"});
+    const std::string path = (dir / (flags.GetString("name") + "_trajectories")).string();
+    PlotTrajectories(path, flags.GetString("name"), ground_truth, plotted);
+    std::printf("wrote %s.{png,svg}\n", path.c_str());
+  }
+  return 0;
+}
+
 int Eval(const std::vector<std::string>& args) {
+  if (!args.empty() && args[0] == "fusion") return EvalFusion({args.begin() + 1, args.end()});
   Flags flags(
       "rigloc eval --groundtruth FILE --estimate FILE [--stats FILE] [--name NAME] [--out-dir "
       "DIR]\nPrints the paper's error-class table; writes per-frame CSV and a trajectory plot.");

@@ -1,0 +1,134 @@
+#include "server/api_conversion.h"
+
+#include <cmath>
+
+#include "proto/convert.h"
+
+namespace rigloc {
+namespace {
+
+v1::LocalizationStatus ToProto(LocalizationStatus status) {
+  switch (status) {
+    case LocalizationStatus::kLocalized:
+      return v1::LOCALIZATION_STATUS_LOCALIZED;
+    case LocalizationStatus::kTooFewMatches:
+      return v1::LOCALIZATION_STATUS_TOO_FEW_MATCHES;
+    case LocalizationStatus::kNoPose:
+      return v1::LOCALIZATION_STATUS_NO_POSE;
+    case LocalizationStatus::kRejected:
+      return v1::LOCALIZATION_STATUS_REJECTED;
+  }
+  return v1::LOCALIZATION_STATUS_UNSPECIFIED;
+}
+
+}  // namespace
+
+void ToProto(const LocalizationResult& result, double timestamp, bool return_inliers,
+             v1::LocalizeResponse* out) {
+  out->set_timestamp(timestamp);
+  out->set_status(ToProto(result.status));
+  out->set_reason(result.reason);
+  if (result.success()) {
+    ToProto(result.world_from_rig(), out->mutable_world_from_rig());
+    ToProto(result.rig_from_world, out->mutable_rig_from_world());
+  }
+  if (return_inliers) {
+    for (const auto& inlier : result.inliers) {
+      auto* match = out->add_inliers();
+      match->set_camera_index(inlier.camera);
+      match->set_keypoint_index(inlier.keypoint);
+      match->set_point_id(inlier.point_id);
+      match->mutable_point_in_world()->set_x(inlier.point_in_world.x());
+      match->mutable_point_in_world()->set_y(inlier.point_in_world.y());
+      match->mutable_point_in_world()->set_z(inlier.point_in_world.z());
+      match->set_angular_error_deg(inlier.angular_error * 180 / M_PI);
+    }
+  }
+  const auto& s = result.stats;
+  auto* stats = out->mutable_stats();
+  stats->set_num_features(static_cast<uint32_t>(s.num_features));
+  stats->set_num_matches(static_cast<uint32_t>(s.num_matches));
+  stats->set_num_inliers(static_cast<uint32_t>(s.num_inliers));
+  stats->set_inlier_ratio(s.inlier_ratio);
+  stats->set_cameras_with_inliers(static_cast<uint32_t>(s.cameras_with_inliers));
+  for (size_t count : result.inliers_per_camera)
+    stats->add_inliers_per_camera(static_cast<uint32_t>(count));
+  stats->set_descriptor_comparisons(s.descriptor_comparisons);
+  stats->set_ransac_iterations(static_cast<uint32_t>(s.ransac_iterations));
+  stats->set_time_rays_ms(s.time_rays_ms);
+  stats->set_time_words_ms(s.time_words_ms);
+  stats->set_time_matching_ms(s.time_matching_ms);
+  stats->set_time_ransac_ms(s.time_ransac_ms);
+  stats->set_time_refine_ms(s.time_refine_ms);
+  stats->set_time_total_ms(s.time_total_ms);
+  stats->set_features_matched(static_cast<uint32_t>(s.features_matched));
+  stats->set_back_matches(static_cast<uint32_t>(s.back_matches));
+  stats->set_prior_candidates(static_cast<uint32_t>(s.prior_candidates));
+}
+
+PosePrior PriorFromProto(const v1::PosePrior& p, const std::optional<Geodetic>& origin,
+                         const std::string& field) {
+  PosePrior parsed;
+  parsed.position_in_world = {p.position_in_world().x(), p.position_in_world().y(),
+                              p.position_in_world().z()};
+  if (p.has_geodetic()) {
+    RIGLOC_CHECK_INPUT(!p.has_position_in_world(), field,
+                       ": set either position_in_world or geodetic, not both");
+    RIGLOC_CHECK_INPUT(origin.has_value(), field,
+                       ".geodetic: the map has no geodetic origin (build it with "
+                       "'rigloc map build --geo-origin'); send position_in_world instead");
+    const auto& g = p.geodetic();
+    RIGLOC_CHECK_INPUT(std::abs(g.latitude_deg()) <= 90 && std::abs(g.longitude_deg()) <= 180 &&
+                           std::isfinite(g.altitude_m()),
+                       field, ".geodetic: latitude must be within +-90, longitude within +-180 "
+                       "degrees, altitude finite");
+    parsed.position_in_world = GeodeticToEnu(
+        Geodetic{g.latitude_deg() * M_PI / 180, g.longitude_deg() * M_PI / 180, g.altitude_m()},
+        *origin);
+  }
+  parsed.heading = p.heading_deg() * M_PI / 180;
+  if (p.has_position_uncertainty_m()) parsed.position_uncertainty = p.position_uncertainty_m();
+  if (p.has_heading_uncertainty_deg())
+    parsed.heading_uncertainty = p.heading_uncertainty_deg() * M_PI / 180;
+  parsed.Check(field);
+  return parsed;
+}
+
+LocalizationMode ModeFromProto(v1::LocalizationMode mode, LocalizationMode fallback,
+                               const std::string& field) {
+  switch (mode) {
+    case v1::LOCALIZATION_MODE_UNSPECIFIED: return fallback;
+    case v1::LOCALIZATION_MODE_EXHAUSTIVE: return LocalizationMode::kExhaustive;
+    case v1::LOCALIZATION_MODE_RIG: return LocalizationMode::kRig;
+    case v1::LOCALIZATION_MODE_ACTIVE_SEARCH_GC: return LocalizationMode::kActiveSearchGC;
+    case v1::LOCALIZATION_MODE_ACTIVE_SEARCH_MONO: return LocalizationMode::kActiveSearchMono;
+    default: break;
+  }
+  throw InputError(field + " " + std::to_string(static_cast<int>(mode)) + " is not a known mode");
+}
+
+void ToProto(const FusedPose& pose, v1::FusedPose* out) {
+  out->set_timestamp(pose.timestamp);
+  switch (pose.source) {
+    case PoseSource::kNone: out->set_source(v1::POSE_SOURCE_NONE); break;
+    case PoseSource::kGps: out->set_source(v1::POSE_SOURCE_GPS); break;
+    case PoseSource::kFused: out->set_source(v1::POSE_SOURCE_FUSED); break;
+  }
+  if (pose.source != PoseSource::kNone) ToProto(pose.world_from_rig, out->mutable_world_from_rig());
+  out->set_seconds_since_localization(pose.seconds_since_node);
+  out->set_metres_since_localization(pose.metres_since_node);
+}
+
+v1::FusionDecision ToProto(FusionDecision decision) {
+  switch (decision) {
+    case FusionDecision::kAccepted: return v1::FUSION_DECISION_ACCEPTED;
+    case FusionDecision::kCandidate: return v1::FUSION_DECISION_CANDIDATE;
+    case FusionDecision::kGated: return v1::FUSION_DECISION_GATED;
+    case FusionDecision::kRestarted: return v1::FUSION_DECISION_RESTARTED;
+    case FusionDecision::kDeferred: return v1::FUSION_DECISION_DEFERRED;
+    case FusionDecision::kStale: return v1::FUSION_DECISION_STALE;
+  }
+  return v1::FUSION_DECISION_UNSPECIFIED;
+}
+
+}  // namespace rigloc

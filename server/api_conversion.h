@@ -1,0 +1,29 @@
+// Conversions of the service's request and response messages that need the localizer's types
+// or the map (proto/convert.h has the plain geometry and frame conversions).
+#pragma once
+
+#include <optional>
+#include <string>
+
+#include "core/fusion/pose_fusion.h"
+#include "core/geometry/geodetic.h"
+#include "core/localizer/localizer.h"
+#include "rigloc/v1/rigloc.pb.h"
+
+namespace rigloc {
+
+// An API prior, in the map frame or in WGS84 through the map's geodetic origin. Throws
+// InputError naming `field` and the rule it broke.
+PosePrior PriorFromProto(const v1::PosePrior& prior, const std::optional<Geodetic>& origin,
+                         const std::string& field);
+
+// UNSPECIFIED gives `fallback`; throws InputError for an unknown value.
+LocalizationMode ModeFromProto(v1::LocalizationMode mode, LocalizationMode fallback,
+                               const std::string& field);
+
+void ToProto(const LocalizationResult& result, double timestamp, bool return_inliers,
+             v1::LocalizeResponse* out);
+void ToProto(const FusedPose& pose, v1::FusedPose* out);
+v1::FusionDecision ToProto(FusionDecision decision);
+
+}  // namespace rigloc
