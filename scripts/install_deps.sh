@@ -8,6 +8,7 @@ PACKAGES=(
   libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev
+  colmap
 )
 
 missing=()

@@ -64,6 +64,7 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
   stats->set_features_matched(static_cast<uint32_t>(s.features_matched));
   stats->set_back_matches(static_cast<uint32_t>(s.back_matches));
   stats->set_prior_candidates(static_cast<uint32_t>(s.prior_candidates));
+  stats->set_guided_matches(static_cast<uint32_t>(s.guided_matches));
 }
 
 PosePrior PriorFromProto(const v1::PosePrior& p, const std::optional<Geodetic>& origin,

@@ -38,6 +38,8 @@ int main(int argc, char** argv) {
   flags.AddString("mode", "rig",
                   "default mode: rig, exhaustive, active-search-gc or active-search-mono");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
+  flags.AddBool("guided-refinement", false,
+                "after a pose is accepted, match all features near their rays and refine on them");
   flags.AddString("port-file", "", "write the bound port here once serving (for --listen host:0)");
   flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
   flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
@@ -66,6 +68,7 @@ int main(int argc, char** argv) {
     options.localizer.matching.ratio_2d3d = flags.GetDouble("ratio");
     options.localizer.active_search.ratio_2d3d = flags.GetDouble("ratio");
     options.localizer.mode = ModeFromName(flags.GetString("mode"));
+    options.localizer.guided_refinement = flags.GetBool("guided-refinement");
     std::string error;
     RIGLOC_CHECK_INPUT(options.localizer.IsValid(&error), "localizer options: ", error);
     RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions") >= 1, "flag --max-sessions must be >= 1");

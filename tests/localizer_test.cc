@@ -56,6 +56,39 @@ TEST(LocalizerTest, OvercastIsHarderButNeverConfidentlyWrong) {
   EXPECT_LE(summary.num_estimates, sunny.num_estimates);
 }
 
+// Guided refinement re-matches every feature near its ray through the accepted pose: more
+// inliers and no worse poses than the prioritized matching alone.
+TEST(LocalizerTest, GuidedRefinementAddsInliersWithoutHurtingPoses) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[0];
+  LocalizerOptions guided_options;
+  guided_options.guided_refinement = true;
+  const Localizer plain(small.map, LocalizerOptions());
+  const Localizer guided(small.map, guided_options);
+  std::vector<StampedPose> plain_poses, guided_poses;
+  size_t more_inliers = 0, both = 0;
+  for (const auto& frame : query.traversal.frames) {
+    const LocalizationResult a = plain.Localize(query.traversal.rig, frame);
+    const LocalizationResult b = guided.Localize(query.traversal.rig, frame);
+    if (a.success()) plain_poses.push_back({frame.timestamp, a.world_from_rig()});
+    if (b.success()) guided_poses.push_back({frame.timestamp, b.world_from_rig()});
+    EXPECT_EQ(a.success(), b.success()) << "frame t=" << frame.timestamp;
+    if (a.success() && b.success()) {
+      ++both;
+      EXPECT_GT(b.stats.guided_matches, 0u);
+      more_inliers += b.stats.num_inliers > a.stats.num_inliers;
+      for (const auto& inlier : b.inliers) EXPECT_LT(inlier.angular_error, 0.05);
+    }
+  }
+  ASSERT_GT(both, 10u);
+  EXPECT_GE(more_inliers, both * 9 / 10);
+  const auto plain_summary = Evaluate("plain", query.ground_truth, plain_poses, {});
+  const auto guided_summary = Evaluate("guided", query.ground_truth, guided_poses, {});
+  std::printf("median position error: %.4f m plain, %.4f m guided\n",
+              plain_summary.median_position_error_m, guided_summary.median_position_error_m);
+  EXPECT_LE(guided_summary.median_position_error_m, plain_summary.median_position_error_m * 1.1);
+}
+
 TEST(LocalizerTest, AcceptanceNeedsMoreThanHalfOfTheCameras) {
   const auto& small = test::GetSmallWorld();
   const auto& query = small.world.queries[0];

@@ -1,5 +1,7 @@
 #include "core/localizer/localizer.h"
 
+#include <limits>
+
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -50,6 +52,16 @@ bool LocalizerOptions::IsValid(std::string* error) const {
   }
   if (batch_size < 1) {
     *error = "batch_size = 0. Violated constraint: >= 1";
+    return false;
+  }
+  if (!(guided_window > 0 && guided_window <= 100)) {
+    *error = "guided_window = " + std::to_string(guided_window) +
+             ". Violated constraint: 0 < guided_window <= 100";
+    return false;
+  }
+  if (!(guided_ratio > 0 && guided_ratio <= 1)) {
+    *error = "guided_ratio = " + std::to_string(guided_ratio) +
+             ". Violated constraint: 0 < guided_ratio <= 1";
     return false;
   }
   if (active_search_max_matches < 3) {
@@ -183,6 +195,51 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
   else if (result.reason.empty())
     result.reason = "accepted";
   return result;
+}
+
+void Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& prepared,
+                             const std::vector<uint32_t>& cameras, double max_angular_error,
+                             LocalizationResult* result) const {
+  const Timer timer;
+  // Each used camera's centre and feature rays in the world, through the accepted pose.
+  const Rigid3d world_from_rig = result->world_from_rig();
+  std::vector<char> used(rig.cameras.size(), 0);
+  for (uint32_t c : cameras) used[c] = 1;
+  std::vector<Eigen::Vector3d> centers(rig.cameras.size());
+  std::vector<std::vector<Eigen::Vector3d>> rays(rig.cameras.size());
+  for (uint32_t c : cameras) {
+    const Rigid3d world_from_cam = world_from_rig * rig.cameras[c].cam_from_rig.Inverse();
+    centers[c] = world_from_cam.translation;
+    const Eigen::Matrix3d rotation = world_from_cam.RotationMatrix();
+    for (const Eigen::Vector3d& ray : prepared.cameras[c].rays_in_cam) rays[c].push_back(rotation * ray);
+  }
+  const double cos_window = std::cos(std::min(M_PI / 2, options_.guided_window * max_angular_error));
+  const CandidateFilter near_ray = [&](uint32_t camera, uint32_t feature, uint32_t point) {
+    if (!used[camera]) return false;
+    const Eigen::Vector3d to_point = map_.points_in_world[point] - centers[camera];
+    return rays[camera][feature].dot(to_point) >= cos_window * to_point.norm();
+  };
+  MatchingOptions matching = options_.matching;
+  matching.ratio_2d3d = options_.guided_ratio;
+  matching.single_entry_max_distance = std::numeric_limits<double>::infinity();
+  MatchingStats matching_stats;
+  const std::vector<Match2D3D> guided =
+      MatchExhaustive(map_, prepared, matching, &matching_stats, &near_ray);
+  result->stats.guided_matches = guided.size();
+  result->stats.descriptor_comparisons += matching_stats.descriptor_comparisons;
+  if (guided.size() > result->inliers.size()) {
+    LocalizationResult refined;
+    refined.reason = result->reason;
+    refined.stats = result->stats;
+    refined = Finish(rig, prepared, guided, cameras, true, result->rig_from_world,
+                     max_angular_error, std::move(refined));
+    // Keep the accepted pose if the guided matches do not confirm it (they should).
+    if (refined.success() && refined.inliers.size() > result->inliers.size()) {
+      refined.stats.time_refine_ms = result->stats.time_refine_ms;
+      *result = std::move(refined);
+    }
+  }
+  result->stats.time_refine_ms += timer.ElapsedMs();
 }
 
 LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame& frame,
@@ -408,6 +465,8 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
   }
   result = Finish(rig, prepared, matches, cameras, have_pose, rig_from_world, max_angular_error,
                   std::move(result));
+  if (options_.guided_refinement && result.success())
+    RefineGuided(rig, prepared, cameras, max_angular_error, &result);
   if (prior && result.success()) {
     // A pose outside the prior's bounds contradicts the prior: report it, do not accept it.
     const double offset =

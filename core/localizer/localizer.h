@@ -65,6 +65,15 @@ struct LocalizerOptions {
   // Inlier threshold in pixels, turned into an angle with the rig's mean focal length.
   double max_reprojection_error_px = 4.0;
   int refinement_rounds = 2;
+  // Beyond the paper: after a pose is accepted, match every feature again against the map points
+  // within guided_window (times the inlier angle) of its ray through that pose (ratio test at
+  // guided_ratio; a lone candidate is kept), and refine on all of them. The prioritized modes
+  // stop at ~100 matches, enough to be right but not to be precise; this buys precision (on
+  // real images 0.2 cm instead of 3 cm, docs/BENCHMARKS.md) for the cost of an exhaustive pass
+  // with a tight filter.
+  bool guided_refinement = false;
+  double guided_window = 2.0;
+  double guided_ratio = 0.8;
 
   bool IsValid(std::string* error) const;
 };
@@ -91,12 +100,13 @@ struct LocalizationStats {
   size_t prior_candidates = 0;  // map points in range of the pose prior (0 without prior)
   double time_prior_ms = 0;     // pre-selection of the candidates around the prior
   size_t back_matches = 0;
+  size_t guided_matches = 0;  // matches of the guided refinement (0 when off)
   int ransac_iterations = 0;
   double time_rays_ms = 0;
   double time_words_ms = 0;
   double time_matching_ms = 0;
   double time_ransac_ms = 0;
-  double time_refine_ms = 0;
+  double time_refine_ms = 0;  // including the guided refinement
   // From the start of matching (rays, words, matching) to a pose or a failure: the paper's
   // runtime (feature extraction excluded).
   double time_total_ms = 0;
@@ -137,6 +147,9 @@ class Localizer {
                             const std::vector<uint32_t>& cameras, bool have_pose,
                             const Rigid3d& rig_from_world, double max_angular_error,
                             LocalizationResult result) const;
+  void RefineGuided(const RigCalibration& rig, const PreparedFrame& prepared,
+                    const std::vector<uint32_t>& cameras, double max_angular_error,
+                    LocalizationResult* result) const;
   const Map& map_;
   LocalizerOptions options_;
   std::shared_ptr<const MapIndex> index_;

@@ -1,2 +1,2 @@
 add_executable(rigloc main.cc)
-target_link_libraries(rigloc PRIVATE rigloc::sim rigloc::localizer rigloc::eval)
+target_link_libraries(rigloc PRIVATE rigloc::sim rigloc::localizer rigloc::eval rigloc::mapping)

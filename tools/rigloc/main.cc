@@ -18,6 +18,7 @@
 #include "core/eval/evaluation.h"
 #include "core/eval/plot.h"
 #include "core/eval/trajectory.h"
+#include "core/mapping/colmap_cli.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
@@ -34,7 +35,9 @@ constexpr const char* kUsage =
     "commands:\n"
     "  sim        generate a synthetic driving world\n"
     "  map build  build a map from a COLMAP model and database.db\n"
+    "  map colmap map images with known poses through COLMAP 3.8, then build the map\n"
     "  map info   describe a map file\n"
+    "  query colmap  query frames from real images (COLMAP features, a rig description)\n"
     "  localize   localize a query traversal offline, without the server\n"
     "  eval       evaluate poses against ground truth: table, CSV and plot\n"
     "  eval fusion  ATE/RPE of fused, localization-only and VIO-only trajectories, plot";
@@ -95,30 +98,24 @@ int Sim(const std::vector<std::string>& args) {
   return 0;
 }
 
-int MapBuild(const std::vector<std::string>& args) {
-  Flags flags(
-      "rigloc map build --model DIR --database FILE --out FILE [flags]\n"
-      "Builds a localization map from a COLMAP sparse model and its feature database.");
+// The map builder's flags, shared by 'map build' and 'map colmap'.
+void AddBuilderFlags(Flags* flags) {
   MapBuilderOptions defaults;
-  flags.AddRequired("model", "COLMAP sparse model folder (cameras/images/points3D .bin or .txt)");
-  flags.AddRequired("database", "COLMAP database.db with keypoints and descriptors");
-  flags.AddRequired("out", "map file to write (.rlm)");
-  flags.AddInt("words", defaults.num_words, "vocabulary size");
-  flags.AddInt("pq-subspaces", defaults.pq_subspaces, "PQ sub-spaces (code bytes per entry)");
-  flags.AddInt("descriptors-per-point", defaults.max_descriptors_per_point,
-               "track descriptors used per point");
-  flags.AddString("assignment", "two-level", "word assignment: two-level (exact, coarse cells) or flann");
-  flags.AddInt("coarse-candidates", defaults.coarse_candidates, "two-level: coarse cells searched");
-  flags.AddInt("flann-checks", defaults.flann_checks, "flann: leaves checked per word assignment");
-  flags.AddInt("seed", static_cast<long long>(defaults.seed), "random seed");
-  flags.AddInt("threads", defaults.num_threads, "worker threads");
-  flags.AddString("geo-origin", "",
-                  "LAT,LON,ALT (degrees, metres): geodetic origin of the model frame (ENU), or a "
-                  "file holding 'LAT LON ALT' (rigloc sim writes map/geo_origin.txt)");
-  if (!flags.Parse(args)) {
-    std::cout << flags.Help();
-    return 0;
-  }
+  flags->AddInt("words", defaults.num_words, "vocabulary size");
+  flags->AddInt("pq-subspaces", defaults.pq_subspaces, "PQ sub-spaces (code bytes per entry)");
+  flags->AddInt("descriptors-per-point", defaults.max_descriptors_per_point,
+                "track descriptors used per point");
+  flags->AddString("assignment", "two-level", "word assignment: two-level (exact, coarse cells) or flann");
+  flags->AddInt("coarse-candidates", defaults.coarse_candidates, "two-level: coarse cells searched");
+  flags->AddInt("flann-checks", defaults.flann_checks, "flann: leaves checked per word assignment");
+  flags->AddInt("seed", static_cast<long long>(defaults.seed), "random seed");
+  flags->AddInt("threads", defaults.num_threads, "worker threads");
+  flags->AddString("geo-origin", "",
+                   "LAT,LON,ALT (degrees, metres): geodetic origin of the model frame (ENU), or a "
+                   "file holding 'LAT LON ALT' (rigloc sim writes map/geo_origin.txt)");
+}
+
+MapBuilderOptions BuilderOptionsFromFlags(const Flags& flags) {
   MapBuilderOptions options;
   if (!flags.GetString("geo-origin").empty()) {
     std::string text = flags.GetString("geo-origin");
@@ -148,10 +145,183 @@ int MapBuild(const std::vector<std::string>& args) {
       assignment == "flann" ? WordAssignment::kFlann : WordAssignment::kTwoLevel;
   options.seed = static_cast<uint64_t>(flags.GetInt("seed"));
   options.num_threads = static_cast<int>(flags.GetInt("threads"));
-  const Map map = BuildMap(flags.GetString("model"), flags.GetString("database"), options);
-  WriteMapFile(flags.GetString("out"), map);
-  std::printf("map written to %s\n%s", flags.GetString("out").c_str(),
+  return options;
+}
+
+void WriteMapAndReport(const Map& map, const std::string& path) {
+  WriteMapFile(path, map);
+  std::printf("map written to %s\n%s", path.c_str(),
               FormatMapStats(ComputeMapStats(map), map).c_str());
+}
+
+int MapBuild(const std::vector<std::string>& args) {
+  Flags flags(
+      "rigloc map build --model DIR --database FILE --out FILE [flags]\n"
+      "Builds a localization map from a COLMAP sparse model and its feature database.");
+  flags.AddRequired("model", "COLMAP sparse model folder (cameras/images/points3D .bin or .txt)");
+  flags.AddRequired("database", "COLMAP database.db with keypoints and descriptors");
+  flags.AddRequired("out", "map file to write (.rlm)");
+  AddBuilderFlags(&flags);
+  if (!flags.Parse(args)) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  const MapBuilderOptions options = BuilderOptionsFromFlags(flags);
+  WriteMapAndReport(BuildMap(flags.GetString("model"), flags.GetString("database"), options),
+                    flags.GetString("out"));
+  return 0;
+}
+
+// Names listed one per line (blank lines and '#' comments skipped).
+std::vector<std::string> ReadNameList(const std::string& path) {
+  std::ifstream file(path);
+  RIGLOC_CHECK_INPUT(file.good(), path, ": cannot open");
+  std::vector<std::string> names;
+  std::string line;
+  while (std::getline(file, line)) {
+    const size_t start = line.find_first_not_of(" \t\r");
+    if (start == std::string::npos || line[start] == '#') continue;
+    names.push_back(line.substr(start, line.find_last_not_of(" \t\r") - start + 1));
+  }
+  return names;
+}
+
+ColmapModel RestrictToImages(const ColmapModel& model, const std::vector<std::string>& names,
+                             const std::string& what) {
+  ColmapModel out;
+  out.cameras = model.cameras;
+  for (const std::string& name : names) {
+    auto it = std::find_if(model.images.begin(), model.images.end(),
+                           [&](const auto& entry) { return entry.second.name == name; });
+    RIGLOC_CHECK_INPUT(it != model.images.end(), what, ": image '", name, "' is not in the model");
+    out.images.insert(*it);
+  }
+  return out;
+}
+
+void AddColmapFlags(Flags* flags) {
+  ColmapCliOptions defaults;
+  flags->AddString("colmap", defaults.executable, "COLMAP executable");
+  flags->AddInt("max-image-size", defaults.max_image_size, "SIFT: images are downscaled to this size");
+  flags->AddInt("max-features", defaults.max_num_features, "SIFT: features per image");
+  flags->AddInt("nearby-images", defaults.nearby_images, "images matched with each image");
+  flags->AddInt("colmap-threads", defaults.num_threads, "COLMAP threads");
+}
+
+ColmapCliOptions ColmapOptionsFromFlags(const Flags& flags) {
+  ColmapCliOptions options;
+  options.executable = flags.GetString("colmap");
+  options.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
+  options.max_num_features = static_cast<int>(flags.GetInt("max-features"));
+  options.nearby_images = static_cast<int>(flags.GetInt("nearby-images"));
+  options.num_threads = static_cast<int>(flags.GetInt("colmap-threads"));
+  std::string error;
+  RIGLOC_CHECK_INPUT(options.IsValid(&error), "COLMAP flags: ", error);
+  return options;
+}
+
+int MapColmap(const std::vector<std::string>& args) {
+  Flags flags(
+      "rigloc map colmap --model DIR --images DIR --work DIR --out FILE [--image-list FILE] [flags]\n"
+      "Maps images with known poses with COLMAP 3.8 (SIFT, matching of nearby images,\n"
+      "point_triangulator, bundle adjustment with the poses held) and builds the map.");
+  flags.AddRequired("model", "COLMAP model with the known poses (cam_from_world); points are ignored");
+  flags.AddRequired("images", "folder of the model's images");
+  flags.AddRequired("work", "folder for COLMAP's database, logs and models");
+  flags.AddRequired("out", "map file to write (.rlm)");
+  flags.AddString("image-list", "", "map only these images (names, one per line)");
+  AddBuilderFlags(&flags);
+  AddColmapFlags(&flags);
+  if (!flags.Parse(args)) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  const MapBuilderOptions builder = BuilderOptionsFromFlags(flags);
+  const ColmapCliOptions colmap = ColmapOptionsFromFlags(flags);
+  ColmapModel model = ReadColmapModel(flags.GetString("model"));
+  if (!flags.GetString("image-list").empty())
+    model = RestrictToImages(model, ReadNameList(flags.GetString("image-list")),
+                             flags.GetString("image-list"));
+  const KnownPoseMapping mapping =
+      MapWithKnownPoses(colmap, model, flags.GetString("images"), flags.GetString("work"));
+  std::printf("COLMAP: %zu points from %zu images (features %.1f s, matching %.1f s, "
+              "triangulation and BA %.1f s); model in %s\n",
+              mapping.num_points, model.images.size(), mapping.seconds_features,
+              mapping.seconds_matching, mapping.seconds_triangulation, mapping.sparse_dir.c_str());
+  WriteMapAndReport(BuildMap(mapping.sparse_dir, mapping.database_path, builder),
+                    flags.GetString("out"));
+  return 0;
+}
+
+// Query frames from real images: features from COLMAP's extractor (as the map's), one frame per
+// line of --frames, one image per rig camera.
+int QueryColmap(const std::vector<std::string>& args) {
+  Flags flags(
+      "rigloc query colmap --images DIR --rig FILE --frames FILE --out DIR [flags]\n"
+      "Extracts the features of query images with COLMAP and writes a query traversal.");
+  flags.AddRequired("images", "folder of the query images");
+  flags.AddRequired("rig", "rig calibration (rig.txt format: cameras with cam_from_rig)");
+  flags.AddRequired("frames", "one frame per line: TIMESTAMP IMAGE_OF_CAMERA_0 IMAGE_OF_CAMERA_1 ...");
+  flags.AddRequired("out", "traversal folder to write (rig.txt, frames.bin[, groundtruth.txt])");
+  flags.AddString("database", "", "COLMAP database for the query features (default OUT/query.db; "
+                  "images already in it are not extracted again)");
+  flags.AddString("groundtruth-model", "",
+                  "COLMAP model with the query images' true poses: writes groundtruth.txt");
+  AddColmapFlags(&flags);
+  if (!flags.Parse(args)) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  const ColmapCliOptions colmap = ColmapOptionsFromFlags(flags);
+  const RigCalibration rig = ReadRigCalibration(flags.GetString("rig"));
+  const std::string out = flags.GetString("out");
+  std::filesystem::create_directories(out);
+  const std::string database =
+      flags.GetString("database").empty() ? out + "/query.db" : flags.GetString("database");
+  std::vector<std::pair<double, std::vector<std::string>>> frames;
+  {
+    std::ifstream file(flags.GetString("frames"));
+    RIGLOC_CHECK_INPUT(file.good(), flags.GetString("frames"), ": cannot open");
+    std::string line;
+    for (int number = 1; std::getline(file, line); ++number) {
+      if (line.find_first_not_of(" \t\r") == std::string::npos || line[0] == '#') continue;
+      std::istringstream stream(line);
+      double timestamp;
+      std::vector<std::string> names;
+      std::string name;
+      RIGLOC_CHECK_INPUT(static_cast<bool>(stream >> timestamp), flags.GetString("frames"), ":",
+                         number, ": expected TIMESTAMP IMAGE...");
+      while (stream >> name) names.push_back(name);
+      RIGLOC_CHECK_INPUT(names.size() == rig.cameras.size(), flags.GetString("frames"), ":", number,
+                         ": ", names.size(), " images for a rig of ", rig.cameras.size(), " cameras");
+      frames.push_back({timestamp, names});
+    }
+  }
+  RIGLOC_CHECK_INPUT(!frames.empty(), flags.GetString("frames"), ": no frames");
+  std::vector<std::pair<std::string, Camera>> images;
+  for (const auto& [timestamp, names] : frames)
+    for (size_t c = 0; c < names.size(); ++c) images.push_back({names[c], rig.cameras[c].camera});
+  ExtractFeatures(colmap, database, flags.GetString("images"), images, out + "/colmap");
+  std::vector<RigFrame> rig_frames;
+  for (const auto& [timestamp, names] : frames)
+    rig_frames.push_back(FrameFromDatabase(database, names, timestamp));
+  WriteRigCalibration(out + "/rig.txt", rig);
+  WriteRigFrames(out + "/frames.bin", rig.cameras.size(), rig_frames);
+  if (!flags.GetString("groundtruth-model").empty()) {
+    const ColmapModel truth = ReadColmapModel(flags.GetString("groundtruth-model"));
+    std::vector<StampedPose> poses;
+    for (const auto& [timestamp, names] : frames) {
+      auto it = std::find_if(truth.images.begin(), truth.images.end(),
+                             [&](const auto& entry) { return entry.second.name == names[0]; });
+      RIGLOC_CHECK_INPUT(it != truth.images.end(), flags.GetString("groundtruth-model"),
+                         ": has no image '", names[0], "'");
+      // world_from_rig = world_from_cam0 * cam0_from_rig.
+      poses.push_back({timestamp, it->second.cam_from_world.Inverse() * rig.cameras[0].cam_from_rig});
+    }
+    WriteTumFile(out + "/groundtruth.txt", poses);
+  }
+  std::printf("wrote %zu frames of a %zu-camera rig to %s\n", rig_frames.size(),
+              rig.cameras.size(), out.c_str());
   return 0;
 }
 
@@ -186,6 +356,8 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddDouble("prior-position-m", 50, "with --prior: position uncertainty d, metres");
   flags.AddDouble("prior-heading-deg", 10, "with --prior: heading uncertainty theta, degrees");
   flags.AddBool("verbose", false, "print why frames failed");
+  flags.AddBool("guided-refinement", false,
+                "after a pose is accepted, match all features near their rays and refine");
   if (!flags.Parse(args)) {
     std::cout << flags.Help();
     return 0;
@@ -199,6 +371,7 @@ int Localize(const std::vector<std::string>& args) {
   options.active_search.ratio_2d3d = flags.GetDouble("ratio");
   options.mode = mode;
   options.parallel = flags.GetBool("parallel");
+  options.guided_refinement = flags.GetBool("guided-refinement");
   const Localizer localizer(map, options);
   std::vector<GpsPrior> priors;
   if (!flags.GetString("prior").empty()) {
@@ -338,12 +511,19 @@ int main(int argc, char** argv) {
     if (command == "localize") return Localize({args.begin() + 1, args.end()});
     if (command == "eval") return Eval({args.begin() + 1, args.end()});
     if (command == "map") {
-      RIGLOC_CHECK_INPUT(args.size() >= 2, "'rigloc map' needs a subcommand: build or info");
+      RIGLOC_CHECK_INPUT(args.size() >= 2, "'rigloc map' needs a subcommand: build, colmap or info");
       if (args[1] == "build") return MapBuild({args.begin() + 2, args.end()});
       if (args[1] == "info") return MapInfo({args.begin() + 2, args.end()});
-      ThrowInputError("unknown map subcommand '", args[1], "' (build, info)");
+      if (args[1] == "colmap") return MapColmap({args.begin() + 2, args.end()});
+      ThrowInputError("unknown map subcommand '", args[1], "' (build, colmap, info)");
     }
-    ThrowInputError("unknown command '", command, "' (sim, map build, map info, localize, eval)");
+    if (command == "query") {
+      RIGLOC_CHECK_INPUT(args.size() >= 2 && args[1] == "colmap",
+                         "'rigloc query' needs the subcommand colmap");
+      return QueryColmap({args.begin() + 2, args.end()});
+    }
+    ThrowInputError("unknown command '", command,
+                    "' (sim, map build, map colmap, map info, query colmap, localize, eval)");
   } catch (const InputError& error) {
     std::cerr << "rigloc: " << error.what() << "\n";
     return 2;

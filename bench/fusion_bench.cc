@@ -1,0 +1,191 @@
+// rigloc-fusion-bench: streams the onenorth (demo) world's traversals through the server's
+// SessionManager in-process, paced at --speed times real time, and prints per variant and
+// condition: ATE / RPE of the fused, localization-only and VIO-only trajectories, the
+// localizations' rate, latency and comparisons, window optimization times and the server-side
+// time per VIO update (docs/BENCHMARKS.md). Variants: the full fusion, without the VIO scale
+// estimate, without the VIO-predicted prior (GPS priors only), without any prior.
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <iostream>
+#include <mutex>
+#include <sstream>
+#include <thread>
+
+#include "bench/workloads.h"
+#include "core/eval/evaluation.h"
+#include "core/eval/trajectory.h"
+#include "core/map/map_file.h"
+#include "core/util/error.h"
+#include "core/util/flags.h"
+#include "core/util/progress.h"
+#include "proto/convert.h"
+#include "server/session_manager.h"
+
+namespace rigloc {
+namespace {
+
+class CollectingSink : public ResponseSink {
+ public:
+  void Send(v1::SessionResponse response) override {
+    std::lock_guard<std::mutex> lock(mutex);
+    responses.push_back(std::move(response));
+  }
+  void End() override {}
+  std::mutex mutex;
+  std::vector<v1::SessionResponse> responses;
+};
+
+struct Variant {
+  std::string name;
+  bool scale = true, predicted_prior = true, gps = true;
+};
+
+struct Result {
+  std::string variant, condition;
+  TrajectoryMetrics fused, localization, vio;
+  double localized_percent = 0;
+  std::vector<double> localization_ms, comparisons, solve_ms;
+  v1::SessionStats stats;
+};
+
+Result RunSession(const Localizer& localizer, const Variant& variant, const std::string& query_dir,
+                  const std::string& condition, double speed, size_t max_frames) {
+  const QueryTraversal traversal = ReadQueryTraversal(query_dir);
+  std::vector<StampedPose> truth = ReadTumFile(query_dir + "/groundtruth_vio.txt");
+  SessionOptions options;
+  options.threads = 1;
+  options.fusion.window.estimate_vio_scale = variant.scale;
+  options.fusion.predict_prior = variant.predicted_prior;
+  SessionManager manager(localizer, std::nullopt, options);
+  auto sink = std::make_shared<CollectingSink>();
+  v1::OpenSession open;
+  open.set_vehicle_id("bench");
+  ToProto(traversal.rig, open.mutable_rig());
+  const auto opened = manager.Open(open, sink);
+  RIGLOC_CHECK_INPUT(opened.session != nullptr, "bench session: ", opened.error);
+  const size_t num_frames = max_frames > 0 ? std::min(max_frames, traversal.frames.size())
+                                           : traversal.frames.size();
+  const double t_end = traversal.frames[num_frames - 1].timestamp;
+  const double t0 = traversal.vio.front().timestamp_prev;
+  const auto start = std::chrono::steady_clock::now();
+  size_t next_frame = 0, next_gps = 0;
+  Progress progress("fusion " + variant.name + " " + condition, num_frames);
+  v1::SessionRequest request;
+  for (const VioMotion& motion : traversal.vio) {
+    if (motion.timestamp_curr > t_end + 1e-9) break;
+    if (speed > 0)
+      std::this_thread::sleep_until(start + std::chrono::microseconds(static_cast<long long>(
+                                                (motion.timestamp_curr - t0) / speed * 1e6)));
+    while (variant.gps && next_gps < traversal.gps.size() &&
+           traversal.gps[next_gps].timestamp <= motion.timestamp_curr + 1e-9) {
+      const GpsPrior& gps = traversal.gps[next_gps++];
+      request.Clear();
+      request.mutable_gps()->set_timestamp(gps.timestamp);
+      auto* prior = request.mutable_gps()->mutable_prior();
+      prior->mutable_position_in_world()->set_x(gps.position_in_world.x());
+      prior->mutable_position_in_world()->set_y(gps.position_in_world.y());
+      prior->mutable_position_in_world()->set_z(gps.position_in_world.z());
+      prior->set_heading_deg(gps.heading * 180 / M_PI);
+      manager.Handle(opened.session, request);
+    }
+    request.Clear();
+    ToProto(motion, request.mutable_vio());
+    manager.Handle(opened.session, request);
+    while (next_frame < num_frames &&
+           traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
+      request.Clear();
+      ToProto(traversal.frames[next_frame++], request.mutable_frame());
+      manager.Handle(opened.session, request);
+      progress.Update(next_frame);
+    }
+    if (speed == 0) manager.WaitIdle();
+  }
+  manager.WaitIdle();
+  progress.Done();
+  Result result;
+  result.variant = variant.name;
+  result.condition = condition;
+  result.stats = SessionManager::Stats(*opened.session);
+  std::vector<StampedPose> fused, localizations;
+  std::lock_guard<std::mutex> lock(sink->mutex);
+  for (const auto& response : sink->responses) {
+    if (response.has_fused() && response.fused().source() == v1::POSE_SOURCE_FUSED)
+      fused.push_back({response.fused().timestamp(), FromProto(response.fused().world_from_rig(), "fused")});
+    if (!response.has_frame()) continue;
+    const auto& localization = response.frame().localization();
+    result.localization_ms.push_back(localization.stats().time_total_ms());
+    result.comparisons.push_back(static_cast<double>(localization.stats().descriptor_comparisons()));
+    if (response.frame().window_solve_ms() > 0) result.solve_ms.push_back(response.frame().window_solve_ms());
+    if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED)
+      localizations.push_back({localization.timestamp(), FromProto(localization.world_from_rig(), "loc")});
+  }
+  result.localized_percent = 100.0 * localizations.size() / num_frames;
+  while (!truth.empty() && truth.back().timestamp > t_end + 1e-6) truth.pop_back();
+  result.fused = EvaluateTrajectory("fused", truth, fused);
+  result.localization = EvaluateTrajectory("localization", truth, localizations);
+  result.vio = EvaluateTrajectory("vio-only", truth, IntegrateVio(truth.front(), traversal.vio));
+  return result;
+}
+
+int Run(int argc, char** argv) {
+  Flags flags(
+      "rigloc-fusion-bench [--work-dir DIR] [--speed X] [--frames N]\n"
+      "Streams the onenorth traversals through sessions in-process; prints one table.");
+  flags.AddString("work-dir", "out/bench", "cache for worlds and maps (shared with rigloc-bench)");
+  flags.AddDouble("speed", 10, "replay speed, times real time (0 = each frame waits for its result)");
+  flags.AddInt("frames", 0, "frames per condition (0 = all)");
+  flags.AddString("conditions", "sunny,overcast", "comma-separated conditions");
+  if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  RIGLOC_CHECK_INPUT(flags.GetDouble("speed") >= 0, "flag --speed must be >= 0");
+  RIGLOC_CHECK_INPUT(flags.GetInt("frames") >= 0, "flag --frames must be >= 0");
+  const Workload workload = MakeWorkload("onenorth");
+  const std::string dir = flags.GetString("work-dir") + "/onenorth";
+  Prepare(workload, dir);
+  const Map map = ReadMapFile(dir + "/map.rlm");
+  const Localizer localizer(map, LocalizerOptions());
+  const std::vector<Variant> variants = {{"fusion", true, true, true},
+                                         {"no-scale", false, true, true},
+                                         {"gps-prior", true, false, true},
+                                         {"no-prior", true, false, false}};
+  std::vector<Result> results;
+  std::stringstream conditions(flags.GetString("conditions"));
+  std::string condition;
+  while (std::getline(conditions, condition, ','))
+    for (const Variant& variant : variants)
+      results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
+                                   condition, flags.GetDouble("speed"), flags.GetInt("frames")));
+  std::printf("\n%-10s %-9s | %8s %8s %8s %8s | %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
+              "variant", "cond", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "vioATE",
+              "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");
+  for (const Result& r : results)
+    std::printf(
+        "%-10s %-9s | %8.3f %8.3f %8.3f %8.3f | %8.3f %8.2f | %6.1f %7.2f %8.0f | %7.2f %7.2f | "
+        "%7.3f %7.3f\n",
+        r.variant.c_str(), r.condition.c_str(), r.fused.ate_rmse_m, r.fused.ate_first_quarter_m,
+        r.fused.ate_last_quarter_m, r.fused.rpe_translation_rmse_m, r.localization.ate_rmse_m,
+        r.vio.ate_rmse_m, r.localized_percent, Percentile(r.localization_ms, 0.5),
+        Percentile(r.comparisons, 0.5), Percentile(r.solve_ms, 0.5), Percentile(r.solve_ms, 0.99),
+        r.stats.vio_update_ms_median(), r.stats.vio_update_ms_p99());
+  std::printf(
+      "ATE: horizontal RMSE [m] vs camera-rate ground truth (fused: every VIO update; loc: localized "
+      "frames; vio: VIO alone from the true start); RPE over 1 s; solve: window optimization [ms]; "
+      "vio: server-side time per VIO update [ms] (p50, p99)\n");
+  return 0;
+}
+
+}  // namespace
+}  // namespace rigloc
+
+int main(int argc, char** argv) {
+  try {
+    return rigloc::Run(argc, argv);
+  } catch (const rigloc::InputError& error) {
+    std::cerr << "rigloc-fusion-bench: " << error.what() << "\n";
+    return 2;
+  }
+}

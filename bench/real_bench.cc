@@ -1,0 +1,212 @@
+// rigloc-real-bench: real images (docs/BENCHMARKS.md). For each Strecha scene: map the even images
+// with COLMAP and the known poses (rigloc map colmap's pipeline), localize the odd images one by
+// one and as virtual rigs of 2 and 3 consecutive odd images (cam_from_rig from the ground truth),
+// and, in the same run, register the same single images with COLMAP's image_registrator against
+// the same model after matching each of them to every map image. Prints the RobotCar classes,
+// median errors (rotation; position in 3D: the scenes have no ground plane) and the time per
+// query: rigloc from the start of matching to the pose; COLMAP matching + registration (feature
+// extraction excluded for both).
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <map>
+#include <sstream>
+
+#include "core/eval/evaluation.h"
+#include "core/io/colmap_database.h"
+#include "core/localizer/localizer.h"
+#include "core/map/map_builder.h"
+#include "core/mapping/colmap_cli.h"
+#include "core/util/error.h"
+#include "core/util/flags.h"
+
+namespace rigloc {
+namespace {
+namespace fs = std::filesystem;
+
+struct Errors {
+  std::string scene, method;
+  size_t rig_size = 1;  // images per query
+  size_t queries = 0;
+  std::vector<double> rotation_deg, position_m, time_ms;  // per localized query
+};
+
+void Add(Errors* errors, const Rigid3d& world_from_estimate, const Rigid3d& world_from_truth,
+         double time_ms) {
+  errors->rotation_deg.push_back(
+      RotationAngle(world_from_estimate.rotation, world_from_truth.rotation) * 180 / M_PI);
+  errors->position_m.push_back((world_from_estimate.translation - world_from_truth.translation).norm());
+  errors->time_ms.push_back(time_ms);
+}
+
+double Within(const Errors& errors, double degrees, double metres) {
+  size_t count = 0;
+  for (size_t k = 0; k < errors.rotation_deg.size(); ++k)
+    count += errors.rotation_deg[k] <= degrees && errors.position_m[k] <= metres;
+  return errors.queries ? 100.0 * count / errors.queries : 0;
+}
+
+std::vector<const ColmapImage*> SortedImages(const ColmapModel& model) {
+  std::vector<const ColmapImage*> images;
+  for (const auto& [id, image] : model.images) images.push_back(&image);
+  std::sort(images.begin(), images.end(), [](auto* a, auto* b) { return a->name < b->name; });
+  return images;
+}
+
+std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& work,
+                             const ColmapCliOptions& colmap, const MapBuilderOptions& builder,
+                             bool run_colmap) {
+  const std::string scene = fs::path(scene_dir).filename().string();
+  const ColmapModel model = ReadColmapModel(scene_dir);
+  const std::string image_dir = scene_dir + "/images";
+  const auto images = SortedImages(model);
+  ColmapModel map_model;
+  map_model.cameras = model.cameras;
+  std::vector<const ColmapImage*> queries;
+  for (size_t k = 0; k < images.size(); ++k) {
+    if (k % 2 == 0) map_model.images[images[k]->image_id] = *images[k];
+    else queries.push_back(images[k]);
+  }
+  spdlog::info("{}: mapping {} images, {} queries", scene, map_model.images.size(), queries.size());
+  const KnownPoseMapping mapping = MapWithKnownPoses(colmap, map_model, image_dir, work + "/map");
+  const Map map = BuildMap(mapping.sparse_dir, mapping.database_path, builder);
+  LocalizerOptions guided_options;
+  guided_options.guided_refinement = true;
+  const Localizer plain(map, LocalizerOptions());
+  const Localizer guided(map, guided_options);
+
+  // Query features from the same extractor.
+  const std::string query_db = work + "/query.db";
+  std::vector<std::pair<std::string, Camera>> query_images;
+  for (const ColmapImage* image : queries)
+    query_images.push_back({image->name, model.cameras.at(image->camera_id)});
+  ExtractFeatures(colmap, query_db, image_dir, query_images, work + "/query");
+
+  std::vector<Errors> results;
+  // Single images and virtual rigs of 2 and 3 consecutive query images.
+  for (const Localizer* localizer : {&plain, &guided})
+  for (size_t rig_size : {1, 2, 3}) {
+    Errors errors;
+    errors.scene = scene;
+    errors.rig_size = rig_size;
+    errors.method = (rig_size == 1 ? "rigloc single" : "rigloc rig of " + std::to_string(rig_size)) +
+                    (localizer == &guided ? " +g" : "");
+    for (size_t first = 0; first + rig_size <= queries.size(); ++first) {
+      RigCalibration rig;
+      std::vector<std::string> names;
+      const Rigid3d world_from_rig = queries[first]->cam_from_world.Inverse();
+      for (size_t c = 0; c < rig_size; ++c) {
+        const ColmapImage* image = queries[first + c];
+        rig.cameras.push_back({image->name, model.cameras.at(image->camera_id),
+                               image->cam_from_world * world_from_rig});
+        names.push_back(image->name);
+      }
+      const RigFrame frame = FrameFromDatabase(query_db, names, static_cast<double>(first));
+      ++errors.queries;
+      const LocalizationResult result = localizer->Localize(rig, frame);
+      if (result.success()) Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
+    }
+    results.push_back(errors);
+  }
+  if (!run_colmap) return results;
+
+  // COLMAP: the same single images, matched to every map image, then image_registrator.
+  const std::string colmap_work = work + "/colmap_registration";
+  fs::remove_all(colmap_work);
+  fs::create_directories(colmap_work);
+  const std::string database = colmap_work + "/database.db";
+  fs::copy_file(mapping.database_path, database);
+  ExtractFeatures(colmap, database, image_dir, query_images, colmap_work);
+  std::vector<std::pair<std::string, std::string>> pairs;
+  for (const ColmapImage* query : queries)
+    for (const auto& [id, image] : map_model.images) pairs.push_back({query->name, image.name});
+  const double seconds_matching = MatchPairs(colmap, database, pairs, colmap_work);
+  const std::string registered = colmap_work + "/registered";
+  fs::create_directories(registered);
+  const double seconds_registration = RunColmap(
+      colmap, "image_registrator",
+      {"--database_path", database, "--input_path", mapping.sparse_dir, "--output_path", registered,
+       "--Mapper.ba_refine_focal_length", "0", "--Mapper.ba_refine_principal_point", "0",
+       "--Mapper.ba_refine_extra_params", "0"},
+      colmap_work + "/registration.log");
+  const ColmapModel registered_model = ReadColmapModel(registered);
+  Errors errors;
+  errors.scene = scene;
+  errors.method = "COLMAP registrator";
+  const double per_query_ms = 1000 * (seconds_matching + seconds_registration) / queries.size();
+  for (const ColmapImage* query : queries) {
+    ++errors.queries;
+    for (const auto& [id, image] : registered_model.images)
+      if (image.name == query->name)
+        Add(&errors, image.cam_from_world.Inverse(), query->cam_from_world.Inverse(), per_query_ms);
+  }
+  results.push_back(errors);
+  return results;
+}
+
+int Run(int argc, char** argv) {
+  Flags flags(
+      "rigloc-real-bench [--data DIR] [--scenes a,b] [--work-dir DIR] [--no-colmap]\n"
+      "Maps and localizes the Strecha scenes; COLMAP's registration side by side.");
+  flags.AddString("data", "../shared/data/strecha", "folder of the scenes");
+  flags.AddString("scenes", "fountain-P11,Herz-Jesus-P8,entry-P10", "comma-separated scenes");
+  flags.AddString("work-dir", "out/real", "work folder");
+  flags.AddBool("colmap", true, "also register the queries with COLMAP");
+  flags.AddInt("words", 512, "vocabulary size of the maps");
+  if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  ColmapCliOptions colmap;
+  MapBuilderOptions builder;
+  builder.num_words = static_cast<int>(flags.GetInt("words"));
+  std::vector<Errors> all;
+  std::stringstream scenes(flags.GetString("scenes"));
+  std::string scene;
+  while (std::getline(scenes, scene, ',')) {
+    const std::string dir = flags.GetString("data") + "/" + scene;
+    RIGLOC_CHECK_INPUT(fs::exists(dir + "/images.txt"), dir, ": not a scene (no images.txt)");
+    for (auto& errors : RunScene(dir, flags.GetString("work-dir") + "/" + scene, colmap, builder,
+                                 flags.GetBool("colmap")))
+      all.push_back(std::move(errors));
+  }
+  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s\n", "scene", "method", "queries",
+              "2/.25", "5/.5", "10/5", "med_rot", "med_pos", "ms/query");
+  for (const Errors& e : all)
+    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f\n", e.scene.c_str(),
+                e.method.c_str(), e.queries, Within(e, 2, 0.25), Within(e, 5, 0.5),
+                Within(e, 10, 5), e.rotation_deg.empty() ? NAN : Percentile(e.rotation_deg, 0.5),
+                e.position_m.empty() ? NAN : Percentile(e.position_m, 0.5),
+                e.time_ms.empty() ? NAN : Percentile(e.time_ms, 0.5));
+  std::printf("\nratios against COLMAP, same run: median position error, time per query (for a rig:\n"
+              "COLMAP's time per image times the rig's images)\n");
+  for (const Errors& c : all) {
+    if (c.method != "COLMAP registrator") continue;
+    for (const Errors& r : all)
+      if (r.scene == c.scene && r.method.rfind("rigloc", 0) == 0 && !r.time_ms.empty() &&
+          !c.time_ms.empty())
+        // COLMAP registers a rig's images one by one: rig_size registrations per rig query.
+        std::printf("  %-14s %-19s position error rigloc/COLMAP %6.2fx, time COLMAP/rigloc %5.0fx\n",
+                    c.scene.c_str(), r.method.c_str(),
+                    Percentile(r.position_m, 0.5) / Percentile(c.position_m, 0.5),
+                    r.rig_size * Percentile(c.time_ms, 0.5) / Percentile(r.time_ms, 0.5));
+  }
+  std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
+              "matching to every map image + image_registrator, per query; extraction excluded\n");
+  return 0;
+}
+
+}  // namespace
+}  // namespace rigloc
+
+int main(int argc, char** argv) {
+  try {
+    return rigloc::Run(argc, argv);
+  } catch (const rigloc::InputError& error) {
+    std::cerr << "rigloc-real-bench: " << error.what() << "\n";
+    return 2;
+  }
+}

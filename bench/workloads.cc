@@ -1,0 +1,72 @@
+#include "bench/workloads.h"
+
+#include <spdlog/spdlog.h>
+
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "core/map/map_file.h"
+#include "core/util/error.h"
+
+namespace rigloc {
+namespace fs = std::filesystem;
+namespace {
+
+std::string Stamp(const Workload& w) {
+  std::ostringstream out;
+  out << "v5 " << w.sim.clutter_scale << ' ' << w.sim.seed << ' ' << w.sim.loop_length << ' ' << w.sim.rig_layout << ' '
+      << w.sim.facade_density << ' ' << w.sim.ground_density << ' ' << w.sim.map_frame_spacing
+      << ' ' << w.sim.map_detect_probability << ' ' << w.sim.max_features_per_camera << ' '
+      << w.map.num_words << ' ' << w.map.max_descriptors_per_point;
+  for (const auto& c : w.sim.conditions) out << ' ' << c;
+  return out.str();
+}
+
+}  // namespace
+
+Workload MakeWorkload(const std::string& name) {
+  Workload workload;
+  workload.name = name;
+  if (name == "onenorth") {
+    workload.sim.conditions = {"sunny", "overcast"};
+    workload.map.num_words = 2048;
+  } else if (name == "robotcar") {
+    workload.sim.rig_layout = "left-rear-right";
+    workload.sim.loop_length = 600;
+    workload.sim.facade_density = 10;
+    workload.sim.clutter_scale = 3;
+    workload.sim.ground_density = 1.0;
+    workload.sim.map_frame_spacing = 2.0;
+    workload.sim.map_detect_probability = 0.5;
+    workload.sim.max_features_per_camera = 4000;
+    workload.sim.conditions = {"overcast"};
+    workload.map.num_words = 8192;
+    workload.map.max_descriptors_per_point = 8;
+  } else {
+    ThrowInputError("workload '", name, "' is unknown (onenorth, robotcar)");
+  }
+  return workload;
+}
+
+// Simulates and maps the workload unless the cache in `dir` matches.
+void Prepare(const Workload& workload, const std::string& dir) {
+  const std::string stamp_path = dir + "/stamp.txt";
+  std::string stamp;
+  if (fs::exists(stamp_path)) std::getline(std::ifstream(stamp_path), stamp);
+  if (stamp == Stamp(workload) && fs::exists(dir + "/map.rlm")) {
+    spdlog::info("{}: using cached world and map in {}", workload.name, dir);
+    return;
+  }
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  spdlog::info("{}: simulating the world", workload.name);
+  const SimWorld world = SimulateWorld(workload.sim);
+  WriteWorld(world, dir + "/world", false);
+  spdlog::info("{}: building the map", workload.name);
+  const Map map = BuildMap(dir + "/world/map/sparse", dir + "/world/map/database.db", workload.map);
+  WriteMapFile(dir + "/map.rlm", map);
+  std::ofstream(stamp_path) << Stamp(workload) << "\n";
+}
+
+}  // namespace rigloc

@@ -1,0 +1,1 @@
+rigloc_library(mapping SOURCES colmap_cli.cc DEPS rigloc::io spdlog::spdlog)

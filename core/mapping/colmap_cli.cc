@@ -1,0 +1,294 @@
+#include "core/mapping/colmap_cli.h"
+
+#include <spawn.h>
+#include <spdlog/spdlog.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstring>
+#include <chrono>
+#include <filesystem>
+#include <fcntl.h>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+#include <thread>
+
+#include "core/io/colmap_database.h"
+#include "core/util/error.h"
+#include "core/util/timer.h"
+
+extern char** environ;
+
+namespace rigloc {
+namespace fs = std::filesystem;
+namespace {
+
+std::string LastLines(const std::string& path, size_t count) {
+  std::ifstream file(path);
+  std::vector<std::string> lines;
+  std::string line;
+  while (std::getline(file, line))
+    if (!line.empty()) lines.push_back(line);
+  std::string out;
+  for (size_t k = lines.size() > count ? lines.size() - count : 0; k < lines.size(); ++k)
+    out += "\n  " + lines[k];
+  return out;
+}
+
+std::string CameraParams(const Camera& camera) {
+  std::ostringstream out;
+  out.precision(17);
+  for (size_t k = 0; k < camera.params.size(); ++k) out << (k ? "," : "") << camera.params[k];
+  return out.str();
+}
+
+bool SameCamera(const Camera& a, const Camera& b) {
+  return a.model == b.model && a.width == b.width && a.height == b.height && a.params == b.params;
+}
+
+}  // namespace
+
+bool ColmapCliOptions::IsValid(std::string* error) const {
+  std::ostringstream message;
+  if (executable.empty()) message << "executable is empty";
+  else if (num_threads < 1) message << "num_threads = " << num_threads << ". Violated constraint: num_threads >= 1";
+  else if (max_image_size < 100) message << "max_image_size = " << max_image_size << ". Violated constraint: max_image_size >= 100";
+  else if (max_num_features < 100) message << "max_num_features = " << max_num_features << ". Violated constraint: max_num_features >= 100";
+  else if (nearby_images < 1) message << "nearby_images = " << nearby_images << ". Violated constraint: nearby_images >= 1";
+  else if (!(max_pair_angle_deg > 0 && max_pair_angle_deg <= 180)) message << "max_pair_angle_deg = " << max_pair_angle_deg << ". Violated constraint: 0 < max_pair_angle_deg <= 180";
+  else return true;
+  if (error) *error = message.str();
+  return false;
+}
+
+double RunColmap(const ColmapCliOptions& options, const std::string& command,
+                 const std::vector<std::string>& args, const std::string& log_path) {
+  std::vector<std::string> argv_storage = {options.executable, command};
+  argv_storage.insert(argv_storage.end(), args.begin(), args.end());
+  std::vector<char*> argv;
+  for (auto& arg : argv_storage) argv.push_back(arg.data());
+  argv.push_back(nullptr);
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_addopen(&actions, 1, log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_adddup2(&actions, 1, 2);
+  // COLMAP's CLI links Qt; without a display it must not try to open one.
+  std::vector<std::string> env_storage;
+  for (char** e = environ; *e; ++e)
+    if (std::string(*e).rfind("QT_QPA_PLATFORM=", 0) != 0) env_storage.push_back(*e);
+  env_storage.push_back("QT_QPA_PLATFORM=offscreen");
+  std::vector<char*> envp;
+  for (auto& entry : env_storage) envp.push_back(entry.data());
+  envp.push_back(nullptr);
+  pid_t pid = 0;
+  const Timer timer;
+  const int spawned =
+      posix_spawnp(&pid, options.executable.c_str(), &actions, nullptr, argv.data(), envp.data());
+  posix_spawn_file_actions_destroy(&actions);
+  RIGLOC_CHECK_INPUT(spawned == 0, "cannot run '", options.executable,
+                     "' (is COLMAP installed? Debian package 'colmap'): ", std::strerror(spawned));
+  int status = 0;
+  double last_report = 0;
+  while (true) {
+    const pid_t done = waitpid(pid, &status, WNOHANG);
+    if (done == pid) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    const double elapsed = timer.ElapsedMs() / 1000;
+    if (elapsed - last_report >= 5) {
+      last_report = elapsed;
+      std::string last = LastLines(log_path, 1);
+      if (!last.empty()) last = last.substr(std::min(last.size(), last.find_first_not_of("\n ")));
+      if (last.size() > 100) last = last.substr(0, 100) + "...";
+      spdlog::info("colmap {}: {:.0f} s{}", command, elapsed, last.empty() ? "" : ", log: " + last);
+    }
+  }
+  const double seconds = timer.ElapsedMs() / 1000;
+  RIGLOC_CHECK_INPUT(WIFEXITED(status) && WEXITSTATUS(status) == 0, "colmap ", command,
+                     " failed (exit ", WIFEXITED(status) ? WEXITSTATUS(status) : -1, "); log ",
+                     log_path, ":", LastLines(log_path, 8));
+  spdlog::info("colmap {}: done in {:.1f} s", command, seconds);
+  return seconds;
+}
+
+double ExtractFeatures(const ColmapCliOptions& options, const std::string& database_path,
+                       const std::string& image_dir,
+                       const std::vector<std::pair<std::string, Camera>>& images,
+                       const std::string& work_dir) {
+  std::string error;
+  RIGLOC_CHECK_INPUT(options.IsValid(&error), "colmap options: ", error);
+  fs::create_directories(work_dir);
+  std::set<std::string> present;
+  if (fs::exists(database_path))
+    for (const DatabaseImage& image : ColmapDatabase::OpenReadOnly(database_path).ReadImages())
+      present.insert(image.name);
+  // One extractor run per distinct camera (COLMAP takes one set of intrinsics per run).
+  std::vector<std::pair<Camera, std::vector<std::string>>> groups;
+  for (const auto& [name, camera] : images) {
+    RIGLOC_CHECK_INPUT(fs::exists(fs::path(image_dir) / name), "image ", name, " not found in ",
+                       image_dir);
+    if (present.count(name)) continue;
+    auto it = std::find_if(groups.begin(), groups.end(),
+                           [&](const auto& group) { return SameCamera(group.first, camera); });
+    if (it == groups.end()) groups.push_back({camera, {}}), it = groups.end() - 1;
+    it->second.push_back(name);
+  }
+  double seconds = 0;
+  for (size_t g = 0; g < groups.size(); ++g) {
+    const std::string list = work_dir + "/extract_" + std::to_string(g) + ".txt";
+    {
+      std::ofstream out(list);
+      for (const auto& name : groups[g].second) out << name << "\n";
+    }
+    spdlog::info("extracting SIFT features of {} images (camera {} {})", groups[g].second.size(),
+                 CameraModelName(groups[g].first.model), CameraParams(groups[g].first));
+    seconds += RunColmap(
+        options, "feature_extractor",
+        {"--database_path", database_path, "--image_path", image_dir, "--image_list_path", list,
+         "--ImageReader.camera_model", CameraModelName(groups[g].first.model),
+         "--ImageReader.single_camera", "1", "--ImageReader.camera_params",
+         CameraParams(groups[g].first), "--SiftExtraction.use_gpu", "0",
+         "--SiftExtraction.num_threads", std::to_string(options.num_threads),
+         "--SiftExtraction.max_image_size", std::to_string(options.max_image_size),
+         "--SiftExtraction.max_num_features", std::to_string(options.max_num_features)},
+        work_dir + "/extract_" + std::to_string(g) + ".log");
+  }
+  return seconds;
+}
+
+std::vector<std::pair<std::string, std::string>> NearbyPairs(const ColmapModel& model,
+                                                             const ColmapCliOptions& options) {
+  struct View {
+    std::string name;
+    Eigen::Vector3d center, axis;
+  };
+  std::vector<View> views;
+  for (const auto& [id, image] : model.images) {
+    const Rigid3d world_from_cam = image.cam_from_world.Inverse();
+    views.push_back({image.name, world_from_cam.translation,
+                     world_from_cam.rotation * Eigen::Vector3d::UnitZ()});
+  }
+  const double min_cos = std::cos(options.max_pair_angle_deg * M_PI / 180);
+  std::set<std::pair<std::string, std::string>> pairs;
+  for (size_t i = 0; i < views.size(); ++i) {
+    std::vector<std::pair<double, size_t>> by_distance;
+    for (size_t j = 0; j < views.size(); ++j)
+      if (j != i && views[i].axis.dot(views[j].axis) >= min_cos)
+        by_distance.push_back({(views[i].center - views[j].center).norm(), j});
+    std::sort(by_distance.begin(), by_distance.end());
+    for (size_t k = 0; k < by_distance.size() && k < static_cast<size_t>(options.nearby_images); ++k) {
+      const std::string& a = views[i].name;
+      const std::string& b = views[by_distance[k].second].name;
+      pairs.insert(a < b ? std::make_pair(a, b) : std::make_pair(b, a));
+    }
+  }
+  return {pairs.begin(), pairs.end()};
+}
+
+double MatchPairs(const ColmapCliOptions& options, const std::string& database_path,
+                  const std::vector<std::pair<std::string, std::string>>& pairs,
+                  const std::string& work_dir) {
+  RIGLOC_CHECK_INPUT(!pairs.empty(), "no image pairs to match in ", database_path);
+  const std::string list = work_dir + "/pairs.txt";
+  {
+    std::ofstream out(list);
+    for (const auto& [a, b] : pairs) out << a << " " << b << "\n";
+  }
+  spdlog::info("matching {} image pairs", pairs.size());
+  return RunColmap(options, "matches_importer",
+                   {"--database_path", database_path, "--match_list_path", list, "--match_type",
+                    "pairs", "--SiftMatching.use_gpu", "0", "--SiftMatching.num_threads",
+                    std::to_string(options.num_threads)},
+                   work_dir + "/matching.log");
+}
+
+ColmapModel WithDatabaseIds(const ColmapModel& model, const std::string& database_path) {
+  std::map<std::string, DatabaseImage> by_name;
+  for (const DatabaseImage& image : ColmapDatabase::OpenReadOnly(database_path).ReadImages())
+    by_name[image.name] = image;
+  ColmapModel out;
+  for (const auto& [id, image] : model.images) {
+    auto it = by_name.find(image.name);
+    RIGLOC_CHECK_INPUT(it != by_name.end(), database_path, ": has no image named '", image.name,
+                       "' (of the known-pose model)");
+    ColmapImage renumbered = image;
+    renumbered.image_id = it->second.image_id;
+    renumbered.camera_id = it->second.camera_id;
+    renumbered.points2D.clear();
+    const auto camera = model.cameras.find(image.camera_id);
+    RIGLOC_CHECK_INPUT(camera != model.cameras.end(), "known-pose model: image '", image.name,
+                       "' names missing camera ", image.camera_id);
+    auto [existing, inserted] = out.cameras.emplace(renumbered.camera_id, camera->second);
+    RIGLOC_CHECK_INPUT(inserted || SameCamera(existing->second, camera->second), database_path,
+                       ": database camera ", renumbered.camera_id,
+                       " holds images of different known cameras");
+    out.images[renumbered.image_id] = renumbered;
+  }
+  return out;
+}
+
+KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const ColmapModel& model,
+                                   const std::string& image_dir, const std::string& work_dir) {
+  RIGLOC_CHECK_INPUT(model.images.size() >= 2, "known-pose model: needs at least 2 images, has ",
+                     model.images.size());
+  fs::create_directories(work_dir);
+  KnownPoseMapping result;
+  result.database_path = work_dir + "/database.db";
+  std::vector<std::pair<std::string, Camera>> images;
+  for (const auto& [id, image] : model.images) {
+    const auto camera = model.cameras.find(image.camera_id);
+    RIGLOC_CHECK_INPUT(camera != model.cameras.end(), "known-pose model: image '", image.name,
+                       "' names missing camera ", image.camera_id);
+    images.push_back({image.name, camera->second});
+  }
+  result.seconds_features = ExtractFeatures(options, result.database_path, image_dir, images, work_dir);
+  result.seconds_matching =
+      MatchPairs(options, result.database_path, NearbyPairs(model, options), work_dir);
+  const std::string known_dir = work_dir + "/known";
+  const std::string triangulated_dir = work_dir + "/triangulated";
+  result.sparse_dir = work_dir + "/sparse";
+  for (const auto& dir : {known_dir, triangulated_dir, result.sparse_dir}) {
+    fs::remove_all(dir);
+    fs::create_directories(dir);
+  }
+  WriteColmapModelText(WithDatabaseIds(model, result.database_path), known_dir);
+  spdlog::info("triangulating with the known poses");
+  result.seconds_triangulation = RunColmap(
+      options, "point_triangulator",
+      {"--database_path", result.database_path, "--image_path", image_dir, "--input_path",
+       known_dir, "--output_path", triangulated_dir, "--Mapper.num_threads",
+       std::to_string(options.num_threads), "--Mapper.ba_refine_focal_length", "0",
+       "--Mapper.ba_refine_principal_point", "0", "--Mapper.ba_refine_extra_params", "0"},
+      work_dir + "/triangulation.log");
+  spdlog::info("bundle adjustment of the points, poses and intrinsics held");
+  result.seconds_triangulation += RunColmap(
+      options, "bundle_adjuster",
+      {"--input_path", triangulated_dir, "--output_path", result.sparse_dir,
+       "--BundleAdjustment.refine_extrinsics", "0", "--BundleAdjustment.refine_focal_length", "0",
+       "--BundleAdjustment.refine_principal_point", "0", "--BundleAdjustment.refine_extra_params",
+       "0"},
+      work_dir + "/bundle_adjustment.log");
+  result.num_points = ReadColmapModel(result.sparse_dir).points3D.size();
+  RIGLOC_CHECK_INPUT(result.num_points > 0, "COLMAP triangulated no points in ", result.sparse_dir,
+                     " (see ", work_dir, "/triangulation.log)");
+  return result;
+}
+
+RigFrame FrameFromDatabase(const std::string& database_path, const std::vector<std::string>& names,
+                           double timestamp) {
+  const ColmapDatabase database = ColmapDatabase::OpenReadOnly(database_path);
+  std::map<std::string, uint32_t> ids;
+  for (const DatabaseImage& image : database.ReadImages()) ids[image.name] = image.image_id;
+  RigFrame frame;
+  frame.timestamp = timestamp;
+  for (const std::string& name : names) {
+    auto it = ids.find(name);
+    RIGLOC_CHECK_INPUT(it != ids.end(), database_path, ": has no image named '", name, "'");
+    frame.cameras.push_back(database.ReadFeatures(it->second));
+  }
+  return frame;
+}
+
+}  // namespace rigloc

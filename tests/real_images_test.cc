@@ -1,0 +1,133 @@
+// Real photos (../shared/data/strecha/fountain-P11): mapping with known poses through COLMAP 3.8,
+// queries from COLMAP's extractor, localization of single images and virtual rigs.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/io/colmap_database.h"
+#include "core/localizer/localizer.h"
+#include "core/map/map_builder.h"
+#include "core/mapping/colmap_cli.h"
+#include "tests/test_support.h"
+
+namespace rigloc {
+namespace {
+namespace fs = std::filesystem;
+
+fs::path Scene() {
+  return fs::path(RIGLOC_SOURCE_DIR) / ".." / "shared" / "data" / "strecha" / "fountain-P11";
+}
+
+bool HaveColmap(std::string* output) {
+  return test::RunCommand("colmap help", output) == 0;
+}
+
+// Map from the even images, localize the odd ones alone and as rigs of 2 and 3.
+TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) {
+  if (!fs::exists(Scene())) GTEST_SKIP() << "shared data not found at " << Scene();
+  std::string output;
+  ASSERT_TRUE(HaveColmap(&output)) << "COLMAP (Debian package colmap) is needed: " << output;
+  const ColmapModel model = ReadColmapModel(Scene().string());
+  const std::string work = test::MakeTempDir("fountain");
+  const std::string images = (Scene() / "images").string();
+  ColmapModel map_model;
+  map_model.cameras = model.cameras;
+  std::vector<const ColmapImage*> queries;
+  for (const auto& [id, image] : model.images) {
+    if (std::stoi(image.name.substr(0, 4)) % 2 == 0) map_model.images[id] = image;
+    else queries.push_back(&image);
+  }
+  ASSERT_EQ(queries.size(), 5u);
+  ColmapCliOptions colmap;
+  const KnownPoseMapping mapping = MapWithKnownPoses(colmap, map_model, images, work + "/map");
+  EXPECT_GT(mapping.num_points, 2000u);
+  // The model's images carry the database's ids, whatever order COLMAP numbered them in.
+  const ColmapModel sparse = ReadColmapModel(mapping.sparse_dir);
+  for (const DatabaseImage& image : ColmapDatabase::OpenReadOnly(mapping.database_path).ReadImages()) {
+    ASSERT_TRUE(sparse.images.count(image.image_id)) << image.name;
+    EXPECT_EQ(sparse.images.at(image.image_id).name, image.name);
+  }
+  MapBuilderOptions builder;
+  builder.num_words = 512;
+  const Map map = BuildMap(mapping.sparse_dir, mapping.database_path, builder);
+  const std::string query_db = work + "/query.db";
+  std::vector<std::pair<std::string, Camera>> query_images;
+  for (const ColmapImage* image : queries) query_images.push_back({image->name, model.cameras.at(image->camera_id)});
+  ExtractFeatures(colmap, query_db, images, query_images, work + "/query");
+
+  LocalizerOptions options;
+  options.guided_refinement = true;
+  const Localizer localizer(map, options);
+  for (size_t rig_size : {1, 2, 3}) {
+    size_t good = 0, total = 0;
+    for (size_t first = 0; first + rig_size <= queries.size(); ++first) {
+      RigCalibration rig;
+      std::vector<std::string> names;
+      const Rigid3d world_from_rig = queries[first]->cam_from_world.Inverse();
+      for (size_t c = 0; c < rig_size; ++c) {
+        const ColmapImage* image = queries[first + c];
+        rig.cameras.push_back({image->name, model.cameras.at(image->camera_id),
+                               image->cam_from_world * world_from_rig});
+        names.push_back(image->name);
+      }
+      const LocalizationResult result = localizer.Localize(rig, FrameFromDatabase(query_db, names, 0));
+      ++total;
+      if (!result.success()) continue;
+      const double rotation = RotationAngle(result.world_from_rig().rotation, world_from_rig.rotation);
+      const double position = (result.world_from_rig().translation - world_from_rig.translation).norm();
+      std::printf("rig of %zu from %s: %.3f deg, %.4f m, %zu inliers\n", rig_size, names[0].c_str(),
+                  rotation * 180 / M_PI, position, result.stats.num_inliers);
+      good += rotation < 2 * M_PI / 180 && position < 0.25;
+    }
+    EXPECT_EQ(good, total) << "rigs of " << rig_size;
+  }
+}
+
+TEST(RealImagesTest, BadInputNamesTheProblem) {
+  std::string output;
+  const std::string rigloc = test::BinDir() + "/tools/rigloc/rigloc";
+  const std::string dir = test::MakeTempDir("real_bad");
+  // A model whose images are not in the folder.
+  fs::create_directories(dir + "/model");
+  std::ofstream(dir + "/model/cameras.txt") << "1 PINHOLE 100 100 50 50 50 50\n";
+  std::ofstream(dir + "/model/images.txt") << "1 1 0 0 0 0 0 0 1 missing.jpg\n\n2 1 0 0 0 1 0 0 1 other.jpg\n\n";
+  std::ofstream(dir + "/model/points3D.txt") << "";
+  EXPECT_EQ(test::RunCommand(rigloc + " map colmap --model " + dir + "/model --images " + dir +
+                                 " --work " + dir + "/work --out " + dir + "/map.rlm",
+                             &output),
+            2);
+  EXPECT_NE(output.find("image missing.jpg not found"), std::string::npos) << output;
+  EXPECT_EQ(test::RunCommand(rigloc + " map colmap --model " + dir + "/model --images " + dir +
+                                 " --work " + dir + "/work --out " + dir + "/map.rlm --image-list " +
+                                 dir + "/nope.txt",
+                             &output),
+            2);
+  EXPECT_NE(output.find("nope.txt: cannot open"), std::string::npos) << output;
+  // A missing COLMAP executable.
+  ColmapCliOptions colmap;
+  colmap.executable = "/nonexistent/colmap";
+  test::ExpectInputError([&] { RunColmap(colmap, "help", {}, dir + "/log.txt"); },
+                         {"cannot run '/nonexistent/colmap'"});
+  colmap = ColmapCliOptions();
+  colmap.max_image_size = 10;
+  std::string error;
+  EXPECT_FALSE(colmap.IsValid(&error));
+  EXPECT_NE(error.find("max_image_size = 10"), std::string::npos);
+  // Query frames with the wrong number of images for the rig.
+  std::ofstream(dir + "/rig.txt") << "0 cam 1 0 0 0 0 0 0 PINHOLE 100 100 50 50 50 50\n";
+  std::ofstream(dir + "/frames.txt") << "0 a.jpg b.jpg\n";
+  EXPECT_EQ(test::RunCommand(rigloc + " query colmap --images " + dir + " --rig " + dir +
+                                 "/rig.txt --frames " + dir + "/frames.txt --out " + dir + "/q",
+                             &output),
+            2);
+  EXPECT_NE(output.find("frames.txt:1: 2 images for a rig of 1 cameras"), std::string::npos) << output;
+  // A database without the model's images.
+  ColmapDatabase::Create(dir + "/empty.db");
+  ColmapModel model = ReadColmapModel(dir + "/model");
+  test::ExpectInputError([&] { WithDatabaseIds(model, dir + "/empty.db"); },
+                         {"has no image named 'missing.jpg'"});
+}
+
+}  // namespace
+}  // namespace rigloc
