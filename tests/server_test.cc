@@ -1,5 +1,6 @@
 // The server over a real loopback connection: the rigloc-server binary is started on a free port,
 // driven by the rigloc-client binary and by a raw stub that sends malformed requests.
+#include <google/protobuf/util/json_util.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 #include <signal.h>
@@ -391,6 +392,40 @@ TEST_F(ServerTest, SessionStreamErrors) {
   stream->WritesDone();
   EXPECT_TRUE(stream->Finish().ok());
   ExpectHealthy();
+}
+
+// The README's grpcurl session example, sent as grpcurl would send it (JSON -> protobuf).
+TEST_F(ServerTest, ReadmeSessionExampleWorks) {
+  std::ifstream readme(std::string(RIGLOC_SOURCE_DIR) + "/README.md");
+  ASSERT_TRUE(readme.good());
+  std::vector<std::string> lines;
+  std::string line;
+  bool inside = false;
+  while (std::getline(readme, line)) {
+    if (line.find("rigloc.v1.Localization/Session <<'EOF'") != std::string::npos) {
+      inside = true;
+      continue;
+    }
+    if (inside && line == "EOF") break;
+    if (inside) lines.push_back(line);
+  }
+  ASSERT_EQ(lines.size(), 3u) << "the README's session example was not found";
+  grpc::ClientContext context;
+  auto stream = Stub()->Session(&context);
+  for (const std::string& json : lines) {
+    v1::SessionRequest request;
+    ASSERT_TRUE(google::protobuf::util::JsonStringToMessage(json, &request).ok()) << json;
+    ASSERT_TRUE(stream->Write(request));
+  }
+  stream->WritesDone();
+  std::vector<v1::SessionResponse::MessageCase> kinds;
+  v1::SessionResponse response;
+  while (stream->Read(&response)) kinds.push_back(response.message_case());
+  EXPECT_TRUE(stream->Finish().ok());
+  ASSERT_EQ(kinds.size(), 3u);
+  EXPECT_EQ(kinds[0], v1::SessionResponse::kOpened);
+  EXPECT_EQ(kinds[1], v1::SessionResponse::kFused);
+  EXPECT_EQ(kinds[2], v1::SessionResponse::kClosed);
 }
 
 }  // namespace
