@@ -8,6 +8,9 @@ function(rigloc_library name)
   add_library(rigloc::${name} ALIAS rigloc_${name})
   target_include_directories(rigloc_${name} PUBLIC ${PROJECT_SOURCE_DIR})
   target_link_libraries(rigloc_${name} PUBLIC ${ARG_DEPS})
+  # Test data built from the libraries (tests/CMakeLists.txt) is stale once one changes.
+  add_custom_command(TARGET rigloc_${name} POST_BUILD
+                     COMMAND ${CMAKE_COMMAND} -E rm -rf ${PROJECT_BINARY_DIR}/test_cache)
 endfunction()
 
 add_subdirectory(util)

@@ -1,8 +1,15 @@
 include(GoogleTest)
 
+# The small test world is built once into ${PROJECT_BINARY_DIR}/test_cache and shared by the
+# test processes (tests/test_support.cc); rebuilding any core library or the test support
+# empties the cache.
+set(RIGLOC_TEST_CACHE ${PROJECT_BINARY_DIR}/test_cache)
+
 add_library(rigloc_test_support test_support.cc)
 target_include_directories(rigloc_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rigloc_test_support PUBLIC rigloc::sim rigloc::map GTest::gtest)
+add_custom_command(TARGET rigloc_test_support POST_BUILD
+                   COMMAND ${CMAKE_COMMAND} -E rm -rf ${RIGLOC_TEST_CACHE})
 
 function(rigloc_test name)
   cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})

@@ -30,7 +30,8 @@ struct SmallWorld {
   SimWorld world;
   Map map;
 };
-// Simulated, written and mapped once per process.
+// Simulated, written and mapped once; under CTest (RIGLOC_BIN_DIR set) once per build for all
+// test processes, which read it from <build>/test_cache.
 const SmallWorld& GetSmallWorld();
 
 // Folder of the built executables (RIGLOC_BIN_DIR, set by CTest).

@@ -68,6 +68,8 @@ double RunColmap(const ColmapCliOptions& options, const std::string& command,
                  const std::vector<std::string>& args, const std::string& log_path) {
   std::vector<std::string> argv_storage = {options.executable, command};
   argv_storage.insert(argv_storage.end(), args.begin(), args.end());
+  // COLMAP's glog would otherwise write log files into /tmp on every run: keep them in our log.
+  if (command != "help") argv_storage.insert(argv_storage.end(), {"--log_to_stderr", "1"});
   std::vector<char*> argv;
   for (auto& arg : argv_storage) argv.push_back(arg.data());
   argv.push_back(nullptr);

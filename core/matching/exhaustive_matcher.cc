@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <unordered_map>
+#include <vector>
 
 namespace rigloc {
 
@@ -29,19 +30,22 @@ size_t FindTwoNearestInWord(const Map& map, const float* descriptor, int word, f
   out->second = std::numeric_limits<float>::infinity();
   const size_t begin = map.word_offsets[word], end = map.word_offsets[word + 1];
   if (begin == end) return 0;
-  bool have_table = false;
-  size_t compared = 0;
-  for (size_t e = begin; e < end; ++e) {
-    if (filter && !(*filter)(camera, feature, map.entry_points[e])) continue;
-    if (!have_table) {
-      float residual[128];
-      const float* centroid = map.vocabulary.centroids().row(word).data();
-      for (int k = 0; k < 128; ++k) residual[k] = descriptor[k] - centroid[k];
-      map.pq.ComputeDistanceTable(residual, table);
-      have_table = true;
-    }
-    ++compared;
-    const float distance = map.pq.AsymmetricDistance(table, map.EntryCode(e));
+  // The entries that pass the filter; their distances come from a PQ table when there are many,
+  // computed directly when there are few (a table costs as much as ~256 direct distances).
+  constexpr size_t kDirectMax = 24;
+  thread_local std::vector<uint32_t> passing;
+  passing.clear();
+  for (size_t e = begin; e < end; ++e)
+    if (!filter || (*filter)(camera, feature, map.entry_points[e])) passing.push_back(static_cast<uint32_t>(e));
+  if (passing.empty()) return 0;
+  float residual[128];
+  const float* centroid = map.vocabulary.centroids().row(word).data();
+  for (int k = 0; k < 128; ++k) residual[k] = descriptor[k] - centroid[k];
+  const bool direct = passing.size() <= kDirectMax;
+  if (!direct) map.pq.ComputeDistanceTable(residual, table);
+  for (const uint32_t e : passing) {
+    const float distance = direct ? map.pq.DirectDistance(residual, map.EntryCode(e))
+                                  : map.pq.AsymmetricDistance(table, map.EntryCode(e));
     if (distance < out->best) {
       out->second = out->best;
       out->best = distance;
@@ -50,7 +54,7 @@ size_t FindTwoNearestInWord(const Map& map, const float* descriptor, int word, f
       out->second = distance;
     }
   }
-  return compared;
+  return passing.size();
 }
 
 std::vector<Match2D3D> MatchExhaustive(const Map& map, const PreparedFrame& frame,

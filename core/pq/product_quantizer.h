@@ -37,6 +37,18 @@ class ProductQuantizer {
   void Decode(const uint8_t* code, float* vector) const;
   // table must hold num_subspaces() * 256 floats.
   void ComputeDistanceTable(const float* vector, float* table) const;
+  // The same distance without a table: sum_m ||x_m - c_{m, q_m}||^2, D multiply-adds instead of
+  // the table's 256 * D; cheaper when a query meets fewer than a few dozen codes.
+  float DirectDistance(const float* vector, const uint8_t* code) const {
+    float distance = 0;
+    const int d = sub_dim();
+    for (int m = 0; m < num_subspaces_; ++m) {
+      const float* centroid = Centroid(m, code[m]);
+      const float* x = vector + m * d;
+      for (int k = 0; k < d; ++k) distance += (x[k] - centroid[k]) * (x[k] - centroid[k]);
+    }
+    return distance;
+  }
   float AsymmetricDistance(const float* table, const uint8_t* code) const {
     float distance = 0;
     for (int m = 0; m < num_subspaces_; ++m) distance += table[m * kNumCentroids + code[m]];
