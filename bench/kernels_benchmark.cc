@@ -77,6 +77,14 @@ void BM_AssignWordTwoLevel(benchmark::State& state) {
 }
 BENCHMARK(BM_AssignWordTwoLevel)->Args({2048, 2})->Args({2048, 3})->Args({2048, 5})->Args({16384, 3});
 
+void BM_AssignWordTwoLevelInt16(benchmark::State& state) {
+  const Vocabulary& base = TestVocabulary(static_cast<int>(state.range(0)));
+  const Vocabulary vocabulary(base.centroids(), 32, 16, WordAssignment::kTwoLevelInt16,
+                              static_cast<int>(state.range(1)));
+  MeasureAssignment(state, vocabulary);
+}
+BENCHMARK(BM_AssignWordTwoLevelInt16)->Args({2048, 3})->Args({2048, 4})->Args({16384, 3})->Args({16384, 4});
+
 void BM_PqTableAndScan(benchmark::State& state) {
   const RowMatrixXf data = Clustered(5000, 3);
   const ProductQuantizer pq = ProductQuantizer::Train(data, 16, 1, 2);

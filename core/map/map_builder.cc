@@ -247,9 +247,11 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
       std::to_string(options.max_descriptors_per_point);
   map.metadata["build.seed"] = std::to_string(options.seed);
   map.metadata["build.word_assignment"] =
-      options.assignment == WordAssignment::kTwoLevel
-          ? "two-level (" + std::to_string(options.coarse_candidates) + " coarse cells)"
-          : "flann (" + std::to_string(options.flann_checks) + " checks)";
+      options.assignment == WordAssignment::kFlann
+          ? "flann (" + std::to_string(options.flann_checks) + " checks)"
+          : std::string(options.assignment == WordAssignment::kTwoLevelInt16 ? "two-level16"
+                                                                             : "two-level") +
+                " (" + std::to_string(options.coarse_candidates) + " coarse cells)";
   if (options.geodetic_origin)
     map.metadata["geo.origin"] = FormatGeodeticOrigin(*options.geodetic_origin);
   map.CheckConsistency("built map");

@@ -22,7 +22,7 @@ struct MapBuilderOptions {
   int max_descriptors_per_point = 12;
   int pq_subspaces = 16;
   size_t max_pq_training = 50000;
-  WordAssignment assignment = WordAssignment::kTwoLevel;
+  WordAssignment assignment = WordAssignment::kTwoLevelInt16;
   int coarse_candidates = 4;
   int flann_checks = 32;
   int flann_branching = 16;

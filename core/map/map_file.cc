@@ -192,7 +192,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
     int32_t coarse_candidates = 3;
     if (version >= 2) {
       const auto method = r.Get<int32_t>();
-      RIGLOC_CHECK_INPUT(method == 0 || method == 1, r.what(), ": word assignment method ", method,
+      RIGLOC_CHECK_INPUT(method >= 0 && method <= 2, r.what(), ": word assignment method ", method,
                          " is unknown");
       assignment = static_cast<WordAssignment>(method);
       coarse_candidates = r.Get<int32_t>();

@@ -1,6 +1,7 @@
 #include "core/vocabulary/vocabulary.h"
 
 #include <flann/flann.hpp>
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <mutex>
@@ -38,7 +39,27 @@ struct Vocabulary::Index {
   std::vector<RowMatrixXf> cell_centroids;
   std::vector<Eigen::VectorXf> cell_norms;
   std::vector<std::vector<int>> cell_words;
+  // kTwoLevelInt16: the same centres rounded to integers (row-major, 128 per row), exact norms.
+  std::vector<int16_t> coarse_i16;
+  std::vector<int32_t> coarse_norms_i32;
+  std::vector<std::vector<int16_t>> cell_centroids_i16;
+  std::vector<std::vector<int32_t>> cell_norms_i32;
 };
+
+namespace {
+
+void RoundRows(const RowMatrixXf& rows, std::vector<int16_t>* out, std::vector<int32_t>* norms) {
+  out->resize(rows.size());
+  norms->assign(rows.rows(), 0);
+  for (Eigen::Index r = 0; r < rows.rows(); ++r)
+    for (Eigen::Index k = 0; k < rows.cols(); ++k) {
+      const int16_t value = static_cast<int16_t>(std::lround(rows(r, k)));
+      (*out)[r * rows.cols() + k] = value;
+      (*norms)[r] += static_cast<int32_t>(value) * value;
+    }
+}
+
+}  // namespace
 
 Vocabulary::Vocabulary() = default;
 Vocabulary::Vocabulary(Vocabulary&&) noexcept = default;
@@ -54,7 +75,7 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
       coarse_candidates_(coarse_candidates),
       index_(std::make_unique<Index>()) {
   RIGLOC_ASSERT(centroids_.rows() >= 2);
-  if (assignment_ == WordAssignment::kTwoLevel) {
+  if (assignment_ == WordAssignment::kTwoLevel || assignment_ == WordAssignment::kTwoLevelInt16) {
     const int num_cells = std::max(
         2, std::min<int>(static_cast<int>(std::lround(2 * std::sqrt(centroids_.rows()))),
                          static_cast<int>(centroids_.rows()) / 2));
@@ -78,6 +99,15 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
       for (size_t i = 0; i < words.size(); ++i)
         index_->cell_centroids[c].row(i) = centroids_.row(words[i]);
       index_->cell_norms[c] = index_->cell_centroids[c].rowwise().squaredNorm();
+    }
+    if (assignment_ == WordAssignment::kTwoLevelInt16) {
+      RIGLOC_ASSERT(centroids_.cols() == 128);
+      RIGLOC_ASSERT(centroids_.minCoeff() >= -32000 && centroids_.maxCoeff() <= 32000);
+      RoundRows(index_->coarse, &index_->coarse_i16, &index_->coarse_norms_i32);
+      index_->cell_centroids_i16.resize(num_cells);
+      index_->cell_norms_i32.resize(num_cells);
+      for (int c = 0; c < num_cells; ++c)
+        RoundRows(index_->cell_centroids[c], &index_->cell_centroids_i16[c], &index_->cell_norms_i32[c]);
     }
     return;
   }
@@ -135,9 +165,45 @@ void Vocabulary::AssignTwoLevel(const float* descriptors, size_t n, int* words) 
   }
 }
 
+void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* words) const {
+  const int num_cells = static_cast<int>(index_->coarse_norms_i32.size());
+  const int candidates = std::min(coarse_candidates_, num_cells);
+  std::vector<int32_t> dots(std::max<size_t>(num_cells, centroids_.rows()));
+  std::vector<std::pair<int32_t, int>> cells(num_cells);
+  alignas(32) int16_t query[128];
+  for (size_t i = 0; i < n; ++i) {
+    for (int k = 0; k < 128; ++k)
+      query[k] = static_cast<int16_t>(std::lrint(std::clamp(descriptors[128 * i + k], -32000.f, 32000.f)));
+    // ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c, exact in int32 for 128 dimensions of +-32000 / 255.
+    DotProducts128I16(query, index_->coarse_i16.data(), num_cells, dots.data());
+    for (int c = 0; c < num_cells; ++c) cells[c] = {index_->coarse_norms_i32[c] - 2 * dots[c], c};
+    std::partial_sort(cells.begin(), cells.begin() + candidates, cells.end());
+    int32_t best = std::numeric_limits<int32_t>::max();
+    int best_word = 0;
+    for (int k = 0; k < candidates; ++k) {
+      const int cell = cells[k].second;
+      const size_t size = index_->cell_words[cell].size();
+      DotProducts128I16(query, index_->cell_centroids_i16[cell].data(), size, dots.data());
+      const int32_t* norms = index_->cell_norms_i32[cell].data();
+      for (size_t j = 0; j < size; ++j) {
+        const int32_t value = norms[j] - 2 * dots[j];
+        if (value < best) {
+          best = value;
+          best_word = index_->cell_words[cell][j];
+        }
+      }
+    }
+    words[i] = best_word;
+  }
+}
+
 void Vocabulary::Assign(const float* descriptors, size_t n, int* words) const {
   RIGLOC_ASSERT(index_ != nullptr);
   if (n == 0) return;
+  if (assignment_ == WordAssignment::kTwoLevelInt16) {
+    AssignTwoLevelInt16(descriptors, n, words);
+    return;
+  }
   if (assignment_ == WordAssignment::kTwoLevel) {
     AssignTwoLevel(descriptors, n, words);
     return;

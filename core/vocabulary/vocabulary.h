@@ -16,11 +16,14 @@
 
 namespace rigloc {
 
-enum class WordAssignment : int32_t { kFlann = 0, kTwoLevel = 1 };
+// kTwoLevel: exact float distances within the coarse cells searched. kTwoLevelInt16: the same
+// with the centroids rounded to integers and integer arithmetic (descriptors are integers):
+// half the memory traffic, identical up to the rounding of the centroids (<= 0.5 per dimension).
+enum class WordAssignment : int32_t { kFlann = 0, kTwoLevel = 1, kTwoLevelInt16 = 2 };
 
 struct VocabularyOptions {
   int num_words = 4096;
-  WordAssignment assignment = WordAssignment::kTwoLevel;
+  WordAssignment assignment = WordAssignment::kTwoLevelInt16;
   int coarse_candidates = 4;
   int kmeans_iterations = 12;
   uint64_t seed = 1;
@@ -58,6 +61,7 @@ class Vocabulary {
  private:
   struct Index;
   void AssignTwoLevel(const float* descriptors, size_t n, int* words) const;
+  void AssignTwoLevelInt16(const float* descriptors, size_t n, int* words) const;
   RowMatrixXf centroids_;
   int flann_checks_ = 32;
   int flann_branching_ = 16;

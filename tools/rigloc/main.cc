@@ -105,7 +105,8 @@ void AddBuilderFlags(Flags* flags) {
   flags->AddInt("pq-subspaces", defaults.pq_subspaces, "PQ sub-spaces (code bytes per entry)");
   flags->AddInt("descriptors-per-point", defaults.max_descriptors_per_point,
                 "track descriptors used per point");
-  flags->AddString("assignment", "two-level", "word assignment: two-level (exact, coarse cells) or flann");
+  flags->AddString("assignment", "two-level16",
+                   "word assignment: two-level16 (integer kernel), two-level (float) or flann");
   flags->AddInt("coarse-candidates", defaults.coarse_candidates, "two-level: coarse cells searched");
   flags->AddInt("flann-checks", defaults.flann_checks, "flann: leaves checked per word assignment");
   flags->AddInt("seed", static_cast<long long>(defaults.seed), "random seed");
@@ -139,10 +140,11 @@ MapBuilderOptions BuilderOptionsFromFlags(const Flags& flags) {
   options.flann_checks = static_cast<int>(flags.GetInt("flann-checks"));
   options.coarse_candidates = static_cast<int>(flags.GetInt("coarse-candidates"));
   const std::string assignment = flags.GetString("assignment");
-  RIGLOC_CHECK_INPUT(assignment == "two-level" || assignment == "flann", "flag --assignment: '",
-                     assignment, "' is not two-level or flann");
-  options.assignment =
-      assignment == "flann" ? WordAssignment::kFlann : WordAssignment::kTwoLevel;
+  RIGLOC_CHECK_INPUT(assignment == "two-level16" || assignment == "two-level" || assignment == "flann",
+                     "flag --assignment: '", assignment, "' is not two-level16, two-level or flann");
+  options.assignment = assignment == "flann"       ? WordAssignment::kFlann
+                       : assignment == "two-level" ? WordAssignment::kTwoLevel
+                                                   : WordAssignment::kTwoLevelInt16;
   options.seed = static_cast<uint64_t>(flags.GetInt("seed"));
   options.num_threads = static_cast<int>(flags.GetInt("threads"));
   return options;
