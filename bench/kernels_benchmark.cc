@@ -24,7 +24,8 @@ RowMatrixXf Clustered(size_t n, uint64_t seed) {
   RowMatrixXf data(n, 128);
   std::uniform_int_distribution<int> pick(0, 299);
   for (size_t i = 0; i < n; ++i)
-    for (int k = 0; k < 128; ++k) data(i, k) = std::max(0.f, centers(pick(rng), k) + noise(rng));
+    for (int k = 0; k < 128; ++k)
+      data(i, k) = std::clamp(std::round(centers(pick(rng), k) + noise(rng)), 0.f, 255.f);  // uint8, as SIFT
   return data;
 }
 

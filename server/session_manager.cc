@@ -334,7 +334,15 @@ void SessionManager::Work() {
     work_.pop_front();
     ++busy_;
     lock.unlock();
-    Localize(session);
+    try {
+      Localize(session);
+    } catch (const std::exception& error) {
+      // Not expected (inputs were validated); the session reports it and the server goes on.
+      spdlog::error("session '{}': localization failed: {}", session->vehicle_id, error.what());
+      std::lock_guard<std::mutex> session_lock(session->mutex);
+      session->scheduled = false;
+      session->SendError(std::string("frame: localization failed: ") + error.what());
+    }
     lock.lock();
     --busy_;
     work_done_.notify_all();

@@ -48,12 +48,18 @@ struct Vocabulary::Index {
 
 namespace {
 
+// Fixed point with 3 fractional bits: descriptors and centroids in [0, 255] become integers up to
+// 2040, so 128-D dot products stay below 2^29 and ||c||^2 - 2 x.c fits int32. Rounding the
+// centroids to 1/8 perturbs squared distances by well under 1 % (whole units: ~5 %, which cost
+// 5 points of overcast localization on the demo world).
+constexpr float kFixedScale = 8;
+
 void RoundRows(const RowMatrixXf& rows, std::vector<int16_t>* out, std::vector<int32_t>* norms) {
   out->resize(rows.size());
   norms->assign(rows.rows(), 0);
   for (Eigen::Index r = 0; r < rows.rows(); ++r)
     for (Eigen::Index k = 0; k < rows.cols(); ++k) {
-      const int16_t value = static_cast<int16_t>(std::lround(rows(r, k)));
+      const int16_t value = static_cast<int16_t>(std::lround(kFixedScale * rows(r, k)));
       (*out)[r * rows.cols() + k] = value;
       (*norms)[r] += static_cast<int32_t>(value) * value;
     }
@@ -102,7 +108,10 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
     }
     if (assignment_ == WordAssignment::kTwoLevelInt16) {
       RIGLOC_ASSERT(centroids_.cols() == 128);
-      RIGLOC_ASSERT(centroids_.minCoeff() >= -32000 && centroids_.maxCoeff() <= 32000);
+      RIGLOC_CHECK_INPUT(centroids_.minCoeff() >= 0 && centroids_.maxCoeff() <= 255,
+                         "vocabulary: two-level16 assignment needs centroid components within "
+                         "[0, 255] (SIFT's range); they span [", centroids_.minCoeff(), ", ",
+                         centroids_.maxCoeff(), "]");
       RoundRows(index_->coarse, &index_->coarse_i16, &index_->coarse_norms_i32);
       index_->cell_centroids_i16.resize(num_cells);
       index_->cell_norms_i32.resize(num_cells);
@@ -173,8 +182,9 @@ void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* wo
   alignas(32) int16_t query[128];
   for (size_t i = 0; i < n; ++i) {
     for (int k = 0; k < 128; ++k)
-      query[k] = static_cast<int16_t>(std::lrint(std::clamp(descriptors[128 * i + k], -32000.f, 32000.f)));
-    // ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c, exact in int32 for 128 dimensions of +-32000 / 255.
+      query[k] = static_cast<int16_t>(
+          std::lrint(kFixedScale * std::clamp(descriptors[128 * i + k], 0.f, 255.f)));
+    // ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c in fixed point, exact in int32.
     DotProducts128I16(query, index_->coarse_i16.data(), num_cells, dots.data());
     for (int c = 0; c < num_cells; ++c) cells[c] = {index_->coarse_norms_i32[c] - 2 * dots[c], c};
     std::partial_sort(cells.begin(), cells.begin() + candidates, cells.end());

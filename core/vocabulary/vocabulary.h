@@ -17,8 +17,9 @@
 namespace rigloc {
 
 // kTwoLevel: exact float distances within the coarse cells searched. kTwoLevelInt16: the same
-// with the centroids rounded to integers and integer arithmetic (descriptors are integers):
-// half the memory traffic, identical up to the rounding of the centroids (<= 0.5 per dimension).
+// in 16-bit fixed point (1/8 units; descriptor components must lie in [0, 255], as SIFT's
+// uint8 do) with integer arithmetic: half the bytes per centroid, the same words up to the
+// rounding of the centroids to 1/8.
 enum class WordAssignment : int32_t { kFlann = 0, kTwoLevel = 1, kTwoLevelInt16 = 2 };
 
 struct VocabularyOptions {
