@@ -207,7 +207,9 @@ TEST(PriorTest, WrongPriorNeverGivesAConfidentWrongPose) {
   }
 }
 
-TEST(PriorTest, OvercastWithPriorLocalizesMoreFrames) {
+// With a GPS prior, overcast frames localize at least as often (more where frames fail without
+// it: the demo world's 68 % -> 100 %, docs/BENCHMARKS.md) with fewer descriptor comparisons.
+TEST(PriorTest, OvercastWithPriorLocalizesAtLeastAsManyFramesWithFewerComparisons) {
   const auto& small = test::GetSmallWorld();
   const auto& query = small.world.queries[1];
   const Localizer localizer(small.map, LocalizerOptions());
@@ -233,7 +235,8 @@ TEST(PriorTest, OvercastWithPriorLocalizesMoreFrames) {
   std::printf("%s", FormatEvaluationTable({a, b}).c_str());
   std::printf("descriptor comparisons: %zu without prior, %zu with\n", comparisons_without,
               comparisons_with);
-  EXPECT_GT(b.class_percentages[4], a.class_percentages[4]);
+  EXPECT_GE(b.class_percentages[4], a.class_percentages[4]);
+  EXPECT_GE(b.class_percentages[4], 95.0);
   EXPECT_LT(comparisons_with, comparisons_without);
 }
 
