@@ -208,6 +208,39 @@ TEST(ActiveSearchRulesTest, AcceptanceNeedsMoreThanHalfOfTheCameras) {
   EXPECT_EQ(rule.Check(20, 100, 3, 4), "");
 }
 
+// With one camera, early acceptance waits for Active Search's 100 matches; Finish() still
+// decides on fewer.
+TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::uniform_real_distribution<double> u(-1, 1);
+  const std::vector<Rigid3d> cams_from_rig = {Rigid3d()};
+  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
+                               {0.5, -1, 2});
+  std::vector<RigCorrespondence> correspondences;
+  for (int i = 0; i < 120; ++i) {
+    RigCorrespondence corr;
+    const Eigen::Vector3d in_cam(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng));
+    corr.point_in_world = rig_from_world.Inverse() * in_cam;
+    corr.ray_in_cam = in_cam.normalized();
+    correspondences.push_back(corr);
+  }
+  auto no_covisibility = [](size_t, std::vector<size_t>*) {};
+  IterativeRansacOptions options;
+  options.max_angular_error = 0.01;
+  IterativeRansac ransac(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  size_t added = 0;
+  for (; added < 90; added += 10) {
+    ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
+    EXPECT_FALSE(ransac.Step()) << added + 10 << " correspondences";
+  }
+  ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
+  EXPECT_TRUE(ransac.Step());  // 100
+  IterativeRansac few(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  few.Add({correspondences.begin(), correspondences.begin() + 30});
+  EXPECT_FALSE(few.Step());
+  EXPECT_TRUE(few.Finish());
+}
+
 TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   std::mt19937_64 rng(test::TestSeed());
   std::uniform_real_distribution<double> u(-1, 1);

@@ -108,7 +108,7 @@ bool IterativeRansac::Step() {
                    [](const Hypothesis& a, const Hypothesis& b) {
                      return a.num_inliers > b.num_inliers;
                    });
-  if (CheckBest()) return true;
+  if (EarlyAcceptanceAllowed() && CheckBest()) return true;
   const size_t n = correspondences_.size();
   if (n < 3) return false;
   std::vector<size_t> covisible;
@@ -149,13 +149,13 @@ bool IterativeRansac::Step() {
          SolveMinimal(cams_from_rig_, sample, options_.central_if_single_camera))
       Consider(candidate);
     // Stop at the first hypothesis that passes, not at the end of the batch's iterations.
-    if (!hypotheses_.empty() &&
+    if (EarlyAcceptanceAllowed() && !hypotheses_.empty() &&
         rule_.Check(hypotheses_.front().num_inliers, n, hypotheses_.front().cameras_with_inliers,
                     cams_from_rig_.size())
             .empty())
       break;
   }
-  return CheckBest();
+  return EarlyAcceptanceAllowed() && CheckBest();
 }
 
 bool IterativeRansac::Finish() {

@@ -41,6 +41,11 @@ struct IterativeRansacOptions {
   double max_angular_error = 0.01;
   bool central_if_single_camera = true;
   uint64_t seed = 1;
+  // With a single camera the paper's camera rule says nothing, and a repeated structure can give
+  // a consistent wrong cluster of the first few dozen matches (entry-P10: 70 of 73 matches 22 m
+  // off). Early acceptance (Step) then waits for Active Search's own stop, this many matches;
+  // Finish() decides on whatever there is.
+  size_t min_correspondences_single_camera = 100;
 };
 
 struct Hypothesis {
@@ -75,6 +80,10 @@ class IterativeRansac {
   const std::string& rejection() const { return rejection_; }
 
  private:
+  bool EarlyAcceptanceAllowed() const {
+    return cams_from_rig_.size() > 1 ||
+           correspondences_.size() >= options_.min_correspondences_single_camera;
+  }
   Hypothesis Score(const Rigid3d& rig_from_world) const;
   void Consider(const Rigid3d& rig_from_world);
   bool CheckBest();
