@@ -83,11 +83,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
       const GpsPrior& gps = traversal.gps[next_gps++];
       request.Clear();
       request.mutable_gps()->set_timestamp(gps.timestamp);
-      auto* prior = request.mutable_gps()->mutable_prior();
-      prior->mutable_position_in_world()->set_x(gps.position_in_world.x());
-      prior->mutable_position_in_world()->set_y(gps.position_in_world.y());
-      prior->mutable_position_in_world()->set_z(gps.position_in_world.z());
-      prior->set_heading_deg(gps.heading * 180 / M_PI);
+      ToProto(gps, request.mutable_gps()->mutable_prior());
       manager.Handle(opened.session, request);
     }
     request.Clear();

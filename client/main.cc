@@ -120,12 +120,7 @@ int Replay(const Flags& flags) {
     if (flags.GetBool("prior")) {
       RIGLOC_CHECK_INPUT(i < traversal.gps.size(), flags.GetString("query"),
                          ": --prior needs a GPS prior per frame (gps.txt has ", traversal.gps.size(), ")");
-      const GpsPrior& gps = traversal.gps[i];
-      auto* prior = request.mutable_prior();
-      prior->mutable_position_in_world()->set_x(gps.position_in_world.x());
-      prior->mutable_position_in_world()->set_y(gps.position_in_world.y());
-      prior->mutable_position_in_world()->set_z(gps.position_in_world.z());
-      prior->set_heading_deg(gps.heading * 180 / M_PI);
+      ToProto(traversal.gps[i], request.mutable_prior());
     }
     grpc::ClientContext context;
     context.set_deadline(Deadline(flags.GetDouble("timeout")));
@@ -270,11 +265,7 @@ int Session(const Flags& flags) {
       const GpsPrior& gps = traversal.gps[next_gps++];
       request.Clear();
       request.mutable_gps()->set_timestamp(gps.timestamp);
-      auto* prior = request.mutable_gps()->mutable_prior();
-      prior->mutable_position_in_world()->set_x(gps.position_in_world.x());
-      prior->mutable_position_in_world()->set_y(gps.position_in_world.y());
-      prior->mutable_position_in_world()->set_z(gps.position_in_world.z());
-      prior->set_heading_deg(gps.heading * 180 / M_PI);
+      ToProto(gps, request.mutable_gps()->mutable_prior());
       ok = ok && stream->Write(request);
     }
     request.Clear();

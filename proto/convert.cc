@@ -151,4 +151,11 @@ void ToProto(const VioMotion& motion, v1::VioMotion* out) {
   out->set_sigma_rotation_rad(motion.sigma_rotation);
 }
 
+void ToProto(const GpsPrior& gps, v1::PosePrior* out) {
+  out->mutable_position_in_world()->set_x(gps.position_in_world.x());
+  out->mutable_position_in_world()->set_y(gps.position_in_world.y());
+  out->mutable_position_in_world()->set_z(gps.position_in_world.z());
+  out->set_heading_deg(gps.heading * 180 / M_PI);
+}
+
 }  // namespace rigloc

@@ -19,6 +19,10 @@ void ToProto(const RigFrame& frame, v1::RigFrame* out);
 RigFrame FromProto(const v1::RigFrame& frame, const RigCalibration& rig, const std::string& field,
                    size_t max_features_per_camera);
 
+// A GPS fix as a map-frame prior: position and heading (degrees); the bounds are left unset, so
+// the server's defaults (50 m, 10 deg) apply.
+void ToProto(const GpsPrior& gps, v1::PosePrior* out);
+
 // Throws InputError naming `field` for non-finite values or a bad interval.
 VioMotion FromProto(const v1::VioMotion& motion, const std::string& field);
 void ToProto(const VioMotion& motion, v1::VioMotion* out);
