@@ -59,6 +59,12 @@ bool LocalizerOptions::IsValid(std::string* error) const {
              ". Violated constraint: 0 < guided_window <= 100";
     return false;
   }
+  if (!(guided_min_kept >= 0 && guided_min_kept <= 1 && guided_min_ratio >= 0 &&
+        guided_min_ratio <= 1)) {
+    *error = "guided_min_kept = " + std::to_string(guided_min_kept) + ", guided_min_ratio = " +
+             std::to_string(guided_min_ratio) + ". Violated constraint: both within [0, 1]";
+    return false;
+  }
   if (!(guided_ratio > 0 && guided_ratio <= 1)) {
     *error = "guided_ratio = " + std::to_string(guided_ratio) +
              ". Violated constraint: 0 < guided_ratio <= 1";
@@ -197,7 +203,7 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
   return result;
 }
 
-void Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& prepared,
+bool Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& prepared,
                              const std::vector<uint32_t>& cameras, double max_angular_error,
                              LocalizationResult* result) const {
   const Timer timer;
@@ -233,13 +239,37 @@ void Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& pre
     refined.stats = result->stats;
     refined = Finish(rig, prepared, guided, cameras, true, result->rig_from_world,
                      max_angular_error, std::move(refined));
-    // Keep the accepted pose if the guided matches do not confirm it (they should).
-    if (refined.success() && refined.inliers.size() > result->inliers.size()) {
+    // The refined pose must keep the evidence that got the pose accepted: on a repetitive or
+    // ambiguous view the guided matches can mix two clusters and pull the refinement away
+    // (fountain-P11: 6 m). Otherwise the accepted pose stands.
+    std::vector<Rigid3d> cams_from_rig;
+    for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+    std::vector<RigCorrespondence> accepted;
+    for (const InlierMatch& inlier : result->inliers)
+      accepted.push_back({inlier.camera, prepared.cameras[inlier.camera].rays_in_cam[inlier.keypoint],
+                          inlier.point_in_world});
+    const size_t kept = CountInliers(cams_from_rig, accepted, refined.rig_from_world,
+                                     max_angular_error, nullptr);
+    if (refined.success() && refined.inliers.size() > result->inliers.size() &&
+        kept >= options_.guided_min_kept * accepted.size()) {
       refined.stats.time_refine_ms = result->stats.time_refine_ms;
       *result = std::move(refined);
     }
   }
   result->stats.time_refine_ms += timer.ElapsedMs();
+  // Verification: through the true pose nearly every guided match is an inlier (a feature next
+  // to a map point's projection with a distinctive descriptor); through a wrong pose accepted
+  // from a consistent cluster on repeated structure most are chance (fountain-P11: 64 % against
+  // >= 96 % for the right poses).
+  const double ratio = guided.empty() ? 0 : static_cast<double>(result->stats.num_inliers) / guided.size();
+  if (guided.size() >= options_.acceptance.min_inliers && ratio < options_.guided_min_ratio) {
+    result->status = LocalizationStatus::kRejected;
+    result->reason = "guided verification: " + std::to_string(result->stats.num_inliers) + " of " +
+                     std::to_string(guided.size()) + " guided matches are inliers, fewer than " +
+                     std::to_string(static_cast<int>(100 * options_.guided_min_ratio)) + " %";
+    return false;
+  }
+  return true;
 }
 
 LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame& frame,
@@ -465,8 +495,15 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
   }
   result = Finish(rig, prepared, matches, cameras, have_pose, rig_from_world, max_angular_error,
                   std::move(result));
-  if (options_.guided_refinement && result.success())
-    RefineGuided(rig, prepared, cameras, max_angular_error, &result);
+  if (options_.guided_refinement && result.success() &&
+      !RefineGuided(rig, prepared, cameras, max_angular_error, &result) &&
+      mode != LocalizationMode::kExhaustive) {
+    // The accepted pose failed verification: decide on every feature instead.
+    LocalizationResult retry = Localize(rig, frame, LocalizationMode::kExhaustive, prior);
+    retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
+    retry.stats.time_total_ms += total.ElapsedMs();
+    return retry;
+  }
   if (prior && result.success()) {
     // A pose outside the prior's bounds contradicts the prior: report it, do not accept it.
     const double offset =

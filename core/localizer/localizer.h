@@ -74,6 +74,11 @@ struct LocalizerOptions {
   bool guided_refinement = false;
   double guided_window = 2.0;
   double guided_ratio = 0.8;
+  // The refined pose is kept only if this fraction of the accepted pose's inliers stay inliers.
+  double guided_min_kept = 0.9;
+  // Verification: below this fraction of inliers among the guided matches the accepted pose is
+  // rejected and the frame decided again in exhaustive mode.
+  double guided_min_ratio = 0.8;
 
   bool IsValid(std::string* error) const;
 };
@@ -147,7 +152,8 @@ class Localizer {
                             const std::vector<uint32_t>& cameras, bool have_pose,
                             const Rigid3d& rig_from_world, double max_angular_error,
                             LocalizationResult result) const;
-  void RefineGuided(const RigCalibration& rig, const PreparedFrame& prepared,
+  // False when the accepted pose fails the guided verification (result rejected).
+  bool RefineGuided(const RigCalibration& rig, const PreparedFrame& prepared,
                     const std::vector<uint32_t>& cameras, double max_angular_error,
                     LocalizationResult* result) const;
   const Map& map_;
