@@ -70,7 +70,7 @@ struct LocalizerOptions {
   // guided_ratio; a lone candidate is kept), and refine on all of them. The prioritized modes
   // stop at ~100 matches, enough to be right but not to be precise; this buys precision (on
   // real images 0.2 cm instead of 3 cm, docs/BENCHMARKS.md) for the cost of an exhaustive pass
-  // with a tight filter.
+  // with a tight filter, and verifies the accepted pose (guided_min_kept, guided_min_ratio).
   bool guided_refinement = false;
   double guided_window = 2.0;
   double guided_ratio = 0.8;
