@@ -104,7 +104,8 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
                                image->cam_from_world * world_from_rig});
         names.push_back(image->name);
       }
-      const RigFrame frame = FrameFromDatabase(query_db, names, static_cast<double>(first));
+      const RigFrame frame =
+          FramesFromDatabase(query_db, {{static_cast<double>(first), names}}).front();
       ++errors.queries;
       const LocalizationResult result = localizer->Localize(rig, frame);
       if (result.success()) Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);

@@ -155,12 +155,16 @@ int Replay(const Flags& flags) {
 // fixes and then the frames up to its end time, paced at --speed times real time (0: as fast as
 // possible). A reader thread collects the responses.
 int Session(const Flags& flags) {
-  const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
-  RIGLOC_CHECK_INPUT(!traversal.vio.empty(), flags.GetString("query"),
-                     ": a session replay needs VIO motions (vio.txt)");
   const double speed = flags.GetDouble("speed");
   RIGLOC_CHECK_INPUT(speed >= 0 && std::isfinite(speed), "flag --speed must be >= 0");
   const long long detach_after = flags.GetInt("detach-after-frames");
+  RIGLOC_CHECK_INPUT(detach_after >= 0 && flags.GetInt("max-frames") >= 0,
+                     "flags --detach-after-frames and --max-frames must be >= 0");
+  RIGLOC_CHECK_INPUT(flags.GetDouble("linger") >= 0 && flags.GetDouble("linger") <= 60,
+                     "flag --linger must be within 0..60 seconds");
+  const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
+  RIGLOC_CHECK_INPUT(!traversal.vio.empty(), flags.GetString("query"),
+                     ": a session replay needs VIO motions (vio.txt)");
   const bool verbose = flags.GetBool("verbose");
   const std::filesystem::path out_dir = flags.GetString("out-dir");
   std::filesystem::create_directories(out_dir);

@@ -63,6 +63,18 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client replay --query /nonexistent --out-poses a --out-stats b", 2,
              "/nonexistent: not a query folder"});
   ExpectCli({"client/rigloc-client health --server 127.0.0.1:1 --timeout 1", 2, "health check"});
+  // Sessions, fusion evaluation, real images.
+  ExpectCli({"server/rigloc-server --map x --session-threads 0", 2, "threads = 0"});
+  ExpectCli({"server/rigloc-server --map x --max-sessions 0", 2, "--max-sessions"});
+  ExpectCli({"server/rigloc-server --map x --session-idle-timeout -1", 2, "idle_timeout_s = -1"});
+  ExpectCli({"server/rigloc-server --map x --fusion-window 1", 2, "window_size = 1"});
+  ExpectCli({"client/rigloc-client session --query q --out-dir o --speed -1", 2, "--speed"});
+  ExpectCli({"client/rigloc-client session --query q --out-dir o --linger 100", 2, "--linger"});
+  ExpectCli({"client/rigloc-client session --query /nonexistent --out-dir o", 2,
+             "/nonexistent: not a query folder"});
+  ExpectCli({"tools/rigloc/rigloc query", 2, "needs the subcommand colmap"});
+  ExpectCli({"tools/rigloc/rigloc map colmap --model m --images i --work w --out o --max-image-size 5",
+             2, "max_image_size = 5"});
 }
 
 TEST(CliTest, BadFilesGiveOneLineErrors) {
@@ -77,6 +89,22 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc eval --groundtruth " + dir + "/gt.txt --estimate " + dir +
                  "/gt.txt --stats " + dir + "/gt.txt",
              2, "header"});
+  // rigloc eval fusion: bad trajectories, VIO files and flags name the file and line.
+  const std::string fusion = "tools/rigloc/rigloc eval fusion --groundtruth " + dir + "/gt.txt";
+  ExpectCli({fusion + " --fused " + dir + "/est.txt", 2, "est.txt:1"});
+  ExpectCli({fusion + " --fused " + dir + "/gt.txt --vio " + dir + "/est.txt", 2, "est.txt:1"});
+  ExpectCli({fusion + " --fused " + dir + "/gt.txt --rpe-delta 0", 2, "--rpe-delta"});
+  ExpectCli({fusion + " --fused " + dir + "/missing.tum", 2, "missing.tum"});
+  // rigloc localize --prior: one prior per frame, in the GPS file format.
+  const auto& small = test::GetSmallWorld();
+  std::ofstream(dir + "/one_gps.txt") << "0 0 0 0 90 10 5\n";
+  const std::string localize = "tools/rigloc/rigloc localize --map " + small.map_path + " --query " +
+                               small.folder + "/queries/sunny --out-poses " + dir +
+                               "/p.tum --out-stats " + dir + "/s.csv --prior ";
+  ExpectCli({localize + dir + "/one_gps.txt", 2, "has 1 priors for"});
+  ExpectCli({localize + dir + "/gt.txt", 2, "gt.txt:1: expected T X Y Z HEADING_DEG"});
+  ExpectCli({localize + small.folder + "/queries/sunny/gps.txt --prior-position-m -1", 2,
+             "position_uncertainty"});
 }
 
 }  // namespace

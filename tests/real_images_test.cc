@@ -71,7 +71,8 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
                                image->cam_from_world * world_from_rig});
         names.push_back(image->name);
       }
-      const LocalizationResult result = localizer.Localize(rig, FrameFromDatabase(query_db, names, 0));
+      const LocalizationResult result =
+          localizer.Localize(rig, FramesFromDatabase(query_db, {{0.0, names}}).front());
       ++total;
       if (!result.success()) continue;
       const double rotation = RotationAngle(result.world_from_rig().rotation, world_from_rig.rotation);

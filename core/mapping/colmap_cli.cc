@@ -278,19 +278,24 @@ KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const Colmap
   return result;
 }
 
-RigFrame FrameFromDatabase(const std::string& database_path, const std::vector<std::string>& names,
-                           double timestamp) {
+std::vector<RigFrame> FramesFromDatabase(
+    const std::string& database_path,
+    const std::vector<std::pair<double, std::vector<std::string>>>& frames) {
   const ColmapDatabase database = ColmapDatabase::OpenReadOnly(database_path);
   std::map<std::string, uint32_t> ids;
   for (const DatabaseImage& image : database.ReadImages()) ids[image.name] = image.image_id;
-  RigFrame frame;
-  frame.timestamp = timestamp;
-  for (const std::string& name : names) {
-    auto it = ids.find(name);
-    RIGLOC_CHECK_INPUT(it != ids.end(), database_path, ": has no image named '", name, "'");
-    frame.cameras.push_back(database.ReadFeatures(it->second));
+  std::vector<RigFrame> out;
+  out.reserve(frames.size());
+  for (const auto& [timestamp, names] : frames) {
+    RigFrame& frame = out.emplace_back();
+    frame.timestamp = timestamp;
+    for (const std::string& name : names) {
+      auto it = ids.find(name);
+      RIGLOC_CHECK_INPUT(it != ids.end(), database_path, ": has no image named '", name, "'");
+      frame.cameras.push_back(database.ReadFeatures(it->second));
+    }
   }
-  return frame;
+  return out;
 }
 
 }  // namespace rigloc

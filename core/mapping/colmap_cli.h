@@ -68,9 +68,11 @@ struct KnownPoseMapping {
 KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const ColmapModel& model,
                                    const std::string& image_dir, const std::string& work_dir);
 
-// A rig frame from a COLMAP database: the features of image names[c] for rig camera c. Throws
-// InputError naming a missing image.
-RigFrame FrameFromDatabase(const std::string& database_path, const std::vector<std::string>& names,
-                           double timestamp);
+// Rig frames from a COLMAP database, read in one pass: frame k has timestamp frames[k].first and
+// for rig camera c the features of image frames[k].second[c]. Throws InputError naming a missing
+// image.
+std::vector<RigFrame> FramesFromDatabase(
+    const std::string& database_path,
+    const std::vector<std::pair<double, std::vector<std::string>>>& frames);
 
 }  // namespace rigloc

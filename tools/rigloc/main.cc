@@ -304,9 +304,7 @@ int QueryColmap(const std::vector<std::string>& args) {
   for (const auto& [timestamp, names] : frames)
     for (size_t c = 0; c < names.size(); ++c) images.push_back({names[c], rig.cameras[c].camera});
   ExtractFeatures(colmap, database, flags.GetString("images"), images, out + "/colmap");
-  std::vector<RigFrame> rig_frames;
-  for (const auto& [timestamp, names] : frames)
-    rig_frames.push_back(FrameFromDatabase(database, names, timestamp));
+  const std::vector<RigFrame> rig_frames = FramesFromDatabase(database, frames);
   WriteRigCalibration(out + "/rig.txt", rig);
   WriteRigFrames(out + "/frames.bin", rig.cameras.size(), rig_frames);
   if (!flags.GetString("groundtruth-model").empty()) {
@@ -374,13 +372,17 @@ int Localize(const std::vector<std::string>& args) {
   options.mode = mode;
   options.parallel = flags.GetBool("parallel");
   options.guided_refinement = flags.GetBool("guided-refinement");
-  const Localizer localizer(map, options);
   std::vector<GpsPrior> priors;
+  PosePrior prior_bounds;
   if (!flags.GetString("prior").empty()) {
+    prior_bounds.position_uncertainty = flags.GetDouble("prior-position-m");
+    prior_bounds.heading_uncertainty = flags.GetDouble("prior-heading-deg") * M_PI / 180;
+    prior_bounds.Check("flags --prior-position-m / --prior-heading-deg:");
     priors = ReadGpsPriors(flags.GetString("prior"));
     RIGLOC_CHECK_INPUT(priors.size() == traversal.frames.size(), flags.GetString("prior"), ": has ",
                        priors.size(), " priors for ", traversal.frames.size(), " frames");
   }
+  const Localizer localizer(map, options);
   std::vector<StampedPose> poses;
   std::vector<FrameStats> stats;
   Progress progress("localizing", traversal.frames.size());
@@ -388,12 +390,9 @@ int Localize(const std::vector<std::string>& args) {
     const auto& frame = traversal.frames[i];
     std::optional<PosePrior> prior;
     if (!priors.empty()) {
-      prior.emplace();
+      prior = prior_bounds;
       prior->position_in_world = priors[i].position_in_world;
       prior->heading = priors[i].heading;
-      prior->position_uncertainty = flags.GetDouble("prior-position-m");
-      prior->heading_uncertainty = flags.GetDouble("prior-heading-deg") * M_PI / 180;
-      prior->Check("flag --prior-position-m / --prior-heading-deg");
     }
     const LocalizationResult result =
         localizer.Localize(traversal.rig, frame, mode, prior ? &*prior : nullptr);
