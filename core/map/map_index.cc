@@ -61,7 +61,7 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads) {
   if (num_neighbors > 0) {
     ParallelFor(num_points, num_threads, [&](size_t begin, size_t end) {
       std::vector<uint32_t> stamp(num_points, 0);
-      std::vector<std::pair<double, uint32_t>> candidates;
+      std::vector<std::pair<float, uint32_t>> candidates;
       for (size_t p = begin; p < end; ++p) {
         candidates.clear();
         const uint32_t mark = static_cast<uint32_t>(p + 1);
@@ -72,11 +72,15 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads) {
             const uint32_t q = image_points[j];
             if (stamp[q] == mark) continue;
             stamp[q] = mark;
-            candidates.emplace_back((map.points_in_world[q] - map.points_in_world[p]).squaredNorm(), q);
+            candidates.emplace_back(
+                static_cast<float>((map.points_in_world[q] - map.points_in_world[p]).squaredNorm()), q);
           }
         }
+        // The `keep` nearest by (distance, id), in that order: selection, then a sort of those.
         const size_t keep = std::min<size_t>(candidates.size(), num_neighbors);
-        std::partial_sort(candidates.begin(), candidates.begin() + keep, candidates.end());
+        if (keep < candidates.size())
+          std::nth_element(candidates.begin(), candidates.begin() + keep, candidates.end());
+        std::sort(candidates.begin(), candidates.begin() + keep);
         neighbors[p].reserve(keep);
         for (size_t i = 0; i < keep; ++i) neighbors[p].push_back(candidates[i].second);
       }

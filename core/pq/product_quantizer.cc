@@ -3,6 +3,7 @@
 #include <limits>
 
 #include "core/util/error.h"
+#include "core/util/simd.h"
 
 namespace rigloc {
 
@@ -14,11 +15,16 @@ ProductQuantizer::ProductQuantizer(int dim, int num_subspaces, std::vector<float
                      "product quantizer: codebooks hold ", codebooks_.size(), " floats, expected ",
                      static_cast<size_t>(dim) * kNumCentroids);
   centroid_norms_.resize(static_cast<size_t>(num_subspaces) * kNumCentroids);
+  transposed_.resize(codebooks_.size());
+  const int d = sub_dim();
   for (int m = 0; m < num_subspaces; ++m)
     for (int k = 0; k < kNumCentroids; ++k) {
       const float* c = Centroid(m, k);
       float norm = 0;
-      for (int i = 0; i < sub_dim(); ++i) norm += c[i] * c[i];
+      for (int i = 0; i < d; ++i) {
+        norm += c[i] * c[i];
+        transposed_[(static_cast<size_t>(m) * d + i) * kNumCentroids + k] = c[i];
+      }
       centroid_norms_[m * kNumCentroids + k] = norm;
     }
 }
@@ -76,17 +82,8 @@ void ProductQuantizer::Decode(const uint8_t* code, float* vector) const {
 }
 
 void ProductQuantizer::ComputeDistanceTable(const float* vector, float* table) const {
-  // T[m][k] = ||x_m||^2 - 2 c_{m,k} . x_m + ||c_{m,k}||^2, one matrix-vector product per sub-space.
-  const int d = sub_dim();
-  for (int m = 0; m < num_subspaces_; ++m) {
-    const Eigen::Map<const Eigen::VectorXf> x(vector + m * d, d);
-    const Eigen::Map<const RowMatrixXf> centroids(Centroid(m, 0), kNumCentroids, d);
-    Eigen::Map<Eigen::VectorXf> out(table + m * kNumCentroids, kNumCentroids);
-    const Eigen::Map<const Eigen::VectorXf> norms(centroid_norms_.data() + m * kNumCentroids,
-                                                  kNumCentroids);
-    out.noalias() = norms - 2.0f * (centroids * x);
-    out.array() += x.squaredNorm();
-  }
+  // T[m][k] = ||x_m||^2 - 2 c_{m,k} . x_m + ||c_{m,k}||^2 (core/util/simd.h).
+  PqDistanceTable(vector, transposed_.data(), centroid_norms_.data(), num_subspaces_, sub_dim(), table);
 }
 
 }  // namespace rigloc

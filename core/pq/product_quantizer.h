@@ -63,6 +63,7 @@ class ProductQuantizer {
   int num_subspaces_ = 0;
   std::vector<float> codebooks_;
   std::vector<float> centroid_norms_;  // ||c_{m,k}||^2, for the distance tables
+  std::vector<float> transposed_;      // per sub-space: sub_dim rows of 256 components
 };
 
 }  // namespace rigloc

@@ -39,10 +39,11 @@ struct Vocabulary::Index {
   std::vector<RowMatrixXf> cell_centroids;
   std::vector<Eigen::VectorXf> cell_norms;
   std::vector<std::vector<int>> cell_words;
-  // kTwoLevelInt16: the same centres rounded to integers (row-major, 128 per row), exact norms.
-  std::vector<int16_t> coarse_i16;
+  // kTwoLevelInt16: the same centres rounded to fixed point and packed for the block kernel
+  // (core/util/simd.h), with their exact integer norms.
+  std::vector<int16_t> coarse_packed;
   std::vector<int32_t> coarse_norms_i32;
-  std::vector<std::vector<int16_t>> cell_centroids_i16;
+  std::vector<std::vector<int16_t>> cell_packed;
   std::vector<std::vector<int32_t>> cell_norms_i32;
 };
 
@@ -54,15 +55,21 @@ namespace {
 // 5 points of overcast localization on the demo world).
 constexpr float kFixedScale = 8;
 
-void RoundRows(const RowMatrixXf& rows, std::vector<int16_t>* out, std::vector<int32_t>* norms) {
-  out->resize(rows.size());
-  norms->assign(rows.rows(), 0);
-  for (Eigen::Index r = 0; r < rows.rows(); ++r)
+// Rounds the rows to fixed point and packs them for PackedDistancesI16; the norms are padded to
+// the packed rows with INT32_MAX, which no real row's distance reaches.
+void RoundAndPackRows(const RowMatrixXf& rows, std::vector<int16_t>* packed,
+                      std::vector<int32_t>* norms) {
+  std::vector<int16_t> rounded(rows.size());
+  norms->assign(PackedBlocks(rows.rows()) * kPackedBlockRows, std::numeric_limits<int32_t>::max());
+  for (Eigen::Index r = 0; r < rows.rows(); ++r) {
+    (*norms)[r] = 0;
     for (Eigen::Index k = 0; k < rows.cols(); ++k) {
       const int16_t value = static_cast<int16_t>(std::lround(kFixedScale * rows(r, k)));
-      (*out)[r * rows.cols() + k] = value;
+      rounded[r * rows.cols() + k] = value;
       (*norms)[r] += static_cast<int32_t>(value) * value;
     }
+  }
+  *packed = PackRowsI16(rounded.data(), rows.rows());
 }
 
 }  // namespace
@@ -82,7 +89,7 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
       index_(std::make_unique<Index>()) {
   RIGLOC_ASSERT(centroids_.rows() >= 2);
   if (assignment_ == WordAssignment::kTwoLevel || assignment_ == WordAssignment::kTwoLevelInt16) {
-    const int num_cells = std::max(
+    int num_cells = std::max(
         2, std::min<int>(static_cast<int>(std::lround(2 * std::sqrt(centroids_.rows()))),
                          static_cast<int>(centroids_.rows()) / 2));
     KMeansOptions kmeans;
@@ -90,13 +97,22 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
     kmeans.max_iterations = 20;
     kmeans.seed = 4242;
     kmeans.num_threads = 1;
-    index_->coarse = TrainKMeans(centroids_, kmeans);
-    index_->coarse_norms = index_->coarse.rowwise().squaredNorm();
+    const RowMatrixXf centres = TrainKMeans(centroids_, kmeans);
     std::vector<int> cell_of_word(centroids_.rows());
-    AssignNearestExact(centroids_, index_->coarse, 1, cell_of_word.data());
-    index_->cell_words.assign(num_cells, {});
+    AssignNearestExact(centroids_, centres, 1, cell_of_word.data());
+    std::vector<std::vector<int>> words_of_centre(centres.rows());
     for (Eigen::Index w = 0; w < centroids_.rows(); ++w)
-      index_->cell_words[cell_of_word[w]].push_back(static_cast<int>(w));
+      words_of_centre[cell_of_word[w]].push_back(static_cast<int>(w));
+    // Cells without words are dropped: searching one would waste a coarse candidate.
+    std::vector<int> kept;
+    for (Eigen::Index c = 0; c < centres.rows(); ++c)
+      if (!words_of_centre[c].empty()) {
+        kept.push_back(static_cast<int>(c));
+        index_->cell_words.push_back(std::move(words_of_centre[c]));
+      }
+    index_->coarse = centres(kept, Eigen::all);
+    index_->coarse_norms = index_->coarse.rowwise().squaredNorm();
+    num_cells = static_cast<int>(kept.size());
     index_->cell_centroids.resize(num_cells);
     index_->cell_norms.resize(num_cells);
     for (int c = 0; c < num_cells; ++c) {
@@ -112,11 +128,11 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
                          "vocabulary: two-level16 assignment needs centroid components within "
                          "[0, 255] (SIFT's range); they span [", centroids_.minCoeff(), ", ",
                          centroids_.maxCoeff(), "]");
-      RoundRows(index_->coarse, &index_->coarse_i16, &index_->coarse_norms_i32);
-      index_->cell_centroids_i16.resize(num_cells);
+      RoundAndPackRows(index_->coarse, &index_->coarse_packed, &index_->coarse_norms_i32);
+      index_->cell_packed.resize(num_cells);
       index_->cell_norms_i32.resize(num_cells);
       for (int c = 0; c < num_cells; ++c)
-        RoundRows(index_->cell_centroids[c], &index_->cell_centroids_i16[c], &index_->cell_norms_i32[c]);
+        RoundAndPackRows(index_->cell_centroids[c], &index_->cell_packed[c], &index_->cell_norms_i32[c]);
     }
     return;
   }
@@ -174,36 +190,71 @@ void Vocabulary::AssignTwoLevel(const float* descriptors, size_t n, int* words) 
   }
 }
 
+// Batched: all queries meet the coarse centres first; then the (query, cell) pairs are grouped
+// by cell, so that each cell's packed centroids are read once per batch and stay in L1 for all
+// the queries that search it (per-query search streamed ~50 KB of centroids from L3 per query).
+// Ties are broken by the smaller index (of the cell, of the word), so a descriptor's word does
+// not depend on the batch it comes in.
 void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* words) const {
-  const int num_cells = static_cast<int>(index_->coarse_norms_i32.size());
-  const int candidates = std::min(coarse_candidates_, num_cells);
-  std::vector<int32_t> dots(std::max<size_t>(num_cells, centroids_.rows()));
-  std::vector<std::pair<int32_t, int>> cells(num_cells);
-  alignas(32) int16_t query[128];
-  for (size_t i = 0; i < n; ++i) {
-    for (int k = 0; k < 128; ++k)
-      query[k] = static_cast<int16_t>(
-          std::lrint(kFixedScale * std::clamp(descriptors[128 * i + k], 0.f, 255.f)));
-    // ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c in fixed point, exact in int32.
-    DotProducts128I16(query, index_->coarse_i16.data(), num_cells, dots.data());
-    for (int c = 0; c < num_cells; ++c) cells[c] = {index_->coarse_norms_i32[c] - 2 * dots[c], c};
-    std::partial_sort(cells.begin(), cells.begin() + candidates, cells.end());
-    int32_t best = std::numeric_limits<int32_t>::max();
-    int best_word = 0;
-    for (int k = 0; k < candidates; ++k) {
-      const int cell = cells[k].second;
-      const size_t size = index_->cell_words[cell].size();
-      DotProducts128I16(query, index_->cell_centroids_i16[cell].data(), size, dots.data());
-      const int32_t* norms = index_->cell_norms_i32[cell].data();
-      for (size_t j = 0; j < size; ++j) {
-        const int32_t value = norms[j] - 2 * dots[j];
-        if (value < best) {
-          best = value;
-          best_word = index_->cell_words[cell][j];
+  const Index& index = *index_;
+  const size_t num_cells = index.cell_words.size();
+  const size_t candidates = std::min<size_t>(coarse_candidates_, num_cells);
+  const size_t coarse_blocks = PackedBlocks(num_cells);
+  size_t max_cell = 0;
+  for (const auto& cell : index.cell_words) max_cell = std::max(max_cell, cell.size());
+  constexpr size_t kBatch = 4096;   // queries per pass: 1 MB in fixed point
+  constexpr size_t kGroup = 64;     // queries per kernel call
+  const size_t stride = kPackedBlockRows * std::max(coarse_blocks, PackedBlocks(max_cell));
+  std::vector<int16_t> queries(128 * std::min(n, kBatch));
+  std::vector<int32_t> distances(kGroup * stride);
+  std::vector<const int16_t*> pointers(kGroup);
+  std::vector<int> cell_of_pair, pair_order, cell_begin(num_cells + 1), cell_fill(num_cells);
+  std::vector<int32_t> best;
+  for (size_t batch = 0; batch < n; batch += kBatch) {
+    const size_t m = std::min(kBatch, n - batch);
+    QuantizeI16(descriptors + 128 * batch, 128 * m, kFixedScale, queries.data());
+    // Coarse: ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c, exact in int32; keep the nearest cells.
+    cell_of_pair.resize(m * candidates);
+    for (size_t group = 0; group < m; group += kGroup) {
+      const size_t g = std::min(kGroup, m - group);
+      for (size_t q = 0; q < g; ++q) pointers[q] = queries.data() + 128 * (group + q);
+      PackedDistancesI16(pointers.data(), g, index.coarse_packed.data(),
+                         index.coarse_norms_i32.data(), coarse_blocks, distances.data(), stride);
+      for (size_t q = 0; q < g; ++q)
+        SmallestKI32(distances.data() + q * stride, num_cells, candidates,
+                     cell_of_pair.data() + (group + q) * candidates);
+    }
+    // Group the pairs by cell (counting sort), then search each cell for all its queries.
+    std::fill(cell_begin.begin(), cell_begin.end(), 0);
+    for (int cell : cell_of_pair) ++cell_begin[cell + 1];
+    for (size_t c = 0; c < num_cells; ++c) cell_begin[c + 1] += cell_begin[c];
+    std::copy(cell_begin.begin(), cell_begin.end() - 1, cell_fill.begin());
+    pair_order.resize(cell_of_pair.size());
+    for (size_t pair = 0; pair < cell_of_pair.size(); ++pair)
+      pair_order[cell_fill[cell_of_pair[pair]]++] = static_cast<int>(pair / candidates);
+    best.assign(m, std::numeric_limits<int32_t>::max());
+    int* batch_words = words + batch;
+    std::fill(batch_words, batch_words + m, -1);
+    for (size_t cell = 0; cell < num_cells; ++cell) {
+      const std::vector<int>& cell_words = index.cell_words[cell];
+      const size_t blocks = PackedBlocks(cell_words.size());
+      for (int begin = cell_begin[cell]; begin < cell_begin[cell + 1]; begin += kGroup) {
+        const size_t g = std::min<size_t>(kGroup, cell_begin[cell + 1] - begin);
+        for (size_t q = 0; q < g; ++q) pointers[q] = queries.data() + 128 * pair_order[begin + q];
+        PackedDistancesI16(pointers.data(), g, index.cell_packed[cell].data(),
+                           index.cell_norms_i32[cell].data(), blocks, distances.data(), stride);
+        for (size_t q = 0; q < g; ++q) {
+          // The cell's nearest word: the first of equals, as a cell's words are ascending.
+          const int32_t* row = distances.data() + q * stride;
+          const size_t j = ArgMinI32(row, blocks * kPackedBlockRows);
+          const int query = pair_order[begin + q];
+          if (row[j] < best[query] || (row[j] == best[query] && cell_words[j] < batch_words[query])) {
+            best[query] = row[j];
+            batch_words[query] = cell_words[j];
+          }
         }
       }
     }
-    words[i] = best_word;
   }
 }
 
