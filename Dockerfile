@@ -4,7 +4,7 @@
 FROM debian:12 AS build
 WORKDIR /src
 COPY scripts/install_deps.sh scripts/install_deps.sh
-RUN ./scripts/install_deps.sh && rm -rf /var/lib/apt/lists/*
+RUN ./scripts/install_deps.sh --no-colmap && rm -rf /var/lib/apt/lists/*
 COPY . .
 RUN cmake -S . -B build -DCMAKE_BUILD_TYPE=Release -DRIGLOC_BUILD_TESTS=OFF -DRIGLOC_BUILD_BENCH=OFF \
  && cmake --build build -j"$(nproc)" --target rigloc-server rigloc-client rigloc

@@ -30,7 +30,7 @@ namespace {
 struct Row {
   std::string mode, condition;
   EvaluationSummary summary;
-  std::vector<double> latency_ms, localized_latency_ms, words_ms, matching_ms, ransac_ms;
+  std::vector<double> latency_ms, localized_latency_ms, rays_ms, words_ms, matching_ms, ransac_ms;
   std::vector<double> features_matched, comparisons, iterations, matches;
 };
 
@@ -38,10 +38,10 @@ double Median(const std::vector<double>& v) { return Percentile(v, 0.5); }
 
 void PrintTable(const std::vector<Row>& rows) {
   std::printf(
-      "\n%-9s %-18s %-9s %6s %6s %6s %6s %6s %6s | %7s %7s %7s %7s %8s | %6s %6s %6s | %6s %8s "
+      "\n%-9s %-18s %-9s %6s %6s %6s %6s %6s %6s | %7s %7s %7s %7s %8s | %5s %6s %6s %6s | %6s %8s "
       "%6s %5s\n",
       "workload", "mode", "cond", "loc%", "2/.25", "5/.5", "10/5", "15/10", "20/20", "med_ms",
-      "mean", "p90", "p99", "loc_med", "words", "match", "ransac", "feats", "compars", "iters",
+      "mean", "p90", "p99", "loc_med", "rays", "words", "match", "ransac", "feats", "compars", "iters",
       "match");
   for (const auto& r : rows) {
     const auto& s = r.summary;
@@ -51,12 +51,12 @@ void PrintTable(const std::vector<Row>& rows) {
     mean /= std::max<size_t>(1, sorted.size());
     std::printf(
         "%-9s %-18s %-9s %6.1f %6.1f %6.1f %6.1f %6.1f %6.1f | %7.2f %7.2f %7.2f %7.2f %8.2f | "
-        "%6.2f %6.2f %6.2f | %6.0f %8.0f %6.0f %5.0f\n",
+        "%5.2f %6.2f %6.2f %6.2f | %6.0f %8.0f %6.0f %5.0f\n",
         s.name.c_str(), r.mode.c_str(), r.condition.c_str(),
         s.num_frames ? 100.0 * s.num_estimates / s.num_frames : 0.0, s.class_percentages[0],
         s.class_percentages[1], s.class_percentages[2], s.class_percentages[3],
         s.class_percentages[4], Median(r.latency_ms), mean, Percentile(r.latency_ms, 0.9),
-        Percentile(r.latency_ms, 0.99), Median(r.localized_latency_ms), Median(r.words_ms),
+        Percentile(r.latency_ms, 0.99), Median(r.localized_latency_ms), Median(r.rays_ms), Median(r.words_ms),
         Median(r.matching_ms), Median(r.ransac_ms), Median(r.features_matched),
         Median(r.comparisons), Median(r.iterations), Median(r.matches));
   }
@@ -140,7 +140,8 @@ int Run(int argc, char** argv) {
             row.localized_latency_ms.push_back(s.time_total_ms);
             estimates[m].push_back({traversal.frames[f].timestamp, result.world_from_rig()});
           }
-          row.words_ms.push_back(s.time_words_ms + s.time_rays_ms);
+          row.rays_ms.push_back(s.time_rays_ms);
+          row.words_ms.push_back(s.time_words_ms);
           row.matching_ms.push_back(s.time_matching_ms);
           row.ransac_ms.push_back(s.time_ransac_ms + s.time_refine_ms);
           row.features_matched.push_back(static_cast<double>(s.features_matched));

@@ -7,6 +7,7 @@
 #include "core/io/binary_io.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
+#include "core/map/map_index.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
 
@@ -34,6 +35,26 @@ TEST(MapBuilderTest, BuildsConsistentMapFromSyntheticReconstruction) {
     ASSERT_EQ(map.point_ids[p], id);
     EXPECT_EQ(map.point_image_offsets[p + 1] - map.point_image_offsets[p] > 0, !point.track.empty());
     ++p;
+  }
+}
+
+// The grid search is an accelerator: it must give exactly the enumeration's neighbour lists,
+// for a neighbour count most points reach inside their cells and for one few do (fallbacks).
+TEST(MapIndexTest, GridNeighboursEqualEnumeratedOnes) {
+  const Map& map = test::GetSmallWorld().map;
+  for (int num_neighbors : {20, 200}) {
+    const MapIndex grid = BuildMapIndex(map, num_neighbors, 2, NeighborSearch::kGrid);
+    const MapIndex enumerated = BuildMapIndex(map, num_neighbors, 2, NeighborSearch::kEnumerate);
+    ASSERT_EQ(grid.neighbor_offsets, enumerated.neighbor_offsets) << num_neighbors << " neighbours";
+    EXPECT_EQ(grid.neighbors, enumerated.neighbors) << num_neighbors << " neighbours";
+    size_t full = 0;
+    for (size_t p = 0; p < map.num_points(); ++p)
+      full += grid.neighbor_offsets[p + 1] - grid.neighbor_offsets[p] == static_cast<uint32_t>(num_neighbors);
+    std::printf("%d neighbours: %zu of %zu points have a full list\n", num_neighbors, full, map.num_points());
+    EXPECT_GT(full, 0u);
+    for (size_t p = 0; p < map.num_points(); p += 101)
+      for (uint32_t i = grid.neighbor_offsets[p]; i < grid.neighbor_offsets[p + 1]; ++i)
+        EXPECT_TRUE(Covisible(map, static_cast<uint32_t>(p), grid.neighbors[i]));
   }
 }
 

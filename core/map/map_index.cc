@@ -1,6 +1,8 @@
 #include "core/map/map_index.h"
 
 #include <algorithm>
+#include <cmath>
+#include <unordered_map>
 
 #include "core/util/parallel.h"
 
@@ -26,7 +28,7 @@ bool Covisible(const Map& map, uint32_t point_a, uint32_t point_b) {
   return false;
 }
 
-MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads) {
+MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, NeighborSearch search) {
   MapIndex index;
   index.num_neighbors = num_neighbors;
   const size_t num_points = map.num_points();
@@ -56,33 +58,113 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads) {
         image_points[cursor[map.point_images[k]]++] = static_cast<uint32_t>(p);
   }
 
-  // Nearest co-visible neighbours per point.
+  // Nearest co-visible neighbours per point, by (squared distance, id).
+  using Candidate = std::pair<float, uint32_t>;
+  auto squared_distance = [&](uint32_t p, uint32_t q) {
+    return static_cast<float>((map.points_in_world[q] - map.points_in_world[p]).squaredNorm());
+  };
+  // All co-visible points of p, nearest `keep` first (the reference definition).
+  auto enumerate = [&](uint32_t p, std::vector<uint32_t>& stamp, std::vector<Candidate>& candidates,
+                       std::vector<uint32_t>* out) {
+    candidates.clear();
+    const uint32_t mark = p + 1;
+    stamp[p] = mark;
+    for (uint32_t k = map.point_image_offsets[p]; k < map.point_image_offsets[p + 1]; ++k) {
+      const uint32_t image = map.point_images[k];
+      for (uint32_t j = image_offsets[image]; j < image_offsets[image + 1]; ++j) {
+        const uint32_t q = image_points[j];
+        if (stamp[q] == mark) continue;
+        stamp[q] = mark;
+        candidates.emplace_back(squared_distance(p, q), q);
+      }
+    }
+    const size_t keep = std::min<size_t>(candidates.size(), num_neighbors);
+    if (keep < candidates.size())
+      std::nth_element(candidates.begin(), candidates.begin() + keep, candidates.end());
+    std::sort(candidates.begin(), candidates.begin() + keep);
+    out->clear();
+    for (size_t i = 0; i < keep; ++i) out->push_back(candidates[i].second);
+  };
+
+  // The grid: cell size = the 90th percentile, over a sample of points, of the distance to the
+  // num_neighbors-th co-visible neighbour, so that most points are decided within their cells.
+  float cell = 0;
+  std::unordered_map<uint64_t, std::pair<uint32_t, uint32_t>> cells;  // key -> range in `by_cell`
+  std::vector<uint32_t> by_cell;
+  auto key_of = [&](const Eigen::Vector3d& x, int dx, int dy, int dz) {
+    const auto c = [&](double v, int d) {
+      return static_cast<uint64_t>(static_cast<int64_t>(std::floor(v / cell)) + d + (1 << 20)) & 0x1FFFFF;
+    };
+    return (c(x.x(), dx) << 42) | (c(x.y(), dy) << 21) | c(x.z(), dz);
+  };
+  if (num_neighbors > 0 && search == NeighborSearch::kGrid && num_points > 0) {
+    std::vector<uint32_t> stamp(num_points, 0), list;
+    std::vector<Candidate> candidates;
+    std::vector<float> reach;
+    const size_t step = std::max<size_t>(1, num_points / 256);
+    for (size_t p = 0; p < num_points; p += step) {
+      enumerate(static_cast<uint32_t>(p), stamp, candidates, &list);
+      if (list.size() == static_cast<size_t>(num_neighbors))
+        reach.push_back(std::sqrt(squared_distance(static_cast<uint32_t>(p), list.back())));
+    }
+    if (!reach.empty()) {
+      std::nth_element(reach.begin(), reach.begin() + reach.size() * 9 / 10, reach.end());
+      cell = std::max(reach[reach.size() * 9 / 10], 1e-3f);
+      std::vector<std::pair<uint64_t, uint32_t>> keyed(num_points);
+      for (size_t p = 0; p < num_points; ++p)
+        keyed[p] = {key_of(map.points_in_world[p], 0, 0, 0), static_cast<uint32_t>(p)};
+      std::sort(keyed.begin(), keyed.end());
+      by_cell.resize(num_points);
+      for (size_t i = 0; i < num_points; ++i) {
+        by_cell[i] = keyed[i].second;
+        auto [it, inserted] = cells.try_emplace(keyed[i].first, static_cast<uint32_t>(i), static_cast<uint32_t>(i));
+        it->second.second = static_cast<uint32_t>(i + 1);
+      }
+    }
+  }
+
   std::vector<std::vector<uint32_t>> neighbors(num_points);
   if (num_neighbors > 0) {
     ParallelFor(num_points, num_threads, [&](size_t begin, size_t end) {
       std::vector<uint32_t> stamp(num_points, 0);
-      std::vector<std::pair<float, uint32_t>> candidates;
+      std::vector<Candidate> candidates;
+      const float cell_squared = cell * cell;
       for (size_t p = begin; p < end; ++p) {
-        candidates.clear();
-        const uint32_t mark = static_cast<uint32_t>(p + 1);
-        stamp[p] = mark;
-        for (uint32_t k = map.point_image_offsets[p]; k < map.point_image_offsets[p + 1]; ++k) {
-          const uint32_t image = map.point_images[k];
-          for (uint32_t j = image_offsets[image]; j < image_offsets[image + 1]; ++j) {
-            const uint32_t q = image_points[j];
-            if (stamp[q] == mark) continue;
-            stamp[q] = mark;
-            candidates.emplace_back(
-                static_cast<float>((map.points_in_world[q] - map.points_in_world[p]).squaredNorm()), q);
+        const uint32_t point = static_cast<uint32_t>(p);
+        // Cells within `ring` of the point's: every point within ring * cell is a candidate.
+        bool found = false;
+        for (int ring = 1; ring <= 2 && cell > 0 && !found; ++ring) {
+          candidates.clear();
+          const Eigen::Vector3d& x = map.points_in_world[p];
+          const float reach = ring * ring * cell_squared;
+          for (int dx = -ring; dx <= ring; ++dx)
+            for (int dy = -ring; dy <= ring; ++dy)
+              for (int dz = -ring; dz <= ring; ++dz) {
+                const auto it = cells.find(key_of(x, dx, dy, dz));
+                if (it == cells.end()) continue;
+                for (uint32_t i = it->second.first; i < it->second.second; ++i) {
+                  const uint32_t q = by_cell[i];
+                  const float d = squared_distance(point, q);
+                  if (q != point && d <= reach) candidates.emplace_back(d, q);
+                }
+              }
+          // Nearest first, co-visible ones kept; sorted in growing slices, as most points need
+          // only the nearest few hundred candidates.
+          std::vector<uint32_t>& out = neighbors[p];
+          out.clear();
+          const size_t wanted = static_cast<size_t>(num_neighbors);
+          for (size_t done = 0; out.size() < wanted && done < candidates.size();) {
+            const size_t next = std::min(candidates.size(), std::max(2 * wanted, 2 * done));
+            if (next < candidates.size())
+              std::nth_element(candidates.begin() + done, candidates.begin() + next, candidates.end());
+            std::sort(candidates.begin() + done, candidates.begin() + next);
+            for (; done < next && out.size() < wanted; ++done)
+              if (Covisible(map, point, candidates[done].second)) out.push_back(candidates[done].second);
           }
+          found = out.size() == wanted;
         }
-        // The `keep` nearest by (distance, id), in that order: selection, then a sort of those.
-        const size_t keep = std::min<size_t>(candidates.size(), num_neighbors);
-        if (keep < candidates.size())
-          std::nth_element(candidates.begin(), candidates.begin() + keep, candidates.end());
-        std::sort(candidates.begin(), candidates.begin() + keep);
-        neighbors[p].reserve(keep);
-        for (size_t i = 0; i < keep; ++i) neighbors[p].push_back(candidates[i].second);
+        if (found) continue;
+        enumerate(point, stamp, candidates, &neighbors[p]);
       }
     });
   }

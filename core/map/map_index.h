@@ -22,7 +22,16 @@ struct MapIndex {
   size_t MemoryBytes() const;
 };
 
-MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads);
+// How the co-visible neighbours are found; both give the same lists.
+//  kEnumerate: every point of every image that saw the point (tens of thousands per point on a
+//    dense map); kGrid (default): the points in the 27 grid cells around the point (then 125),
+//    nearest first, checked for co-visibility; exact when `num_neighbors` co-visible points lie
+//    within the cell size (twice it; anything outside those cells is farther), otherwise that
+//    point is enumerated.
+enum class NeighborSearch { kGrid, kEnumerate };
+
+MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads,
+                       NeighborSearch search = NeighborSearch::kGrid);
 
 // Whether two points were seen together in a mapping image (sorted image lists).
 bool Covisible(const Map& map, uint32_t point_a, uint32_t point_b);
