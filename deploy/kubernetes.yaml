@@ -41,5 +41,10 @@ metadata:
   name: rigloc-server
 spec:
   selector: {app: rigloc-server}
+  # Vehicle sessions live in one replica's memory: a vehicle that reconnects (to resume its
+  # session within --session-idle-timeout) must reach the same pod.
+  sessionAffinity: ClientIP
+  sessionAffinityConfig:
+    clientIP: {timeoutSeconds: 600}
   ports:
     - {name: grpc, port: 50051, targetPort: grpc}

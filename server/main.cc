@@ -44,6 +44,8 @@ int main(int argc, char** argv) {
   flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
   flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
   flags.AddInt("max-sessions", 1000, "sessions held at once");
+  flags.AddInt("session-worker-nice", 5,
+               "nice value of the localization workers, 0-19 (VIO answers go first)");
   flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
   try {
     if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
@@ -75,6 +77,9 @@ int main(int argc, char** argv) {
     options.sessions.idle_timeout_s = flags.GetDouble("session-idle-timeout");
     options.sessions.threads = static_cast<int>(flags.GetInt("session-threads"));
     options.sessions.max_sessions = static_cast<size_t>(flags.GetInt("max-sessions"));
+    RIGLOC_CHECK_INPUT(flags.GetInt("session-worker-nice") >= 0 && flags.GetInt("session-worker-nice") <= 19,
+                       "flag --session-worker-nice must be within 0-19, got ", flags.GetInt("session-worker-nice"));
+    options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
     options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
     RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
 

@@ -1,5 +1,12 @@
 #include "server/session_manager.h"
 
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+
 #include <grpcpp/grpcpp.h>
 #include <spdlog/spdlog.h>
 
@@ -67,6 +74,7 @@ bool SessionOptions::IsValid(std::string* error) const {
   if (!(idle_timeout_s > 0)) message << "idle_timeout_s = " << idle_timeout_s << ". Violated constraint: idle_timeout_s > 0";
   else if (max_sessions < 1) message << "max_sessions = " << max_sessions << ". Violated constraint: max_sessions >= 1";
   else if (threads < 1) message << "threads = " << threads << ". Violated constraint: threads >= 1";
+  else if (worker_nice < 0 || worker_nice > 19) message << "worker_nice = " << worker_nice << ". Violated constraint: 0 <= worker_nice <= 19";
   else if (max_features_per_camera < 1) message << "max_features_per_camera = 0. Violated constraint: max_features_per_camera >= 1";
   else if (!fusion.IsValid(error)) return false;
   else return true;
@@ -326,6 +334,11 @@ void SessionManager::Reap() {
 }
 
 void SessionManager::Work() {
+  // Per thread on Linux: setpriority on the thread id; threads started from here inherit it.
+  if (options_.worker_nice > 0 &&
+      setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), options_.worker_nice) != 0)
+    spdlog::warn("session worker: could not lower its priority (nice {}): {}", options_.worker_nice,
+                 std::strerror(errno));
   std::unique_lock<std::mutex> lock(work_mutex_);
   while (true) {
     work_ready_.wait(lock, [this] { return stop_ || !work_.empty(); });

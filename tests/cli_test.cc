@@ -66,6 +66,7 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   // Sessions, fusion evaluation, real images.
   ExpectCli({"server/rigloc-server --map x --session-threads 0", 2, "threads = 0"});
   ExpectCli({"server/rigloc-server --map x --max-sessions 0", 2, "--max-sessions"});
+  ExpectCli({"server/rigloc-server --map x --session-worker-nice 20", 2, "--session-worker-nice must be within 0-19, got 20"});
   ExpectCli({"server/rigloc-server --map x --session-idle-timeout -1", 2, "idle_timeout_s = -1"});
   ExpectCli({"server/rigloc-server --map x --fusion-window 1", 2, "window_size = 1"});
   ExpectCli({"client/rigloc-client session --query q --out-dir o --speed -1", 2, "--speed"});
