@@ -73,10 +73,11 @@ TEST(SimdTest, ArgMinIsTheFirstSmallest) {
 
 TEST(SimdTest, SmallestKOrdersByValueThenIndex) {
   std::mt19937_64 rng(test::TestSeed());
-  std::uniform_int_distribution<int> value(-20, 20);  // many ties
-  for (size_t n : {size_t(1), size_t(5), size_t(8), size_t(31), size_t(181)}) {
+  for (int range : {20, 1 << 20})  // many ties, few ties
+  for (size_t n : {size_t(1), size_t(5), size_t(8), size_t(31), size_t(32), size_t(47), size_t(181)}) {
     for (size_t k : {size_t(1), size_t(3), size_t(4)}) {
       if (k > n) continue;
+      std::uniform_int_distribution<int> value(-range, range);
       std::vector<int32_t> values(n);
       for (auto& v : values) v = value(rng);
       std::vector<int> order(n);

@@ -1,5 +1,6 @@
 #include "core/util/simd.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -180,6 +181,49 @@ __attribute__((target("avx2"))) void SmallestKAvx2(const int32_t* values, size_t
     if (values[i] < threshold) threshold = InsertSmallest(values, static_cast<int>(i), k, best);
 }
 
+// GCC 12's AVX-512 intrinsics pass _mm512_undefined_epi32() as the unused merge source, which
+// -Wmaybe-uninitialized reports as a use of an uninitialized value: a known false positive.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+// AVX-512: the 16 lane minimums are 16 of the values, so their k-th smallest bounds the k-th
+// smallest of all from above; only the (few) values at or below it are ranked.
+__attribute__((target("avx512f"))) void SmallestKAvx512(const int32_t* values, size_t n, size_t k,
+                                                       int* best) {
+  if (n < 32 || k > 16) {
+    SmallestKAvx2(values, n, k, best);
+    return;
+  }
+  __m512i low = _mm512_set1_epi32(INT32_MAX);
+  size_t i = 0;
+  for (; i + 16 <= n; i += 16) low = _mm512_min_epi32(low, _mm512_loadu_si512(values + i));
+  alignas(64) int32_t lanes[16];
+  _mm512_store_si512(lanes, low);
+  for (; i < n; ++i) lanes[i % 16] = values[i] < lanes[i % 16] ? values[i] : lanes[i % 16];
+  std::nth_element(lanes, lanes + (k - 1), lanes + 16);
+  const __m512i bound = _mm512_set1_epi32(lanes[k - 1]);
+  // Candidates in index order, then ranked by (value, index).
+  int candidates[64];
+  size_t count = 0;
+  for (i = 0; i + 16 <= n; i += 16) {
+    __mmask16 mask = _mm512_cmple_epi32_mask(_mm512_loadu_si512(values + i), bound);
+    while (mask != 0 && count < 64) {
+      candidates[count++] = static_cast<int>(i) + __builtin_ctz(mask);
+      mask &= static_cast<__mmask16>(mask - 1);
+    }
+  }
+  for (; i < n && count < 64; ++i)
+    if (values[i] <= lanes[k - 1]) candidates[count++] = static_cast<int>(i);
+  if (count >= 64) {  // many ties at the bound: rank everything
+    SmallestKAvx2(values, n, k, best);
+    return;
+  }
+  std::partial_sort(candidates, candidates + k, candidates + count, [values](int a, int b) {
+    return values[a] < values[b] || (values[a] == values[b] && a < b);
+  });
+  std::copy(candidates, candidates + k, best);
+}
+#pragma GCC diagnostic pop
+
 __attribute__((target("avx2"))) void QuantizeAvx2(const float* values, size_t n, float scale,
                                                   int16_t* out) {
   const __m256 zero = _mm256_setzero_ps(), top = _mm256_set1_ps(255.f), s = _mm256_set1_ps(scale);
@@ -230,6 +274,36 @@ __attribute__((target("avx512f,avx512vnni"))) void PackedBlocksAvx512TwoFour(
   _mm512_storeu_si512(out[3] + kPackedBlockRows, _mm512_sub_epi32(m, _mm512_add_epi32(b3, b3)));
 }
 
+// One block and four queries (a cell's odd last block): 5 loads per 4 multiply-adds, even and
+// odd pairs apart for 8 chains.
+__attribute__((target("avx512f,avx512vnni"))) void PackedBlockAvx512OneFour(
+    const int16_t* const* queries, const int16_t* block, const int32_t* norms, int32_t* const* out) {
+  __m512i a0 = _mm512_setzero_si512(), a1 = a0, a2 = a0, a3 = a0, b0 = a0, b1 = a0, b2 = a0, b3 = a0;
+  const int16_t *q0 = queries[0], *q1 = queries[1], *q2 = queries[2], *q3 = queries[3];
+#pragma GCC unroll 4
+  for (size_t p = 0; p < kPairs; p += 2) {
+    const __m512i r = _mm512_loadu_si512(block + 2 * kPackedBlockRows * p);
+    const __m512i s = _mm512_loadu_si512(block + 2 * kPackedBlockRows * (p + 1));
+    a0 = _mm512_dpwssd_epi32(a0, r, _mm512_set1_epi32(Pair(q0, p)));
+    b0 = _mm512_dpwssd_epi32(b0, s, _mm512_set1_epi32(Pair(q0, p + 1)));
+    a1 = _mm512_dpwssd_epi32(a1, r, _mm512_set1_epi32(Pair(q1, p)));
+    b1 = _mm512_dpwssd_epi32(b1, s, _mm512_set1_epi32(Pair(q1, p + 1)));
+    a2 = _mm512_dpwssd_epi32(a2, r, _mm512_set1_epi32(Pair(q2, p)));
+    b2 = _mm512_dpwssd_epi32(b2, s, _mm512_set1_epi32(Pair(q2, p + 1)));
+    a3 = _mm512_dpwssd_epi32(a3, r, _mm512_set1_epi32(Pair(q3, p)));
+    b3 = _mm512_dpwssd_epi32(b3, s, _mm512_set1_epi32(Pair(q3, p + 1)));
+  }
+  const __m512i n = _mm512_loadu_si512(norms);
+  a0 = _mm512_add_epi32(a0, b0);
+  a1 = _mm512_add_epi32(a1, b1);
+  a2 = _mm512_add_epi32(a2, b2);
+  a3 = _mm512_add_epi32(a3, b3);
+  _mm512_storeu_si512(out[0], _mm512_sub_epi32(n, _mm512_add_epi32(a0, a0)));
+  _mm512_storeu_si512(out[1], _mm512_sub_epi32(n, _mm512_add_epi32(a1, a1)));
+  _mm512_storeu_si512(out[2], _mm512_sub_epi32(n, _mm512_add_epi32(a2, a2)));
+  _mm512_storeu_si512(out[3], _mm512_sub_epi32(n, _mm512_add_epi32(a3, a3)));
+}
+
 __attribute__((target("avx512f,avx512vnni"))) void PackedBlockAvx512One(const int16_t* query,
                                                                        const int16_t* block,
                                                                        const int32_t* norms,
@@ -257,6 +331,12 @@ __attribute__((target("avx512f,avx512vnni"))) void PackedBlocksAvx512(
       PackedBlocksAvx512TwoFour(queries, packed + b * kBlockValues, norms + b * kPackedBlockRows, shifted);
     }
   }
+  if (m == 4 && b < blocks) {
+    int32_t* const shifted[4] = {out[0] + b * kPackedBlockRows, out[1] + b * kPackedBlockRows,
+                                 out[2] + b * kPackedBlockRows, out[3] + b * kPackedBlockRows};
+    PackedBlockAvx512OneFour(queries, packed + b * kBlockValues, norms + b * kPackedBlockRows, shifted);
+    ++b;
+  }
   for (; b < blocks; ++b)
     for (size_t i = 0; i < m; ++i)
       PackedBlockAvx512One(queries[i], packed + b * kBlockValues, norms + b * kPackedBlockRows,
@@ -279,6 +359,36 @@ __attribute__((target("avx2,fma"))) void PqDistanceTableAvx2(const float* query,
         acc = _mm256_fmadd_ps(_mm256_set1_ps(-2.f * x[i]), _mm256_loadu_ps(columns + i * 256 + k), acc);
       _mm256_storeu_ps(table + m * 256 + k, _mm256_add_ps(acc, offset));
     }
+  }
+}
+
+// AVX-512: a sub-space's 256 entries in 16 accumulators, one broadcast per dimension.
+__attribute__((target("avx512f"))) void PqDistanceTableAvx512(const float* query,
+                                                             const float* transposed,
+                                                             const float* norms, int num_subspaces,
+                                                             int sub_dim, float* table) {
+  if (sub_dim != 8) {
+    PqDistanceTableAvx2(query, transposed, norms, num_subspaces, sub_dim, table);
+    return;
+  }
+  for (int m = 0; m < num_subspaces; ++m) {
+    const float* x = query + m * 8;
+    const float* columns = transposed + static_cast<size_t>(m) * 8 * 256;
+    __m512 acc[16];
+#pragma GCC unroll 16
+    for (int j = 0; j < 16; ++j) acc[j] = _mm512_loadu_ps(norms + m * 256 + 16 * j);
+#pragma GCC unroll 8
+    for (int i = 0; i < 8; ++i) {
+      const __m512 factor = _mm512_set1_ps(-2.f * x[i]);
+#pragma GCC unroll 16
+      for (int j = 0; j < 16; ++j)
+        acc[j] = _mm512_fmadd_ps(factor, _mm512_loadu_ps(columns + i * 256 + 16 * j), acc[j]);
+    }
+    float norm = 0;
+    for (int i = 0; i < 8; ++i) norm += x[i] * x[i];
+    const __m512 offset = _mm512_set1_ps(norm);
+#pragma GCC unroll 16
+    for (int j = 0; j < 16; ++j) _mm512_storeu_ps(table + m * 256 + 16 * j, _mm512_add_ps(acc[j], offset));
   }
 }
 
@@ -315,8 +425,11 @@ FloatKernel SelectFloatKernel() {
   const std::string limit = cap == nullptr ? "" : cap;
 #if defined(__x86_64__)
   __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && limit != "portable")
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && limit != "portable") {
+    if (__builtin_cpu_supports("avx512f") && limit != "avx2")
+      return {DotProductsAvx2, PqDistanceTableAvx512, "avx512"};
     return {DotProductsAvx2, PqDistanceTableAvx2, "avx2"};
+  }
 #endif
   return {DotProductsPortable, PqDistanceTablePortable, "portable"};
 }
@@ -348,7 +461,7 @@ PackedKernel SelectPackedKernel() {
   __builtin_cpu_init();
   if (__builtin_cpu_supports("avx2") && limit != "portable") {
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vnni") && limit != "avx2")
-      return {PackedBlocksAvx512, ArgMinAvx2, SmallestKAvx2, QuantizeAvx2, "avx512-vnni"};
+      return {PackedBlocksAvx512, ArgMinAvx2, SmallestKAvx512, QuantizeAvx2, "avx512-vnni"};
     return {EachBlock<PackedBlockAvx2>, ArgMinAvx2, SmallestKAvx2, QuantizeAvx2, "avx2"};
   }
 #endif
