@@ -26,7 +26,7 @@ rigloc_test(pq_test DEPS rigloc::pq)
 rigloc_test(vocabulary_test DEPS rigloc::vocabulary)
 # The kernel tests again with the vector kernels capped, so every kernel this CPU can run is
 # checked (core/util/simd.h).
-foreach(kernel avx2 portable)
+foreach(kernel avx2 sse2 portable)
   foreach(binary vocabulary_test pq_test)
     add_test(NAME ${binary}_${kernel} COMMAND ${binary})
     set_tests_properties(${binary}_${kernel} PROPERTIES ENVIRONMENT "RIGLOC_SIMD=${kernel}")

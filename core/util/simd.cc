@@ -57,12 +57,19 @@ inline int32_t Pair(const int16_t* query, size_t p) {
 // One block against up to 4 queries; out[i] receives norms[j] - 2 dot for the block's 16 rows.
 void PackedBlockPortable(const int16_t* const* queries, size_t m, const int16_t* block,
                          const int32_t* norms, int32_t* const* out) {
+  // Each row's pair read as one 32-bit word and split with shifts, so that compilers vectorize
+  // the 16 rows for the baseline instruction set.
   for (size_t i = 0; i < m; ++i) {
     int32_t sum[kPackedBlockRows] = {};
     for (size_t p = 0; p < kPairs; ++p) {
       const int32_t a = queries[i][2 * p], b = queries[i][2 * p + 1];
-      const int16_t* pairs = block + 2 * kPackedBlockRows * p;
-      for (size_t j = 0; j < kPackedBlockRows; ++j) sum[j] += a * pairs[2 * j] + b * pairs[2 * j + 1];
+      int32_t words[kPackedBlockRows];
+      std::memcpy(words, block + 2 * kPackedBlockRows * p, sizeof(words));
+      for (size_t j = 0; j < kPackedBlockRows; ++j) {
+        const int32_t low = static_cast<int32_t>(static_cast<uint32_t>(words[j]) << 16) >> 16;
+        const int32_t high = words[j] >> 16;  // little-endian: the pair's second value
+        sum[j] += a * low + b * high;
+      }
     }
     for (size_t j = 0; j < kPackedBlockRows; ++j) out[i][j] = norms[j] - 2 * sum[j];
   }
@@ -108,6 +115,24 @@ void QuantizePortable(const float* values, size_t n, float scale, int16_t* out) 
 }
 
 #if defined(__x86_64__)
+// SSE2 (every x86-64 CPU): four 4-lane quarters of the block, _mm_madd_epi16 as below.
+void PackedBlockSse2(const int16_t* const* queries, size_t m, const int16_t* block,
+                     const int32_t* norms, int32_t* const* out) {
+  for (size_t i = 0; i < m; ++i) {
+    __m128i sum[4] = {_mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128(), _mm_setzero_si128()};
+    for (size_t p = 0; p < kPairs; ++p) {
+      const int16_t* pairs = block + 2 * kPackedBlockRows * p;
+      const __m128i q = _mm_set1_epi32(Pair(queries[i], p));
+      for (int r = 0; r < 4; ++r)
+        sum[r] = _mm_add_epi32(sum[r], _mm_madd_epi16(q, _mm_loadu_si128(reinterpret_cast<const __m128i*>(pairs + 8 * r))));
+    }
+    for (int r = 0; r < 4; ++r) {
+      const __m128i n = _mm_loadu_si128(reinterpret_cast<const __m128i*>(norms + 4 * r));
+      _mm_storeu_si128(reinterpret_cast<__m128i*>(out[i] + 4 * r), _mm_sub_epi32(n, _mm_add_epi32(sum[r], sum[r])));
+    }
+  }
+}
+
 // AVX2: two 8-lane halves of the block; _mm256_madd_epi16 of a broadcast pair gives the pair's
 // contribution to 8 rows in int32.
 template <size_t M>
@@ -425,7 +450,8 @@ FloatKernel SelectFloatKernel() {
   const std::string limit = cap == nullptr ? "" : cap;
 #if defined(__x86_64__)
   __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && limit != "portable") {
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && limit != "portable" &&
+      limit != "sse2") {
     if (__builtin_cpu_supports("avx512f") && limit != "avx2")
       return {DotProductsAvx2, PqDistanceTableAvx512, "avx512"};
     return {DotProductsAvx2, PqDistanceTableAvx2, "avx2"};
@@ -453,17 +479,20 @@ struct PackedKernel {
   const char* name;
 };
 
-// RIGLOC_SIMD=avx2 or =portable caps the choice (the tests run every kernel this way).
+// RIGLOC_SIMD=avx2, =sse2 or =portable caps the choice (the tests run every kernel this way).
 PackedKernel SelectPackedKernel() {
   const char* cap = std::getenv("RIGLOC_SIMD");
   const std::string limit = cap == nullptr ? "" : cap;
 #if defined(__x86_64__)
   __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx2") && limit != "portable") {
+  if (__builtin_cpu_supports("avx2") && limit != "portable" && limit != "sse2") {
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vnni") && limit != "avx2")
       return {PackedBlocksAvx512, ArgMinAvx2, SmallestKAvx512, QuantizeAvx2, "avx512-vnni"};
     return {EachBlock<PackedBlockAvx2>, ArgMinAvx2, SmallestKAvx2, QuantizeAvx2, "avx2"};
   }
+#endif
+#if defined(__x86_64__)
+  if (limit != "portable") return {EachBlock<PackedBlockSse2>, ArgMinPortable, SmallestKPortable, QuantizePortable, "sse2"};
 #endif
   return {EachBlock<PackedBlockPortable>, ArgMinPortable, SmallestKPortable, QuantizePortable, "portable"};
 }

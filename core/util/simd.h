@@ -45,7 +45,8 @@ void SmallestKI32(const int32_t* values, size_t n, size_t k, int* indices);
 // descriptors (SIFT's range) in fixed point. The same result with every kernel.
 void QuantizeI16(const float* values, size_t n, float scale, int16_t* out);
 
-// The kernels in use ("avx512-vnni", "avx2", "portable"), for benchmarks and logs.
+// The kernels in use (packed: "avx512-vnni", "avx2", "sse2", "portable"; float: "avx512",
+// "avx2", "portable"), for benchmarks and logs.
 const char* FloatKernelName();
 const char* PackedKernelName();
 
