@@ -9,6 +9,7 @@
 #include "core/prior/pose_prior.h"
 #include "core/sim/world.h"
 #include "core/pq/product_quantizer.h"
+#include "core/util/simd.h"
 #include "core/vocabulary/vocabulary.h"
 
 namespace rigloc {
@@ -149,4 +150,13 @@ BENCHMARK(BM_PriorPreselection)->Arg(100000)->Arg(1000000)->Unit(benchmark::kMic
 }  // namespace
 }  // namespace rigloc
 
-BENCHMARK_MAIN();
+// The kernels chosen for this CPU (RIGLOC_SIMD caps them) head the output.
+int main(int argc, char** argv) {
+  benchmark::AddCustomContext("rigloc_packed_kernel", rigloc::PackedKernelName());
+  benchmark::AddCustomContext("rigloc_float_kernel", rigloc::FloatKernelName());
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}

@@ -45,6 +45,7 @@ struct Vocabulary::Index {
   std::vector<int32_t> coarse_norms_i32;
   std::vector<std::vector<int16_t>> cell_packed;
   std::vector<std::vector<int32_t>> cell_norms_i32;
+  size_t max_cell_words = 0;
 };
 
 namespace {
@@ -113,6 +114,8 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
     index_->coarse = centres(kept, Eigen::all);
     index_->coarse_norms = index_->coarse.rowwise().squaredNorm();
     num_cells = static_cast<int>(kept.size());
+    for (const auto& words : index_->cell_words)
+      index_->max_cell_words = std::max(index_->max_cell_words, words.size());
     index_->cell_centroids.resize(num_cells);
     index_->cell_norms.resize(num_cells);
     for (int c = 0; c < num_cells; ++c) {
@@ -200,16 +203,22 @@ void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* wo
   const size_t num_cells = index.cell_words.size();
   const size_t candidates = std::min<size_t>(coarse_candidates_, num_cells);
   const size_t coarse_blocks = PackedBlocks(num_cells);
-  size_t max_cell = 0;
-  for (const auto& cell : index.cell_words) max_cell = std::max(max_cell, cell.size());
   constexpr size_t kBatch = 4096;   // queries per pass: 1 MB in fixed point
   constexpr size_t kGroup = 64;     // queries per kernel call
-  const size_t stride = kPackedBlockRows * std::max(coarse_blocks, PackedBlocks(max_cell));
-  std::vector<int16_t> queries(128 * std::min(n, kBatch));
-  std::vector<int32_t> distances(kGroup * stride);
-  std::vector<const int16_t*> pointers(kGroup);
-  std::vector<int> cell_of_pair, pair_order, cell_begin(num_cells + 1), cell_fill(num_cells);
-  std::vector<int32_t> best;
+  const size_t stride = kPackedBlockRows * std::max(coarse_blocks, PackedBlocks(index.max_cell_words));
+  // Per-thread scratch, reused across calls (this runs for every camera of every frame).
+  thread_local struct {
+    std::vector<int16_t> queries;
+    std::vector<int32_t> distances, best;
+    std::vector<const int16_t*> pointers;
+    std::vector<int> cell_of_pair, pair_order, cell_begin, cell_fill;
+  } scratch;
+  auto& [queries, distances, best, pointers, cell_of_pair, pair_order, cell_begin, cell_fill] = scratch;
+  queries.resize(128 * std::min(n, kBatch));
+  distances.resize(kGroup * stride);
+  pointers.resize(kGroup);
+  cell_begin.resize(num_cells + 1);
+  cell_fill.resize(num_cells);
   for (size_t batch = 0; batch < n; batch += kBatch) {
     const size_t m = std::min(kBatch, n - batch);
     QuantizeI16(descriptors + 128 * batch, 128 * m, kFixedScale, queries.data());
