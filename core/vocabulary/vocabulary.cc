@@ -90,7 +90,7 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
       index_(std::make_unique<Index>()) {
   RIGLOC_ASSERT(centroids_.rows() >= 2);
   if (assignment_ == WordAssignment::kTwoLevel || assignment_ == WordAssignment::kTwoLevelInt16) {
-    int num_cells = std::max(
+    const int num_cells = std::max(
         2, std::min<int>(static_cast<int>(std::lround(2 * std::sqrt(centroids_.rows()))),
                          static_cast<int>(centroids_.rows()) / 2));
     KMeansOptions kmeans;
@@ -101,19 +101,13 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
     const RowMatrixXf centres = TrainKMeans(centroids_, kmeans);
     std::vector<int> cell_of_word(centroids_.rows());
     AssignNearestExact(centroids_, centres, 1, cell_of_word.data());
-    std::vector<std::vector<int>> words_of_centre(centres.rows());
+    // Cells without words stay (a query whose nearest cells include one searches fewer words):
+    // maps built before store words chosen this way, and the server must choose the same.
+    index_->cell_words.assign(centres.rows(), {});
     for (Eigen::Index w = 0; w < centroids_.rows(); ++w)
-      words_of_centre[cell_of_word[w]].push_back(static_cast<int>(w));
-    // Cells without words are dropped: searching one would waste a coarse candidate.
-    std::vector<int> kept;
-    for (Eigen::Index c = 0; c < centres.rows(); ++c)
-      if (!words_of_centre[c].empty()) {
-        kept.push_back(static_cast<int>(c));
-        index_->cell_words.push_back(std::move(words_of_centre[c]));
-      }
-    index_->coarse = centres(kept, Eigen::all);
+      index_->cell_words[cell_of_word[w]].push_back(static_cast<int>(w));
+    index_->coarse = centres;
     index_->coarse_norms = index_->coarse.rowwise().squaredNorm();
-    num_cells = static_cast<int>(kept.size());
     for (const auto& words : index_->cell_words)
       index_->max_cell_words = std::max(index_->max_cell_words, words.size());
     index_->cell_centroids.resize(num_cells);
@@ -196,8 +190,8 @@ void Vocabulary::AssignTwoLevel(const float* descriptors, size_t n, int* words) 
 // Batched: all queries meet the coarse centres first; then the (query, cell) pairs are grouped
 // by cell, so that each cell's packed centroids are read once per batch and stay in L1 for all
 // the queries that search it (per-query search streamed ~50 KB of centroids from L3 per query).
-// Ties are broken by the smaller index (of the cell, of the word), so a descriptor's word does
-// not depend on the batch it comes in.
+// The result is the per-descriptor search's: among equal distances the nearer-ranked cell, then
+// the smaller word wins, so a descriptor's word does not depend on the batch it comes in.
 void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* words) const {
   const Index& index = *index_;
   const size_t num_cells = index.cell_words.size();
@@ -211,9 +205,10 @@ void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* wo
     std::vector<int16_t> queries;
     std::vector<int32_t> distances, best;
     std::vector<const int16_t*> pointers;
-    std::vector<int> cell_of_pair, pair_order, cell_begin, cell_fill;
+    std::vector<int> cell_of_pair, pair_order, cell_begin, cell_fill, best_rank;
   } scratch;
-  auto& [queries, distances, best, pointers, cell_of_pair, pair_order, cell_begin, cell_fill] = scratch;
+  auto& [queries, distances, best, pointers, cell_of_pair, pair_order, cell_begin, cell_fill,
+         best_rank] = scratch;
   queries.resize(128 * std::min(n, kBatch));
   distances.resize(kGroup * stride);
   pointers.resize(kGroup);
@@ -240,25 +235,30 @@ void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* wo
     std::copy(cell_begin.begin(), cell_begin.end() - 1, cell_fill.begin());
     pair_order.resize(cell_of_pair.size());
     for (size_t pair = 0; pair < cell_of_pair.size(); ++pair)
-      pair_order[cell_fill[cell_of_pair[pair]]++] = static_cast<int>(pair / candidates);
+      pair_order[cell_fill[cell_of_pair[pair]]++] = static_cast<int>(pair);
     best.assign(m, std::numeric_limits<int32_t>::max());
+    best_rank.assign(m, static_cast<int>(candidates));
     int* batch_words = words + batch;
-    std::fill(batch_words, batch_words + m, -1);
+    std::fill(batch_words, batch_words + m, 0);
     for (size_t cell = 0; cell < num_cells; ++cell) {
       const std::vector<int>& cell_words = index.cell_words[cell];
+      if (cell_words.empty()) continue;
       const size_t blocks = PackedBlocks(cell_words.size());
       for (int begin = cell_begin[cell]; begin < cell_begin[cell + 1]; begin += kGroup) {
         const size_t g = std::min<size_t>(kGroup, cell_begin[cell + 1] - begin);
-        for (size_t q = 0; q < g; ++q) pointers[q] = queries.data() + 128 * pair_order[begin + q];
+        for (size_t q = 0; q < g; ++q)
+          pointers[q] = queries.data() + 128 * (pair_order[begin + q] / candidates);
         PackedDistancesI16(pointers.data(), g, index.cell_packed[cell].data(),
                            index.cell_norms_i32[cell].data(), blocks, distances.data(), stride);
         for (size_t q = 0; q < g; ++q) {
           // The cell's nearest word: the first of equals, as a cell's words are ascending.
           const int32_t* row = distances.data() + q * stride;
           const size_t j = ArgMinI32(row, blocks * kPackedBlockRows);
-          const int query = pair_order[begin + q];
-          if (row[j] < best[query] || (row[j] == best[query] && cell_words[j] < batch_words[query])) {
+          const int query = pair_order[begin + q] / static_cast<int>(candidates);
+          const int rank = pair_order[begin + q] % static_cast<int>(candidates);
+          if (row[j] < best[query] || (row[j] == best[query] && rank < best_rank[query])) {
             best[query] = row[j];
+            best_rank[query] = rank;
             batch_words[query] = cell_words[j];
           }
         }
