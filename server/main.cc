@@ -44,8 +44,9 @@ int main(int argc, char** argv) {
   flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
   flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
   flags.AddInt("max-sessions", 1000, "sessions held at once");
-  flags.AddInt("session-worker-nice", 5,
-               "nice value of the localization workers, 0-19 (VIO answers go first)");
+  flags.AddInt("session-worker-nice", 0,
+               "nice value of the localization workers, 0-19 (> 0: VIO answers go first, "
+               "workers starve under competing load)");
   flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
   try {
     if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {

@@ -46,10 +46,11 @@ struct SessionOptions {
   double idle_timeout_s = 30;
   size_t max_sessions = 1000;
   int threads = 2;  // localization workers shared by all sessions
-  // Nice value of the localization workers (and the RANSAC threads they start): frames and window
-  // solves yield the CPU to the stream threads that answer VIO updates, which must not wait
-  // behind a 10 ms localization on a busy machine. 0 = the process's own priority.
-  int worker_nice = 5;
+  // Nice value of the localization workers (and the RANSAC threads they start). > 0 lets the
+  // stream threads that answer VIO updates go first (loopback VIO round-trip p99 ~1 ms lower),
+  // but starves the workers when other work competes for the CPU (unary requests, other
+  // processes): frames are dropped and the fused error grows. 0 (default) = equal priority.
+  int worker_nice = 0;
   size_t max_features_per_camera = 20000;
   PoseFusionOptions fusion;
 
