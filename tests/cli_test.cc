@@ -78,6 +78,17 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
              2, "max_image_size = 5"});
 }
 
+// The kernel cap is an environment variable: a value that names no kernel is reported, not
+// silently taken as "no cap", and the program goes on.
+TEST(CliTest, UnknownSimdCapIsReported) {
+  std::string output;
+  const int code = test::RunCommand(
+      "RIGLOC_SIMD=avx9 " + test::BinDir() + "/tools/rigloc/rigloc map info --map /nonexistent.rlm", &output);
+  EXPECT_EQ(code, 2) << output;
+  EXPECT_NE(output.find("RIGLOC_SIMD='avx9' is not one of avx2, sse2, portable; ignored"), std::string::npos) << output;
+  EXPECT_NE(output.find("/nonexistent.rlm"), std::string::npos) << output;
+}
+
 TEST(CliTest, BadFilesGiveOneLineErrors) {
   const std::string dir = test::MakeTempDir("cli");
   std::ofstream(dir + "/junk.rlm") << "junk";

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <string>
@@ -299,6 +300,45 @@ __attribute__((target("avx512f,avx512vnni"))) void PackedBlocksAvx512TwoFour(
   _mm512_storeu_si512(out[3] + kPackedBlockRows, _mm512_sub_epi32(m, _mm512_add_epi32(b3, b3)));
 }
 
+// Three blocks and four queries: 7 loads feed 12 multiply-adds in 12 chains (a robotcar cell of
+// ~45 words is three blocks; the coarse level is a multiple of them).
+__attribute__((target("avx512f,avx512vnni"))) void PackedBlocksAvx512ThreeFour(
+    const int16_t* const* queries, const int16_t* block, const int32_t* norms, int32_t* const* out) {
+  __m512i a0 = _mm512_setzero_si512(), a1 = a0, a2 = a0, a3 = a0;
+  __m512i b0 = a0, b1 = a0, b2 = a0, b3 = a0, c0 = a0, c1 = a0, c2 = a0, c3 = a0;
+  const int16_t *q0 = queries[0], *q1 = queries[1], *q2 = queries[2], *q3 = queries[3];
+  const int16_t* second = block + kBlockValues;
+  const int16_t* third = block + 2 * kBlockValues;
+#pragma GCC unroll 2
+  for (size_t p = 0; p < kPairs; ++p) {
+    const __m512i r = _mm512_loadu_si512(block + 2 * kPackedBlockRows * p);
+    const __m512i s = _mm512_loadu_si512(second + 2 * kPackedBlockRows * p);
+    const __m512i t = _mm512_loadu_si512(third + 2 * kPackedBlockRows * p);
+    const __m512i p0 = _mm512_set1_epi32(Pair(q0, p)), p1 = _mm512_set1_epi32(Pair(q1, p));
+    const __m512i p2 = _mm512_set1_epi32(Pair(q2, p)), p3 = _mm512_set1_epi32(Pair(q3, p));
+    a0 = _mm512_dpwssd_epi32(a0, r, p0);
+    b0 = _mm512_dpwssd_epi32(b0, s, p0);
+    c0 = _mm512_dpwssd_epi32(c0, t, p0);
+    a1 = _mm512_dpwssd_epi32(a1, r, p1);
+    b1 = _mm512_dpwssd_epi32(b1, s, p1);
+    c1 = _mm512_dpwssd_epi32(c1, t, p1);
+    a2 = _mm512_dpwssd_epi32(a2, r, p2);
+    b2 = _mm512_dpwssd_epi32(b2, s, p2);
+    c2 = _mm512_dpwssd_epi32(c2, t, p2);
+    a3 = _mm512_dpwssd_epi32(a3, r, p3);
+    b3 = _mm512_dpwssd_epi32(b3, s, p3);
+    c3 = _mm512_dpwssd_epi32(c3, t, p3);
+  }
+  const __m512i n = _mm512_loadu_si512(norms), m = _mm512_loadu_si512(norms + kPackedBlockRows),
+                o = _mm512_loadu_si512(norms + 2 * kPackedBlockRows);
+  const __m512i* acc[4][3] = {{&a0, &b0, &c0}, {&a1, &b1, &c1}, {&a2, &b2, &c2}, {&a3, &b3, &c3}};
+  for (int i = 0; i < 4; ++i) {
+    _mm512_storeu_si512(out[i], _mm512_sub_epi32(n, _mm512_add_epi32(*acc[i][0], *acc[i][0])));
+    _mm512_storeu_si512(out[i] + kPackedBlockRows, _mm512_sub_epi32(m, _mm512_add_epi32(*acc[i][1], *acc[i][1])));
+    _mm512_storeu_si512(out[i] + 2 * kPackedBlockRows, _mm512_sub_epi32(o, _mm512_add_epi32(*acc[i][2], *acc[i][2])));
+  }
+}
+
 // One block and four queries (a cell's odd last block): 5 loads per 4 multiply-adds, even and
 // odd pairs apart for 8 chains.
 __attribute__((target("avx512f,avx512vnni"))) void PackedBlockAvx512OneFour(
@@ -350,6 +390,11 @@ __attribute__((target("avx512f,avx512vnni"))) void PackedBlocksAvx512(
     size_t blocks, int32_t* const* out) {
   size_t b = 0;
   if (m == 4) {
+    for (; b + 3 <= blocks; b += 3) {
+      int32_t* const shifted[4] = {out[0] + b * kPackedBlockRows, out[1] + b * kPackedBlockRows,
+                                   out[2] + b * kPackedBlockRows, out[3] + b * kPackedBlockRows};
+      PackedBlocksAvx512ThreeFour(queries, packed + b * kBlockValues, norms + b * kPackedBlockRows, shifted);
+    }
     for (; b + 2 <= blocks; b += 2) {
       int32_t* const shifted[4] = {out[0] + b * kPackedBlockRows, out[1] + b * kPackedBlockRows,
                                    out[2] + b * kPackedBlockRows, out[3] + b * kPackedBlockRows};
@@ -439,6 +484,20 @@ __attribute__((target("avx2,fma"))) void DotProductsAvx2(const float* query, con
 }
 #endif
 
+// The RIGLOC_SIMD cap ("" when unset); an unknown value is reported once and ignored.
+std::string SimdLimit() {
+  const char* cap = std::getenv("RIGLOC_SIMD");
+  const std::string limit = cap == nullptr ? "" : cap;
+  if (limit.empty() || limit == "avx2" || limit == "sse2" || limit == "portable") return limit;
+  static const bool reported = [&] {
+    std::fprintf(stderr, "rigloc: RIGLOC_SIMD='%s' is not one of avx2, sse2, portable; ignored\n",
+                 limit.c_str());
+    return true;
+  }();
+  (void)reported;
+  return "";
+}
+
 struct FloatKernel {
   void (*run)(const float*, const float*, size_t, float*);
   void (*pq_table)(const float*, const float*, const float*, int, int, float*);
@@ -446,8 +505,7 @@ struct FloatKernel {
 };
 
 FloatKernel SelectFloatKernel() {
-  const char* cap = std::getenv("RIGLOC_SIMD");
-  const std::string limit = cap == nullptr ? "" : cap;
+  const std::string limit = SimdLimit();
 #if defined(__x86_64__)
   __builtin_cpu_init();
   if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && limit != "portable" &&
@@ -481,8 +539,7 @@ struct PackedKernel {
 
 // RIGLOC_SIMD=avx2, =sse2 or =portable caps the choice (the tests run every kernel this way).
 PackedKernel SelectPackedKernel() {
-  const char* cap = std::getenv("RIGLOC_SIMD");
-  const std::string limit = cap == nullptr ? "" : cap;
+  const std::string limit = SimdLimit();
 #if defined(__x86_64__)
   __builtin_cpu_init();
   if (__builtin_cpu_supports("avx2") && limit != "portable" && limit != "sse2") {
