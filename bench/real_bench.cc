@@ -204,10 +204,5 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
-  try {
-    return rigloc::Run(argc, argv);
-  } catch (const rigloc::InputError& error) {
-    std::cerr << "rigloc-real-bench: " << error.what() << "\n";
-    return 2;
-  }
+  return rigloc::RunReportingInputErrors("rigloc-real-bench", [&] { return rigloc::Run(argc, argv); });
 }

@@ -196,10 +196,5 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
-  try {
-    return rigloc::Run(argc, argv);
-  } catch (const rigloc::InputError& error) {
-    std::cerr << "rigloc-bench: " << error.what() << "\n";
-    return 2;
-  }
+  return rigloc::RunReportingInputErrors("rigloc-bench", [&] { return rigloc::Run(argc, argv); });
 }

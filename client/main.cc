@@ -372,7 +372,7 @@ int main(int argc, char** argv) {
     flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
     flags.AddBool("verbose", false, "print every frame result");
   }
-  try {
+  return RunReportingInputErrors("rigloc-client", [&]() -> int {
     if (command != "health" && command != "map-info" && command != "replay" && command != "session")
       ThrowInputError("unknown command '", command, "' (health, map-info, replay, session)");
     if (!flags.Parse(std::vector<std::string>(argv + 2, argv + argc))) {
@@ -384,8 +384,5 @@ int main(int argc, char** argv) {
     if (command == "map-info") return MapInfo(flags);
     if (command == "session") return Session(flags);
     return Replay(flags);
-  } catch (const InputError& error) {
-    std::cerr << "rigloc-client: " << error.what() << "\n";
-    return 2;
-  }
+  });
 }

@@ -48,7 +48,7 @@ int main(int argc, char** argv) {
                "nice value of the localization workers, 0-19 (> 0: VIO answers go first, "
                "workers starve under competing load)");
   flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
-  try {
+  return RunReportingInputErrors("rigloc-server", [&]() -> int {
     if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
       std::cout << flags.Help();
       return 0;
@@ -117,8 +117,5 @@ int main(int argc, char** argv) {
     server->GetHealthCheckService()->SetServingStatus(false);
     server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
     return 0;
-  } catch (const InputError& error) {
-    std::cerr << "rigloc-server: " << error.what() << "\n";
-    return 2;
-  }
+  });
 }

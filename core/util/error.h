@@ -8,6 +8,7 @@
 
 #include <cstdio>
 #include <cstdlib>
+#include <iostream>
 #include <sstream>
 #include <stdexcept>
 #include <string>
@@ -18,6 +19,18 @@ class InputError : public std::runtime_error {
  public:
   explicit InputError(const std::string& message) : std::runtime_error(message) {}
 };
+
+// A program's main body: an InputError becomes one line "program: message" on stderr and exit
+// code 2, the convention of every rigloc executable.
+template <typename Body>
+int RunReportingInputErrors(const char* program, Body&& body) {
+  try {
+    return body();
+  } catch (const InputError& error) {
+    std::cerr << program << ": " << error.what() << "\n";
+    return 2;
+  }
+}
 
 namespace internal {
 template <typename... Args>

@@ -506,7 +506,7 @@ int main(int argc, char** argv) {
     std::cout << kUsage << "\n";
     return args.empty() ? 2 : 0;
   }
-  try {
+  return RunReportingInputErrors("rigloc", [&]() -> int {
     const std::string command = args[0];
     if (command == "sim") return Sim({args.begin() + 1, args.end()});
     if (command == "localize") return Localize({args.begin() + 1, args.end()});
@@ -525,8 +525,5 @@ int main(int argc, char** argv) {
     }
     ThrowInputError("unknown command '", command,
                     "' (sim, map build, map colmap, map info, query colmap, localize, eval)");
-  } catch (const InputError& error) {
-    std::cerr << "rigloc: " << error.what() << "\n";
-    return 2;
-  }
+  });
 }
