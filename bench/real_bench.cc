@@ -95,15 +95,12 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
     errors.method = (rig_size == 1 ? "rigloc single" : "rigloc rig of " + std::to_string(rig_size)) +
                     (localizer == &guided ? " +g" : "");
     for (size_t first = 0; first + rig_size <= queries.size(); ++first) {
-      RigCalibration rig;
+      const std::vector<const ColmapImage*> images(queries.begin() + first,
+                                                   queries.begin() + first + rig_size);
+      const RigCalibration rig = VirtualRig(model, images);
+      const Rigid3d world_from_rig = images.front()->cam_from_world.Inverse();  // ground truth
       std::vector<std::string> names;
-      const Rigid3d world_from_rig = queries[first]->cam_from_world.Inverse();
-      for (size_t c = 0; c < rig_size; ++c) {
-        const ColmapImage* image = queries[first + c];
-        rig.cameras.push_back({image->name, model.cameras.at(image->camera_id),
-                               image->cam_from_world * world_from_rig});
-        names.push_back(image->name);
-      }
+      for (const ColmapImage* image : images) names.push_back(image->name);
       const RigFrame frame =
           FramesFromDatabase(query_db, {{static_cast<double>(first), names}}).front();
       ++errors.queries;

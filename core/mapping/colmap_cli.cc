@@ -298,4 +298,14 @@ std::vector<RigFrame> FramesFromDatabase(
   return out;
 }
 
+RigCalibration VirtualRig(const ColmapModel& model, const std::vector<const ColmapImage*>& images) {
+  RIGLOC_ASSERT(!images.empty());
+  RigCalibration rig;
+  const Rigid3d world_from_rig = images.front()->cam_from_world.Inverse();
+  for (const ColmapImage* image : images)
+    rig.cameras.push_back({image->name, model.cameras.at(image->camera_id),
+                           image->cam_from_world * world_from_rig});
+  return rig;
+}
+
 }  // namespace rigloc

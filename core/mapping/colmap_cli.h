@@ -75,4 +75,8 @@ std::vector<RigFrame> FramesFromDatabase(
     const std::string& database_path,
     const std::vector<std::pair<double, std::vector<std::string>>>& frames);
 
+// A virtual rig of posed model images (e.g. consecutive photos of a static scene): the rig frame
+// is the first image's camera frame, cam_from_rig from the images' poses, cameras named by image.
+RigCalibration VirtualRig(const ColmapModel& model, const std::vector<const ColmapImage*>& images);
+
 }  // namespace rigloc
