@@ -4,6 +4,7 @@
 //   replay    stream a query traversal frame by frame and write the poses (TUM) and statistics
 //   session   replay a traversal as a vehicle's streaming session: frames, VIO and GPS in time
 //             order; write fused and localization poses, per-frame statistics, VIO latencies
+//   load      many vehicles' sessions at once (own connection each); a table per vehicle count
 #include <grpcpp/grpcpp.h>
 
 #include <algorithm>
@@ -12,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <sstream>
 #include <mutex>
 #include <thread>
 
@@ -24,9 +26,12 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
+#include "core/util/strings.h"
+#include "core/eval/trajectory.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
+#include "client/session_replay.h"
 
 namespace rigloc {
 namespace {
@@ -39,14 +44,9 @@ constexpr const char* kUsage =
     "  replay    --server ADDR --query DIR --out-poses FILE --out-stats FILE\n"
     "                                          localize every frame of a query traversal\n"
     "  session   --server ADDR --query DIR --out-dir DIR [--vehicle ID] [--speed X]\n"
-    "                                          replay a traversal as a streaming session";
-
-std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address) {
-  grpc::ChannelArguments arguments;
-  arguments.SetMaxReceiveMessageSize(64 << 20);
-  arguments.SetMaxSendMessageSize(64 << 20);
-  return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), arguments);
-}
+    "                                          replay a traversal as a streaming session\n"
+    "  load      --server ADDR --query DIR [--vehicles 1,4,16] [--speed X] [--max-frames N]\n"
+    "                                          many vehicles' sessions at once, one table row per count";
 
 std::chrono::system_clock::time_point Deadline(double seconds) {
   return std::chrono::system_clock::now() +
@@ -151,9 +151,7 @@ int Replay(const Flags& flags) {
   return 0;
 }
 
-// Replays a traversal as one vehicle's session: per VIO motion (in time order) first the GPS
-// fixes and then the frames up to its end time, paced at --speed times real time (0: as fast as
-// possible). A reader thread collects the responses.
+// Replays a traversal as one vehicle's session (client/session_replay.h) and writes what came back.
 int Session(const Flags& flags) {
   const double speed = flags.GetDouble("speed");
   RIGLOC_CHECK_INPUT(speed >= 0 && std::isfinite(speed), "flag --speed must be >= 0");
@@ -165,176 +163,185 @@ int Session(const Flags& flags) {
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   RIGLOC_CHECK_INPUT(!traversal.vio.empty(), flags.GetString("query"),
                      ": a session replay needs VIO motions (vio.txt)");
-  const bool verbose = flags.GetBool("verbose");
   const std::filesystem::path out_dir = flags.GetString("out-dir");
   std::filesystem::create_directories(out_dir);
 
+  ReplayOptions options;
+  options.vehicle = flags.GetString("vehicle");
+  options.speed = speed;
+  options.max_frames = static_cast<size_t>(flags.GetInt("max-frames"));
+  options.gps = flags.GetBool("gps");
+  options.mode = ModeFlag(flags.GetString("mode"));
+  options.resume = flags.GetBool("resume");
+  options.detach_after_frames = static_cast<size_t>(detach_after);
+  options.linger_s = flags.GetDouble("linger");
+  options.verbose = flags.GetBool("verbose");
+  const size_t num_frames = options.max_frames > 0
+                                ? std::min(traversal.frames.size(), options.max_frames)
+                                : traversal.frames.size();
+  Progress progress("session " + options.vehicle + " " + flags.GetString("query"), num_frames);
+  options.on_frame_sent = [&](size_t sent) { progress.Update(sent); };
   auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
-  grpc::ClientContext context;
-  auto stream = stub->Session(&context);
-
-  std::mutex mutex;
-  std::map<double, std::chrono::steady_clock::time_point> vio_sent;
-  std::vector<double> vio_latency_ms;
-  std::vector<StampedPose> fused, localizations;
-  std::vector<FrameStats> frame_stats;
-  std::map<std::string, size_t> decisions;
-  size_t gps_poses = 0, errors = 0;
-  v1::SessionResponse closed;
-  bool opened = false, resumed = false;
-  std::thread reader([&] {
-    v1::SessionResponse response;
-    while (stream->Read(&response)) {
-      const auto now = std::chrono::steady_clock::now();
-      std::lock_guard<std::mutex> lock(mutex);
-      switch (response.message_case()) {
-        case v1::SessionResponse::kOpened:
-          opened = true;
-          resumed = response.opened().resumed();
-          break;
-        case v1::SessionResponse::kFused: {
-          const auto& pose = response.fused();
-          auto it = vio_sent.find(pose.timestamp());
-          if (it != vio_sent.end()) {
-            vio_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
-            vio_sent.erase(it);
-          }
-          if (pose.source() == v1::POSE_SOURCE_FUSED)
-            fused.push_back({pose.timestamp(), FromProto(pose.world_from_rig(), "fused")});
-          if (pose.source() == v1::POSE_SOURCE_GPS) ++gps_poses;
-          break;
-        }
-        case v1::SessionResponse::kFrame: {
-          const auto& frame = response.frame();
-          const auto& localization = frame.localization();
-          FrameStats stats;
-          stats.timestamp = localization.timestamp();
-          stats.status = v1::LocalizationStatus_Name(localization.status());
-          stats.runtime_ms = localization.stats().time_total_ms();
-          stats.num_features = localization.stats().num_features();
-          stats.num_matches = localization.stats().num_matches();
-          stats.num_inliers = localization.stats().num_inliers();
-          frame_stats.push_back(stats);
-          ++decisions[v1::FusionDecision_Name(frame.fusion())];
-          if (verbose)
-            std::fprintf(stderr, "frame t=%.3f: %s (%s), prior %s, fusion %s, deviation %.2f m %.2f deg\n",
-                         localization.timestamp(),
-                         v1::LocalizationStatus_Name(localization.status()).c_str() + 20,
-                         localization.reason().c_str(),
-                         v1::PriorSource_Name(frame.prior()).c_str() + 13,
-                         v1::FusionDecision_Name(frame.fusion()).c_str() + 16,
-                         frame.position_deviation_m(), frame.rotation_deviation_deg());
-          if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED)
-            localizations.push_back({localization.timestamp(),
-                                     FromProto(localization.world_from_rig(), "localization")});
-          break;
-        }
-        case v1::SessionResponse::kError:
-          ++errors;
-          std::cerr << "rigloc-client: session error: " << response.error().message() << "\n";
-          break;
-        case v1::SessionResponse::kClosed:
-          closed = response;
-          break;
-        default:
-          break;
-      }
-    }
-  });
-
-  v1::SessionRequest request;
-  auto* open = request.mutable_open();
-  open->set_vehicle_id(flags.GetString("vehicle"));
-  if (!flags.GetBool("resume")) ToProto(traversal.rig, open->mutable_rig());
-  open->mutable_options()->set_mode(ModeFlag(flags.GetString("mode")));
-  bool ok = stream->Write(request);
-
-  const long long max_frames = flags.GetInt("max-frames");
-  const size_t num_frames =
-      max_frames > 0 ? std::min<size_t>(traversal.frames.size(), max_frames) : traversal.frames.size();
-  const double t0 = traversal.vio.front().timestamp_prev;
-  const double t_end = num_frames > 0 ? traversal.frames[num_frames - 1].timestamp + 1e-9 : t0;
-  const auto start = std::chrono::steady_clock::now();
-  size_t next_frame = 0, next_gps = 0, frames_sent = 0, vio_sent_count = 0;
-  Progress progress("session " + flags.GetString("vehicle") + " " + flags.GetString("query"),
-                    num_frames);
-  for (size_t k = 0; ok && k < traversal.vio.size(); ++k) {
-    const VioMotion& motion = traversal.vio[k];
-    if (motion.timestamp_curr > t_end + 1.0) break;  // a second of VIO beyond the last frame
-    if (speed > 0)
-      std::this_thread::sleep_until(
-          start + std::chrono::microseconds(static_cast<long long>((motion.timestamp_curr - t0) / speed * 1e6)));
-    while (flags.GetBool("gps") && next_gps < traversal.gps.size() &&
-           traversal.gps[next_gps].timestamp <= motion.timestamp_curr + 1e-9) {
-      const GpsPrior& gps = traversal.gps[next_gps++];
-      request.Clear();
-      request.mutable_gps()->set_timestamp(gps.timestamp);
-      ToProto(gps, request.mutable_gps()->mutable_prior());
-      ok = ok && stream->Write(request);
-    }
-    request.Clear();
-    ToProto(motion, request.mutable_vio());
-    {
-      std::lock_guard<std::mutex> lock(mutex);
-      vio_sent[motion.timestamp_curr] = std::chrono::steady_clock::now();
-    }
-    ok = ok && stream->Write(request);
-    ++vio_sent_count;
-    while (next_frame < num_frames &&
-           traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
-      request.Clear();
-      ToProto(traversal.frames[next_frame++], request.mutable_frame());
-      ok = ok && stream->Write(request);
-      ++frames_sent;
-      progress.Update(frames_sent);
-    }
-    if (detach_after > 0 && frames_sent >= static_cast<size_t>(detach_after)) break;
-  }
+  const ReplayReport report = ReplaySession(*stub, traversal, options);
   progress.Done();
-  // Let the last localizations come back before closing.
-  std::this_thread::sleep_for(std::chrono::milliseconds(static_cast<int>(flags.GetDouble("linger") * 1000)));
-  const bool detach = detach_after > 0;
-  if (ok && !detach) {
-    request.Clear();
-    request.mutable_close();
-    stream->Write(request);
-  }
-  stream->WritesDone();
-  reader.join();
-  const grpc::Status status = stream->Finish();
-  if (!status.ok()) FailRpc("Session", status);
-  RIGLOC_CHECK_INPUT(opened, "Session: the server did not open the session");
+  if (!report.status.ok()) FailRpc("Session", report.status);
+  RIGLOC_CHECK_INPUT(report.opened, "Session: the server did not open the session");
 
-  std::lock_guard<std::mutex> lock(mutex);
-  WriteTumFile((out_dir / "fused.tum").string(), fused);
-  WriteTumFile((out_dir / "localization.tum").string(), localizations);
-  WriteFrameStatsCsv((out_dir / "frames.csv").string(), frame_stats);
+  WriteTumFile((out_dir / "fused.tum").string(), report.fused);
+  WriteTumFile((out_dir / "localization.tum").string(), report.localizations);
+  WriteFrameStatsCsv((out_dir / "frames.csv").string(), report.frame_stats);
   {
     std::ofstream latency((out_dir / "vio_latency_ms.txt").string());
-    for (double ms : vio_latency_ms) latency << ms << "\n";
+    for (double ms : report.vio_latency_ms) latency << ms << "\n";
   }
-  const auto& stats = closed.closed().stats();
+  const auto& stats = report.closed.stats();
   std::printf("session %s (%s): sent %zu frames, %zu VIO motions; %zu frame results, %zu fused "
               "poses (+%zu from GPS), %zu errors\n",
-              flags.GetString("vehicle").c_str(), resumed ? "resumed" : "new", frames_sent,
-              vio_sent_count, frame_stats.size(), fused.size(), gps_poses, errors);
+              options.vehicle.c_str(), report.resumed ? "resumed" : "new", report.frames_sent,
+              report.vio_sent, report.frame_stats.size(), report.fused.size(), report.gps_poses,
+              report.errors);
   std::printf("fusion:");
-  for (const auto& [name, count] : decisions) std::printf(" %s %zu", name.c_str() + 16, count);
+  for (const auto& [name, count] : report.decisions) std::printf(" %s %zu", name.c_str() + 16, count);
   std::printf("\n");
-  if (closed.has_closed())
+  if (report.has_closed)
     std::printf("server: %s; %llu dropped frames, window solve median %.2f ms, VIO update "
                 "median %.3f ms, p99 %.3f ms\n",
-                closed.closed().reason().c_str(),
+                report.closed.reason().c_str(),
                 static_cast<unsigned long long>(stats.frames_dropped()),
                 stats.window_solve_ms_median(), stats.vio_update_ms_median(),
                 stats.vio_update_ms_p99());
-  if (!vio_latency_ms.empty())
+  if (!report.vio_latency_ms.empty())
     std::printf("VIO update round trip: median %.3f ms, p99 %.3f ms (%zu updates)\n",
-                Percentile(vio_latency_ms, 0.5), Percentile(vio_latency_ms, 0.99),
-                vio_latency_ms.size());
+                Percentile(report.vio_latency_ms, 0.5), Percentile(report.vio_latency_ms, 0.99),
+                report.vio_latency_ms.size());
   std::printf("wrote %s/{fused.tum,localization.tum,frames.csv,vio_latency_ms.txt}\n",
               out_dir.c_str());
   return 0;
+}
+
+
+// Vehicle counts from "1,4,16": each within 1..kMaxLoadVehicles, strictly increasing.
+constexpr long long kMaxLoadVehicles = 512;
+std::vector<size_t> ParseVehicleCounts(const std::string& list) {
+  std::vector<size_t> counts;
+  std::string token;
+  std::stringstream stream(list);
+  while (std::getline(stream, token, ',')) {
+    const long long n = ParseInt(token, "flag --vehicles: '" + token + "'");
+    RIGLOC_CHECK_INPUT(n >= 1 && n <= kMaxLoadVehicles, "flag --vehicles: ", n,
+                       " is not within 1..", kMaxLoadVehicles);
+    RIGLOC_CHECK_INPUT(counts.empty() || static_cast<size_t>(n) > counts.back(),
+                       "flag --vehicles: counts must increase, got ", n, " after ", counts.back());
+    counts.push_back(static_cast<size_t>(n));
+  }
+  RIGLOC_CHECK_INPUT(!counts.empty(), "flag --vehicles: empty list (e.g. 1,4,16)");
+  return counts;
+}
+
+// Load test: for each vehicle count, that many vehicles replay the traversal as sessions at
+// once, each over its own connection, their starts spread over one frame interval; one table
+// row per count (client-side latencies include the client's own share of the machine).
+int Load(const Flags& flags) {
+  const std::vector<size_t> counts = ParseVehicleCounts(flags.GetString("vehicles"));
+  const double speed = flags.GetDouble("speed");
+  RIGLOC_CHECK_INPUT(speed > 0 && std::isfinite(speed), "flag --speed must be > 0 for a load test");
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-frames") >= 0, "flag --max-frames must be >= 0");
+  RIGLOC_CHECK_INPUT(flags.GetDouble("linger") >= 0 && flags.GetDouble("linger") <= 60,
+                     "flag --linger must be within 0..60 seconds");
+  const v1::LocalizationMode mode = ModeFlag(flags.GetString("mode"));
+  const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
+  RIGLOC_CHECK_INPUT(!traversal.vio.empty() && !traversal.frames.empty(), flags.GetString("query"),
+                     ": a load test needs frames and VIO motions (frames.bin, vio.txt)");
+  const std::string truth_path = flags.GetString("query") + "/groundtruth_vio.txt";
+  const std::vector<StampedPose> truth =
+      std::filesystem::exists(truth_path) ? ReadTumFile(truth_path) : std::vector<StampedPose>{};
+  const size_t num_frames = flags.GetInt("max-frames") > 0
+                                ? std::min<size_t>(traversal.frames.size(), flags.GetInt("max-frames"))
+                                : traversal.frames.size();
+  const double frame_interval =
+      traversal.frames.size() > 1
+          ? (traversal.frames.back().timestamp - traversal.frames.front().timestamp) / (traversal.frames.size() - 1)
+          : 1.0;
+  const std::string server = flags.GetString("server");
+  const std::string run_id = std::to_string(std::chrono::system_clock::now().time_since_epoch().count() % 1000000);
+
+  std::printf("%8s %8s | %6s %7s %7s %6s | %7s %7s | %8s %8s | %7s %7s %7s | %7s %7s | %7s %7s\n",
+              "vehicles", "failed", "frames", "results", "dropped", "loc%", "loc50", "loc99",
+              "frame50", "frame99", "vio50", "vio99", "srv99", "solve50", "fused%", "ATE50", "ATEmax");
+  std::vector<std::string> failures;
+  for (size_t count : counts) {
+    Progress progress("load: " + std::to_string(count) + " vehicles", count * num_frames);
+    std::mutex progress_mutex;
+    size_t frames_sent_total = 0;
+    std::vector<ReplayReport> reports(count);
+    std::vector<std::thread> vehicles;
+    for (size_t v = 0; v < count; ++v)
+      vehicles.emplace_back([&, v] {
+        ReplayOptions options;
+        options.vehicle = "load-" + run_id + "-" + std::to_string(count) + "-" + std::to_string(v);
+        options.speed = speed;
+        options.max_frames = num_frames;
+        options.mode = mode;
+        options.linger_s = flags.GetDouble("linger");
+        options.start_delay_s = frame_interval / speed * v / count;
+        options.on_frame_sent = [&](size_t) {
+          std::lock_guard<std::mutex> lock(progress_mutex);
+          progress.Update(++frames_sent_total);
+        };
+        auto stub = v1::Localization::NewStub(MakeChannel(server, /*own_connection=*/true));
+        reports[v] = ReplaySession(*stub, traversal, options);
+      });
+    for (auto& vehicle : vehicles) vehicle.join();
+    progress.Done();
+
+    size_t failed = 0, frames = 0, results = 0, dropped = 0, localized = 0, fused = 0, vio = 0;
+    std::vector<double> loc_ms, frame_ms, vio_ms, solve_ms, ates;
+    double server_vio_p99 = 0;
+    for (const ReplayReport& report : reports) {
+      if (!report.status.ok() || !report.opened) {
+        ++failed;
+        if (failures.size() < 5)
+          failures.push_back(std::to_string(count) + " vehicles: " +
+                             (report.status.ok() ? "session not opened" : report.status.error_message()));
+        continue;
+      }
+      frames += report.frames_sent;
+      results += report.frame_stats.size();
+      dropped += report.closed.stats().frames_dropped();
+      for (const FrameStats& stats : report.frame_stats) {
+        localized += stats.status == "LOCALIZATION_STATUS_LOCALIZED";
+        loc_ms.push_back(stats.runtime_ms);
+      }
+      frame_ms.insert(frame_ms.end(), report.frame_latency_ms.begin(), report.frame_latency_ms.end());
+      vio_ms.insert(vio_ms.end(), report.vio_latency_ms.begin(), report.vio_latency_ms.end());
+      fused += report.fused.size() + report.gps_poses;
+      vio += report.vio_sent;
+      if (report.has_closed) {
+        solve_ms.push_back(report.closed.stats().window_solve_ms_median());
+        server_vio_p99 = std::max(server_vio_p99, report.closed.stats().vio_update_ms_p99());
+      }
+      if (!truth.empty() && !report.fused.empty())
+        ates.push_back(EvaluateTrajectory("fused", truth, report.fused).ate_rmse_m);
+    }
+    auto pct = [](const std::vector<double>& values, double q) {
+      return values.empty() ? std::nan("") : Percentile(values, q);
+    };
+    std::printf("%8zu %8zu | %6zu %7zu %7zu %6.1f | %7.2f %7.2f | %8.2f %8.2f | %7.3f %7.3f %7.3f | %7.2f %7.1f | %7.3f %7.3f\n",
+                count, failed, frames, results, dropped,
+                results ? 100.0 * localized / results : 0.0, pct(loc_ms, 0.5), pct(loc_ms, 0.99),
+                pct(frame_ms, 0.5), pct(frame_ms, 0.99), pct(vio_ms, 0.5), pct(vio_ms, 0.99),
+                server_vio_p99, pct(solve_ms, 0.5), vio ? 100.0 * fused / vio : 0.0,
+                pct(ates, 0.5), ates.empty() ? std::nan("") : *std::max_element(ates.begin(), ates.end()));
+    std::fflush(stdout);
+  }
+  std::printf("frames: sent by all vehicles; results: frame results received; dropped: replaced by a "
+              "newer frame while waiting (server); loc%%: localized of results; loc: server "
+              "localization ms (p50, p99); frame: client ms from frame sent to its result; vio: "
+              "client round trip ms per VIO update, srv99: worst server-side p99 of a session; "
+              "solve50: median window solve ms; fused%%: VIO updates answered with a pose; ATE: "
+              "fused horizontal RMSE [m] per vehicle against groundtruth_vio.txt (median, max)\n");
+  for (const std::string& failure : failures) std::printf("failed session: %s\n", failure.c_str());
+  return failures.empty() ? 0 : 1;
 }
 
 }  // namespace
@@ -372,9 +379,18 @@ int main(int argc, char** argv) {
     flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
     flags.AddBool("verbose", false, "print every frame result");
   }
+  if (command == "load") {
+    flags.AddRequired("query", "query traversal folder every vehicle replays (rig.txt, frames.bin, vio.txt)");
+    flags.AddString("vehicles", "1,4,16", "comma-separated vehicle counts, one run each");
+    flags.AddDouble("speed", 1, "replay speed of every vehicle, times real time (> 0)");
+    flags.AddInt("max-frames", 20, "frames per vehicle (0 = the whole traversal)");
+    flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+    flags.AddDouble("linger", 1, "seconds each vehicle waits for its last results");
+  }
   return RunReportingInputErrors("rigloc-client", [&]() -> int {
-    if (command != "health" && command != "map-info" && command != "replay" && command != "session")
-      ThrowInputError("unknown command '", command, "' (health, map-info, replay, session)");
+    if (command != "health" && command != "map-info" && command != "replay" && command != "session" &&
+        command != "load")
+      ThrowInputError("unknown command '", command, "' (health, map-info, replay, session, load)");
     if (!flags.Parse(std::vector<std::string>(argv + 2, argv + argc))) {
       std::cout << flags.Help();
       return 0;
@@ -383,6 +399,7 @@ int main(int argc, char** argv) {
     if (command == "health") return Health(flags);
     if (command == "map-info") return MapInfo(flags);
     if (command == "session") return Session(flags);
+    if (command == "load") return Load(flags);
     return Replay(flags);
   });
 }

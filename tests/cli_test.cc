@@ -73,6 +73,13 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client session --query q --out-dir o --linger 100", 2, "--linger"});
   ExpectCli({"client/rigloc-client session --query /nonexistent --out-dir o", 2,
              "/nonexistent: not a query folder"});
+  ExpectCli({"client/rigloc-client load --query q --vehicles 0", 2, "--vehicles: 0 is not within 1..512"});
+  ExpectCli({"client/rigloc-client load --query q --vehicles 4,2", 2, "counts must increase, got 2 after 4"});
+  ExpectCli({"client/rigloc-client load --query q --vehicles 1,x", 2, "--vehicles: 'x'"});
+  ExpectCli({"client/rigloc-client load --query q --vehicles ,", 2, "--vehicles"});
+  ExpectCli({"client/rigloc-client load --query q --speed 0", 2, "--speed must be > 0"});
+  ExpectCli({"client/rigloc-client load --query q --mode warp", 2, "'warp' is not a known mode"});
+  ExpectCli({"client/rigloc-client load --query /nonexistent", 2, "/nonexistent: not a query folder"});
   ExpectCli({"tools/rigloc/rigloc query", 2, "needs the subcommand colmap"});
   ExpectCli({"tools/rigloc/rigloc map colmap --model m --images i --work w --out o --max-image-size 5",
              2, "max_image_size = 5"});

@@ -12,6 +12,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <thread>
 
 #include "core/eval/evaluation.h"
@@ -341,6 +342,43 @@ TEST_F(ServerTest, TwoVehicleSessionsAtOnceAndResume) {
                              &output),
             0);
   EXPECT_NE(output.find("open.rig is missing"), std::string::npos) << output;
+  ExpectHealthy();
+}
+
+// The load test drives several vehicles' sessions at once, each over its own connection, and
+// prints one row per vehicle count; a server that refuses sessions makes it fail, naming why.
+TEST_F(ServerTest, LoadTestRunsVehiclesAtOnce) {
+  const auto& small = test::GetSmallWorld();
+  std::string output;
+  const std::string command = test::BinDir() + "/client/rigloc-client load --server " + address_ +
+                              " --query " + small.folder + "/queries/sunny --vehicles 1,3" +
+                              " --max-frames 3 --speed 5 --linger 1";
+  ASSERT_EQ(test::RunCommand(command, &output), 0) << output;
+  // Rows: vehicles, failed, | frames, results, dropped, loc% | ... | ... fused% | ATE.
+  for (const std::string count : {"1", "3"}) {
+    std::istringstream lines(output);
+    std::string line;
+    bool found = false;
+    while (std::getline(lines, line)) {
+      std::istringstream fields(line);
+      std::string vehicles, failed, bar, frames, results;
+      if (!(fields >> vehicles >> failed >> bar >> frames >> results) || vehicles != count || bar != "|")
+        continue;
+      found = true;
+      EXPECT_EQ(failed, "0") << line;
+      EXPECT_EQ(std::stoul(frames), 3 * std::stoul(count)) << line;
+      EXPECT_GE(std::stoul(results), 1u) << line;
+    }
+    EXPECT_TRUE(found) << "no row for " << count << " vehicles:\n" << output;
+  }
+  EXPECT_EQ(output.find("failed session"), std::string::npos) << output;
+  // Nobody listens on port 1: every session fails, and the run says so with exit code 1.
+  EXPECT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client load --server 127.0.0.1:1 --query " +
+                                 small.folder + "/queries/sunny --vehicles 2 --max-frames 1 --linger 0",
+                             &output),
+            1)
+      << output;
+  EXPECT_NE(output.find("failed session: 2 vehicles:"), std::string::npos) << output;
   ExpectHealthy();
 }
 

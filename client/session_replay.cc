@@ -1,0 +1,167 @@
+#include "client/session_replay.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <mutex>
+#include <thread>
+
+#include "proto/convert.h"
+
+namespace rigloc {
+
+std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, bool own_connection) {
+  grpc::ChannelArguments arguments;
+  arguments.SetMaxReceiveMessageSize(64 << 20);
+  arguments.SetMaxSendMessageSize(64 << 20);
+  if (own_connection) arguments.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+  return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), arguments);
+}
+
+ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& traversal,
+                           const ReplayOptions& options, const std::atomic<bool>* stop) {
+  using Clock = std::chrono::steady_clock;
+  auto stopped = [&] { return stop && stop->load(); };
+  ReplayReport report;
+  if (options.start_delay_s > 0)
+    std::this_thread::sleep_for(std::chrono::microseconds(static_cast<long long>(options.start_delay_s * 1e6)));
+  const auto wall_start = Clock::now();
+  grpc::ClientContext context;
+  auto stream = stub.Session(&context);
+
+  std::mutex mutex;
+  std::map<double, Clock::time_point> vio_sent, frame_sent;
+  std::thread reader([&] {
+    v1::SessionResponse response;
+    while (stream->Read(&response)) {
+      const auto now = Clock::now();
+      std::lock_guard<std::mutex> lock(mutex);
+      switch (response.message_case()) {
+        case v1::SessionResponse::kOpened:
+          report.opened = true;
+          report.resumed = response.opened().resumed();
+          break;
+        case v1::SessionResponse::kFused: {
+          const auto& pose = response.fused();
+          auto it = vio_sent.find(pose.timestamp());
+          if (it != vio_sent.end()) {
+            report.vio_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
+            vio_sent.erase(it);
+          }
+          if (pose.source() == v1::POSE_SOURCE_FUSED)
+            report.fused.push_back({pose.timestamp(), FromProto(pose.world_from_rig(), "fused")});
+          if (pose.source() == v1::POSE_SOURCE_GPS) ++report.gps_poses;
+          break;
+        }
+        case v1::SessionResponse::kFrame: {
+          const auto& frame = response.frame();
+          const auto& localization = frame.localization();
+          auto it = frame_sent.find(localization.timestamp());
+          if (it != frame_sent.end()) {
+            report.frame_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
+            frame_sent.erase(it);
+          }
+          FrameStats stats;
+          stats.timestamp = localization.timestamp();
+          stats.status = v1::LocalizationStatus_Name(localization.status());
+          stats.runtime_ms = localization.stats().time_total_ms();
+          stats.num_features = localization.stats().num_features();
+          stats.num_matches = localization.stats().num_matches();
+          stats.num_inliers = localization.stats().num_inliers();
+          report.frame_stats.push_back(stats);
+          ++report.decisions[v1::FusionDecision_Name(frame.fusion())];
+          if (options.verbose)
+            std::fprintf(stderr, "%s frame t=%.3f: %s (%s), prior %s, fusion %s, deviation %.2f m %.2f deg\n",
+                         options.vehicle.c_str(), localization.timestamp(),
+                         v1::LocalizationStatus_Name(localization.status()).c_str() + 20,
+                         localization.reason().c_str(),
+                         v1::PriorSource_Name(frame.prior()).c_str() + 13,
+                         v1::FusionDecision_Name(frame.fusion()).c_str() + 16,
+                         frame.position_deviation_m(), frame.rotation_deviation_deg());
+          if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED)
+            report.localizations.push_back({localization.timestamp(),
+                                            FromProto(localization.world_from_rig(), "localization")});
+          break;
+        }
+        case v1::SessionResponse::kError:
+          ++report.errors;
+          std::fprintf(stderr, "rigloc-client: %s: session error: %s\n", options.vehicle.c_str(),
+                       response.error().message().c_str());
+          break;
+        case v1::SessionResponse::kClosed:
+          report.has_closed = true;
+          report.closed = response.closed();
+          break;
+        default:
+          break;
+      }
+    }
+  });
+
+  v1::SessionRequest request;
+  auto* open = request.mutable_open();
+  open->set_vehicle_id(options.vehicle);
+  if (!options.resume) ToProto(traversal.rig, open->mutable_rig());
+  open->mutable_options()->set_mode(options.mode);
+  bool ok = stream->Write(request);
+
+  const size_t num_frames = options.max_frames > 0
+                                ? std::min(traversal.frames.size(), options.max_frames)
+                                : traversal.frames.size();
+  const double t0 = traversal.vio.empty() ? 0 : traversal.vio.front().timestamp_prev;
+  const double t_end = num_frames > 0 ? traversal.frames[num_frames - 1].timestamp + 1e-9 : t0;
+  const auto start = Clock::now();
+  size_t next_frame = 0, next_gps = 0;
+  for (size_t k = 0; ok && !stopped() && k < traversal.vio.size(); ++k) {
+    const VioMotion& motion = traversal.vio[k];
+    if (motion.timestamp_curr > t_end + 1.0) break;  // a second of VIO beyond the last frame
+    if (options.speed > 0)
+      std::this_thread::sleep_until(
+          start + std::chrono::microseconds(static_cast<long long>((motion.timestamp_curr - t0) / options.speed * 1e6)));
+    while (options.gps && next_gps < traversal.gps.size() &&
+           traversal.gps[next_gps].timestamp <= motion.timestamp_curr + 1e-9) {
+      const GpsPrior& gps = traversal.gps[next_gps++];
+      request.Clear();
+      request.mutable_gps()->set_timestamp(gps.timestamp);
+      ToProto(gps, request.mutable_gps()->mutable_prior());
+      ok = ok && stream->Write(request);
+    }
+    request.Clear();
+    ToProto(motion, request.mutable_vio());
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      vio_sent[motion.timestamp_curr] = Clock::now();
+    }
+    ok = ok && stream->Write(request);
+    ++report.vio_sent;
+    while (next_frame < num_frames &&
+           traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
+      request.Clear();
+      ToProto(traversal.frames[next_frame], request.mutable_frame());
+      {
+        std::lock_guard<std::mutex> lock(mutex);
+        frame_sent[traversal.frames[next_frame].timestamp] = Clock::now();
+      }
+      ++next_frame;
+      ok = ok && stream->Write(request);
+      ++report.frames_sent;
+      if (options.on_frame_sent) options.on_frame_sent(report.frames_sent);
+    }
+    if (options.detach_after_frames > 0 && report.frames_sent >= options.detach_after_frames) break;
+  }
+  // Let the last localizations come back before closing.
+  if (!stopped())
+    std::this_thread::sleep_for(std::chrono::milliseconds(static_cast<int>(options.linger_s * 1000)));
+  if (ok && options.detach_after_frames == 0) {
+    request.Clear();
+    request.mutable_close();
+    stream->Write(request);
+  }
+  stream->WritesDone();
+  reader.join();
+  report.status = stream->Finish();
+  report.wall_s = std::chrono::duration<double>(Clock::now() - wall_start).count();
+  return report;
+}
+
+}  // namespace rigloc

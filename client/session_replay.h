@@ -1,0 +1,65 @@
+// One vehicle's streaming session, replayed from a query traversal: per VIO motion (in time
+// order) first the GPS fixes and then the frames up to its end time, paced at `speed` times real
+// time. A reader thread collects the responses and times them. Used by `rigloc-client session`
+// (one vehicle, files written) and `rigloc-client load` (many vehicles at once, a table).
+#pragma once
+
+#include <grpcpp/grpcpp.h>
+
+#include <atomic>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/eval/evaluation.h"
+#include "core/io/query_format.h"
+#include "core/io/tum.h"
+#include "rigloc/v1/rigloc.grpc.pb.h"
+
+namespace rigloc {
+
+// A channel to `address` with 64 MB messages. `own_connection`: a TCP connection of its own
+// (gRPC otherwise shares one between channels with equal arguments), as a separate vehicle has.
+std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, bool own_connection = false);
+
+struct ReplayOptions {
+  std::string vehicle = "vehicle-1";
+  double speed = 10;               // times real time; 0 = as fast as possible
+  size_t max_frames = 0;           // 0 = all
+  bool gps = true;
+  v1::LocalizationMode mode = v1::LOCALIZATION_MODE_UNSPECIFIED;
+  bool resume = false;             // open without the rig
+  size_t detach_after_frames = 0;  // end the stream without closing after N frames (0 = close)
+  double linger_s = 0.5;           // wait for the last results before closing
+  double start_delay_s = 0;        // wall-clock delay before the session opens
+  bool verbose = false;            // every frame result on stderr
+  std::function<void(size_t)> on_frame_sent;  // called with the frames sent so far
+};
+
+struct ReplayReport {
+  grpc::Status status;
+  bool opened = false;
+  bool resumed = false;
+  size_t frames_sent = 0;
+  size_t vio_sent = 0;
+  size_t gps_poses = 0;  // fused-pose answers that came from GPS (before tracking)
+  size_t errors = 0;     // SessionError messages
+  std::vector<double> vio_latency_ms;    // client round trip: VIO motion sent -> its fused pose
+  std::vector<double> frame_latency_ms;  // frame sent -> its result (dropped frames have none)
+  std::vector<StampedPose> fused;
+  std::vector<StampedPose> localizations;
+  std::vector<FrameStats> frame_stats;
+  std::map<std::string, size_t> decisions;  // fusion decision name -> count
+  bool has_closed = false;
+  v1::SessionClosed closed;
+  double wall_s = 0;
+};
+
+// Runs the session to its end (or until `stop` becomes true). RPC failures are returned in
+// `status`, never thrown.
+ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& traversal,
+                           const ReplayOptions& options, const std::atomic<bool>* stop = nullptr);
+
+}  // namespace rigloc
