@@ -3,6 +3,7 @@
 #include <random>
 
 #include "core/pose/generalized_absolute_pose.h"
+#include "core/pose/ray_residual.h"
 #include "tests/test_support.h"
 
 namespace rigloc {
@@ -126,6 +127,38 @@ TEST(RigRansacTest, FailsGracefullyOnTooFewCorrespondences) {
   const RansacResult result =
       EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences, RansacOptions());
   EXPECT_FALSE(result.success);
+}
+
+// The hand-derived ray cost equals the autodiff one, value and Jacobians, also at quaternions
+// off the unit sphere (Ceres evaluates the ambient 4-D Jacobian) and for rays behind the camera.
+TEST(RayCostTest, MatchesAutoDiff) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n(0, 1);
+  double max_difference = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const Rigid3d cam_from_rig(RandomRotation(rng), Eigen::Vector3d(n(rng), n(rng), n(rng)));
+    const Eigen::Vector3d ray = Eigen::Vector3d(n(rng), n(rng), n(rng)).normalized();
+    const Eigen::Vector3d point = 10 * Eigen::Vector3d(n(rng), n(rng), n(rng));
+    const double weight = 0.5 + std::abs(n(rng));
+    std::unique_ptr<ceres::CostFunction> analytic(RayResidual::Create(cam_from_rig, ray, point, weight));
+    std::unique_ptr<ceres::CostFunction> autodiff(RayResidual::CreateAutoDiff(cam_from_rig, ray, point, weight));
+    // (x, y, z, w), scaled off the unit sphere by up to +-20 %.
+    Eigen::Vector4d q = RandomRotation(rng).coeffs() * (1 + 0.2 * std::tanh(n(rng)));
+    Eigen::Vector3d t(n(rng), n(rng), n(rng));
+    const double* parameters[2] = {q.data(), t.data()};
+    double r_a[3], r_b[3], jq_a[12], jq_b[12], jt_a[9], jt_b[9];
+    double* j_a[2] = {jq_a, jt_a};
+    double* j_b[2] = {jq_b, jt_b};
+    ASSERT_TRUE(analytic->Evaluate(parameters, r_a, j_a));
+    ASSERT_TRUE(autodiff->Evaluate(parameters, r_b, j_b));
+    for (int k = 0; k < 3; ++k) max_difference = std::max(max_difference, std::abs(r_a[k] - r_b[k]));
+    for (int k = 0; k < 12; ++k) max_difference = std::max(max_difference, std::abs(jq_a[k] - jq_b[k]));
+    for (int k = 0; k < 9; ++k) max_difference = std::max(max_difference, std::abs(jt_a[k] - jt_b[k]));
+    // Residuals alone (no Jacobians requested) agree too.
+    ASSERT_TRUE(analytic->Evaluate(parameters, r_a, nullptr));
+    for (int k = 0; k < 3; ++k) max_difference = std::max(max_difference, std::abs(r_a[k] - r_b[k]));
+  }
+  EXPECT_LT(max_difference, 1e-9);
 }
 
 TEST(RansacOptionsTest, RejectsBadValues) {

@@ -120,7 +120,9 @@ WindowSolveSummary SlidingWindow::Optimize() {
   const Timer timer;
   ceres::Problem::Options problem_options;
   problem_options.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  problem_options.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
   ceres::Problem problem(problem_options);
+  ceres::CauchyLoss ray_loss(options_.ray_loss_scale);  // one for all ray factors
   ceres::EigenQuaternionManifold quaternion_manifold;
   std::vector<Eigen::Quaterniond> rotations(nodes_.size());
   std::vector<Eigen::Vector3d> translations(nodes_.size());
@@ -134,7 +136,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
       problem.AddResidualBlock(
           RayResidual::Create(cams_from_rig_[observation.camera], observation.ray_in_cam,
                               observation.point_in_world, ray_inverse_sigma_),
-          new ceres::CauchyLoss(options_.ray_loss_scale), rotations[k].coeffs().data(),
+          &ray_loss, rotations[k].coeffs().data(),
           translations[k].data());
     }
     if (k > 0) {
@@ -165,7 +167,10 @@ WindowSolveSummary SlidingWindow::Optimize() {
     if (!options_.estimate_vio_scale) problem.SetParameterBlockConstant(&scale);
   }
   ceres::Solver::Options solver_options;
-  solver_options.linear_solver_type = ceres::DENSE_NORMAL_CHOLESKY;
+  // Each ray factor touches one node (7 of the ~70 parameters): the dense normal equations
+  // spent most of the solve multiplying zeros (7.0 -> 3.2 ms median on overcast, 15.0 -> 4.3 ms
+  // on sunny with the analytic ray Jacobian, docs/BENCHMARKS.md).
+  solver_options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
   solver_options.max_num_iterations = options_.max_iterations;
   solver_options.num_threads = 1;
   solver_options.logging_type = ceres::SILENT;

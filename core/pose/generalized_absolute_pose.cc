@@ -193,14 +193,17 @@ Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
                       double loss_scale) {
   Eigen::Quaterniond rotation = rig_from_world.rotation;
   Eigen::Vector3d translation = rig_from_world.translation;
-  ceres::Problem problem;
+  ceres::Problem::Options problem_options;
+  problem_options.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  ceres::Problem problem(problem_options);
+  ceres::CauchyLoss loss(loss_scale);  // one for all residuals
   size_t used = 0;
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     problem.AddResidualBlock(
         RayResidual::Create(cams_from_rig[correspondences[i].camera], correspondences[i].ray_in_cam,
                             correspondences[i].point_in_world),
-        new ceres::CauchyLoss(loss_scale), rotation.coeffs().data(), translation.data());
+        &loss, rotation.coeffs().data(), translation.data());
     ++used;
   }
   if (used < 3) return rig_from_world;
