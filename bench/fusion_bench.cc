@@ -20,6 +20,7 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
+#include "core/util/logging.h"
 #include "proto/convert.h"
 #include "server/session_manager.h"
 
@@ -178,5 +179,6 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   return rigloc::RunReportingInputErrors("rigloc-fusion-bench", [&] { return rigloc::Run(argc, argv); });
 }

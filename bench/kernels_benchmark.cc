@@ -11,6 +11,7 @@
 #include "core/pq/product_quantizer.h"
 #include "core/util/simd.h"
 #include "core/vocabulary/vocabulary.h"
+#include "core/util/logging.h"
 
 namespace rigloc {
 namespace {
@@ -152,6 +153,7 @@ BENCHMARK(BM_PriorPreselection)->Arg(100000)->Arg(1000000)->Unit(benchmark::kMic
 
 // The kernels chosen for this CPU (RIGLOC_SIMD caps them) head the output.
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   benchmark::AddCustomContext("rigloc_packed_kernel", rigloc::PackedKernelName());
   benchmark::AddCustomContext("rigloc_float_kernel", rigloc::FloatKernelName());
   benchmark::Initialize(&argc, argv);

@@ -22,6 +22,7 @@
 #include "core/mapping/colmap_cli.h"
 #include "core/util/error.h"
 #include "core/util/flags.h"
+#include "core/util/logging.h"
 
 namespace rigloc {
 namespace {
@@ -201,5 +202,6 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   return rigloc::RunReportingInputErrors("rigloc-real-bench", [&] { return rigloc::Run(argc, argv); });
 }

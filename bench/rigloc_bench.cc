@@ -22,6 +22,7 @@
 #include "core/util/flags.h"
 #include "core/util/progress.h"
 #include "core/util/timer.h"
+#include "core/util/logging.h"
 #include "bench/workloads.h"
 
 namespace rigloc {
@@ -196,5 +197,6 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   return rigloc::RunReportingInputErrors("rigloc-bench", [&] { return rigloc::Run(argc, argv); });
 }

@@ -28,6 +28,7 @@
 #include "core/util/progress.h"
 #include "core/util/strings.h"
 #include "core/eval/trajectory.h"
+#include "core/util/logging.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
@@ -348,6 +349,7 @@ int Load(const Flags& flags) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   using namespace rigloc;
   if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h") {
     std::cout << kUsage << "\n";

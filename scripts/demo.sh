@@ -52,8 +52,8 @@ done
 
 echo "== 5/5 streaming overcast as a vehicle session (10x real time): frames, VIO, GPS"
 "$bin/client/rigloc-client" session --server "$address" --vehicle demo-car \
-  --query "$out/world/queries/overcast" --out-dir "$out/session" | tee "$out/session.log" | grep '\[info\]'
-session_report="$(grep -v '\[info\]' "$out/session.log")"
+  --query "$out/world/queries/overcast" --out-dir "$out/session" > "$out/session.log"
+session_report="$(cat "$out/session.log")"
 fusion_table="$("$bin/tools/rigloc/rigloc" eval fusion \
   --groundtruth "$out/world/queries/overcast/groundtruth_vio.txt" --fused "$out/session/fused.tum" \
   --localization "$out/session/localization.tum" --vio "$out/world/queries/overcast/vio.txt" \

@@ -16,6 +16,7 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/timer.h"
+#include "core/util/logging.h"
 #include "server/localization_service.h"
 
 namespace {
@@ -24,6 +25,7 @@ void OnSignal(int) { g_stop = true; }
 }  // namespace
 
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   using namespace rigloc;
   Flags flags(
       "rigloc-server --map FILE [--listen ADDR]\n"

@@ -1,4 +1,5 @@
-// Progress lines for long work (simulation, map building, benchmarks) on stderr.
+// Progress lines for long work (simulation, map building, benchmarks), through the default
+// logger (on stderr once main called LogToStderr, core/util/logging.h).
 #pragma once
 
 #include <chrono>

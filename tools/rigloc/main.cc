@@ -26,6 +26,7 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
+#include "core/util/logging.h"
 
 namespace rigloc {
 namespace {
@@ -500,6 +501,7 @@ int Eval(const std::vector<std::string>& args) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::LogToStderr();
   using namespace rigloc;
   std::vector<std::string> args(argv + 1, argv + argc);
   if (args.empty() || args[0] == "--help" || args[0] == "-h") {
