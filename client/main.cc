@@ -1,10 +1,12 @@
 // rigloc-client: a vehicle-side client for rigloc-server.
 //   health    grpc.health.v1 check
 //   map-info  describe the server's map
+//   stats     the server's counters since its start (JSON)
 //   replay    stream a query traversal frame by frame and write the poses (TUM) and statistics
 //   session   replay a traversal as a vehicle's streaming session: frames, VIO and GPS in time
 //             order; write fused and localization poses, per-frame statistics, VIO latencies
 //   load      many vehicles' sessions at once (own connection each); a table per vehicle count
+#include <google/protobuf/util/json_util.h>
 #include <grpcpp/grpcpp.h>
 
 #include <algorithm>
@@ -42,6 +44,7 @@ constexpr const char* kUsage =
     "commands:\n"
     "  health    --server ADDR                 check grpc.health.v1 (exit 0 when SERVING)\n"
     "  map-info  --server ADDR                 print the server's map description\n"
+    "  stats     --server ADDR                 print the server's counters (JSON)\n"
     "  replay    --server ADDR --query DIR --out-poses FILE --out-stats FILE\n"
     "                                          localize every frame of a query traversal\n"
     "  session   --server ADDR --query DIR --out-dir DIR [--vehicle ID] [--speed X]\n"
@@ -90,6 +93,24 @@ int MapInfo(const Flags& flags) {
             << info.list_size_max() << "\n";
   for (const auto& [part, bytes] : info.bytes()) std::cout << "bytes        " << part << " " << bytes << "\n";
   for (const auto& [key, value] : info.metadata()) std::cout << "meta         " << key << " = " << value << "\n";
+  return 0;
+}
+
+// The server's counters as JSON (field names as in the proto, zeros included), as grpcurl shows them.
+int ServerStats(const Flags& flags) {
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
+  grpc::ClientContext context;
+  context.set_deadline(Deadline(flags.GetDouble("timeout")));
+  v1::ServerStats stats;
+  const grpc::Status status = stub->GetServerStats(&context, v1::GetServerStatsRequest(), &stats);
+  if (!status.ok()) FailRpc("GetServerStats", status);
+  google::protobuf::util::JsonPrintOptions options;
+  options.add_whitespace = true;
+  options.always_print_primitive_fields = true;
+  options.preserve_proto_field_names = true;
+  std::string json;
+  google::protobuf::util::MessageToJsonString(stats, &json, options);
+  std::cout << json << "\n";
   return 0;
 }
 
@@ -390,9 +411,9 @@ int main(int argc, char** argv) {
     flags.AddDouble("linger", 1, "seconds each vehicle waits for its last results");
   }
   return RunReportingInputErrors("rigloc-client", [&]() -> int {
-    if (command != "health" && command != "map-info" && command != "replay" && command != "session" &&
-        command != "load")
-      ThrowInputError("unknown command '", command, "' (health, map-info, replay, session, load)");
+    if (command != "health" && command != "map-info" && command != "stats" && command != "replay" &&
+        command != "session" && command != "load")
+      ThrowInputError("unknown command '", command, "' (health, map-info, stats, replay, session, load)");
     if (!flags.Parse(std::vector<std::string>(argv + 2, argv + argc))) {
       std::cout << flags.Help();
       return 0;
@@ -400,6 +421,7 @@ int main(int argc, char** argv) {
     RIGLOC_CHECK_INPUT(flags.GetDouble("timeout") > 0, "flag --timeout must be positive");
     if (command == "health") return Health(flags);
     if (command == "map-info") return MapInfo(flags);
+    if (command == "stats") return ServerStats(flags);
     if (command == "session") return Session(flags);
     if (command == "load") return Load(flags);
     return Replay(flags);

@@ -8,6 +8,7 @@
 #include <mutex>
 #include <optional>
 
+#include "core/eval/evaluation.h"
 #include "core/map/map_file.h"
 #include "proto/convert.h"
 #include "server/api_conversion.h"
@@ -185,6 +186,7 @@ grpc::Status LocalizationService::GetMapInfo(grpc::ServerContext*, const v1::Get
 grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
                                            const v1::LocalizeRequest* request,
                                            v1::LocalizeResponse* response) {
+  ++localize_requests_;
   RigCalibration rig;
   RigFrame frame;
   try {
@@ -194,6 +196,7 @@ grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
     frame = FromProto(request->frame(), rig, "frame", options_.max_features_per_camera);
   } catch (const InputError& error) {
     spdlog::warn("Localize from {}: invalid request: {}", context->peer(), error.what());
+    ++localize_invalid_;
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
   }
   std::optional<PosePrior> prior;
@@ -202,6 +205,7 @@ grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
     if (request->has_prior()) prior = PriorFromProto(request->prior(), geodetic_origin_, "prior");
     mode = ModeFromProto(request->options().mode(), options_.localizer.mode, "options.mode");
   } catch (const InputError& error) {
+    ++localize_invalid_;
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
   }
   const bool return_inliers =
@@ -209,8 +213,32 @@ grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
   const LocalizationResult result =
       localizer_.Localize(rig, frame, mode, prior ? &*prior : nullptr);
   ToProto(result, frame.timestamp, return_inliers, response);
+  if (result.status == LocalizationStatus::kLocalized) ++localize_localized_;
+  {
+    std::lock_guard<std::mutex> lock(localize_ms_mutex_);
+    if (localize_ms_.size() >= 10000) localize_ms_.erase(localize_ms_.begin(), localize_ms_.begin() + 5000);
+    localize_ms_.push_back(result.stats.time_total_ms);
+  }
   spdlog::debug("Localize t={:.3f}: {} ({} inliers, {:.1f} ms)", frame.timestamp,
                 StatusName(result.status), result.stats.num_inliers, result.stats.time_total_ms);
+  return grpc::Status::OK;
+}
+
+grpc::Status LocalizationService::GetServerStats(grpc::ServerContext*, const v1::GetServerStatsRequest*,
+                                                 v1::ServerStats* response) {
+  response->set_uptime_s(
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count());
+  response->set_localize_requests(localize_requests_);
+  response->set_localize_invalid(localize_invalid_);
+  response->set_localize_localized(localize_localized_);
+  {
+    std::lock_guard<std::mutex> lock(localize_ms_mutex_);
+    if (!localize_ms_.empty()) {
+      response->set_localize_ms_median(Percentile(localize_ms_, 0.5));
+      response->set_localize_ms_p99(Percentile(localize_ms_, 0.99));
+    }
+  }
+  sessions_->AddServerStats(response);
   return grpc::Status::OK;
 }
 

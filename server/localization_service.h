@@ -6,7 +6,11 @@
 // queue with one write in flight.
 #pragma once
 
+#include <atomic>
+#include <chrono>
 #include <memory>
+#include <mutex>
+#include <vector>
 #include <optional>
 #include <string>
 
@@ -37,6 +41,8 @@ class LocalizationService final
                         v1::LocalizeResponse* response) override;
   grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse>* Session(
       grpc::CallbackServerContext* context) override;
+  grpc::Status GetServerStats(grpc::ServerContext* context, const v1::GetServerStatsRequest* request,
+                              v1::ServerStats* response) override;
 
   SessionManager& sessions() { return *sessions_; }
 
@@ -47,6 +53,12 @@ class LocalizationService final
   v1::MapInfo map_info_;
   std::optional<Geodetic> geodetic_origin_;
   std::unique_ptr<SessionManager> sessions_;
+
+  // Unary Localize counters and the last 10000 localization times (GetServerStats).
+  const std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now();
+  std::atomic<uint64_t> localize_requests_{0}, localize_invalid_{0}, localize_localized_{0};
+  std::mutex localize_ms_mutex_;
+  std::vector<double> localize_ms_;
 };
 
 }  // namespace rigloc

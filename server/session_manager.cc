@@ -120,6 +120,8 @@ SessionManager::OpenResult SessionManager::Open(const v1::OpenSession& request,
   auto fail = [&](grpc::StatusCode code, std::string message) {
     result.error_code = code;
     result.error = std::move(message);
+    std::lock_guard<std::mutex> lock(totals_mutex_);
+    ++refused_;
     return result;
   };
   if (id.empty() || id.size() > 128)
@@ -164,6 +166,10 @@ SessionManager::OpenResult SessionManager::Open(const v1::OpenSession& request,
       session->sink = sink;
       sessions_[id] = session;
     }
+  }
+  {
+    std::lock_guard<std::mutex> lock(totals_mutex_);
+    ++(result.resumed ? resumed_ : opened_);
   }
   if (previous_sink) {
     v1::SessionResponse closed;
@@ -265,6 +271,7 @@ void SessionManager::Close(const std::shared_ptr<Session>& session) {
   v1::SessionResponse closed;
   closed.mutable_closed()->set_reason("closed by the client");
   *closed.mutable_closed()->mutable_stats() = Stats(*session);
+  CountEnded(closed.closed().stats(), /*expired=*/false);
   session->Send(std::move(closed));
   session->sink.reset();
   spdlog::info("session '{}' closed", session->vehicle_id);
@@ -297,6 +304,7 @@ size_t SessionManager::ExpireIdle(std::chrono::steady_clock::time_point now) {
   for (const auto& session : expired) {
     std::lock_guard<std::mutex> lock(session->mutex);
     session->closed = true;
+    CountEnded(Stats(*session), /*expired=*/true);
     if (session->sink) {
       v1::SessionResponse closed;
       std::ostringstream reason;
@@ -310,6 +318,55 @@ size_t SessionManager::ExpireIdle(std::chrono::steady_clock::time_point now) {
     spdlog::info("session '{}' expired", session->vehicle_id);
   }
   return expired.size();
+}
+
+namespace {
+
+// Adds the counters of `from` to `to` (the latency fields are not counters).
+void AddCounters(const v1::SessionStats& from, v1::SessionStats* to) {
+  to->set_frames_received(to->frames_received() + from.frames_received());
+  to->set_frames_localized(to->frames_localized() + from.frames_localized());
+  to->set_frames_dropped(to->frames_dropped() + from.frames_dropped());
+  to->set_localizations_succeeded(to->localizations_succeeded() + from.localizations_succeeded());
+  to->set_fusion_accepted(to->fusion_accepted() + from.fusion_accepted());
+  to->set_fusion_gated(to->fusion_gated() + from.fusion_gated());
+  to->set_vio_motions(to->vio_motions() + from.vio_motions());
+  to->set_gps_fixes(to->gps_fixes() + from.gps_fixes());
+  to->set_errors(to->errors() + from.errors());
+  to->set_responses_dropped(to->responses_dropped() + from.responses_dropped());
+}
+
+}  // namespace
+
+void SessionManager::CountEnded(const v1::SessionStats& stats, bool expired) {
+  std::lock_guard<std::mutex> lock(totals_mutex_);
+  ++(expired ? expired_ : closed_);
+  AddCounters(stats, &ended_);
+}
+
+void SessionManager::AddServerStats(v1::ServerStats* out) const {
+  v1::SessionStats totals;
+  std::vector<std::shared_ptr<Session>> live;
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (const auto& [id, session] : sessions_) live.push_back(session);
+  }
+  // Session locks one at a time, never under sessions_mutex_ or totals_mutex_ (the lock order
+  // elsewhere is sessions -> session -> totals). A snapshot: a session that ends during the
+  // call may be counted both live and ended.
+  for (const auto& session : live) {
+    std::lock_guard<std::mutex> lock(session->mutex);
+    if (!session->closed) AddCounters(Stats(*session), &totals);
+  }
+  std::lock_guard<std::mutex> lock(totals_mutex_);
+  AddCounters(ended_, &totals);
+  out->set_sessions_live(live.size());
+  out->set_sessions_opened(opened_);
+  out->set_sessions_resumed(resumed_);
+  out->set_sessions_closed(closed_);
+  out->set_sessions_expired(expired_);
+  out->set_sessions_refused(refused_);
+  *out->mutable_session_totals() = totals;
 }
 
 size_t SessionManager::num_sessions() const {

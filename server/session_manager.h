@@ -93,6 +93,8 @@ class SessionManager {
   void WaitIdle() const;
 
   static v1::SessionStats Stats(const Session& session);
+  // The session fields of ServerStats (sessions_* and session_totals).
+  void AddServerStats(v1::ServerStats* out) const;
 
  private:
   void Work();
@@ -108,6 +110,12 @@ class SessionManager {
 
   mutable std::mutex sessions_mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
+
+  // Server-wide counters; `ended_` sums the statistics of closed and expired sessions.
+  mutable std::mutex totals_mutex_;
+  uint64_t opened_ = 0, resumed_ = 0, closed_ = 0, expired_ = 0, refused_ = 0;
+  v1::SessionStats ended_;
+  void CountEnded(const v1::SessionStats& stats, bool expired);
 
   mutable std::mutex work_mutex_;
   std::condition_variable work_ready_;   // workers only

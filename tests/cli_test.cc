@@ -63,6 +63,7 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client replay --query /nonexistent --out-poses a --out-stats b", 2,
              "/nonexistent: not a query folder"});
   ExpectCli({"client/rigloc-client health --server 127.0.0.1:1 --timeout 1", 2, "health check"});
+  ExpectCli({"client/rigloc-client stats --server 127.0.0.1:1 --timeout 1", 2, "GetServerStats failed"});
   // Sessions, fusion evaluation, real images.
   ExpectCli({"server/rigloc-server --map x --session-threads 0", 2, "threads = 0"});
   ExpectCli({"server/rigloc-server --map x --max-sessions 0", 2, "--max-sessions"});

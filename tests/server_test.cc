@@ -345,6 +345,45 @@ TEST_F(ServerTest, TwoVehicleSessionsAtOnceAndResume) {
   ExpectHealthy();
 }
 
+// GetServerStats counts unary calls (valid, invalid, localized) and sessions (opened, closed,
+// their frames), as deltas between two calls; the client prints them as JSON.
+TEST_F(ServerTest, ServerStatsCountRequestsAndSessions) {
+  auto stats = [&] {
+    grpc::ClientContext context;
+    v1::ServerStats out;
+    EXPECT_TRUE(Stub()->GetServerStats(&context, v1::GetServerStatsRequest(), &out).ok());
+    return out;
+  };
+  const v1::ServerStats before = stats();
+  v1::LocalizeResponse response;
+  ASSERT_TRUE(Call(GoodRequest(0), &response).ok());
+  v1::LocalizeRequest bad = GoodRequest(0);
+  bad.clear_rig();
+  EXPECT_FALSE(Call(bad, &response).ok());
+  const auto& small = test::GetSmallWorld();
+  std::string output;
+  ASSERT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + address_ +
+                                 " --vehicle stats-car --speed 0 --linger 1 --max-frames 3 --query " +
+                                 small.folder + "/queries/sunny --out-dir " + test::MakeTempDir("stats"),
+                             &output),
+            0)
+      << output;
+  const v1::ServerStats after = stats();
+  EXPECT_EQ(after.localize_requests() - before.localize_requests(), 2u);
+  EXPECT_EQ(after.localize_invalid() - before.localize_invalid(), 1u);
+  EXPECT_EQ(after.localize_localized() - before.localize_localized(), 1u);
+  EXPECT_GT(after.localize_ms_median(), 0);
+  EXPECT_EQ(after.sessions_opened() - before.sessions_opened(), 1u);
+  EXPECT_EQ(after.sessions_closed() - before.sessions_closed(), 1u);
+  EXPECT_EQ(after.session_totals().frames_received() - before.session_totals().frames_received(), 3u);
+  EXPECT_GT(after.session_totals().vio_motions(), before.session_totals().vio_motions());
+  EXPECT_GT(after.uptime_s(), before.uptime_s());
+  ASSERT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client stats --server " + address_, &output), 0)
+      << output;
+  EXPECT_NE(output.find("\"sessions_closed\""), std::string::npos) << output;
+  EXPECT_NE(output.find("\"frames_received\""), std::string::npos) << output;
+}
+
 // The load test drives several vehicles' sessions at once, each over its own connection, and
 // prints one row per vehicle count; a server that refuses sessions makes it fail, naming why.
 TEST_F(ServerTest, LoadTestRunsVehiclesAtOnce) {
