@@ -29,6 +29,7 @@
 #include "core/util/flags.h"
 #include "core/util/progress.h"
 #include "core/util/strings.h"
+#include "core/eval/chart.h"
 #include "core/eval/trajectory.h"
 #include "core/util/logging.h"
 #include "grpc/health/v1/health.grpc.pb.h"
@@ -271,6 +272,12 @@ int Load(const Flags& flags) {
   RIGLOC_CHECK_INPUT(flags.GetDouble("linger") >= 0 && flags.GetDouble("linger") <= 60,
                      "flag --linger must be within 0..60 seconds");
   const v1::LocalizationMode mode = ModeFlag(flags.GetString("mode"));
+  if (!flags.GetString("plot").empty()) {
+    const std::filesystem::path folder =
+        std::filesystem::absolute(flags.GetString("plot")).parent_path();
+    RIGLOC_CHECK_INPUT(std::filesystem::is_directory(folder), "flag --plot: folder ",
+                       folder.string(), " does not exist");
+  }
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   RIGLOC_CHECK_INPUT(!traversal.vio.empty() && !traversal.frames.empty(), flags.GetString("query"),
                      ": a load test needs frames and VIO motions (frames.bin, vio.txt)");
@@ -291,6 +298,9 @@ int Load(const Flags& flags) {
               "vehicles", "failed", "frames", "results", "dropped", "loc%", "loc50", "loc99",
               "frame50", "frame99", "vio50", "vio99", "srv99", "solve50", "fused%", "ATE50", "ATEmax");
   std::vector<std::string> failures;
+  ChartPanel latency{"latency [ms]", true, 0.1, 10000, {{"frame result p50", {}}, {"frame result p99", {}},
+                                                       {"VIO round trip p99", {}}, {"VIO server p99 (worst session)", {}}}};
+  ChartPanel drops{"frames dropped [%]", false, 0, 100, {{"dropped of sent", {}}}};
   for (size_t count : counts) {
     Progress progress("load: " + std::to_string(count) + " vehicles", count * num_frames);
     std::mutex progress_mutex;
@@ -355,6 +365,12 @@ int Load(const Flags& flags) {
                 server_vio_p99, pct(solve_ms, 0.5), vio ? 100.0 * fused / vio : 0.0,
                 pct(ates, 0.5), ates.empty() ? std::nan("") : *std::max_element(ates.begin(), ates.end()));
     std::fflush(stdout);
+    const double x = static_cast<double>(count);
+    latency.series[0].points.push_back({x, pct(frame_ms, 0.5)});
+    latency.series[1].points.push_back({x, pct(frame_ms, 0.99)});
+    latency.series[2].points.push_back({x, pct(vio_ms, 0.99)});
+    latency.series[3].points.push_back({x, server_vio_p99});
+    drops.series[0].points.push_back({x, frames ? 100.0 * dropped / frames : std::nan("")});
   }
   std::printf("frames: sent by all vehicles; results: frame results received; dropped: replaced by a "
               "newer frame while waiting (server); loc%%: localized of results; loc: server "
@@ -363,6 +379,14 @@ int Load(const Flags& flags) {
               "solve50: median window solve ms; fused%%: VIO updates answered with a pose; ATE: "
               "fused horizontal RMSE [m] per vehicle against groundtruth_vio.txt (median, max)\n");
   for (const std::string& failure : failures) std::printf("failed session: %s\n", failure.c_str());
+  if (!flags.GetString("plot").empty()) {
+    char title[512];
+    std::snprintf(title, sizeof(title), "rigloc-client load: %s, %gx real time, %zu frames per vehicle",
+                  flags.GetString("query").c_str(), speed, num_frames);
+    PlotChart(flags.GetString("plot"), title,
+              "vehicles at once", /*log_x=*/true, {latency, drops});
+    std::printf("wrote %s.png and .svg\n", flags.GetString("plot").c_str());
+  }
   return failures.empty() ? 0 : 1;
 }
 
@@ -409,6 +433,7 @@ int main(int argc, char** argv) {
     flags.AddInt("max-frames", 20, "frames per vehicle (0 = the whole traversal)");
     flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
     flags.AddDouble("linger", 1, "seconds each vehicle waits for its last results");
+    flags.AddString("plot", "", "write latency and drops against the vehicle count to PATH.png and PATH.svg");
   }
   return RunReportingInputErrors("rigloc-client", [&]() -> int {
     if (command != "health" && command != "map-info" && command != "stats" && command != "replay" &&

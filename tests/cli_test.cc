@@ -81,6 +81,8 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client load --query q --speed 0", 2, "--speed must be > 0"});
   ExpectCli({"client/rigloc-client load --query q --mode warp", 2, "'warp' is not a known mode"});
   ExpectCli({"client/rigloc-client load --query /nonexistent", 2, "/nonexistent: not a query folder"});
+  ExpectCli({"client/rigloc-client load --query q --plot /nonexistent/load", 2,
+             "flag --plot: folder /nonexistent does not exist"});
   ExpectCli({"tools/rigloc/rigloc query", 2, "needs the subcommand colmap"});
   ExpectCli({"tools/rigloc/rigloc map colmap --model m --images i --work w --out o --max-image-size 5",
              2, "max_image_size = 5"});

@@ -389,10 +389,13 @@ TEST_F(ServerTest, ServerStatsCountRequestsAndSessions) {
 TEST_F(ServerTest, LoadTestRunsVehiclesAtOnce) {
   const auto& small = test::GetSmallWorld();
   std::string output;
+  const std::string plot = test::MakeTempDir("load") + "/load";
   const std::string command = test::BinDir() + "/client/rigloc-client load --server " + address_ +
                               " --query " + small.folder + "/queries/sunny --vehicles 1,3" +
-                              " --max-frames 3 --speed 5 --linger 1";
+                              " --max-frames 3 --speed 5 --linger 1 --plot " + plot;
   ASSERT_EQ(test::RunCommand(command, &output), 0) << output;
+  EXPECT_GT(fs::file_size(plot + ".png"), 1000u) << output;
+  EXPECT_GT(fs::file_size(plot + ".svg"), 1000u) << output;
   // Rows: vehicles, failed, | frames, results, dropped, loc% | ... | ... fused% | ATE.
   for (const std::string count : {"1", "3"}) {
     std::istringstream lines(output);
