@@ -125,6 +125,37 @@ void BM_MinimalSolver(benchmark::State& state) {
 }
 BENCHMARK(BM_MinimalSolver)->Arg(1)->Arg(0)->ArgNames({"central"});
 
+// Pose refinement on N inlier rays of a 3-camera rig (0.05 deg noise), from a pose 1 deg and
+// 0.2 m off, as the localizer runs it after RANSAC.
+void BM_RefineRigPose(benchmark::State& state) {
+  const size_t n = static_cast<size_t>(state.range(0));
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> u(-1, 1), depth(3, 40);
+  std::normal_distribution<double> noise(0, 0.05 * M_PI / 180);
+  std::vector<Rigid3d> cams_from_rig;
+  for (int c = 0; c < 3; ++c)
+    cams_from_rig.push_back(
+        Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(2 * M_PI * c / 3, Eigen::Vector3d::UnitY())),
+                Eigen::Vector3d(0.3 * c, 0, 0)));
+  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())),
+                               Eigen::Vector3d(2, -1, 5));
+  std::vector<RigCorrespondence> correspondences(n);
+  for (size_t i = 0; i < n; ++i) {
+    RigCorrespondence& c = correspondences[i];
+    c.camera = static_cast<uint32_t>(i % 3);
+    const Eigen::Vector3d ray = Eigen::Vector3d(0.5 * u(rng), 0.5 * u(rng), 1).normalized();
+    c.point_in_world = (cams_from_rig[c.camera] * rig_from_world).Inverse() * (depth(rng) * ray);
+    c.ray_in_cam = (ray + Eigen::Vector3d(noise(rng), noise(rng), noise(rng))).normalized();
+  }
+  const Rigid3d start(Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 180, Eigen::Vector3d::UnitX())) *
+                          rig_from_world.rotation,
+                      rig_from_world.translation + Eigen::Vector3d(0.2, 0, 0));
+  const std::vector<char> mask(n, 1);
+  for (auto _ : state)
+    benchmark::DoNotOptimize(RefineRigPose(cams_from_rig, correspondences, mask, start, 0.005));
+}
+BENCHMARK(BM_RefineRigPose)->Arg(50)->Arg(200)->Arg(1000)->Unit(benchmark::kMicrosecond);
+
 // Pose-prior pre-selection on a large map: grid query around the prior plus the per-frame setup.
 void BM_PriorPreselection(benchmark::State& state) {
   static Map map;

@@ -129,6 +129,40 @@ TEST(RigRansacTest, FailsGracefullyOnTooFewCorrespondences) {
   EXPECT_FALSE(result.success);
 }
 
+// The refinement converges from a pose 2 deg / 0.5 m off: to the truth without noise, and with
+// a tenth of the masked-in correspondences wrong (the Cauchy loss holds them down) close to it;
+// with fewer than 3 correspondences it returns the start unchanged.
+TEST(RefineRigPoseTest, ConvergesFromAPerturbedPoseDespiteOutliers) {
+  std::mt19937_64 rng(11);
+  for (const double outliers : {0.0, 0.1}) {
+    for (int trial = 0; trial < 10; ++trial) {
+      const Problem problem = MakeProblem(3, 150, outliers, 0, rng);
+      const Eigen::Vector3d axis = RandomRotation(rng) * Eigen::Vector3d::UnitX();
+      const Rigid3d start(Eigen::Quaterniond(Eigen::AngleAxisd(2 * M_PI / 180, axis)) *
+                              problem.rig_from_world.rotation,
+                          problem.rig_from_world.translation + 0.5 * axis);
+      const std::vector<char> all(problem.correspondences.size(), 1);
+      const Rigid3d refined = RefineRigPose(problem.cams_from_rig, problem.correspondences, all, start, 0.005);
+      const double rotation_error = RotationAngle(refined.rotation, problem.rig_from_world.rotation);
+      const double position_error =
+          (refined.Inverse().translation - problem.rig_from_world.Inverse().translation).norm();
+      if (outliers == 0) {
+        EXPECT_LT(rotation_error, 1e-7) << trial;
+        EXPECT_LT(position_error, 1e-5) << trial;
+      } else {
+        EXPECT_LT(rotation_error, 2e-3) << trial;  // ~0.1 deg
+        EXPECT_LT(position_error, 0.1) << trial;
+      }
+    }
+  }
+  const Problem problem = MakeProblem(2, 10, 0, 0, rng);
+  std::vector<char> two(problem.correspondences.size(), 0);
+  two[0] = two[1] = 1;
+  const Rigid3d start(Eigen::Quaterniond::Identity(), Eigen::Vector3d(1, 2, 3));
+  const Rigid3d same = RefineRigPose(problem.cams_from_rig, problem.correspondences, two, start, 0.005);
+  EXPECT_EQ(same.translation, start.translation);
+}
+
 // The hand-derived ray cost equals the autodiff one, value and Jacobians, also at quaternions
 // off the unit sphere (Ceres evaluates the ambient 4-D Jacobian) and for rays behind the camera.
 TEST(RayCostTest, MatchesAutoDiff) {

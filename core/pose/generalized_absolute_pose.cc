@@ -1,8 +1,4 @@
 #include "core/pose/generalized_absolute_pose.h"
-#include "core/pose/ray_residual.h"
-
-#include <ceres/ceres.h>
-#include <ceres/rotation.h>
 
 #include <cmath>
 #include <opengv/absolute_pose/CentralAbsoluteAdapter.hpp>
@@ -187,38 +183,104 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
   return result;
 }
 
+namespace {
+
+Eigen::Matrix3d Skew(const Eigen::Vector3d& x) {
+  Eigen::Matrix3d m;
+  m << 0, -x.z(), x.y(), x.z(), 0, -x.x(), -x.y(), x.x(), 0;
+  return m;
+}
+
+}  // namespace
+
 Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
                       const std::vector<RigCorrespondence>& correspondences,
                       const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world,
                       double loss_scale) {
-  Eigen::Quaterniond rotation = rig_from_world.rotation;
-  Eigen::Vector3d translation = rig_from_world.translation;
-  ceres::Problem::Options problem_options;
-  problem_options.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  ceres::Problem problem(problem_options);
-  ceres::CauchyLoss loss(loss_scale);  // one for all residuals
-  size_t used = 0;
-  for (size_t i = 0; i < correspondences.size(); ++i) {
-    if (!inlier_mask[i]) continue;
-    problem.AddResidualBlock(
-        RayResidual::Create(cams_from_rig[correspondences[i].camera], correspondences[i].ray_in_cam,
-                            correspondences[i].point_in_world),
-        &loss, rotation.coeffs().data(), translation.data());
-    ++used;
+  // Levenberg-Marquardt on rig_from_world with the Cauchy loss as iteratively reweighted least
+  // squares: the 6x6 normal equations of the ray residuals (the same residual and loss as
+  // RayCost / ceres::CauchyLoss), a rotation update exp(w) R on the left and t + dt. A Ceres
+  // problem of a few hundred residuals spent most of its time in set-up and bookkeeping (about
+  // a quarter of a onenorth frame's localization time).
+  std::vector<size_t> used;
+  for (size_t i = 0; i < correspondences.size(); ++i)
+    if (inlier_mask[i]) used.push_back(i);
+  if (used.size() < 3) return rig_from_world;
+  std::vector<Eigen::Matrix3d> cam_rotations;
+  for (const Rigid3d& cam_from_rig : cams_from_rig) cam_rotations.push_back(cam_from_rig.RotationMatrix());
+  const double a2 = loss_scale * loss_scale;
+  using Matrix6 = Eigen::Matrix<double, 6, 6>;
+  using Vector6 = Eigen::Matrix<double, 6, 1>;
+  // Cost 1/2 sum rho(|r|^2) at (R, t); with `normal`, also the reweighted H and gradient g.
+  auto evaluate = [&](const Eigen::Matrix3d& R, const Eigen::Vector3d& t, Matrix6* H, Vector6* g) {
+    double cost = 0;
+    if (H) {
+      H->setZero();
+      g->setZero();
+    }
+    for (size_t i : used) {
+      const RigCorrespondence& c = correspondences[i];
+      const Eigen::Matrix3d& Rc = cam_rotations[c.camera];
+      const Eigen::Vector3d rotated = R * c.point_in_world;
+      const Eigen::Vector3d in_cam = Rc * (rotated + t) + cams_from_rig[c.camera].translation;
+      const double norm = in_cam.norm();
+      if (!(norm > 0)) continue;
+      const Eigen::Vector3d u = in_cam / norm;
+      const Eigen::Vector3d r = u - c.ray_in_cam;
+      const double s = r.squaredNorm();
+      cost += 0.5 * a2 * std::log1p(s / a2);
+      if (!H) continue;
+      const double weight = 1 / (1 + s / a2);
+      const Eigen::Matrix3d d_rig = (Eigen::Matrix3d::Identity() - u * u.transpose()) * Rc / norm;
+      Eigen::Matrix<double, 3, 6> J;
+      J.leftCols<3>() = -d_rig * Skew(rotated);
+      J.rightCols<3>() = d_rig;
+      H->noalias() += weight * J.transpose() * J;
+      g->noalias() += weight * J.transpose() * r;
+    }
+    return cost;
+  };
+  Eigen::Matrix3d R = rig_from_world.RotationMatrix();
+  Eigen::Vector3d t = rig_from_world.translation;
+  double lambda = 1e-4;
+  Matrix6 H;
+  Vector6 g;
+  double cost = evaluate(R, t, &H, &g);
+  // At most 10 accepted steps, as the Ceres solve had; stop at a relative cost decrease below
+  // 1e-6 or a step below 1e-8 (Ceres' default function and parameter tolerances).
+  for (int iteration = 0; iteration < 10 && g.lpNorm<Eigen::Infinity>() > 1e-12; ++iteration) {
+    bool accepted = false;
+    double new_cost = cost;
+    Vector6 step;
+    Eigen::Matrix3d new_R;
+    Eigen::Vector3d new_t;
+    for (int attempt = 0; attempt < 10 && !accepted; ++attempt) {
+      Matrix6 A = H;
+      A.diagonal() += lambda * H.diagonal().cwiseMax(1e-12);
+      step = -A.ldlt().solve(g);
+      if (!step.allFinite()) break;
+      const Eigen::Vector3d w = step.head<3>();
+      const double angle = w.norm();
+      new_R = (angle > 0 ? Eigen::AngleAxisd(angle, w / angle).toRotationMatrix()
+                         : Eigen::Matrix3d::Identity()) * R;
+      new_t = t + step.tail<3>();
+      new_cost = evaluate(new_R, new_t, nullptr, nullptr);
+      if (std::isfinite(new_cost) && new_cost < cost) {
+        accepted = true;
+        lambda = std::max(lambda / 3, 1e-12);
+      } else {
+        lambda *= 10;
+      }
+    }
+    if (!accepted) break;
+    const double decrease = (cost - new_cost) / std::max(cost, 1e-300);
+    R = new_R;
+    t = new_t;
+    cost = evaluate(R, t, &H, &g);
+    if (decrease < 1e-6 || step.norm() < 1e-8 * (t.norm() + 1e-8)) break;
   }
-  if (used < 3) return rig_from_world;
-  problem.SetManifold(rotation.coeffs().data(), new ceres::EigenQuaternionManifold);
-  ceres::Solver::Options options;
-  options.linear_solver_type = ceres::DENSE_QR;
-  // From a RANSAC pose a few Levenberg-Marquardt steps converge; more only cost time.
-  options.max_num_iterations = 10;
-  options.num_threads = 1;
-  options.logging_type = ceres::SILENT;
-  ceres::Solver::Summary summary;
-  ceres::Solve(options, &problem, &summary);
-  if (!summary.IsSolutionUsable() || !rotation.coeffs().allFinite() || !translation.allFinite())
-    return rig_from_world;
-  return Rigid3d(rotation, translation);
+  if (!R.allFinite() || !t.allFinite()) return rig_from_world;
+  return Rigid3d(Eigen::Quaterniond(R).normalized(), t);
 }
 
 }  // namespace rigloc
