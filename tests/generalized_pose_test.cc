@@ -78,6 +78,30 @@ TEST(GeneralizedP3PTest, MinimalSampleContainsTruePose) {
   EXPECT_GE(found, 35);
 }
 
+// Three rays of one camera of a multi-camera rig: the central solver (chosen by SolveMinimal)
+// finds the true pose. (OpenGV's gp3p on the same 50 samples found it 36 times: three rays
+// from one centre are a degenerate input for the generalized solver.)
+TEST(GeneralizedP3PTest, OneCameraSampleOfARigIsSolvedCentrally) {
+  std::mt19937_64 rng(test::TestSeed());
+  int found = 0;
+  for (int trial = 0; trial < 50; ++trial) {
+    const Problem problem = MakeProblem(3, 9, 0.0, 0.0, rng);
+    // Correspondences 1, 4, 7 are all in camera 1 (i % 3).
+    const RigCorrespondence* sample[3] = {&problem.correspondences[1], &problem.correspondences[4],
+                                          &problem.correspondences[7]};
+    ASSERT_EQ(sample[0]->camera, 1u);
+    ASSERT_EQ(sample[2]->camera, 1u);
+    for (const Rigid3d& candidate : SolveMinimal(problem.cams_from_rig, sample, true)) {
+      if (RotationAngle(candidate.rotation, problem.rig_from_world.rotation) < 1e-6 &&
+          (candidate.translation - problem.rig_from_world.translation).norm() < 1e-6) {
+        ++found;
+        break;
+      }
+    }
+  }
+  EXPECT_GE(found, 48);
+}
+
 struct RansacCase {
   int num_cameras;
   double outlier_ratio;

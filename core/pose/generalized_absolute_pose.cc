@@ -130,7 +130,8 @@ std::vector<Rigid3d> SolveCentralP3P(const Rigid3d& cam_from_rig,
 
 std::vector<Rigid3d> SolveMinimal(const std::vector<Rigid3d>& cams_from_rig,
                                   const RigCorrespondence* const sample[3], bool central) {
-  if (central && cams_from_rig.size() == 1) return SolveCentralP3P(cams_from_rig[0], sample);
+  if (central && sample[0]->camera == sample[1]->camera && sample[1]->camera == sample[2]->camera)
+    return SolveCentralP3P(cams_from_rig[sample[0]->camera], sample);
   return SolveGeneralizedP3P(cams_from_rig, sample);
 }
 
@@ -156,7 +157,7 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
                                           &correspondences[indices[2]]};
     ++result.solver_calls;
     for (const Rigid3d& candidate :
-         SolveMinimal(cams_from_rig, sample, options.central_if_single_camera)) {
+         SolveMinimal(cams_from_rig, sample, options.central_for_one_camera_samples)) {
       const size_t inliers =
           CountInliers(cams_from_rig, correspondences, candidate, options.max_angular_error,
                        nullptr);

@@ -24,9 +24,11 @@ struct RigCorrespondence {
 
 struct RansacOptions {
   double max_angular_error = 0.01;  // radians
-  // With a single camera, use the central P3P solver (Kneip, Scaramuzza, Siegwart, CVPR 2011;
-  // OpenGV's p3p_kneip) instead of generalized P3P: the monocular baseline.
-  bool central_if_single_camera = true;
+  // A sample whose three rays come from one camera (always so with a single camera) is the
+  // central P3P problem of that camera: solve it with the central solver (Kneip, Scaramuzza,
+  // Siegwart, CVPR 2011; OpenGV's p3p_kneip, 0.8 us) instead of generalized P3P (OpenGV's gp3p,
+  // 22 us, and ill-conditioned when the three rays share a centre). Same poses.
+  bool central_for_one_camera_samples = true;
   int min_iterations = 10;
   int max_iterations = 5000;
   double confidence = 0.9999;
@@ -70,8 +72,8 @@ std::vector<Rigid3d> SolveGeneralizedP3P(const std::vector<Rigid3d>& cams_from_r
 std::vector<Rigid3d> SolveCentralP3P(const Rigid3d& cam_from_rig,
                                      const RigCorrespondence* const sample[3]);
 
-// The minimal solver RANSAC uses for this rig: central P3P for one camera (if enabled),
-// generalized P3P otherwise.
+// The minimal solver RANSAC uses for this rig: central P3P when the three correspondences come
+// from one camera (if enabled), generalized P3P otherwise.
 std::vector<Rigid3d> SolveMinimal(const std::vector<Rigid3d>& cams_from_rig,
                                   const RigCorrespondence* const sample[3], bool central);
 

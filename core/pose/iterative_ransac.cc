@@ -146,7 +146,7 @@ bool IterativeRansac::Step() {
     const RigCorrespondence* sample[3] = {&correspondences_[first], &correspondences_[second],
                                           &correspondences_[third]};
     for (const Rigid3d& candidate :
-         SolveMinimal(cams_from_rig_, sample, options_.central_if_single_camera))
+         SolveMinimal(cams_from_rig_, sample, options_.central_for_one_camera_samples))
       Consider(candidate);
     // Stop at the first hypothesis that passes, not at the end of the batch's iterations.
     if (EarlyAcceptanceAllowed() && !hypotheses_.empty() &&
@@ -163,7 +163,7 @@ bool IterativeRansac::Finish() {
   if (correspondences_.size() >= 3) {
     RansacOptions ransac;
     ransac.max_angular_error = options_.max_angular_error;
-    ransac.central_if_single_camera = options_.central_if_single_camera;
+    ransac.central_for_one_camera_samples = options_.central_for_one_camera_samples;
     ransac.seed = options_.seed + 7;
     const RansacResult result = EstimateRigPoseRansac(cams_from_rig_, correspondences_, ransac);
     iterations_ += result.iterations;

@@ -39,7 +39,7 @@ struct IterativeRansacOptions {
   int samples_per_recent = 3;
   int max_iterations = 5000;
   double max_angular_error = 0.01;
-  bool central_if_single_camera = true;
+  bool central_for_one_camera_samples = true;
   uint64_t seed = 1;
   // With a single camera the paper's camera rule says nothing, and a repeated structure can give
   // a consistent wrong cluster of the first few dozen matches (entry-P10: 70 of 73 matches 22 m
