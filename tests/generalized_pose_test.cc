@@ -187,6 +187,30 @@ TEST(RefineRigPoseTest, ConvergesFromAPerturbedPoseDespiteOutliers) {
   EXPECT_EQ(same.translation, start.translation);
 }
 
+// A weakly constrained pose: one camera seeing a 3 m x 2 m planar patch 40 m away (a narrow
+// field of view, where rotation and translation nearly trade off). The refinement must still
+// reach the optimum, which takes far more steps than a well-spread rig (fountain-P11's 0007.jpg).
+TEST(RefineRigPoseTest, ConvergesOnAWeaklyConstrainedPlanarScene) {
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> u(-1, 1);
+  const std::vector<Rigid3d> cams_from_rig = {Rigid3d()};
+  const Rigid3d truth(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
+                      Eigen::Vector3d(0.5, -0.3, 1.0));
+  std::vector<RigCorrespondence> correspondences(120);
+  for (auto& c : correspondences) {
+    const Eigen::Vector3d in_cam(1.5 * u(rng), 1.0 * u(rng), 40);
+    c.point_in_world = truth.Inverse() * in_cam;
+    c.ray_in_cam = in_cam.normalized();
+  }
+  const Rigid3d start(Eigen::Quaterniond(Eigen::AngleAxisd(2 * M_PI / 180, Eigen::Vector3d::UnitX())) *
+                          truth.rotation,
+                      truth.translation + Eigen::Vector3d(1.0, 0.5, 0.5));
+  const std::vector<char> all(correspondences.size(), 1);
+  const Rigid3d refined = RefineRigPose(cams_from_rig, correspondences, all, start, 0.005);
+  EXPECT_LT(RotationAngle(refined.rotation, truth.rotation), 1e-6);
+  EXPECT_LT((refined.Inverse().translation - truth.Inverse().translation).norm(), 1e-4);
+}
+
 // The hand-derived ray cost equals the autodiff one, value and Jacobians, also at quaternions
 // off the unit sphere (Ceres evaluates the ambient 4-D Jacobian) and for rays behind the camera.
 TEST(RayCostTest, MatchesAutoDiff) {

@@ -247,9 +247,12 @@ Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
   Matrix6 H;
   Vector6 g;
   double cost = evaluate(R, t, &H, &g);
-  // At most 10 accepted steps, as the Ceres solve had; stop at a relative cost decrease below
-  // 1e-6 or a step below 1e-8 (Ceres' default function and parameter tolerances).
-  for (int iteration = 0; iteration < 10 && g.lpNorm<Eigen::Infinity>() > 1e-12; ++iteration) {
+  // Stop at a relative cost decrease below 1e-6 or a step below 1e-8 (Ceres' default function
+  // and parameter tolerances), after at most 50 steps. Most refinements stop after 4-5; a pose
+  // constrained by one planar cluster of points converges slowly along its weak direction
+  // (fountain-P11's 0007.jpg: ~33 steps; after 10 it was still 2.1 deg / 0.28 m off, where
+  // the optimum is 0.22 deg / 0.03 m; Ceres' 10 steps had reached 0.47 deg / 0.06 m).
+  for (int iteration = 0; iteration < 50 && g.lpNorm<Eigen::Infinity>() > 1e-12; ++iteration) {
     bool accepted = false;
     double new_cost = cost;
     Vector6 step;
