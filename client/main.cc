@@ -199,6 +199,7 @@ int Session(const Flags& flags) {
   options.detach_after_frames = static_cast<size_t>(detach_after);
   options.linger_s = flags.GetDouble("linger");
   options.verbose = flags.GetBool("verbose");
+  options.slack_s = flags.GetDouble("timeout");
   const size_t num_frames = options.max_frames > 0
                                 ? std::min(traversal.frames.size(), options.max_frames)
                                 : traversal.frames.size();
@@ -315,6 +316,7 @@ int Load(const Flags& flags) {
         options.max_frames = num_frames;
         options.mode = mode;
         options.linger_s = flags.GetDouble("linger");
+        options.slack_s = flags.GetDouble("timeout");
         options.start_delay_s = frame_interval / speed * v / count;
         options.on_frame_sent = [&](size_t) {
           std::lock_guard<std::mutex> lock(progress_mutex);
@@ -403,7 +405,7 @@ int main(int argc, char** argv) {
   const std::string command = argv[1];
   Flags flags(kUsage);
   flags.AddString("server", "127.0.0.1:50051", "server address host:port");
-  flags.AddDouble("timeout", 30, "deadline per call, seconds");
+  flags.AddDouble("timeout", 30, "deadline per call, seconds (a session: its replay time plus this)");
   if (command == "replay") {
     flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, ...)");
     flags.AddRequired("out-poses", "TUM file for the estimated world_from_rig poses");

@@ -26,7 +26,16 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   if (options.start_delay_s > 0)
     std::this_thread::sleep_for(std::chrono::microseconds(static_cast<long long>(options.start_delay_s * 1e6)));
   const auto wall_start = Clock::now();
+  const size_t num_frames = options.max_frames > 0
+                                ? std::min(traversal.frames.size(), options.max_frames)
+                                : traversal.frames.size();
+  const double t0 = traversal.vio.empty() ? 0 : traversal.vio.front().timestamp_prev;
+  const double t_end = num_frames > 0 ? traversal.frames[num_frames - 1].timestamp + 1e-9 : t0;
+  const double replay_s = options.speed > 0 ? (t_end + 1.0 - t0) / options.speed : 0;
   grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() +
+                       std::chrono::microseconds(static_cast<long long>(
+                           (replay_s + options.linger_s + options.slack_s) * 1e6)));
   auto stream = stub.Session(&context);
 
   std::mutex mutex;
@@ -105,11 +114,6 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   open->mutable_options()->set_mode(options.mode);
   bool ok = stream->Write(request);
 
-  const size_t num_frames = options.max_frames > 0
-                                ? std::min(traversal.frames.size(), options.max_frames)
-                                : traversal.frames.size();
-  const double t0 = traversal.vio.empty() ? 0 : traversal.vio.front().timestamp_prev;
-  const double t_end = num_frames > 0 ? traversal.frames[num_frames - 1].timestamp + 1e-9 : t0;
   const auto start = Clock::now();
   size_t next_frame = 0, next_gps = 0;
   for (size_t k = 0; ok && !stopped() && k < traversal.vio.size(); ++k) {

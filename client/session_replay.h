@@ -34,6 +34,10 @@ struct ReplayOptions {
   size_t detach_after_frames = 0;  // end the stream without closing after N frames (0 = close)
   double linger_s = 0.5;           // wait for the last results before closing
   double start_delay_s = 0;        // wall-clock delay before the session opens
+  // The stream's deadline: the replay's own duration (at `speed`) plus the linger plus this
+  // many seconds, so that a server that stops answering ends the session with DEADLINE_EXCEEDED
+  // instead of hanging the client.
+  double slack_s = 30;
   bool verbose = false;            // every frame result on stderr
   std::function<void(size_t)> on_frame_sent;  // called with the frames sent so far
 };

@@ -6,6 +6,10 @@
 #include <signal.h>
 #include <spawn.h>
 #include <sys/wait.h>
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -382,6 +386,41 @@ TEST_F(ServerTest, ServerStatsCountRequestsAndSessions) {
       << output;
   EXPECT_NE(output.find("\"sessions_closed\""), std::string::npos) << output;
   EXPECT_NE(output.find("\"frames_received\""), std::string::npos) << output;
+}
+
+// A server that accepts the connection but never answers (a bare TCP listener): the session
+// replay ends at its deadline (replay time + linger + --timeout) with an error, and the load
+// test reports the failed sessions, instead of either hanging.
+TEST_F(ServerTest, SessionAgainstASilentServerEndsAtItsDeadline) {
+  const int listener = socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(listener, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ASSERT_EQ(bind(listener, reinterpret_cast<sockaddr*>(&address), sizeof(address)), 0);
+  ASSERT_EQ(listen(listener, 16), 0);
+  socklen_t length = sizeof(address);
+  ASSERT_EQ(getsockname(listener, reinterpret_cast<sockaddr*>(&address), &length), 0);
+  const std::string silent = "127.0.0.1:" + std::to_string(ntohs(address.sin_port));
+  const auto& small = test::GetSmallWorld();
+  std::string output;
+  const auto start = std::chrono::steady_clock::now();
+  EXPECT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + silent +
+                                 " --timeout 1 --speed 0 --linger 0 --max-frames 1 --query " +
+                                 small.folder + "/queries/sunny --out-dir " + test::MakeTempDir("silent"),
+                             &output),
+            2)
+      << output;
+  EXPECT_NE(output.find("Session failed"), std::string::npos) << output;
+  EXPECT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client load --server " + silent +
+                                 " --timeout 1 --speed 20 --linger 0 --max-frames 1 --vehicles 2 --query " +
+                                 small.folder + "/queries/sunny",
+                             &output),
+            1)
+      << output;
+  EXPECT_NE(output.find("failed session: 2 vehicles:"), std::string::npos) << output;
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 30);
+  close(listener);
 }
 
 // The load test drives several vehicles' sessions at once, each over its own connection, and
