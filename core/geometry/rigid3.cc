@@ -34,4 +34,10 @@ std::string ToString(const Rigid3d& transform) {
   return stream.str();
 }
 
+Eigen::Matrix3d CrossMatrix(const Eigen::Vector3d& x) {
+  Eigen::Matrix3d m;
+  m << 0, -x.z(), x.y(), x.z(), 0, -x.x(), -x.y(), x.x(), 0;
+  return m;
+}
+
 }  // namespace rigloc

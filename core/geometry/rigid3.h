@@ -47,6 +47,9 @@ struct Rigid3d {
 // Angle of the relative rotation between two rotations, radians in [0, pi].
 double RotationAngle(const Eigen::Quaterniond& a, const Eigen::Quaterniond& b);
 
+// The matrix [x]x with [x]x v = x cross v.
+Eigen::Matrix3d CrossMatrix(const Eigen::Vector3d& x);
+
 // Rotation about the world z axis (yaw, radians).
 Eigen::Quaterniond YawRotation(double yaw);
 

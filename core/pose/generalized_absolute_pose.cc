@@ -184,16 +184,6 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
   return result;
 }
 
-namespace {
-
-Eigen::Matrix3d Skew(const Eigen::Vector3d& x) {
-  Eigen::Matrix3d m;
-  m << 0, -x.z(), x.y(), x.z(), 0, -x.x(), -x.y(), x.x(), 0;
-  return m;
-}
-
-}  // namespace
-
 Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
                       const std::vector<RigCorrespondence>& correspondences,
                       const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world,
@@ -234,7 +224,7 @@ Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
       const double weight = 1 / (1 + s / a2);
       const Eigen::Matrix3d d_rig = (Eigen::Matrix3d::Identity() - u * u.transpose()) * Rc / norm;
       Eigen::Matrix<double, 3, 6> J;
-      J.leftCols<3>() = -d_rig * Skew(rotated);
+      J.leftCols<3>() = -d_rig * CrossMatrix(rotated);
       J.rightCols<3>() = d_rig;
       H->noalias() += weight * J.transpose() * J;
       g->noalias() += weight * J.transpose() * r;

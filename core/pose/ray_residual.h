@@ -88,7 +88,7 @@ class RayCost final : public ceres::SizedCostFunction<3, 4, 3> {
     if (jacobians[0] != nullptr) {
       Eigen::Matrix<double, 3, 4> d_q;
       // d rotated / d v = -2w [X]x - 2 [a]x - 2 [v]x [X]x ;  d rotated / d w = 2 a.
-      d_q.leftCols<3>() = -2 * w * Skew(X) - 2 * Skew(a) - 2 * Skew(v) * Skew(X);
+      d_q.leftCols<3>() = -2 * w * CrossMatrix(X) - 2 * CrossMatrix(a) - 2 * CrossMatrix(v) * CrossMatrix(X);
       d_q.col(3) = 2 * a;
       Eigen::Map<Eigen::Matrix<double, 3, 4, Eigen::RowMajor>> d_coeffs(jacobians[0]);
       d_coeffs = d_rig * d_q;
@@ -97,11 +97,6 @@ class RayCost final : public ceres::SizedCostFunction<3, 4, 3> {
   }
 
  private:
-  static Eigen::Matrix3d Skew(const Eigen::Vector3d& x) {
-    Eigen::Matrix3d m;
-    m << 0, -x.z(), x.y(), x.z(), 0, -x.x(), -x.y(), x.x(), 0;
-    return m;
-  }
   RayResidual r_;
 };
 
