@@ -169,8 +169,13 @@ WindowSolveSummary SlidingWindow::Optimize() {
   ceres::Solver::Options solver_options;
   // Each ray factor touches one node (7 of the ~70 parameters): the dense normal equations
   // spent most of the solve multiplying zeros (7.0 -> 3.2 ms median on overcast, 15.0 -> 4.3 ms
-  // on sunny with the analytic ray Jacobian, docs/BENCHMARKS.md).
-  solver_options.linear_solver_type = ceres::SPARSE_NORMAL_CHOLESKY;
+  // on sunny with the analytic ray Jacobian, docs/BENCHMARKS.md). Dense only where Ceres was
+  // built without a sparse library (Debian's has SuiteSparse and Eigen's).
+  static const bool kSparse =
+      ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::SUITE_SPARSE) ||
+      ceres::IsSparseLinearAlgebraLibraryTypeAvailable(ceres::EIGEN_SPARSE);
+  solver_options.linear_solver_type =
+      kSparse ? ceres::SPARSE_NORMAL_CHOLESKY : ceres::DENSE_NORMAL_CHOLESKY;
   solver_options.max_num_iterations = options_.max_iterations;
   solver_options.num_threads = 1;
   solver_options.logging_type = ceres::SILENT;
