@@ -125,15 +125,14 @@ v1::LocalizationMode ModeFlag(const std::string& mode) {
 }
 
 int Replay(const Flags& flags) {
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-frames") >= 0, "flag --max-frames must be >= 0");
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
   v1::LocalizeRequest request;
   ToProto(traversal.rig, request.mutable_rig());
   request.mutable_options()->set_return_inliers(flags.GetBool("inliers"));
   request.mutable_options()->set_mode(ModeFlag(flags.GetString("mode")));
-  const long long max_frames = flags.GetInt("max-frames");
-  const size_t num_frames =
-      max_frames > 0 ? std::min<size_t>(traversal.frames.size(), max_frames) : traversal.frames.size();
+  const size_t num_frames = FramesToReplay(traversal, static_cast<size_t>(flags.GetInt("max-frames")));
   std::vector<StampedPose> poses;
   std::vector<FrameStats> stats;
   Progress progress("replaying " + flags.GetString("query"), num_frames);
@@ -200,9 +199,7 @@ int Session(const Flags& flags) {
   options.linger_s = flags.GetDouble("linger");
   options.verbose = flags.GetBool("verbose");
   options.slack_s = flags.GetDouble("timeout");
-  const size_t num_frames = options.max_frames > 0
-                                ? std::min(traversal.frames.size(), options.max_frames)
-                                : traversal.frames.size();
+  const size_t num_frames = FramesToReplay(traversal, options.max_frames);
   Progress progress("session " + options.vehicle + " " + flags.GetString("query"), num_frames);
   options.on_frame_sent = [&](size_t sent) { progress.Update(sent); };
   auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
@@ -285,9 +282,7 @@ int Load(const Flags& flags) {
   const std::string truth_path = flags.GetString("query") + "/groundtruth_vio.txt";
   const std::vector<StampedPose> truth =
       std::filesystem::exists(truth_path) ? ReadTumFile(truth_path) : std::vector<StampedPose>{};
-  const size_t num_frames = flags.GetInt("max-frames") > 0
-                                ? std::min<size_t>(traversal.frames.size(), flags.GetInt("max-frames"))
-                                : traversal.frames.size();
+  const size_t num_frames = FramesToReplay(traversal, static_cast<size_t>(flags.GetInt("max-frames")));
   const double frame_interval =
       traversal.frames.size() > 1
           ? (traversal.frames.back().timestamp - traversal.frames.front().timestamp) / (traversal.frames.size() - 1)

@@ -18,6 +18,10 @@ std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, bool own_
   return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), arguments);
 }
 
+size_t FramesToReplay(const QueryTraversal& traversal, size_t max_frames) {
+  return max_frames > 0 ? std::min(traversal.frames.size(), max_frames) : traversal.frames.size();
+}
+
 ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& traversal,
                            const ReplayOptions& options, const std::atomic<bool>* stop) {
   using Clock = std::chrono::steady_clock;
@@ -26,9 +30,7 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   if (options.start_delay_s > 0)
     std::this_thread::sleep_for(std::chrono::microseconds(static_cast<long long>(options.start_delay_s * 1e6)));
   const auto wall_start = Clock::now();
-  const size_t num_frames = options.max_frames > 0
-                                ? std::min(traversal.frames.size(), options.max_frames)
-                                : traversal.frames.size();
+  const size_t num_frames = FramesToReplay(traversal, options.max_frames);
   const double t0 = traversal.vio.empty() ? 0 : traversal.vio.front().timestamp_prev;
   const double t_end = num_frames > 0 ? traversal.frames[num_frames - 1].timestamp + 1e-9 : t0;
   const double replay_s = options.speed > 0 ? (t_end + 1.0 - t0) / options.speed : 0;
@@ -68,7 +70,8 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
           auto it = frame_sent.find(localization.timestamp());
           if (it != frame_sent.end()) {
             report.frame_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
-            frame_sent.erase(it);
+            // Earlier frames still listed were dropped by the server: they get no result.
+            frame_sent.erase(frame_sent.begin(), std::next(it));
           }
           FrameStats stats;
           stats.timestamp = localization.timestamp();

@@ -61,6 +61,9 @@ struct ReplayReport {
   double wall_s = 0;
 };
 
+// The frames a replay sends: the first `max_frames` of the traversal (0 = all).
+size_t FramesToReplay(const QueryTraversal& traversal, size_t max_frames);
+
 // Runs the session to its end (or until `stop` becomes true). RPC failures are returned in
 // `status`, never thrown.
 ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& traversal,

@@ -74,6 +74,8 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client session --query q --out-dir o --linger 100", 2, "--linger"});
   ExpectCli({"client/rigloc-client session --query /nonexistent --out-dir o", 2,
              "/nonexistent: not a query folder"});
+  ExpectCli({"client/rigloc-client replay --query q --out-poses a --out-stats b --max-frames -3", 2,
+             "--max-frames must be >= 0"});
   ExpectCli({"client/rigloc-client load --query q --vehicles 0", 2, "--vehicles: 0 is not within 1..512"});
   ExpectCli({"client/rigloc-client load --query q --vehicles 4,2", 2, "counts must increase, got 2 after 4"});
   ExpectCli({"client/rigloc-client load --query q --vehicles 1,x", 2, "--vehicles: 'x'"});
