@@ -73,6 +73,7 @@ int Run(int argc, char** argv) {
   flags.AddString("modes", "rig,active-search-gc,exhaustive,active-search-mono",
                   "comma-separated modes");
   flags.AddBool("parallel", true, "rig mode: pose estimation on its own thread");
+  flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
@@ -98,6 +99,7 @@ int Run(int argc, char** argv) {
     const Map map = ReadMapFile(dir + "/map.rlm");
     LocalizerOptions base;
     base.parallel = flags.GetBool("parallel");
+    base.word_threads = static_cast<int>(flags.GetInt("word-threads"));
     Timer index_timer;
     auto index = std::make_shared<const MapIndex>(BuildMapIndex(map, base.num_neighbors, 2));
     spdlog::info("{}: map {} points, {} entries; index built in {:.0f} ms", name, map.num_points(),

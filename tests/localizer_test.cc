@@ -2,6 +2,7 @@
 
 #include "core/eval/evaluation.h"
 #include "core/localizer/localizer.h"
+#include "core/matching/prepared_frame.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
 
@@ -130,6 +131,37 @@ TEST(LocalizerTest, InvalidOptionsAreRejected) {
   options = LocalizerOptions();
   options.acceptance.min_inliers = 2;
   EXPECT_THROW(Localizer(small.map, options), InputError);
+  for (int threads : {0, -1, 65}) {
+    options = LocalizerOptions();
+    options.word_threads = threads;
+    try {
+      Localizer localizer(small.map, options);
+      ADD_FAILURE() << "word_threads = " << threads << " accepted";
+    } catch (const InputError& error) {
+      EXPECT_NE(std::string(error.what()).find("word_threads"), std::string::npos) << error.what();
+    }
+  }
+}
+
+TEST(LocalizerTest, WordsDoNotDependOnTheNumberOfWordThreads) {
+  const auto& small = test::GetSmallWorld();
+  const auto& traversal = small.world.queries[0].traversal;
+  // Frames merged into one with many features, so several threads get shares that cross cameras.
+  RigFrame frame = traversal.frames[0];
+  for (size_t c = 0; c < frame.cameras.size(); ++c)
+    for (size_t f = 1; f < 4 && f < traversal.frames.size(); ++f) {
+      const FeatureSet& more = traversal.frames[f].cameras[c];
+      FeatureSet& camera = frame.cameras[c];
+      camera.keypoints.insert(camera.keypoints.end(), more.keypoints.begin(), more.keypoints.end());
+      camera.descriptors.insert(camera.descriptors.end(), more.descriptors.begin(), more.descriptors.end());
+    }
+  const PreparedFrame one = PrepareFrame(small.map, traversal.rig, frame, 1);
+  ASSERT_GT(one.num_features(), 3 * 256u);
+  for (int threads : {2, 3, 7}) {
+    const PreparedFrame many = PrepareFrame(small.map, traversal.rig, frame, threads);
+    for (size_t c = 0; c < one.cameras.size(); ++c)
+      EXPECT_EQ(many.cameras[c].words, one.cameras[c].words) << threads << " threads, camera " << c;
+  }
 }
 
 }  // namespace

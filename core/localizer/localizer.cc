@@ -50,6 +50,10 @@ bool LocalizerOptions::IsValid(std::string* error) const {
     *error = "refinement_rounds = " + std::to_string(refinement_rounds) + ". Violated constraint: >= 0";
     return false;
   }
+  if (word_threads < 1 || word_threads > 64) {
+    *error = "word_threads = " + std::to_string(word_threads) + ". Violated constraint: 1 <= word_threads <= 64";
+    return false;
+  }
   if (batch_size < 1) {
     *error = "batch_size = 0. Violated constraint: >= 1";
     return false;
@@ -277,7 +281,7 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
   LocalizationResult result;
   auto& stats = result.stats;
   Timer total;
-  const PreparedFrame prepared = PrepareFrame(map_, rig, frame);
+  const PreparedFrame prepared = PrepareFrame(map_, rig, frame, options_.word_threads);
   stats.time_rays_ms = prepared.time_rays_ms;
   stats.time_words_ms = prepared.time_words_ms;
   stats.num_features = prepared.num_features();

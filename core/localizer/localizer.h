@@ -48,6 +48,8 @@ struct LocalizerOptions {
   RansacOptions ransac;
   IterativeRansacOptions iterative_ransac;
   AcceptanceOptions acceptance;
+  // Threads assigning the frame's features to words (every mode; the words do not depend on it).
+  int word_threads = 2;
   // Matches per batch handed from matching to pose estimation (rig mode).
   size_t batch_size = 8;
   // Run pose estimation on its own thread, concurrently with matching (rig mode). false gives a
