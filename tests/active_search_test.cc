@@ -224,7 +224,7 @@ TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
     corr.ray_in_cam = in_cam.normalized();
     correspondences.push_back(corr);
   }
-  auto no_covisibility = [](size_t, std::vector<size_t>*) {};
+  IterativeRansac::Covisibility no_covisibility;
   IterativeRansacOptions options;
   options.max_angular_error = 0.01;
   IterativeRansac ransac(cams_from_rig, AcceptanceRule(), options, no_covisibility);
@@ -262,7 +262,7 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
                             : Eigen::Vector3d(u(rng), u(rng), 1).normalized();
     correspondences.push_back(corr);
   }
-  auto no_covisibility = [](size_t, std::vector<size_t>*) {};
+  IterativeRansac::Covisibility no_covisibility;
   IterativeRansacOptions options;
   options.max_angular_error = 0.01;
   options.seed = 5;
@@ -292,6 +292,55 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   EXPECT_TRUE(early.accepted());
   EXPECT_LT(used, correspondences.size());
   EXPECT_LT(RotationAngle(early.best().rig_from_world.rotation, rig_from_world.rotation), 0.01);
+}
+
+TEST(IterativeRansacTest, SamplesCovisiblePartnersOfTheFirstCorrespondence) {
+  // 20 true correspondences seen together in the map, 80 wrong ones each seen alone. A sample
+  // whose first is a true one takes its partners among the true ones, so a batch of 15
+  // iterations accepts with probability 1 - 0.8^15 = 96 %; uniform samples are all-true with
+  // probability 0.7 % per iteration, 10 % per batch. Over 20 seeds:
+  std::mt19937_64 rng(test::TestSeed());
+  std::uniform_real_distribution<double> u(-1, 1);
+  const std::vector<Rigid3d> cams_from_rig = {Rigid3d()};
+  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
+                               {0.5, -1, 2});
+  std::vector<RigCorrespondence> correspondences;
+  std::vector<int> group;
+  for (int i = 0; i < 100; ++i) {
+    RigCorrespondence corr;
+    const Eigen::Vector3d in_cam(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng));
+    corr.point_in_world = rig_from_world.Inverse() * in_cam;
+    const bool good = i % 5 == 0;
+    corr.ray_in_cam = good ? in_cam.normalized() : Eigen::Vector3d(u(rng), u(rng), 1).normalized();
+    correspondences.push_back(corr);
+    group.push_back(good ? -1 : i);
+  }
+  size_t calls = 0, self_calls = 0;
+  auto covisible = [&](size_t a, size_t b) {
+    ++calls;
+    self_calls += a == b;
+    return group[a] == group[b];
+  };
+  int guided = 0, uniform = 0;
+  for (uint64_t seed = 1; seed <= 20; ++seed) {
+    IterativeRansacOptions options;
+    options.max_angular_error = 0.01;
+    options.iterations_per_batch = 15;
+    options.seed = seed;
+    IterativeRansac with(cams_from_rig, AcceptanceRule(), options, covisible);
+    with.Add(correspondences);
+    if (with.Step()) {
+      ++guided;
+      EXPECT_EQ(with.best().num_inliers, 20u);
+    }
+    IterativeRansac without(cams_from_rig, AcceptanceRule(), options, IterativeRansac::Covisibility());
+    without.Add(correspondences);
+    uniform += without.Step();
+  }
+  EXPECT_GE(guided, 16);
+  EXPECT_LE(uniform, 8);
+  EXPECT_GT(calls, 0u);
+  EXPECT_EQ(self_calls, 0u);
 }
 
 EvaluationSummary RunMode(LocalizationMode mode, size_t condition, bool parallel,

@@ -243,6 +243,30 @@ TEST(RayCostTest, MatchesAutoDiff) {
   EXPECT_LT(max_difference, 1e-9);
 }
 
+TEST(CountInliersTest, StopsEarlyOnlyBelowWhatIsNeeded) {
+  std::mt19937_64 rng(test::TestSeed());
+  const Problem problem = MakeProblem(4, 300, 0.5, 1e-4, rng);
+  std::vector<size_t> per_camera;
+  const size_t all = CountInliersPerCamera(problem.cams_from_rig, problem.correspondences,
+                                           problem.rig_from_world, 0.01, &per_camera, nullptr);
+  ASSERT_GT(all, 100u);
+  for (size_t needed : {size_t(1), all / 2, all, all + 1, all + 50, size_t(1000)}) {
+    const size_t counted = CountInliersPerCamera(problem.cams_from_rig, problem.correspondences,
+                                                 problem.rig_from_world, 0.01, nullptr, nullptr,
+                                                 needed);
+    if (needed <= all)
+      EXPECT_EQ(counted, all) << "needed " << needed;  // reachable: the full count
+    else
+      EXPECT_LT(counted, needed) << "needed " << needed;  // unreachable: any count below it
+  }
+  // A wrong pose is abandoned before the end (its count is then only a lower bound).
+  const Rigid3d wrong(problem.rig_from_world.rotation,
+                      problem.rig_from_world.translation + Eigen::Vector3d(5, 0, 0));
+  EXPECT_LT(CountInliersPerCamera(problem.cams_from_rig, problem.correspondences, wrong, 0.01,
+                                  nullptr, nullptr, all),
+            all);
+}
+
 TEST(RansacOptionsTest, RejectsBadValues) {
   RansacOptions options;
   std::string error;

@@ -111,6 +111,16 @@ TEST(MapBuilderTest, BuildIsDeterministic) {
   EXPECT_TRUE(SerializeMap(again) == SerializeMap(small.map)) << "two builds differ";
 }
 
+TEST(MapTest, ConsistencyCheckNamesUnsortedCovisibility) {
+  Map map = ReadMapFile(test::GetSmallWorld().map_path);
+  map.CheckConsistency("small map");
+  uint32_t p = 0;
+  while (map.point_image_offsets[p + 1] - map.point_image_offsets[p] < 2) ++p;
+  std::swap(map.point_images[map.point_image_offsets[p]], map.point_images[map.point_image_offsets[p] + 1]);
+  ExpectInputError([&] { map.CheckConsistency("small map"); },
+                   {"small map", "co-visibility images of point " + std::to_string(p), "ascending"});
+}
+
 TEST(MapFileTest, TruncatedAndCorruptedFilesGiveClearErrors) {
   const auto& small = test::GetSmallWorld();
   const std::string bytes = ReadFileBytes(small.map_path);

@@ -9,7 +9,6 @@
 #include <deque>
 #include <mutex>
 #include <thread>
-#include <unordered_map>
 
 #include "core/util/error.h"
 #include "core/util/timer.h"
@@ -377,22 +376,8 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
     iterative.seed = options_.ransac.seed;
     // Co-visibility of matches through their mapping images (owned by the pose thread).
     std::vector<uint32_t> match_points;
-    std::unordered_map<uint32_t, std::vector<size_t>> matches_of_image;
-    std::vector<uint32_t> stamp;
-    uint32_t stamp_mark = 0;
-    auto covisible = [&](size_t index, std::vector<size_t>* out) {
-      const uint32_t point = match_points[index];
-      ++stamp_mark;
-      stamp.resize(match_points.size(), 0);
-      for (uint32_t k = map_.point_image_offsets[point]; k < map_.point_image_offsets[point + 1]; ++k) {
-        const auto it = matches_of_image.find(map_.point_images[k]);
-        if (it == matches_of_image.end()) continue;
-        for (size_t other : it->second) {
-          if (stamp[other] == stamp_mark) continue;
-          stamp[other] = stamp_mark;
-          out->push_back(other);
-        }
-      }
+    auto covisible = [&](size_t a, size_t b) {
+      return Covisible(map_, match_points[a], match_points[b]);
     };
     IterativeRansac ransac(cams_from_rig, options_.acceptance, iterative, covisible);
     double ransac_ms = 0;
@@ -400,13 +385,7 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       Timer step;
       std::vector<RigCorrespondence> correspondences =
           ToCorrespondences(map_, prepared, batch, camera_slot);
-      for (const auto& match : batch) {
-        const size_t index = match_points.size();
-        match_points.push_back(match.point);
-        for (uint32_t k = map_.point_image_offsets[match.point];
-             k < map_.point_image_offsets[match.point + 1]; ++k)
-          matches_of_image[map_.point_images[k]].push_back(index);
-      }
+      for (const auto& match : batch) match_points.push_back(match.point);
       ransac.Add(correspondences);
       const bool accepted = ransac.Step();
       ransac_ms += step.ElapsedMs();

@@ -24,6 +24,11 @@ void Map::CheckConsistency(const std::string& what) const {
   for (uint32_t image : point_images)
     RIGLOC_CHECK_INPUT(image < images.size(), what, ": co-visibility names image ", image,
                        " of ", images.size());
+  // Covisible() intersects two points' lists by merging: each must be strictly ascending.
+  for (size_t p = 0; p < n; ++p)
+    for (uint32_t k = point_image_offsets[p] + 1; k < point_image_offsets[p + 1]; ++k)
+      RIGLOC_CHECK_INPUT(point_images[k - 1] < point_images[k], what, ": co-visibility images of point ",
+                         p, " are not strictly ascending");
   RIGLOC_CHECK_INPUT(vocabulary.num_words() >= 2, what, ": vocabulary has fewer than 2 words");
   RIGLOC_CHECK_INPUT(vocabulary.centroids().cols() == 128, what, ": vocabulary is ",
                      vocabulary.centroids().cols(), "-D, expected 128");

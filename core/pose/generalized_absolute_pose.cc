@@ -47,7 +47,7 @@ size_t CountInliersPerCamera(const std::vector<Rigid3d>& cams_from_rig,
                              const std::vector<RigCorrespondence>& correspondences,
                              const Rigid3d& rig_from_world, double max_angular_error,
                              std::vector<size_t>* inliers_per_camera,
-                             std::vector<char>* inlier_mask) {
+                             std::vector<char>* inlier_mask, size_t needed) {
   const double min_cosine = std::cos(max_angular_error);
   // Precompose cam_from_world per camera.
   std::vector<Eigen::Matrix3d> rotations(cams_from_rig.size());
@@ -60,7 +60,10 @@ size_t CountInliersPerCamera(const std::vector<Rigid3d>& cams_from_rig,
   if (inlier_mask) inlier_mask->assign(correspondences.size(), 0);
   if (inliers_per_camera) inliers_per_camera->assign(cams_from_rig.size(), 0);
   size_t count = 0;
-  for (size_t i = 0; i < correspondences.size(); ++i) {
+  const size_t n = correspondences.size();
+  for (size_t i = 0; i < n; ++i) {
+    // Every 16 correspondences: stop once even all the rest could not reach `needed`.
+    if (needed > 0 && i % 16 == 0 && count + (n - i) < needed) break;
     const auto& corr = correspondences[i];
     const Eigen::Vector3d predicted =
         rotations[corr.camera] * corr.point_in_world + translations[corr.camera];
@@ -158,9 +161,10 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
     ++result.solver_calls;
     for (const Rigid3d& candidate :
          SolveMinimal(cams_from_rig, sample, options.central_for_one_camera_samples)) {
+      // Only a pose with more inliers than the best counts: its count may stop short of that.
       const size_t inliers =
-          CountInliers(cams_from_rig, correspondences, candidate, options.max_angular_error,
-                       nullptr);
+          CountInliersPerCamera(cams_from_rig, correspondences, candidate,
+                                options.max_angular_error, nullptr, nullptr, result.num_inliers + 1);
       if (inliers > result.num_inliers) {
         result.num_inliers = inliers;
         result.rig_from_world = candidate;

@@ -51,12 +51,14 @@ double AngularError(const Rigid3d& cam_from_rig, const Rigid3d& rig_from_world,
                     const RigCorrespondence& correspondence);
 
 // Counts inliers of a pose, per camera too (`inliers_per_camera` sized to the rig if given), and
-// fills the mask if given.
+// fills the mask if given. With `needed` > 0 it may stop as soon as the count can no longer reach
+// `needed`, returning a count below it (and partial per-camera counts and mask): for a caller
+// that discards such poses anyway.
 size_t CountInliersPerCamera(const std::vector<Rigid3d>& cams_from_rig,
                              const std::vector<RigCorrespondence>& correspondences,
                              const Rigid3d& rig_from_world, double max_angular_error,
                              std::vector<size_t>* inliers_per_camera,
-                             std::vector<char>* inlier_mask);
+                             std::vector<char>* inlier_mask, size_t needed = 0);
 
 // Counts inliers of a pose (and fills the mask if given).
 size_t CountInliers(const std::vector<Rigid3d>& cams_from_rig,

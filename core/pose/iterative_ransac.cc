@@ -54,24 +54,24 @@ void IterativeRansac::Add(const std::vector<RigCorrespondence>& batch) {
   times_sampled_first_.resize(correspondences_.size(), 0);
 }
 
-Hypothesis IterativeRansac::Score(const Rigid3d& rig_from_world) const {
+Hypothesis IterativeRansac::Score(const Rigid3d& rig_from_world, size_t needed) const {
   Hypothesis hypothesis;
   hypothesis.rig_from_world = rig_from_world;
   std::vector<size_t> camera_inliers;
   hypothesis.num_inliers = CountInliersPerCamera(cams_from_rig_, correspondences_, rig_from_world,
                                                  options_.max_angular_error, &camera_inliers,
-                                                 nullptr);
+                                                 nullptr, needed);
   for (size_t count : camera_inliers)
     hypothesis.cameras_with_inliers += count >= rule_.min_inliers_per_camera;
   return hypothesis;
 }
 
 void IterativeRansac::Consider(const Rigid3d& rig_from_world) {
-  const Hypothesis hypothesis = Score(rig_from_world);
-  if (hypothesis.num_inliers < 3) return;
-  if (hypotheses_.size() >= options_.num_hypotheses &&
-      hypothesis.num_inliers <= hypotheses_.back().num_inliers)
-    return;
+  // Kept only with at least 3 inliers and, with the set full, more than its worst.
+  const bool full = !hypotheses_.empty() && hypotheses_.size() >= options_.num_hypotheses;
+  const size_t needed = std::max<size_t>(3, full ? hypotheses_.back().num_inliers + 1 : 3);
+  const Hypothesis hypothesis = Score(rig_from_world, needed);
+  if (hypothesis.num_inliers < needed) return;
   hypotheses_.push_back(hypothesis);
   std::stable_sort(hypotheses_.begin(), hypotheses_.end(),
                    [](const Hypothesis& a, const Hypothesis& b) {
@@ -111,7 +111,6 @@ bool IterativeRansac::Step() {
   if (EarlyAcceptanceAllowed() && CheckBest()) return true;
   const size_t n = correspondences_.size();
   if (n < 3) return false;
-  std::vector<size_t> covisible;
   for (int k = 0; k < options_.iterations_per_batch && iterations_ < options_.max_iterations; ++k) {
     ++iterations_;
     // First: a recent correspondence not yet sampled often enough, else any.
@@ -127,16 +126,8 @@ bool IterativeRansac::Step() {
     if (first == n) first = std::uniform_int_distribution<size_t>(0, n - 1)(rng_);
     ++times_sampled_first_[first];
     // The other two: co-visible with the first if possible.
-    covisible.clear();
-    covisible_(first, &covisible);
-    covisible.erase(std::remove(covisible.begin(), covisible.end(), first), covisible.end());
     size_t second, third;
-    if (covisible.size() >= 2) {
-      std::uniform_int_distribution<size_t> pick(0, covisible.size() - 1);
-      second = covisible[pick(rng_)];
-      do third = covisible[pick(rng_)];
-      while (third == second);
-    } else {
+    if (!PickCovisible(first, &second, &third)) {
       std::uniform_int_distribution<size_t> pick(0, n - 1);
       do second = pick(rng_);
       while (second == first);
@@ -156,6 +147,36 @@ bool IterativeRansac::Step() {
       break;
   }
   return EarlyAcceptanceAllowed() && CheckBest();
+}
+
+bool IterativeRansac::PickCovisible(size_t first, size_t* second, size_t* third) {
+  if (!covisible_) return false;
+  const size_t n = correspondences_.size();
+  // Rejection sampling: most matches come from back-matching co-visible neighbours, so a few
+  // draws usually find two; each draw is uniform over the co-visible ones.
+  constexpr int kDraws = 64;
+  std::uniform_int_distribution<size_t> pick(0, n - 1);
+  size_t found[2];
+  int num_found = 0;
+  for (int draw = 0; draw < kDraws && num_found < 2; ++draw) {
+    const size_t candidate = pick(rng_);
+    if (candidate == first || (num_found == 1 && candidate == found[0])) continue;
+    if (covisible_(first, candidate)) found[num_found++] = candidate;
+  }
+  if (num_found < 2) {
+    // Few co-visible ones (or none): list them all.
+    covisible_scratch_.clear();
+    for (size_t candidate = 0; candidate < n; ++candidate)
+      if (candidate != first && covisible_(first, candidate)) covisible_scratch_.push_back(candidate);
+    if (covisible_scratch_.size() < 2) return false;
+    std::uniform_int_distribution<size_t> pick_listed(0, covisible_scratch_.size() - 1);
+    found[0] = covisible_scratch_[pick_listed(rng_)];
+    do found[1] = covisible_scratch_[pick_listed(rng_)];
+    while (found[1] == found[0]);
+  }
+  *second = found[0];
+  *third = found[1];
+  return true;
 }
 
 bool IterativeRansac::Finish() {

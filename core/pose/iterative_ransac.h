@@ -57,7 +57,8 @@ struct Hypothesis {
 class IterativeRansac {
  public:
   // `covisible(a, b)`: whether correspondences a and b (indices) were seen together in the map.
-  using Covisibility = std::function<void(size_t index, std::vector<size_t>* covisible)>;
+  // May be empty: the second and third correspondences of a sample are then drawn uniformly.
+  using Covisibility = std::function<bool(size_t a, size_t b)>;
 
   IterativeRansac(std::vector<Rigid3d> cams_from_rig, AcceptanceRule rule,
                   IterativeRansacOptions options, Covisibility covisible);
@@ -84,9 +85,13 @@ class IterativeRansac {
     return cams_from_rig_.size() > 1 ||
            correspondences_.size() >= options_.min_correspondences_single_camera;
   }
-  Hypothesis Score(const Rigid3d& rig_from_world) const;
+  // `needed` > 0: may stop early with a count below it (see CountInliersPerCamera).
+  Hypothesis Score(const Rigid3d& rig_from_world, size_t needed = 0) const;
   void Consider(const Rigid3d& rig_from_world);
   bool CheckBest();
+  // Two distinct correspondences co-visible with `first`, uniformly among those that are, or
+  // false if there are fewer than two.
+  bool PickCovisible(size_t first, size_t* second, size_t* third);
 
   std::vector<Rigid3d> cams_from_rig_;
   AcceptanceRule rule_;
@@ -94,6 +99,7 @@ class IterativeRansac {
   Covisibility covisible_;
   std::vector<RigCorrespondence> correspondences_;
   std::vector<int> times_sampled_first_;
+  std::vector<size_t> covisible_scratch_;
   size_t recent_begin_ = 0;
   std::vector<Hypothesis> hypotheses_;  // sorted, best first
   std::mt19937_64 rng_;
