@@ -72,7 +72,8 @@ int Run(int argc, char** argv) {
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
   flags.AddString("modes", "rig,active-search-gc,exhaustive,active-search-mono",
                   "comma-separated modes");
-  flags.AddBool("parallel", true, "rig mode: pose estimation on its own thread");
+  flags.AddBool("parallel", false, "rig mode: pose estimation on its own thread");
+  flags.AddInt("batch-size", 8, "rig mode: matches per batch handed to pose estimation");
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
@@ -100,6 +101,9 @@ int Run(int argc, char** argv) {
     LocalizerOptions base;
     base.parallel = flags.GetBool("parallel");
     base.word_threads = static_cast<int>(flags.GetInt("word-threads"));
+    RIGLOC_CHECK_INPUT(flags.GetInt("batch-size") >= 1, "flag --batch-size must be >= 1, got ",
+                       flags.GetInt("batch-size"));
+    base.batch_size = static_cast<size_t>(flags.GetInt("batch-size"));
     Timer index_timer;
     auto index = std::make_shared<const MapIndex>(BuildMapIndex(map, base.num_neighbors, 2));
     spdlog::info("{}: map {} points, {} entries; index built in {:.0f} ms", name, map.num_points(),

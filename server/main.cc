@@ -39,6 +39,8 @@ int main(int argc, char** argv) {
   flags.AddDouble("ratio", 0.7, "2D-3D ratio test threshold");
   flags.AddString("mode", "rig",
                   "default mode: rig, exhaustive, active-search-gc or active-search-mono");
+  flags.AddBool("pose-thread", false,
+                "rig mode: pose estimation on its own thread, concurrently with matching");
   flags.AddInt("word-threads", 2,
                "threads assigning one frame's features to words (a process-wide pool)");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
@@ -77,6 +79,7 @@ int main(int argc, char** argv) {
     options.localizer.mode = ModeFromName(flags.GetString("mode"));
     options.localizer.guided_refinement = flags.GetBool("guided-refinement");
     options.localizer.word_threads = static_cast<int>(flags.GetInt("word-threads"));
+    options.localizer.parallel = flags.GetBool("pose-thread");
     std::string error;
     RIGLOC_CHECK_INPUT(options.localizer.IsValid(&error), "localizer options: ", error);
     RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions") >= 1, "flag --max-sessions must be >= 1");

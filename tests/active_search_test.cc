@@ -235,6 +235,14 @@ TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
   }
   ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
   EXPECT_TRUE(ransac.Step());  // 100
+  // Below min_inliers (15) correspondences nothing could be accepted: no sampling at all.
+  IterativeRansac early(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  early.Add({correspondences.begin(), correspondences.begin() + 14});
+  EXPECT_FALSE(early.Step());
+  EXPECT_EQ(early.iterations(), 0);
+  early.Add({correspondences.begin() + 14, correspondences.begin() + 15});
+  early.Step();
+  EXPECT_GT(early.iterations(), 0);
   IterativeRansac few(cams_from_rig, AcceptanceRule(), options, no_covisibility);
   few.Add({correspondences.begin(), correspondences.begin() + 30});
   EXPECT_FALSE(few.Step());
@@ -268,7 +276,7 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   options.seed = 5;
   // An unreachable rule: it never stops, so the hypothesis set can be inspected.
   AcceptanceRule never;
-  never.min_inliers = 1000;
+  never.min_inlier_ratio = 0.99;
   IterativeRansac ransac(cams_from_rig, never, options, no_covisibility);
   for (size_t begin = 0; begin < correspondences.size(); begin += 10) {
     ransac.Add({correspondences.begin() + begin, correspondences.begin() + begin + 10});
@@ -279,7 +287,7 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   }
   EXPECT_EQ(ransac.hypotheses().size(), 5u);
   EXPECT_EQ(ransac.best().num_inliers, 80u);  // re-scored on everything: all true inliers
-  EXPECT_NE(ransac.rejection().find("inliers"), std::string::npos);
+  EXPECT_NE(ransac.rejection().find("inlier ratio"), std::string::npos) << ransac.rejection();
 
   // With the paper's rule it accepts as soon as enough correspondences have arrived.
   IterativeRansac early(cams_from_rig, AcceptanceRule(), options, no_covisibility);

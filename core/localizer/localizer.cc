@@ -396,11 +396,25 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       std::condition_variable ready;
       std::deque<std::vector<Match2D3D>> queue;
       bool done = false;
+      // Mirrors of queue.size() and done for waiting without the lock: each side spins briefly
+      // before it sleeps, as a batch takes ~10-20 us to make or to consume and a wake-up from a
+      // condition variable costs about as much here (with a sleep at every hand-off the two
+      // threads were slower than one).
+      std::atomic<size_t> queued{0};
+      std::atomic<bool> finished{false};
       std::atomic<bool> accepted{false};
       std::condition_variable drained;
+      auto spin_until = [](const auto& condition) {
+        const auto deadline = std::chrono::steady_clock::now() + std::chrono::microseconds(100);
+        while (!condition()) {
+          if (std::chrono::steady_clock::now() > deadline) return;
+          std::this_thread::yield();
+        }
+      };
       std::thread pose_thread([&] {
         while (true) {
           std::vector<Match2D3D> batch;
+          spin_until([&] { return queued > 0 || finished; });
           {
             std::unique_lock<std::mutex> lock(mutex);
             ready.wait(lock, [&] { return done || !queue.empty(); });
@@ -412,6 +426,7 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
               batch.insert(batch.end(), queue.front().begin(), queue.front().end());
               queue.pop_front();
             }
+            queued = 0;
           }
           drained.notify_one();
           if (consume(batch)) {
@@ -427,18 +442,22 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
         if (!matcher.NextBatch(options_.batch_size, &batch)) break;
         matches.insert(matches.end(), batch.begin(), batch.end());
         {
-          // Back-pressure: matching stays at most two batches ahead of pose estimation, so it
-          // does not run far past the point where a pose gets accepted.
-          std::unique_lock<std::mutex> lock(mutex);
+          std::lock_guard<std::mutex> lock(mutex);
           queue.push_back(batch);
-          ready.notify_one();
-          drained.wait_for(lock, std::chrono::milliseconds(20),
-                           [&] { return queue.size() < 2 || accepted; });
+          queued = queue.size();
         }
+        ready.notify_one();
+        // Back-pressure: matching stays at most two batches ahead of pose estimation, so it
+        // does not run far past the point where a pose gets accepted.
+        spin_until([&] { return queued < 2 || accepted; });
+        std::unique_lock<std::mutex> lock(mutex);
+        drained.wait_for(lock, std::chrono::milliseconds(20),
+                         [&] { return queue.size() < 2 || accepted; });
       }
       {
         std::lock_guard<std::mutex> lock(mutex);
         done = true;
+        finished = true;
       }
       ready.notify_one();
       pose_thread.join();

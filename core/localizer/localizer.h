@@ -52,9 +52,11 @@ struct LocalizerOptions {
   int word_threads = 2;
   // Matches per batch handed from matching to pose estimation (rig mode).
   size_t batch_size = 8;
-  // Run pose estimation on its own thread, concurrently with matching (rig mode). false gives a
-  // deterministic single-threaded interleaving for tests.
-  bool parallel = true;
+  // Run pose estimation on its own thread, concurrently with matching (rig mode, the paper's
+  // design). false interleaves them on the calling thread: deterministic (tests), and on the
+  // 2-core machine of docs/BENCHMARKS.md also as fast or faster (per frame the second thread's
+  // start and the batch hand-offs cost more than the overlap saves), so it is the default.
+  bool parallel = false;
   // Active Search's per-image stop (active-search-gc and -mono).
   size_t active_search_max_matches = 100;
   // The camera used by active-search-mono.

@@ -110,7 +110,8 @@ bool IterativeRansac::Step() {
                    });
   if (EarlyAcceptanceAllowed() && CheckBest()) return true;
   const size_t n = correspondences_.size();
-  if (n < 3) return false;
+  // Below min_inliers correspondences no pose can be accepted: sample once there are enough.
+  if (n < std::max<size_t>(3, rule_.min_inliers)) return false;
   for (int k = 0; k < options_.iterations_per_batch && iterations_ < options_.max_iterations; ++k) {
     ++iterations_;
     // First: a recent correspondence not yet sampled often enough, else any.

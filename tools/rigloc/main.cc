@@ -351,7 +351,7 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddDouble("inlier-threshold-px", 4.0, "RANSAC inlier threshold, pixels");
   flags.AddDouble("ratio", 0.7, "2D-3D ratio test threshold");
   flags.AddString("mode", "rig", "rig, exhaustive, active-search-gc or active-search-mono");
-  flags.AddBool("parallel", true, "rig mode: pose estimation on its own thread");
+  flags.AddBool("parallel", false, "rig mode: pose estimation on its own thread");
   flags.AddString("prior", "", "GPS priors file (T X Y Z HEADING_DEG ...; e.g. the query's gps.txt), "
                   "one per frame, for candidate filtering");
   flags.AddDouble("prior-position-m", 50, "with --prior: position uncertainty d, metres");
