@@ -289,6 +289,18 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   EXPECT_EQ(ransac.best().num_inliers, 80u);  // re-scored on everything: all true inliers
   EXPECT_NE(ransac.rejection().find("inlier ratio"), std::string::npos) << ransac.rejection();
 
+  // Correspondences in only two of the four cameras cannot pass the camera rule: no sampling.
+  std::vector<RigCorrespondence> two_cameras;
+  for (const auto& corr : correspondences)
+    if (corr.camera < 2) two_cameras.push_back(corr);
+  IterativeRansac half(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  half.Add(two_cameras);
+  EXPECT_FALSE(half.Step());
+  EXPECT_EQ(half.iterations(), 0);
+  half.Add({correspondences[2], correspondences[6], correspondences[10]});  // 3 in camera 2
+  half.Step();
+  EXPECT_GT(half.iterations(), 0);
+
   // With the paper's rule it accepts as soon as enough correspondences have arrived.
   IterativeRansac early(cams_from_rig, AcceptanceRule(), options, no_covisibility);
   size_t used = 0;

@@ -52,6 +52,17 @@ void IterativeRansac::Add(const std::vector<RigCorrespondence>& batch) {
   recent_begin_ = correspondences_.size();
   correspondences_.insert(correspondences_.end(), batch.begin(), batch.end());
   times_sampled_first_.resize(correspondences_.size(), 0);
+  per_camera_.resize(cams_from_rig_.size(), 0);
+  for (const auto& correspondence : batch)
+    if (correspondence.camera < per_camera_.size()) ++per_camera_[correspondence.camera];
+}
+
+bool IterativeRansac::AcceptancePossible() const {
+  // Even if every correspondence were an inlier: enough of them, in enough cameras.
+  if (correspondences_.size() < std::max<size_t>(3, rule_.min_inliers)) return false;
+  size_t cameras = 0;
+  for (size_t count : per_camera_) cameras += count >= rule_.min_inliers_per_camera;
+  return cameras > rule_.min_camera_fraction * cams_from_rig_.size();
 }
 
 Hypothesis IterativeRansac::Score(const Rigid3d& rig_from_world, size_t needed) const {
@@ -110,8 +121,7 @@ bool IterativeRansac::Step() {
                    });
   if (EarlyAcceptanceAllowed() && CheckBest()) return true;
   const size_t n = correspondences_.size();
-  // Below min_inliers correspondences no pose can be accepted: sample once there are enough.
-  if (n < std::max<size_t>(3, rule_.min_inliers)) return false;
+  if (!AcceptancePossible()) return false;
   for (int k = 0; k < options_.iterations_per_batch && iterations_ < options_.max_iterations; ++k) {
     ++iterations_;
     // First: a recent correspondence not yet sampled often enough, else any.

@@ -87,6 +87,9 @@ class IterativeRansac {
   }
   // `needed` > 0: may stop early with a count below it (see CountInliersPerCamera).
   Hypothesis Score(const Rigid3d& rig_from_world, size_t needed = 0) const;
+  // Whether any pose could pass the rule on the correspondences so far (all of them inliers):
+  // Step() samples only then.
+  bool AcceptancePossible() const;
   void Consider(const Rigid3d& rig_from_world);
   bool CheckBest();
   // Two distinct correspondences co-visible with `first`, uniformly among those that are, or
@@ -100,6 +103,7 @@ class IterativeRansac {
   std::vector<RigCorrespondence> correspondences_;
   std::vector<int> times_sampled_first_;
   std::vector<size_t> covisible_scratch_;
+  std::vector<size_t> per_camera_;  // correspondences per camera
   size_t recent_begin_ = 0;
   std::vector<Hypothesis> hypotheses_;  // sorted, best first
   std::mt19937_64 rng_;
