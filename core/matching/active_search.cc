@@ -66,36 +66,42 @@ ActiveSearchMatcher::ActiveSearchMatcher(const Map& map, const MapIndex& index,
       cameras_(std::move(cameras)),
       states_(frame.cameras.size()),
       matches_in_camera_(frame.cameras.size(), 0),
-      matched_points_(frame.cameras.size()),
       next_costs_(frame.cameras.size()),
       table_(static_cast<size_t>(map.pq.num_subspaces()) * ProductQuantizer::kNumCentroids),
       decoded_(128) {
+  const size_t num_words = static_cast<size_t>(map.vocabulary.num_words());
   for (uint32_t c : cameras_) {
     const PreparedCamera& camera = frame.cameras[c];
     CameraState& state = states_[c];
     state.feature_matched.assign(camera.size(), 0);
+    state.point_matched.assign((map.num_points() + 63) / 64, 0);
+    state.word_begin.assign(num_words + 1, 0);
     for (uint32_t i = 0; i < camera.size(); ++i) {
-      if (camera.words[i] < 0 || map.WordSize(camera.words[i]) == 0) continue;
+      const int word = camera.words[i];
+      if (word < 0 || static_cast<size_t>(word) >= num_words || map.WordSize(word) == 0) continue;
       state.order.push_back(i);
-      state.by_word.emplace_back(camera.words[i], i);
+      ++state.word_begin[word + 1];
     }
+    for (size_t w = 0; w < num_words; ++w) state.word_begin[w + 1] += state.word_begin[w];
+    state.word_features.resize(state.order.size());
+    std::vector<uint32_t> fill(state.word_begin.begin(), state.word_begin.end() - 1);
+    for (uint32_t i : state.order) state.word_features[fill[camera.words[i]]++] = i;
     std::stable_sort(state.order.begin(), state.order.end(), [&](uint32_t a, uint32_t b) {
       return map.WordSize(camera.words[a]) < map.WordSize(camera.words[b]);
     });
-    std::sort(state.by_word.begin(), state.by_word.end());
   }
 }
 
 void ActiveSearchMatcher::StopCamera(uint32_t camera) { states_[camera].stopped = true; }
 
 bool ActiveSearchMatcher::PointMatched(uint32_t camera, uint32_t point) const {
-  return matched_points_[camera].count(point) > 0;
+  return (states_[camera].point_matched[point / 64] >> (point % 64)) & 1;
 }
 
 void ActiveSearchMatcher::AddMatch(const Match2D3D& match, std::vector<Match2D3D>* out) {
   out->push_back(match);
   states_[match.camera].feature_matched[match.feature] = 1;
-  matched_points_[match.camera].insert(match.point);
+  states_[match.camera].point_matched[match.point / 64] |= uint64_t(1) << (match.point % 64);
   ++matches_in_camera_[match.camera];
   ++stats_.matches;
 }
@@ -137,22 +143,22 @@ bool ActiveSearchMatcher::NearestFeatures(uint32_t camera, uint32_t point, int64
        ++k) {
     const uint32_t entry = index_.point_entries[k];
     const int word = static_cast<int>(index_.entry_words[entry]);
-    auto it = std::lower_bound(state.by_word.begin(), state.by_word.end(),
-                               std::make_pair(word, 0u));
-    if (it == state.by_word.end() || it->first != word) continue;
+    const uint32_t begin = state.word_begin[word], end = state.word_begin[word + 1];
+    if (begin == end) continue;
     // Decode the point's mean descriptor for this word: centroid + PQ residual.
     map_.pq.Decode(map_.EntryCode(entry), decoded_.data());
     const float* centroid = map_.vocabulary.centroids().row(word).data();
     for (int d = 0; d < 128; ++d) decoded_[d] += centroid[d];
-    for (; it != state.by_word.end() && it->first == word; ++it) {
-      if (filter_ && !(*filter_)(camera, it->second, point)) continue;
+    for (uint32_t j = begin; j < end; ++j) {
+      const uint32_t feature = state.word_features[j];
+      if (filter_ && !(*filter_)(camera, feature, point)) continue;
       ++stats_.descriptor_comparisons;
-      const float distance = SquaredDistance(decoded_.data(), prepared.descriptors.row(it->second).data());
+      const float distance = SquaredDistance(decoded_.data(), prepared.descriptors.row(feature).data());
       if (distance < *best) {
-        if (static_cast<int64_t>(it->second) != *best_feature) *second = *best;
+        if (static_cast<int64_t>(feature) != *best_feature) *second = *best;
         *best = distance;
-        *best_feature = it->second;
-      } else if (distance < *second && static_cast<int64_t>(it->second) != *best_feature) {
+        *best_feature = feature;
+      } else if (distance < *second && static_cast<int64_t>(feature) != *best_feature) {
         *second = distance;
       }
     }

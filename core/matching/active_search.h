@@ -13,7 +13,6 @@
 
 #include <cstdint>
 #include <string>
-#include <unordered_set>
 #include <vector>
 
 #include "core/map/map.h"
@@ -61,9 +60,14 @@ class ActiveSearchMatcher {
     std::vector<uint32_t> order;  // features by ascending cost
     size_t next = 0;
     bool stopped = false;
-    // (word, feature) sorted, for 3D->2D lookups.
-    std::vector<std::pair<int, uint32_t>> by_word;
+    // The camera's features by word, for 3D->2D lookups: the features of word w are
+    // word_features[word_begin[w] .. word_begin[w + 1]), ascending.
+    std::vector<uint32_t> word_begin;
+    std::vector<uint32_t> word_features;
     std::vector<char> feature_matched;
+    // Points matched in this camera, one bit per map point (back-matching asks for each
+    // co-visible neighbour, ~200 per match).
+    std::vector<uint64_t> point_matched;
   };
   // Tries 2D->3D for one feature; appends the match and its back-matches.
   void TryFeature(uint32_t camera, uint32_t feature, std::vector<Match2D3D>* out);
@@ -84,7 +88,6 @@ class ActiveSearchMatcher {
   std::vector<uint32_t> cameras_;
   std::vector<CameraState> states_;  // indexed by camera
   std::vector<size_t> matches_in_camera_;
-  std::vector<std::unordered_set<uint32_t>> matched_points_;  // per camera
   MatchingStats stats_;
   std::vector<double> next_costs_;
   std::vector<float> table_;
