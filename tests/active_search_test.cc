@@ -235,6 +235,8 @@ TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
   }
   ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
   EXPECT_TRUE(ransac.Step());  // 100
+  // ... and then the best of min_iterations_single_camera (20) samples, not the first.
+  EXPECT_GE(ransac.iterations(), 20);
   // Below min_inliers (15) correspondences nothing could be accepted: no sampling at all.
   IterativeRansac early(cams_from_rig, AcceptanceRule(), options, no_covisibility);
   early.Add({correspondences.begin(), correspondences.begin() + 14});
@@ -346,6 +348,7 @@ TEST(IterativeRansacTest, SamplesCovisiblePartnersOfTheFirstCorrespondence) {
     IterativeRansacOptions options;
     options.max_angular_error = 0.01;
     options.iterations_per_batch = 15;
+    options.min_iterations_single_camera = 0;  // accept at the first passing sample
     options.seed = seed;
     IterativeRansac with(cams_from_rig, AcceptanceRule(), options, covisible);
     with.Add(correspondences);

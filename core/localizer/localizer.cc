@@ -82,6 +82,11 @@ bool LocalizerOptions::IsValid(std::string* error) const {
     *error = "num_neighbors = " + std::to_string(num_neighbors) + ". Violated constraint: >= 0";
     return false;
   }
+  if (iterative_ransac.min_iterations_single_camera < 0) {
+    *error = "iterative_ransac.min_iterations_single_camera = " +
+             std::to_string(iterative_ransac.min_iterations_single_camera) + ". Violated constraint: >= 0";
+    return false;
+  }
   if (iterative_ransac.num_hypotheses < 1 || iterative_ransac.iterations_per_batch < 1) {
     *error = "iterative_ransac.num_hypotheses and iterations_per_batch must be >= 1";
     return false;

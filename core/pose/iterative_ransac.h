@@ -46,6 +46,10 @@ struct IterativeRansacOptions {
   // off). Early acceptance (Step) then waits for Active Search's own stop, this many matches;
   // Finish() decides on whatever there is.
   size_t min_correspondences_single_camera = 100;
+  // ... and has drawn this many samples, so it accepts the best of them, not the first: one
+  // minimal sample of a planar facade can give a pose that its refinement carries to a wrong
+  // minimum with every match an inlier (fountain-P11 0005.jpg: 115 of 115, 7.4 m off).
+  int min_iterations_single_camera = 20;
 };
 
 struct Hypothesis {
@@ -83,7 +87,8 @@ class IterativeRansac {
  private:
   bool EarlyAcceptanceAllowed() const {
     return cams_from_rig_.size() > 1 ||
-           correspondences_.size() >= options_.min_correspondences_single_camera;
+           (correspondences_.size() >= options_.min_correspondences_single_camera &&
+            iterations_ >= options_.min_iterations_single_camera);
   }
   // `needed` > 0: may stop early with a count below it (see CountInliersPerCamera).
   Hypothesis Score(const Rigid3d& rig_from_world, size_t needed = 0) const;
