@@ -52,13 +52,15 @@ struct Result {
 };
 
 Result RunSession(const Localizer& localizer, const Variant& variant, const std::string& query_dir,
-                  const std::string& condition, double speed, size_t max_frames) {
+                  const std::string& condition, double speed, size_t max_frames,
+                  int rays_per_node) {
   const QueryTraversal traversal = ReadQueryTraversal(query_dir);
   std::vector<StampedPose> truth = ReadTumFile(query_dir + "/groundtruth_vio.txt");
   SessionOptions options;
   options.threads = 1;
   options.fusion.window.estimate_vio_scale = variant.scale;
   options.fusion.predict_prior = variant.predicted_prior;
+  options.fusion.window.max_observations_per_node = rays_per_node;
   SessionManager manager(localizer, std::nullopt, options);
   auto sink = std::make_shared<CollectingSink>();
   v1::OpenSession open;
@@ -134,28 +136,55 @@ int Run(int argc, char** argv) {
   flags.AddDouble("speed", 10, "replay speed, times real time (0 = each frame waits for its result)");
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
   flags.AddString("conditions", "sunny,overcast", "comma-separated conditions");
+  flags.AddString("variants", "fusion,no-scale,gps-prior,no-prior", "comma-separated variants");
+  flags.AddInt("rays-per-node", SlidingWindowOptions().max_observations_per_node,
+               "ray factors kept per window node (evenly subsampled)");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
     return 0;
   }
   RIGLOC_CHECK_INPUT(flags.GetDouble("speed") >= 0, "flag --speed must be >= 0");
   RIGLOC_CHECK_INPUT(flags.GetInt("frames") >= 0, "flag --frames must be >= 0");
+  RIGLOC_CHECK_INPUT(flags.GetInt("rays-per-node") >= 3, "flag --rays-per-node must be >= 3, got ",
+                     flags.GetInt("rays-per-node"));
+  const std::vector<Variant> all_variants = {{"fusion", true, true, true},
+                                             {"no-scale", false, true, true},
+                                             {"gps-prior", true, false, true},
+                                             {"no-prior", true, false, false}};
+  std::vector<Variant> variants;
+  {
+    std::stringstream names(flags.GetString("variants"));
+    std::string name;
+    while (std::getline(names, name, ',')) {
+      const auto it = std::find_if(all_variants.begin(), all_variants.end(),
+                                   [&](const Variant& v) { return v.name == name; });
+      RIGLOC_CHECK_INPUT(it != all_variants.end(), "flag --variants: unknown variant '", name,
+                         "' (fusion, no-scale, gps-prior, no-prior)");
+      variants.push_back(*it);
+    }
+  }
+  RIGLOC_CHECK_INPUT(!variants.empty(), "flag --variants is empty");
   const Workload workload = MakeWorkload("onenorth");
+  {
+    std::stringstream names(flags.GetString("conditions"));
+    std::string name;
+    while (std::getline(names, name, ','))
+      RIGLOC_CHECK_INPUT(std::find(workload.sim.conditions.begin(), workload.sim.conditions.end(),
+                                   name) != workload.sim.conditions.end(),
+                         "flag --conditions: unknown condition '", name, "' (sunny, overcast)");
+  }
   const std::string dir = flags.GetString("work-dir") + "/onenorth";
   Prepare(workload, dir);
   const Map map = ReadMapFile(dir + "/map.rlm");
   const Localizer localizer(map, LocalizerOptions());
-  const std::vector<Variant> variants = {{"fusion", true, true, true},
-                                         {"no-scale", false, true, true},
-                                         {"gps-prior", true, false, true},
-                                         {"no-prior", true, false, false}};
   std::vector<Result> results;
   std::stringstream conditions(flags.GetString("conditions"));
   std::string condition;
   while (std::getline(conditions, condition, ','))
     for (const Variant& variant : variants)
       results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
-                                   condition, flags.GetDouble("speed"), flags.GetInt("frames")));
+                                   condition, flags.GetDouble("speed"), flags.GetInt("frames"),
+                                   static_cast<int>(flags.GetInt("rays-per-node"))));
   std::printf("\n%-10s %-9s | %8s %8s %8s %8s | %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
               "variant", "cond", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "vioATE",
               "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");

@@ -92,18 +92,23 @@ int Run(int argc, char** argv) {
     while (std::getline(stream, name, ',')) modes.push_back(ModeFromName(name));
   }
   RIGLOC_CHECK_INPUT(!modes.empty(), "flag --modes is empty");
+  // Every flag is checked before any world is built.
+  LocalizerOptions base;
+  base.parallel = flags.GetBool("parallel");
+  base.word_threads = static_cast<int>(flags.GetInt("word-threads"));
+  RIGLOC_CHECK_INPUT(flags.GetInt("batch-size") >= 1, "flag --batch-size must be >= 1, got ",
+                     flags.GetInt("batch-size"));
+  base.batch_size = static_cast<size_t>(flags.GetInt("batch-size"));
+  {
+    std::string error;
+    RIGLOC_CHECK_INPUT(base.IsValid(&error), "localizer options: ", error);
+  }
   std::vector<Row> rows;
   for (const auto& name : workloads) {
     const Workload workload = MakeWorkload(name);
     const std::string dir = flags.GetString("work-dir") + "/" + name;
     Prepare(workload, dir);
     const Map map = ReadMapFile(dir + "/map.rlm");
-    LocalizerOptions base;
-    base.parallel = flags.GetBool("parallel");
-    base.word_threads = static_cast<int>(flags.GetInt("word-threads"));
-    RIGLOC_CHECK_INPUT(flags.GetInt("batch-size") >= 1, "flag --batch-size must be >= 1, got ",
-                       flags.GetInt("batch-size"));
-    base.batch_size = static_cast<size_t>(flags.GetInt("batch-size"));
     Timer index_timer;
     auto index = std::make_shared<const MapIndex>(BuildMapIndex(map, base.num_neighbors, 2));
     spdlog::info("{}: map {} points, {} entries; index built in {:.0f} ms", name, map.num_points(),

@@ -58,6 +58,11 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --rig-layout octopus", 2, "rig_layout = octopus"});
   ExpectCli({"bench/rigloc-bench --workload moon", 2, "workload 'moon' is unknown"});
   ExpectCli({"bench/rigloc-bench --modes fast", 2, "mode 'fast' is unknown"});
+  ExpectCli({"bench/rigloc-bench --word-threads 0", 2, "word_threads = 0"});
+  ExpectCli({"bench/rigloc-bench --batch-size 0", 2, "--batch-size must be >= 1, got 0"});
+  ExpectCli({"bench/rigloc-fusion-bench --variants bogus", 2, "unknown variant 'bogus'"});
+  ExpectCli({"bench/rigloc-fusion-bench --rays-per-node 2", 2, "--rays-per-node must be >= 3, got 2"});
+  ExpectCli({"bench/rigloc-fusion-bench --conditions rainy", 2, "unknown condition 'rainy'"});
   ExpectCli({"client/rigloc-client teleport", 2, "unknown command 'teleport'"});
   ExpectCli({"client/rigloc-client health --timeout -1", 2, "--timeout"});
   ExpectCli({"client/rigloc-client replay --query /nonexistent --out-poses a --out-stats b", 2,
