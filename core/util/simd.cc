@@ -225,8 +225,17 @@ __attribute__((target("avx512f"))) void SmallestKAvx512(const int32_t* values, s
   alignas(64) int32_t lanes[16];
   _mm512_store_si512(lanes, low);
   for (; i < n; ++i) lanes[i % 16] = values[i] < lanes[i % 16] ? values[i] : lanes[i % 16];
-  std::nth_element(lanes, lanes + (k - 1), lanes + 16);
-  const __m512i bound = _mm512_set1_epi32(lanes[k - 1]);
+  // The k-th smallest lane minimum bounds the k smallest values: k horizontal minima, each
+  // lane taken out once it was used (k is small: 3-4 coarse cells).
+  low = _mm512_load_si512(lanes);
+  int32_t kth = INT32_MAX;
+  for (size_t round = 0; round < k; ++round) {
+    kth = _mm512_reduce_min_epi32(low);
+    const __mmask16 at = _mm512_cmpeq_epi32_mask(low, _mm512_set1_epi32(kth));
+    low = _mm512_mask_mov_epi32(low, static_cast<__mmask16>(at & -at), _mm512_set1_epi32(INT32_MAX));
+  }
+  lanes[k - 1] = kth;
+  const __m512i bound = _mm512_set1_epi32(kth);
   // Candidates in index order, then ranked by (value, index).
   int candidates[64];
   size_t count = 0;
@@ -243,10 +252,16 @@ __attribute__((target("avx512f"))) void SmallestKAvx512(const int32_t* values, s
     SmallestKAvx2(values, n, k, best);
     return;
   }
-  std::partial_sort(candidates, candidates + k, candidates + count, [values](int a, int b) {
-    return values[a] < values[b] || (values[a] == values[b] && a < b);
-  });
-  std::copy(candidates, candidates + k, best);
+  // The k best of the few candidates by (value, index): selection, k passes.
+  for (size_t rank = 0; rank < k; ++rank) {
+    size_t pick = rank;
+    for (size_t c = rank + 1; c < count; ++c) {
+      const int a = candidates[c], b = candidates[pick];
+      if (values[a] < values[b] || (values[a] == values[b] && a < b)) pick = c;
+    }
+    std::swap(candidates[rank], candidates[pick]);
+    best[rank] = candidates[rank];
+  }
 }
 #pragma GCC diagnostic pop
 
