@@ -29,8 +29,9 @@ struct PreparedFrame {
 };
 
 // `frame` must have passed CheckRigFrame against `rig`. Word assignment, the costliest part,
-// runs in `word_threads` (>= 1) equal shares of the frame's features, across camera boundaries,
-// on the calling thread and the shared pool (PooledParallelFor); the words do not depend on it.
+// runs on up to `word_threads` (>= 1) threads, the calling one and the shared pool's
+// (PooledParallelFor), in chunks of the frame's features across camera boundaries; the words do
+// not depend on it.
 PreparedFrame PrepareFrame(const Map& map, const RigCalibration& rig, const RigFrame& frame,
                            int word_threads = 1);
 
