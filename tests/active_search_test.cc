@@ -1,4 +1,6 @@
 // Each rule of the prioritized search on a constructed case, and the rig mode end to end.
+#include <functional>
+
 #include <gtest/gtest.h>
 
 #include <random>
@@ -208,22 +210,33 @@ TEST(ActiveSearchRulesTest, AcceptanceNeedsMoreThanHalfOfTheCameras) {
   EXPECT_EQ(rule.Check(20, 100, 3, 4), "");
 }
 
+// n correspondences of a single camera at rig_from_world (points 4-12 m ahead); those with
+// outlier(i) get a random ray.
+std::vector<RigCorrespondence> OneCameraCorrespondences(std::mt19937_64& rng,
+                                                        const Rigid3d& rig_from_world, int n,
+                                                        const std::function<bool(int)>& outlier) {
+  std::uniform_real_distribution<double> u(-1, 1);
+  std::vector<RigCorrespondence> correspondences;
+  for (int i = 0; i < n; ++i) {
+    RigCorrespondence corr;
+    const Eigen::Vector3d in_cam(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng));
+    corr.point_in_world = rig_from_world.Inverse() * in_cam;
+    corr.ray_in_cam = outlier(i) ? Eigen::Vector3d(u(rng), u(rng), 1).normalized() : in_cam.normalized();
+    correspondences.push_back(corr);
+  }
+  return correspondences;
+}
+
+const Rigid3d kOneCameraPose(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
+                             Eigen::Vector3d(0.5, -1, 2));
+
 // With one camera, early acceptance waits for Active Search's 100 matches; Finish() still
 // decides on fewer.
 TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
   std::mt19937_64 rng(test::TestSeed());
-  std::uniform_real_distribution<double> u(-1, 1);
   const std::vector<Rigid3d> cams_from_rig = {Rigid3d()};
-  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
-                               {0.5, -1, 2});
-  std::vector<RigCorrespondence> correspondences;
-  for (int i = 0; i < 120; ++i) {
-    RigCorrespondence corr;
-    const Eigen::Vector3d in_cam(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng));
-    corr.point_in_world = rig_from_world.Inverse() * in_cam;
-    corr.ray_in_cam = in_cam.normalized();
-    correspondences.push_back(corr);
-  }
+  const std::vector<RigCorrespondence> correspondences =
+      OneCameraCorrespondences(rng, kOneCameraPose, 120, [](int) { return false; });
   IterativeRansac::Covisibility no_covisibility;
   IterativeRansacOptions options;
   options.max_angular_error = 0.01;
@@ -322,21 +335,12 @@ TEST(IterativeRansacTest, SamplesCovisiblePartnersOfTheFirstCorrespondence) {
   // iterations accepts with probability 1 - 0.8^15 = 96 %; uniform samples are all-true with
   // probability 0.7 % per iteration, 10 % per batch. Over 20 seeds:
   std::mt19937_64 rng(test::TestSeed());
-  std::uniform_real_distribution<double> u(-1, 1);
   const std::vector<Rigid3d> cams_from_rig = {Rigid3d()};
-  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
-                               {0.5, -1, 2});
-  std::vector<RigCorrespondence> correspondences;
+  auto good = [](int i) { return i % 5 == 0; };
+  const std::vector<RigCorrespondence> correspondences =
+      OneCameraCorrespondences(rng, kOneCameraPose, 100, [&](int i) { return !good(i); });
   std::vector<int> group;
-  for (int i = 0; i < 100; ++i) {
-    RigCorrespondence corr;
-    const Eigen::Vector3d in_cam(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng));
-    corr.point_in_world = rig_from_world.Inverse() * in_cam;
-    const bool good = i % 5 == 0;
-    corr.ray_in_cam = good ? in_cam.normalized() : Eigen::Vector3d(u(rng), u(rng), 1).normalized();
-    correspondences.push_back(corr);
-    group.push_back(good ? -1 : i);
-  }
+  for (int i = 0; i < 100; ++i) group.push_back(good(i) ? -1 : i);
   size_t calls = 0, self_calls = 0;
   auto covisible = [&](size_t a, size_t b) {
     ++calls;
