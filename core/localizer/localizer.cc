@@ -400,13 +400,12 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       std::mutex mutex;
       std::condition_variable ready;
       std::deque<std::vector<Match2D3D>> queue;
-      bool done = false;
-      // Mirrors of queue.size() and done for waiting without the lock: each side spins briefly
+      std::atomic<bool> done{false};  // set under the lock, read by the spin without it
+      // A mirror of queue.size() for waiting without the lock: each side spins briefly
       // before it sleeps, as a batch takes ~10-20 us to make or to consume and a wake-up from a
       // condition variable costs about as much here (with a sleep at every hand-off the two
       // threads were slower than one).
       std::atomic<size_t> queued{0};
-      std::atomic<bool> finished{false};
       std::atomic<bool> accepted{false};
       std::condition_variable drained;
       auto spin_until = [](const auto& condition) {
@@ -419,7 +418,7 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       std::thread pose_thread([&] {
         while (true) {
           std::vector<Match2D3D> batch;
-          spin_until([&] { return queued > 0 || finished; });
+          spin_until([&] { return queued > 0 || done; });
           {
             std::unique_lock<std::mutex> lock(mutex);
             ready.wait(lock, [&] { return done || !queue.empty(); });
@@ -462,7 +461,6 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       {
         std::lock_guard<std::mutex> lock(mutex);
         done = true;
-        finished = true;
       }
       ready.notify_one();
       pose_thread.join();
