@@ -74,8 +74,11 @@ int Run(int argc, char** argv) {
                   "comma-separated modes");
   flags.AddBool("parallel", false, "rig mode: pose estimation on its own thread");
   flags.AddInt("batch-size", 8, "rig mode: matches per batch handed to pose estimation");
+  flags.AddBool("local-optimization", true,
+                "rig mode: local optimization of the best RANSAC hypothesis (beyond the paper)");
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
+  flags.AddString("per-frame", "", "also write one CSV line per (mode, frame) to this file");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
     return 0;
@@ -95,6 +98,7 @@ int Run(int argc, char** argv) {
   // Every flag is checked before any world is built.
   LocalizerOptions base;
   base.parallel = flags.GetBool("parallel");
+  base.iterative_ransac.local_optimization = flags.GetBool("local-optimization");
   base.word_threads = static_cast<int>(flags.GetInt("word-threads"));
   RIGLOC_CHECK_INPUT(flags.GetInt("batch-size") >= 1, "flag --batch-size must be >= 1, got ",
                      flags.GetInt("batch-size"));
@@ -102,6 +106,15 @@ int Run(int argc, char** argv) {
   {
     std::string error;
     RIGLOC_CHECK_INPUT(base.IsValid(&error), "localizer options: ", error);
+  }
+  std::ofstream per_frame;
+  if (!flags.GetString("per-frame").empty()) {
+    per_frame.open(flags.GetString("per-frame"));
+    RIGLOC_CHECK_INPUT(per_frame.good(), "flag --per-frame: cannot write '",
+                       flags.GetString("per-frame"), "'");
+    per_frame << "workload,condition,mode,frame,status,total_ms,rays_ms,words_ms,matching_ms,"
+                 "ransac_ms,refine_ms,features_matched,matches,back_matches,inliers,"
+                 "ransac_iterations,comparisons\n";
   }
   std::vector<Row> rows;
   for (const auto& name : workloads) {
@@ -160,6 +173,15 @@ int Run(int argc, char** argv) {
           row.comparisons.push_back(static_cast<double>(s.descriptor_comparisons));
           row.iterations.push_back(s.ransac_iterations);
           row.matches.push_back(static_cast<double>(s.num_matches));
+          if (per_frame.is_open())
+            per_frame << name << ',' << condition << ',' << ModeName(modes[mode_index])
+                      << (with_prior ? "+prior" : "") << ',' << f << ','
+                      << StatusName(result.status) << ',' << s.time_total_ms << ','
+                      << s.time_rays_ms << ',' << s.time_words_ms << ',' << s.time_matching_ms
+                      << ',' << s.time_ransac_ms << ',' << s.time_refine_ms << ','
+                      << s.features_matched << ',' << s.num_matches << ',' << s.back_matches
+                      << ',' << s.num_inliers << ',' << s.ransac_iterations << ','
+                      << s.descriptor_comparisons << '\n';
         }
         progress.Update(f + 1);
       }
@@ -175,16 +197,22 @@ int Run(int argc, char** argv) {
   }
   PrintTable(rows);
   // Ratios against the baselines measured in the same run (medians).
-  std::printf("\nmedian-latency ratios (baseline / rig), same run:\n");
+  auto mean = [](const std::vector<double>& v) {
+    double sum = 0;
+    for (double x : v) sum += x;
+    return v.empty() ? 0.0 : sum / v.size();
+  };
+  std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets), same run:\n");
   for (const auto& r : rows) {
     if (r.mode != "rig" && r.mode != "rig+prior") continue;
     const bool prior = r.mode == "rig+prior";
     for (const auto& b : rows) {
       if (b.summary.name != r.summary.name || b.condition != r.condition || b.mode == r.mode) continue;
       if ((b.mode.find("+prior") != std::string::npos) != prior) continue;
-      std::printf("  %-9s %-9s %-18s %6.2fx   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
+      std::printf("  %-9s %-9s %-18s %6.2fx (%5.2fx)   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
                   r.summary.name.c_str(), r.condition.c_str(), b.mode.c_str(),
                   Median(b.latency_ms) / std::max(1e-9, Median(r.latency_ms)),
+                  mean(b.latency_ms) / std::max(1e-9, mean(r.latency_ms)),
                   r.summary.class_percentages[2], b.summary.class_percentages[2]);
     }
   }

@@ -227,6 +227,24 @@ std::vector<RigCorrespondence> OneCameraCorrespondences(std::mt19937_64& rng,
   return correspondences;
 }
 
+// n correspondences over the rig's cameras in turn (correspondence i in camera i % cameras):
+// a point drawn by `point_in_cam` in its camera's frame, observed along `observe(i, point)`.
+std::vector<RigCorrespondence> RigCorrespondences(
+    const std::vector<Rigid3d>& cams_from_rig, const Rigid3d& rig_from_world, int n,
+    const std::function<Eigen::Vector3d()>& point_in_cam,
+    const std::function<Eigen::Vector3d(int, const Eigen::Vector3d&)>& observe) {
+  std::vector<RigCorrespondence> correspondences;
+  for (int i = 0; i < n; ++i) {
+    RigCorrespondence corr;
+    corr.camera = static_cast<uint32_t>(i % cams_from_rig.size());
+    const Eigen::Vector3d in_cam = point_in_cam();
+    corr.point_in_world = rig_from_world.Inverse() * (cams_from_rig[corr.camera].Inverse() * in_cam);
+    corr.ray_in_cam = observe(i, in_cam);
+    correspondences.push_back(corr);
+  }
+  return correspondences;
+}
+
 const Rigid3d kOneCameraPose(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
                              Eigen::Vector3d(0.5, -1, 2));
 
@@ -274,17 +292,13 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
                 {0.3 * c, 0, 0}));
   const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())),
                                {1, 2, 3});
-  std::vector<RigCorrespondence> correspondences;
-  for (int i = 0; i < 120; ++i) {
-    RigCorrespondence corr;
-    corr.camera = i % 4;
-    const Eigen::Vector3d in_cam(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng));
-    corr.point_in_world =
-        rig_from_world.Inverse() * (cams_from_rig[corr.camera].Inverse() * in_cam);
-    corr.ray_in_cam = i % 3 ? in_cam.normalized()  // a third of the rays are random
-                            : Eigen::Vector3d(u(rng), u(rng), 1).normalized();
-    correspondences.push_back(corr);
-  }
+  const std::vector<RigCorrespondence> correspondences = RigCorrespondences(
+      cams_from_rig, rig_from_world, 120,
+      [&] { return Eigen::Vector3d(4 * u(rng), 3 * u(rng), 8 + 4 * u(rng)); },
+      [&](int i, const Eigen::Vector3d& in_cam) -> Eigen::Vector3d {
+        return i % 3 ? in_cam.normalized()  // a third of the rays are random
+                     : Eigen::Vector3d(u(rng), u(rng), 1).normalized();
+      });
   IterativeRansac::Covisibility no_covisibility;
   IterativeRansacOptions options;
   options.max_angular_error = 0.01;
@@ -370,6 +384,59 @@ TEST(IterativeRansacTest, SamplesCovisiblePartnersOfTheFirstCorrespondence) {
   EXPECT_EQ(self_calls, 0u);
 }
 
+TEST(IterativeRansacTest, LocalOptimizationCarriesAOneCameraPoseToTheOtherCamera) {
+  // Two cameras looking left and right at a 4 x 3 m patch 10-14 m away each; co-visibility only
+  // within a camera (as with facades on either side of a road: no mapping image saw both), so
+  // every sample is three points of one camera. With 1 px of ray noise such a pose often fits
+  // its own camera but is too coarse for the other one's matches, and the camera rule waits;
+  // refined on its inliers it passes. Over 20 seeds, accepted at the first step:
+  const std::vector<Rigid3d> cams_from_rig = {
+      Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitY())), {0, 0, 0.5}),
+      Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(-M_PI / 2, Eigen::Vector3d::UnitY())), {0, 0, 0.5})};
+  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())),
+                               {1, 2, 3});
+  int with_lo = 0, without_lo = 0, improvements = 0;
+  for (uint64_t seed = 1; seed <= 20; ++seed) {
+    std::mt19937_64 rng(seed);
+    std::uniform_real_distribution<double> u(-1, 1);
+    std::normal_distribution<double> noise(0, 1.0 / 400);  // 1 px at f = 400
+    const std::vector<RigCorrespondence> correspondences = RigCorrespondences(
+        cams_from_rig, rig_from_world, 80,
+        [&] { return Eigen::Vector3d(2 * u(rng), 1.5 * u(rng), 12 + 2 * u(rng)); },
+        [&](int, const Eigen::Vector3d& in_cam) -> Eigen::Vector3d {
+          return (in_cam.normalized() + Eigen::Vector3d(noise(rng), noise(rng), noise(rng)))
+              .normalized();
+        });
+    auto same_camera = [&](size_t a, size_t b) {
+      return correspondences[a].camera == correspondences[b].camera;
+    };
+    for (bool lo : {true, false}) {
+      IterativeRansacOptions options;
+      options.max_angular_error = 4.0 / 400;
+      options.seed = seed;
+      options.local_optimization = lo;
+      IterativeRansac ransac(cams_from_rig, AcceptanceRule(), options, same_camera);
+      ransac.Add(correspondences);
+      const bool accepted = ransac.Step();
+      (lo ? with_lo : without_lo) += accepted;
+      if (lo) {
+        improvements += ransac.local_improvements() > 0;
+        if (accepted) {
+          EXPECT_EQ(ransac.best().cameras_with_inliers, 2u);
+        }
+      } else {
+        EXPECT_EQ(ransac.local_optimizations(), 0);
+      }
+    }
+  }
+  std::printf("accepted in one step: %d of 20 with local optimization, %d without\n", with_lo,
+              without_lo);
+  EXPECT_GE(with_lo, 17);
+  EXPECT_LE(without_lo, 12);
+  EXPECT_GE(with_lo - without_lo, 6);
+  EXPECT_GE(improvements, 6);
+}
+
 EvaluationSummary RunMode(LocalizationMode mode, size_t condition, bool parallel,
                           std::vector<LocalizationResult>* results = nullptr) {
   const auto& small = test::GetSmallWorld();
@@ -443,6 +510,10 @@ TEST(ActiveSearchOptionsTest, BadValuesAreNamed) {
   localizer.batch_size = 0;
   EXPECT_FALSE(localizer.IsValid(&error));
   EXPECT_NE(error.find("batch_size"), std::string::npos);
+  localizer.batch_size = 8;
+  localizer.iterative_ransac.lo_growth = 0.5;
+  EXPECT_FALSE(localizer.IsValid(&error));
+  EXPECT_NE(error.find("lo_growth"), std::string::npos);
   EXPECT_THROW(ModeFromName("fast"), InputError);
 }
 

@@ -87,6 +87,11 @@ bool LocalizerOptions::IsValid(std::string* error) const {
              std::to_string(iterative_ransac.min_iterations_single_camera) + ". Violated constraint: >= 0";
     return false;
   }
+  if (!(iterative_ransac.lo_growth >= 1 && iterative_ransac.lo_growth <= 100)) {
+    *error = "iterative_ransac.lo_growth = " + std::to_string(iterative_ransac.lo_growth) +
+             ". Violated constraint: 1 <= lo_growth <= 100";
+    return false;
+  }
   if (iterative_ransac.num_hypotheses < 1 || iterative_ransac.iterations_per_batch < 1) {
     *error = "iterative_ransac.num_hypotheses and iterations_per_batch must be >= 1";
     return false;

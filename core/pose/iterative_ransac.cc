@@ -84,11 +84,37 @@ void IterativeRansac::Consider(const Rigid3d& rig_from_world) {
   const Hypothesis hypothesis = Score(rig_from_world, needed);
   if (hypothesis.num_inliers < needed) return;
   hypotheses_.push_back(hypothesis);
+  SortHypotheses();
+  if (hypotheses_.size() > options_.num_hypotheses) hypotheses_.resize(options_.num_hypotheses);
+}
+
+void IterativeRansac::SortHypotheses() {
   std::stable_sort(hypotheses_.begin(), hypotheses_.end(),
                    [](const Hypothesis& a, const Hypothesis& b) {
                      return a.num_inliers > b.num_inliers;
                    });
-  if (hypotheses_.size() > options_.num_hypotheses) hypotheses_.resize(options_.num_hypotheses);
+}
+
+void IterativeRansac::OptimizeBest() {
+  if (!options_.local_optimization || hypotheses_.empty()) return;
+  Hypothesis& best = hypotheses_.front();
+  if (best.num_inliers < std::max<size_t>(options_.lo_min_inliers, 3) ||
+      static_cast<double>(best.num_inliers) < options_.lo_growth * best.optimized_at)
+    return;
+  ++local_optimizations_;
+  CountInliersPerCamera(cams_from_rig_, correspondences_, best.rig_from_world,
+                        options_.max_angular_error, nullptr, &mask_scratch_);
+  Hypothesis refined =
+      Score(RefineRigPose(cams_from_rig_, correspondences_, mask_scratch_, best.rig_from_world,
+                          options_.max_angular_error));
+  if (refined.num_inliers >= best.num_inliers) {
+    ++local_improvements_;
+    refined.optimized_at = refined.num_inliers;
+    best = refined;
+  } else {
+    best.optimized_at = best.num_inliers;
+  }
+  SortHypotheses();
 }
 
 bool IterativeRansac::CheckBest() {
@@ -114,12 +140,17 @@ bool IterativeRansac::CheckBest() {
 bool IterativeRansac::Step() {
   if (accepted_) return true;
   // Re-score the kept hypotheses on all correspondences (new ones included) first.
-  for (auto& hypothesis : hypotheses_) hypothesis = Score(hypothesis.rig_from_world);
-  std::stable_sort(hypotheses_.begin(), hypotheses_.end(),
-                   [](const Hypothesis& a, const Hypothesis& b) {
-                     return a.num_inliers > b.num_inliers;
-                   });
-  if (EarlyAcceptanceAllowed() && CheckBest()) return true;
+  for (auto& hypothesis : hypotheses_) {
+    const size_t optimized_at = hypothesis.optimized_at;
+    hypothesis = Score(hypothesis.rig_from_world);
+    hypothesis.optimized_at = optimized_at;
+  }
+  SortHypotheses();
+  if (EarlyAcceptanceAllowed()) {
+    if (CheckBest()) return true;
+    OptimizeBest();
+    if (CheckBest()) return true;
+  }
   const size_t n = correspondences_.size();
   if (!AcceptancePossible()) return false;
   for (int k = 0; k < options_.iterations_per_batch && iterations_ < options_.max_iterations; ++k) {
@@ -157,7 +188,11 @@ bool IterativeRansac::Step() {
             .empty())
       break;
   }
-  return EarlyAcceptanceAllowed() && CheckBest();
+  if (!EarlyAcceptanceAllowed()) return false;
+  if (CheckBest()) return true;
+  // Only a pose that does not pass as it is gets locally optimized (it costs a refinement).
+  OptimizeBest();
+  return CheckBest();
 }
 
 bool IterativeRansac::PickCovisible(size_t first, size_t* second, size_t* third) {
@@ -201,11 +236,14 @@ bool IterativeRansac::Finish() {
     iterations_ += result.iterations;
     if (result.success) Consider(result.rig_from_world);
   }
-  for (auto& hypothesis : hypotheses_) hypothesis = Score(hypothesis.rig_from_world);
-  std::stable_sort(hypotheses_.begin(), hypotheses_.end(),
-                   [](const Hypothesis& a, const Hypothesis& b) {
-                     return a.num_inliers > b.num_inliers;
-                   });
+  for (auto& hypothesis : hypotheses_) {
+    const size_t optimized_at = hypothesis.optimized_at;
+    hypothesis = Score(hypothesis.rig_from_world);
+    hypothesis.optimized_at = optimized_at;
+  }
+  SortHypotheses();
+  if (CheckBest()) return true;
+  OptimizeBest();
   return CheckBest();
 }
 

@@ -50,12 +50,25 @@ struct IterativeRansacOptions {
   // minimal sample of a planar facade can give a pose that its refinement carries to a wrong
   // minimum with every match an inlier (fountain-P11 0005.jpg: 115 of 115, 7.4 m off).
   int min_iterations_single_camera = 20;
+  // Beyond the paper: local optimization (LO-RANSAC, Chum, Matas, Kittler 2003). Whenever the
+  // best hypothesis has grown to `lo_growth` times the inliers it had when last optimized (and
+  // has at least `lo_min_inliers`), it is refined on its inliers (RefineRigPose) and re-scored,
+  // and the refined pose replaces it if it has at least as many inliers. Co-visibility-guided
+  // samples come from one camera (a mapping image saw the three points), and a pose from three
+  // points of one camera is often too coarse to make the other cameras' matches inliers: the
+  // rule's "more than half of the cameras" then waits for the final RANSAC (robotcar: every
+  // feature of the frame matched, 5x the median time); refined on its ~100 inliers it passes.
+  bool local_optimization = true;
+  size_t lo_min_inliers = 8;
+  double lo_growth = 1.5;
 };
 
 struct Hypothesis {
   Rigid3d rig_from_world;
   size_t num_inliers = 0;
   size_t cameras_with_inliers = 0;
+  // Inliers when this pose was last locally optimized (0: never).
+  size_t optimized_at = 0;
 };
 
 class IterativeRansac {
@@ -82,6 +95,9 @@ class IterativeRansac {
   const std::vector<Hypothesis>& hypotheses() const { return hypotheses_; }
   const std::vector<RigCorrespondence>& correspondences() const { return correspondences_; }
   int iterations() const { return iterations_; }
+  // Local optimizations run, and how many of them replaced the best hypothesis.
+  int local_optimizations() const { return local_optimizations_; }
+  int local_improvements() const { return local_improvements_; }
   const std::string& rejection() const { return rejection_; }
 
  private:
@@ -97,6 +113,9 @@ class IterativeRansac {
   bool AcceptancePossible() const;
   void Consider(const Rigid3d& rig_from_world);
   bool CheckBest();
+  // Local optimization of the best hypothesis when it is due (see the options).
+  void OptimizeBest();
+  void SortHypotheses();
   // Two distinct correspondences co-visible with `first`, uniformly among those that are, or
   // false if there are fewer than two.
   bool PickCovisible(size_t first, size_t* second, size_t* third);
@@ -113,6 +132,9 @@ class IterativeRansac {
   std::vector<Hypothesis> hypotheses_;  // sorted, best first
   std::mt19937_64 rng_;
   int iterations_ = 0;
+  int local_optimizations_ = 0;
+  int local_improvements_ = 0;
+  std::vector<char> mask_scratch_;
   bool accepted_ = false;
   std::string rejection_;
 };
