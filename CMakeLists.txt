@@ -18,6 +18,17 @@ add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 option(RIGLOC_BUILD_TESTS "Build the tests" ON)
 option(RIGLOC_BUILD_BENCH "Build the benchmarks" ON)
+# Fuzzing build (scripts/fuzz.sh, tests/fuzz/README.md): clang, every file instrumented for
+# libFuzzer with AddressSanitizer and UndefinedBehaviorSanitizer; checksums are not enforced.
+option(RIGLOC_FUZZ "Build the libFuzzer targets (clang)" OFF)
+if(RIGLOC_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "RIGLOC_FUZZ needs clang (e.g. -DCMAKE_CXX_COMPILER=clang++-14), not ${CMAKE_CXX_COMPILER_ID}")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer -g -DFUZZING_BUILD_MODE_UNSAFE_FOR_PRODUCTION)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 include(cmake/RiglocDependencies.cmake)
 

@@ -50,3 +50,5 @@ add_dependencies(cli_test rigloc rigloc-server rigloc-client)
 if(TARGET rigloc-bench)
   add_dependencies(cli_test rigloc-bench)
 endif()
+
+add_subdirectory(fuzz)

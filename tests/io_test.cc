@@ -1,4 +1,6 @@
 #include <gtest/gtest.h>
+
+#include <cstring>
 #include <sqlite3.h>
 
 #include <filesystem>
@@ -98,6 +100,25 @@ TEST(ColmapModelTest, BadModelsGiveClearErrors) {
   const std::string images = ReadFileBytes(bin + "/images.bin");
   WriteFileAtomically(bin + "/images.bin", images.substr(0, images.size() - 7));
   ExpectInputError([&] { ReadColmapModel(bin); }, {"images.bin", "truncated"});
+  // A keypoint count that wraps around when multiplied by the 24 bytes of a keypoint (found by
+  // fuzz_colmap_model: it passed the size check and the allocation threw std::length_error).
+  {
+    std::string wrapped = images;
+    const size_t at = 8 + 4 + 7 * 8 + 4 + model.images.begin()->second.name.size() + 1;
+    const uint64_t huge = (1ull << 62) + 1;  // 24 * huge == 24 (mod 2^64)
+    std::memcpy(&wrapped[at], &huge, sizeof(huge));
+    WriteFileAtomically(bin + "/images.bin", wrapped);
+    ExpectInputError([&] { ReadColmapModel(bin); }, {"images.bin", "claims 4611686018427387905 keypoints"});
+    WriteFileAtomically(bin + "/images.bin", images);
+  }
+  // A camera width beyond int (was truncated silently to 640).
+  {
+    std::string cameras = ReadFileBytes(bin + "/cameras.bin");
+    const uint64_t width = (1ull << 32) + 640;
+    std::memcpy(&cameras[8 + 4 + 4], &width, sizeof(width));
+    WriteFileAtomically(bin + "/cameras.bin", cameras);
+    ExpectInputError([&] { ReadColmapModel(bin); }, {"cameras.bin", "4294967936 x"});
+  }
   // A track that names a keypoint that does not exist.
   model.points3D[1].track.push_back({5, 99});
   WriteColmapModelText(model, dir);

@@ -1,4 +1,6 @@
 #include <gtest/gtest.h>
+
+#include <cstring>
 #include <sqlite3.h>
 
 #include <algorithm>
@@ -7,6 +9,7 @@
 #include "core/io/binary_io.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
+#include "core/util/crc32.h"
 #include "core/map/map_index.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
@@ -111,6 +114,14 @@ TEST(MapBuilderTest, BuildIsDeterministic) {
   EXPECT_TRUE(SerializeMap(again) == SerializeMap(small.map)) << "two builds differ";
 }
 
+TEST(MapTest, ConsistencyCheckRejectsPointsBeyondTheLocalFrame) {
+  // Found by fuzz_map_file: a finite but absurd coordinate reached the co-visibility grid, whose
+  // cell index cast was undefined behaviour.
+  Map map = ReadMapFile(test::GetSmallWorld().map_path);
+  map.points_in_world[3].x() = 7e98;
+  ExpectInputError([&] { map.CheckConsistency("small map"); }, {"small map", "point 3", "10,000 km"});
+}
+
 TEST(MapTest, ConsistencyCheckNamesUnsortedCovisibility) {
   Map map = ReadMapFile(test::GetSmallWorld().map_path);
   map.CheckConsistency("small map");
@@ -148,6 +159,25 @@ TEST(MapFileTest, TruncatedAndCorruptedFilesGiveClearErrors) {
   WriteFileAtomically(path, wrong_version);
   ExpectInputError([&] { ReadMapFile(path); }, {"map version 99 is not supported"});
   ExpectInputError([&] { ReadMapFile(dir + "/missing.rlm"); }, {"missing.rlm", "cannot open"});
+  // A point count that wraps around when multiplied by the 24 bytes of a point, in a section
+  // whose checksum is right (a checksum is no defence against a crafted file): a clear error,
+  // not a huge allocation.
+  std::string wrapped = bytes;
+  for (uint32_t s = 0; s < 64; ++s) {
+    const size_t entry = 12 + s * 24;  // tag, offset, size, CRC after magic, version, count
+    if (wrapped.compare(entry, 4, "PNTS") != 0) continue;
+    uint64_t offset, size;
+    std::memcpy(&offset, &wrapped[entry + 4], 8);
+    std::memcpy(&size, &wrapped[entry + 12], 8);
+    const uint64_t huge = (1ull << 62) + 1;  // 24 * huge == 24 (mod 2^64)
+    std::memcpy(&wrapped[offset], &huge, 8);
+    const uint32_t crc = Crc32(0, wrapped.data() + offset, size);
+    std::memcpy(&wrapped[entry + 20], &crc, 4);
+    break;
+  }
+  ASSERT_NE(wrapped, bytes);
+  WriteFileAtomically(path, wrapped);
+  ExpectInputError([&] { ReadMapFile(path); }, {"PNTS", "4611686018427387905 points do not fit"});
 }
 
 TEST(MapFileTest, WriteIsAtomic) {

@@ -87,6 +87,10 @@ TEST(PriorTest, CheckNamesBadValues) {
   prior = PosePrior();
   prior.heading_uncertainty = 4;
   EXPECT_THROW(prior.Check("prior"), InputError);
+  // Finite but absurd (a float cast to a grid cell beyond long was undefined behaviour).
+  prior = PosePrior();
+  prior.position_in_world.y() = 1e300;
+  test::ExpectInputError([&] { prior.Check("prior"); }, {"prior.position_in_world", "10,000 km"});
 }
 
 TEST(PointGridTest, FindsExactlyThePointsInRange) {

@@ -27,7 +27,7 @@ class ByteWriter {
     data_.append(bytes, sizeof(T));
   }
   void PutBytes(const void* bytes, size_t size) {
-    data_.append(static_cast<const char*>(bytes), size);
+    if (size > 0) data_.append(static_cast<const char*>(bytes), size);
   }
   template <typename T>
   void PutVector(const std::vector<T>& values) {
@@ -62,6 +62,7 @@ class ByteReader {
   }
   void GetBytes(void* out, size_t size) {
     Require(size);
+    if (size == 0) return;  // `out` may be null (an empty vector's data()): no memcpy
     std::memcpy(out, data_ + offset_, size);
     offset_ += size;
   }

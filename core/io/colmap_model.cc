@@ -157,8 +157,11 @@ ColmapModel ReadColmapModelBinary(const std::string& folder) {
       const auto camera_id = reader.Get<uint32_t>();
       Camera camera;
       camera.model = CameraModelFromColmapId(reader.Get<int32_t>());
-      camera.width = static_cast<int>(reader.Get<uint64_t>());
-      camera.height = static_cast<int>(reader.Get<uint64_t>());
+      const auto width = reader.Get<uint64_t>(), height = reader.Get<uint64_t>();
+      RIGLOC_CHECK_INPUT(width <= 1000000 && height <= 1000000, path, ": camera ", camera_id,
+                         " is ", width, " x ", height, " pixels (at most 1000000 each)");
+      camera.width = static_cast<int>(width);
+      camera.height = static_cast<int>(height);
       camera.params.resize(CameraModelNumParams(camera.model));
       for (auto& param : camera.params) param = reader.Get<double>();
       camera.Check(path + " camera " + std::to_string(camera_id));
@@ -183,7 +186,8 @@ ColmapModel ReadColmapModelBinary(const std::string& folder) {
       image.camera_id = reader.Get<uint32_t>();
       for (char c = reader.Get<char>(); c != '\0'; c = reader.Get<char>()) image.name += c;
       const auto num_points = reader.Get<uint64_t>();
-      RIGLOC_CHECK_INPUT(num_points * 24 <= reader.remaining(), path, ": image ", image.image_id,
+      // Divided, not multiplied: a corrupted count times 24 can wrap around.
+      RIGLOC_CHECK_INPUT(num_points <= reader.remaining() / 24, path, ": image ", image.image_id,
                          " claims ", num_points,
                          " keypoints, more than the file holds (truncated or corrupted)");
       image.points2D.resize(num_points);
@@ -207,7 +211,7 @@ ColmapModel ReadColmapModelBinary(const std::string& folder) {
       for (auto& c : point.color) c = reader.Get<uint8_t>();
       point.error = reader.Get<double>();
       const auto track_length = reader.Get<uint64_t>();
-      RIGLOC_CHECK_INPUT(track_length * 8 <= reader.remaining(), path, ": point3D ", point_id,
+      RIGLOC_CHECK_INPUT(track_length <= reader.remaining() / 8, path, ": point3D ", point_id,
                          " claims a track of ", track_length,
                          ", more than the file holds (truncated or corrupted)");
       point.track.resize(track_length);

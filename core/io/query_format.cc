@@ -145,7 +145,7 @@ std::vector<RigFrame> ReadRigFrames(const std::string& path, size_t expected_num
       reader.GetBytes(features.descriptors.data(), features.descriptors.size());
     }
     const uint32_t crc = Crc32(0, bytes.data() + start, reader.offset() - start);
-    RIGLOC_CHECK_INPUT(reader.Get<uint32_t>() == crc, path, ": frame ", f,
+    RIGLOC_CHECK_INPUT(ChecksumMatches(crc, reader.Get<uint32_t>()), path, ": frame ", f,
                        " fails its checksum (corrupted)");
     frames.push_back(std::move(frame));
   }

@@ -13,8 +13,14 @@ void Map::CheckConsistency(const std::string& what) const {
   const size_t n = points_in_world.size();
   RIGLOC_CHECK_INPUT(point_ids.size() == n, what, ": ", point_ids.size(), " point ids for ", n,
                      " points");
-  for (size_t p = 0; p < n; ++p)
+  for (size_t p = 0; p < n; ++p) {
     RIGLOC_CHECK_INPUT(points_in_world[p].allFinite(), what, ": point ", p, " is not finite");
+    // The map frame is local (ENU around the geodetic origin, or the model's own frame): a point
+    // beyond 10,000 km of its origin is a corrupted value (found by fuzz_map_file; the grid of
+    // the co-visibility index could not have held it).
+    RIGLOC_CHECK_INPUT(points_in_world[p].cwiseAbs().maxCoeff() <= 1e7, what, ": point ", p,
+                       " at (", points_in_world[p].transpose(), ") is beyond 10,000 km of the map origin");
+  }
   RIGLOC_CHECK_INPUT(point_image_offsets.size() == n + 1, what,
                      ": co-visibility offsets do not match the number of points");
   RIGLOC_CHECK_INPUT(point_image_offsets.front() == 0 &&

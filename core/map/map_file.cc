@@ -132,7 +132,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
     RIGLOC_CHECK_INPUT(offset <= bytes.size() && size <= bytes.size() - offset, what,
                        ": section ", tag, " (", size, " bytes at ", offset,
                        ") runs past the end of the file (truncated)");
-    RIGLOC_CHECK_INPUT(Crc32(0, bytes.data() + offset, size) == crc, what, ": section ", tag,
+    RIGLOC_CHECK_INPUT(ChecksumMatches(Crc32(0, bytes.data() + offset, size), crc), what, ": section ", tag,
                        " fails its checksum (corrupted)");
     sections[tag] = {bytes.data() + offset, size};
   }
@@ -155,7 +155,8 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   {
     auto r = section(kImgs);
     const auto count = r.Get<uint64_t>();
-    RIGLOC_CHECK_INPUT(count <= r.remaining(), r.what(), ": implausible image count ", count);
+    // An image takes at least 68 bytes (id, name length, pose): a bound before the allocation.
+    RIGLOC_CHECK_INPUT(count <= r.remaining() / 68, r.what(), ": implausible image count ", count);
     map.images.resize(count);
     for (auto& image : map.images) {
       image.colmap_image_id = r.Get<uint32_t>();
@@ -171,7 +172,8 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   {
     auto r = section(kPnts);
     const auto count = r.Get<uint64_t>();
-    RIGLOC_CHECK_INPUT(count * 24 <= r.remaining(), r.what(), ": ", count,
+    // Counts are divided into the size, not multiplied: a corrupted count can wrap around.
+    RIGLOC_CHECK_INPUT(count <= r.remaining() / 24, r.what(), ": ", count,
                        " points do not fit in the section");
     map.points_in_world.resize(count);
     for (auto& point : map.points_in_world) r.GetBytes(point.data(), 3 * sizeof(double));
@@ -199,7 +201,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
       RIGLOC_CHECK_INPUT(coarse_candidates >= 1 && coarse_candidates <= 1024, r.what(),
                          ": coarse_candidates ", coarse_candidates, " is out of range");
     }
-    RIGLOC_CHECK_INPUT(cols == 128 && rows >= 2 && rows * cols * 4 <= r.remaining(), r.what(),
+    RIGLOC_CHECK_INPUT(cols == 128 && rows >= 2 && rows <= r.remaining() / (cols * 4), r.what(),
                        ": vocabulary of ", rows, " x ", cols, " does not fit or is not 128-D");
     RIGLOC_CHECK_INPUT(checks >= 1 && branching >= 2, r.what(), ": invalid FLANN parameters");
     RowMatrixXf centroids(rows, cols);

@@ -93,7 +93,10 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, Neigh
   std::vector<uint32_t> by_cell;
   auto key_of = [&](const Eigen::Vector3d& x, int dx, int dy, int dz) {
     const auto c = [&](double v, int d) {
-      return static_cast<uint64_t>(static_cast<int64_t>(std::floor(v / cell)) + d + (1 << 20)) & 0x1FFFFF;
+      // Clamped before the cast (a float beyond int64 is undefined behaviour); keys wrap at 2^21
+      // cells per axis anyway, and a map's points lie within 1e7 m (Map::CheckConsistency).
+      const double index = std::clamp(std::floor(v / cell), -1e15, 1e15);
+      return static_cast<uint64_t>(static_cast<int64_t>(index) + d + (1 << 20)) & 0x1FFFFF;
     };
     return (c(x.x(), dx) << 42) | (c(x.y(), dy) << 21) | c(x.z(), dz);
   };

@@ -10,6 +10,9 @@ namespace rigloc {
 
 void PosePrior::Check(const std::string& what) const {
   RIGLOC_CHECK_INPUT(position_in_world.allFinite(), what, ".position_in_world is not finite");
+  // As for map points (Map::CheckConsistency): the map frame is local.
+  RIGLOC_CHECK_INPUT(position_in_world.cwiseAbs().maxCoeff() <= 1e7, what, ".position_in_world (",
+                     position_in_world.transpose(), ") is beyond 10,000 km of the map origin");
   RIGLOC_CHECK_INPUT(std::isfinite(heading), what, ".heading is not finite");
   RIGLOC_CHECK_INPUT(std::isfinite(position_uncertainty) && position_uncertainty >= 0 &&
                          position_uncertainty <= 10000,
@@ -59,10 +62,13 @@ PointGrid2D::PointGrid2D(const std::vector<Eigen::Vector3d>& points, double cell
 void PointGrid2D::Query(const Eigen::Vector3d& center, double radius,
                         std::vector<uint32_t>* out) const {
   if (!points_) return;
-  const long x0 = static_cast<long>(std::floor((center.x() - radius) / cell_size_));
-  const long x1 = static_cast<long>(std::floor((center.x() + radius) / cell_size_));
-  const long y0 = static_cast<long>(std::floor((center.y() - radius) / cell_size_));
-  const long y1 = static_cast<long>(std::floor((center.y() + radius) / cell_size_));
+  // Cell indices clamped before the cast (beyond long it is undefined behaviour); no map point
+  // lies beyond 1e7 m, so clamped cells are empty.
+  const auto cell_index = [&](double v) {
+    return static_cast<long>(std::clamp(std::floor(v / cell_size_), -1e12, 1e12));
+  };
+  const long x0 = cell_index(center.x() - radius), x1 = cell_index(center.x() + radius);
+  const long y0 = cell_index(center.y() - radius), y1 = cell_index(center.y() + radius);
   const double radius2 = radius * radius;
   for (long x = x0; x <= x1; ++x)
     for (long y = y0; y <= y1; ++y) {

@@ -1,0 +1,54 @@
+// A Localize request as the server receives it (serialized rigloc.v1.LocalizeRequest): the
+// conversions and checks of server/localization_service.cc, then localization of whatever they
+// accept against the tiny world's map, in every mode.
+#include "core/localizer/localizer.h"
+#include "core/util/error.h"
+#include "proto/convert.h"
+#include "server/api_conversion.h"
+#include "tests/fuzz/fuzz_support.h"
+
+namespace {
+
+const rigloc::Localizer& TinyLocalizer() {
+  static const rigloc::Localizer localizer(rigloc::fuzz::GetTinyWorld().map, rigloc::LocalizerOptions());
+  return localizer;
+}
+
+}  // namespace
+
+std::vector<std::string> RiglocFuzzSeeds() {
+  const auto& tiny = rigloc::fuzz::GetTinyWorld();
+  std::vector<std::string> seeds;
+  for (const auto& query : tiny.world.queries) {
+    for (size_t f = 0; f < std::min<size_t>(2, query.traversal.frames.size()); ++f) {
+      rigloc::v1::LocalizeRequest request;
+      rigloc::ToProto(query.traversal.rig, request.mutable_rig());
+      rigloc::ToProto(query.traversal.frames[f], request.mutable_frame());
+      if (f == 1 && f < query.traversal.gps.size())
+        rigloc::ToProto(query.traversal.gps[f], request.mutable_prior());
+      seeds.push_back(request.SerializeAsString());
+    }
+  }
+  return seeds;
+}
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  rigloc::v1::LocalizeRequest request;
+  if (!request.ParseFromArray(data, static_cast<int>(size))) return 0;
+  try {
+    RIGLOC_CHECK_INPUT(request.has_rig() && request.has_frame(), "rig or frame missing");
+    const rigloc::RigCalibration rig = rigloc::FromProto(request.rig(), "rig");
+    const rigloc::RigFrame frame = rigloc::FromProto(request.frame(), rig, "frame", 20000);
+    std::optional<rigloc::PosePrior> prior;
+    if (request.has_prior())
+      prior = rigloc::PriorFromProto(request.prior(), std::nullopt, "prior");
+    const rigloc::LocalizationMode mode = rigloc::ModeFromProto(
+        request.options().mode(), rigloc::LocalizationMode::kRig, "options.mode");
+    rigloc::v1::LocalizeResponse response;
+    const rigloc::LocalizationResult result =
+        TinyLocalizer().Localize(rig, frame, mode, prior ? &*prior : nullptr);
+    rigloc::ToProto(result, frame.timestamp, true, &response);
+  } catch (const rigloc::InputError&) {
+  }
+  return 0;
+}
