@@ -9,7 +9,8 @@ set(RIGLOC_FUZZ_TARGETS
     "fuzz_map_file=rigloc::map"
     "fuzz_request=rigloc::service"
     "fuzz_colmap_model=rigloc::io"
-    "fuzz_query_files=rigloc::io")
+    "fuzz_query_files=rigloc::io"
+    "fuzz_session=rigloc::service")
 foreach(entry ${RIGLOC_FUZZ_TARGETS})
   string(REPLACE "=" ";" parts ${entry})
   list(GET parts 0 name)
