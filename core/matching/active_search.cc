@@ -86,9 +86,20 @@ ActiveSearchMatcher::ActiveSearchMatcher(const Map& map, const MapIndex& index,
     state.word_features.resize(state.order.size());
     std::vector<uint32_t> fill(state.word_begin.begin(), state.word_begin.end() - 1);
     for (uint32_t i : state.order) state.word_features[fill[camera.words[i]]++] = i;
-    std::stable_sort(state.order.begin(), state.order.end(), [&](uint32_t a, uint32_t b) {
-      return map.WordSize(camera.words[a]) < map.WordSize(camera.words[b]);
-    });
+    // By ascending cost, stable (ties keep feature order): a counting sort over the costs, as
+    // thousands of features with small integer costs are sorted per camera and frame (a
+    // comparison sort was 3.6 % of a robotcar frame in `rig` mode).
+    std::vector<uint32_t>& cost_begin = cost_scratch_;
+    cost_begin.assign(1, 0);
+    for (uint32_t i : state.order) {
+      const size_t cost = map.WordSize(camera.words[i]);
+      if (cost + 2 > cost_begin.size()) cost_begin.resize(cost + 2, 0);
+      ++cost_begin[cost + 1];
+    }
+    for (size_t k = 1; k < cost_begin.size(); ++k) cost_begin[k] += cost_begin[k - 1];
+    std::vector<uint32_t> sorted(state.order.size());
+    for (uint32_t i : state.order) sorted[cost_begin[map.WordSize(camera.words[i])]++] = i;
+    state.order = std::move(sorted);
   }
 }
 
