@@ -61,7 +61,7 @@ TEST(SimdTest, PackedIntegerDistancesAreExact) {
 }
 
 TEST(SimdTest, ArgMinIsTheFirstSmallest) {
-  for (size_t n : {size_t(1), size_t(7), size_t(8), size_t(9), size_t(33)}) {
+  for (size_t n : {size_t(1), size_t(7), size_t(8), size_t(9), size_t(33), size_t(45)}) {
     for (size_t at = 0; at < n; at += 3) {
       std::vector<int32_t> values(n, 1000);
       values[at] = -5;

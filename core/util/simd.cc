@@ -181,7 +181,14 @@ __attribute__((target("avx2"))) size_t ArgMinAvx2(const int32_t* values, size_t 
   m4 = _mm_min_epi32(m4, _mm_shuffle_epi32(m4, 0xB1));
   int32_t best = _mm_cvtsi128_si32(m4);
   for (size_t k = i; k < n; ++k) best = values[k] < best ? values[k] : best;
+  // The first index of the minimum, eight at a time (a scalar scan mispredicted at its end).
+  const __m256i target = _mm256_set1_epi32(best);
   size_t k = 0;
+  for (; k + 8 <= n; k += 8) {
+    const unsigned mask = static_cast<unsigned>(_mm256_movemask_ps(_mm256_castsi256_ps(
+        _mm256_cmpeq_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(values + k)), target))));
+    if (mask != 0) return k + __builtin_ctz(mask);
+  }
   while (values[k] != best) ++k;
   return k;
 }
