@@ -53,7 +53,7 @@ struct Result {
 
 Result RunSession(const Localizer& localizer, const Variant& variant, const std::string& query_dir,
                   const std::string& condition, double speed, size_t max_frames,
-                  int rays_per_node) {
+                  int rays_per_node, bool one_block_per_node) {
   const QueryTraversal traversal = ReadQueryTraversal(query_dir);
   std::vector<StampedPose> truth = ReadTumFile(query_dir + "/groundtruth_vio.txt");
   SessionOptions options;
@@ -61,6 +61,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   options.fusion.window.estimate_vio_scale = variant.scale;
   options.fusion.predict_prior = variant.predicted_prior;
   options.fusion.window.max_observations_per_node = rays_per_node;
+  options.fusion.window.one_block_per_node = one_block_per_node;
   SessionManager manager(localizer, std::nullopt, options);
   auto sink = std::make_shared<CollectingSink>();
   v1::OpenSession open;
@@ -137,6 +138,8 @@ int Run(int argc, char** argv) {
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
   flags.AddString("conditions", "sunny,overcast", "comma-separated conditions");
   flags.AddString("variants", "fusion,no-scale,gps-prior,no-prior", "comma-separated variants");
+  flags.AddString("window-blocks", "per-node",
+                  "window rays as one Ceres block per node (per-node) or one per ray (per-ray)");
   flags.AddInt("rays-per-node", SlidingWindowOptions().max_observations_per_node,
                "ray factors kept per window node (evenly subsampled)");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
@@ -145,6 +148,10 @@ int Run(int argc, char** argv) {
   }
   RIGLOC_CHECK_INPUT(flags.GetDouble("speed") >= 0, "flag --speed must be >= 0");
   RIGLOC_CHECK_INPUT(flags.GetInt("frames") >= 0, "flag --frames must be >= 0");
+  RIGLOC_CHECK_INPUT(flags.GetString("window-blocks") == "per-node" ||
+                         flags.GetString("window-blocks") == "per-ray",
+                     "flag --window-blocks must be per-node or per-ray, got '",
+                     flags.GetString("window-blocks"), "'");
   RIGLOC_CHECK_INPUT(flags.GetInt("rays-per-node") >= 3, "flag --rays-per-node must be >= 3, got ",
                      flags.GetInt("rays-per-node"));
   const std::vector<Variant> all_variants = {{"fusion", true, true, true},
@@ -184,7 +191,8 @@ int Run(int argc, char** argv) {
     for (const Variant& variant : variants)
       results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
                                    condition, flags.GetDouble("speed"), flags.GetInt("frames"),
-                                   static_cast<int>(flags.GetInt("rays-per-node"))));
+                                   static_cast<int>(flags.GetInt("rays-per-node")),
+                                   flags.GetString("window-blocks") == "per-node"));
   std::printf("\n%-10s %-9s | %8s %8s %8s %8s | %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
               "variant", "cond", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "vioATE",
               "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");

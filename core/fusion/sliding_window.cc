@@ -132,12 +132,21 @@ WindowSolveSummary SlidingWindow::Optimize() {
     translations[k] = nodes_[k].rig_from_world.translation;
     problem.AddParameterBlock(rotations[k].coeffs().data(), 4, &quaternion_manifold);
     problem.AddParameterBlock(translations[k].data(), 3);
-    for (const RayObservation& observation : nodes_[k].observations) {
-      problem.AddResidualBlock(
-          RayResidual::Create(cams_from_rig_[observation.camera], observation.ray_in_cam,
-                              observation.point_in_world, ray_inverse_sigma_),
-          &ray_loss, rotations[k].coeffs().data(),
-          translations[k].data());
+    if (options_.one_block_per_node && !nodes_[k].observations.empty()) {
+      std::vector<RayResidual> rays;
+      rays.reserve(nodes_[k].observations.size());
+      for (const RayObservation& observation : nodes_[k].observations)
+        rays.emplace_back(cams_from_rig_[observation.camera], observation.ray_in_cam,
+                          observation.point_in_world, ray_inverse_sigma_);
+      problem.AddResidualBlock(new RobustRaysCost(std::move(rays), options_.ray_loss_scale),
+                               nullptr, rotations[k].coeffs().data(), translations[k].data());
+    } else {
+      for (const RayObservation& observation : nodes_[k].observations) {
+        problem.AddResidualBlock(
+            RayResidual::Create(cams_from_rig_[observation.camera], observation.ray_in_cam,
+                                observation.point_in_world, ray_inverse_sigma_),
+            &ray_loss, rotations[k].coeffs().data(), translations[k].data());
+      }
     }
     if (k > 0) {
       const IntegratedMotion& motion = nodes_[k].motion_from_previous;

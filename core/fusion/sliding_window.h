@@ -41,6 +41,9 @@ struct SlidingWindowOptions {
   bool estimate_vio_scale = true;
   double vio_scale_sigma = 0.05;
   int max_iterations = 10;
+  // All of a node's rays in one residual block with the loss inside it (RobustRaysCost: the
+  // same cost and gradient), instead of one Ceres block per ray.
+  bool one_block_per_node = true;
 
   bool IsValid(std::string* error) const;
 };
