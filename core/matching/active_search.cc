@@ -89,8 +89,7 @@ ActiveSearchMatcher::ActiveSearchMatcher(const Map& map, const MapIndex& index,
     // By ascending cost, stable (ties keep feature order): a counting sort over the costs, as
     // thousands of features with small integer costs are sorted per camera and frame (a
     // comparison sort was 3.6 % of a robotcar frame in `rig` mode).
-    std::vector<uint32_t>& cost_begin = cost_scratch_;
-    cost_begin.assign(1, 0);
+    std::vector<uint32_t> cost_begin(1, 0);
     for (uint32_t i : state.order) {
       const size_t cost = map.WordSize(camera.words[i]);
       if (cost + 2 > cost_begin.size()) cost_begin.resize(cost + 2, 0);

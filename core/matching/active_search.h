@@ -92,7 +92,6 @@ class ActiveSearchMatcher {
   std::vector<double> next_costs_;
   std::vector<float> table_;
   std::vector<float> decoded_;
-  std::vector<uint32_t> cost_scratch_;
 };
 
 }  // namespace rigloc
