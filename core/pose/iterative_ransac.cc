@@ -95,12 +95,26 @@ void IterativeRansac::SortHypotheses() {
                    });
 }
 
-void IterativeRansac::OptimizeBest() {
-  if (!options_.local_optimization || hypotheses_.empty()) return;
+void IterativeRansac::RescoreAll() {
+  for (auto& hypothesis : hypotheses_) {
+    const size_t optimized_at = hypothesis.optimized_at;
+    hypothesis = Score(hypothesis.rig_from_world);
+    hypothesis.optimized_at = optimized_at;
+  }
+  SortHypotheses();
+}
+
+bool IterativeRansac::CheckBestOptimizing() {
+  // Only a pose that does not pass as it is gets locally optimized (it costs a refinement).
+  return CheckBest() || (OptimizeBest() && CheckBest());
+}
+
+bool IterativeRansac::OptimizeBest() {
+  if (!options_.local_optimization || hypotheses_.empty()) return false;
   Hypothesis& best = hypotheses_.front();
   if (best.num_inliers < std::max<size_t>(options_.lo_min_inliers, 3) ||
       static_cast<double>(best.num_inliers) < options_.lo_growth * best.optimized_at)
-    return;
+    return false;
   ++local_optimizations_;
   CountInliersPerCamera(cams_from_rig_, correspondences_, best.rig_from_world,
                         options_.max_angular_error, nullptr, &mask_scratch_);
@@ -115,6 +129,7 @@ void IterativeRansac::OptimizeBest() {
     best.optimized_at = best.num_inliers;
   }
   SortHypotheses();
+  return true;
 }
 
 bool IterativeRansac::CheckBest() {
@@ -140,17 +155,8 @@ bool IterativeRansac::CheckBest() {
 bool IterativeRansac::Step() {
   if (accepted_) return true;
   // Re-score the kept hypotheses on all correspondences (new ones included) first.
-  for (auto& hypothesis : hypotheses_) {
-    const size_t optimized_at = hypothesis.optimized_at;
-    hypothesis = Score(hypothesis.rig_from_world);
-    hypothesis.optimized_at = optimized_at;
-  }
-  SortHypotheses();
-  if (EarlyAcceptanceAllowed()) {
-    if (CheckBest()) return true;
-    OptimizeBest();
-    if (CheckBest()) return true;
-  }
+  RescoreAll();
+  if (EarlyAcceptanceAllowed() && CheckBestOptimizing()) return true;
   const size_t n = correspondences_.size();
   if (!AcceptancePossible()) return false;
   for (int k = 0; k < options_.iterations_per_batch && iterations_ < options_.max_iterations; ++k) {
@@ -188,11 +194,7 @@ bool IterativeRansac::Step() {
             .empty())
       break;
   }
-  if (!EarlyAcceptanceAllowed()) return false;
-  if (CheckBest()) return true;
-  // Only a pose that does not pass as it is gets locally optimized (it costs a refinement).
-  OptimizeBest();
-  return CheckBest();
+  return EarlyAcceptanceAllowed() && CheckBestOptimizing();
 }
 
 bool IterativeRansac::PickCovisible(size_t first, size_t* second, size_t* third) {
@@ -236,15 +238,8 @@ bool IterativeRansac::Finish() {
     iterations_ += result.iterations;
     if (result.success) Consider(result.rig_from_world);
   }
-  for (auto& hypothesis : hypotheses_) {
-    const size_t optimized_at = hypothesis.optimized_at;
-    hypothesis = Score(hypothesis.rig_from_world);
-    hypothesis.optimized_at = optimized_at;
-  }
-  SortHypotheses();
-  if (CheckBest()) return true;
-  OptimizeBest();
-  return CheckBest();
+  RescoreAll();
+  return CheckBestOptimizing();
 }
 
 }  // namespace rigloc

@@ -113,9 +113,13 @@ class IterativeRansac {
   bool AcceptancePossible() const;
   void Consider(const Rigid3d& rig_from_world);
   bool CheckBest();
-  // Local optimization of the best hypothesis when it is due (see the options).
-  void OptimizeBest();
+  // Local optimization of the best hypothesis when it is due (see the options); whether it ran.
+  bool OptimizeBest();
   void SortHypotheses();
+  // Re-scores the kept hypotheses on all correspondences (keeping when each was optimized).
+  void RescoreAll();
+  // CheckBest(); if nothing passes, the best is locally optimized (when due) and checked again.
+  bool CheckBestOptimizing();
   // Two distinct correspondences co-visible with `first`, uniformly among those that are, or
   // false if there are fewer than two.
   bool PickCovisible(size_t first, size_t* second, size_t* third);
