@@ -63,6 +63,11 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"bench/rigloc-fusion-bench --variants bogus", 2, "unknown variant 'bogus'"});
   ExpectCli({"bench/rigloc-fusion-bench --rays-per-node 2", 2, "--rays-per-node must be >= 3, got 2"});
   ExpectCli({"bench/rigloc-fusion-bench --conditions rainy", 2, "unknown condition 'rainy'"});
+  ExpectCli({"bench/rigloc-fusion-bench --window-blocks some", 2,
+             "--window-blocks must be per-node or per-ray, got 'some'"});
+  ExpectCli({"bench/rigloc-bench --per-frame /nonexistent/dir/frames.csv", 2,
+             "--per-frame: cannot write '/nonexistent/dir/frames.csv'"});
+  ExpectCli({"bench/rigloc-bench --local-optimization maybe", 2, "local-optimization"});
   ExpectCli({"client/rigloc-client teleport", 2, "unknown command 'teleport'"});
   ExpectCli({"client/rigloc-client health --timeout -1", 2, "--timeout"});
   ExpectCli({"client/rigloc-client replay --query /nonexistent --out-poses a --out-stats b", 2,
