@@ -36,6 +36,11 @@ struct Row {
 };
 
 double Median(const std::vector<double>& v) { return Percentile(v, 0.5); }
+double Mean(const std::vector<double>& v) {
+  double sum = 0;
+  for (double x : v) sum += x;
+  return v.empty() ? 0.0 : sum / v.size();
+}
 
 void PrintTable(const std::vector<Row>& rows) {
   std::printf(
@@ -46,17 +51,13 @@ void PrintTable(const std::vector<Row>& rows) {
       "match");
   for (const auto& r : rows) {
     const auto& s = r.summary;
-    std::vector<double> sorted = r.latency_ms;
-    double mean = 0;
-    for (double v : sorted) mean += v;
-    mean /= std::max<size_t>(1, sorted.size());
     std::printf(
         "%-9s %-18s %-9s %6.1f %6.1f %6.1f %6.1f %6.1f %6.1f | %7.2f %7.2f %7.2f %7.2f %8.2f | "
         "%5.2f %6.2f %6.2f %6.2f | %6.0f %8.0f %6.0f %5.0f\n",
         s.name.c_str(), r.mode.c_str(), r.condition.c_str(),
         s.num_frames ? 100.0 * s.num_estimates / s.num_frames : 0.0, s.class_percentages[0],
         s.class_percentages[1], s.class_percentages[2], s.class_percentages[3],
-        s.class_percentages[4], Median(r.latency_ms), mean, Percentile(r.latency_ms, 0.9),
+        s.class_percentages[4], Median(r.latency_ms), Mean(r.latency_ms), Percentile(r.latency_ms, 0.9),
         Percentile(r.latency_ms, 0.99), Median(r.localized_latency_ms), Median(r.rays_ms), Median(r.words_ms),
         Median(r.matching_ms), Median(r.ransac_ms), Median(r.features_matched),
         Median(r.comparisons), Median(r.iterations), Median(r.matches));
@@ -197,11 +198,6 @@ int Run(int argc, char** argv) {
   }
   PrintTable(rows);
   // Ratios against the baselines measured in the same run (medians).
-  auto mean = [](const std::vector<double>& v) {
-    double sum = 0;
-    for (double x : v) sum += x;
-    return v.empty() ? 0.0 : sum / v.size();
-  };
   std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets), same run:\n");
   for (const auto& r : rows) {
     if (r.mode != "rig" && r.mode != "rig+prior") continue;
@@ -212,7 +208,7 @@ int Run(int argc, char** argv) {
       std::printf("  %-9s %-9s %-18s %6.2fx (%5.2fx)   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
                   r.summary.name.c_str(), r.condition.c_str(), b.mode.c_str(),
                   Median(b.latency_ms) / std::max(1e-9, Median(r.latency_ms)),
-                  mean(b.latency_ms) / std::max(1e-9, mean(r.latency_ms)),
+                  Mean(b.latency_ms) / std::max(1e-9, Mean(r.latency_ms)),
                   r.summary.class_percentages[2], b.summary.class_percentages[2]);
     }
   }

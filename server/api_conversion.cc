@@ -95,6 +95,21 @@ PosePrior PriorFromProto(const v1::PosePrior& p, const std::optional<Geodetic>& 
   return parsed;
 }
 
+LocalizeInput LocalizeInputFromProto(const v1::LocalizeRequest& request,
+                                     const std::optional<Geodetic>& origin,
+                                     LocalizationMode fallback_mode, size_t max_features_per_camera) {
+  RIGLOC_CHECK_INPUT(request.has_rig(), "rig is missing");
+  RIGLOC_CHECK_INPUT(request.has_frame(), "frame is missing");
+  LocalizeInput input;
+  input.rig = FromProto(request.rig(), "rig");
+  input.frame = FromProto(request.frame(), input.rig, "frame", max_features_per_camera);
+  if (request.has_prior()) input.prior = PriorFromProto(request.prior(), origin, "prior");
+  input.mode = ModeFromProto(request.options().mode(), fallback_mode, "options.mode");
+  input.return_inliers =
+      !request.options().has_return_inliers() || request.options().return_inliers();
+  return input;
+}
+
 LocalizationMode ModeFromProto(v1::LocalizationMode mode, LocalizationMode fallback,
                                const std::string& field) {
   switch (mode) {

@@ -21,6 +21,19 @@ PosePrior PriorFromProto(const v1::PosePrior& prior, const std::optional<Geodeti
 LocalizationMode ModeFromProto(v1::LocalizationMode mode, LocalizationMode fallback,
                                const std::string& field);
 
+// A Localize request, converted and checked field by field (the service's and the fuzz
+// target's one path). Throws InputError naming the field.
+struct LocalizeInput {
+  RigCalibration rig;
+  RigFrame frame;
+  std::optional<PosePrior> prior;
+  LocalizationMode mode = LocalizationMode::kRig;
+  bool return_inliers = true;
+};
+LocalizeInput LocalizeInputFromProto(const v1::LocalizeRequest& request,
+                                     const std::optional<Geodetic>& origin,
+                                     LocalizationMode fallback_mode, size_t max_features_per_camera);
+
 void ToProto(const LocalizationResult& result, double timestamp, bool return_inliers,
              v1::LocalizeResponse* out);
 void ToProto(const FusedPose& pose, v1::FusedPose* out);

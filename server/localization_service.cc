@@ -187,32 +187,19 @@ grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
                                            const v1::LocalizeRequest* request,
                                            v1::LocalizeResponse* response) {
   ++localize_requests_;
-  RigCalibration rig;
-  RigFrame frame;
+  LocalizeInput input;
   try {
-    RIGLOC_CHECK_INPUT(request->has_rig(), "rig is missing");
-    RIGLOC_CHECK_INPUT(request->has_frame(), "frame is missing");
-    rig = FromProto(request->rig(), "rig");
-    frame = FromProto(request->frame(), rig, "frame", options_.max_features_per_camera);
+    input = LocalizeInputFromProto(*request, geodetic_origin_, options_.localizer.mode,
+                                   options_.max_features_per_camera);
   } catch (const InputError& error) {
     spdlog::warn("Localize from {}: invalid request: {}", context->peer(), error.what());
     ++localize_invalid_;
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
   }
-  std::optional<PosePrior> prior;
-  LocalizationMode mode;
-  try {
-    if (request->has_prior()) prior = PriorFromProto(request->prior(), geodetic_origin_, "prior");
-    mode = ModeFromProto(request->options().mode(), options_.localizer.mode, "options.mode");
-  } catch (const InputError& error) {
-    ++localize_invalid_;
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
-  }
-  const bool return_inliers =
-      !request->options().has_return_inliers() || request->options().return_inliers();
-  const LocalizationResult result =
-      localizer_.Localize(rig, frame, mode, prior ? &*prior : nullptr);
-  ToProto(result, frame.timestamp, return_inliers, response);
+  const RigFrame& frame = input.frame;
+  const LocalizationResult result = localizer_.Localize(
+      input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr);
+  ToProto(result, frame.timestamp, input.return_inliers, response);
   if (result.status == LocalizationStatus::kLocalized) ++localize_localized_;
   {
     std::lock_guard<std::mutex> lock(localize_ms_mutex_);

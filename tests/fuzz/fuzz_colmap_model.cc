@@ -4,6 +4,7 @@
 #include <filesystem>
 
 #include "core/io/colmap_model.h"
+#include "core/io/binary_io.h"
 #include "core/util/error.h"
 #include "tests/fuzz/fuzz_support.h"
 
@@ -60,7 +61,7 @@ std::vector<std::string> RiglocFuzzSeeds() {
     std::string seed(1, binary ? '\1' : '\0');
     for (const char* name : {"cameras", "images", "points3D"}) {
       if (seed.size() > 1) seed += kSeparator;
-      seed += rigloc::fuzz::ReadBytes(folder + "/" + name + ext);
+      seed += rigloc::ReadFileBytes(folder + "/" + name + ext);
     }
     seeds.push_back(seed);
   }
@@ -72,7 +73,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const bool binary = data[0] & 1;
   const std::vector<std::string> files =
       Split(std::string(reinterpret_cast<const char*>(data) + 1, size - 1));
-  const std::string folder = rigloc::fuzz::ScratchFolder("model");
+  static const std::string folder = rigloc::fuzz::ScratchFolder("model");  // files overwritten
   const char* const ext = binary ? ".bin" : ".txt";
   const char* const names[3] = {"cameras", "images", "points3D"};
   for (int k = 0; k < 3; ++k)

@@ -3,6 +3,7 @@
 // is not part of the file.
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
+#include "core/io/binary_io.h"
 #include "core/util/error.h"
 #include "tests/fuzz/fuzz_support.h"
 
@@ -18,14 +19,14 @@ std::vector<std::string> RiglocFuzzSeeds() {
   const std::string folder = tiny.folder + "/queries/" + tiny.world.queries.front().condition.name;
   std::vector<std::string> seeds;
   for (uint8_t reader = 0; reader < kNumReaders; ++reader) {
-    std::string file = rigloc::fuzz::ReadBytes(folder + "/" + kNames[reader]);
+    std::string file = rigloc::ReadFileBytes(folder + "/" + kNames[reader]);
     if (reader == kFrames) {
       // Two frames are enough to start from.
       const rigloc::QueryTraversal traversal = rigloc::ReadQueryTraversal(folder);
       const std::vector<rigloc::RigFrame> two(traversal.frames.begin(), traversal.frames.begin() + 2);
       const std::string path = rigloc::fuzz::ScratchFile("seed-frames.bin", "");
       rigloc::WriteRigFrames(path, traversal.rig.cameras.size(), two);
-      file = rigloc::fuzz::ReadBytes(path);
+      file = rigloc::ReadFileBytes(path);
     } else if (file.size() > 4096) {
       file.resize(file.rfind('\n', 4096) + 1);  // whole lines
     }

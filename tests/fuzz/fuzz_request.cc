@@ -1,6 +1,6 @@
 // A Localize request as the server receives it (serialized rigloc.v1.LocalizeRequest): the
-// conversions and checks of server/localization_service.cc, then localization of whatever they
-// accept against the tiny world's map, in every mode.
+// service's own conversion and checks (LocalizeInputFromProto), then localization of whatever
+// they accept against the tiny world's map, in the requested mode.
 #include "core/localizer/localizer.h"
 #include "core/util/error.h"
 #include "proto/convert.h"
@@ -36,18 +36,12 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   rigloc::v1::LocalizeRequest request;
   if (!request.ParseFromArray(data, static_cast<int>(size))) return 0;
   try {
-    RIGLOC_CHECK_INPUT(request.has_rig() && request.has_frame(), "rig or frame missing");
-    const rigloc::RigCalibration rig = rigloc::FromProto(request.rig(), "rig");
-    const rigloc::RigFrame frame = rigloc::FromProto(request.frame(), rig, "frame", 20000);
-    std::optional<rigloc::PosePrior> prior;
-    if (request.has_prior())
-      prior = rigloc::PriorFromProto(request.prior(), std::nullopt, "prior");
-    const rigloc::LocalizationMode mode = rigloc::ModeFromProto(
-        request.options().mode(), rigloc::LocalizationMode::kRig, "options.mode");
+    const rigloc::LocalizeInput input = rigloc::LocalizeInputFromProto(
+        request, std::nullopt, rigloc::LocalizationMode::kRig, 20000);
+    const rigloc::LocalizationResult result = TinyLocalizer().Localize(
+        input.rig, input.frame, input.mode, input.prior ? &*input.prior : nullptr);
     rigloc::v1::LocalizeResponse response;
-    const rigloc::LocalizationResult result =
-        TinyLocalizer().Localize(rig, frame, mode, prior ? &*prior : nullptr);
-    rigloc::ToProto(result, frame.timestamp, true, &response);
+    rigloc::ToProto(result, input.frame.timestamp, input.return_inliers, &response);
   } catch (const rigloc::InputError&) {
   }
   return 0;

@@ -30,8 +30,6 @@ std::string ScratchFile(const std::string& name, const std::string& bytes);
 // A per-process scratch folder, emptied.
 std::string ScratchFolder(const std::string& name);
 
-std::string ReadBytes(const std::string& path);
-
 }  // namespace rigloc::fuzz
 
 // Valid inputs of the target, for the seed corpus and the replay test.
