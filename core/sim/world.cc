@@ -357,32 +357,11 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
     const double yaw = (2.0 * M_PI / 180) * std::sin(2 * M_PI * s / 80);
     return WorldFromRigAt(road, s, lateral, yaw, kRigHeight + 0.05 * std::sin(s / 13));
   };
-  // VIO: true relative motion with white noise, a scale error and a yaw-rate bias random walk.
-  double yaw_bias = 0;
-  Rigid3d previous = pose_at(0);
-  set.ground_truth_vio.push_back({0, previous});
-  for (int k = 1; k <= num_steps; ++k) {
-    const double t_prev = (k - 1) / options.vio_rate, t = k / options.vio_rate;
-    const Rigid3d current = pose_at(t);
-    set.ground_truth_vio.push_back({t, current});
-    const Rigid3d truth = previous.Inverse() * current;
-    yaw_bias += options.vio_yaw_bias_walk * normal(rng);
-    const Eigen::Vector3d rotation_noise =
-        options.vio_rotation_noise * Eigen::Vector3d(normal(rng), normal(rng), normal(rng)) +
-        Eigen::Vector3d(0, 0, yaw_bias);
-    const Eigen::Quaterniond noisy_rotation =
-        truth.rotation *
-        Eigen::Quaterniond(Eigen::AngleAxisd(rotation_noise.norm(),
-                                             rotation_noise.norm() > 0
-                                                 ? rotation_noise.normalized()
-                                                 : Eigen::Vector3d::UnitZ()));
-    const Eigen::Vector3d noisy_translation =
-        (1 + options.vio_scale_error) * truth.translation +
-        options.vio_translation_noise * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
-    set.traversal.vio.push_back({t_prev, t, Rigid3d(noisy_rotation, noisy_translation),
-                                 options.vio_translation_noise, options.vio_rotation_noise});
-    previous = current;
+  for (int k = 0; k <= num_steps; ++k) {
+    const double t = k / options.vio_rate;
+    set.ground_truth_vio.push_back({t, pose_at(t)});
   }
+  set.traversal.vio = SimulateVio(set.ground_truth_vio, options, rng);
   // Localization frames with GPS priors.
   std::vector<int> frame_steps;
   for (int k = 0; k <= num_steps; k += steps_per_frame) frame_steps.push_back(k);
@@ -520,6 +499,36 @@ RigCalibration MakeRig(const SimOptions& options) {
     rig.cameras.push_back(camera);
   }
   return rig;
+}
+
+std::vector<VioMotion> SimulateVio(const std::vector<StampedPose>& ground_truth,
+                                   const SimOptions& options, std::mt19937_64& rng) {
+  // True relative motion with white noise, a scale error and a yaw-rate bias random walk.
+  std::normal_distribution<double> normal(0, 1);
+  std::vector<VioMotion> vio;
+  if (ground_truth.size() < 2) return vio;
+  vio.reserve(ground_truth.size() - 1);
+  double yaw_bias = 0;
+  for (size_t k = 1; k < ground_truth.size(); ++k) {
+    const Rigid3d truth = ground_truth[k - 1].world_from_rig.Inverse() * ground_truth[k].world_from_rig;
+    yaw_bias += options.vio_yaw_bias_walk * normal(rng);
+    const Eigen::Vector3d rotation_noise =
+        options.vio_rotation_noise * Eigen::Vector3d(normal(rng), normal(rng), normal(rng)) +
+        Eigen::Vector3d(0, 0, yaw_bias);
+    const Eigen::Quaterniond noisy_rotation =
+        truth.rotation *
+        Eigen::Quaterniond(Eigen::AngleAxisd(rotation_noise.norm(),
+                                             rotation_noise.norm() > 0
+                                                 ? rotation_noise.normalized()
+                                                 : Eigen::Vector3d::UnitZ()));
+    const Eigen::Vector3d noisy_translation =
+        (1 + options.vio_scale_error) * truth.translation +
+        options.vio_translation_noise * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+    vio.push_back({ground_truth[k - 1].timestamp, ground_truth[k].timestamp,
+                   Rigid3d(noisy_rotation, noisy_translation), options.vio_translation_noise,
+                   options.vio_rotation_noise});
+  }
+  return vio;
 }
 
 SimWorld SimulateWorld(const SimOptions& options) {

@@ -7,6 +7,7 @@
 
 #include <array>
 #include <cstdint>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -104,6 +105,14 @@ struct SimWorld {
 };
 
 SimWorld SimulateWorld(const SimOptions& options);
+
+// The VIO error model of SimulateWorld, on its own: for each pair of consecutive ground-truth
+// poses (world_from_rig, camera rate) a relative motion with white translation and rotation
+// noise, the scale error and a yaw-rate bias random walk of `options`, drawn from `rng` in a
+// fixed order (so a given seed gives the same motions). The motions carry the white noise as
+// their sigmas. Used by the world and by rigloc-fusion-bench's noise sweep.
+std::vector<VioMotion> SimulateVio(const std::vector<StampedPose>& ground_truth,
+                                   const SimOptions& options, std::mt19937_64& rng);
 
 // Writes <folder>/map/{sparse/,database.db} and <folder>/queries/<condition>/...
 void WriteWorld(const SimWorld& world, const std::string& folder, bool text_model);
