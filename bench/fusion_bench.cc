@@ -10,6 +10,8 @@
 #include <cstdio>
 #include <iostream>
 #include <mutex>
+#include <optional>
+#include <random>
 #include <sstream>
 #include <thread>
 
@@ -20,6 +22,7 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
+#include "core/util/strings.h"
 #include "core/util/logging.h"
 #include "proto/convert.h"
 #include "server/session_manager.h"
@@ -45,6 +48,7 @@ struct Variant {
 
 struct Result {
   std::string variant, condition;
+  std::string vio_noise = "file";  // the traversal's own VIO, or the sweep's noise scale
   TrajectoryMetrics fused, localization, vio;
   double localized_percent = 0;
   std::vector<double> localization_ms, comparisons, solve_ms;
@@ -53,15 +57,25 @@ struct Result {
 
 Result RunSession(const Localizer& localizer, const Variant& variant, const std::string& query_dir,
                   const std::string& condition, double speed, size_t max_frames,
-                  int rays_per_node, bool one_block_per_node) {
-  const QueryTraversal traversal = ReadQueryTraversal(query_dir);
+                  const SlidingWindowOptions& window, const SimOptions& sim,
+                  std::optional<double> vio_noise_scale) {
+  QueryTraversal traversal = ReadQueryTraversal(query_dir);
   std::vector<StampedPose> truth = ReadTumFile(query_dir + "/groundtruth_vio.txt");
+  if (vio_noise_scale) {
+    // The sweep: the same error model with its white noise and bias walk scaled, drawn from one
+    // seed for every scale (so the rows differ by the scale alone).
+    SimOptions scaled = sim;
+    scaled.vio_translation_noise *= *vio_noise_scale;
+    scaled.vio_rotation_noise *= *vio_noise_scale;
+    scaled.vio_yaw_bias_walk *= *vio_noise_scale;
+    std::mt19937_64 rng(sim.seed + std::hash<std::string>()(condition));
+    traversal.vio = SimulateVio(truth, scaled, rng);
+  }
   SessionOptions options;
   options.threads = 1;
+  options.fusion.window = window;
   options.fusion.window.estimate_vio_scale = variant.scale;
   options.fusion.predict_prior = variant.predicted_prior;
-  options.fusion.window.max_observations_per_node = rays_per_node;
-  options.fusion.window.one_block_per_node = one_block_per_node;
   SessionManager manager(localizer, std::nullopt, options);
   auto sink = std::make_shared<CollectingSink>();
   v1::OpenSession open;
@@ -105,6 +119,11 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   manager.WaitIdle();
   progress.Done();
   Result result;
+  if (vio_noise_scale) {
+    char text[32];
+    std::snprintf(text, sizeof(text), "%g", *vio_noise_scale);
+    result.vio_noise = text;
+  }
   result.variant = variant.name;
   result.condition = condition;
   result.stats = SessionManager::Stats(*opened.session);
@@ -142,6 +161,15 @@ int Run(int argc, char** argv) {
                   "window rays as one Ceres block per node (per-node) or one per ray (per-ray)");
   flags.AddInt("rays-per-node", SlidingWindowOptions().max_observations_per_node,
                "ray factors kept per window node (evenly subsampled)");
+  flags.AddString("oldest-node", "marginalize",
+                  "a node leaving the window: marginalize (a prior on the next) or fix (the next held fixed)");
+  flags.AddDouble("vio-floor-per-metre", SlidingWindowOptions().vio_sigma_translation_per_metre,
+                  "VIO factor translation sigma floor, metres per metre travelled");
+  flags.AddDouble("vio-floor-per-second", SlidingWindowOptions().vio_sigma_rotation_per_second,
+                  "VIO factor rotation sigma floor, radians per second");
+  flags.AddString("vio-noise", "",
+                  "comma-separated factors on the world's VIO white noise and yaw-bias walk; the "
+                  "VIO is simulated again from the ground truth for each (empty = the world's own)");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
     return 0;
@@ -154,6 +182,21 @@ int Run(int argc, char** argv) {
                      flags.GetString("window-blocks"), "'");
   RIGLOC_CHECK_INPUT(flags.GetInt("rays-per-node") >= 3, "flag --rays-per-node must be >= 3, got ",
                      flags.GetInt("rays-per-node"));
+  RIGLOC_CHECK_INPUT(flags.GetString("oldest-node") == "marginalize" ||
+                         flags.GetString("oldest-node") == "fix",
+                     "flag --oldest-node must be marginalize or fix, got '",
+                     flags.GetString("oldest-node"), "'");
+  SlidingWindowOptions window;
+  window.marginalize_oldest = flags.GetString("oldest-node") == "marginalize";
+  window.max_observations_per_node = static_cast<int>(flags.GetInt("rays-per-node"));
+  window.one_block_per_node = flags.GetString("window-blocks") == "per-node";
+  window.vio_sigma_translation_per_metre = flags.GetDouble("vio-floor-per-metre");
+  window.vio_sigma_rotation_per_second = flags.GetDouble("vio-floor-per-second");
+  {
+    std::string error;
+    RIGLOC_CHECK_INPUT(window.IsValid(&error), "flags --vio-floor-per-metre / --vio-floor-per-second: ",
+                       error);
+  }
   const std::vector<Variant> all_variants = {{"fusion", true, true, true},
                                              {"no-scale", false, true, true},
                                              {"gps-prior", true, false, true},
@@ -171,6 +214,18 @@ int Run(int argc, char** argv) {
     }
   }
   RIGLOC_CHECK_INPUT(!variants.empty(), "flag --variants is empty");
+  std::vector<std::optional<double>> vio_noise_scales;
+  {
+    std::stringstream items(flags.GetString("vio-noise"));
+    std::string item;
+    while (std::getline(items, item, ',')) {
+      const double scale = ParseDouble(item, "flag --vio-noise");
+      RIGLOC_CHECK_INPUT(scale >= 0 && scale <= 100, "flag --vio-noise: '", item,
+                         "' is not a factor in [0, 100]");
+      vio_noise_scales.push_back(scale);
+    }
+    if (vio_noise_scales.empty()) vio_noise_scales.push_back(std::nullopt);
+  }
   const Workload workload = MakeWorkload("onenorth");
   {
     std::stringstream names(flags.GetString("conditions"));
@@ -188,19 +243,19 @@ int Run(int argc, char** argv) {
   std::stringstream conditions(flags.GetString("conditions"));
   std::string condition;
   while (std::getline(conditions, condition, ','))
-    for (const Variant& variant : variants)
-      results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
-                                   condition, flags.GetDouble("speed"), flags.GetInt("frames"),
-                                   static_cast<int>(flags.GetInt("rays-per-node")),
-                                   flags.GetString("window-blocks") == "per-node"));
-  std::printf("\n%-10s %-9s | %8s %8s %8s %8s | %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
-              "variant", "cond", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "vioATE",
+    for (const auto& vio_noise_scale : vio_noise_scales)
+      for (const Variant& variant : variants)
+        results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
+                                     condition, flags.GetDouble("speed"), flags.GetInt("frames"),
+                                     window, workload.sim, vio_noise_scale));
+  std::printf("\n%-10s %-9s %5s | %8s %8s %8s %8s | %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
+              "variant", "cond", "vio", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "vioATE",
               "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");
   for (const Result& r : results)
     std::printf(
-        "%-10s %-9s | %8.3f %8.3f %8.3f %8.3f | %8.3f %8.2f | %6.1f %7.2f %8.0f | %7.2f %7.2f | "
+        "%-10s %-9s %5s | %8.3f %8.3f %8.3f %8.3f | %8.3f %8.2f | %6.1f %7.2f %8.0f | %7.2f %7.2f | "
         "%7.3f %7.3f\n",
-        r.variant.c_str(), r.condition.c_str(), r.fused.ate_rmse_m, r.fused.ate_first_quarter_m,
+        r.variant.c_str(), r.condition.c_str(), r.vio_noise.c_str(), r.fused.ate_rmse_m, r.fused.ate_first_quarter_m,
         r.fused.ate_last_quarter_m, r.fused.rpe_translation_rmse_m, r.localization.ate_rmse_m,
         r.vio.ate_rmse_m, r.localized_percent, Percentile(r.localization_ms, 0.5),
         Percentile(r.comparisons, 0.5), Percentile(r.solve_ms, 0.5), Percentile(r.solve_ms, 0.99),
@@ -208,7 +263,8 @@ int Run(int argc, char** argv) {
   std::printf(
       "ATE: horizontal RMSE [m] vs camera-rate ground truth (fused: every VIO update; loc: localized "
       "frames; vio: VIO alone from the true start); RPE over 1 s; solve: window optimization [ms]; "
-      "vio: server-side time per VIO update [ms] (p50, p99)\n");
+      "vio: server-side time per VIO update [ms] (p50, p99); vio (3rd column): the world's own VIO "
+      "(file) or its noise scaled by the factor\n");
   return 0;
 }
 

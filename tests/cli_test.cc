@@ -65,6 +65,13 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"bench/rigloc-fusion-bench --conditions rainy", 2, "unknown condition 'rainy'"});
   ExpectCli({"bench/rigloc-fusion-bench --window-blocks some", 2,
              "--window-blocks must be per-node or per-ray, got 'some'"});
+  ExpectCli({"bench/rigloc-fusion-bench --oldest-node drop", 2,
+             "--oldest-node must be marginalize or fix, got 'drop'"});
+  ExpectCli({"bench/rigloc-fusion-bench --vio-noise 1,x", 2, "flag --vio-noise"});
+  ExpectCli({"bench/rigloc-fusion-bench --vio-noise -1", 2, "'-1' is not a factor in [0, 100]"});
+  ExpectCli({"bench/rigloc-fusion-bench --vio-floor-per-metre -0.1", 2,
+             "vio_sigma_translation_per_metre = -0.1"});
+  ExpectCli({"bench/rigloc-fusion-bench --vio-floor-per-second nan", 2, "vio-floor-per-second"});
   ExpectCli({"bench/rigloc-bench --per-frame /nonexistent/dir/frames.csv", 2,
              "--per-frame: cannot write '/nonexistent/dir/frames.csv'"});
   ExpectCli({"bench/rigloc-bench --local-optimization maybe", 2, "local-optimization"});

@@ -155,6 +155,60 @@ TEST(VioBuffer, BadMotionsNameTheProblem) {
   ExpectInputError([&] { buffer.Add(motion, "vio 8"); }, {"vio 8", "time order"});
 }
 
+// Marginalizing the node that leaves the window keeps what it knew: with the window's
+// factors exact (no VIO floors), the newest node of a 4-node window that marginalizes ends
+// close to the newest node of one optimization over all 25 nodes, much closer than a window
+// that holds its oldest node fixed instead.
+TEST(SlidingWindow, MarginalizingTheOldestNodeApproachesTheFullBatch) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  const RigCalibration rig = TwoCameraRig();
+  const int num_nodes = 25;
+  const Scenario scenario = MakeVio(num_nodes + 1, &rng);
+  VioBuffer buffer;
+  for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+  SlidingWindowOptions options;
+  options.vio_sigma_translation_per_metre = 0;
+  options.vio_sigma_rotation_per_second = 0;
+  SlidingWindowOptions batch_options = options, fixed_options = options;
+  options.window_size = fixed_options.window_size = 4;
+  fixed_options.marginalize_oldest = false;
+  batch_options.window_size = num_nodes;
+  SlidingWindow marginalized(rig, options), fixed(rig, fixed_options), batch(rig, batch_options);
+  for (int k = 0; k < num_nodes; ++k) {
+    const double t = k + 0.5;
+    // A localization 5 cm off as the initial estimate; its rays carry the pixel noise.
+    Rigid3d world_from_rig = TrueWorldFromRig(t);
+    world_from_rig.translation += 0.05 * Eigen::Vector3d(normal(rng), normal(rng), 0);
+    const std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t), &rng);
+    IntegratedMotion motion;
+    if (k > 0) {
+      const auto integrated = buffer.Integrate(t - 1, t);
+      ASSERT_TRUE(integrated.has_value());
+      motion = *integrated;
+    }
+    for (SlidingWindow* window : {&marginalized, &fixed, &batch}) {
+      window->AddNode(t, world_from_rig.Inverse(), rays, motion);
+      ASSERT_TRUE(window->Optimize().usable);
+    }
+  }
+  ASSERT_TRUE(marginalized.marginal_prior().has_value());
+  EXPECT_FALSE(fixed.marginal_prior().has_value());
+  EXPECT_FALSE(marginalized.nodes().front().fixed);
+  EXPECT_TRUE(fixed.nodes().front().fixed);
+  const Rigid3d best = batch.newest().rig_from_world.Inverse();
+  const double marginalized_gap =
+      (marginalized.newest().rig_from_world.Inverse().translation - best.translation).norm();
+  const double fixed_gap = (fixed.newest().rig_from_world.Inverse().translation - best.translation).norm();
+  const double truth_gap = (TrueWorldFromRig(num_nodes - 0.5).translation - best.translation).norm();
+  std::printf("newest node vs the full batch: marginalized %.2f mm, fixed %.2f mm (batch vs truth "
+              "%.2f mm); scale %.4f / %.4f / %.4f\n",
+              1e3 * marginalized_gap, 1e3 * fixed_gap, 1e3 * truth_gap, marginalized.vio_scale(),
+              fixed.vio_scale(), batch.vio_scale());
+  EXPECT_LT(marginalized_gap, 0.3 * fixed_gap);
+  EXPECT_NEAR(marginalized.vio_scale(), batch.vio_scale(), 1e-3);
+}
+
 TEST(PoseFusion, InvalidOptionsAreNamed) {
   PoseFusionOptions options;
   options.window.window_size = 1;

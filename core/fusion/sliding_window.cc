@@ -54,6 +54,26 @@ struct ScalePriorResidual {
   double inverse_sigma;
 };
 
+// The marginal prior's residual (MarginalPrior) on a node's rotation, translation and the scale.
+struct MarginalPriorResidual {
+  explicit MarginalPriorResidual(const MarginalPrior& prior) : prior(prior) {}
+  template <typename T>
+  bool operator()(const T* q, const T* t, const T* scale, T* residual) const {
+    const Eigen::Map<const Eigen::Quaternion<T>> rotation(q);
+    Eigen::Quaternion<T> delta = rotation * prior.rotation_lin.conjugate().cast<T>();
+    if (delta.w() < T(0)) delta.coeffs() = -delta.coeffs();
+    Eigen::Matrix<T, 7, 1> difference;
+    difference.template head<3>() = delta.vec();
+    for (int k = 0; k < 3; ++k) difference[3 + k] = t[k] - T(prior.translation_lin[k]);
+    difference[6] = scale[0] - T(prior.scale_lin);
+    const Eigen::Matrix<T, 7, 1> r =
+        prior.sqrt_information.cast<T>() * difference + prior.offset.cast<T>();
+    for (int k = 0; k < 7; ++k) residual[k] = r[k];
+    return true;
+  }
+  MarginalPrior prior;
+};
+
 }  // namespace
 
 bool SlidingWindowOptions::IsValid(std::string* error) const {
@@ -70,6 +90,48 @@ bool SlidingWindowOptions::IsValid(std::string* error) const {
   if (error) *error = message.str();
   return false;
 }
+
+namespace {
+
+// A node's rays: one block (RobustRaysCost) or one block per ray under a shared Cauchy loss.
+void AddRays(ceres::Problem* problem, const WindowNode& node, const std::vector<Rigid3d>& cams_from_rig,
+             double ray_inverse_sigma, const SlidingWindowOptions& options, ceres::LossFunction* ray_loss,
+             double* rotation, double* translation) {
+  if (node.observations.empty()) return;
+  if (options.one_block_per_node || ray_loss == nullptr) {
+    std::vector<RayResidual> rays;
+    rays.reserve(node.observations.size());
+    for (const RayObservation& observation : node.observations)
+      rays.emplace_back(cams_from_rig[observation.camera], observation.ray_in_cam,
+                        observation.point_in_world, ray_inverse_sigma);
+    problem->AddResidualBlock(new RobustRaysCost(std::move(rays), options.ray_loss_scale), nullptr,
+                              rotation, translation);
+    return;
+  }
+  for (const RayObservation& observation : node.observations)
+    problem->AddResidualBlock(RayResidual::Create(cams_from_rig[observation.camera], observation.ray_in_cam,
+                                                  observation.point_in_world, ray_inverse_sigma),
+                              ray_loss, rotation, translation);
+}
+
+// The VIO factor between `previous` and `node` (node.motion_from_previous), its sigmas floored.
+void AddVioLink(ceres::Problem* problem, const WindowNode& previous, const WindowNode& node,
+                const SlidingWindowOptions& options, double* rotation_previous,
+                double* translation_previous, double* rotation, double* translation, double* scale) {
+  const IntegratedMotion& motion = node.motion_from_previous;
+  const double dt = node.timestamp - previous.timestamp;
+  const double sigma_t =
+      std::sqrt(motion.sigma_translation * motion.sigma_translation +
+                std::pow(options.vio_sigma_translation_per_metre * motion.distance, 2) + 1e-8);
+  const double sigma_r = std::sqrt(motion.sigma_rotation * motion.sigma_rotation +
+                                   std::pow(options.vio_sigma_rotation_per_second * dt, 2) + 1e-10);
+  problem->AddResidualBlock(new ceres::AutoDiffCostFunction<RelativePoseResidual, 6, 4, 3, 4, 3, 1>(
+                                new RelativePoseResidual(motion.start_from_end, sigma_t, sigma_r)),
+                            nullptr, rotation_previous, translation_previous, rotation, translation,
+                            scale);
+}
+
+}  // namespace
 
 SlidingWindow::SlidingWindow(const RigCalibration& rig, SlidingWindowOptions options)
     : options_(options) {
@@ -104,14 +166,96 @@ void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
   node.motion_from_previous = motion_from_previous;
   nodes_.push_back(std::move(node));
   if (nodes_.size() > static_cast<size_t>(options_.window_size)) {
+    if (options_.marginalize_oldest) MarginalizeOldest();
     nodes_.pop_front();
-    nodes_.front().fixed = true;
+    if (!options_.marginalize_oldest) nodes_.front().fixed = true;
   }
 }
 
 void SlidingWindow::Clear() {
   nodes_.clear();
   vio_scale_ = 1;
+  prior_.reset();
+}
+
+void SlidingWindow::MarginalizeOldest() {
+  RIGLOC_ASSERT(nodes_.size() >= 2);
+  const WindowNode& oldest = nodes_[0];
+  const WindowNode& next = nodes_[1];
+  // The factors that leave with the oldest node, linearized at the current estimates.
+  ceres::Problem::Options problem_options;
+  problem_options.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  ceres::Problem problem(problem_options);
+  ceres::EigenQuaternionManifold quaternion_manifold;
+  Eigen::Quaterniond q0 = oldest.rig_from_world.rotation, q1 = next.rig_from_world.rotation;
+  Eigen::Vector3d t0 = oldest.rig_from_world.translation, t1 = next.rig_from_world.translation;
+  double scale = vio_scale_;
+  problem.AddParameterBlock(q0.coeffs().data(), 4, &quaternion_manifold);
+  problem.AddParameterBlock(t0.data(), 3);
+  problem.AddParameterBlock(q1.coeffs().data(), 4, &quaternion_manifold);
+  problem.AddParameterBlock(t1.data(), 3);
+  problem.AddParameterBlock(&scale, 1);
+  AddRays(&problem, oldest, cams_from_rig_, ray_inverse_sigma_, options_, nullptr, q0.coeffs().data(),
+          t0.data());
+  AddVioLink(&problem, oldest, next, options_, q0.coeffs().data(), t0.data(), q1.coeffs().data(),
+             t1.data(), &scale);
+  if (prior_)
+    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<MarginalPriorResidual, 7, 4, 3, 1>(
+                                 new MarginalPriorResidual(*prior_)),
+                             nullptr, q0.coeffs().data(), t0.data(), &scale);
+  else
+    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<ScalePriorResidual, 1, 1>(
+                                 new ScalePriorResidual(options_.vio_scale_sigma)),
+                             nullptr, &scale);
+  ceres::Problem::EvaluateOptions evaluate;
+  evaluate.parameter_blocks = {q0.coeffs().data(), t0.data(), q1.coeffs().data(), t1.data(), &scale};
+  evaluate.num_threads = 1;
+  std::vector<double> residuals;
+  ceres::CRSMatrix crs;
+  if (!problem.Evaluate(evaluate, nullptr, &residuals, nullptr, &crs)) {
+    prior_.reset();  // the next node then has no prior: the window loses the past, not the present
+    return;
+  }
+  // Tangent columns: q0 (3), t0 (3), q1 (3), t1 (3), scale (1).
+  RIGLOC_ASSERT(crs.num_cols == 13 && crs.num_rows == static_cast<int>(residuals.size()));
+  Eigen::MatrixXd jacobian = Eigen::MatrixXd::Zero(crs.num_rows, crs.num_cols);
+  for (int row = 0; row < crs.num_rows; ++row)
+    for (int k = crs.rows[row]; k < crs.rows[row + 1]; ++k) jacobian(row, crs.cols[k]) = crs.values[k];
+  if (!options_.estimate_vio_scale) jacobian.col(12).setZero();  // conditioned on the scale
+  const Eigen::Map<const Eigen::VectorXd> r(residuals.data(), static_cast<Eigen::Index>(residuals.size()));
+  const Eigen::Matrix<double, 13, 13> h = jacobian.transpose() * jacobian;
+  const Eigen::Matrix<double, 13, 1> b = jacobian.transpose() * r;
+  // Schur complement onto (q1, t1, scale).
+  const Eigen::Matrix<double, 6, 6> h_mm = h.topLeftCorner<6, 6>();
+  const Eigen::LDLT<Eigen::Matrix<double, 6, 6>> h_mm_ldlt(
+      h_mm + 1e-12 * h_mm.diagonal().cwiseAbs().maxCoeff() * Eigen::Matrix<double, 6, 6>::Identity());
+  const Eigen::Matrix<double, 7, 6> h_km = h.bottomLeftCorner<7, 6>();
+  const Eigen::Matrix<double, 7, 7> h_marginal =
+      h.bottomRightCorner<7, 7>() - h_km * h_mm_ldlt.solve(h_km.transpose());
+  const Eigen::Matrix<double, 7, 1> b_marginal = b.tail<7>() - h_km * h_mm_ldlt.solve(b.head<6>());
+  // A square root of the marginal information: H = V diag(l) V^T -> rows sqrt(l_i) v_i^T, and
+  // offsets v_i^T b / sqrt(l_i), so that |S d + o|^2 = d^T H d + 2 b^T d + const. Directions
+  // without information (l_i ~ 0) get no row.
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 7, 7>> eigen(
+      0.5 * (h_marginal + h_marginal.transpose()));
+  if (eigen.info() != Eigen::Success || !eigen.eigenvalues().allFinite() ||
+      !b_marginal.allFinite()) {
+    prior_.reset();
+    return;
+  }
+  MarginalPrior prior;
+  prior.rotation_lin = q1;
+  prior.translation_lin = t1;
+  prior.scale_lin = scale;
+  const double largest = eigen.eigenvalues().maxCoeff();
+  for (int k = 0; k < 7; ++k) {
+    const double l = eigen.eigenvalues()[k];
+    if (!(l > 1e-10 * largest)) continue;
+    const Eigen::Matrix<double, 7, 1> v = eigen.eigenvectors().col(k);
+    prior.sqrt_information.row(k) = std::sqrt(l) * v.transpose();
+    prior.offset[k] = v.dot(b_marginal) / std::sqrt(l);
+  }
+  prior_ = prior;
 }
 
 WindowSolveSummary SlidingWindow::Optimize() {
@@ -132,49 +276,30 @@ WindowSolveSummary SlidingWindow::Optimize() {
     translations[k] = nodes_[k].rig_from_world.translation;
     problem.AddParameterBlock(rotations[k].coeffs().data(), 4, &quaternion_manifold);
     problem.AddParameterBlock(translations[k].data(), 3);
-    if (options_.one_block_per_node && !nodes_[k].observations.empty()) {
-      std::vector<RayResidual> rays;
-      rays.reserve(nodes_[k].observations.size());
-      for (const RayObservation& observation : nodes_[k].observations)
-        rays.emplace_back(cams_from_rig_[observation.camera], observation.ray_in_cam,
-                          observation.point_in_world, ray_inverse_sigma_);
-      problem.AddResidualBlock(new RobustRaysCost(std::move(rays), options_.ray_loss_scale),
-                               nullptr, rotations[k].coeffs().data(), translations[k].data());
-    } else {
-      for (const RayObservation& observation : nodes_[k].observations) {
-        problem.AddResidualBlock(
-            RayResidual::Create(cams_from_rig_[observation.camera], observation.ray_in_cam,
-                                observation.point_in_world, ray_inverse_sigma_),
-            &ray_loss, rotations[k].coeffs().data(), translations[k].data());
-      }
-    }
-    if (k > 0) {
-      const IntegratedMotion& motion = nodes_[k].motion_from_previous;
-      const double dt = nodes_[k].timestamp - nodes_[k - 1].timestamp;
-      const double sigma_t = std::sqrt(
-          motion.sigma_translation * motion.sigma_translation +
-          std::pow(options_.vio_sigma_translation_per_metre * motion.distance, 2) + 1e-8);
-      const double sigma_r =
-          std::sqrt(motion.sigma_rotation * motion.sigma_rotation +
-                    std::pow(options_.vio_sigma_rotation_per_second * dt, 2) + 1e-10);
-      problem.AddResidualBlock(
-          new ceres::AutoDiffCostFunction<RelativePoseResidual, 6, 4, 3, 4, 3, 1>(
-              new RelativePoseResidual(motion.start_from_end, sigma_t, sigma_r)),
-          nullptr, rotations[k - 1].coeffs().data(), translations[k - 1].data(),
-          rotations[k].coeffs().data(), translations[k].data(), &scale);
-    }
+    AddRays(&problem, nodes_[k], cams_from_rig_, ray_inverse_sigma_, options_, &ray_loss,
+            rotations[k].coeffs().data(), translations[k].data());
+    if (k > 0)
+      AddVioLink(&problem, nodes_[k - 1], nodes_[k], options_, rotations[k - 1].coeffs().data(),
+                 translations[k - 1].data(), rotations[k].coeffs().data(), translations[k].data(),
+                 &scale);
     if (nodes_[k].fixed) {
       problem.SetParameterBlockConstant(rotations[k].coeffs().data());
       problem.SetParameterBlockConstant(translations[k].data());
     }
   }
-  if (nodes_.size() > 1) {
+  if (prior_) {
+    // The marginalized past (it carries the scale prior added before the first marginalization).
+    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<MarginalPriorResidual, 7, 4, 3, 1>(
+                                 new MarginalPriorResidual(*prior_)),
+                             nullptr, rotations[0].coeffs().data(), translations[0].data(), &scale);
+  } else if (nodes_.size() > 1) {
     problem.AddResidualBlock(
         new ceres::AutoDiffCostFunction<ScalePriorResidual, 1, 1>(
             new ScalePriorResidual(options_.vio_scale_sigma)),
         nullptr, &scale);
-    if (!options_.estimate_vio_scale) problem.SetParameterBlockConstant(&scale);
   }
+  if (problem.HasParameterBlock(&scale) && !options_.estimate_vio_scale)
+    problem.SetParameterBlockConstant(&scale);
   ceres::Solver::Options solver_options;
   // Each ray factor touches one node (7 of the ~70 parameters): the dense normal equations
   // spent most of the solve multiplying zeros (7.0 -> 3.2 ms median on overcast, 15.0 -> 4.3 ms
@@ -200,7 +325,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
   if (summary.usable) {
     for (size_t k = 0; k < nodes_.size(); ++k)
       nodes_[k].rig_from_world = Rigid3d(rotations[k].normalized(), translations[k]);
-    if (nodes_.size() > 1) vio_scale_ = scale;
+    if (problem.HasParameterBlock(&scale)) vio_scale_ = scale;
   }
   summary.time_ms = timer.ElapsedMs();
   return summary;

@@ -15,6 +15,7 @@
 #pragma once
 
 #include <deque>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -44,6 +45,10 @@ struct SlidingWindowOptions {
   // All of a node's rays in one residual block with the loss inside it (RobustRaysCost: the
   // same cost and gradient), instead of one Ceres block per ray.
   bool one_block_per_node = true;
+  // A node leaving the window is marginalized: its rays, its VIO link and the prior it carried
+  // become a Gaussian prior on the next node and the VIO scale (Schur complement at the current
+  // estimate). false: the next node is held fixed instead, as if its estimate were exact.
+  bool marginalize_oldest = true;
 
   bool IsValid(std::string* error) const;
 };
@@ -54,6 +59,18 @@ struct WindowNode {
   std::vector<RayObservation> observations;
   IntegratedMotion motion_from_previous;  // unused for the oldest node
   bool fixed = false;
+};
+
+// The marginalized past as a prior on the oldest node and the VIO scale:
+// r = sqrt_information * [vec(q q_lin^-1); t - t_lin; s - s_lin] + offset, whose squared norm
+// is, up to a constant, the dropped factors' cost linearized at (q_lin, t_lin, s_lin). The
+// rotation's tangent is Ceres' EigenQuaternionManifold's (left-multiplied).
+struct MarginalPrior {
+  Eigen::Quaterniond rotation_lin = Eigen::Quaterniond::Identity();  // rig_from_world
+  Eigen::Vector3d translation_lin = Eigen::Vector3d::Zero();
+  double scale_lin = 1;
+  Eigen::Matrix<double, 7, 7> sqrt_information = Eigen::Matrix<double, 7, 7>::Zero();
+  Eigen::Matrix<double, 7, 1> offset = Eigen::Matrix<double, 7, 1>::Zero();
 };
 
 struct WindowSolveSummary {
@@ -82,13 +99,18 @@ class SlidingWindow {
   const WindowNode& newest() const { return nodes_.back(); }
   const std::deque<WindowNode>& nodes() const { return nodes_; }
   double vio_scale() const { return vio_scale_; }
+  // The prior on nodes().front() once a node was marginalized (marginalize_oldest).
+  const std::optional<MarginalPrior>& marginal_prior() const { return prior_; }
 
  private:
+  // Folds the oldest node's factors into prior_ on the second oldest (see MarginalPrior).
+  void MarginalizeOldest();
   std::vector<Rigid3d> cams_from_rig_;
   SlidingWindowOptions options_;
   double ray_inverse_sigma_ = 1;
   std::deque<WindowNode> nodes_;
   double vio_scale_ = 1;
+  std::optional<MarginalPrior> prior_;
 };
 
 }  // namespace rigloc
