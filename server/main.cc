@@ -17,6 +17,7 @@
 #include "core/util/flags.h"
 #include "core/util/timer.h"
 #include "core/util/logging.h"
+#include "grpc/health/v1/health.pb.h"
 #include "server/localization_service.h"
 
 namespace {
@@ -101,6 +102,10 @@ int main(int argc, char** argv) {
     spdlog::info("map index (co-visible neighbours) built in {:.0f} ms", timer.ElapsedMs());
 
     grpc::EnableDefaultHealthCheckService(true);
+    // gRPC's built-in health service encodes its messages itself and registers no descriptors,
+    // so reflection listed grpc.health.v1.Health but could not describe it (grpcurl's describe
+    // and invoke failed). Referencing the generated health.proto links it into the pool.
+    RIGLOC_ASSERT(grpc::health::v1::HealthCheckRequest::descriptor() != nullptr);
     grpc::reflection::InitProtoReflectionServerBuilderPlugin();
     grpc::ServerBuilder builder;
     int port = 0;

@@ -134,11 +134,17 @@ TEST_F(ServerTest, ReflectionListsServicesLikeGrpcurl) {
     services.push_back(service.name());
   EXPECT_NE(std::find(services.begin(), services.end(), "rigloc.v1.Localization"), services.end());
   EXPECT_NE(std::find(services.begin(), services.end(), "grpc.health.v1.Health"), services.end());
-  request.set_file_containing_symbol("rigloc.v1.Localization");
-  ASSERT_TRUE(stream->Write(request));
-  ASSERT_TRUE(stream->Read(&response));
-  ASSERT_TRUE(response.has_file_descriptor_response()) << response.error_response().error_message();
-  EXPECT_GE(response.file_descriptor_response().file_descriptor_proto_size(), 1);
+  // grpcurl's describe and invoke ask for the file of each listed service; every one must be
+  // there (the health service's descriptors come from our own health.proto, linked in).
+  for (const std::string symbol : {"rigloc.v1.Localization", "grpc.health.v1.Health",
+                                   "grpc.health.v1.HealthCheckRequest"}) {
+    request.set_file_containing_symbol(symbol);
+    ASSERT_TRUE(stream->Write(request));
+    ASSERT_TRUE(stream->Read(&response));
+    ASSERT_TRUE(response.has_file_descriptor_response())
+        << symbol << ": " << response.error_response().error_message();
+    EXPECT_GE(response.file_descriptor_response().file_descriptor_proto_size(), 1) << symbol;
+  }
   stream->WritesDone();
   EXPECT_TRUE(stream->Finish().ok());
 }
