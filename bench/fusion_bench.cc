@@ -3,7 +3,8 @@
 // condition: ATE / RPE of the fused, localization-only and VIO-only trajectories, the
 // localizations' rate, latency and comparisons, window optimization times and the server-side
 // time per VIO update (docs/BENCHMARKS.md). Variants: the full fusion, without the VIO scale
-// estimate, without the VIO-predicted prior (GPS priors only), without any prior.
+// estimate, without the VIO-predicted prior (GPS priors only), without any prior, without the
+// yaw-rate bias estimate.
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
@@ -43,7 +44,7 @@ class CollectingSink : public ResponseSink {
 
 struct Variant {
   std::string name;
-  bool scale = true, predicted_prior = true, gps = true;
+  bool scale = true, predicted_prior = true, gps = true, bias = true;
 };
 
 struct Result {
@@ -75,6 +76,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   options.threads = 1;
   options.fusion.window = window;
   options.fusion.window.estimate_vio_scale = variant.scale;
+  options.fusion.window.estimate_yaw_rate_bias = variant.bias;
   options.fusion.predict_prior = variant.predicted_prior;
   SessionManager manager(localizer, std::nullopt, options);
   auto sink = std::make_shared<CollectingSink>();
@@ -200,7 +202,8 @@ int Run(int argc, char** argv) {
   const std::vector<Variant> all_variants = {{"fusion", true, true, true},
                                              {"no-scale", false, true, true},
                                              {"gps-prior", true, false, true},
-                                             {"no-prior", true, false, false}};
+                                             {"no-prior", true, false, false},
+                                             {"no-bias", true, true, true, false}};
   std::vector<Variant> variants;
   {
     std::stringstream names(flags.GetString("variants"));
@@ -209,7 +212,7 @@ int Run(int argc, char** argv) {
       const auto it = std::find_if(all_variants.begin(), all_variants.end(),
                                    [&](const Variant& v) { return v.name == name; });
       RIGLOC_CHECK_INPUT(it != all_variants.end(), "flag --variants: unknown variant '", name,
-                         "' (fusion, no-scale, gps-prior, no-prior)");
+                         "' (fusion, no-scale, gps-prior, no-prior, no-bias)");
       variants.push_back(*it);
     }
   }

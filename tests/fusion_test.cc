@@ -42,9 +42,11 @@ Rigid3d TrueWorldFromRig(double t) {
 struct Scenario {
   std::vector<VioMotion> vio;          // 30 Hz, scale error, yaw bias, noise
   std::vector<Rigid3d> vio_only;       // integrated from the true start
+  std::vector<double> yaw_rate_bias;   // per motion, rad/s
 };
 
-Scenario MakeVio(double duration, std::mt19937_64* rng) {
+// `constant_yaw_rate_bias` (rad/s) is added to the random walk of the yaw-rate bias.
+Scenario MakeVio(double duration, std::mt19937_64* rng, double constant_yaw_rate_bias = 0) {
   std::normal_distribution<double> normal(0, 1);
   Scenario scenario;
   const double rate = 30;
@@ -58,7 +60,8 @@ Scenario MakeVio(double duration, std::mt19937_64* rng) {
     motion.timestamp_prev = t0;
     motion.timestamp_curr = t1;
     const Eigen::Vector3d rotation_noise(2e-4 * normal(*rng), 2e-4 * normal(*rng),
-                                         2e-4 * normal(*rng) + yaw_bias);
+                                         2e-4 * normal(*rng) + yaw_bias + constant_yaw_rate_bias / rate);
+    scenario.yaw_rate_bias.push_back(yaw_bias * rate + constant_yaw_rate_bias);
     motion.prev_rig_from_curr_rig = Rigid3d(
         truth.rotation * Eigen::Quaterniond(Eigen::AngleAxisd(rotation_noise.norm(),
                                                               rotation_noise.normalized())),
@@ -207,6 +210,42 @@ TEST(SlidingWindow, MarginalizingTheOldestNodeApproachesTheFullBatch) {
               fixed.vio_scale(), batch.vio_scale());
   EXPECT_LT(marginalized_gap, 0.3 * fixed_gap);
   EXPECT_NEAR(marginalized.vio_scale(), batch.vio_scale(), 1e-3);
+}
+
+// A VIO whose heading drifts at 1 deg/s (a constant yaw-rate bias plus the random walk): the
+// window estimates the bias, and its camera-rate poses stay closer to the truth than those of
+// a window that does not.
+TEST(SlidingWindow, EstimatesTheVioYawRateBias) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  const double duration = 60, bias = M_PI / 180;
+  const Scenario scenario = MakeVio(duration, &rng, bias);
+  PoseFusionOptions with, without;
+  without.window.estimate_yaw_rate_bias = false;
+  PoseFusion fusion(rig, with), plain(rig, without);
+  double squared = 0, squared_plain = 0;
+  size_t count = 0;
+  for (size_t k = 0; k < scenario.vio.size(); ++k) {
+    const double t = scenario.vio[k].timestamp_curr;
+    const FusedPose fused = fusion.AddVio(scenario.vio[k]), fused_plain = plain.AddVio(scenario.vio[k]);
+    if (t > 20 && fused.source == PoseSource::kFused && fused_plain.source == PoseSource::kFused) {
+      squared += std::pow(HorizontalError(fused.world_from_rig, TrueWorldFromRig(t)), 2);
+      squared_plain += std::pow(HorizontalError(fused_plain.world_from_rig, TrueWorldFromRig(t)), 2);
+      ++count;
+    }
+    if ((k + 1) % 30 != 0) continue;
+    const std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t), &rng);
+    fusion.AddLocalization(t, TrueWorldFromRig(t).Inverse(), rays);
+    plain.AddLocalization(t, TrueWorldFromRig(t).Inverse(), rays);
+  }
+  ASSERT_GT(count, 1000u);
+  const double rmse = std::sqrt(squared / count), rmse_plain = std::sqrt(squared_plain / count);
+  const double truth = scenario.yaw_rate_bias.back();
+  std::printf("yaw-rate bias %.5f rad/s estimated %.5f; fused RMSE %.4f m, without the bias %.4f m\n",
+              truth, fusion.window().yaw_rate_bias(), rmse, rmse_plain);
+  EXPECT_NEAR(fusion.window().yaw_rate_bias(), truth, 0.1 * std::abs(truth));
+  EXPECT_EQ(plain.window().yaw_rate_bias(), 0);
+  EXPECT_LT(rmse, 0.8 * rmse_plain);
 }
 
 TEST(PoseFusion, InvalidOptionsAreNamed) {

@@ -69,15 +69,16 @@ PoseFusion::PoseFusion(const RigCalibration& rig, PoseFusionOptions options)
   RIGLOC_CHECK_INPUT(options_.IsValid(&error), "fusion options: ", error);
 }
 
-Rigid3d PoseFusion::Scaled(const Rigid3d& prev_from_curr) const {
-  return Rigid3d(prev_from_curr.rotation, window_.vio_scale() * prev_from_curr.translation);
+Rigid3d PoseFusion::Corrected(const Rigid3d& prev_from_curr, double dt) const {
+  return window_.CorrectVio(prev_from_curr, dt);
 }
 
 FusedPose PoseFusion::AddVio(const VioMotion& motion, std::vector<FusionUpdate>* released) {
   vio_.Add(motion, "vio motion");
   const double t = motion.timestamp_curr;
   if (tracking()) {
-    const Rigid3d step = Scaled(motion.prev_rig_from_curr_rig);
+    const Rigid3d step =
+        Corrected(motion.prev_rig_from_curr_rig, motion.timestamp_curr - motion.timestamp_prev);
     current_.world_from_rig = current_.world_from_rig * step;
     current_.timestamp = t;
     current_.seconds_since_node = t - window_.newest().timestamp;
@@ -232,7 +233,9 @@ FusionUpdate PoseFusion::Process(Pending localization) {
     update.decision = FusionDecision::kCandidate;
     return update;
   }
-  const Rigid3d predicted = newest.rig_from_world.Inverse() * Scaled(motion->start_from_end);
+  const Rigid3d predicted =
+      newest.rig_from_world.Inverse() *
+      Corrected(motion->start_from_end, localization.timestamp - newest.timestamp);
   if (Consistent(predicted, *motion, localization.rig_from_world, &update)) {
     window_.AddNode(localization.timestamp, localization.rig_from_world,
                     std::move(localization.observations), *motion);
@@ -274,7 +277,8 @@ void PoseFusion::UpdateCurrent() {
   current_.world_from_rig = newest.rig_from_world.Inverse();
   const auto since = vio_.Integrate(newest.timestamp, current_.timestamp);
   if (since) {
-    current_.world_from_rig = current_.world_from_rig * Scaled(since->start_from_end);
+    current_.world_from_rig =
+        current_.world_from_rig * Corrected(since->start_from_end, current_.timestamp - newest.timestamp);
     current_.metres_since_node = window_.vio_scale() * since->distance;
   }
   current_.seconds_since_node = current_.timestamp - newest.timestamp;
@@ -294,7 +298,8 @@ std::optional<PosePrior> PoseFusion::PriorFor(double timestamp, bool* predicted)
                              ? vio_.Integrate(newest.timestamp, timestamp)
                              : std::nullopt;
       if (since) {
-        world_from_rig = newest.rig_from_world.Inverse() * Scaled(since->start_from_end);
+        world_from_rig = newest.rig_from_world.Inverse() *
+                         Corrected(since->start_from_end, timestamp - newest.timestamp);
         metres = window_.vio_scale() * since->distance;
         seconds = timestamp - newest.timestamp;
       }

@@ -12,26 +12,33 @@
 namespace rigloc {
 namespace {
 
-// r = [2 vec(q_meas^-1 q_pred); R_meas^T (t_pred - s t_meas)] whitened, with
-// pred = rig_i_from_world * (rig_j_from_world)^-1 and meas = the VIO's rig_i_from_rig_j.
+// r = [2 vec(c_R^-1 q_pred); c_R^-1 (t_pred - c_t)] whitened, with
+// pred = rig_i_from_world * (rig_j_from_world)^-1 and c = the VIO's rig_i_from_rig_j corrected
+// by the scale and yaw-rate bias (CorrectVioMotion).
 struct RelativePoseResidual {
-  RelativePoseResidual(const Rigid3d& i_from_j, double sigma_translation, double sigma_rotation)
+  RelativePoseResidual(const Rigid3d& i_from_j, double dt, double sigma_translation,
+                       double sigma_rotation)
       : measured(i_from_j),
+        dt(dt),
         inverse_sigma_translation(1 / sigma_translation),
         inverse_sigma_rotation(1 / sigma_rotation) {}
 
   template <typename T>
   bool operator()(const T* qi, const T* ti, const T* qj, const T* tj, const T* scale,
-                  T* residual) const {
+                  const T* yaw_rate_bias, T* residual) const {
     const Eigen::Map<const Eigen::Quaternion<T>> rotation_i(qi), rotation_j(qj);
     const Eigen::Map<const Eigen::Matrix<T, 3, 1>> translation_i(ti), translation_j(tj);
     const Eigen::Quaternion<T> rotation_pred = rotation_i * rotation_j.conjugate();
     const Eigen::Matrix<T, 3, 1> translation_pred = translation_i - rotation_pred * translation_j;
-    const Eigen::Quaternion<T> measured_inverse = measured.rotation.conjugate().cast<T>();
+    Eigen::Quaternion<T> corrected_rotation;
+    Eigen::Matrix<T, 3, 1> corrected_translation;
+    CorrectVioMotion<T>(measured.rotation.cast<T>(), measured.translation.cast<T>(), scale[0],
+                        yaw_rate_bias[0], dt, &corrected_rotation, &corrected_translation);
+    const Eigen::Quaternion<T> measured_inverse = corrected_rotation.conjugate();
     Eigen::Quaternion<T> error = measured_inverse * rotation_pred;
     if (error.w() < T(0)) error.coeffs() = -error.coeffs();
     const Eigen::Matrix<T, 3, 1> translation_error =
-        measured_inverse * (translation_pred - scale[0] * measured.translation.cast<T>());
+        measured_inverse * (translation_pred - corrected_translation);
     for (int k = 0; k < 3; ++k) {
       residual[k] = T(2 * inverse_sigma_rotation) * error.vec()[k];
       residual[3 + k] = T(inverse_sigma_translation) * translation_error[k];
@@ -40,35 +47,41 @@ struct RelativePoseResidual {
   }
 
   Rigid3d measured;
+  double dt;
   double inverse_sigma_translation;
   double inverse_sigma_rotation;
 };
 
-struct ScalePriorResidual {
-  explicit ScalePriorResidual(double sigma) : inverse_sigma(1 / sigma) {}
+// (x - mean) / sigma on one scalar (the VIO scale's and yaw-rate bias' priors).
+struct ScalarPriorResidual {
+  ScalarPriorResidual(double mean, double sigma) : mean(mean), inverse_sigma(1 / sigma) {}
   template <typename T>
-  bool operator()(const T* scale, T* residual) const {
-    residual[0] = T(inverse_sigma) * (scale[0] - T(1));
+  bool operator()(const T* x, T* residual) const {
+    residual[0] = T(inverse_sigma) * (x[0] - T(mean));
     return true;
   }
+  double mean;
   double inverse_sigma;
 };
 
-// The marginal prior's residual (MarginalPrior) on a node's rotation, translation and the scale.
+// The marginal prior's residual (MarginalPrior) on a node's rotation and translation, the scale
+// and the yaw-rate bias.
 struct MarginalPriorResidual {
   explicit MarginalPriorResidual(const MarginalPrior& prior) : prior(prior) {}
   template <typename T>
-  bool operator()(const T* q, const T* t, const T* scale, T* residual) const {
+  bool operator()(const T* q, const T* t, const T* scale, const T* yaw_rate_bias,
+                  T* residual) const {
     const Eigen::Map<const Eigen::Quaternion<T>> rotation(q);
     Eigen::Quaternion<T> delta = rotation * prior.rotation_lin.conjugate().cast<T>();
     if (delta.w() < T(0)) delta.coeffs() = -delta.coeffs();
-    Eigen::Matrix<T, 7, 1> difference;
+    Eigen::Matrix<T, 8, 1> difference;
     difference.template head<3>() = delta.vec();
     for (int k = 0; k < 3; ++k) difference[3 + k] = t[k] - T(prior.translation_lin[k]);
     difference[6] = scale[0] - T(prior.scale_lin);
-    const Eigen::Matrix<T, 7, 1> r =
+    difference[7] = yaw_rate_bias[0] - T(prior.yaw_rate_bias_lin);
+    const Eigen::Matrix<T, 8, 1> r =
         prior.sqrt_information.cast<T>() * difference + prior.offset.cast<T>();
-    for (int k = 0; k < 7; ++k) residual[k] = r[k];
+    for (int k = 0; k < 8; ++k) residual[k] = r[k];
     return true;
   }
   MarginalPrior prior;
@@ -85,6 +98,8 @@ bool SlidingWindowOptions::IsValid(std::string* error) const {
   else if (!(vio_sigma_translation_per_metre >= 0)) message << "vio_sigma_translation_per_metre = " << vio_sigma_translation_per_metre << ". Violated constraint: >= 0";
   else if (!(vio_sigma_rotation_per_second >= 0)) message << "vio_sigma_rotation_per_second = " << vio_sigma_rotation_per_second << ". Violated constraint: >= 0";
   else if (!(vio_scale_sigma > 0)) message << "vio_scale_sigma = " << vio_scale_sigma << ". Violated constraint: vio_scale_sigma > 0";
+  else if (!(yaw_rate_bias_sigma > 0 && std::isfinite(yaw_rate_bias_sigma))) message << "yaw_rate_bias_sigma = " << yaw_rate_bias_sigma << ". Violated constraint: finite and > 0";
+  else if (!(yaw_rate_bias_walk >= 0 && std::isfinite(yaw_rate_bias_walk))) message << "yaw_rate_bias_walk = " << yaw_rate_bias_walk << ". Violated constraint: finite and >= 0";
   else if (max_iterations < 1) message << "max_iterations = " << max_iterations << ". Violated constraint: max_iterations >= 1";
   else return true;
   if (error) *error = message.str();
@@ -117,7 +132,8 @@ void AddRays(ceres::Problem* problem, const WindowNode& node, const std::vector<
 // The VIO factor between `previous` and `node` (node.motion_from_previous), its sigmas floored.
 void AddVioLink(ceres::Problem* problem, const WindowNode& previous, const WindowNode& node,
                 const SlidingWindowOptions& options, double* rotation_previous,
-                double* translation_previous, double* rotation, double* translation, double* scale) {
+                double* translation_previous, double* rotation, double* translation, double* scale,
+                double* yaw_rate_bias) {
   const IntegratedMotion& motion = node.motion_from_previous;
   const double dt = node.timestamp - previous.timestamp;
   const double sigma_t =
@@ -125,10 +141,29 @@ void AddVioLink(ceres::Problem* problem, const WindowNode& previous, const Windo
                 std::pow(options.vio_sigma_translation_per_metre * motion.distance, 2) + 1e-8);
   const double sigma_r = std::sqrt(motion.sigma_rotation * motion.sigma_rotation +
                                    std::pow(options.vio_sigma_rotation_per_second * dt, 2) + 1e-10);
-  problem->AddResidualBlock(new ceres::AutoDiffCostFunction<RelativePoseResidual, 6, 4, 3, 4, 3, 1>(
-                                new RelativePoseResidual(motion.start_from_end, sigma_t, sigma_r)),
-                            nullptr, rotation_previous, translation_previous, rotation, translation,
-                            scale);
+  problem->AddResidualBlock(
+      new ceres::AutoDiffCostFunction<RelativePoseResidual, 6, 4, 3, 4, 3, 1, 1>(
+          new RelativePoseResidual(motion.start_from_end, dt, sigma_t, sigma_r)),
+      nullptr, rotation_previous, translation_previous, rotation, translation, scale, yaw_rate_bias);
+}
+
+// The past on the oldest node: the marginal prior once there is one (it carries the scale's and
+// bias' priors), else the scale's and bias' own priors.
+void AddPriors(ceres::Problem* problem, const std::optional<MarginalPrior>& prior,
+               const SlidingWindowOptions& options, double* rotation, double* translation,
+               double* scale, double* yaw_rate_bias) {
+  if (prior) {
+    problem->AddResidualBlock(new ceres::AutoDiffCostFunction<MarginalPriorResidual, 8, 4, 3, 1, 1>(
+                                  new MarginalPriorResidual(*prior)),
+                              nullptr, rotation, translation, scale, yaw_rate_bias);
+    return;
+  }
+  problem->AddResidualBlock(new ceres::AutoDiffCostFunction<ScalarPriorResidual, 1, 1>(
+                                new ScalarPriorResidual(1, options.vio_scale_sigma)),
+                            nullptr, scale);
+  problem->AddResidualBlock(new ceres::AutoDiffCostFunction<ScalarPriorResidual, 1, 1>(
+                                new ScalarPriorResidual(0, options.yaw_rate_bias_sigma)),
+                            nullptr, yaw_rate_bias);
 }
 
 }  // namespace
@@ -175,7 +210,16 @@ void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
 void SlidingWindow::Clear() {
   nodes_.clear();
   vio_scale_ = 1;
+  yaw_rate_bias_ = 0;
   prior_.reset();
+}
+
+Rigid3d SlidingWindow::CorrectVio(const Rigid3d& start_from_end, double dt) const {
+  Eigen::Quaterniond rotation;
+  Eigen::Vector3d translation;
+  CorrectVioMotion<double>(start_from_end.rotation, start_from_end.translation, vio_scale_,
+                           yaw_rate_bias_, dt, &rotation, &translation);
+  return Rigid3d(rotation, translation);
 }
 
 void SlidingWindow::MarginalizeOldest() {
@@ -189,26 +233,21 @@ void SlidingWindow::MarginalizeOldest() {
   ceres::EigenQuaternionManifold quaternion_manifold;
   Eigen::Quaterniond q0 = oldest.rig_from_world.rotation, q1 = next.rig_from_world.rotation;
   Eigen::Vector3d t0 = oldest.rig_from_world.translation, t1 = next.rig_from_world.translation;
-  double scale = vio_scale_;
+  double scale = vio_scale_, bias = yaw_rate_bias_;
   problem.AddParameterBlock(q0.coeffs().data(), 4, &quaternion_manifold);
   problem.AddParameterBlock(t0.data(), 3);
   problem.AddParameterBlock(q1.coeffs().data(), 4, &quaternion_manifold);
   problem.AddParameterBlock(t1.data(), 3);
   problem.AddParameterBlock(&scale, 1);
+  problem.AddParameterBlock(&bias, 1);
   AddRays(&problem, oldest, cams_from_rig_, ray_inverse_sigma_, options_, nullptr, q0.coeffs().data(),
           t0.data());
   AddVioLink(&problem, oldest, next, options_, q0.coeffs().data(), t0.data(), q1.coeffs().data(),
-             t1.data(), &scale);
-  if (prior_)
-    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<MarginalPriorResidual, 7, 4, 3, 1>(
-                                 new MarginalPriorResidual(*prior_)),
-                             nullptr, q0.coeffs().data(), t0.data(), &scale);
-  else
-    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<ScalePriorResidual, 1, 1>(
-                                 new ScalePriorResidual(options_.vio_scale_sigma)),
-                             nullptr, &scale);
+             t1.data(), &scale, &bias);
+  AddPriors(&problem, prior_, options_, q0.coeffs().data(), t0.data(), &scale, &bias);
   ceres::Problem::EvaluateOptions evaluate;
-  evaluate.parameter_blocks = {q0.coeffs().data(), t0.data(), q1.coeffs().data(), t1.data(), &scale};
+  evaluate.parameter_blocks = {q0.coeffs().data(), t0.data(), q1.coeffs().data(), t1.data(),
+                               &scale, &bias};
   evaluate.num_threads = 1;
   std::vector<double> residuals;
   ceres::CRSMatrix crs;
@@ -216,27 +255,40 @@ void SlidingWindow::MarginalizeOldest() {
     prior_.reset();  // the next node then has no prior: the window loses the past, not the present
     return;
   }
-  // Tangent columns: q0 (3), t0 (3), q1 (3), t1 (3), scale (1).
-  RIGLOC_ASSERT(crs.num_cols == 13 && crs.num_rows == static_cast<int>(residuals.size()));
+  // Tangent columns: q0 (3), t0 (3), q1 (3), t1 (3), scale (1), yaw-rate bias (1).
+  RIGLOC_ASSERT(crs.num_cols == 14 && crs.num_rows == static_cast<int>(residuals.size()));
   Eigen::MatrixXd jacobian = Eigen::MatrixXd::Zero(crs.num_rows, crs.num_cols);
   for (int row = 0; row < crs.num_rows; ++row)
     for (int k = crs.rows[row]; k < crs.rows[row + 1]; ++k) jacobian(row, crs.cols[k]) = crs.values[k];
-  if (!options_.estimate_vio_scale) jacobian.col(12).setZero();  // conditioned on the scale
+  // Conditioned on what is not estimated.
+  if (!options_.estimate_vio_scale) jacobian.col(12).setZero();
+  if (!options_.estimate_yaw_rate_bias) jacobian.col(13).setZero();
   const Eigen::Map<const Eigen::VectorXd> r(residuals.data(), static_cast<Eigen::Index>(residuals.size()));
-  const Eigen::Matrix<double, 13, 13> h = jacobian.transpose() * jacobian;
-  const Eigen::Matrix<double, 13, 1> b = jacobian.transpose() * r;
-  // Schur complement onto (q1, t1, scale).
+  const Eigen::Matrix<double, 14, 14> h = jacobian.transpose() * jacobian;
+  const Eigen::Matrix<double, 14, 1> b = jacobian.transpose() * r;
+  // Schur complement onto (q1, t1, scale, bias).
   const Eigen::Matrix<double, 6, 6> h_mm = h.topLeftCorner<6, 6>();
   const Eigen::LDLT<Eigen::Matrix<double, 6, 6>> h_mm_ldlt(
       h_mm + 1e-12 * h_mm.diagonal().cwiseAbs().maxCoeff() * Eigen::Matrix<double, 6, 6>::Identity());
-  const Eigen::Matrix<double, 7, 6> h_km = h.bottomLeftCorner<7, 6>();
-  const Eigen::Matrix<double, 7, 7> h_marginal =
-      h.bottomRightCorner<7, 7>() - h_km * h_mm_ldlt.solve(h_km.transpose());
-  const Eigen::Matrix<double, 7, 1> b_marginal = b.tail<7>() - h_km * h_mm_ldlt.solve(b.head<6>());
+  const Eigen::Matrix<double, 8, 6> h_km = h.bottomLeftCorner<8, 6>();
+  Eigen::Matrix<double, 8, 8> h_marginal =
+      h.bottomRightCorner<8, 8>() - h_km * h_mm_ldlt.solve(h_km.transpose());
+  Eigen::Matrix<double, 8, 1> b_marginal = b.tail<8>() - h_km * h_mm_ldlt.solve(b.head<6>());
+  // The bias walks while the window moves on: its variance grows by walk^2 dt (Woodbury on the
+  // information, H' = (H^-1 + v e e^T)^-1 = H - k H e e^T H with k = 1 / (1/v + e^T H e); the
+  // mean is kept, so b' = H' H^-1 b = b - k H e (e^T b)).
+  const double walk_variance = options_.yaw_rate_bias_walk * options_.yaw_rate_bias_walk *
+                               std::max(0.0, next.timestamp - oldest.timestamp);
+  if (options_.estimate_yaw_rate_bias && walk_variance > 0) {
+    const Eigen::Matrix<double, 8, 1> h_e = h_marginal.col(7);
+    const double k = 1 / (1 / walk_variance + h_e[7]);
+    b_marginal -= k * h_e * b_marginal[7];
+    h_marginal -= k * h_e * h_e.transpose();
+  }
   // A square root of the marginal information: H = V diag(l) V^T -> rows sqrt(l_i) v_i^T, and
   // offsets v_i^T b / sqrt(l_i), so that |S d + o|^2 = d^T H d + 2 b^T d + const. Directions
   // without information (l_i ~ 0) get no row.
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 7, 7>> eigen(
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 8, 8>> eigen(
       0.5 * (h_marginal + h_marginal.transpose()));
   if (eigen.info() != Eigen::Success || !eigen.eigenvalues().allFinite() ||
       !b_marginal.allFinite()) {
@@ -247,11 +299,12 @@ void SlidingWindow::MarginalizeOldest() {
   prior.rotation_lin = q1;
   prior.translation_lin = t1;
   prior.scale_lin = scale;
+  prior.yaw_rate_bias_lin = bias;
   const double largest = eigen.eigenvalues().maxCoeff();
-  for (int k = 0; k < 7; ++k) {
+  for (int k = 0; k < 8; ++k) {
     const double l = eigen.eigenvalues()[k];
     if (!(l > 1e-10 * largest)) continue;
-    const Eigen::Matrix<double, 7, 1> v = eigen.eigenvectors().col(k);
+    const Eigen::Matrix<double, 8, 1> v = eigen.eigenvectors().col(k);
     prior.sqrt_information.row(k) = std::sqrt(l) * v.transpose();
     prior.offset[k] = v.dot(b_marginal) / std::sqrt(l);
   }
@@ -270,7 +323,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
   ceres::EigenQuaternionManifold quaternion_manifold;
   std::vector<Eigen::Quaterniond> rotations(nodes_.size());
   std::vector<Eigen::Vector3d> translations(nodes_.size());
-  double scale = vio_scale_;
+  double scale = vio_scale_, bias = yaw_rate_bias_;
   for (size_t k = 0; k < nodes_.size(); ++k) {
     rotations[k] = nodes_[k].rig_from_world.rotation;
     translations[k] = nodes_[k].rig_from_world.translation;
@@ -281,25 +334,19 @@ WindowSolveSummary SlidingWindow::Optimize() {
     if (k > 0)
       AddVioLink(&problem, nodes_[k - 1], nodes_[k], options_, rotations[k - 1].coeffs().data(),
                  translations[k - 1].data(), rotations[k].coeffs().data(), translations[k].data(),
-                 &scale);
+                 &scale, &bias);
     if (nodes_[k].fixed) {
       problem.SetParameterBlockConstant(rotations[k].coeffs().data());
       problem.SetParameterBlockConstant(translations[k].data());
     }
   }
-  if (prior_) {
-    // The marginalized past (it carries the scale prior added before the first marginalization).
-    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<MarginalPriorResidual, 7, 4, 3, 1>(
-                                 new MarginalPriorResidual(*prior_)),
-                             nullptr, rotations[0].coeffs().data(), translations[0].data(), &scale);
-  } else if (nodes_.size() > 1) {
-    problem.AddResidualBlock(
-        new ceres::AutoDiffCostFunction<ScalePriorResidual, 1, 1>(
-            new ScalePriorResidual(options_.vio_scale_sigma)),
-        nullptr, &scale);
-  }
+  if (prior_ || nodes_.size() > 1)
+    AddPriors(&problem, prior_, options_, rotations[0].coeffs().data(), translations[0].data(),
+              &scale, &bias);
   if (problem.HasParameterBlock(&scale) && !options_.estimate_vio_scale)
     problem.SetParameterBlockConstant(&scale);
+  if (problem.HasParameterBlock(&bias) && !options_.estimate_yaw_rate_bias)
+    problem.SetParameterBlockConstant(&bias);
   ceres::Solver::Options solver_options;
   // Each ray factor touches one node (7 of the ~70 parameters): the dense normal equations
   // spent most of the solve multiplying zeros (7.0 -> 3.2 ms median on overcast, 15.0 -> 4.3 ms
@@ -318,7 +365,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
   summary.iterations = static_cast<int>(solver_summary.iterations.size());
   summary.initial_cost = solver_summary.initial_cost;
   summary.final_cost = solver_summary.final_cost;
-  bool finite = std::isfinite(scale);
+  bool finite = std::isfinite(scale) && std::isfinite(bias);
   for (size_t k = 0; k < nodes_.size(); ++k)
     finite = finite && rotations[k].coeffs().allFinite() && translations[k].allFinite();
   summary.usable = solver_summary.IsSolutionUsable() && finite;
@@ -326,6 +373,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
     for (size_t k = 0; k < nodes_.size(); ++k)
       nodes_[k].rig_from_world = Rigid3d(rotations[k].normalized(), translations[k]);
     if (problem.HasParameterBlock(&scale)) vio_scale_ = scale;
+    if (problem.HasParameterBlock(&bias)) yaw_rate_bias_ = bias;
   }
   summary.time_ms = timer.ElapsedMs();
   return summary;

@@ -41,6 +41,12 @@ struct SlidingWindowOptions {
   double vio_sigma_rotation_per_second = 0.002;  // radians per second
   bool estimate_vio_scale = true;
   double vio_scale_sigma = 0.05;
+  // A yaw-rate bias of the VIO (rad/s about the rig's z; VIO yaw drifts, a gyro's bias is the
+  // usual cause): one per window, prior 0 +- yaw_rate_bias_sigma, random walk
+  // yaw_rate_bias_walk (rad/s per sqrt(s)) applied as nodes are marginalized.
+  bool estimate_yaw_rate_bias = true;
+  double yaw_rate_bias_sigma = 0.01;
+  double yaw_rate_bias_walk = 1e-4;
   int max_iterations = 10;
   // All of a node's rays in one residual block with the loss inside it (RobustRaysCost: the
   // same cost and gradient), instead of one Ceres block per ray.
@@ -61,17 +67,35 @@ struct WindowNode {
   bool fixed = false;
 };
 
-// The marginalized past as a prior on the oldest node and the VIO scale:
-// r = sqrt_information * [vec(q q_lin^-1); t - t_lin; s - s_lin] + offset, whose squared norm
-// is, up to a constant, the dropped factors' cost linearized at (q_lin, t_lin, s_lin). The
-// rotation's tangent is Ceres' EigenQuaternionManifold's (left-multiplied).
+// The marginalized past as a prior on the oldest node, the VIO scale and yaw-rate bias:
+// r = sqrt_information * [vec(q q_lin^-1); t - t_lin; s - s_lin; b - b_lin] + offset, whose
+// squared norm is, up to a constant, the dropped factors' cost linearized at the _lin values.
+// The rotation's tangent is Ceres' EigenQuaternionManifold's (left-multiplied).
 struct MarginalPrior {
   Eigen::Quaterniond rotation_lin = Eigen::Quaterniond::Identity();  // rig_from_world
   Eigen::Vector3d translation_lin = Eigen::Vector3d::Zero();
   double scale_lin = 1;
-  Eigen::Matrix<double, 7, 7> sqrt_information = Eigen::Matrix<double, 7, 7>::Zero();
-  Eigen::Matrix<double, 7, 1> offset = Eigen::Matrix<double, 7, 1>::Zero();
+  double yaw_rate_bias_lin = 0;
+  Eigen::Matrix<double, 8, 8> sqrt_information = Eigen::Matrix<double, 8, 8>::Zero();
+  Eigen::Matrix<double, 8, 1> offset = Eigen::Matrix<double, 8, 1>::Zero();
 };
+
+// A VIO motion over dt seconds corrected by the window's VIO scale and yaw-rate bias:
+// rotation R Rz(-b dt), translation s Rz(-b dt / 2) t (the bias turned the rig's heading
+// uniformly over the interval; first order).
+template <typename T>
+void CorrectVioMotion(const Eigen::Quaternion<T>& rotation, const Eigen::Matrix<T, 3, 1>& translation,
+                      const T& scale, const T& yaw_rate_bias, double dt,
+                      Eigen::Quaternion<T>* corrected_rotation,
+                      Eigen::Matrix<T, 3, 1>* corrected_translation) {
+  using std::cos;
+  using std::sin;
+  const T angle = -yaw_rate_bias * T(dt);
+  const Eigen::Quaternion<T> whole(cos(angle / T(2)), T(0), T(0), sin(angle / T(2)));
+  const Eigen::Quaternion<T> half(cos(angle / T(4)), T(0), T(0), sin(angle / T(4)));
+  *corrected_rotation = rotation * whole;
+  *corrected_translation = scale * (half * translation);
+}
 
 struct WindowSolveSummary {
   bool usable = false;
@@ -99,6 +123,9 @@ class SlidingWindow {
   const WindowNode& newest() const { return nodes_.back(); }
   const std::deque<WindowNode>& nodes() const { return nodes_; }
   double vio_scale() const { return vio_scale_; }
+  double yaw_rate_bias() const { return yaw_rate_bias_; }
+  // A VIO motion over dt seconds corrected by the current scale and yaw-rate bias.
+  Rigid3d CorrectVio(const Rigid3d& start_from_end, double dt) const;
   // The prior on nodes().front() once a node was marginalized (marginalize_oldest).
   const std::optional<MarginalPrior>& marginal_prior() const { return prior_; }
 
@@ -110,6 +137,7 @@ class SlidingWindow {
   double ray_inverse_sigma_ = 1;
   std::deque<WindowNode> nodes_;
   double vio_scale_ = 1;
+  double yaw_rate_bias_ = 0;
   std::optional<MarginalPrior> prior_;
 };
 
