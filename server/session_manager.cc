@@ -486,6 +486,8 @@ void SessionManager::Localize(const std::shared_ptr<Session>& session) {
     }
     out->set_frames_dropped(stats.frames_dropped());
     ToProto(session->fusion.Current(), out->mutable_fused());
+    out->set_vio_scale(session->fusion.window().vio_scale());
+    out->set_vio_yaw_rate_bias_deg_per_s(session->fusion.window().yaw_rate_bias() * 180 / M_PI);
     session->Send(std::move(response));
   }
 }

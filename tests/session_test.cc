@@ -99,6 +99,11 @@ TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
   for (const auto& frame : frames)
     accepted += frame.frame().fusion() == v1::FUSION_DECISION_ACCEPTED;
   EXPECT_GE(accepted, frames.size() * 8 / 10);
+  // The window's VIO estimates reach the client: the world's VIO overstates distances by 1 %.
+  std::printf("last frame: vio_scale %.4f, yaw-rate bias %.4f deg/s\n", frames.back().frame().vio_scale(),
+              frames.back().frame().vio_yaw_rate_bias_deg_per_s());
+  EXPECT_NEAR(frames.back().frame().vio_scale(), 1 / 1.01, 0.005);
+  EXPECT_LT(std::abs(frames.back().frame().vio_yaw_rate_bias_deg_per_s()), 0.5);
   const auto fused = sink->Of(v1::SessionResponse::kFused);
   EXPECT_EQ(fused.back().fused().source(), v1::POSE_SOURCE_FUSED);
   const auto closed = sink->Of(v1::SessionResponse::kClosed);
