@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cstdio>
 #include <iostream>
+#include <map>
 #include <mutex>
 #include <optional>
 #include <random>
@@ -17,6 +18,7 @@
 #include <thread>
 
 #include "bench/workloads.h"
+#include "core/eval/chart.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/trajectory.h"
 #include "core/map/map_file.h"
@@ -50,6 +52,7 @@ struct Variant {
 struct Result {
   std::string variant, condition;
   std::string vio_noise = "file";  // the traversal's own VIO, or the sweep's noise scale
+  double vio_noise_scale = 1;
   TrajectoryMetrics fused, localization, vio;
   double localized_percent = 0;
   std::vector<double> localization_ms, comparisons, solve_ms;
@@ -122,6 +125,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   progress.Done();
   Result result;
   if (vio_noise_scale) {
+    result.vio_noise_scale = *vio_noise_scale;
     char text[32];
     std::snprintf(text, sizeof(text), "%g", *vio_noise_scale);
     result.vio_noise = text;
@@ -150,6 +154,40 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   return result;
 }
 
+// The sweep's chart: per variant and condition the fused ATE against the VIO noise factor, with
+// the localizations' ATE and half of it (the target) per condition.
+void PlotSweep(const Flags& flags, const std::vector<Result>& results) {
+  ChartPanel panel;
+  panel.y_label = "horizontal ATE [m]";
+  panel.log_y = true;
+  panel.y_min = 0.002;
+  panel.y_max = 0.1;
+  std::map<std::string, size_t> index;
+  auto series = [&](const std::string& name) -> ChartSeries& {
+    if (!index.count(name)) {
+      index[name] = panel.series.size();
+      panel.series.push_back({name, {}});
+    }
+    return panel.series[index[name]];
+  };
+  for (const Result& r : results)
+    series(r.variant + " " + r.condition + ": fused").points.push_back(
+        {r.vio_noise_scale, r.fused.ate_rmse_m});
+  for (const Result& r : results) {
+    if (r.variant != results.front().variant) continue;
+    series(r.condition + ": localization").points.push_back({r.vio_noise_scale, r.localization.ate_rmse_m});
+    series(r.condition + ": localization / 2").points.push_back(
+        {r.vio_noise_scale, r.localization.ate_rmse_m / 2});
+  }
+  char title[256];
+  std::snprintf(title, sizeof(title),
+                "rigloc-fusion-bench: VIO noise sweep, floors %g per metre, %g rad/s",
+                flags.GetDouble("vio-floor-per-metre"), flags.GetDouble("vio-floor-per-second"));
+  PlotChart(flags.GetString("plot"), title, "VIO white noise and bias walk, times the demo world's",
+            /*log_x=*/true, {panel});
+  std::printf("wrote %s.png and .svg\n", flags.GetString("plot").c_str());
+}
+
 int Run(int argc, char** argv) {
   Flags flags(
       "rigloc-fusion-bench [--work-dir DIR] [--speed X] [--frames N]\n"
@@ -169,6 +207,9 @@ int Run(int argc, char** argv) {
                   "VIO factor translation sigma floor, metres per metre travelled");
   flags.AddDouble("vio-floor-per-second", SlidingWindowOptions().vio_sigma_rotation_per_second,
                   "VIO factor rotation sigma floor, radians per second");
+  flags.AddString("plot", "",
+                  "with --vio-noise: write the fused and localization ATE against the noise factor "
+                  "to PATH.png and PATH.svg");
   flags.AddString("vio-noise", "",
                   "comma-separated factors on the world's VIO white noise and yaw-bias walk; the "
                   "VIO is simulated again from the ground truth for each (empty = the world's own)");
@@ -229,6 +270,8 @@ int Run(int argc, char** argv) {
     }
     if (vio_noise_scales.empty()) vio_noise_scales.push_back(std::nullopt);
   }
+  RIGLOC_CHECK_INPUT(flags.GetString("plot").empty() || vio_noise_scales.front().has_value(),
+                     "flag --plot needs a --vio-noise sweep");
   const Workload workload = MakeWorkload("onenorth");
   {
     std::stringstream names(flags.GetString("conditions"));
@@ -268,6 +311,7 @@ int Run(int argc, char** argv) {
       "frames; vio: VIO alone from the true start); RPE over 1 s; solve: window optimization [ms]; "
       "vio: server-side time per VIO update [ms] (p50, p99); vio (3rd column): the world's own VIO "
       "(file) or its noise scaled by the factor\n");
+  if (!flags.GetString("plot").empty()) PlotSweep(flags, results);
   return 0;
 }
 

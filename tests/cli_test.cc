@@ -72,6 +72,7 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"bench/rigloc-fusion-bench --vio-floor-per-metre -0.1", 2,
              "vio_sigma_translation_per_metre = -0.1"});
   ExpectCli({"bench/rigloc-fusion-bench --vio-floor-per-second nan", 2, "vio-floor-per-second"});
+  ExpectCli({"bench/rigloc-fusion-bench --plot x", 2, "flag --plot needs a --vio-noise sweep"});
   ExpectCli({"bench/rigloc-bench --per-frame /nonexistent/dir/frames.csv", 2,
              "--per-frame: cannot write '/nonexistent/dir/frames.csv'"});
   ExpectCli({"bench/rigloc-bench --local-optimization maybe", 2, "local-optimization"});
