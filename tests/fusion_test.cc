@@ -173,6 +173,9 @@ TEST(SlidingWindow, MarginalizingTheOldestNodeApproachesTheFullBatch) {
   SlidingWindowOptions options;
   options.vio_sigma_translation_per_metre = 0;
   options.vio_sigma_rotation_per_second = 0;
+  // The batch holds the scale and bias constant over all 25 nodes: so must the window.
+  options.vio_scale_walk = 0;
+  options.yaw_rate_bias_walk = 0;
   SlidingWindowOptions batch_options = options, fixed_options = options;
   options.window_size = fixed_options.window_size = 4;
   fixed_options.marginalize_oldest = false;
@@ -246,6 +249,35 @@ TEST(SlidingWindow, EstimatesTheVioYawRateBias) {
   EXPECT_NEAR(fusion.window().yaw_rate_bias(), truth, 0.1 * std::abs(truth));
   EXPECT_EQ(plain.window().yaw_rate_bias(), 0);
   EXPECT_LT(rmse, 0.8 * rmse_plain);
+}
+
+// The VIO's scale error changes during the session (2 % for a minute, then none, as after a VIO
+// re-initialization): the scale's random walk lets the window follow it; with the walk off, a
+// window that marginalized a minute at 2 % stays near that.
+TEST(SlidingWindow, TheVioScaleFollowsAChange) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  const double duration = 240, change = 60;
+  Scenario scenario = MakeVio(duration, &rng);
+  for (VioMotion& motion : scenario.vio)
+    if (motion.timestamp_prev >= change) motion.prev_rig_from_curr_rig.translation /= 1.02;
+  PoseFusionOptions walking, frozen;
+  frozen.window.vio_scale_walk = 0;
+  PoseFusion fusion(rig, walking), fixed_scale(rig, frozen);
+  for (size_t k = 0; k < scenario.vio.size(); ++k) {
+    fusion.AddVio(scenario.vio[k]);
+    fixed_scale.AddVio(scenario.vio[k]);
+    if ((k + 1) % 30 != 0) continue;
+    const double t = scenario.vio[k].timestamp_curr;
+    const std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t), &rng);
+    fusion.AddLocalization(t, TrueWorldFromRig(t).Inverse(), rays);
+    fixed_scale.AddLocalization(t, TrueWorldFromRig(t).Inverse(), rays);
+  }
+  std::printf("VIO scale after the change (true 1): %.4f with the walk, %.4f without\n",
+              fusion.window().vio_scale(), fixed_scale.window().vio_scale());
+  EXPECT_NEAR(fusion.window().vio_scale(), 1.0, 0.005);
+  EXPECT_GT(std::abs(fixed_scale.window().vio_scale() - 1.0),
+            2 * std::abs(fusion.window().vio_scale() - 1.0));
 }
 
 TEST(PoseFusion, InvalidOptionsAreNamed) {

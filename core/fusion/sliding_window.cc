@@ -98,6 +98,7 @@ bool SlidingWindowOptions::IsValid(std::string* error) const {
   else if (!(vio_sigma_translation_per_metre >= 0)) message << "vio_sigma_translation_per_metre = " << vio_sigma_translation_per_metre << ". Violated constraint: >= 0";
   else if (!(vio_sigma_rotation_per_second >= 0)) message << "vio_sigma_rotation_per_second = " << vio_sigma_rotation_per_second << ". Violated constraint: >= 0";
   else if (!(vio_scale_sigma > 0)) message << "vio_scale_sigma = " << vio_scale_sigma << ". Violated constraint: vio_scale_sigma > 0";
+  else if (!(vio_scale_walk >= 0 && std::isfinite(vio_scale_walk))) message << "vio_scale_walk = " << vio_scale_walk << ". Violated constraint: finite and >= 0";
   else if (!(yaw_rate_bias_sigma > 0 && std::isfinite(yaw_rate_bias_sigma))) message << "yaw_rate_bias_sigma = " << yaw_rate_bias_sigma << ". Violated constraint: finite and > 0";
   else if (!(yaw_rate_bias_walk >= 0 && std::isfinite(yaw_rate_bias_walk))) message << "yaw_rate_bias_walk = " << yaw_rate_bias_walk << ". Violated constraint: finite and >= 0";
   else if (max_iterations < 1) message << "max_iterations = " << max_iterations << ". Violated constraint: max_iterations >= 1";
@@ -274,15 +275,20 @@ void SlidingWindow::MarginalizeOldest() {
   Eigen::Matrix<double, 8, 8> h_marginal =
       h.bottomRightCorner<8, 8>() - h_km * h_mm_ldlt.solve(h_km.transpose());
   Eigen::Matrix<double, 8, 1> b_marginal = b.tail<8>() - h_km * h_mm_ldlt.solve(b.head<6>());
-  // The bias walks while the window moves on: its variance grows by walk^2 dt (Woodbury on the
-  // information, H' = (H^-1 + v e e^T)^-1 = H - k H e e^T H with k = 1 / (1/v + e^T H e); the
-  // mean is kept, so b' = H' H^-1 b = b - k H e (e^T b)).
-  const double walk_variance = options_.yaw_rate_bias_walk * options_.yaw_rate_bias_walk *
-                               std::max(0.0, next.timestamp - oldest.timestamp);
-  if (options_.estimate_yaw_rate_bias && walk_variance > 0) {
-    const Eigen::Matrix<double, 8, 1> h_e = h_marginal.col(7);
-    const double k = 1 / (1 / walk_variance + h_e[7]);
-    b_marginal -= k * h_e * b_marginal[7];
+  // The scale and the bias walk while the window moves on: the variance of each grows by
+  // walk^2 dt (Woodbury on the information, H' = (H^-1 + v e e^T)^-1 = H - k H e e^T H with
+  // k = 1 / (1/v + e^T H e); the mean is kept, so b' = H' H^-1 b = b - k H e (e^T b)). Without
+  // it a session of hours would freeze both at their early estimates.
+  const double dt = std::max(0.0, next.timestamp - oldest.timestamp);
+  const struct { int index; bool estimated; double walk; } walks[] = {
+      {6, options_.estimate_vio_scale, options_.vio_scale_walk},
+      {7, options_.estimate_yaw_rate_bias, options_.yaw_rate_bias_walk}};
+  for (const auto& walk : walks) {
+    const double variance = walk.walk * walk.walk * dt;
+    if (!walk.estimated || !(variance > 0)) continue;
+    const Eigen::Matrix<double, 8, 1> h_e = h_marginal.col(walk.index);
+    const double k = 1 / (1 / variance + h_e[walk.index]);
+    b_marginal -= k * h_e * b_marginal[walk.index];
     h_marginal -= k * h_e * h_e.transpose();
   }
   // A square root of the marginal information: H = V diag(l) V^T -> rows sqrt(l_i) v_i^T, and

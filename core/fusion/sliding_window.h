@@ -41,6 +41,7 @@ struct SlidingWindowOptions {
   double vio_sigma_rotation_per_second = 0.002;  // radians per second
   bool estimate_vio_scale = true;
   double vio_scale_sigma = 0.05;
+  double vio_scale_walk = 2e-4;  // per sqrt(s), applied as nodes are marginalized
   // A yaw-rate bias of the VIO (rad/s about the rig's z; VIO yaw drifts, a gyro's bias is the
   // usual cause): one per window, prior 0 +- yaw_rate_bias_sigma, random walk
   // yaw_rate_bias_walk (rad/s per sqrt(s)) applied as nodes are marginalized.
