@@ -288,6 +288,16 @@ TEST(PoseFusion, InvalidOptionsAreNamed) {
   options = PoseFusionOptions();
   options.gate_rotation_deg = 0;
   ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); }, {"gate_rotation_deg = 0"});
+  // The VIO error model's options.
+  options = PoseFusionOptions();
+  options.window.yaw_rate_bias_sigma = 0;
+  ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); }, {"yaw_rate_bias_sigma = 0"});
+  options = PoseFusionOptions();
+  options.window.yaw_rate_bias_walk = std::nan("");
+  ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); }, {"yaw_rate_bias_walk = nan"});
+  options = PoseFusionOptions();
+  options.window.vio_scale_walk = -1;
+  ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); }, {"vio_scale_walk = -1"});
 }
 
 // Noisy localizations (0.15 m, 0.3 deg), 20 % of them wrong by 4-15 m, 1 Hz; VIO with a 2 %
