@@ -136,8 +136,9 @@ TEST_F(ServerTest, ReflectionListsServicesLikeGrpcurl) {
   EXPECT_NE(std::find(services.begin(), services.end(), "grpc.health.v1.Health"), services.end());
   // grpcurl's describe and invoke ask for the file of each listed service; every one must be
   // there (the health service's descriptors come from our own health.proto, linked in).
-  for (const std::string symbol : {"rigloc.v1.Localization", "grpc.health.v1.Health",
-                                   "grpc.health.v1.HealthCheckRequest"}) {
+  std::vector<std::string> symbols = services;
+  symbols.push_back("grpc.health.v1.HealthCheckRequest");
+  for (const std::string& symbol : symbols) {
     request.set_file_containing_symbol(symbol);
     ASSERT_TRUE(stream->Write(request));
     ASSERT_TRUE(stream->Read(&response));
