@@ -69,16 +69,12 @@ PoseFusion::PoseFusion(const RigCalibration& rig, PoseFusionOptions options)
   RIGLOC_CHECK_INPUT(options_.IsValid(&error), "fusion options: ", error);
 }
 
-Rigid3d PoseFusion::Corrected(const Rigid3d& prev_from_curr, double dt) const {
-  return window_.CorrectVio(prev_from_curr, dt);
-}
-
 FusedPose PoseFusion::AddVio(const VioMotion& motion, std::vector<FusionUpdate>* released) {
   vio_.Add(motion, "vio motion");
   const double t = motion.timestamp_curr;
   if (tracking()) {
     const Rigid3d step =
-        Corrected(motion.prev_rig_from_curr_rig, motion.timestamp_curr - motion.timestamp_prev);
+        window_.CorrectVio(motion.prev_rig_from_curr_rig, motion.timestamp_curr - motion.timestamp_prev);
     current_.world_from_rig = current_.world_from_rig * step;
     current_.timestamp = t;
     current_.seconds_since_node = t - window_.newest().timestamp;
@@ -235,7 +231,7 @@ FusionUpdate PoseFusion::Process(Pending localization) {
   }
   const Rigid3d predicted =
       newest.rig_from_world.Inverse() *
-      Corrected(motion->start_from_end, localization.timestamp - newest.timestamp);
+      window_.CorrectVio(motion->start_from_end, localization.timestamp - newest.timestamp);
   if (Consistent(predicted, *motion, localization.rig_from_world, &update)) {
     window_.AddNode(localization.timestamp, localization.rig_from_world,
                     std::move(localization.observations), *motion);
@@ -278,7 +274,7 @@ void PoseFusion::UpdateCurrent() {
   const auto since = vio_.Integrate(newest.timestamp, current_.timestamp);
   if (since) {
     current_.world_from_rig =
-        current_.world_from_rig * Corrected(since->start_from_end, current_.timestamp - newest.timestamp);
+        current_.world_from_rig * window_.CorrectVio(since->start_from_end, current_.timestamp - newest.timestamp);
     current_.metres_since_node = window_.vio_scale() * since->distance;
   }
   current_.seconds_since_node = current_.timestamp - newest.timestamp;
@@ -299,7 +295,7 @@ std::optional<PosePrior> PoseFusion::PriorFor(double timestamp, bool* predicted)
                              : std::nullopt;
       if (since) {
         world_from_rig = newest.rig_from_world.Inverse() *
-                         Corrected(since->start_from_end, timestamp - newest.timestamp);
+                         window_.CorrectVio(since->start_from_end, timestamp - newest.timestamp);
         metres = window_.vio_scale() * since->distance;
         seconds = timestamp - newest.timestamp;
       }

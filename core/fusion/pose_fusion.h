@@ -133,8 +133,6 @@ class PoseFusion {
   bool Consistent(const Pending& earlier, const Pending& later, FusionUpdate* update) const;
   bool Consistent(const Rigid3d& predicted_world_from_rig, const IntegratedMotion& motion,
                   const Rigid3d& rig_from_world, FusionUpdate* update) const;
-  // `motion` over dt seconds corrected by the window's VIO scale and yaw-rate bias.
-  Rigid3d Corrected(const Rigid3d& prev_from_curr, double dt) const;
   void Restart(std::vector<Pending> localizations, FusionUpdate* update);
   void UpdateCurrent();
   WindowSolveSummary OptimizeWindow();

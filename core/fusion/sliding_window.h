@@ -53,8 +53,9 @@ struct SlidingWindowOptions {
   // same cost and gradient), instead of one Ceres block per ray.
   bool one_block_per_node = true;
   // A node leaving the window is marginalized: its rays, its VIO link and the prior it carried
-  // become a Gaussian prior on the next node and the VIO scale (Schur complement at the current
-  // estimate). false: the next node is held fixed instead, as if its estimate were exact.
+  // become a Gaussian prior on the next node, the VIO scale and yaw-rate bias (Schur complement
+  // at the current estimate). false: the next node is held fixed instead, as if its estimate
+  // were exact.
   bool marginalize_oldest = true;
 
   bool IsValid(std::string* error) const;
