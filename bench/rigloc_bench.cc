@@ -66,9 +66,9 @@ void PrintTable(const std::vector<Row>& rows) {
 
 int Run(int argc, char** argv) {
   Flags flags(
-      "rigloc-bench [--workload onenorth|robotcar|all] [--work-dir DIR] [--frames N]\n"
+      "rigloc-bench [--workload onenorth|onenorth-dense|robotcar|all] [--work-dir DIR] [--frames N]\n"
       "Runs all localization modes on the same frames and prints one table.");
-  flags.AddString("workload", "all", "onenorth, robotcar or all");
+  flags.AddString("workload", "all", "onenorth, onenorth-dense, robotcar or all");
   flags.AddString("work-dir", "out/bench", "cache for worlds and maps");
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
   flags.AddString("modes", "rig,active-search-gc,exhaustive,active-search-mono",
@@ -86,7 +86,7 @@ int Run(int argc, char** argv) {
   }
   std::vector<std::string> workloads;
   if (flags.GetString("workload") == "all")
-    workloads = {"onenorth", "robotcar"};
+    workloads = {"onenorth", "onenorth-dense", "robotcar"};
   else
     workloads = {flags.GetString("workload")};
   std::vector<LocalizationMode> modes;

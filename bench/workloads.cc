@@ -31,6 +31,13 @@ Workload MakeWorkload(const std::string& name) {
   if (name == "onenorth") {
     workload.sim.conditions = {"sunny", "overcast"};
     workload.map.num_words = 2048;
+  } else if (name == "onenorth-dense") {
+    // The demo world's loop and rig with four times the mapped structure, so that a camera
+    // sees about the ~600 features the Active Search issue names (the demo world's cap).
+    workload.sim.conditions = {"sunny", "overcast"};
+    workload.sim.facade_density = 2.4;
+    workload.sim.ground_density = 0.6;
+    workload.map.num_words = 2048;
   } else if (name == "robotcar") {
     workload.sim.rig_layout = "left-rear-right";
     workload.sim.loop_length = 600;
@@ -44,7 +51,7 @@ Workload MakeWorkload(const std::string& name) {
     workload.map.num_words = 8192;
     workload.map.max_descriptors_per_point = 8;
   } else {
-    ThrowInputError("workload '", name, "' is unknown (onenorth, robotcar)");
+    ThrowInputError("workload '", name, "' is unknown (onenorth, onenorth-dense, robotcar)");
   }
   return workload;
 }
