@@ -55,6 +55,7 @@ struct Result {
   double vio_noise_scale = 1;
   TrajectoryMetrics fused, localization, vio;
   double localized_percent = 0;
+  double fusion_bound_m = 0;  // CausalFusionAteBound for this VIO noise and localization ATE
   std::vector<double> localization_ms, comparisons, solve_ms;
   v1::SessionStats stats;
 };
@@ -93,7 +94,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   const double t_end = traversal.frames[num_frames - 1].timestamp;
   const double t0 = traversal.vio.front().timestamp_prev;
   const auto start = std::chrono::steady_clock::now();
-  size_t next_frame = 0, next_gps = 0;
+  size_t next_frame = 0, next_gps = 0, motions = 0;
   Progress progress("fusion " + variant.name + " " + condition, num_frames);
   v1::SessionRequest request;
   for (const VioMotion& motion : traversal.vio) {
@@ -112,6 +113,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
     request.Clear();
     ToProto(motion, request.mutable_vio());
     manager.Handle(opened.session, request);
+    ++motions;
     while (next_frame < num_frames &&
            traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
       request.Clear();
@@ -151,6 +153,12 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   result.fused = EvaluateTrajectory("fused", truth, fused);
   result.localization = EvaluateTrajectory("localization", truth, localizations);
   result.vio = EvaluateTrajectory("vio-only", truth, IntegrateVio(truth.front(), traversal.vio));
+  // The best causal fusion of this VIO's white noise with localizations of this ATE, at the
+  // mean number of VIO steps per localization (unlocalized frames widen it).
+  if (!localizations.empty() && result.localization.ate_rmse_m > 0)
+    result.fusion_bound_m = CausalFusionAteBound(
+        sim.vio_translation_noise * vio_noise_scale.value_or(1.0), result.localization.ate_rmse_m,
+        std::max(1.0, static_cast<double>(motions) / localizations.size()));
   return result;
 }
 
@@ -294,21 +302,22 @@ int Run(int argc, char** argv) {
         results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
                                      condition, flags.GetDouble("speed"), flags.GetInt("frames"),
                                      window, workload.sim, vio_noise_scale));
-  std::printf("\n%-10s %-9s %5s | %8s %8s %8s %8s | %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
-              "variant", "cond", "vio", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "vioATE",
+  std::printf("\n%-10s %-9s %5s | %8s %8s %8s %8s | %8s %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
+              "variant", "cond", "vio", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "bound", "vioATE",
               "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");
   for (const Result& r : results)
     std::printf(
-        "%-10s %-9s %5s | %8.3f %8.3f %8.3f %8.3f | %8.3f %8.2f | %6.1f %7.2f %8.0f | %7.2f %7.2f | "
+        "%-10s %-9s %5s | %8.3f %8.3f %8.3f %8.3f | %8.3f %8.3f %8.2f | %6.1f %7.2f %8.0f | %7.2f %7.2f | "
         "%7.3f %7.3f\n",
         r.variant.c_str(), r.condition.c_str(), r.vio_noise.c_str(), r.fused.ate_rmse_m, r.fused.ate_first_quarter_m,
         r.fused.ate_last_quarter_m, r.fused.rpe_translation_rmse_m, r.localization.ate_rmse_m,
-        r.vio.ate_rmse_m, r.localized_percent, Percentile(r.localization_ms, 0.5),
+        r.fusion_bound_m, r.vio.ate_rmse_m, r.localized_percent, Percentile(r.localization_ms, 0.5),
         Percentile(r.comparisons, 0.5), Percentile(r.solve_ms, 0.5), Percentile(r.solve_ms, 0.99),
         r.stats.vio_update_ms_median(), r.stats.vio_update_ms_p99());
   std::printf(
       "ATE: horizontal RMSE [m] vs camera-rate ground truth (fused: every VIO update; loc: localized "
-      "frames; vio: VIO alone from the true start); RPE over 1 s; solve: window optimization [ms]; "
+      "frames; vio: VIO alone from the true start); bound: the best causal fusion's ATE for this "
+      "VIO white noise and locATE (CausalFusionAteBound); RPE over 1 s; solve: window optimization [ms]; "
       "vio: server-side time per VIO update [ms] (p50, p99); vio (3rd column): the world's own VIO "
       "(file) or its noise scaled by the factor\n");
   if (!flags.GetString("plot").empty()) PlotSweep(flags, results);

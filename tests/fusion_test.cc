@@ -3,6 +3,7 @@
 
 #include <random>
 
+#include "core/eval/trajectory.h"
 #include "core/fusion/pose_fusion.h"
 #include "core/fusion/vio_buffer.h"
 #include "tests/test_support.h"
@@ -444,6 +445,53 @@ TEST(PoseFusion, BadLocalizationAndGpsInput) {
   PosePrior gps;
   gps.position_uncertainty = -1;
   ExpectInputError([&] { fusion.AddGps(1, gps); }, {"gps fix"});
+}
+
+// The causal-fusion bound (quoted against the fused ATE in docs/BENCHMARKS.md) against a Kalman
+// filter run on its model: a 2D random walk with white VIO noise per step and localizations
+// with white errors every k steps. The filter's camera-rate RMSE matches the bound, and an
+// estimator that only resets to each localization stays above it.
+TEST(FusionBound, IsTheKalmanFilterOfTheModel) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  struct Case { double vio, loc; int k; } cases[] = {{0.005, 0.015, 30}, {0.005, 0.015, 1}, {0.005, 0.1, 10}, {0.0005, 0.015, 30}};
+  for (const Case& c : cases) {
+    const double r = c.loc * c.loc / 2, q = c.vio * c.vio;
+    double truth[2] = {0, 0}, estimate[2] = {0, 0}, reset[2] = {0, 0}, variance = r;
+    double squared = 0, reset_squared = 0;
+    size_t count = 0;
+    for (int step = 1; step <= 300000; ++step) {
+      // The step's motion less the VIO's measurement of it: the estimate moves by the VIO's
+      // motion, so only this difference (white, c.vio per axis) separates the two.
+      for (int axis = 0; axis < 2; ++axis) truth[axis] += c.vio * normal(rng);
+      variance += q;
+      if (step % c.k == 0) {
+        const double gain = variance / (variance + r);
+        for (int axis = 0; axis < 2; ++axis) {
+          const double measured = truth[axis] + std::sqrt(r) * normal(rng);
+          estimate[axis] += gain * (measured - estimate[axis]);
+          reset[axis] = measured;
+        }
+        variance *= 1 - gain;
+      }
+      if (step > 1000) {
+        for (int axis = 0; axis < 2; ++axis) {
+          squared += (estimate[axis] - truth[axis]) * (estimate[axis] - truth[axis]);
+          reset_squared += (reset[axis] - truth[axis]) * (reset[axis] - truth[axis]);
+        }
+        ++count;
+      }
+    }
+    const double filter = std::sqrt(squared / count), bound = CausalFusionAteBound(c.vio, c.loc, c.k);
+    std::printf("vio %.4f loc %.3f k %d: bound %.4f, filter %.4f, reset-only %.4f\n", c.vio, c.loc,
+                c.k, bound, filter, std::sqrt(reset_squared / count));
+    EXPECT_NEAR(filter / bound, 1.0, 0.04);
+    EXPECT_GT(std::sqrt(reset_squared / count), bound);
+  }
+  EXPECT_THROW(CausalFusionAteBound(0, 0.015, 30), InputError);
+  EXPECT_THROW(CausalFusionAteBound(0.005, -1, 30), InputError);
+  EXPECT_THROW(CausalFusionAteBound(0.005, 0.015, 0.5), InputError);
+  EXPECT_THROW(CausalFusionAteBound(0.005, std::nan(""), 30), InputError);
 }
 
 }  // namespace

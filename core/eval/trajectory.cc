@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "core/eval/evaluation.h"
+#include "core/util/error.h"
 #include "core/io/binary_io.h"
 
 namespace rigloc {
@@ -227,6 +228,22 @@ void PlotTrajectories(const std::string& path_without_extension, const std::stri
   svg << "</svg>\n";
   cv::imwrite(path_without_extension + ".png", image);
   WriteFileAtomically(path_without_extension + ".svg", svg.str());
+}
+
+double CausalFusionAteBound(double vio_step_sigma_m, double localization_ate_m,
+                            double steps_per_localization) {
+  RIGLOC_CHECK_INPUT(vio_step_sigma_m > 0 && std::isfinite(vio_step_sigma_m),
+                     "fusion bound: the VIO noise per step must be > 0, got ", vio_step_sigma_m);
+  RIGLOC_CHECK_INPUT(localization_ate_m > 0 && std::isfinite(localization_ate_m),
+                     "fusion bound: the localization ATE must be > 0, got ", localization_ate_m);
+  RIGLOC_CHECK_INPUT(steps_per_localization >= 1 && std::isfinite(steps_per_localization),
+                     "fusion bound: the VIO steps per localization must be >= 1, got ",
+                     steps_per_localization);
+  const double r = localization_ate_m * localization_ate_m / 2;  // per axis
+  const double s2 = vio_step_sigma_m * vio_step_sigma_m;
+  const double q = steps_per_localization * s2;
+  const double p = (-q + std::sqrt(q * q + 4 * q * r)) / 2;  // P^2 + q P - q r = 0
+  return std::sqrt(2 * (p + s2 * (steps_per_localization - 1) / 2));
 }
 
 }  // namespace rigloc

@@ -40,6 +40,17 @@ std::vector<StampedPose> IntegrateVio(const StampedPose& start, const std::vecto
 
 std::string FormatTrajectoryTable(const std::vector<TrajectoryMetrics>& metrics);
 
+// The smallest horizontal ATE a causal fusion can reach over its camera-rate poses, when the
+// position is a random walk driven by the VIO's white noise (`vio_step_sigma_m` per VIO step
+// and axis) and a localization with independent errors (horizontal RMSE `localization_ate_m`)
+// arrives every `steps_per_localization` steps: the steady-state Kalman filter of that model,
+// its variance right after a localization P = (P + k s^2) r / (P + k s^2 + r), averaged with
+// the j s^2 (j < k) the VIO adds until the next. A scale error, a bias, rotation noise and
+// correlated localization errors only add to it. Throws InputError unless the noise and the
+// ATE are > 0 and the steps >= 1.
+double CausalFusionAteBound(double vio_step_sigma_m, double localization_ate_m,
+                            double steps_per_localization);
+
 struct PlottedTrajectory {
   const TrajectoryMetrics* metrics;
   const std::vector<StampedPose>* poses;
