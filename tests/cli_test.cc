@@ -139,6 +139,21 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({fusion + " --fused " + dir + "/gt.txt --vio " + dir + "/est.txt", 2, "est.txt:1"});
   ExpectCli({fusion + " --fused " + dir + "/gt.txt --rpe-delta 0", 2, "--rpe-delta"});
   ExpectCli({fusion + " --fused " + dir + "/missing.tum", 2, "missing.tum"});
+  {
+    // Good files: the table, and the bound of the best causal fusion from the VIO's sigmas and
+    // the localizations (60 motions, 3 localizations: every 20).
+    std::ofstream truth(dir + "/line.txt"), fused_poses(dir + "/fused.txt"), loc(dir + "/loc.txt"), vio(dir + "/vio.txt");
+    for (int i = 0; i <= 60; ++i) {
+      const double t = i / 30.0, x = 0.3 * i;
+      truth << t << " " << x << " 0 0 0 0 0 1\n";
+      fused_poses << t << " " << x + 0.02 << " 0 0 0 0 0 1\n";
+      if (i % 20 == 10) loc << t << " " << x << " 0.01 0 0 0 0 1\n";
+      if (i > 0) vio << (i - 1) / 30.0 << " " << t << " 0.3 0 0 1 0 0 0 0.005 0.0002\n";
+    }
+  }
+  ExpectCli({"tools/rigloc/rigloc eval fusion --groundtruth " + dir + "/line.txt --fused " + dir +
+                 "/fused.txt --localization " + dir + "/loc.txt --vio " + dir + "/vio.txt",
+             0, "with localizations of this ATE every 20.0 motions (fused: 0.020 m)"});
   // rigloc localize --prior: one prior per frame, in the GPS file format.
   const auto& small = test::GetSmallWorld();
   std::ofstream(dir + "/one_gps.txt") << "0 0 0 0 90 10 5\n";
