@@ -9,8 +9,8 @@
 #include <sstream>
 
 #include "core/eval/evaluation.h"
-#include "core/util/error.h"
 #include "core/io/binary_io.h"
+#include "core/util/error.h"
 
 namespace rigloc {
 namespace {
