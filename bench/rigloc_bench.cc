@@ -32,6 +32,7 @@ struct Row {
   std::string mode, condition;
   EvaluationSummary summary;
   std::vector<double> latency_ms, localized_latency_ms, rays_ms, words_ms, matching_ms, ransac_ms;
+  std::vector<double> unshared_ms;  // latency less the rays and words every mode computes alike
   std::vector<double> features_matched, comparisons, iterations, matches;
 };
 
@@ -168,6 +169,7 @@ int Run(int argc, char** argv) {
           }
           row.rays_ms.push_back(s.time_rays_ms);
           row.words_ms.push_back(s.time_words_ms);
+          row.unshared_ms.push_back(s.time_total_ms - s.time_words_ms - s.time_rays_ms);
           row.matching_ms.push_back(s.time_matching_ms);
           row.ransac_ms.push_back(s.time_ransac_ms + s.time_refine_ms);
           row.features_matched.push_back(static_cast<double>(s.features_matched));
@@ -198,17 +200,19 @@ int Run(int argc, char** argv) {
   }
   PrintTable(rows);
   // Ratios against the baselines measured in the same run (medians).
-  std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets), same run:\n");
+  std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets; of the medians "
+              "without the rays and words all modes share), same run:\n");
   for (const auto& r : rows) {
     if (r.mode != "rig" && r.mode != "rig+prior") continue;
     const bool prior = r.mode == "rig+prior";
     for (const auto& b : rows) {
       if (b.summary.name != r.summary.name || b.condition != r.condition || b.mode == r.mode) continue;
       if ((b.mode.find("+prior") != std::string::npos) != prior) continue;
-      std::printf("  %-9s %-9s %-18s %6.2fx (%5.2fx)   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
+      std::printf("  %-9s %-9s %-18s %6.2fx (%5.2fx; unshared %5.2fx)   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
                   r.summary.name.c_str(), r.condition.c_str(), b.mode.c_str(),
                   Median(b.latency_ms) / std::max(1e-9, Median(r.latency_ms)),
                   Mean(b.latency_ms) / std::max(1e-9, Mean(r.latency_ms)),
+                  Median(b.unshared_ms) / std::max(1e-9, Median(r.unshared_ms)),
                   r.summary.class_percentages[2], b.summary.class_percentages[2]);
     }
   }
