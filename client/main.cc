@@ -232,7 +232,8 @@ int Session(const Flags& flags) {
                 stats.window_solve_ms_median(), stats.vio_update_ms_median(),
                 stats.vio_update_ms_p99());
   if (!report.vio_latency_ms.empty())
-    std::printf("VIO update round trip: median %.3f ms, p99 %.3f ms (%zu updates)\n",
+    std::printf("VIO update round trip (this client, network and scheduling included; the server's "
+                "own time is above): median %.3f ms, p99 %.3f ms (%zu updates)\n",
                 Percentile(report.vio_latency_ms, 0.5), Percentile(report.vio_latency_ms, 0.99),
                 report.vio_latency_ms.size());
   std::printf("wrote %s/{fused.tum,localization.tum,frames.csv,vio_latency_ms.txt}\n",
