@@ -453,19 +453,19 @@ int EvalFusion(const std::vector<std::string>& args) {
   for (size_t k = 0; k < poses.size(); ++k)
     metrics.push_back(EvaluateTrajectory(names[k], ground_truth, poses[k], delta));
   std::cout << FormatTrajectoryTable(metrics);
-  if (!motions.empty() && names.size() >= 2 && names[1] == "localization" && poses[1].size() > 0 &&
-      metrics[1].ate_rmse_m > 0) {
+  if (!motions.empty() && names[1] == "localization" && metrics[1].ate_rmse_m > 0) {
     // The best any causal fusion can do with this VIO's white noise (its median sigma per
     // motion) and localizations of this ATE, at the mean number of motions per localization.
     std::vector<double> sigmas;
     for (const VioMotion& motion : motions)
       if (motion.timestamp_curr <= ground_truth.back().timestamp + 1e-6) sigmas.push_back(motion.sigma_translation);
-    if (!sigmas.empty() && Percentile(sigmas, 0.5) > 0) {
+    const double sigma = sigmas.empty() ? 0.0 : Percentile(sigmas, 0.5);
+    if (sigma > 0) {
       const double steps = std::max(1.0, static_cast<double>(sigmas.size()) / poses[1].size());
       std::printf("bound: %.3f m, the ATE of the best causal fusion of this VIO (%.4f m per motion) "
                   "with localizations of this ATE every %.1f motions (fused: %.3f m)\n",
-                  CausalFusionAteBound(Percentile(sigmas, 0.5), metrics[1].ate_rmse_m, steps), Percentile(sigmas, 0.5),
-                  steps, metrics[0].ate_rmse_m);
+                  CausalFusionAteBound(sigma, metrics[1].ate_rmse_m, steps), sigma, steps,
+                  metrics[0].ate_rmse_m);
     }
   }
   if (!flags.GetString("out-dir").empty()) {
