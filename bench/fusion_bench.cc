@@ -1,5 +1,5 @@
 // rigloc-fusion-bench: streams the onenorth (demo) world's traversals through the server's
-// SessionManager in-process, paced at --speed times real time, and prints per variant and
+// SessionRegistry in-process, paced at --speed times real time, and prints per variant and
 // condition: ATE / RPE of the fused, localization-only and VIO-only trajectories, the
 // localizations' rate, latency and comparisons, window optimization times and the server-side
 // time per VIO update (docs/BENCHMARKS.md). Variants: the full fusion, without the VIO scale
@@ -28,7 +28,7 @@
 #include "core/util/strings.h"
 #include "core/util/logging.h"
 #include "proto/convert.h"
-#include "server/session_manager.h"
+#include "server/session_registry.h"
 
 namespace rigloc {
 namespace {
@@ -82,12 +82,13 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   options.fusion.window.estimate_vio_scale = variant.scale;
   options.fusion.window.estimate_yaw_rate_bias = variant.bias;
   options.fusion.predict_prior = variant.predicted_prior;
-  SessionManager manager(localizer, std::nullopt, options);
+  SessionRegistry manager(localizer, std::nullopt, options);
+  const StreamId stream = manager.NewStream();
   auto sink = std::make_shared<CollectingSink>();
   v1::OpenSession open;
   open.set_vehicle_id("bench");
   ToProto(traversal.rig, open.mutable_rig());
-  const auto opened = manager.Open(open, sink);
+  const auto opened = manager.Open(open, "bench", stream, sink);
   RIGLOC_CHECK_INPUT(opened.session != nullptr, "bench session: ", opened.error);
   const size_t num_frames = max_frames > 0 ? std::min(max_frames, traversal.frames.size())
                                            : traversal.frames.size();
@@ -108,17 +109,17 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
       request.Clear();
       request.mutable_gps()->set_timestamp(gps.timestamp);
       ToProto(gps, request.mutable_gps()->mutable_prior());
-      manager.Handle(opened.session, request);
+      opened.session->Handle(stream, request);
     }
     request.Clear();
     ToProto(motion, request.mutable_vio());
-    manager.Handle(opened.session, request);
+    opened.session->Handle(stream, request);
     ++motions;
     while (next_frame < num_frames &&
            traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
       request.Clear();
       ToProto(traversal.frames[next_frame++], request.mutable_frame());
-      manager.Handle(opened.session, request);
+      opened.session->Handle(stream, request);
       progress.Update(next_frame);
     }
     if (speed == 0) manager.WaitIdle();
@@ -134,7 +135,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   }
   result.variant = variant.name;
   result.condition = condition;
-  result.stats = SessionManager::Stats(*opened.session);
+  result.stats = opened.session->Stats();
   std::vector<StampedPose> fused, localizations;
   std::lock_guard<std::mutex> lock(sink->mutex);
   for (const auto& response : sink->responses) {

@@ -199,6 +199,9 @@ int Session(const Flags& flags) {
   options.linger_s = flags.GetDouble("linger");
   options.verbose = flags.GetBool("verbose");
   options.slack_s = flags.GetDouble("timeout");
+  RIGLOC_CHECK_INPUT(flags.GetInt("reconnects") >= 0 && flags.GetInt("reconnects") <= 1000,
+                     "flag --reconnects must be within 0..1000, got ", flags.GetInt("reconnects"));
+  options.max_reconnects = static_cast<size_t>(flags.GetInt("reconnects"));
   const size_t num_frames = FramesToReplay(traversal, options.max_frames);
   Progress progress("session " + options.vehicle + " " + flags.GetString("query"), num_frames);
   options.on_frame_sent = [&](size_t sent) { progress.Update(sent); };
@@ -217,10 +220,10 @@ int Session(const Flags& flags) {
   }
   const auto& stats = report.closed.stats();
   std::printf("session %s (%s): sent %zu frames, %zu VIO motions; %zu frame results, %zu fused "
-              "poses (+%zu from GPS), %zu errors\n",
+              "poses (+%zu from GPS), %zu errors, %zu reconnects\n",
               options.vehicle.c_str(), report.resumed ? "resumed" : "new", report.frames_sent,
               report.vio_sent, report.frame_stats.size(), report.fused.size(), report.gps_poses,
-              report.errors);
+              report.errors, report.reconnects);
   std::printf("fusion:");
   for (const auto& [name, count] : report.decisions) std::printf(" %s %zu", name.c_str() + 16, count);
   std::printf("\n");
@@ -420,6 +423,9 @@ int main(int argc, char** argv) {
     flags.AddBool("gps", true, "send the traversal's GPS fixes (gps.txt)");
     flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
     flags.AddBool("resume", false, "resume the vehicle's session (open without the rig)");
+    flags.AddInt("reconnects", 5,
+                 "reconnect at most this often when the server drains or goes away, going on "
+                 "where the replay was (0: never)");
     flags.AddInt("detach-after-frames", 0, "end the stream without closing after N frames (0 = close at the end)");
     flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
     flags.AddBool("verbose", false, "print every frame result");

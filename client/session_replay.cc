@@ -22,6 +22,12 @@ size_t FramesToReplay(const QueryTraversal& traversal, size_t max_frames) {
   return max_frames > 0 ? std::min(traversal.frames.size(), max_frames) : traversal.frames.size();
 }
 
+namespace {
+
+double Seconds(std::chrono::steady_clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+}  // namespace
+
 ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& traversal,
                            const ReplayOptions& options, const std::atomic<bool>* stop) {
   using Clock = std::chrono::steady_clock;
@@ -34,140 +40,179 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   const double t0 = traversal.vio.empty() ? 0 : traversal.vio.front().timestamp_prev;
   const double t_end = num_frames > 0 ? traversal.frames[num_frames - 1].timestamp + 1e-9 : t0;
   const double replay_s = options.speed > 0 ? (t_end + 1.0 - t0) / options.speed : 0;
-  grpc::ClientContext context;
-  context.set_deadline(std::chrono::system_clock::now() +
-                       std::chrono::microseconds(static_cast<long long>(
-                           (replay_s + options.linger_s + options.slack_s) * 1e6)));
-  auto stream = stub.Session(&context);
+  const auto call_end = wall_start + std::chrono::microseconds(static_cast<long long>(
+                                         (replay_s + options.linger_s + options.slack_s) * 1e6));
 
   std::mutex mutex;
   std::map<double, Clock::time_point> vio_sent, frame_sent;
-  std::thread reader([&] {
-    v1::SessionResponse response;
-    while (stream->Read(&response)) {
-      const auto now = Clock::now();
-      std::lock_guard<std::mutex> lock(mutex);
-      switch (response.message_case()) {
-        case v1::SessionResponse::kOpened:
-          report.opened = true;
-          report.resumed = response.opened().resumed();
-          break;
-        case v1::SessionResponse::kFused: {
-          const auto& pose = response.fused();
-          auto it = vio_sent.find(pose.timestamp());
-          if (it != vio_sent.end()) {
-            report.vio_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
-            vio_sent.erase(it);
-          }
-          if (pose.source() == v1::POSE_SOURCE_FUSED)
-            report.fused.push_back({pose.timestamp(), FromProto(pose.world_from_rig(), "fused")});
-          if (pose.source() == v1::POSE_SOURCE_GPS) ++report.gps_poses;
-          break;
-        }
-        case v1::SessionResponse::kFrame: {
-          const auto& frame = response.frame();
-          const auto& localization = frame.localization();
-          auto it = frame_sent.find(localization.timestamp());
-          if (it != frame_sent.end()) {
-            report.frame_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
-            // Earlier frames still listed were dropped by the server: they get no result.
-            frame_sent.erase(frame_sent.begin(), std::next(it));
-          }
-          FrameStats stats;
-          stats.timestamp = localization.timestamp();
-          stats.status = v1::LocalizationStatus_Name(localization.status());
-          stats.runtime_ms = localization.stats().time_total_ms();
-          stats.num_features = localization.stats().num_features();
-          stats.num_matches = localization.stats().num_matches();
-          stats.num_inliers = localization.stats().num_inliers();
-          report.frame_stats.push_back(stats);
-          ++report.decisions[v1::FusionDecision_Name(frame.fusion())];
-          if (options.verbose)
-            std::fprintf(stderr, "%s frame t=%.3f: %s (%s), prior %s, fusion %s, deviation %.2f m %.2f deg\n",
-                         options.vehicle.c_str(), localization.timestamp(),
-                         v1::LocalizationStatus_Name(localization.status()).c_str() + 20,
-                         localization.reason().c_str(),
-                         v1::PriorSource_Name(frame.prior()).c_str() + 13,
-                         v1::FusionDecision_Name(frame.fusion()).c_str() + 16,
-                         frame.position_deviation_m(), frame.rotation_deviation_deg());
-          if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED)
-            report.localizations.push_back({localization.timestamp(),
-                                            FromProto(localization.world_from_rig(), "localization")});
-          break;
-        }
-        case v1::SessionResponse::kError:
-          ++report.errors;
-          std::fprintf(stderr, "rigloc-client: %s: session error: %s\n", options.vehicle.c_str(),
-                       response.error().message().c_str());
-          break;
-        case v1::SessionResponse::kClosed:
-          report.has_closed = true;
-          report.closed = response.closed();
-          break;
-        default:
-          break;
-      }
-    }
-  });
-
-  v1::SessionRequest request;
-  auto* open = request.mutable_open();
-  open->set_vehicle_id(options.vehicle);
-  if (!options.resume) ToProto(traversal.rig, open->mutable_rig());
-  open->mutable_options()->set_mode(options.mode);
-  bool ok = stream->Write(request);
-
+  // Where the replay stands; it goes on from here after a reconnect.
+  size_t next_vio = 0, next_frame = 0, next_gps = 0;
   const auto start = Clock::now();
-  size_t next_frame = 0, next_gps = 0;
-  for (size_t k = 0; ok && !stopped() && k < traversal.vio.size(); ++k) {
-    const VioMotion& motion = traversal.vio[k];
-    if (motion.timestamp_curr > t_end + 1.0) break;  // a second of VIO beyond the last frame
-    if (options.speed > 0)
-      std::this_thread::sleep_until(
-          start + std::chrono::microseconds(static_cast<long long>((motion.timestamp_curr - t0) / options.speed * 1e6)));
-    while (options.gps && next_gps < traversal.gps.size() &&
-           traversal.gps[next_gps].timestamp <= motion.timestamp_curr + 1e-9) {
-      const GpsPrior& gps = traversal.gps[next_gps++];
+  bool first_connection = true;
+  while (true) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() +
+                         std::chrono::duration_cast<std::chrono::system_clock::duration>(
+                             call_end - Clock::now()));
+    // After a drain the server (or the proxy's next replica) may take a moment to accept.
+    if (!first_connection) context.set_wait_for_ready(true);
+    auto stream = stub.Session(&context);
+    std::atomic<bool> reconnect_asked{false};
+    std::thread reader([&] {
+      v1::SessionResponse response;
+      while (stream->Read(&response)) {
+        const auto now = Clock::now();
+        std::lock_guard<std::mutex> lock(mutex);
+        switch (response.message_case()) {
+          case v1::SessionResponse::kOpened:
+            report.opened = true;
+            report.resumed = response.opened().resumed();
+            break;
+          case v1::SessionResponse::kFused: {
+            const auto& pose = response.fused();
+            auto it = vio_sent.find(pose.timestamp());
+            if (it != vio_sent.end()) {
+              report.vio_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
+              vio_sent.erase(it);
+            }
+            if (pose.source() == v1::POSE_SOURCE_FUSED)
+              report.fused.push_back({pose.timestamp(), FromProto(pose.world_from_rig(), "fused")});
+            if (pose.source() == v1::POSE_SOURCE_GPS) ++report.gps_poses;
+            break;
+          }
+          case v1::SessionResponse::kFrame: {
+            const auto& frame = response.frame();
+            const auto& localization = frame.localization();
+            auto it = frame_sent.find(localization.timestamp());
+            if (it != frame_sent.end()) {
+              report.frame_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
+              // Earlier frames still listed were dropped by the server: they get no result.
+              frame_sent.erase(frame_sent.begin(), std::next(it));
+            }
+            FrameStats stats;
+            stats.timestamp = localization.timestamp();
+            stats.status = v1::LocalizationStatus_Name(localization.status());
+            stats.runtime_ms = localization.stats().time_total_ms();
+            stats.num_features = localization.stats().num_features();
+            stats.num_matches = localization.stats().num_matches();
+            stats.num_inliers = localization.stats().num_inliers();
+            report.frame_stats.push_back(stats);
+            ++report.decisions[v1::FusionDecision_Name(frame.fusion())];
+            if (options.verbose)
+              std::fprintf(stderr, "%s frame t=%.3f: %s (%s), prior %s, fusion %s, deviation %.2f m %.2f deg\n",
+                           options.vehicle.c_str(), localization.timestamp(),
+                           v1::LocalizationStatus_Name(localization.status()).c_str() + 20,
+                           localization.reason().c_str(),
+                           v1::PriorSource_Name(frame.prior()).c_str() + 13,
+                           v1::FusionDecision_Name(frame.fusion()).c_str() + 16,
+                           frame.position_deviation_m(), frame.rotation_deviation_deg());
+            if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED)
+              report.localizations.push_back({localization.timestamp(),
+                                              FromProto(localization.world_from_rig(), "localization")});
+            break;
+          }
+          case v1::SessionResponse::kDeferred:
+            // The fusion's decision on a frame that was ahead of the VIO.
+            ++report.decisions[v1::FusionDecision_Name(response.deferred().fusion())];
+            ++report.deferred_decisions;
+            break;
+          case v1::SessionResponse::kError:
+            ++report.errors;
+            std::fprintf(stderr, "rigloc-client: %s: session error: %s\n", options.vehicle.c_str(),
+                         response.error().message().c_str());
+            break;
+          case v1::SessionResponse::kClosed:
+            report.has_closed = true;
+            report.closed = response.closed();
+            if (response.closed().reconnect()) reconnect_asked = true;
+            break;
+          default:
+            break;
+        }
+      }
+    });
+
+    v1::SessionRequest request;
+    auto* open = request.mutable_open();
+    open->set_vehicle_id(options.vehicle);
+    // A reconnect may land on a server that does not hold the session: send the rig (a server
+    // that does resumes it, since the rig is equal).
+    if (!(options.resume && first_connection)) ToProto(traversal.rig, open->mutable_rig());
+    open->mutable_options()->set_mode(options.mode);
+    bool ok = stream->Write(request);
+
+    bool replay_done = false;
+    for (; ok && !stopped() && !reconnect_asked && next_vio < traversal.vio.size(); ++next_vio) {
+      const VioMotion& motion = traversal.vio[next_vio];
+      if (motion.timestamp_curr > t_end + 1.0) break;  // a second of VIO beyond the last frame
+      if (options.speed > 0)
+        std::this_thread::sleep_until(
+            start + std::chrono::microseconds(static_cast<long long>((motion.timestamp_curr - t0) / options.speed * 1e6)));
+      while (options.gps && next_gps < traversal.gps.size() &&
+             traversal.gps[next_gps].timestamp <= motion.timestamp_curr + 1e-9) {
+        const GpsPrior& gps = traversal.gps[next_gps++];
+        request.Clear();
+        request.mutable_gps()->set_timestamp(gps.timestamp);
+        ToProto(gps, request.mutable_gps()->mutable_prior());
+        ok = ok && stream->Write(request);
+      }
       request.Clear();
-      request.mutable_gps()->set_timestamp(gps.timestamp);
-      ToProto(gps, request.mutable_gps()->mutable_prior());
-      ok = ok && stream->Write(request);
-    }
-    request.Clear();
-    ToProto(motion, request.mutable_vio());
-    {
-      std::lock_guard<std::mutex> lock(mutex);
-      vio_sent[motion.timestamp_curr] = Clock::now();
-    }
-    ok = ok && stream->Write(request);
-    ++report.vio_sent;
-    while (next_frame < num_frames &&
-           traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
-      request.Clear();
-      ToProto(traversal.frames[next_frame], request.mutable_frame());
+      ToProto(motion, request.mutable_vio());
       {
         std::lock_guard<std::mutex> lock(mutex);
-        frame_sent[traversal.frames[next_frame].timestamp] = Clock::now();
+        vio_sent[motion.timestamp_curr] = Clock::now();
       }
-      ++next_frame;
       ok = ok && stream->Write(request);
-      ++report.frames_sent;
-      if (options.on_frame_sent) options.on_frame_sent(report.frames_sent);
+      ++report.vio_sent;
+      while (next_frame < num_frames &&
+             traversal.frames[next_frame].timestamp <= motion.timestamp_curr + 1e-9) {
+        request.Clear();
+        ToProto(traversal.frames[next_frame], request.mutable_frame());
+        {
+          std::lock_guard<std::mutex> lock(mutex);
+          frame_sent[traversal.frames[next_frame].timestamp] = Clock::now();
+        }
+        ++next_frame;
+        ok = ok && stream->Write(request);
+        ++report.frames_sent;
+        if (options.on_frame_sent) options.on_frame_sent(report.frames_sent);
+      }
+      if (options.detach_after_frames > 0 && report.frames_sent >= options.detach_after_frames) {
+        ++next_vio;
+        break;
+      }
     }
-    if (options.detach_after_frames > 0 && report.frames_sent >= options.detach_after_frames) break;
+    replay_done = !reconnect_asked && (next_vio >= traversal.vio.size() ||
+                                       traversal.vio[next_vio].timestamp_curr > t_end + 1.0 ||
+                                       options.detach_after_frames > 0);
+    if (replay_done && !stopped()) {
+      // Let the last localizations come back before closing.
+      std::this_thread::sleep_for(std::chrono::milliseconds(static_cast<int>(options.linger_s * 1000)));
+      if (ok && options.detach_after_frames == 0 && !reconnect_asked) {
+        request.Clear();
+        request.mutable_close();
+        stream->Write(request);
+      }
+    }
+    stream->WritesDone();
+    reader.join();
+    report.status = stream->Finish();
+    first_connection = false;
+    // Reconnect when the server asked for it (draining) or went away mid-replay, while the
+    // replay has time left.
+    const bool server_gone = report.status.error_code() == grpc::StatusCode::UNAVAILABLE;
+    if (stopped() || replay_done || !(reconnect_asked || server_gone) ||
+        Seconds(Clock::now() - wall_start) > options.reconnect_timeout_s + replay_s ||
+        report.reconnects >= options.max_reconnects)
+      break;
+    ++report.reconnects;
+    std::fprintf(stderr, "rigloc-client: %s: %s; reconnecting (%zu)\n", options.vehicle.c_str(),
+                 reconnect_asked ? report.closed.reason().c_str() : report.status.error_message().c_str(),
+                 report.reconnects);
+    report.has_closed = false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100 * std::min<size_t>(report.reconnects, 10)));
   }
-  // Let the last localizations come back before closing.
-  if (!stopped())
-    std::this_thread::sleep_for(std::chrono::milliseconds(static_cast<int>(options.linger_s * 1000)));
-  if (ok && options.detach_after_frames == 0) {
-    request.Clear();
-    request.mutable_close();
-    stream->Write(request);
-  }
-  stream->WritesDone();
-  reader.join();
-  report.status = stream->Finish();
-  report.wall_s = std::chrono::duration<double>(Clock::now() - wall_start).count();
+  report.wall_s = Seconds(Clock::now() - wall_start);
   return report;
 }
 

@@ -39,6 +39,11 @@ struct ReplayOptions {
   // instead of hanging the client.
   double slack_s = 30;
   bool verbose = false;            // every frame result on stderr
+  // A server that closes the session with `reconnect` (draining) or becomes UNAVAILABLE is
+  // reconnected to (the same address; behind a proxy, another replica) and the replay goes on
+  // from where it was, up to max_reconnects times.
+  size_t max_reconnects = 5;
+  double reconnect_timeout_s = 30;
   std::function<void(size_t)> on_frame_sent;  // called with the frames sent so far
 };
 
@@ -56,6 +61,8 @@ struct ReplayReport {
   std::vector<StampedPose> localizations;
   std::vector<FrameStats> frame_stats;
   std::map<std::string, size_t> decisions;  // fusion decision name -> count
+  size_t deferred_decisions = 0;  // decisions on frames that were ahead of the VIO
+  size_t reconnects = 0;
   bool has_closed = false;
   v1::SessionClosed closed;
   double wall_s = 0;

@@ -1,4 +1,5 @@
-add_library(rigloc_service localization_service.cc session_manager.cc api_conversion.cc)
+add_library(rigloc_service localization_service.cc session.cc session_registry.cc session_stream.cc
+            watchdog.cc api_conversion.cc)
 add_library(rigloc::service ALIAS rigloc_service)
 target_include_directories(rigloc_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rigloc_service PUBLIC rigloc::api rigloc::localizer rigloc::fusion rigloc::map

@@ -4,157 +4,50 @@
 
 #include <algorithm>
 #include <cmath>
-#include <deque>
-#include <mutex>
-#include <optional>
+#include <sstream>
 
 #include "core/eval/evaluation.h"
 #include "core/map/map_file.h"
+#include "core/util/strings.h"
 #include "proto/convert.h"
 #include "server/api_conversion.h"
+#include "server/session_stream.h"
 
 namespace rigloc {
 namespace {
 
-// One Session stream: reads requests one at a time and hands them to the SessionManager; is the
-// ResponseSink of its session, writing queued responses one at a time. When the queue is full
-// the oldest queued fused pose is dropped (a fused pose is superseded by the next one).
-class SessionStream final
-    : public grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse> {
- public:
-  SessionStream(SessionManager* manager, std::string peer, size_t max_queued)
-      : manager_(manager), sink_(std::make_shared<Sink>(this, max_queued)), peer_(std::move(peer)) {
-    StartRead(&request_);
-  }
+// Parses a raw request; false for bytes that are not a valid `Message`.
+template <typename Message>
+bool ParseRequest(const grpc::ByteBuffer* bytes, Message* message) {
+  grpc::ByteBuffer copy(*bytes);  // shares the slices; Deserialize consumes its buffer
+  return grpc::SerializationTraits<Message>::Deserialize(&copy, message).ok();
+}
 
-  void OnReadDone(bool ok) override {
-    if (!ok) {  // the client half-closed or the call ended
-      if (session_) manager_->Detach(session_, sink_.get());
-      sink_->End(grpc::Status::OK);
-      return;
-    }
-    if (!session_) {
-      if (request_.message_case() != v1::SessionRequest::kOpen) {
-        sink_->End(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
-                                "the first request of a session must be 'open'"));
-        return;
-      }
-      SessionManager::OpenResult opened = manager_->Open(request_.open(), sink_);
-      if (!opened.session) {
-        spdlog::warn("Session from {}: {}", peer_, opened.error);
-        sink_->End(grpc::Status(static_cast<grpc::StatusCode>(opened.error_code), opened.error));
-        return;
-      }
-      session_ = std::move(opened.session);
-    } else if (request_.message_case() == v1::SessionRequest::kClose) {
-      manager_->Close(session_);
-      sink_->End(grpc::Status::OK);
-      return;
-    } else {
-      manager_->Handle(session_, request_);
-    }
-    StartRead(&request_);
-  }
+template <typename Message>
+void WriteResponse(const Message& message, grpc::ByteBuffer* bytes) {
+  bool own_buffer = false;
+  const grpc::Status status = grpc::SerializationTraits<Message>::Serialize(message, bytes, &own_buffer);
+  RIGLOC_ASSERT(status.ok());
+}
 
-  void OnWriteDone(bool ok) override { sink_->WriteDone(ok); }
-
-  void OnDone() override {
-    sink_->Detach();
-    if (session_) manager_->Detach(session_, sink_.get());
-    delete this;
-  }
-
- private:
-  class Sink final : public ResponseSink {
-   public:
-    Sink(SessionStream* stream, size_t max_queued) : stream_(stream), max_queued_(max_queued) {}
-
-    void Send(v1::SessionResponse response) override {
-      std::unique_lock<std::mutex> lock(mutex_);
-      if (!stream_ || finish_requested_) return;
-      if (queue_.size() >= max_queued_) {
-        // Keep the response being written (front); drop the oldest queued fused pose, else this.
-        auto it = std::find_if(queue_.begin() + 1, queue_.end(), [](const auto& queued) {
-          return queued.message_case() == v1::SessionResponse::kFused;
-        });
-        ++dropped_;
-        if (it == queue_.end()) return;
-        queue_.erase(it);
-      }
-      queue_.push_back(std::move(response));
-      if (writing_) return;
-      writing_ = true;
-      const v1::SessionResponse* next = &queue_.front();
-      SessionStream* stream = stream_;
-      lock.unlock();
-      stream->StartWrite(next);
-    }
-
-    void End() override { End(grpc::Status::OK); }
-    void End(const grpc::Status& status) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      if (!stream_ || finish_requested_) return;
-      finish_requested_ = true;
-      status_ = status;
-      if (writing_) return;  // WriteDone finishes after the last write
-      SessionStream* stream = stream_;
-      lock.unlock();
-      stream->Finish(status);
-    }
-
-    void WriteDone(bool ok) {
-      std::unique_lock<std::mutex> lock(mutex_);
-      queue_.pop_front();
-      if (!ok) queue_.clear();  // the stream is broken; OnDone follows
-      if (!queue_.empty()) {
-        const v1::SessionResponse* next = &queue_.front();
-        lock.unlock();
-        stream_->StartWrite(next);
-        return;
-      }
-      writing_ = false;
-      if (finish_requested_ && ok) {
-        SessionStream* stream = stream_;
-        lock.unlock();
-        stream->Finish(status_);
-      }
-    }
-
-    void Detach() {
-      std::lock_guard<std::mutex> lock(mutex_);
-      stream_ = nullptr;
-    }
-
-    size_t dropped() const override {
-      std::lock_guard<std::mutex> lock(mutex_);
-      return dropped_;
-    }
-
-   private:
-    mutable std::mutex mutex_;
-    SessionStream* stream_;
-    const size_t max_queued_;
-    std::deque<v1::SessionResponse> queue_;  // front: being written
-    bool writing_ = false;
-    bool finish_requested_ = false;
-    grpc::Status status_;
-    size_t dropped_ = 0;
-  };
-
-  SessionManager* manager_;
-  std::shared_ptr<Sink> sink_;
-  std::string peer_;
-  v1::SessionRequest request_;
-  std::shared_ptr<rigloc::Session> session_;
-};
+template <typename Message>
+grpc::Status NotParsed() {
+  return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                      "the request is not a valid " + Message::descriptor()->full_name() +
+                          " (protobuf parse failed)");
+}
 
 }  // namespace
 
 LocalizationService::LocalizationService(std::shared_ptr<const Map> map, ServiceOptions options)
-    : map_(std::move(map)), options_(std::move(options)), localizer_(*map_, options_.localizer) {
+    : map_(std::move(map)),
+      options_(std::move(options)),
+      localizer_(*map_, options_.localizer),
+      unary_pool_("localize worker", options_.threads, options_.max_queued_requests),
+      invalid_log_(std::chrono::seconds(5)) {
   geodetic_origin_ = MapGeodeticOrigin(*map_);
   options_.sessions.max_features_per_camera = options_.max_features_per_camera;
-  sessions_ = std::make_unique<SessionManager>(localizer_, geodetic_origin_, options_.sessions);
+  sessions_ = std::make_unique<SessionRegistry>(localizer_, geodetic_origin_, options_.sessions);
   const MapStats stats = ComputeMapStats(*map_);
   map_info_.set_num_points(stats.num_points);
   map_info_.set_num_images(stats.num_images);
@@ -172,34 +65,86 @@ LocalizationService::LocalizationService(std::shared_ptr<const Map> map, Service
   map_info_.set_map_path(options_.map_path);
 }
 
-grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse>* LocalizationService::Session(
+LocalizationService::~LocalizationService() { StopWorkers(); }
+
+void LocalizationService::StopWorkers() { unary_pool_.Stop(); }
+
+grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* LocalizationService::Session(
     grpc::CallbackServerContext* context) {
   return new SessionStream(sessions_.get(), context->peer(), options_.max_queued_responses);
 }
 
-grpc::Status LocalizationService::GetMapInfo(grpc::ServerContext*, const v1::GetMapInfoRequest*,
-                                             v1::MapInfo* response) {
-  *response = map_info_;
-  return grpc::Status::OK;
+grpc::ServerUnaryReactor* LocalizationService::GetMapInfo(grpc::CallbackServerContext* context,
+                                                          const grpc::ByteBuffer* request,
+                                                          grpc::ByteBuffer* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  v1::GetMapInfoRequest parsed;
+  if (!ParseRequest(request, &parsed)) {
+    reactor->Finish(NotParsed<v1::GetMapInfoRequest>());
+    return reactor;
+  }
+  WriteResponse(map_info_, response);
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
 }
 
-grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
-                                           const v1::LocalizeRequest* request,
-                                           v1::LocalizeResponse* response) {
+grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerContext* context,
+                                                        const grpc::ByteBuffer* request,
+                                                        grpc::ByteBuffer* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   ++localize_requests_;
+  auto parsed = std::make_shared<v1::LocalizeRequest>();
+  if (!ParseRequest(request, parsed.get())) {
+    ++localize_invalid_;
+    reactor->Finish(NotParsed<v1::LocalizeRequest>());
+    return reactor;
+  }
+  const bool queued = unary_pool_.TryPost([this, context, reactor, parsed, response] {
+    RunLocalize(context, reactor, *parsed, response);
+  });
+  if (!queued) {
+    ++localize_refused_;
+    reactor->Finish(grpc::Status(
+        grpc::StatusCode::RESOURCE_EXHAUSTED,
+        "the server's " + std::to_string(options_.max_queued_requests) +
+            " queued Localize calls are waiting for its workers; retry after a short backoff "
+            "(100 ms or more)"));
+  }
+  return reactor;
+}
+
+void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
+                                      grpc::ServerUnaryReactor* reactor,
+                                      const v1::LocalizeRequest& request,
+                                      grpc::ByteBuffer* response) {
+  if (context->IsCancelled()) {  // the client gave up (deadline, cancel) while it waited
+    reactor->Finish(grpc::Status(grpc::StatusCode::CANCELLED, "cancelled before it was localized"));
+    return;
+  }
   LocalizeInput input;
   try {
-    input = LocalizeInputFromProto(*request, geodetic_origin_, options_.localizer.mode,
+    input = LocalizeInputFromProto(request, geodetic_origin_, options_.localizer.mode,
                                    options_.max_features_per_camera);
   } catch (const InputError& error) {
-    spdlog::warn("Localize from {}: invalid request: {}", context->peer(), error.what());
     ++localize_invalid_;
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what());
+    uint64_t suppressed = 0;
+    if (invalid_log_.Allow(&suppressed))
+      spdlog::warn("Localize from {}: invalid request: {} ({} more not logged in the last 5 s)",
+                   EscapeForLog(context->peer()), EscapeForLog(error.what()), suppressed);
+    reactor->Finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what()));
+    return;
   }
   const RigFrame& frame = input.frame;
-  const LocalizationResult result = localizer_.Localize(
-      input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr);
-  ToProto(result, frame.timestamp, input.return_inliers, response);
+  LocalizationResult result;
+  {
+    std::ostringstream what;
+    what << "Localize from " << context->peer() << " t=" << frame.timestamp;
+    const Watchdog::Scope scope(&sessions_->watchdog(), what.str());
+    result = localizer_.Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr);
+  }
+  v1::LocalizeResponse out;
+  ToProto(result, frame.timestamp, input.return_inliers, &out);
+  WriteResponse(out, response);
   if (result.status == LocalizationStatus::kLocalized) ++localize_localized_;
   {
     std::lock_guard<std::mutex> lock(localize_ms_mutex_);
@@ -208,25 +153,36 @@ grpc::Status LocalizationService::Localize(grpc::ServerContext* context,
   }
   spdlog::debug("Localize t={:.3f}: {} ({} inliers, {:.1f} ms)", frame.timestamp,
                 StatusName(result.status), result.stats.num_inliers, result.stats.time_total_ms);
-  return grpc::Status::OK;
+  reactor->Finish(grpc::Status::OK);
 }
 
-grpc::Status LocalizationService::GetServerStats(grpc::ServerContext*, const v1::GetServerStatsRequest*,
-                                                 v1::ServerStats* response) {
-  response->set_uptime_s(
+grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServerContext* context,
+                                                              const grpc::ByteBuffer* request,
+                                                              grpc::ByteBuffer* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  v1::GetServerStatsRequest parsed;
+  if (!ParseRequest(request, &parsed)) {
+    reactor->Finish(NotParsed<v1::GetServerStatsRequest>());
+    return reactor;
+  }
+  v1::ServerStats stats;
+  stats.set_uptime_s(
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count());
-  response->set_localize_requests(localize_requests_);
-  response->set_localize_invalid(localize_invalid_);
-  response->set_localize_localized(localize_localized_);
+  stats.set_localize_requests(localize_requests_);
+  stats.set_localize_invalid(localize_invalid_);
+  stats.set_localize_localized(localize_localized_);
+  stats.set_localize_refused(localize_refused_);
   {
     std::lock_guard<std::mutex> lock(localize_ms_mutex_);
     if (!localize_ms_.empty()) {
-      response->set_localize_ms_median(Percentile(localize_ms_, 0.5));
-      response->set_localize_ms_p99(Percentile(localize_ms_, 0.99));
+      stats.set_localize_ms_median(Percentile(localize_ms_, 0.5));
+      stats.set_localize_ms_p99(Percentile(localize_ms_, 0.99));
     }
   }
-  sessions_->AddServerStats(response);
-  return grpc::Status::OK;
+  sessions_->AddServerStats(&stats);
+  WriteResponse(stats, response);
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
 }
 
 }  // namespace rigloc

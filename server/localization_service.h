@@ -1,23 +1,27 @@
-// The rigloc.v1.Localization gRPC service over one in-memory map. Requests are validated field by
-// field; bad input is answered with INVALID_ARGUMENT naming the field, and never disturbs other
-// requests. Localize is stateless per request, so requests run concurrently on the server's
-// threads against the shared, read-only map. Session streams use gRPC's callback API (no thread
-// per stream): messages go to the SessionManager, responses leave through a bounded per-stream
-// queue with one write in flight.
+// The rigloc.v1.Localization gRPC service over one in-memory map, on gRPC's callback API with
+// raw messages: every request is parsed here, so a malformed protobuf is answered
+// INVALID_ARGUMENT with a message naming it (not gRPC's bare INTERNAL), and requests are
+// validated field by field (INVALID_ARGUMENT naming the field). No gRPC thread runs a
+// localization: unary Localize calls go to a pool of `threads` workers behind a bounded queue
+// (RESOURCE_EXHAUSTED with a retry hint when it is full; a call whose client has gone by the
+// time a worker takes it is not localized); sessions run on the SessionRegistry's strands.
+// GetMapInfo and GetServerStats are answered at once on the callback thread.
 #pragma once
 
 #include <atomic>
 #include <chrono>
+#include <functional>
 #include <memory>
 #include <mutex>
-#include <vector>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "core/localizer/localizer.h"
 #include "core/map/map.h"
+#include "core/util/executor.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
-#include "server/session_manager.h"
+#include "server/session_registry.h"
 
 namespace rigloc {
 
@@ -28,37 +32,59 @@ struct ServiceOptions {
   SessionOptions sessions;
   // Responses queued per session stream before fused poses are dropped (a client not reading).
   size_t max_queued_responses = 4096;
+  // Unary Localize: workers, and calls waiting for one before RESOURCE_EXHAUSTED.
+  int threads = 4;
+  size_t max_queued_requests = 256;
 };
 
-class LocalizationService final
-    : public v1::Localization::WithCallbackMethod_Session<v1::Localization::Service> {
+using LocalizationServiceBase = v1::Localization::WithRawCallbackMethod_GetMapInfo<
+    v1::Localization::WithRawCallbackMethod_Localize<v1::Localization::WithRawCallbackMethod_Session<
+        v1::Localization::WithRawCallbackMethod_GetServerStats<v1::Localization::Service>>>>;
+
+class LocalizationService final : public LocalizationServiceBase {
  public:
+  // Throws InputError for invalid options.
   LocalizationService(std::shared_ptr<const Map> map, ServiceOptions options);
+  ~LocalizationService() override;
 
-  grpc::Status GetMapInfo(grpc::ServerContext* context, const v1::GetMapInfoRequest* request,
-                          v1::MapInfo* response) override;
-  grpc::Status Localize(grpc::ServerContext* context, const v1::LocalizeRequest* request,
-                        v1::LocalizeResponse* response) override;
-  grpc::ServerBidiReactor<v1::SessionRequest, v1::SessionResponse>* Session(
+  grpc::ServerUnaryReactor* GetMapInfo(grpc::CallbackServerContext* context,
+                                       const grpc::ByteBuffer* request,
+                                       grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* Localize(grpc::CallbackServerContext* context,
+                                     const grpc::ByteBuffer* request,
+                                     grpc::ByteBuffer* response) override;
+  grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* Session(
       grpc::CallbackServerContext* context) override;
-  grpc::Status GetServerStats(grpc::ServerContext* context, const v1::GetServerStatsRequest* request,
-                              v1::ServerStats* response) override;
+  grpc::ServerUnaryReactor* GetServerStats(grpc::CallbackServerContext* context,
+                                           const grpc::ByteBuffer* request,
+                                           grpc::ByteBuffer* response) override;
 
-  SessionManager& sessions() { return *sessions_; }
+  SessionRegistry& sessions() { return *sessions_; }
+  // Shutdown, step 1: no new sessions, open ones told to reconnect after their frames in flight.
+  void StartDrain() { sessions_->StartDrain(); }
+  // Step 2 (after the server's Shutdown): unary calls still queued are answered UNAVAILABLE
+  // and the workers stop.
+  void StopWorkers();
 
  private:
+  void RunLocalize(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor,
+                   const v1::LocalizeRequest& request, grpc::ByteBuffer* response);
+
   std::shared_ptr<const Map> map_;
   ServiceOptions options_;
   Localizer localizer_;
   v1::MapInfo map_info_;
   std::optional<Geodetic> geodetic_origin_;
-  std::unique_ptr<SessionManager> sessions_;
+  std::unique_ptr<SessionRegistry> sessions_;
+  WorkerPool unary_pool_;
 
   // Unary Localize counters and the last 10000 localization times (GetServerStats).
   const std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now();
-  std::atomic<uint64_t> localize_requests_{0}, localize_invalid_{0}, localize_localized_{0};
-  std::mutex localize_ms_mutex_;
+  std::atomic<uint64_t> localize_requests_{0}, localize_invalid_{0}, localize_localized_{0},
+      localize_refused_{0};
+  std::mutex localize_ms_mutex_;  // guards localize_ms_
   std::vector<double> localize_ms_;
+  RateLimiter invalid_log_;
 };
 
 }  // namespace rigloc

@@ -1,14 +1,20 @@
 // rigloc-server: loads a map once and serves rigloc.v1.Localization, grpc.health.v1 and server
-// reflection (for grpcurl) on one address.
+// reflection (for grpcurl) on one address. SIGTERM or SIGINT, at any time from the process's
+// first instant, drains it (docs/API.md, "Shutdown"): health NOT_SERVING, no new sessions, open
+// sessions closed with CLOSE_CODE_DRAINING after their frames in flight, exit 0 within
+// --drain-timeout. SIGHUP is logged and otherwise ignored.
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <pthread.h>
 #include <spdlog/spdlog.h>
 
 #include <atomic>
+#include <condition_variable>
 #include <chrono>
 #include <csignal>
 #include <iostream>
+#include <mutex>
 #include <thread>
 
 #include "core/io/binary_io.h"
@@ -21,11 +27,63 @@
 #include "server/localization_service.h"
 
 namespace {
-std::atomic<bool> g_stop{false};
-void OnSignal(int) { g_stop = true; }
+
+// Signals are blocked in every thread (the mask is set before any thread starts) and taken by
+// one thread with sigwait, so none is lost during the map load and none runs in a handler.
+class SignalWatcher {
+ public:
+  SignalWatcher() {
+    sigemptyset(&set_);
+    sigaddset(&set_, SIGTERM);
+    sigaddset(&set_, SIGINT);
+    sigaddset(&set_, SIGHUP);
+    pthread_sigmask(SIG_BLOCK, &set_, nullptr);
+    thread_ = std::thread([this] { Watch(); });
+  }
+  ~SignalWatcher() {
+    // Wakes the watcher if no signal came (normal return from main after an error).
+    quit_ = true;
+    if (!stop_) pthread_kill(thread_.native_handle(), SIGTERM);
+    thread_.join();
+  }
+  bool stop_requested() const { return stop_; }
+  // Waits up to `timeout` for a stop request.
+  bool WaitForStop(std::chrono::milliseconds timeout) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    return changed_.wait_for(lock, timeout, [this] { return stop_.load(); });
+  }
+
+ private:
+  void Watch() {
+    while (true) {
+      int signal = 0;
+      if (sigwait(&set_, &signal) != 0) continue;
+      if (quit_) return;
+      if (signal == SIGHUP) {
+        spdlog::warn("SIGHUP received: ignored (the server has nothing to reload)");
+        continue;
+      }
+      spdlog::info("{} received: draining", signal == SIGTERM ? "SIGTERM" : "SIGINT");
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        stop_ = true;
+      }
+      changed_.notify_all();
+      return;
+    }
+  }
+  sigset_t set_;
+  std::atomic<bool> stop_{false};
+  std::atomic<bool> quit_{false};  // main is returning
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::thread thread_;
+};
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  SignalWatcher signals;  // first, before any other thread exists
   rigloc::LogToStderr();
   using namespace rigloc;
   Flags flags(
@@ -33,7 +91,9 @@ int main(int argc, char** argv) {
       "Serves rigloc.v1.Localization over gRPC for the map in FILE (built by 'rigloc map build').");
   flags.AddRequired("map", "map file (.rlm) to load");
   flags.AddString("listen", "127.0.0.1:50051", "address to listen on, host:port");
-  flags.AddInt("threads", 4, "maximum number of request threads");
+  flags.AddInt("threads", 4, "workers for unary Localize calls");
+  flags.AddInt("max-queued-requests", 256,
+               "unary Localize calls waiting for a worker before RESOURCE_EXHAUSTED");
   flags.AddInt("max-features-per-camera", 20000, "reject frames with more keypoints per camera");
   flags.AddInt("max-message-mb", 64, "largest request accepted, MiB");
   flags.AddDouble("inlier-threshold-px", 4.0, "RANSAC inlier threshold in pixels");
@@ -51,6 +111,16 @@ int main(int argc, char** argv) {
   flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
   flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
   flags.AddInt("max-sessions", 1000, "sessions held at once");
+  flags.AddInt("max-sessions-per-peer", 256, "sessions held at once for one client address");
+  flags.AddDouble("session-detached-timeout", 10,
+                  "seconds a session stays resumable after its stream ended without close");
+  flags.AddDouble("localization-budget", 10,
+                  "seconds a localization may run before health turns NOT_SERVING (watchdog)");
+  flags.AddDouble("drain-timeout", 10,
+                  "seconds from SIGTERM to exit: sessions drain, then calls still open are cancelled");
+  flags.AddDouble("max-vio-speed", 100, "plausible VIO speed, m/s (faster motions are refused)");
+  flags.AddDouble("max-vio-turn-rate", 360,
+                  "plausible VIO turn rate, deg/s (faster motions are refused)");
   flags.AddInt("session-worker-nice", 0,
                "nice value of the localization workers, 0-19 (> 0: VIO answers go first, "
                "workers starve under competing load)");
@@ -65,7 +135,13 @@ int main(int argc, char** argv) {
                            level == "error",
                        "flag --log-level: '", level, "' is not trace, debug, info, warn or error");
     spdlog::set_level(spdlog::level::from_str(level));
-    RIGLOC_CHECK_INPUT(flags.GetInt("threads") >= 1, "flag --threads must be >= 1");
+    RIGLOC_CHECK_INPUT(flags.GetInt("threads") >= 1 && flags.GetInt("threads") <= 256,
+                       "flag --threads must be within 1..256, got ", flags.GetInt("threads"));
+    RIGLOC_CHECK_INPUT(flags.GetInt("max-queued-requests") >= 1,
+                       "flag --max-queued-requests must be >= 1");
+    RIGLOC_CHECK_INPUT(flags.GetDouble("drain-timeout") > 0 && flags.GetDouble("drain-timeout") <= 3600,
+                       "flag --drain-timeout must be within (0, 3600] s, got ",
+                       flags.GetDouble("drain-timeout"));
     RIGLOC_CHECK_INPUT(flags.GetInt("max-features-per-camera") >= 1,
                        "flag --max-features-per-camera must be >= 1");
     RIGLOC_CHECK_INPUT(flags.GetInt("max-message-mb") >= 1 && flags.GetInt("max-message-mb") <= 1024,
@@ -87,6 +163,15 @@ int main(int argc, char** argv) {
     options.sessions.idle_timeout_s = flags.GetDouble("session-idle-timeout");
     options.sessions.threads = static_cast<int>(flags.GetInt("session-threads"));
     options.sessions.max_sessions = static_cast<size_t>(flags.GetInt("max-sessions"));
+    RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions-per-peer") >= 1,
+                       "flag --max-sessions-per-peer must be >= 1");
+    options.sessions.max_sessions_per_peer = static_cast<size_t>(flags.GetInt("max-sessions-per-peer"));
+    options.sessions.detached_timeout_s = flags.GetDouble("session-detached-timeout");
+    options.sessions.localization_budget_s = flags.GetDouble("localization-budget");
+    options.sessions.fusion.max_vio_speed_mps = flags.GetDouble("max-vio-speed");
+    options.sessions.fusion.max_vio_turn_rate_deg_s = flags.GetDouble("max-vio-turn-rate");
+    options.threads = static_cast<int>(flags.GetInt("threads"));
+    options.max_queued_requests = static_cast<size_t>(flags.GetInt("max-queued-requests"));
     RIGLOC_CHECK_INPUT(flags.GetInt("session-worker-nice") >= 0 && flags.GetInt("session-worker-nice") <= 19,
                        "flag --session-worker-nice must be within 0-19, got ", flags.GetInt("session-worker-nice"));
     options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
@@ -97,9 +182,17 @@ int main(int argc, char** argv) {
     auto map = std::make_shared<const Map>(ReadMapFile(options.map_path));
     spdlog::info("loaded map {}: {} points, {} words, {} entries in {:.0f} ms", options.map_path,
                  map->num_points(), map->num_words(), map->num_entries(), timer.ElapsedMs());
+    if (signals.stop_requested()) {
+      spdlog::info("stopped during the map load; exiting without serving");
+      return 0;
+    }
     timer.Restart();
     LocalizationService service(map, options);
     spdlog::info("map index (co-visible neighbours) built in {:.0f} ms", timer.ElapsedMs());
+    if (signals.stop_requested()) {
+      spdlog::info("stopped during the start; exiting without serving");
+      return 0;
+    }
 
     grpc::EnableDefaultHealthCheckService(true);
     // gRPC's built-in health service encodes its messages itself and registers no descriptors,
@@ -112,23 +205,42 @@ int main(int argc, char** argv) {
     builder.AddListeningPort(flags.GetString("listen"), grpc::InsecureServerCredentials(), &port);
     builder.RegisterService(&service);
     builder.SetMaxReceiveMessageSize(static_cast<int>(flags.GetInt("max-message-mb") << 20));
-    grpc::ResourceQuota quota("rigloc");
-    quota.SetMaxThreads(static_cast<int>(flags.GetInt("threads")) + 2);
-    builder.SetResourceQuota(quota);
     std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
     RIGLOC_CHECK_INPUT(server != nullptr && port != 0, "cannot listen on ",
                        flags.GetString("listen"), " (address in use or invalid)");
-    server->GetHealthCheckService()->SetServingStatus(true);
+    // Health: SERVING unless draining or a localization is past the watchdog's budget.
+    grpc::HealthCheckServiceInterface* health = server->GetHealthCheckService();
+    std::mutex health_mutex;
+    bool draining = false;
+    service.sessions().SetStallCallback([&](bool stalled) {
+      std::lock_guard<std::mutex> lock(health_mutex);
+      health->SetServingStatus(!stalled && !draining);
+    });
+    health->SetServingStatus(true);
     spdlog::info("rigloc-server listening on {} (port {})", flags.GetString("listen"), port);
     if (!flags.GetString("port-file").empty())
       WriteFileAtomically(flags.GetString("port-file"), std::to_string(port) + "\n");
 
-    std::signal(SIGINT, OnSignal);
-    std::signal(SIGTERM, OnSignal);
-    while (!g_stop) std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    spdlog::info("shutting down");
-    server->GetHealthCheckService()->SetServingStatus(false);
-    server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+    while (!signals.WaitForStop(std::chrono::milliseconds(500))) {
+    }
+    const auto deadline = std::chrono::steady_clock::now() +
+                          std::chrono::microseconds(static_cast<long long>(
+                              flags.GetDouble("drain-timeout") * 1e6));
+    {
+      std::lock_guard<std::mutex> lock(health_mutex);
+      draining = true;
+      health->SetServingStatus(false);
+    }
+    service.StartDrain();
+    const bool drained = service.sessions().WaitDrained(deadline - std::chrono::milliseconds(
+        static_cast<long long>(flags.GetDouble("drain-timeout") * 200)));
+    spdlog::info("sessions {}; shutting down", drained ? "drained" : "not all drained in time");
+    server->Shutdown(std::chrono::system_clock::now() +
+                     std::chrono::duration_cast<std::chrono::system_clock::duration>(
+                         deadline - std::chrono::steady_clock::now()));
+    service.StopWorkers();
+    service.sessions().SetStallCallback(nullptr);  // it refers to this scope's health state
+    spdlog::info("stopped");
     return 0;
   });
 }

@@ -124,6 +124,17 @@ TEST(CameraTest, CheckNamesTheProblem) {
   camera.params[2] = std::nan("");
   EXPECT_THROW(camera.Check("cam0"), InputError);
   EXPECT_THROW(CameraModelFromName("FOV"), InputError);
+  // A focal length of 1e308 px made every angular threshold vanish (a second of RANSAC).
+  camera = MakeCamera(CameraModelId::kPinhole);
+  camera.params[0] = 1e308;
+  try {
+    camera.Check("cam0");
+    FAIL() << "expected InputError";
+  } catch (const InputError& error) {
+    EXPECT_NE(std::string(error.what()).find("is implausible"), std::string::npos) << error.what();
+  }
+  camera.params[0] = 1e-6;
+  EXPECT_THROW(camera.Check("cam0"), InputError);
 }
 
 }  // namespace

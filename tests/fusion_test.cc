@@ -445,6 +445,33 @@ TEST(PoseFusion, BadLocalizationAndGpsInput) {
   PosePrior gps;
   gps.position_uncertainty = -1;
   ExpectInputError([&] { fusion.AddGps(1, gps); }, {"gps fix"});
+  gps.position_uncertainty = 10;
+  fusion.AddGps(2, gps);
+  ExpectInputError([&] { fusion.AddGps(1.5, gps); }, {"gps fix.timestamp = 1.5", "before the previous fix's 2"});
+}
+
+// What a client sends cannot make the fusion's work unbounded: implausible VIO motions are
+// refused with the field and the bound named, and the fusion goes on with the next good one.
+TEST(PoseFusion, ImplausibleVioIsRefused) {
+  PoseFusion fusion(TwoCameraRig(), PoseFusionOptions());
+  VioMotion motion;
+  motion.timestamp_prev = 0;
+  motion.timestamp_curr = 0.033;
+  motion.prev_rig_from_curr_rig.translation = Eigen::Vector3d(1e9, 0, 0);
+  ExpectInputError([&] { fusion.AddVio(motion); },
+                   {"vio.prev_rig_from_curr_rig.translation", "1e+09 m", "100 m/s", "max_vio_speed_mps"});
+  motion.prev_rig_from_curr_rig.translation = Eigen::Vector3d(1, 0, 0);
+  motion.prev_rig_from_curr_rig.rotation = Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ()));
+  ExpectInputError([&] { fusion.AddVio(motion); }, {"vio.prev_rig_from_curr_rig.rotation", "max_vio_turn_rate_deg_s"});
+  motion.prev_rig_from_curr_rig.rotation = Eigen::Quaterniond::Identity();
+  motion.timestamp_curr = 1000;
+  ExpectInputError([&] { fusion.AddVio(motion); }, {"spans 1000 s", "max_vio_interval_s"});
+  // A plausible motion after them is fused as usual.
+  motion.timestamp_curr = 0.033;
+  EXPECT_NEAR(fusion.AddVio(motion).timestamp, 0.033, 1e-12);
+  PoseFusionOptions options;
+  options.max_vio_speed_mps = 0;
+  ExpectInputError([&] { PoseFusion(TwoCameraRig(), options); }, {"max_vio_speed_mps = 0"});
 }
 
 // The causal-fusion bound (quoted against the fused ATE in docs/BENCHMARKS.md) against a Kalman

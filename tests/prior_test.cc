@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include <chrono>
+
 #include <random>
 #include <unordered_map>
 
@@ -107,6 +109,38 @@ TEST(PointGridTest, FindsExactlyThePointsInRange) {
   for (uint32_t i = 0; i < points.size(); ++i)
     if ((points[i] - center).head<2>().norm() <= 120) expected.push_back(i);
   EXPECT_EQ(found, expected);
+}
+
+// A query's work is bounded by the occupied cells, not by its range: a radius of 1e7 m (a
+// predicted prior after an implausible VIO motion) or a centre far outside the map returns at
+// once with the right points (it spun for hours before).
+TEST(PointGridTest, HugeOrFarQueriesAreBoundedAndExact) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::uniform_real_distribution<double> u(-500, 500);
+  std::vector<Eigen::Vector3d> points(2000);
+  for (auto& p : points) p = {u(rng), u(rng), 0};
+  const PointGrid2D grid(points, 25);
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<uint32_t> found;
+  grid.Query(Eigen::Vector3d(1e6, -1e6, 0), 1e7, &found);
+  EXPECT_EQ(found.size(), points.size());
+  found.clear();
+  grid.Query(Eigen::Vector3d(9e6, 9e6, 0), 1e3, &found);
+  EXPECT_TRUE(found.empty());
+  found.clear();
+  grid.Query(Eigen::Vector3d(-1e7, 0, 0), 1e7 + 100, &found);
+  std::vector<uint32_t> expected;
+  for (uint32_t i = 0; i < points.size(); ++i)
+    if ((points[i] - Eigen::Vector3d(-1e7, 0, 0)).head<2>().norm() <= 1e7 + 100) expected.push_back(i);
+  std::sort(found.begin(), found.end());
+  EXPECT_EQ(found, expected);
+  // Generous: an unbounded loop over 8e11 cells would take hours.
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 5.0);
+  const std::vector<Eigen::Vector3d> none;
+  const PointGrid2D empty(none, 25);
+  found.clear();
+  empty.Query(Eigen::Vector3d::Zero(), 1e7, &found);
+  EXPECT_TRUE(found.empty());
 }
 
 PosePrior NoisyPrior(const Rigid3d& world_from_rig, double offset, double heading_error) {

@@ -1,4 +1,4 @@
-// SessionManager without gRPC: a recording sink stands in for the stream.
+// SessionRegistry and Session without gRPC: a recording sink stands in for the stream.
 #include <gtest/gtest.h>
 #include <grpcpp/grpcpp.h>
 
@@ -6,7 +6,7 @@
 
 #include "core/map/map_file.h"
 #include "proto/convert.h"
-#include "server/session_manager.h"
+#include "server/session_registry.h"
 #include "tests/test_support.h"
 
 namespace rigloc {
@@ -47,6 +47,17 @@ class SessionTest : public ::testing::Test {
   }
   static void TearDownTestSuite() { delete localizer_; }
 
+  // A session opened by a stream of its own (as SessionStream does).
+  struct Opened : SessionRegistry::OpenResult {
+    StreamId stream = 0;
+  };
+  static Opened Open(SessionRegistry& manager, const v1::OpenSession& request,
+                     std::shared_ptr<ResponseSink> sink, const std::string& peer = "ipv4:127.0.0.1") {
+    Opened opened;
+    opened.stream = manager.NewStream();
+    static_cast<SessionRegistry::OpenResult&>(opened) = manager.Open(request, peer, opened.stream, std::move(sink));
+    return opened;
+  }
   const QueryTraversal& Traversal() { return test::GetSmallWorld().world.queries[0].traversal; }
   v1::OpenSession OpenRequest(const std::string& vehicle) {
     v1::OpenSession open;
@@ -65,15 +76,15 @@ class SessionTest : public ::testing::Test {
     return request;
   }
   // Streams VIO and frames up to `end_time` (frames after the VIO that reaches them).
-  void Stream(SessionManager& manager, const std::shared_ptr<Session>& session, size_t* next_vio,
+  void Stream(SessionRegistry& manager, const Opened& opened, size_t* next_vio,
               size_t* next_frame, double end_time, bool wait_each_frame) {
     const auto& traversal = Traversal();
     for (; *next_vio < traversal.vio.size() && traversal.vio[*next_vio].timestamp_curr <= end_time;
          ++*next_vio) {
-      manager.Handle(session, Vio(*next_vio));
+      opened.session->Handle(opened.stream, Vio(*next_vio));
       while (*next_frame < traversal.frames.size() &&
              traversal.frames[*next_frame].timestamp <= traversal.vio[*next_vio].timestamp_curr + 1e-9) {
-        manager.Handle(session, Frame((*next_frame)++));
+        opened.session->Handle(opened.stream, Frame((*next_frame)++));
         if (wait_each_frame) manager.WaitIdle();
       }
     }
@@ -84,14 +95,14 @@ class SessionTest : public ::testing::Test {
 Localizer* SessionTest::localizer_ = nullptr;
 
 TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
-  SessionManager manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
   auto sink = std::make_shared<RecordingSink>();
-  const auto opened = manager.Open(OpenRequest("car-1"), sink);
+  const auto opened = Open(manager, OpenRequest("car-1"), sink);
   ASSERT_TRUE(opened.session) << opened.error;
   EXPECT_FALSE(opened.resumed);
   size_t next_vio = 0, next_frame = 0;
-  Stream(manager, opened.session, &next_vio, &next_frame, 1e9, /*wait_each_frame=*/true);
-  manager.Close(opened.session);
+  Stream(manager, opened, &next_vio, &next_frame, 1e9, /*wait_each_frame=*/true);
+  manager.Close(opened.session, opened.stream);
   EXPECT_EQ(sink->Of(v1::SessionResponse::kFused).size(), Traversal().vio.size());
   const auto frames = sink->Of(v1::SessionResponse::kFrame);
   EXPECT_EQ(frames.size(), Traversal().frames.size());
@@ -116,15 +127,15 @@ TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
 TEST_F(SessionTest, FrameFloodIsDroppedNotQueued) {
   SessionOptions options;
   options.threads = 1;
-  SessionManager manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*localizer_, std::nullopt, options);
   auto sink = std::make_shared<RecordingSink>();
-  const auto opened = manager.Open(OpenRequest("flood"), sink);
+  const auto opened = Open(manager, OpenRequest("flood"), sink);
   ASSERT_TRUE(opened.session);
-  for (size_t k = 0; k < Traversal().vio.size(); ++k) manager.Handle(opened.session, Vio(k));
+  for (size_t k = 0; k < Traversal().vio.size(); ++k) opened.session->Handle(opened.stream, Vio(k));
   const size_t sent = 200;
-  for (size_t i = 0; i < sent; ++i) manager.Handle(opened.session, Frame(i % Traversal().frames.size()));
+  for (size_t i = 0; i < sent; ++i) opened.session->Handle(opened.stream, Frame(i % Traversal().frames.size()));
   manager.WaitIdle();
-  const v1::SessionStats stats = SessionManager::Stats(*opened.session);
+  const v1::SessionStats stats = opened.session->Stats();
   EXPECT_EQ(stats.frames_received(), sent);
   EXPECT_GT(stats.frames_dropped(), sent / 2);
   EXPECT_EQ(stats.frames_localized() + stats.frames_dropped(), sent);
@@ -132,19 +143,19 @@ TEST_F(SessionTest, FrameFloodIsDroppedNotQueued) {
 }
 
 TEST_F(SessionTest, ResumeKeepsTheFusionState) {
-  SessionManager manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
   auto first = std::make_shared<RecordingSink>();
-  auto opened = manager.Open(OpenRequest("car-2"), first);
+  auto opened = Open(manager, OpenRequest("car-2"), first);
   ASSERT_TRUE(opened.session);
   size_t next_vio = 0, next_frame = 0;
-  Stream(manager, opened.session, &next_vio, &next_frame, 5.0, true);
-  manager.Detach(opened.session, first.get());
+  Stream(manager, opened, &next_vio, &next_frame, 5.0, true);
+  opened.session->Detach(opened.stream);
   EXPECT_EQ(manager.num_sessions(), 1u);
   // Reconnect without the rig: same session, still tracking.
   auto second = std::make_shared<RecordingSink>();
   v1::OpenSession resume;
   resume.set_vehicle_id("car-2");
-  const auto resumed = manager.Open(resume, second);
+  const auto resumed = Open(manager, resume, second);
   ASSERT_TRUE(resumed.session) << resumed.error;
   EXPECT_TRUE(resumed.resumed);
   EXPECT_EQ(resumed.session, opened.session);
@@ -152,20 +163,20 @@ TEST_F(SessionTest, ResumeKeepsTheFusionState) {
   ASSERT_EQ(opened_messages.size(), 1u);
   EXPECT_TRUE(opened_messages[0].opened().resumed());
   EXPECT_GT(opened_messages[0].opened().stats().frames_received(), 0u);
-  manager.Handle(resumed.session, Vio(next_vio++));
+  resumed.session->Handle(resumed.stream, Vio(next_vio++));
   const auto fused = second->Of(v1::SessionResponse::kFused);
   ASSERT_EQ(fused.size(), 1u);
   EXPECT_EQ(fused[0].fused().source(), v1::POSE_SOURCE_FUSED);
   // A different rig for the same vehicle is refused while its session lives.
   v1::OpenSession other = OpenRequest("car-2");
   other.mutable_rig()->mutable_cameras(0)->set_width(321);
-  const auto refused = manager.Open(other, std::make_shared<RecordingSink>());
+  const auto refused = Open(manager, other, std::make_shared<RecordingSink>());
   EXPECT_FALSE(refused.session);
   EXPECT_EQ(refused.error_code, grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_NE(refused.error.find("open.rig differs"), std::string::npos) << refused.error;
   // Taking over an attached session ends the old connection.
   auto third = std::make_shared<RecordingSink>();
-  ASSERT_TRUE(manager.Open(resume, third).session);
+  ASSERT_TRUE(Open(manager, resume, third).session);
   EXPECT_TRUE(second->ended());
   EXPECT_EQ(second->Of(v1::SessionResponse::kClosed).size(), 1u);
 }
@@ -173,13 +184,13 @@ TEST_F(SessionTest, ResumeKeepsTheFusionState) {
 TEST_F(SessionTest, IdleSessionsExpire) {
   SessionOptions options;
   options.idle_timeout_s = 5;
-  SessionManager manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*localizer_, std::nullopt, options);
   auto attached = std::make_shared<RecordingSink>();
   auto detached = std::make_shared<RecordingSink>();
-  const auto a = manager.Open(OpenRequest("attached"), attached);
-  const auto b = manager.Open(OpenRequest("detached"), detached);
+  const auto a = Open(manager, OpenRequest("attached"), attached);
+  const auto b = Open(manager, OpenRequest("detached"), detached);
   ASSERT_TRUE(a.session && b.session);
-  manager.Detach(b.session, detached.get());
+  b.session->Detach(b.stream);
   const auto now = std::chrono::steady_clock::now();
   EXPECT_EQ(manager.ExpireIdle(now + std::chrono::seconds(2)), 0u);
   EXPECT_EQ(manager.ExpireIdle(now + std::chrono::seconds(6)), 2u);
@@ -189,18 +200,18 @@ TEST_F(SessionTest, IdleSessionsExpire) {
   ASSERT_EQ(closed.size(), 1u);
   EXPECT_NE(closed[0].closed().reason().find("expired"), std::string::npos);
   // The vehicle comes back later: a new session, not a resumed one.
-  const auto again = manager.Open(OpenRequest("detached"), std::make_shared<RecordingSink>());
+  const auto again = Open(manager, OpenRequest("detached"), std::make_shared<RecordingSink>());
   ASSERT_TRUE(again.session);
   EXPECT_FALSE(again.resumed);
 }
 
 TEST_F(SessionTest, BadMessagesAreReportedAndTheSessionGoesOn) {
-  SessionManager manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
   auto sink = std::make_shared<RecordingSink>();
-  const auto opened = manager.Open(OpenRequest("car-3"), sink);
+  const auto opened = Open(manager, OpenRequest("car-3"), sink);
   ASSERT_TRUE(opened.session);
   auto other_sink = std::make_shared<RecordingSink>();
-  const auto other = manager.Open(OpenRequest("car-4"), other_sink);
+  const auto other = Open(manager, OpenRequest("car-4"), other_sink);
   ASSERT_TRUE(other.session);
 
   std::vector<std::pair<v1::SessionRequest, std::string>> bad;
@@ -226,46 +237,46 @@ TEST_F(SessionTest, BadMessagesAreReportedAndTheSessionGoesOn) {
   request.Clear();
   *request.mutable_open() = OpenRequest("car-3");
   bad.push_back({request, "already open"});
-  for (const auto& [message, fragment] : bad) manager.Handle(opened.session, message);
+  for (const auto& [message, fragment] : bad) opened.session->Handle(opened.stream, message);
   const auto errors = sink->Of(v1::SessionResponse::kError);
   ASSERT_EQ(errors.size(), bad.size());
   for (size_t k = 0; k < bad.size(); ++k)
     EXPECT_NE(errors[k].error().message().find(bad[k].second), std::string::npos)
         << "'" << errors[k].error().message() << "' lacks '" << bad[k].second << "'";
   // Out of order VIO after a good one.
-  manager.Handle(opened.session, Vio(1));
-  manager.Handle(opened.session, Vio(0));
+  opened.session->Handle(opened.stream, Vio(1));
+  opened.session->Handle(opened.stream, Vio(0));
   EXPECT_NE(sink->Of(v1::SessionResponse::kError).back().error().message().find("time order"),
             std::string::npos);
   // The session goes on; the other session saw nothing of it.
-  manager.Handle(opened.session, Vio(2));
+  opened.session->Handle(opened.stream, Vio(2));
   EXPECT_EQ(sink->Of(v1::SessionResponse::kFused).size(), 2u);
   EXPECT_TRUE(other_sink->Of(v1::SessionResponse::kError).empty());
-  EXPECT_EQ(SessionManager::Stats(*opened.session).errors(), bad.size() + 1);
+  EXPECT_EQ(opened.session->Stats().errors(), bad.size() + 1);
 }
 
 TEST_F(SessionTest, BadOpenRequestsAndTheSessionLimit) {
   SessionOptions options;
   options.max_sessions = 1;
-  SessionManager manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*localizer_, std::nullopt, options);
   v1::OpenSession open = OpenRequest("");
-  auto result = manager.Open(open, std::make_shared<RecordingSink>());
+  auto result = Open(manager, open, std::make_shared<RecordingSink>());
   EXPECT_EQ(result.error_code, grpc::StatusCode::INVALID_ARGUMENT);
   EXPECT_NE(result.error.find("vehicle_id"), std::string::npos);
   open = OpenRequest("x");
   open.clear_rig();
-  result = manager.Open(open, std::make_shared<RecordingSink>());
+  result = Open(manager, open, std::make_shared<RecordingSink>());
   EXPECT_NE(result.error.find("open.rig is missing"), std::string::npos) << result.error;
   open = OpenRequest("x");
   open.mutable_rig()->mutable_cameras(0)->set_model("NOPE");
-  result = manager.Open(open, std::make_shared<RecordingSink>());
+  result = Open(manager, open, std::make_shared<RecordingSink>());
   EXPECT_NE(result.error.find("open.rig.cameras[0]"), std::string::npos) << result.error;
   open = OpenRequest("x");
   open.mutable_options()->set_mode(static_cast<v1::LocalizationMode>(99));
-  result = manager.Open(open, std::make_shared<RecordingSink>());
+  result = Open(manager, open, std::make_shared<RecordingSink>());
   EXPECT_NE(result.error.find("open.options.mode 99"), std::string::npos) << result.error;
-  ASSERT_TRUE(manager.Open(OpenRequest("first"), std::make_shared<RecordingSink>()).session);
-  result = manager.Open(OpenRequest("second"), std::make_shared<RecordingSink>());
+  ASSERT_TRUE(Open(manager, OpenRequest("first"), std::make_shared<RecordingSink>()).session);
+  result = Open(manager, OpenRequest("second"), std::make_shared<RecordingSink>());
   EXPECT_EQ(result.error_code, grpc::StatusCode::RESOURCE_EXHAUSTED);
 }
 

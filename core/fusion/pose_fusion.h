@@ -12,145 +12,60 @@
 //     the pose comes from the latest GPS fix propagated with VIO, flagged as such;
 //   - beyond the paper, the state predicts a pose prior for the next frame with bounds derived
 //     from the distance driven since the newest node (PriorFor).
-// Not thread-safe: a session serializes its calls.
+//
+// Two parts (docs/ARCHITECTURE.md, "Sessions"): FusionFrontEnd (fusion_front_end.h: VIO, GPS,
+// gate, camera-rate pose; cheap) and WindowBackEnd (window_back_end.h: the window and its
+// solve), joined by an immutable WindowSnapshot. The server runs them on different threads;
+// PoseFusion runs both on the caller's thread, one call after the other, for offline use
+// (benchmarks, tests) with the same results.
+// Not thread-safe.
 #pragma once
 
+#include <functional>
+#include <memory>
 #include <optional>
-#include <string>
 #include <vector>
 
-#include "core/fusion/sliding_window.h"
-#include "core/fusion/vio_buffer.h"
-#include "core/prior/pose_prior.h"
+#include "core/fusion/fusion_front_end.h"
+#include "core/fusion/window_back_end.h"
 
 namespace rigloc {
-
-struct PoseFusionOptions {
-  SlidingWindowOptions window;
-  // Consistency gate: a localization is accepted when it is within
-  //   gate_position_m + gate_position_per_metre * distance (+ 3 sigma of the VIO) and
-  //   gate_rotation_deg + 3 sigma   of the VIO prediction from the newest node.
-  double gate_position_m = 1.0;
-  double gate_position_per_metre = 0.03;
-  double gate_rotation_deg = 3.0;
-  // Consecutive gated localizations that agree with each other and restart the window.
-  int restart_after = 3;
-  // VIO-predicted prior: d = prior_position_m + prior_position_per_metre * distance since the
-  // newest node, theta = prior_heading_deg + prior_heading_per_second_deg * time since.
-  bool predict_prior = true;
-  double prior_position_m = 5.0;
-  double prior_position_per_metre = 0.05;
-  double prior_heading_deg = 3.0;
-  double prior_heading_per_second_deg = 0.5;
-  // After this many consecutive failed localizations with a predicted prior, use GPS instead.
-  int prior_fallback_after = 2;
-  // A GPS fix is used (for priors and the pose before tracking) up to this age, seconds.
-  double max_gps_age = 5.0;
-  // VIO kept behind the latest motion, seconds (and always back to the newest node, up to
-  // max_vio_motions).
-  double vio_history = 30.0;
-  size_t max_vio_motions = 36000;
-
-  bool IsValid(std::string* error) const;
-};
-
-enum class PoseSource {
-  kNone,     // nothing yet (no localization, no recent GPS)
-  kGps,      // the latest GPS fix propagated with VIO (before tracking started)
-  kFused,    // the newest optimized node composed with VIO
-};
-std::string PoseSourceName(PoseSource source);
-
-struct FusedPose {
-  double timestamp = 0;
-  PoseSource source = PoseSource::kNone;
-  Rigid3d world_from_rig;
-  double seconds_since_node = 0;  // kFused: age of the newest node
-  double metres_since_node = 0;
-};
-
-enum class FusionDecision {
-  kAccepted,      // added to the window (and the window optimized)
-  kCandidate,     // held until the next localization confirms it (tracking not started)
-  kGated,         // inconsistent with the VIO prediction: not used
-  kRestarted,     // gated localizations agreed with each other: the window restarted from them
-  kDeferred,      // VIO has not reached its timestamp yet; processed when it does
-  kStale,         // not newer than the newest node: not used
-};
-std::string FusionDecisionName(FusionDecision decision);
-
-struct FusionUpdate {
-  FusionDecision decision = FusionDecision::kCandidate;
-  double position_deviation_m = 0;  // from the VIO prediction (when there was one)
-  double rotation_deviation_deg = 0;
-  WindowSolveSummary solve;         // when the window was optimized
-  std::vector<FusionUpdate> released;  // deferred localizations processed by this call
-};
 
 class PoseFusion {
  public:
   // Throws InputError for invalid options or rig.
   PoseFusion(const RigCalibration& rig, PoseFusionOptions options);
 
-  // Adds a VIO motion (throws InputError for a bad or out-of-order one) and returns the fused
-  // pose at its end. `released` receives the updates of deferred localizations it released.
+  // Adds a VIO motion (throws InputError for a bad, implausible or out-of-order one) and returns
+  // the fused pose at its end. A deferred localization the motion releases is processed here;
+  // its update goes to `released`.
   FusedPose AddVio(const VioMotion& motion, std::vector<FusionUpdate>* released = nullptr);
-  // Adds an accepted localization with its inliers. Throws InputError for non-finite input.
-  // With optimize = false the window changes but is not optimized: the caller may optimize a copy
-  // outside its lock (window(), window_generation()) and hand it back with AdoptWindow, so that
-  // VIO updates are not held up by the solve.
+  // Adds an accepted localization with its inliers: the gate, then the window and its solve.
+  // Throws InputError for non-finite input.
   FusionUpdate AddLocalization(double timestamp, const Rigid3d& rig_from_world,
-                               std::vector<RayObservation> observations, bool optimize = true);
-  // Takes an optimized copy of the window if the window did not change since the copy was made.
-  bool AdoptWindow(SlidingWindow optimized, uint64_t generation);
-  uint64_t window_generation() const { return window_generation_; }
-  // Whether the last AddLocalization changed the window without optimizing it.
-  bool needs_optimization() const { return needs_optimization_; }
-  // Reports a frame localized with a predicted prior (PriorFor) that gave no pose: after
-  // prior_fallback_after of them in a row (or gated localizations), priors come from GPS again.
-  void ReportPredictedPriorFailure() { ++predicted_prior_failures_; }
-  // A GPS fix with its bounds (must have passed PosePrior::Check).
-  void AddGps(double timestamp, const PosePrior& gps);
+                               std::vector<RayObservation> observations);
+  void ReportPredictedPriorFailure() { front_.ReportPredictedPriorFailure(); }
+  void AddGps(double timestamp, const PosePrior& gps) { front_.AddGps(timestamp, gps, "gps fix"); }
 
-  // The pose at the latest VIO time.
-  FusedPose Current() const;
-  // The prior for a frame at `timestamp`: predicted from the fused state, else from a recent GPS
-  // fix (its own bounds), else none. `predicted` tells which.
-  std::optional<PosePrior> PriorFor(double timestamp, bool* predicted = nullptr) const;
-
-  bool tracking() const { return !window_.empty(); }
-  const SlidingWindow& window() const { return window_; }
-  size_t num_nodes_added() const { return nodes_added_; }
+  FusedPose Current() const { return front_.Current(); }
+  std::optional<PosePrior> PriorFor(double timestamp, bool* predicted = nullptr) const {
+    return front_.PriorFor(timestamp, predicted);
+  }
+  bool tracking() const { return front_.tracking(); }
+  const SlidingWindow& window() const { return back_.window(); }
 
  private:
-  struct Pending {
-    double timestamp;
-    Rigid3d rig_from_world;
-    std::vector<RayObservation> observations;
-  };
-  FusionUpdate Process(Pending localization);
-  // Whether `later` agrees with `earlier` composed with the VIO between them.
-  bool Consistent(const Pending& earlier, const Pending& later, FusionUpdate* update) const;
-  bool Consistent(const Rigid3d& predicted_world_from_rig, const IntegratedMotion& motion,
-                  const Rigid3d& rig_from_world, FusionUpdate* update) const;
-  void Restart(std::vector<Pending> localizations, FusionUpdate* update);
-  void UpdateCurrent();
-  WindowSolveSummary OptimizeWindow();
+  FusionUpdate Run(FusionFrontEnd::Decision decision);
 
-  RigCalibration rig_;
-  PoseFusionOptions options_;
-  SlidingWindow window_;
-  VioBuffer vio_;
-  std::optional<Pending> candidate_;
-  std::vector<Pending> gated_;
-  std::optional<Pending> deferred_;
-  std::optional<std::pair<double, PosePrior>> gps_;  // timestamp, fix
-  FusedPose current_;
-  size_t nodes_added_ = 0;
-  int predicted_prior_failures_ = 0;
-  uint64_t window_generation_ = 0;
-  bool optimize_ = true;
-  bool needs_optimization_ = false;
+  WindowBackEnd back_;
+  FusionFrontEnd front_;
 };
+
+// Runs a gate decision's command on the back end and hands its snapshot to `publish` (which
+// calls FusionFrontEnd::Publish): once the window changed (so the camera-rate pose uses the new
+// node at once), and again after the solve. Fills decision->update.solve. PoseFusion publishes
+// directly; the server's session takes its front end's lock only inside `publish`.
+void ApplyDecision(WindowBackEnd* back, FusionFrontEnd::Decision* decision,
+                   const std::function<void(std::shared_ptr<const WindowSnapshot>)>& publish);
 
 }  // namespace rigloc

@@ -1,5 +1,6 @@
 #include "core/geometry/camera.h"
 
+#include <algorithm>
 #include <Eigen/LU>
 #include <cmath>
 
@@ -136,6 +137,15 @@ void Camera::Check(const std::string& what) const {
   const Intrinsics intrinsics = IntrinsicsOf(*this);
   RIGLOC_CHECK_INPUT(intrinsics.fx > 0 && intrinsics.fy > 0, what,
                      ": focal length must be positive, got ", intrinsics.fx, ", ", intrinsics.fy);
+  // A focal length far beyond the image size (a field of view under 0.006 deg) describes no real
+  // camera and makes every angular threshold vanish (RANSAC then runs to its limit); far below
+  // it, no lens maps the image. 1000 x the larger side is a 0.06 deg field of view.
+  const double size = std::max(width, height);
+  RIGLOC_CHECK_INPUT(intrinsics.fx <= 1000 * size && intrinsics.fy <= 1000 * size &&
+                         intrinsics.fx >= 1e-3 * size && intrinsics.fy >= 1e-3 * size,
+                     what, ": focal length ", intrinsics.fx, ", ", intrinsics.fy,
+                     " px is implausible for a ", width, "x", height,
+                     " image (must be within 0.001..1000 x the larger side)");
 }
 
 double Camera::MeanFocalLength() const {

@@ -39,6 +39,9 @@ namespace {
 uint64_t CellKey(long x, long y) {
   return (static_cast<uint64_t>(static_cast<uint32_t>(x)) << 32) | static_cast<uint32_t>(y);
 }
+// The cell of a key (map points lie within 1e7 m of the origin, so cells fit in 32 bits).
+long CellX(uint64_t key) { return static_cast<int32_t>(static_cast<uint32_t>(key >> 32)); }
+long CellY(uint64_t key) { return static_cast<int32_t>(static_cast<uint32_t>(key)); }
 }  // namespace
 
 PointGrid2D::PointGrid2D(const std::vector<Eigen::Vector3d>& points, double cell_size)
@@ -49,6 +52,14 @@ PointGrid2D::PointGrid2D(const std::vector<Eigen::Vector3d>& points, double cell
                         static_cast<long>(std::floor(points[i].y() / cell_size))),
                 static_cast<uint32_t>(i)};
   std::sort(keyed.begin(), keyed.end());
+  for (const Eigen::Vector3d& point : points) {
+    const long x = static_cast<long>(std::floor(point.x() / cell_size));
+    const long y = static_cast<long>(std::floor(point.y() / cell_size));
+    min_x_ = std::min(min_x_, x);
+    max_x_ = std::max(max_x_, x);
+    min_y_ = std::min(min_y_, y);
+    max_y_ = std::max(max_y_, y);
+  }
   for (size_t i = 0; i < keyed.size(); ++i) {
     if (i == 0 || keyed[i].first != keyed[i - 1].first) {
       cell_keys_.push_back(keyed[i].first);
@@ -67,18 +78,34 @@ void PointGrid2D::Query(const Eigen::Vector3d& center, double radius,
   const auto cell_index = [&](double v) {
     return static_cast<long>(std::clamp(std::floor(v / cell_size_), -1e12, 1e12));
   };
-  const long x0 = cell_index(center.x() - radius), x1 = cell_index(center.x() + radius);
-  const long y0 = cell_index(center.y() - radius), y1 = cell_index(center.y() + radius);
+  // The range is clipped to the cells that hold points, and when it still spans more cells than
+  // are occupied, the occupied cells are visited instead: the work is bounded by the map, never
+  // by the query (a prior far away or with a huge radius costs at most one pass over the cells).
+  const long x0 = std::max(cell_index(center.x() - radius), min_x_);
+  const long x1 = std::min(cell_index(center.x() + radius), max_x_);
+  const long y0 = std::max(cell_index(center.y() - radius), min_y_);
+  const long y1 = std::min(cell_index(center.y() + radius), max_y_);
+  if (x0 > x1 || y0 > y1) return;
   const double radius2 = radius * radius;
+  const auto add_cell = [&](size_t cell) {
+    for (uint32_t k = cell_offsets_[cell]; k < cell_offsets_[cell + 1]; ++k) {
+      const uint32_t p = cell_points_[k];
+      if (((*points_)[p] - center).head<2>().squaredNorm() <= radius2) out->push_back(p);
+    }
+  };
+  const double range_cells = (static_cast<double>(x1) - x0 + 1) * (static_cast<double>(y1) - y0 + 1);
+  if (range_cells > static_cast<double>(cell_keys_.size())) {
+    for (size_t cell = 0; cell < cell_keys_.size(); ++cell) {
+      const long x = CellX(cell_keys_[cell]), y = CellY(cell_keys_[cell]);
+      if (x >= x0 && x <= x1 && y >= y0 && y <= y1) add_cell(cell);
+    }
+    return;
+  }
   for (long x = x0; x <= x1; ++x)
     for (long y = y0; y <= y1; ++y) {
       const auto it = std::lower_bound(cell_keys_.begin(), cell_keys_.end(), CellKey(x, y));
       if (it == cell_keys_.end() || *it != CellKey(x, y)) continue;
-      const size_t cell = it - cell_keys_.begin();
-      for (uint32_t k = cell_offsets_[cell]; k < cell_offsets_[cell + 1]; ++k) {
-        const uint32_t p = cell_points_[k];
-        if (((*points_)[p] - center).head<2>().squaredNorm() <= radius2) out->push_back(p);
-      }
+      add_cell(it - cell_keys_.begin());
     }
 }
 

@@ -11,6 +11,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -38,7 +39,8 @@ class PointGrid2D {
  public:
   PointGrid2D() = default;
   PointGrid2D(const std::vector<Eigen::Vector3d>& points, double cell_size);
-  // Indices of the points within `radius` (xy) of `center`, appended to `out`.
+  // Indices of the points within `radius` (xy) of `center`, appended to `out`. Costs at most
+  // one pass over the occupied cells, whatever the center and radius.
   void Query(const Eigen::Vector3d& center, double radius, std::vector<uint32_t>* out) const;
   double cell_size() const { return cell_size_; }
 
@@ -48,6 +50,9 @@ class PointGrid2D {
   std::vector<uint64_t> cell_keys_;      // sorted
   std::vector<uint32_t> cell_offsets_;   // CSR into cell_points_
   std::vector<uint32_t> cell_points_;
+  // The occupied cells' bounds (empty grid: min > max).
+  long min_x_ = std::numeric_limits<long>::max(), max_x_ = std::numeric_limits<long>::min();
+  long min_y_ = std::numeric_limits<long>::max(), max_y_ = std::numeric_limits<long>::min();
 };
 
 struct PriorFilterOptions {

@@ -13,3 +13,20 @@ void LogToStderr() {
 }
 
 }  // namespace rigloc
+
+namespace rigloc {
+
+bool RateLimiter::Allow(uint64_t* suppressed) {
+  const auto now = std::chrono::steady_clock::now();
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (now < next_) {
+    ++suppressed_;
+    return false;
+  }
+  next_ = now + interval_;
+  if (suppressed) *suppressed = suppressed_;
+  suppressed_ = 0;
+  return true;
+}
+
+}  // namespace rigloc

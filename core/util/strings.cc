@@ -1,5 +1,6 @@
 #include "core/util/strings.h"
 
+#include <algorithm>
 #include <cctype>
 #include <cerrno>
 #include <cmath>
@@ -48,6 +49,28 @@ bool IsCommentOrEmpty(const std::string& line) {
 std::string ToLower(std::string text) {
   for (char& c : text) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   return text;
+}
+
+std::string EscapeForLog(const std::string& text, size_t max_length) {
+  static const char kHex[] = "0123456789abcdef";
+  std::string out;
+  out.reserve(std::min(text.size(), max_length) + 8);
+  for (size_t k = 0; k < text.size() && k < max_length; ++k) {
+    const unsigned char c = static_cast<unsigned char>(text[k]);
+    if (c == '\n') out += "\\n";
+    else if (c == '\r') out += "\\r";
+    else if (c == '\t') out += "\\t";
+    else if (c == '\\') out += "\\\\";
+    else if (c < 0x20 || c >= 0x7f) {
+      out += "\\x";
+      out += kHex[c >> 4];
+      out += kHex[c & 15];
+    } else {
+      out += static_cast<char>(c);
+    }
+  }
+  if (text.size() > max_length) out += "...";
+  return out;
 }
 
 }  // namespace rigloc

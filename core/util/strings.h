@@ -14,5 +14,9 @@ long long ParseInt(const std::string& token, const std::string& what);
 // True for empty lines and lines starting with '#'.
 bool IsCommentOrEmpty(const std::string& line);
 std::string ToLower(std::string text);
+// A client-supplied string made safe for one log line: control characters, backslashes and
+// bytes outside printable ASCII become escapes (\n, \\, \x1b), and at most `max_length` bytes
+// of it are kept (then "..."), so a forged newline cannot start a log line of its own.
+std::string EscapeForLog(const std::string& text, size_t max_length = 256);
 
 }  // namespace rigloc

@@ -1,7 +1,7 @@
 // A vehicle session as the server's Session stream receives it: the input is a sequence of
 // rigloc.v1.SessionRequest messages, each preceded by its length (a varint, as protobuf's
 // length-delimited encoding). As in server/localization_service.cc, the first must be `open`;
-// the rest go to SessionManager::Handle (frames localized by the manager's worker against the
+// the rest go to Session::Handle (frames localized by the manager's worker against the
 // tiny map, VIO fused, GPS priors) until `close`. The session is closed at the end if the input
 // did not close it, and the manager must be idle and hold no session afterwards.
 #include <google/protobuf/io/coded_stream.h>
@@ -11,7 +11,7 @@
 
 #include "core/localizer/localizer.h"
 #include "proto/convert.h"
-#include "server/session_manager.h"
+#include "server/session_registry.h"
 #include "tests/fuzz/fuzz_support.h"
 
 namespace {
@@ -28,9 +28,9 @@ rigloc::SessionOptions OneWorker() {
   return options;
 }
 
-rigloc::SessionManager& Manager() {
+rigloc::SessionRegistry& Manager() {
   static const rigloc::Localizer localizer(rigloc::fuzz::GetTinyWorld().map, rigloc::LocalizerOptions());
-  static rigloc::SessionManager manager(localizer, std::nullopt, OneWorker());
+  static rigloc::SessionRegistry manager(localizer, std::nullopt, OneWorker());
   return manager;
 }
 
@@ -78,7 +78,8 @@ std::vector<std::string> RiglocFuzzSeeds() {
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   google::protobuf::io::CodedInputStream in(data, static_cast<int>(size));
-  rigloc::SessionManager& manager = Manager();
+  rigloc::SessionRegistry& manager = Manager();
+  const rigloc::StreamId stream = manager.NewStream();
   const auto sink = std::make_shared<NullSink>();
   std::shared_ptr<rigloc::Session> session;
   uint32_t length;
@@ -90,16 +91,16 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     if (!parsed) break;
     if (!session) {
       if (request.message_case() != rigloc::v1::SessionRequest::kOpen) break;
-      session = manager.Open(request.open(), sink).session;
+      session = manager.Open(request.open(), "fuzz", stream, sink).session;
       if (!session) break;
     } else if (request.message_case() == rigloc::v1::SessionRequest::kClose) {
       break;
     } else {
-      manager.Handle(session, request);
+      session->Handle(stream, request);
     }
   }
   manager.WaitIdle();  // the frames localized before the session closes
-  if (session) manager.Close(session);
+  if (session) manager.Close(session, stream);
   if (manager.num_sessions() != 0) {
     std::fprintf(stderr, "fuzz_session: %zu sessions left after close\n", manager.num_sessions());
     std::abort();

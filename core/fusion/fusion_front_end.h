@@ -1,0 +1,168 @@
+// The cheap front end of the pose fusion (core/fusion/pose_fusion.h): the VIO buffer, the GPS
+// fix, the consistency gate with its candidate, gated and deferred localizations, and the
+// camera-rate pose = the newest window node (from the back end's snapshot) composed with the
+// VIO since. Every call costs at most an integration over the VIO since the newest node; none
+// solves anything. The gate's decision comes back as a WindowCommand for the back end
+// (window_back_end.h), which publishes a new snapshot when it has applied it.
+//
+// Plausibility (beyond the paper; what a client sends must not make work unbounded): a VIO
+// motion faster than max_vio_speed_mps, turning faster than max_vio_turn_rate_deg_s or spanning
+// more than max_vio_interval_s is refused with an error naming the field, and so is a GPS fix
+// older than the previous one. Predicted priors are capped at the API's own bounds.
+//
+// Not thread-safe: its owner serializes the calls (the server's Session holds it under a lock
+// that is never held during a localization or a solve).
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "core/fusion/vio_buffer.h"
+#include "core/fusion/window_back_end.h"
+#include "core/prior/pose_prior.h"
+
+namespace rigloc {
+
+struct PoseFusionOptions {
+  SlidingWindowOptions window;
+  // Consistency gate: a localization is accepted when it is within
+  //   gate_position_m + gate_position_per_metre * distance (+ 3 sigma of the VIO) and
+  //   gate_rotation_deg + 3 sigma   of the VIO prediction from the newest node.
+  double gate_position_m = 1.0;
+  double gate_position_per_metre = 0.03;
+  double gate_rotation_deg = 3.0;
+  // Consecutive gated localizations that agree with each other and restart the window.
+  int restart_after = 3;
+  // VIO-predicted prior: d = prior_position_m + prior_position_per_metre * distance since the
+  // newest node, theta = prior_heading_deg + prior_heading_per_second_deg * time since; capped
+  // at the API's bounds (d <= 10 km, theta <= 180 deg).
+  bool predict_prior = true;
+  double prior_position_m = 5.0;
+  double prior_position_per_metre = 0.05;
+  double prior_heading_deg = 3.0;
+  double prior_heading_per_second_deg = 0.5;
+  // After this many consecutive failed localizations with a predicted prior, use GPS instead.
+  int prior_fallback_after = 2;
+  // A GPS fix is used (for priors and the pose before tracking) up to this age, seconds.
+  double max_gps_age = 5.0;
+  // VIO kept behind the latest motion, seconds (and always back to the newest node, up to
+  // max_vio_motions).
+  double vio_history = 30.0;
+  size_t max_vio_motions = 36000;
+  // Plausibility of one VIO motion: |translation| <= max_vio_speed_mps * dt + 1 m, rotation
+  // angle <= max_vio_turn_rate_deg_s * dt + 5 deg, dt <= max_vio_interval_s. Defaults fit any
+  // road vehicle (100 m/s = 360 km/h; 360 deg/s) with room for VIO jitter.
+  double max_vio_speed_mps = 100;
+  double max_vio_turn_rate_deg_s = 360;
+  double max_vio_interval_s = 60;
+
+  bool IsValid(std::string* error) const;
+};
+
+enum class PoseSource {
+  kNone,     // nothing yet (no localization, no recent GPS)
+  kGps,      // the latest GPS fix propagated with VIO (before tracking started)
+  kFused,    // the newest optimized node composed with VIO
+};
+std::string PoseSourceName(PoseSource source);
+
+struct FusedPose {
+  double timestamp = 0;
+  PoseSource source = PoseSource::kNone;
+  Rigid3d world_from_rig;
+  double seconds_since_node = 0;  // kFused: age of the newest node
+  double metres_since_node = 0;
+};
+
+enum class FusionDecision {
+  kAccepted,      // added to the window (and the window optimized)
+  kCandidate,     // held until the next localization confirms it (tracking not started)
+  kGated,         // inconsistent with the VIO prediction: not used
+  kRestarted,     // gated localizations agreed with each other: the window restarted from them
+  kDeferred,      // VIO has not reached its timestamp yet; processed when it does
+  kStale,         // not newer than the newest node: not used
+};
+std::string FusionDecisionName(FusionDecision decision);
+
+struct FusionUpdate {
+  FusionDecision decision = FusionDecision::kCandidate;
+  double timestamp = 0;             // of the localization
+  double position_deviation_m = 0;  // from the VIO prediction (when there was one)
+  double rotation_deviation_deg = 0;
+  WindowSolveSummary solve;         // when the window was optimized
+};
+
+// An accepted localization with its inliers, as the gate sees it.
+struct Localization {
+  double timestamp = 0;
+  Rigid3d rig_from_world;
+  std::vector<RayObservation> observations;
+};
+
+class FusionFrontEnd {
+ public:
+  // Throws InputError for invalid options or rig. `snapshot`: the back end's initial one.
+  FusionFrontEnd(const RigCalibration& rig, PoseFusionOptions options,
+                 std::shared_ptr<const WindowSnapshot> snapshot);
+
+  // Adds a VIO motion (throws InputError naming `field` for a bad, implausible or out-of-order
+  // one) and returns the fused pose at its end.
+  FusedPose AddVio(const VioMotion& motion, const std::string& field = "vio");
+  // A GPS fix with its bounds (must have passed PosePrior::Check). Throws InputError for a
+  // non-finite timestamp or one before the previous fix's.
+  void AddGps(double timestamp, const PosePrior& gps, const std::string& field = "gps");
+
+  struct Decision {
+    FusionUpdate update;
+    WindowCommand command;  // for the back end; then Publish its snapshot
+  };
+  // The consistency gate for a localization (throws InputError for non-finite input). A
+  // localization ahead of the VIO is held (kDeferred, replacing an older held one) until
+  // TakeReleased() hands it back.
+  Decision Decide(Localization localization);
+  // Whether the VIO now covers the held localization.
+  bool HasReleasable() const;
+  // The held localization, once the VIO covers it.
+  std::optional<Localization> TakeReleasable();
+  // Adopts the back end's snapshot after a command and recomputes the camera-rate pose.
+  void Publish(std::shared_ptr<const WindowSnapshot> snapshot);
+
+  // Reports a frame localized with a predicted prior (PriorFor) that gave no pose: after
+  // prior_fallback_after of them in a row (or gated localizations), priors come from GPS again.
+  void ReportPredictedPriorFailure() { ++predicted_prior_failures_; }
+
+  // The pose at the latest VIO time.
+  FusedPose Current() const { return current_; }
+  // The prior for a frame at `timestamp`: predicted from the fused state, else from a recent GPS
+  // fix (its own bounds), else none. `predicted` tells which.
+  std::optional<PosePrior> PriorFor(double timestamp, bool* predicted = nullptr) const;
+
+  bool tracking() const { return snapshot_->tracking; }
+  const WindowSnapshot& snapshot() const { return *snapshot_; }
+  const PoseFusionOptions& options() const { return options_; }
+
+ private:
+  FusionUpdate Process(Localization localization, WindowCommand* command);
+  // Whether `later` agrees with `earlier` composed with the VIO between them.
+  bool Consistent(const Localization& earlier, const Localization& later, FusionUpdate* update) const;
+  bool Consistent(const Rigid3d& predicted_world_from_rig, const IntegratedMotion& motion,
+                  const Rigid3d& rig_from_world, FusionUpdate* update) const;
+  void Restart(std::vector<Localization> localizations, WindowCommand* command);
+  void CheckPlausible(const VioMotion& motion, const std::string& field) const;
+  void TrimVio();
+
+  size_t num_cameras_;
+  PoseFusionOptions options_;
+  std::shared_ptr<const WindowSnapshot> snapshot_;
+  VioBuffer vio_;
+  std::optional<Localization> candidate_;
+  std::vector<Localization> gated_;
+  std::optional<Localization> deferred_;
+  std::optional<std::pair<double, PosePrior>> gps_;  // timestamp, fix
+  FusedPose current_;
+  int predicted_prior_failures_ = 0;
+};
+
+}  // namespace rigloc

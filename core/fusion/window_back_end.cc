@@ -1,0 +1,59 @@
+#include "core/fusion/window_back_end.h"
+
+namespace rigloc {
+
+Rigid3d WindowSnapshot::CorrectVio(const Rigid3d& start_from_end, double dt) const {
+  Eigen::Quaterniond rotation;
+  Eigen::Vector3d translation;
+  CorrectVioMotion<double>(start_from_end.rotation, start_from_end.translation, vio_scale,
+                           yaw_rate_bias, dt, &rotation, &translation);
+  return Rigid3d(rotation, translation);
+}
+
+WindowBackEnd::WindowBackEnd(const RigCalibration& rig, SlidingWindowOptions options)
+    : window_(rig, options) {
+  Publish(/*optimized=*/false);
+}
+
+void WindowBackEnd::Apply(WindowCommand command) {
+  switch (command.kind) {
+    case WindowCommand::Kind::kNone:
+      return;
+    case WindowCommand::Kind::kClear:
+      window_.Clear();
+      break;
+    case WindowCommand::Kind::kRestart:
+      window_.Clear();
+      [[fallthrough]];
+    case WindowCommand::Kind::kAppend:
+      for (NodeToAdd& node : command.nodes)
+        window_.AddNode(node.timestamp, node.rig_from_world, std::move(node.observations),
+                        node.motion_from_previous);
+      break;
+  }
+  ++generation_;
+  Publish(/*optimized=*/false);
+}
+
+WindowSolveSummary WindowBackEnd::Optimize() {
+  const WindowSolveSummary summary = window_.Optimize();
+  if (summary.usable) Publish(/*optimized=*/true);
+  return summary;
+}
+
+void WindowBackEnd::Publish(bool optimized) {
+  auto snapshot = std::make_shared<WindowSnapshot>();
+  snapshot->generation = generation_;
+  snapshot->tracking = !window_.empty();
+  snapshot->num_nodes = window_.size();
+  if (!window_.empty()) {
+    snapshot->newest_timestamp = window_.newest().timestamp;
+    snapshot->newest_rig_from_world = window_.newest().rig_from_world;
+  }
+  snapshot->vio_scale = window_.vio_scale();
+  snapshot->yaw_rate_bias = window_.yaw_rate_bias();
+  snapshot->optimized = optimized;
+  snapshot_ = std::move(snapshot);
+}
+
+}  // namespace rigloc

@@ -1,0 +1,75 @@
+// The back end of the pose fusion (core/fusion/pose_fusion.h): the sliding window, changed only
+// by the commands the front end's consistency gate issues, and an immutable snapshot of its
+// newest state that the front end reads on every VIO update.
+//
+// Ownership: a WindowBackEnd has one owner thread at a time (in the server, the session's
+// strand; offline, PoseFusion's caller). The snapshot it publishes is a shared_ptr to const, so
+// any thread may hold and read one while the back end goes on.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "core/fusion/sliding_window.h"
+
+namespace rigloc {
+
+// What the front end needs of the window: its newest node and the VIO corrections.
+struct WindowSnapshot {
+  uint64_t generation = 0;  // increases with every change of the window
+  bool tracking = false;    // the window has nodes
+  size_t num_nodes = 0;
+  double newest_timestamp = 0;
+  Rigid3d newest_rig_from_world;
+  double vio_scale = 1;
+  double yaw_rate_bias = 0;  // rad/s
+  bool optimized = false;    // the window was optimized since its last change
+
+  // A VIO motion over dt seconds corrected by this scale and yaw-rate bias (CorrectVioMotion).
+  Rigid3d CorrectVio(const Rigid3d& start_from_end, double dt) const;
+};
+
+// A localization entering the window, with the VIO motion from the node before it.
+struct NodeToAdd {
+  double timestamp = 0;
+  Rigid3d rig_from_world;
+  std::vector<RayObservation> observations;
+  IntegratedMotion motion_from_previous;  // unused for the first node of a restart
+};
+
+// What the consistency gate decided to do to the window.
+struct WindowCommand {
+  enum class Kind {
+    kNone,     // nothing
+    kAppend,   // add nodes[0] after the newest node
+    kRestart,  // clear, then add all of nodes
+    kClear,    // a gap in the VIO: nothing links the window to what follows
+  };
+  Kind kind = Kind::kNone;
+  std::vector<NodeToAdd> nodes;
+  bool needs_solve() const { return kind == Kind::kAppend || kind == Kind::kRestart; }
+};
+
+class WindowBackEnd {
+ public:
+  // Throws InputError for invalid options or rig.
+  WindowBackEnd(const RigCalibration& rig, SlidingWindowOptions options);
+
+  // Changes the window (no solve) and publishes its snapshot.
+  void Apply(WindowCommand command);
+  // Optimizes the window; publishes the snapshot when the solution is usable.
+  WindowSolveSummary Optimize();
+
+  std::shared_ptr<const WindowSnapshot> snapshot() const { return snapshot_; }
+  const SlidingWindow& window() const { return window_; }
+
+ private:
+  void Publish(bool optimized);
+
+  SlidingWindow window_;
+  uint64_t generation_ = 0;
+  std::shared_ptr<const WindowSnapshot> snapshot_;
+};
+
+}  // namespace rigloc

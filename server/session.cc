@@ -1,0 +1,384 @@
+#include "server/session.h"
+
+#include <spdlog/spdlog.h>
+
+#include <cmath>
+#include <sstream>
+
+#include "core/eval/evaluation.h"
+#include "core/util/timer.h"
+#include "proto/convert.h"
+#include "server/api_conversion.h"
+
+namespace rigloc {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// Appends to a window of the last 10000 values (halved when full).
+void KeepRecent(std::vector<double>* values, double value) {
+  if (values->size() >= 10000) values->erase(values->begin(), values->begin() + 5000);
+  values->push_back(value);
+}
+
+}  // namespace
+
+bool SessionOptions::IsValid(std::string* error) const {
+  std::ostringstream message;
+  if (!(idle_timeout_s > 0)) message << "idle_timeout_s = " << idle_timeout_s << ". Violated constraint: idle_timeout_s > 0";
+  else if (!(detached_timeout_s > 0)) message << "detached_timeout_s = " << detached_timeout_s << ". Violated constraint: detached_timeout_s > 0";
+  else if (max_sessions < 1) message << "max_sessions = " << max_sessions << ". Violated constraint: max_sessions >= 1";
+  else if (max_sessions_per_peer < 1) message << "max_sessions_per_peer = 0. Violated constraint: max_sessions_per_peer >= 1";
+  else if (threads < 1) message << "threads = " << threads << ". Violated constraint: threads >= 1";
+  else if (worker_nice < 0 || worker_nice > 19) message << "worker_nice = " << worker_nice << ". Violated constraint: 0 <= worker_nice <= 19";
+  else if (max_features_per_camera < 1) message << "max_features_per_camera = 0. Violated constraint: max_features_per_camera >= 1";
+  else if (!(localization_budget_s > 0)) message << "localization_budget_s = " << localization_budget_s << ". Violated constraint: localization_budget_s > 0";
+  else if (!fusion.IsValid(error)) return false;
+  else return true;
+  if (error) *error = message.str();
+  return false;
+}
+
+Session::Session(std::string vehicle_id, std::string peer, RigCalibration rig,
+                 std::string rig_bytes, LocalizationMode mode, bool return_inliers,
+                 const SessionContext& context)
+    : vehicle_id_(std::move(vehicle_id)),
+      peer_(std::move(peer)),
+      rig_(std::move(rig)),
+      rig_bytes_(std::move(rig_bytes)),
+      mode_(mode),
+      return_inliers_(return_inliers),
+      context_(context),
+      strand_(std::make_shared<Strand>(context.pool)),
+      back_(rig_, context.options->fusion.window),
+      front_(rig_, context.options->fusion, back_.snapshot()) {}
+
+bool Session::closed() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return closed_;
+}
+
+bool Session::attached() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return owner_ != 0;
+}
+
+double Session::idle_seconds(Clock::time_point now) const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return std::chrono::duration<double>(now - last_activity_).count();
+}
+
+double Session::detached_seconds(Clock::time_point now) const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (owner_ != 0) return -1;
+  return std::chrono::duration<double>(now - detached_at_).count();
+}
+
+v1::SessionStats Session::Stats() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return StatsLocked();
+}
+
+v1::SessionStats Session::StatsLocked() const {
+  v1::SessionStats stats = stats_;
+  if (sink_) stats.set_responses_dropped(stats.responses_dropped() + sink_->dropped());
+  if (!solve_ms_.empty()) stats.set_window_solve_ms_median(Percentile(solve_ms_, 0.5));
+  if (!vio_ms_.empty()) {
+    stats.set_vio_update_ms_median(Percentile(vio_ms_, 0.5));
+    stats.set_vio_update_ms_p99(Percentile(vio_ms_, 0.99));
+  }
+  return stats;
+}
+
+void Session::Send(v1::SessionResponse response) {
+  if (sink_) sink_->Send(std::move(response));
+}
+
+void Session::SendError(const std::string& message) {
+  stats_.set_errors(stats_.errors() + 1);
+  v1::SessionResponse response;
+  response.mutable_error()->set_message(message);
+  Send(std::move(response));
+}
+
+void Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed) {
+  std::shared_ptr<ResponseSink> previous;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    // A detached session's sink is gone; the previous owner's responses stop here.
+    if (sink_) {
+      // The dropped count of the old connection stays with the session.
+      stats_.set_responses_dropped(stats_.responses_dropped() + sink_->dropped());
+      previous = std::move(sink_);
+    }
+    owner_ = stream;
+    sink_ = std::move(sink);
+    last_activity_ = Clock::now();
+    v1::SessionResponse opened;
+    opened.mutable_opened()->set_vehicle_id(vehicle_id_);
+    opened.mutable_opened()->set_resumed(resumed);
+    opened.mutable_opened()->set_idle_timeout_s(context_.options->idle_timeout_s);
+    *opened.mutable_opened()->mutable_stats() = StatsLocked();
+    Send(std::move(opened));
+  }
+  if (previous) {
+    v1::SessionResponse closed;
+    closed.mutable_closed()->set_reason("taken over by a new connection of vehicle '" +
+                                        vehicle_id_ + "'");
+    closed.mutable_closed()->set_code(v1::CLOSE_CODE_TAKEN_OVER);
+    previous->Send(std::move(closed));
+    previous->End();
+  }
+}
+
+bool Session::Handle(StreamId stream, const v1::SessionRequest& request) {
+  const Clock::time_point arrival = Clock::now();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (owner_ != stream || closed_) {
+      stats_.set_refused(stats_.refused() + 1);
+      return false;
+    }
+    last_activity_ = arrival;
+  }
+  switch (request.message_case()) {
+    case v1::SessionRequest::kFrame: HandleFrame(request.frame()); break;
+    case v1::SessionRequest::kVio: HandleVio(request.vio(), arrival); break;
+    case v1::SessionRequest::kGps: HandleGps(request.gps()); break;
+    case v1::SessionRequest::kOpen: {
+      std::lock_guard<std::mutex> lock(mutex_);
+      SendError("open: the session is already open");
+      break;
+    }
+    default: {
+      std::lock_guard<std::mutex> lock(mutex_);
+      SendError("request: no message set (expected frame, vio, gps or close)");
+      break;
+    }
+  }
+  return true;
+}
+
+void Session::HandleFrame(const v1::RigFrame& frame) {
+  // Parsed (a copy of up to max_features_per_camera descriptors per camera) outside the lock.
+  std::optional<RigFrame> parsed;
+  std::string error;
+  try {
+    parsed = FromProto(frame, rig_, "frame", context_.options->max_features_per_camera);
+  } catch (const InputError& input_error) {
+    std::ostringstream message;
+    message << input_error.what() << " (frame t=" << frame.timestamp() << ")";
+    error = message.str();
+  }
+  std::lock_guard<std::mutex> lock(mutex_);
+  stats_.set_frames_received(stats_.frames_received() + 1);
+  if (!parsed) return SendError(error);
+  if (mailbox_) stats_.set_frames_dropped(stats_.frames_dropped() + 1);
+  mailbox_ = std::move(parsed);
+  if (localize_posted_) return;
+  localize_posted_ = true;
+  strand_->Post([self = shared_from_this()] { self->LocalizeNext(); });
+}
+
+void Session::HandleVio(const v1::VioMotion& motion, Clock::time_point arrival) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  try {
+    const FusedPose pose = front_.AddVio(FromProto(motion, "vio"), "vio");
+    stats_.set_vio_motions(stats_.vio_motions() + 1);
+    v1::SessionResponse response;
+    ToProto(pose, response.mutable_fused());
+    Send(std::move(response));
+    // A localization that waited for this VIO is decided on the strand, never here.
+    if (!release_posted_ && front_.HasReleasable()) {
+      release_posted_ = true;
+      strand_->Post([self = shared_from_this()] { self->ReleaseDeferred(); });
+    }
+  } catch (const InputError& error) {
+    SendError(error.what());
+  }
+  KeepRecent(&vio_ms_, std::chrono::duration<double, std::milli>(Clock::now() - arrival).count());
+}
+
+void Session::HandleGps(const v1::GpsFix& fix) {
+  std::optional<PosePrior> prior;
+  std::string error;
+  try {
+    RIGLOC_CHECK_INPUT(fix.has_prior(), "gps.prior is missing");
+    RIGLOC_CHECK_INPUT(std::isfinite(fix.timestamp()), "gps.timestamp must be finite");
+    prior = PriorFromProto(fix.prior(), context_.geodetic_origin, "gps.prior");
+  } catch (const InputError& input_error) {
+    error = input_error.what();
+  }
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!prior) return SendError(error);
+  try {
+    front_.AddGps(fix.timestamp(), *prior, "gps");
+    stats_.set_gps_fixes(stats_.gps_fixes() + 1);
+  } catch (const InputError& input_error) {
+    SendError(input_error.what());
+  }
+}
+
+void Session::Apply(FusionFrontEnd::Decision* decision) {
+  ApplyDecision(&back_, decision, [this](std::shared_ptr<const WindowSnapshot> snapshot) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    front_.Publish(std::move(snapshot));
+  });
+}
+
+void Session::CountDecision(const FusionUpdate& update) {
+  if (update.decision == FusionDecision::kAccepted || update.decision == FusionDecision::kRestarted)
+    stats_.set_fusion_accepted(stats_.fusion_accepted() + 1);
+  if (update.decision == FusionDecision::kGated) stats_.set_fusion_gated(stats_.fusion_gated() + 1);
+  if (update.solve.time_ms > 0) KeepRecent(&solve_ms_, update.solve.time_ms);
+}
+
+void Session::LocalizeNext() {
+  RigFrame frame;
+  std::optional<PosePrior> prior;
+  bool predicted = false;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    localize_posted_ = false;
+    if (closed_ || !mailbox_) return;
+    frame = std::move(*mailbox_);
+    mailbox_.reset();
+    prior = front_.PriorFor(frame.timestamp, &predicted);
+  }
+  LocalizationResult result;
+  {
+    std::ostringstream what;
+    what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
+    const Watchdog::Scope scope(context_.watchdog, what.str());
+    result = context_.localizer->Localize(rig_, frame, mode_, prior ? &*prior : nullptr);
+  }
+  std::optional<FusionFrontEnd::Decision> decision;
+  if (result.success()) {
+    Localization localization{frame.timestamp, result.rig_from_world, {}};
+    localization.observations.reserve(result.inliers.size());
+    for (const InlierMatch& inlier : result.inliers) {
+      const FeatureSet& features = frame.cameras[inlier.camera];
+      RayObservation observation;
+      observation.camera = inlier.camera;
+      observation.ray_in_cam = rig_.cameras[inlier.camera].camera.CamFromImg(Eigen::Vector2d(
+          features.keypoints[2 * inlier.keypoint], features.keypoints[2 * inlier.keypoint + 1]));
+      observation.point_in_world = inlier.point_in_world;
+      localization.observations.push_back(observation);
+    }
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (closed_) return;
+    decision = front_.Decide(std::move(localization));
+  } else if (predicted) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    front_.ReportPredictedPriorFailure();
+  }
+  if (decision) Apply(&*decision);
+
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (closed_) return;
+  stats_.set_frames_localized(stats_.frames_localized() + 1);
+  v1::SessionResponse response;
+  v1::FrameResult* out = response.mutable_frame();
+  ToProto(result, frame.timestamp, return_inliers_, out->mutable_localization());
+  out->set_prior(!prior ? v1::PRIOR_SOURCE_NONE
+                        : predicted ? v1::PRIOR_SOURCE_PREDICTED : v1::PRIOR_SOURCE_GPS);
+  if (decision) {
+    stats_.set_localizations_succeeded(stats_.localizations_succeeded() + 1);
+    const FusionUpdate& update = decision->update;
+    CountDecision(update);
+    out->set_fusion(ToProto(update.decision));
+    out->set_position_deviation_m(update.position_deviation_m);
+    out->set_rotation_deviation_deg(update.rotation_deviation_deg);
+    out->set_window_solve_ms(update.solve.time_ms);
+  } else {
+    out->set_fusion(v1::FUSION_DECISION_NOT_LOCALIZED);
+  }
+  out->set_frames_dropped(stats_.frames_dropped());
+  ToProto(front_.Current(), out->mutable_fused());
+  out->set_vio_scale(front_.snapshot().vio_scale);
+  out->set_vio_yaw_rate_bias_deg_per_s(front_.snapshot().yaw_rate_bias * 180 / M_PI);
+  Send(std::move(response));
+}
+
+void Session::ReleaseDeferred() {
+  std::optional<FusionFrontEnd::Decision> decision;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    release_posted_ = false;
+    if (closed_) return;
+    std::optional<Localization> localization = front_.TakeReleasable();
+    if (!localization) return;
+    decision = front_.Decide(std::move(*localization));
+  }
+  Apply(&*decision);
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (closed_) return;
+  const FusionUpdate& update = decision->update;
+  CountDecision(update);
+  stats_.set_deferred_released(stats_.deferred_released() + 1);
+  v1::SessionResponse response;
+  v1::DeferredDecision* out = response.mutable_deferred();
+  out->set_timestamp(update.timestamp);
+  out->set_fusion(ToProto(update.decision));
+  out->set_position_deviation_m(update.position_deviation_m);
+  out->set_rotation_deviation_deg(update.rotation_deviation_deg);
+  out->set_window_solve_ms(update.solve.time_ms);
+  ToProto(front_.Current(), out->mutable_fused());
+  Send(std::move(response));
+}
+
+bool Session::Close(StreamId stream) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (owner_ != stream || closed_) {
+    stats_.set_refused(stats_.refused() + 1);
+    return false;
+  }
+  closed_ = true;
+  mailbox_.reset();
+  v1::SessionResponse closed;
+  closed.mutable_closed()->set_reason("closed by the client");
+  closed.mutable_closed()->set_code(v1::CLOSE_CODE_CLIENT);
+  *closed.mutable_closed()->mutable_stats() = StatsLocked();
+  Send(std::move(closed));
+  sink_.reset();  // the stream ends itself after CloseSession
+  owner_ = 0;
+  return true;
+}
+
+void Session::Detach(StreamId stream) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (owner_ != stream) return;  // already taken over or closed
+  if (sink_) stats_.set_responses_dropped(stats_.responses_dropped() + sink_->dropped());
+  sink_.reset();
+  owner_ = 0;
+  detached_at_ = last_activity_ = Clock::now();
+}
+
+void Session::EndLocked(v1::CloseCode code, const std::string& reason) {
+  if (closed_) return;
+  closed_ = true;
+  mailbox_.reset();
+  if (!sink_) return;
+  v1::SessionResponse closed;
+  closed.mutable_closed()->set_reason(reason);
+  closed.mutable_closed()->set_code(code);
+  closed.mutable_closed()->set_reconnect(code == v1::CLOSE_CODE_DRAINING);
+  *closed.mutable_closed()->mutable_stats() = StatsLocked();
+  sink_->Send(std::move(closed));
+  sink_->End();
+  stats_.set_responses_dropped(stats_.responses_dropped() + sink_->dropped());
+  sink_.reset();
+  owner_ = 0;
+}
+
+void Session::End(v1::CloseCode code, const std::string& reason) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  EndLocked(code, reason);
+}
+
+void Session::EndAfterPendingWork(v1::CloseCode code, const std::string& reason) {
+  const bool posted = strand_->Post([self = shared_from_this(), code, reason] { self->End(code, reason); });
+  if (!posted) End(code, reason);
+}
+
+}  // namespace rigloc

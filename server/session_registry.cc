@@ -1,0 +1,371 @@
+#include "server/session_registry.h"
+
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <sstream>
+#include <vector>
+
+#include <grpcpp/grpcpp.h>
+#include <spdlog/spdlog.h>
+
+#include "proto/convert.h"
+#include "server/api_conversion.h"
+
+namespace rigloc {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+std::function<void()> LowerPriority(int nice) {
+  if (nice <= 0) return nullptr;
+  return [nice] {
+    // Per thread on Linux: setpriority on the thread id; threads started from here inherit it.
+    if (setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), nice) != 0)
+      spdlog::warn("session worker: could not lower its priority (nice {}): {}", nice,
+                   std::strerror(errno));
+  };
+}
+
+// Adds the counters of `from` to `to` (the latency fields are not counters).
+void AddCounters(const v1::SessionStats& from, v1::SessionStats* to) {
+  to->set_frames_received(to->frames_received() + from.frames_received());
+  to->set_frames_localized(to->frames_localized() + from.frames_localized());
+  to->set_frames_dropped(to->frames_dropped() + from.frames_dropped());
+  to->set_localizations_succeeded(to->localizations_succeeded() + from.localizations_succeeded());
+  to->set_fusion_accepted(to->fusion_accepted() + from.fusion_accepted());
+  to->set_fusion_gated(to->fusion_gated() + from.fusion_gated());
+  to->set_vio_motions(to->vio_motions() + from.vio_motions());
+  to->set_gps_fixes(to->gps_fixes() + from.gps_fixes());
+  to->set_errors(to->errors() + from.errors());
+  to->set_responses_dropped(to->responses_dropped() + from.responses_dropped());
+  to->set_refused(to->refused() + from.refused());
+  to->set_deferred_released(to->deferred_released() + from.deferred_released());
+}
+
+}  // namespace
+
+std::string PeerAddress(const std::string& peer) {
+  const size_t colon = peer.rfind(':');
+  const size_t scheme = peer.find(':');
+  if (colon == std::string::npos || colon == scheme) return peer;
+  return peer.substr(0, colon);
+}
+
+void CheckVehicleId(const std::string& id, const std::string& field) {
+  RIGLOC_CHECK_INPUT(!id.empty() && id.size() <= 128, field, " must have 1..128 characters, got ",
+                     id.size());
+  for (size_t k = 0; k < id.size(); ++k) {
+    const unsigned char c = static_cast<unsigned char>(id[k]);
+    RIGLOC_CHECK_INPUT(c > 0x20 && c < 0x7f, field, ": character ", k, " (code ",
+                       static_cast<int>(c),
+                       ") is not printable ASCII; use letters, digits and punctuation without spaces");
+  }
+}
+
+SessionRegistry::SessionRegistry(const Localizer& localizer, std::optional<Geodetic> geodetic_origin,
+                                 SessionOptions options)
+    : localizer_(localizer),
+      options_([&] {
+        std::string error;
+        RIGLOC_CHECK_INPUT(options.IsValid(&error), "session options: ", error);
+        return std::move(options);
+      }()),
+      pool_("session worker", options_.threads, /*max_queued=*/1 << 20,
+            LowerPriority(options_.worker_nice)),
+      context_{&localizer_, geodetic_origin, &options_, &pool_, &watchdog_},
+      refusal_log_(std::chrono::seconds(5)) {
+  reaper_ = std::thread([this] { Reap(); });
+}
+
+SessionRegistry::~SessionRegistry() {
+  {
+    std::lock_guard<std::mutex> lock(reaper_mutex_);
+    stop_ = true;
+  }
+  reaper_wake_.notify_all();
+  reaper_.join();
+  std::map<std::string, std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    sessions.swap(sessions_);
+  }
+  for (auto& [id, session] : sessions) session->End(v1::CLOSE_CODE_DRAINING, "the server stopped");
+  pool_.Stop();
+}
+
+SessionRegistry::OpenResult SessionRegistry::Refuse(OpenResult result, int code,
+                                                    std::string message, const std::string& peer) {
+  result.error_code = code;
+  result.error = std::move(message);
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    ++refused_;
+  }
+  uint64_t suppressed = 0;
+  if (refusal_log_.Allow(&suppressed))
+    spdlog::warn("session from {} refused: {} ({} similar refusals not logged in the last 5 s)",
+                 EscapeForLog(peer), EscapeForLog(result.error), suppressed);
+  return result;
+}
+
+std::map<std::string, std::shared_ptr<Session>>::iterator SessionRegistry::OldestDetached(
+    const std::string& peer) {
+  const auto now = Clock::now();
+  auto oldest = sessions_.end();
+  double oldest_seconds = -1;
+  for (auto it = sessions_.begin(); it != sessions_.end(); ++it) {
+    if (!peer.empty() && it->second->peer() != peer) continue;
+    const double seconds = it->second->detached_seconds(now);
+    if (seconds > oldest_seconds) {
+      oldest_seconds = seconds;
+      oldest = it;
+    }
+  }
+  return oldest;
+}
+
+SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request,
+                                                  const std::string& peer, StreamId stream,
+                                                  std::shared_ptr<ResponseSink> sink) {
+  OpenResult result;
+  const std::string& id = request.vehicle_id();
+  if (draining_)
+    return Refuse(result, grpc::StatusCode::UNAVAILABLE,
+                  "the server is draining (shutting down); reconnect, to another replica if there "
+                  "is one, and open the session again",
+                  peer);
+  try {
+    CheckVehicleId(id, "open.vehicle_id");
+  } catch (const InputError& error) {
+    return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
+  }
+  std::string rig_bytes;
+  if (request.has_rig()) request.rig().SerializeToString(&rig_bytes);
+  std::shared_ptr<Session> session;
+  std::vector<std::shared_ptr<Session>> evicted;
+  {
+    std::unique_lock<std::mutex> lock(mutex_);
+    auto it = sessions_.find(id);
+    if (it != sessions_.end() && it->second->closed()) {  // ended, not yet forgotten
+      sessions_.erase(it);
+      it = sessions_.end();
+    }
+    if (it != sessions_.end()) {
+      session = it->second;
+      if (request.has_rig() && rig_bytes != session->rig_bytes()) {
+        lock.unlock();
+        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
+                      "open.rig differs from the rig of vehicle '" + id +
+                          "''s open session; close that session first or leave open.rig empty "
+                          "to resume it",
+                      peer);
+      }
+      result.resumed = true;
+      ++resumed_;
+    } else {
+      // Admission: a detached session gives up its slot before a new vehicle is refused.
+      size_t of_peer = 0;
+      for (const auto& [other_id, other] : sessions_) of_peer += other->peer() == peer;
+      while (of_peer >= options_.max_sessions_per_peer || sessions_.size() >= options_.max_sessions) {
+        const bool peer_full = of_peer >= options_.max_sessions_per_peer;
+        auto victim = OldestDetached(peer_full ? peer : std::string());
+        if (victim == sessions_.end() || victim->second->attached()) {
+          lock.unlock();
+          return Refuse(result, grpc::StatusCode::RESOURCE_EXHAUSTED,
+                        peer_full ? "client " + peer + " holds its maximum of " +
+                                        std::to_string(options_.max_sessions_per_peer) +
+                                        " sessions (--max-sessions-per-peer); close one or retry "
+                                        "after the idle timeout"
+                                  : "the server holds its maximum of " +
+                                        std::to_string(options_.max_sessions) +
+                                        " sessions; retry later or on another replica",
+                        peer);
+        }
+        if (victim->second->peer() == peer) --of_peer;
+        evicted.push_back(victim->second);
+        sessions_.erase(victim);
+        ++evicted_;
+      }
+      if (!request.has_rig()) {
+        lock.unlock();
+        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
+                      "open.rig is missing (required for a new session)", peer);
+      }
+      try {
+        RigCalibration rig = FromProto(request.rig(), "open.rig");
+        const LocalizationMode mode =
+            ModeFromProto(request.options().mode(), localizer_.options().mode, "open.options.mode");
+        const bool return_inliers =
+            !request.options().has_return_inliers() || request.options().return_inliers();
+        session = std::make_shared<Session>(id, peer, std::move(rig), rig_bytes, mode,
+                                            return_inliers, context_);
+      } catch (const InputError& error) {
+        lock.unlock();
+        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
+      }
+      sessions_[id] = session;
+      ++opened_;
+    }
+  }
+  for (const auto& victim : evicted) {
+    CountEnded(victim->Stats(), nullptr);
+    victim->End(v1::CLOSE_CODE_EXPIRED, "evicted: detached, and its slot was needed");
+    spdlog::info("session '{}' evicted (detached) to admit '{}'", EscapeForLog(victim->vehicle_id()),
+                 EscapeForLog(id));
+  }
+  session->Attach(stream, std::move(sink), result.resumed);
+  spdlog::info("session '{}' {} from {}", EscapeForLog(id), result.resumed ? "resumed" : "opened",
+               EscapeForLog(peer));
+  result.session = std::move(session);
+  return result;
+}
+
+bool SessionRegistry::Close(const std::shared_ptr<Session>& session, StreamId stream) {
+  if (!session->Close(stream)) return false;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = sessions_.find(session->vehicle_id());
+    if (it != sessions_.end() && it->second == session) sessions_.erase(it);
+  }
+  CountEnded(session->Stats(), &closed_);
+  spdlog::info("session '{}' closed", EscapeForLog(session->vehicle_id()));
+  return true;
+}
+
+void SessionRegistry::CountEnded(const v1::SessionStats& stats, uint64_t* counter) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (counter) ++*counter;
+  AddCounters(stats, &ended_);
+}
+
+size_t SessionRegistry::ExpireIdle(Clock::time_point now) {
+  std::vector<std::pair<std::shared_ptr<Session>, std::string>> expired;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (auto it = sessions_.begin(); it != sessions_.end();) {
+      const Session& session = *it->second;
+      const double idle = session.idle_seconds(now);
+      const double detached = session.detached_seconds(now);
+      std::ostringstream reason;
+      if (session.closed()) {
+        reason << "ended";
+      } else if (detached > options_.detached_timeout_s) {
+        reason << "expired: detached for more than " << options_.detached_timeout_s << " s";
+      } else if (idle > options_.idle_timeout_s) {
+        reason << "expired: idle for more than " << options_.idle_timeout_s << " s";
+      } else {
+        ++it;
+        continue;
+      }
+      expired.emplace_back(it->second, reason.str());
+      it = sessions_.erase(it);
+    }
+  }
+  for (const auto& [session, reason] : expired) {
+    if (session->closed()) continue;  // ended by a drain or eviction; counted there
+    CountEnded(session->Stats(), &expired_);
+    session->End(v1::CLOSE_CODE_EXPIRED, reason);
+    spdlog::info("session '{}' {}", EscapeForLog(session->vehicle_id()), reason);
+  }
+  return expired.size();
+}
+
+void SessionRegistry::SetStallCallback(std::function<void(bool)> callback) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  on_stall_ = std::move(callback);
+}
+
+void SessionRegistry::CheckWatchdog(Clock::time_point now) {
+  const auto overdue = watchdog_.OverdueAt(now, options_.localization_budget_s);
+  std::function<void(bool)> callback;
+  bool changed = false;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    const bool stalled = !overdue.empty();
+    if (stalled && !stalled_) overdue_ += overdue.size();
+    changed = stalled != stalled_;
+    stalled_ = stalled;
+    callback = on_stall_;
+  }
+  for (const auto& task : overdue)
+    if (changed) spdlog::error("watchdog: {} has run for {:.1f} s (budget {} s); health NOT_SERVING",
+                               EscapeForLog(task.what), task.seconds, options_.localization_budget_s);
+  if (changed && overdue.empty()) spdlog::warn("watchdog: no localization is overdue any more");
+  if (changed && callback) callback(!overdue.empty());
+}
+
+void SessionRegistry::StartDrain() {
+  if (draining_.exchange(true)) return;
+  std::vector<std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (const auto& [id, session] : sessions_) sessions.push_back(session);
+  }
+  spdlog::info("draining {} sessions", sessions.size());
+  for (const auto& session : sessions)
+    session->EndAfterPendingWork(v1::CLOSE_CODE_DRAINING,
+                                 "the server is draining (shutting down): reconnect and open the "
+                                 "session again");
+}
+
+bool SessionRegistry::WaitDrained(Clock::time_point deadline) const {
+  while (true) {
+    bool all_ended = true;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      for (const auto& [id, session] : sessions_) all_ended = all_ended && session->closed();
+    }
+    if (all_ended && pool_.queued() == 0 && pool_.running() == 0) return true;
+    if (Clock::now() >= deadline) return false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+}
+
+size_t SessionRegistry::num_sessions() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return sessions_.size();
+}
+
+void SessionRegistry::AddServerStats(v1::ServerStats* out) const {
+  v1::SessionStats totals;
+  std::vector<std::shared_ptr<Session>> live;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (const auto& [id, session] : sessions_) live.push_back(session);
+  }
+  // Session locks one at a time, never under mutex_. A snapshot: a session that ends during
+  // the call may be counted both live and ended.
+  for (const auto& session : live)
+    if (!session->closed()) AddCounters(session->Stats(), &totals);
+  std::lock_guard<std::mutex> lock(mutex_);
+  AddCounters(ended_, &totals);
+  out->set_sessions_live(live.size());
+  out->set_sessions_opened(opened_);
+  out->set_sessions_resumed(resumed_);
+  out->set_sessions_closed(closed_);
+  out->set_sessions_expired(expired_);
+  out->set_sessions_refused(refused_);
+  out->set_sessions_evicted(evicted_);
+  out->set_draining(draining_);
+  out->set_localizations_overdue(overdue_);
+  *out->mutable_session_totals() = totals;
+}
+
+void SessionRegistry::Reap() {
+  std::unique_lock<std::mutex> lock(reaper_mutex_);
+  while (!stop_) {
+    reaper_wake_.wait_for(lock, std::chrono::milliseconds(500));
+    if (stop_) break;
+    lock.unlock();
+    const auto now = Clock::now();
+    ExpireIdle(now);
+    CheckWatchdog(now);
+    lock.lock();
+  }
+}
+
+}  // namespace rigloc

@@ -1,0 +1,157 @@
+#include "server/session_stream.h"
+
+#include <grpcpp/support/proto_buffer_reader.h>
+#include <grpcpp/support/proto_buffer_writer.h>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+
+#include "core/util/strings.h"
+
+namespace rigloc {
+
+SessionSink::SessionSink(StreamWriter* writer, size_t max_queued)
+    : writer_(writer), max_queued_(std::max<size_t>(max_queued, 1)) {}
+
+void SessionSink::Send(v1::SessionResponse response) {
+  Queued item;
+  item.fused = response.message_case() == v1::SessionResponse::kFused;
+  bool own_buffer = false;
+  if (!grpc::SerializationTraits<v1::SessionResponse>::Serialize(response, &item.bytes, &own_buffer)
+           .ok())
+    return;  // not expected: the message was built here
+  std::unique_lock<std::mutex> lock(mutex_);
+  if (!writer_ || finish_status_ || broken_) return;
+  if (queue_.size() >= max_queued_) {
+    // Drop the oldest queued fused pose (a newer one supersedes it), else this response.
+    auto it = std::find_if(queue_.begin(), queue_.end(), [](const Queued& q) { return q.fused; });
+    ++dropped_;
+    if (it == queue_.end()) return;
+    queue_.erase(it);
+  }
+  queue_.push_back(std::move(item));
+  Advance(lock);
+}
+
+void SessionSink::RequestFinish(const grpc::Status& status) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  if (finish_status_) return;
+  finish_status_ = status;
+  Advance(lock);
+}
+
+void SessionSink::WriteDone(bool ok) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  writing_ = false;
+  if (!ok) {
+    // The call is broken (cancelled, or the client went away): write nothing more, and finish
+    // even though the read side may not have ended yet (gRPC requires Finish after a cancel).
+    broken_ = true;
+    dropped_ += queue_.size();
+    queue_.clear();
+    if (!finish_status_) finish_status_ = grpc::Status(grpc::StatusCode::CANCELLED, "write failed");
+  }
+  Advance(lock);
+}
+
+void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
+  if (!writer_ || writing_ || finished_) return;
+  StreamWriter* writer = writer_;
+  if (!queue_.empty() && !broken_) {
+    in_flight_ = std::move(queue_.front().bytes);
+    queue_.pop_front();
+    writing_ = true;
+    lock.unlock();
+    writer->StartWrite(&in_flight_);
+    return;
+  }
+  if (!finish_status_) return;
+  finished_ = true;
+  const grpc::Status status = *finish_status_;
+  lock.unlock();
+  writer->Finish(status);
+}
+
+void SessionSink::Detach() {
+  std::lock_guard<std::mutex> lock(mutex_);
+  writer_ = nullptr;
+}
+
+bool SessionSink::finish_requested() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return finish_status_.has_value();
+}
+
+size_t SessionSink::dropped() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return dropped_;
+}
+
+SessionStream::SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued)
+    : registry_(registry),
+      peer_(std::move(peer)),
+      id_(registry->NewStream()),
+      sink_(std::make_shared<SessionSink>(this, max_queued)) {
+  StartRead(&request_bytes_);
+}
+
+void SessionStream::OnReadDone(bool ok) {
+  if (!ok) {  // the client half-closed, or the call ended
+    if (session_) session_->Detach(id_);
+    sink_->RequestFinish(grpc::Status::OK);
+    return;
+  }
+  ++requests_read_;
+  if (Dispatch() && !sink_->finish_requested()) StartRead(&request_bytes_);
+}
+
+bool SessionStream::Dispatch() {
+  v1::SessionRequest request;
+  if (!grpc::SerializationTraits<v1::SessionRequest>::Deserialize(&request_bytes_, &request).ok()) {
+    const std::string message = "request " + std::to_string(requests_read_) +
+                                " of the stream is not a valid rigloc.v1.SessionRequest "
+                                "(protobuf parse failed)";
+    v1::SessionResponse error;
+    error.mutable_error()->set_message(message);
+    sink_->Send(std::move(error));
+    if (session_) session_->Detach(id_);
+    sink_->RequestFinish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, message));
+    return false;
+  }
+  if (!session_) {
+    if (request.message_case() != v1::SessionRequest::kOpen) {
+      sink_->RequestFinish(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                        "the first request of a session must be 'open'"));
+      return false;
+    }
+    SessionRegistry::OpenResult opened =
+        registry_->Open(request.open(), PeerAddress(peer_), id_, sink_);
+    if (!opened.session) {
+      sink_->RequestFinish(
+          grpc::Status(static_cast<grpc::StatusCode>(opened.error_code), opened.error));
+      return false;
+    }
+    session_ = std::move(opened.session);
+    return true;
+  }
+  if (request.message_case() == v1::SessionRequest::kClose) {
+    registry_->Close(session_, id_);
+    sink_->RequestFinish(grpc::Status::OK);
+    return false;
+  }
+  if (!session_->Handle(id_, request)) {
+    // Taken over (this stream got SessionClosed and is finishing) or ended.
+    spdlog::debug("session '{}': a message of a stream that no longer owns it was refused",
+                  EscapeForLog(session_->vehicle_id()));
+    return false;
+  }
+  return true;
+}
+
+void SessionStream::OnDone() {
+  sink_->Detach();
+  if (session_) session_->Detach(id_);
+  delete this;
+}
+
+}  // namespace rigloc

@@ -1,0 +1,106 @@
+// The transport of one rigloc.v1.Localization/Session call: a gRPC callback reactor over raw
+// bytes (so that a malformed message is answered INVALID_ARGUMENT with a message, not dropped)
+// that reads requests one at a time and hands them to the SessionRegistry / Session, and a sink
+// that writes the session's responses one at a time from a bounded queue.
+//
+// The reactor is an explicit state machine (docs/ARCHITECTURE.md, "Session transport"):
+//   reading   -- a read is in flight; a request is dispatched when it completes;
+//   finishing -- Finish was requested (client half-close, CloseSession, a protocol error, the
+//                session ended, a failed write): queued responses are still written unless a
+//                write failed, then Finish is called;
+//   done      -- OnDone ran: the sink drops whatever is sent to it after.
+// Finish is called exactly once on every path, whatever order a failing read and a failing
+// write complete in, and never while a write is in flight. When the queue is full, the oldest
+// fused pose still queued (never the one being written) is dropped: a newer one supersedes it.
+#pragma once
+
+#include <grpcpp/grpcpp.h>
+
+#include <cstddef>
+#include <deque>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+
+#include "rigloc/v1/rigloc.grpc.pb.h"
+#include "server/session_registry.h"
+
+namespace rigloc {
+
+// Ordered writes with one in flight, over an abstract writer (the reactor, or a test double).
+class StreamWriter {
+ public:
+  virtual ~StreamWriter() = default;
+  virtual void StartWrite(const grpc::ByteBuffer* message) = 0;
+  virtual void Finish(const grpc::Status& status) = 0;
+};
+
+class SessionSink final : public ResponseSink {
+ public:
+  SessionSink(StreamWriter* writer, size_t max_queued);
+
+  // ResponseSink: serialized at once, queued, written in order.
+  void Send(v1::SessionResponse response) override;
+  void End() override { RequestFinish(grpc::Status::OK); }
+  size_t dropped() const override;
+
+  // Finish after the queued responses (the first request wins; later ones are ignored).
+  void RequestFinish(const grpc::Status& status);
+  // The reactor's OnWriteDone.
+  void WriteDone(bool ok);
+  // The reactor's OnDone: nothing is written or finished after this.
+  void Detach();
+  bool finish_requested() const;
+
+ private:
+  struct Queued {
+    bool fused = false;  // a fused pose, superseded by the next one
+    grpc::ByteBuffer bytes;
+  };
+  // Starts the next write or the Finish if due; unlocks `lock` before calling the writer.
+  void Advance(std::unique_lock<std::mutex>& lock);
+
+  mutable std::mutex mutex_;  // guards everything below
+  StreamWriter* writer_;      // null after Detach
+  const size_t max_queued_;
+  std::deque<Queued> queue_;       // not yet written
+  grpc::ByteBuffer in_flight_;     // being written (queue_ may change meanwhile)
+  bool writing_ = false;
+  bool broken_ = false;            // a write failed: nothing more is written
+  std::optional<grpc::Status> finish_status_;
+  bool finished_ = false;          // Finish was called
+  size_t dropped_ = 0;
+};
+
+class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>,
+                            public StreamWriter {
+ public:
+  SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued);
+
+  void OnReadDone(bool ok) override;
+  void OnWriteDone(bool ok) override { sink_->WriteDone(ok); }
+  void OnDone() override;
+
+  // StreamWriter
+  void StartWrite(const grpc::ByteBuffer* message) override {
+    grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>::StartWrite(message);
+  }
+  void Finish(const grpc::Status& status) override {
+    grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>::Finish(status);
+  }
+
+ private:
+  // Handles the request just read; false when the stream should read no more.
+  bool Dispatch();
+
+  SessionRegistry* registry_;
+  const std::string peer_;
+  const StreamId id_;
+  const std::shared_ptr<SessionSink> sink_;
+  grpc::ByteBuffer request_bytes_;
+  uint64_t requests_read_ = 0;
+  std::shared_ptr<Session> session_;  // set by the first request (open); read-side only
+};
+
+}  // namespace rigloc
