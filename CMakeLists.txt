@@ -30,6 +30,17 @@ if(RIGLOC_FUZZ)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# ThreadSanitizer build of the concurrent parts' tests (scripts/test.sh builds util_test,
+# session_test, server_test and the server and client they run into build-tsan/ and runs them).
+option(RIGLOC_TSAN "Build with ThreadSanitizer (clang)" OFF)
+if(RIGLOC_TSAN)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "RIGLOC_TSAN needs clang (e.g. -DCMAKE_CXX_COMPILER=clang++-14), not ${CMAKE_CXX_COMPILER_ID}")
+  endif()
+  add_compile_options(-fsanitize=thread -fno-omit-frame-pointer -g1)
+  add_link_options(-fsanitize=thread)
+endif()
+
 include(cmake/RiglocDependencies.cmake)
 
 add_subdirectory(proto)

@@ -48,16 +48,15 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   // Where the replay stands; it goes on from here after a reconnect.
   size_t next_vio = 0, next_frame = 0, next_gps = 0;
   const auto start = Clock::now();
-  bool first_connection = true;
+  bool reconnecting = false;  // the session was lost; reconnect attempts until the timeout
+  auto lost_at = Clock::now();
   while (true) {
     grpc::ClientContext context;
     context.set_deadline(std::chrono::system_clock::now() +
                          std::chrono::duration_cast<std::chrono::system_clock::duration>(
                              call_end - Clock::now()));
-    // After a drain the server (or the proxy's next replica) may take a moment to accept.
-    if (!first_connection) context.set_wait_for_ready(true);
     auto stream = stub.Session(&context);
-    std::atomic<bool> reconnect_asked{false};
+    std::atomic<bool> reconnect_asked{false}, opened_here{false};
     std::thread reader([&] {
       v1::SessionResponse response;
       while (stream->Read(&response)) {
@@ -66,6 +65,7 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
         switch (response.message_case()) {
           case v1::SessionResponse::kOpened:
             report.opened = true;
+            opened_here = true;
             report.resumed = response.opened().resumed();
             break;
           case v1::SessionResponse::kFused: {
@@ -137,7 +137,7 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
     open->set_vehicle_id(options.vehicle);
     // A reconnect may land on a server that does not hold the session: send the rig (a server
     // that does resumes it, since the rig is equal).
-    if (!(options.resume && first_connection)) ToProto(traversal.rig, open->mutable_rig());
+    if (!(options.resume && !reconnecting)) ToProto(traversal.rig, open->mutable_rig());
     open->mutable_options()->set_mode(options.mode);
     bool ok = stream->Write(request);
 
@@ -197,20 +197,29 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
     stream->WritesDone();
     reader.join();
     report.status = stream->Finish();
-    first_connection = false;
-    // Reconnect when the server asked for it (draining) or went away mid-replay, while the
-    // replay has time left.
-    const bool server_gone = report.status.error_code() == grpc::StatusCode::UNAVAILABLE;
-    if (stopped() || replay_done || !(reconnect_asked || server_gone) ||
-        Seconds(Clock::now() - wall_start) > options.reconnect_timeout_s + replay_s ||
-        report.reconnects >= options.max_reconnects)
-      break;
-    ++report.reconnects;
-    std::fprintf(stderr, "rigloc-client: %s: %s; reconnecting (%zu)\n", options.vehicle.c_str(),
-                 reconnect_asked ? report.closed.reason().c_str() : report.status.error_message().c_str(),
-                 report.reconnects);
-    report.has_closed = false;
-    std::this_thread::sleep_for(std::chrono::milliseconds(100 * std::min<size_t>(report.reconnects, 10)));
+    if (stopped() || replay_done) break;
+    if (opened_here && (reconnect_asked ||
+                        report.status.error_code() == grpc::StatusCode::UNAVAILABLE)) {
+      // The server asked for a reconnect (draining) or went away mid-replay.
+      if (report.reconnects >= options.max_reconnects) break;
+      ++report.reconnects;
+      reconnecting = true;
+      lost_at = Clock::now();
+      std::fprintf(stderr, "rigloc-client: %s: %s; reconnecting (%zu)\n", options.vehicle.c_str(),
+                   reconnect_asked ? report.closed.reason().c_str() : report.status.error_message().c_str(),
+                   report.reconnects);
+      report.has_closed = false;
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      continue;
+    }
+    // A reconnect that did not open (the server, or the proxy's next replica, is not up yet):
+    // try again until the reconnect timeout.
+    if (reconnecting && !opened_here &&
+        Seconds(Clock::now() - lost_at) < options.reconnect_timeout_s) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(200));
+      continue;
+    }
+    break;
   }
   report.wall_s = Seconds(Clock::now() - wall_start);
   return report;

@@ -39,9 +39,9 @@ struct ReplayOptions {
   // instead of hanging the client.
   double slack_s = 30;
   bool verbose = false;            // every frame result on stderr
-  // A server that closes the session with `reconnect` (draining) or becomes UNAVAILABLE is
-  // reconnected to (the same address; behind a proxy, another replica) and the replay goes on
-  // from where it was, up to max_reconnects times.
+  // A server that closes an open session with `reconnect` (draining) or becomes UNAVAILABLE is
+  // reconnected to (the same address; behind a proxy, another replica), retrying for up to
+  // reconnect_timeout_s, and the replay goes on from where it was; at most max_reconnects times.
   size_t max_reconnects = 5;
   double reconnect_timeout_s = 30;
   std::function<void(size_t)> on_frame_sent;  // called with the frames sent so far

@@ -149,6 +149,7 @@ bool SessionStream::Dispatch() {
 }
 
 void SessionStream::OnDone() {
+  spdlog::debug("session stream {} of {}: done after {} requests", id_, EscapeForLog(peer_), requests_read_);
   sink_->Detach();
   if (session_) session_->Detach(id_);
   delete this;

@@ -10,12 +10,15 @@
 #include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
+#include <fcntl.h>
+#include <sys/stat.h>
 
 #include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <future>
 #include <sstream>
 #include <thread>
 
@@ -23,6 +26,7 @@
 #include "core/geometry/geodetic.h"
 #include "core/io/tum.h"
 #include "grpc/reflection/v1alpha/reflection.grpc.pb.h"
+#include <grpcpp/generic/generic_stub.h>
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
 #include "tests/test_support.h"
@@ -32,6 +36,62 @@ extern char** environ;
 namespace rigloc {
 namespace {
 namespace fs = std::filesystem;
+
+// A rigloc-server of its own (the tests that stop it), on a free port unless `listen` is given.
+struct OwnServer {
+  pid_t pid = -1;
+  int port = 0;
+  std::string address;
+  std::string log;  // its stderr
+};
+OwnServer StartOwnServer(const std::vector<std::string>& extra, const std::string& listen = "127.0.0.1:0",
+                         const std::string& map = "", bool wait_for_port = true) {
+  OwnServer server;
+  const std::string dir = test::MakeTempDir("own-server");
+  const std::string port_file = dir + "/port";
+  server.log = dir + "/server.log";
+  const std::string binary = test::BinDir() + "/server/rigloc-server";
+  std::vector<std::string> args = {binary, "--map", map.empty() ? test::GetSmallWorld().map_path : map,
+                                   "--listen", listen, "--port-file", port_file, "--log-level", "info"};
+  args.insert(args.end(), extra.begin(), extra.end());
+  std::vector<char*> argv;
+  for (auto& arg : args) argv.push_back(arg.data());
+  argv.push_back(nullptr);
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_addopen(&actions, 2, server.log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  EXPECT_EQ(posix_spawn(&server.pid, binary.c_str(), &actions, nullptr, argv.data(), environ), 0);
+  posix_spawn_file_actions_destroy(&actions);
+  if (!wait_for_port) return server;
+  for (int i = 0; i < 600 && !fs::exists(port_file); ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_TRUE(fs::exists(port_file)) << "server did not start";
+  std::ifstream(port_file) >> server.port;
+  server.address = "127.0.0.1:" + std::to_string(server.port);
+  return server;
+}
+// Waits up to `timeout_s` for the process to end: its exit code, -2 when it ended by a signal,
+// -1 when it had not ended (it is then killed).
+int WaitForExit(pid_t pid, double timeout_s, double* seconds = nullptr) {
+  const auto start = std::chrono::steady_clock::now();
+  int status = 0;
+  while (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() < timeout_s) {
+    if (waitpid(pid, &status, WNOHANG) == pid) {
+      if (seconds) *seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+      return WIFEXITED(status) ? WEXITSTATUS(status) : -2;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  kill(pid, SIGKILL);
+  waitpid(pid, &status, 0);
+  return -1;
+}
+std::string ReadAll(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
 
 class ServerTest : public ::testing::Test {
  protected:
@@ -552,6 +612,173 @@ TEST_F(ServerTest, ReadmeSessionExampleWorks) {
   EXPECT_EQ(kinds[0], v1::SessionResponse::kOpened);
   EXPECT_EQ(kinds[1], v1::SessionResponse::kFused);
   EXPECT_EQ(kinds[2], v1::SessionResponse::kClosed);
+}
+
+// Bytes that are no protobuf are answered INVALID_ARGUMENT with a message naming the message
+// type, in unary calls and in a session (there after a SessionError); gRPC alone answered
+// INTERNAL with no message, and ended the session with OK.
+TEST_F(ServerTest, MalformedProtobufIsInvalidArgument) {
+  auto channel = grpc::CreateChannel(address_, grpc::InsecureChannelCredentials());
+  grpc::GenericStub stub(channel);
+  const std::string garbage("\xff\xff\xff\xff\xff\xff\xff\xff\xff\xff\x0a\x09", 12);
+  grpc::Slice slice(garbage);
+  const grpc::ByteBuffer request(&slice, 1);
+  for (const std::string method : {"Localize", "GetMapInfo", "GetServerStats"}) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    grpc::ByteBuffer response;
+    std::promise<grpc::Status> done;
+    stub.UnaryCall(&context, "/rigloc.v1.Localization/" + method, grpc::StubOptions(), &request,
+                   &response, [&](grpc::Status status) { done.set_value(status); });
+    const grpc::Status status = done.get_future().get();
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << method;
+    EXPECT_NE(status.error_message().find("is not a valid rigloc.v1."), std::string::npos)
+        << method << ": " << status.error_message();
+  }
+  // A session: open, then garbage.
+  grpc::CompletionQueue cq;
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  auto call = stub.PrepareCall(&context, "/rigloc.v1.Localization/Session", &cq);
+  void* tag = nullptr;
+  bool ok = false;
+  auto step = [&](int expected_tag) {
+    EXPECT_TRUE(cq.Next(&tag, &ok));
+    EXPECT_EQ(tag, reinterpret_cast<void*>(static_cast<intptr_t>(expected_tag)));
+    return ok;
+  };
+  call->StartCall(reinterpret_cast<void*>(1));
+  ASSERT_TRUE(step(1));
+  v1::SessionRequest open;
+  open.mutable_open()->set_vehicle_id("car-garbage");
+  ToProto(test::GetSmallWorld().world.queries[0].traversal.rig, open.mutable_open()->mutable_rig());
+  grpc::ByteBuffer open_bytes;
+  bool own = false;
+  ASSERT_TRUE(grpc::SerializationTraits<v1::SessionRequest>::Serialize(open, &open_bytes, &own).ok());
+  call->Write(open_bytes, reinterpret_cast<void*>(2));
+  ASSERT_TRUE(step(2));
+  call->Write(request, reinterpret_cast<void*>(3));
+  ASSERT_TRUE(step(3));
+  std::vector<v1::SessionResponse> responses;
+  for (int k = 0; k < 5; ++k) {
+    grpc::ByteBuffer bytes;
+    call->Read(&bytes, reinterpret_cast<void*>(4));
+    if (!step(4)) break;
+    v1::SessionResponse response;
+    ASSERT_TRUE(grpc::SerializationTraits<v1::SessionResponse>::Deserialize(&bytes, &response).ok());
+    responses.push_back(response);
+  }
+  grpc::Status status;
+  call->Finish(&status, reinterpret_cast<void*>(5));
+  step(5);
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << status.error_message();
+  EXPECT_NE(status.error_message().find("request 2 of the stream is not a valid rigloc.v1.SessionRequest"),
+            std::string::npos) << status.error_message();
+  ASSERT_EQ(responses.size(), 2u);
+  EXPECT_TRUE(responses[0].has_opened());
+  EXPECT_TRUE(responses[1].has_error());
+  cq.Shutdown();
+  while (cq.Next(&tag, &ok)) {
+  }
+  ExpectHealthy();
+}
+
+// A client with a 1 KiB receive window that sends thousands of VIO motions without reading, then
+// cancels: the write in flight fails after the read side ended. The server used to skip Finish
+// there, and SIGTERM then waited forever; now it exits 0 within its drain timeout (gRPC's
+// graceful shutdown waits for the unread bytes of that connection until the deadline).
+TEST_F(ServerTest, StuckClientDoesNotHangShutdown) {
+  OwnServer server = StartOwnServer({"--drain-timeout", "3", "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  grpc::ChannelArguments arguments;
+  arguments.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 1024);
+  arguments.SetInt(GRPC_ARG_HTTP2_BDP_PROBE, 0);
+  auto stub = v1::Localization::NewStub(
+      grpc::CreateCustomChannel(server.address, grpc::InsecureChannelCredentials(), arguments));
+  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  std::vector<std::unique_ptr<grpc::ClientContext>> contexts;
+  for (int vehicle = 0; vehicle < 3; ++vehicle) {
+    contexts.push_back(std::make_unique<grpc::ClientContext>());
+    auto stream = stub->Session(contexts.back().get());
+    v1::SessionRequest request;
+    request.mutable_open()->set_vehicle_id("stuck-" + std::to_string(vehicle));
+    ToProto(traversal.rig, request.mutable_open()->mutable_rig());
+    ASSERT_TRUE(stream->Write(request));
+    for (size_t k = 0; k < 3000; ++k) {
+      request.Clear();
+      VioMotion motion = traversal.vio[k % traversal.vio.size()];
+      motion.timestamp_prev = k * 0.01;
+      motion.timestamp_curr = (k + 1) * 0.01;
+      ToProto(motion, request.mutable_vio());
+      if (!stream->Write(request)) break;
+    }
+    if (vehicle == 0) stream->WritesDone();  // one half-closes first, as in the report
+    contexts.back()->TryCancel();
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  kill(server.pid, SIGTERM);
+  double seconds = 0;
+  EXPECT_EQ(WaitForExit(server.pid, 15, &seconds), 0) << ReadAll(server.log);
+  EXPECT_LT(seconds, 3 + 2.0) << ReadAll(server.log);
+}
+
+// SIGTERM drains: the open session is closed with DRAINING (reconnect), the server exits 0, and
+// rigloc-client session reconnects to the server that replaces it on the same port and finishes
+// the replay there.
+TEST_F(ServerTest, SigtermDrainsAndTheClientReconnects) {
+  OwnServer first = StartOwnServer({"--drain-timeout", "5"});
+  ASSERT_GT(first.port, 0);
+  const auto& small = test::GetSmallWorld();
+  const std::string out = test::MakeTempDir("reconnect");
+  const std::string client_log = out + "/client.log";
+  const std::string command = test::BinDir() + "/client/rigloc-client session --server " +
+                              first.address + " --query " + small.folder +
+                              "/queries/sunny --vehicle car-drain --speed 1 --max-frames 12 --out-dir " +
+                              out + " > " + client_log + " 2>&1";
+  pid_t client = -1;
+  const char* argv[] = {"/bin/sh", "-c", command.c_str(), nullptr};
+  ASSERT_EQ(posix_spawn(&client, "/bin/sh", nullptr, nullptr, const_cast<char**>(argv), environ), 0);
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  kill(first.pid, SIGTERM);
+  double seconds = 0;
+  EXPECT_EQ(WaitForExit(first.pid, 15, &seconds), 0) << ReadAll(first.log);
+  EXPECT_LT(seconds, 5.0 + 1.0);
+  const std::string log = ReadAll(first.log);
+  EXPECT_NE(log.find("draining 1 sessions"), std::string::npos) << log;
+  OwnServer second = StartOwnServer({}, first.address);
+  EXPECT_EQ(WaitForExit(client, 120), 0) << ReadAll(client_log);
+  const std::string client_output = ReadAll(client_log);
+  EXPECT_NE(client_output.find("draining"), std::string::npos) << client_output;
+  EXPECT_NE(client_output.find(", 1 reconnects"), std::string::npos) << client_output;
+  kill(second.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(second.pid, 15), 0) << ReadAll(second.log);
+}
+
+// A SIGTERM while the map loads is not lost (the handlers used to be installed after the load;
+// as a container's PID 1 the server then served until killed): the server exits 0 right after
+// the load without serving. The map comes through a FIFO, so the load lasts until the test
+// writes it.
+TEST_F(ServerTest, SigtermDuringTheMapLoadIsNotLost) {
+  const std::string dir = test::MakeTempDir("fifo-map");
+  const std::string fifo = dir + "/map.rlm";
+  ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
+  OwnServer server = StartOwnServer({}, "127.0.0.1:0", fifo, /*wait_for_port=*/false);
+  const int fd = ::open(fifo.c_str(), O_WRONLY);  // returns once the server opened it to read
+  ASSERT_GE(fd, 0);
+  kill(server.pid, SIGTERM);
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  const std::string bytes = ReadAll(test::GetSmallWorld().map_path);
+  size_t written = 0;
+  while (written < bytes.size()) {
+    const ssize_t n = ::write(fd, bytes.data() + written, bytes.size() - written);
+    if (n <= 0) break;
+    written += static_cast<size_t>(n);
+  }
+  ::close(fd);
+  EXPECT_EQ(WaitForExit(server.pid, 60), 0) << ReadAll(server.log);
+  const std::string log = ReadAll(server.log);
+  EXPECT_NE(log.find("exiting without serving"), std::string::npos) << log;
+  EXPECT_EQ(log.find("listening on"), std::string::npos) << log;
 }
 
 }  // namespace

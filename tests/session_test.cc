@@ -2,11 +2,14 @@
 #include <gtest/gtest.h>
 #include <grpcpp/grpcpp.h>
 
+#include <atomic>
+#include <mutex>
 #include <thread>
 
 #include "core/map/map_file.h"
 #include "proto/convert.h"
 #include "server/session_registry.h"
+#include "server/session_stream.h"
 #include "tests/test_support.h"
 
 namespace rigloc {
@@ -278,6 +281,308 @@ TEST_F(SessionTest, BadOpenRequestsAndTheSessionLimit) {
   ASSERT_TRUE(Open(manager, OpenRequest("first"), std::make_shared<RecordingSink>()).session);
   result = Open(manager, OpenRequest("second"), std::make_shared<RecordingSink>());
   EXPECT_EQ(result.error_code, grpc::StatusCode::RESOURCE_EXHAUSTED);
+}
+
+// A frame ahead of the VIO is held (DEFERRED). The VIO update that releases it only posts the
+// decision to the session's strand: with the strand's worker held, the update returns and no
+// decision has been made; once the worker runs, the decision (with its window solve) reaches
+// the client as a DeferredDecision.
+TEST_F(SessionTest, ReleasedDeferredFrameIsDecidedOnTheStrandAndReported) {
+  SessionOptions options;
+  options.threads = 1;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  auto sink = std::make_shared<RecordingSink>();
+  const auto opened = Open(manager, OpenRequest("deferred"), sink);
+  ASSERT_TRUE(opened.session) << opened.error;
+  size_t next_vio = 0, next_frame = 0;
+  Stream(manager, opened, &next_vio, &next_frame, 4.0, /*wait_each_frame=*/true);
+  ASSERT_GT(opened.session->Stats().fusion_accepted(), 0u) << "not tracking yet";
+  // The next frame arrives before the VIO that reaches its time.
+  ASSERT_LT(next_frame, Traversal().frames.size());
+  const double frame_time = Traversal().frames[next_frame].timestamp;
+  opened.session->Handle(opened.stream, Frame(next_frame));
+  manager.WaitIdle();
+  const auto frames = sink->Of(v1::SessionResponse::kFrame);
+  ASSERT_FALSE(frames.empty());
+  EXPECT_EQ(frames.back().frame().fusion(), v1::FUSION_DECISION_DEFERRED);
+  // Hold the only worker, then send the VIO up to the frame.
+  std::mutex hold;
+  std::unique_lock<std::mutex> held(hold);
+  std::atomic<bool> worker_held{false};
+  manager.pool().Post([&] {
+    worker_held = true;
+    std::lock_guard<std::mutex> wait(hold);
+  });
+  while (!worker_held) std::this_thread::yield();
+  while (next_vio < Traversal().vio.size() &&
+         Traversal().vio[next_vio].timestamp_prev < frame_time - 1e-9)
+    opened.session->Handle(opened.stream, Vio(next_vio++));
+  // Every VIO update was answered at once, the decision not yet made.
+  EXPECT_EQ(sink->Of(v1::SessionResponse::kFused).size(), next_vio);
+  EXPECT_TRUE(sink->Of(v1::SessionResponse::kDeferred).empty());
+  held.unlock();
+  manager.WaitIdle();
+  const auto deferred = sink->Of(v1::SessionResponse::kDeferred);
+  ASSERT_EQ(deferred.size(), 1u);
+  EXPECT_DOUBLE_EQ(deferred[0].deferred().timestamp(), frame_time);
+  EXPECT_EQ(deferred[0].deferred().fusion(), v1::FUSION_DECISION_ACCEPTED);
+  EXPECT_GT(deferred[0].deferred().window_solve_ms(), 0);
+  EXPECT_EQ(deferred[0].deferred().fused().source(), v1::POSE_SOURCE_FUSED);
+  EXPECT_EQ(opened.session->Stats().deferred_released(), 1u);
+}
+
+// A 1e9 m VIO motion (finite, so it passed the API's checks) used to make a predicted prior
+// without bounds and a grid query that never ended; the worker was lost for good. Now the
+// motion is refused naming the field, the session goes on, and another vehicle's frame is
+// localized right after.
+TEST_F(SessionTest, ImplausibleVioIsRefusedAndOtherVehiclesGoOn) {
+  SessionOptions options;
+  options.threads = 1;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  auto sink = std::make_shared<RecordingSink>(), other_sink = std::make_shared<RecordingSink>();
+  const auto opened = Open(manager, OpenRequest("jumpy"), sink);
+  const auto other = Open(manager, OpenRequest("steady"), other_sink);
+  ASSERT_TRUE(opened.session && other.session);
+  size_t next_vio = 0, next_frame = 0;
+  Stream(manager, opened, &next_vio, &next_frame, 3.0, /*wait_each_frame=*/true);
+  ASSERT_GT(opened.session->Stats().fusion_accepted(), 0u);
+  v1::SessionRequest jump = Vio(next_vio);
+  jump.mutable_vio()->mutable_prev_rig_from_curr_rig()->mutable_translation()->set_x(1e9);
+  opened.session->Handle(opened.stream, jump);
+  const auto errors = sink->Of(v1::SessionResponse::kError);
+  ASSERT_EQ(errors.size(), 1u);
+  EXPECT_NE(errors[0].error().message().find("vio.prev_rig_from_curr_rig.translation"), std::string::npos)
+      << errors[0].error().message();
+  EXPECT_NE(errors[0].error().message().find("max_vio_speed_mps"), std::string::npos);
+  // The jumpy vehicle goes on, and so does the other one.
+  Stream(manager, opened, &next_vio, &next_frame, 5.0, /*wait_each_frame=*/true);
+  size_t other_vio = 0, other_frame = 0;
+  Stream(manager, other, &other_vio, &other_frame, 2.0, /*wait_each_frame=*/true);
+  EXPECT_GT(other_sink->Of(v1::SessionResponse::kFrame).size(), 0u);
+  EXPECT_GT(opened.session->Stats().fusion_accepted(), 1u);
+  EXPECT_EQ(opened.session->Stats().errors(), 1u);
+}
+
+// A stream that was taken over can no longer feed or close the vehicle's session.
+TEST_F(SessionTest, TakenOverStreamIsRefused) {
+  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  auto old_sink = std::make_shared<RecordingSink>(), new_sink = std::make_shared<RecordingSink>();
+  const auto old_stream = Open(manager, OpenRequest("car-9"), old_sink);
+  ASSERT_TRUE(old_stream.session);
+  v1::OpenSession resume;
+  resume.set_vehicle_id("car-9");
+  const auto new_stream = Open(manager, resume, new_sink);
+  ASSERT_TRUE(new_stream.session);
+  EXPECT_TRUE(new_stream.resumed);
+  EXPECT_TRUE(old_sink->ended());
+  const auto closed = old_sink->Of(v1::SessionResponse::kClosed);
+  ASSERT_EQ(closed.size(), 1u);
+  EXPECT_EQ(closed[0].closed().code(), v1::CLOSE_CODE_TAKEN_OVER);
+  EXPECT_FALSE(old_stream.session->Handle(old_stream.stream, Vio(0)));
+  EXPECT_FALSE(manager.Close(old_stream.session, old_stream.stream));
+  EXPECT_TRUE(old_sink->Of(v1::SessionResponse::kFused).empty());
+  EXPECT_EQ(manager.num_sessions(), 1u);
+  // The new stream owns it.
+  EXPECT_TRUE(new_stream.session->Handle(new_stream.stream, Vio(0)));
+  EXPECT_EQ(new_sink->Of(v1::SessionResponse::kFused).size(), 1u);
+  EXPECT_EQ(new_stream.session->Stats().refused(), 2u);
+  old_stream.session->Detach(old_stream.stream);  // the old stream's end does not detach it
+  EXPECT_TRUE(new_stream.session->attached());
+  EXPECT_TRUE(manager.Close(new_stream.session, new_stream.stream));
+}
+
+// One client opening and abandoning 1000 sessions used to fill the table until they expired.
+// Abandoned (detached) sessions give up their slot to a new vehicle at once, expire after the
+// detached timeout, and one peer cannot hold more than its share.
+TEST_F(SessionTest, AbandonedSessionsDoNotKeepANewVehicleOut) {
+  SessionOptions options;
+  options.max_sessions = 1000;
+  options.max_sessions_per_peer = 1000;
+  options.detached_timeout_s = 2;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  for (int k = 0; k < 1000; ++k) {
+    const auto opened = Open(manager, OpenRequest("abandoned-" + std::to_string(k)),
+                             std::make_shared<RecordingSink>(), "ipv4:10.0.0.1");
+    ASSERT_TRUE(opened.session) << opened.error;
+    opened.session->Detach(opened.stream);
+  }
+  EXPECT_EQ(manager.num_sessions(), 1000u);
+  const auto fresh = Open(manager, OpenRequest("fresh"), std::make_shared<RecordingSink>(), "ipv4:10.0.0.2");
+  ASSERT_TRUE(fresh.session) << fresh.error;
+  v1::ServerStats stats;
+  manager.AddServerStats(&stats);
+  EXPECT_EQ(stats.sessions_evicted(), 1u);
+  EXPECT_EQ(manager.num_sessions(), 1000u);
+  // After the detached timeout the abandoned ones are gone; the attached one stays.
+  EXPECT_EQ(manager.ExpireIdle(std::chrono::steady_clock::now() + std::chrono::seconds(3)), 999u);
+  EXPECT_EQ(manager.num_sessions(), 1u);
+
+  // Attached sessions of one peer: its share is capped, other peers still get in.
+  SessionOptions per_peer;
+  per_peer.max_sessions_per_peer = 3;
+  SessionRegistry limited(*localizer_, std::nullopt, per_peer);
+  for (int k = 0; k < 3; ++k)
+    ASSERT_TRUE(Open(limited, OpenRequest("p" + std::to_string(k)), std::make_shared<RecordingSink>(),
+                     "ipv4:10.0.0.1").session);
+  const auto refused = Open(limited, OpenRequest("p3"), std::make_shared<RecordingSink>(), "ipv4:10.0.0.1");
+  EXPECT_FALSE(refused.session);
+  EXPECT_EQ(refused.error_code, grpc::StatusCode::RESOURCE_EXHAUSTED);
+  EXPECT_NE(refused.error.find("--max-sessions-per-peer"), std::string::npos) << refused.error;
+  EXPECT_TRUE(Open(limited, OpenRequest("q0"), std::make_shared<RecordingSink>(), "ipv4:10.0.0.9").session);
+}
+
+// Draining: a frame in flight is finished and answered, then the session is closed with
+// DRAINING and reconnect = true; new sessions are refused UNAVAILABLE.
+TEST_F(SessionTest, DrainFinishesFramesThenClosesWithReconnect) {
+  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  auto sink = std::make_shared<RecordingSink>();
+  const auto opened = Open(manager, OpenRequest("drained"), sink);
+  ASSERT_TRUE(opened.session);
+  for (size_t k = 0; k < 10; ++k) opened.session->Handle(opened.stream, Vio(k));
+  opened.session->Handle(opened.stream, Frame(0));
+  manager.StartDrain();
+  EXPECT_TRUE(manager.WaitDrained(std::chrono::steady_clock::now() + std::chrono::seconds(30)));
+  EXPECT_EQ(sink->Of(v1::SessionResponse::kFrame).size(), 1u);
+  const auto closed = sink->Of(v1::SessionResponse::kClosed);
+  ASSERT_EQ(closed.size(), 1u);
+  EXPECT_EQ(closed[0].closed().code(), v1::CLOSE_CODE_DRAINING);
+  EXPECT_TRUE(closed[0].closed().reconnect());
+  EXPECT_TRUE(sink->ended());
+  const auto refused = Open(manager, OpenRequest("late"), std::make_shared<RecordingSink>());
+  EXPECT_EQ(refused.error_code, grpc::StatusCode::UNAVAILABLE);
+  EXPECT_FALSE(opened.session->Handle(opened.stream, Vio(10)));
+}
+
+// The watchdog turns health off while a localization runs past its budget, and on again after.
+TEST_F(SessionTest, WatchdogReportsOverdueLocalizations) {
+  SessionOptions options;
+  options.localization_budget_s = 1;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  std::vector<bool> calls;
+  manager.SetStallCallback([&](bool stalled) { calls.push_back(stalled); });
+  const auto now = std::chrono::steady_clock::now();
+  manager.CheckWatchdog(now);
+  EXPECT_TRUE(calls.empty());
+  const uint64_t task = manager.watchdog().Start("session 'slow' frame t=1");
+  manager.CheckWatchdog(now + std::chrono::milliseconds(500));
+  EXPECT_TRUE(calls.empty());
+  manager.CheckWatchdog(now + std::chrono::seconds(2));
+  manager.CheckWatchdog(now + std::chrono::seconds(3));  // still stalled: no second call
+  ASSERT_EQ(calls.size(), 1u);
+  EXPECT_TRUE(calls[0]);
+  manager.watchdog().Finish(task);
+  manager.CheckWatchdog(now + std::chrono::seconds(4));
+  ASSERT_EQ(calls.size(), 2u);
+  EXPECT_FALSE(calls[1]);
+  v1::ServerStats stats;
+  manager.AddServerStats(&stats);
+  EXPECT_EQ(stats.localizations_overdue(), 1u);
+  manager.SetStallCallback(nullptr);
+}
+
+// The transport's finish state machine against a writer that records what gRPC would be asked.
+class RecordingWriter : public StreamWriter {
+ public:
+  void StartWrite(const grpc::ByteBuffer* message) override {
+    std::vector<grpc::Slice> slices;
+    (void)message->Dump(&slices);
+    std::string bytes;
+    for (const auto& slice : slices) bytes.append(reinterpret_cast<const char*>(slice.begin()), slice.size());
+    v1::SessionResponse response;
+    response.ParseFromString(bytes);
+    writes.push_back(response);
+  }
+  void Finish(const grpc::Status& status) override { finishes.push_back(status); }
+  std::vector<v1::SessionResponse> writes;
+  std::vector<grpc::Status> finishes;
+};
+
+v1::SessionResponse FusedAt(double t) {
+  v1::SessionResponse response;
+  response.mutable_fused()->set_timestamp(t);
+  return response;
+}
+
+TEST(SessionSinkTest, FinishOnceAfterTheQueueWhateverTheOrder) {
+  {  // Finish requested while writing: after the queued writes, exactly once.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.Send(FusedAt(2));
+    sink.End();
+    EXPECT_EQ(writer.writes.size(), 1u);
+    EXPECT_TRUE(writer.finishes.empty());
+    sink.WriteDone(true);
+    sink.WriteDone(true);
+    ASSERT_EQ(writer.writes.size(), 2u);
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_TRUE(writer.finishes[0].ok());
+    sink.RequestFinish(grpc::Status(grpc::StatusCode::INTERNAL, "again"));
+    sink.Send(FusedAt(3));
+    EXPECT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.writes.size(), 2u);
+  }
+  {  // The read side ended, then the write in flight failed (the old hang): Finish still runs.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.Send(FusedAt(2));
+    sink.RequestFinish(grpc::Status::OK);
+    sink.WriteDone(false);
+    EXPECT_EQ(writer.writes.size(), 1u);  // nothing more written on a broken call
+    ASSERT_EQ(writer.finishes.size(), 1u);
+  }
+  {  // The write failed first, then the read side ended: one Finish, at the failed write.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.WriteDone(false);
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.finishes[0].error_code(), grpc::StatusCode::CANCELLED);
+    sink.RequestFinish(grpc::Status::OK);
+    sink.Send(FusedAt(2));
+    EXPECT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.writes.size(), 1u);
+  }
+  {  // Nothing in flight: Finish at once; after Detach (OnDone) nothing reaches the writer.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.RequestFinish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "bad"));
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    sink.Detach();
+    sink.Send(FusedAt(1));
+    EXPECT_TRUE(writer.writes.empty());
+  }
+}
+
+TEST(SessionSinkTest, FullQueueDropsTheOldestQueuedFusedPoseNeverTheOneInFlight) {
+  RecordingWriter writer;
+  SessionSink sink(&writer, 3);
+  sink.Send(FusedAt(1));  // in flight
+  v1::SessionResponse frame;
+  frame.mutable_frame()->mutable_localization()->set_timestamp(9);
+  sink.Send(FusedAt(2));
+  sink.Send(frame);
+  sink.Send(FusedAt(3));
+  sink.Send(FusedAt(4));  // full: FusedAt(2) goes
+  EXPECT_EQ(sink.dropped(), 1u);
+  for (int k = 0; k < 4; ++k) sink.WriteDone(true);
+  ASSERT_EQ(writer.writes.size(), 4u);
+  EXPECT_EQ(writer.writes[0].fused().timestamp(), 1);
+  EXPECT_TRUE(writer.writes[1].has_frame());
+  EXPECT_EQ(writer.writes[2].fused().timestamp(), 3);
+  EXPECT_EQ(writer.writes[3].fused().timestamp(), 4);
+}
+
+TEST(SessionIdTest, VehicleIdsAndPeers) {
+  test::ExpectInputError([] { CheckVehicleId("", "open.vehicle_id"); }, {"open.vehicle_id", "1..128"});
+  test::ExpectInputError([] { CheckVehicleId("car\n[error] forged", "open.vehicle_id"); },
+                   {"character 3 (code 10)"});
+  test::ExpectInputError([] { CheckVehicleId(std::string(129, 'a'), "open.vehicle_id"); }, {"got 129"});
+  CheckVehicleId("fleet-7/car_12.a", "open.vehicle_id");
+  EXPECT_EQ(PeerAddress("ipv4:10.0.0.7:51234"), "ipv4:10.0.0.7");
+  EXPECT_EQ(PeerAddress("ipv6:[::1]:5000"), "ipv6:[::1]");
+  EXPECT_EQ(PeerAddress("unix:/tmp/socket"), "unix:/tmp/socket");
 }
 
 TEST(SessionOptionsTest, InvalidOptionsAreNamed) {

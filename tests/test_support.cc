@@ -123,7 +123,11 @@ const SmallWorld& GetSmallWorld() {
       BuildSmallWorld(MakeTempDir("world"), &small);
       return;
     }
-    const std::string cache = std::string(bin_dir) + "/test_cache";
+    // RIGLOC_TEST_CACHE: another build's cache (the ThreadSanitizer build reads the release
+    // build's world rather than simulating and mapping it again, slowly, under TSan).
+    const char* cache_dir = std::getenv("RIGLOC_TEST_CACHE");
+    const std::string cache =
+        cache_dir && *cache_dir ? std::string(cache_dir) : std::string(bin_dir) + "/test_cache";
     fs::create_directories(cache);
     const std::string folder = cache + "/small_world";
     const int lock = ::open((cache + "/small_world.lock").c_str(), O_CREAT | O_RDWR, 0644);

@@ -1,13 +1,19 @@
 // PooledParallelFor: every index exactly once, exceptions reach the caller, concurrent callers
 // (as a server's workers are) neither lose work nor wait on each other forever.
 #include <atomic>
+#include <chrono>
+#include <mutex>
 #include <stdexcept>
 #include <thread>
 #include <vector>
 
 #include <gtest/gtest.h>
 
+#include "core/util/error.h"
+#include "core/util/executor.h"
+#include "core/util/logging.h"
 #include "core/util/parallel.h"
+#include "core/util/strings.h"
 
 namespace rigloc {
 namespace {
@@ -57,6 +63,77 @@ TEST(PooledParallelForTest, ConcurrentCallersEachGetAllTheirWork) {
     });
   for (auto& caller : callers) caller.join();
   EXPECT_EQ(total, 8u * 200 * 64);
+}
+
+// Tasks of one strand never overlap and run in the order posted, while strands share the pool.
+TEST(StrandTest, TasksOfOneStrandRunInOrderOneAtATime) {
+  WorkerPool pool("test", 4, 1000);
+  constexpr int kStrands = 8, kTasks = 200;
+  std::vector<std::shared_ptr<Strand>> strands;
+  std::vector<std::vector<int>> order(kStrands);
+  std::vector<std::atomic<int>> inside(kStrands);
+  std::atomic<bool> overlap{false};
+  for (int s = 0; s < kStrands; ++s) strands.push_back(std::make_shared<Strand>(&pool));
+  for (int t = 0; t < kTasks; ++t)
+    for (int s = 0; s < kStrands; ++s)
+      ASSERT_TRUE(strands[s]->Post([&, s, t] {
+        if (inside[s]++ != 0) overlap = true;
+        order[s].push_back(t);  // unsynchronized on purpose: the strand serializes it (TSan)
+        --inside[s];
+      }));
+  pool.WaitIdle();
+  EXPECT_FALSE(overlap);
+  for (int s = 0; s < kStrands; ++s) {
+    ASSERT_EQ(order[s].size(), static_cast<size_t>(kTasks));
+    for (int t = 0; t < kTasks; ++t) EXPECT_EQ(order[s][t], t);
+    EXPECT_EQ(strands[s]->pending(), 0u);
+  }
+}
+
+TEST(WorkerPoolTest, BoundedQueueStopAndFailingTasks) {
+  WorkerPool pool("test", 1, 2);
+  std::mutex gate;
+  std::unique_lock<std::mutex> closed(gate);
+  std::atomic<int> ran{0};
+  std::atomic<bool> started{false};
+  ASSERT_TRUE(pool.TryPost([&] {
+    started = true;
+    std::lock_guard<std::mutex> wait(gate);
+    ++ran;
+  }));
+  while (!started) std::this_thread::yield();
+  EXPECT_TRUE(pool.TryPost([&] { ++ran; }));
+  EXPECT_TRUE(pool.TryPost([] { throw std::runtime_error("a failing task is logged"); }));
+  EXPECT_FALSE(pool.TryPost([&] { ++ran; }));  // two are queued
+  EXPECT_TRUE(pool.Post([&] { ++ran; }));      // unbounded post (strands)
+  closed.unlock();
+  pool.Stop();  // runs what was queued, then joins
+  EXPECT_EQ(ran, 3);
+  EXPECT_FALSE(pool.TryPost([] {}));
+  EXPECT_FALSE(pool.Post([] {}));
+  auto strand = std::make_shared<Strand>(&pool);
+  EXPECT_FALSE(strand->Post([] {}));
+  EXPECT_THROW(WorkerPool("bad", 0, 1), InputError);
+}
+
+TEST(RateLimiterTest, OneLinePerIntervalWithTheCountHeldBack) {
+  RateLimiter limiter(std::chrono::milliseconds(200));
+  uint64_t suppressed = 99;
+  EXPECT_TRUE(limiter.Allow(&suppressed));
+  EXPECT_EQ(suppressed, 0u);
+  int allowed = 0;
+  for (int k = 0; k < 1000; ++k) allowed += limiter.Allow(&suppressed);
+  EXPECT_EQ(allowed, 0);
+  std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  EXPECT_TRUE(limiter.Allow(&suppressed));
+  EXPECT_EQ(suppressed, 1000u);
+}
+
+TEST(EscapeForLogTest, ClientStringsCannotForgeLogLines) {
+  EXPECT_EQ(EscapeForLog("car-1"), "car-1");
+  EXPECT_EQ(EscapeForLog("car\n[error] forged"), "car\\n[error] forged");
+  EXPECT_EQ(EscapeForLog(std::string("a\x1b[31mb\\", 8)), "a\\x1b[31mb\\\\");
+  EXPECT_EQ(EscapeForLog(std::string(300, 'x'), 10), std::string(10, 'x') + "...");
 }
 
 }  // namespace

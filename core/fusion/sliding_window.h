@@ -10,8 +10,9 @@
 //          whitened by the integrated sigmas (VioBuffer) with floors per metre and per second;
 //   r_ray: the ray residual (core/pose/ray_residual.h) of every 2D-3D inlier of node k through
 //          its camera of the rig, whitened by sigma_1 (pixels / focal length), Cauchy loss.
-// When the window is full the oldest node is dropped and the new oldest node is held constant
-// (fixing, the simple alternative to marginalization: it was optimized with N - 1 successors).
+// When the window is full the oldest node is marginalized: its factors become a Gaussian prior
+// on the next node, the VIO scale and the yaw-rate bias (MarginalPrior; with
+// marginalize_oldest = false the next node is held fixed instead).
 #pragma once
 
 #include <deque>
