@@ -83,8 +83,8 @@ class SignalWatcher {
 }  // namespace
 
 int main(int argc, char** argv) {
-  SignalWatcher signals;  // first, before any other thread exists
-  rigloc::LogToStderr();
+  rigloc::LogToStderr();  // before the signal thread, which logs (it replaces the default logger)
+  SignalWatcher signals;  // before any other thread exists, so that every thread blocks them
   using namespace rigloc;
   Flags flags(
       "rigloc-server --map FILE [--listen ADDR]\n"

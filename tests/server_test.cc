@@ -372,7 +372,8 @@ TEST_F(ServerTest, TwoVehicleSessionsAtOnceAndResume) {
       codes[v] = test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " +
                                       address_ + " --vehicle " + vehicles[v].first + " --query " +
                                       small.folder + "/queries/" + vehicles[v].second +
-                                      " --speed 20 --out-dir " + dir + "/" + vehicles[v].first,
+                                      " --speed " + std::to_string(20 / test::Slowdown()) +
+                                      " --out-dir " + dir + "/" + vehicles[v].first,
                                   &outputs[v]);
     });
   for (auto& thread : threads) thread.join();

@@ -1,8 +1,11 @@
 // SessionRegistry and Session without gRPC: a recording sink stands in for the stream.
 #include <gtest/gtest.h>
+#include <spdlog/spdlog.h>
 #include <grpcpp/grpcpp.h>
 
 #include <atomic>
+#include <condition_variable>
+#include <deque>
 #include <mutex>
 #include <thread>
 
@@ -46,6 +49,9 @@ class RecordingSink : public ResponseSink {
 class SessionTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
+    // spdlog's registry is a function-local static inside its library, which TSan does not see
+    // initialized; made here, before any thread logs (as the server's main does).
+    spdlog::default_logger_raw();
     localizer_ = new Localizer(test::GetSmallWorld().map, LocalizerOptions());
   }
   static void TearDownTestSuite() { delete localizer_; }
@@ -572,6 +578,108 @@ TEST(SessionSinkTest, FullQueueDropsTheOldestQueuedFusedPoseNeverTheOneInFlight)
   EXPECT_TRUE(writer.writes[1].has_frame());
   EXPECT_EQ(writer.writes[2].fused().timestamp(), 3);
   EXPECT_EQ(writer.writes[3].fused().timestamp(), 4);
+}
+
+// Stream threads, strand workers and the reaper at once (the server's threads without gRPC, so
+// that ThreadSanitizer sees every access; docs/ARCHITECTURE.md): four "streams" feed vehicles
+// that two of them share (take-overs), detach, resume and close, while a fifth thread expires
+// and reads statistics; then a drain. Every open is answered, every session ends exactly once.
+TEST_F(SessionTest, ConcurrentStreamsTakeOversAndTheReaper) {
+  SessionOptions options;
+  options.threads = 2;
+  options.idle_timeout_s = 0.05;
+  options.detached_timeout_s = 0.02;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  std::atomic<bool> stop{false};
+  std::atomic<size_t> opens{0};
+  std::vector<std::shared_ptr<RecordingSink>> sinks[4];
+  std::vector<std::thread> streams;
+  for (int t = 0; t < 4; ++t)
+    streams.emplace_back([&, t] {
+      for (int round = 0; round < 12; ++round) {
+        auto sink = std::make_shared<RecordingSink>();
+        sinks[t].push_back(sink);
+        const std::string vehicle = "car-" + std::to_string(t % 3);  // cars 0 and 1 shared
+        const auto opened = Open(manager, OpenRequest(vehicle), sink);
+        if (!opened.session) continue;
+        ++opens;
+        for (size_t k = 0; k < 40; ++k) {
+          opened.session->Handle(opened.stream, Vio((round * 40 + k) % Traversal().vio.size()));
+          if (k % 10 == 0) opened.session->Handle(opened.stream, Frame(k / 10 % Traversal().frames.size()));
+        }
+        if (round % 3 == 0) manager.Close(opened.session, opened.stream);
+        else opened.session->Detach(opened.stream);
+      }
+    });
+  std::thread reaper([&] {
+    while (!stop) {
+      manager.ExpireIdle(std::chrono::steady_clock::now());
+      v1::ServerStats stats;
+      manager.AddServerStats(&stats);
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+  });
+  for (auto& stream : streams) stream.join();
+  stop = true;
+  reaper.join();
+  manager.StartDrain();
+  EXPECT_TRUE(manager.WaitDrained(std::chrono::steady_clock::now() + std::chrono::seconds(60)));
+  v1::ServerStats stats;
+  manager.AddServerStats(&stats);
+  EXPECT_EQ(stats.sessions_opened() + stats.sessions_resumed(), opens.load());
+  for (const auto& per_stream : sinks)
+    for (const auto& sink : per_stream) {
+      EXPECT_EQ(sink->Of(v1::SessionResponse::kOpened).size(), 1u);
+      EXPECT_LE(sink->Of(v1::SessionResponse::kClosed).size(), 1u);
+    }
+}
+
+// The sink with writes completed on another thread (as gRPC's callback threads do) while
+// several threads send and one requests the finish: every response is written once, in order
+// per sender, and Finish comes exactly once, after the last write.
+TEST(SessionSinkTest, ConcurrentSendersAndAsynchronousWriteCompletions) {
+  class AsyncWriter : public StreamWriter {
+   public:
+    void StartWrite(const grpc::ByteBuffer* message) override {
+      std::lock_guard<std::mutex> lock(mutex);
+      pending.push_back(message);
+      ready.notify_one();
+    }
+    void Finish(const grpc::Status&) override { ++finishes; }
+    std::mutex mutex;
+    std::condition_variable ready;
+    std::deque<const grpc::ByteBuffer*> pending;
+    std::atomic<int> finishes{0};
+    std::atomic<size_t> written{0};
+  } writer;
+  SessionSink sink(&writer, 100000);
+  std::atomic<bool> done{false};
+  std::thread completions([&] {
+    while (true) {
+      std::unique_lock<std::mutex> lock(writer.mutex);
+      writer.ready.wait_for(lock, std::chrono::milliseconds(5), [&] { return !writer.pending.empty(); });
+      if (writer.pending.empty()) {
+        if (done && writer.finishes > 0) return;
+        continue;
+      }
+      writer.pending.pop_front();
+      lock.unlock();
+      ++writer.written;
+      sink.WriteDone(true);
+    }
+  });
+  std::vector<std::thread> senders;
+  for (int t = 0; t < 3; ++t)
+    senders.emplace_back([&, t] {
+      for (int k = 0; k < 500; ++k) sink.Send(FusedAt(t * 1000 + k));
+    });
+  for (auto& sender : senders) sender.join();
+  sink.End();
+  done = true;
+  completions.join();
+  EXPECT_EQ(writer.written, 1500u);
+  EXPECT_EQ(writer.finishes, 1);
+  EXPECT_EQ(sink.dropped(), 0u);
 }
 
 TEST(SessionIdTest, VehicleIdsAndPeers) {

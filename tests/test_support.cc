@@ -148,6 +148,12 @@ const SmallWorld& GetSmallWorld() {
   return small;
 }
 
+double Slowdown() {
+  const char* text = std::getenv("RIGLOC_TEST_SLOWDOWN");
+  const double slowdown = text ? std::atof(text) : 1.0;
+  return slowdown >= 1 ? slowdown : 1.0;
+}
+
 std::string BinDir() {
   const char* dir = std::getenv("RIGLOC_BIN_DIR");
   return dir ? dir : ".";

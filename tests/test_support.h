@@ -37,6 +37,11 @@ const SmallWorld& GetSmallWorld();
 // Folder of the built executables (RIGLOC_BIN_DIR, set by CTest).
 std::string BinDir();
 
+// How much slower than a release build this build runs (RIGLOC_TEST_SLOWDOWN, default 1; the
+// ThreadSanitizer run sets 10): tests that replay at a multiple of real time divide it by this,
+// so that their accuracy bounds hold for the same work per frame.
+double Slowdown();
+
 // Runs a shell command; returns its exit code, stdout+stderr in *output.
 int RunCommand(const std::string& command, std::string* output);
 
