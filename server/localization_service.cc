@@ -100,7 +100,13 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
     return reactor;
   }
   const bool queued = unary_pool_.TryPost([this, context, reactor, parsed, response] {
-    RunLocalize(context, reactor, *parsed, response);
+    try {
+      RunLocalize(context, reactor, *parsed, response);
+    } catch (const std::exception& error) {  // not expected (inputs were checked): still Finish
+      spdlog::error("Localize from {}: {}", EscapeForLog(context->peer()), error.what());
+      reactor->Finish(grpc::Status(grpc::StatusCode::INTERNAL,
+                                   std::string("localization failed: ") + error.what()));
+    }
   });
   if (!queued) {
     ++localize_refused_;

@@ -62,8 +62,9 @@ class LocalizationService final : public LocalizationServiceBase {
   SessionRegistry& sessions() { return *sessions_; }
   // Shutdown, step 1: no new sessions, open ones told to reconnect after their frames in flight.
   void StartDrain() { sessions_->StartDrain(); }
-  // Step 2 (after the server's Shutdown): unary calls still queued are answered UNAVAILABLE
-  // and the workers stop.
+  // Step 2 (after the server's Shutdown, which cancels the calls still open at its deadline):
+  // the workers finish what is queued (a cancelled call is answered without localizing) and
+  // stop.
   void StopWorkers();
 
  private:

@@ -216,6 +216,12 @@ int main(int argc, char** argv) {
       std::lock_guard<std::mutex> lock(health_mutex);
       health->SetServingStatus(!stalled && !draining);
     });
+    // The callback refers to this scope: removed (waiting for a call in progress) before it
+    // ends, on every path.
+    struct StallCallbackReset {
+      SessionRegistry& sessions;
+      ~StallCallbackReset() { sessions.SetStallCallback(nullptr); }
+    } reset_stall_callback{service.sessions()};
     health->SetServingStatus(true);
     spdlog::info("rigloc-server listening on {} (port {})", flags.GetString("listen"), port);
     if (!flags.GetString("port-file").empty())
@@ -239,7 +245,6 @@ int main(int argc, char** argv) {
                      std::chrono::duration_cast<std::chrono::system_clock::duration>(
                          deadline - std::chrono::steady_clock::now()));
     service.StopWorkers();
-    service.sessions().SetStallCallback(nullptr);  // it refers to this scope's health state
     spdlog::info("stopped");
     return 0;
   });

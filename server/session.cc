@@ -101,10 +101,11 @@ void Session::SendError(const std::string& message) {
   Send(std::move(response));
 }
 
-void Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed) {
+bool Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed) {
   std::shared_ptr<ResponseSink> previous;
   {
     std::lock_guard<std::mutex> lock(mutex_);
+    if (closed_) return false;
     // A detached session's sink is gone; the previous owner's responses stop here.
     if (sink_) {
       // The dropped count of the old connection stays with the session.
@@ -129,37 +130,41 @@ void Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool r
     previous->Send(std::move(closed));
     previous->End();
   }
+  return true;
+}
+
+bool Session::OwnedBy(StreamId stream) {
+  if (owner_ == stream && !closed_) return true;
+  stats_.set_refused(stats_.refused() + 1);
+  return false;
+}
+
+void Session::PostToStrand(bool* posted, std::function<void()> task) {
+  *posted = true;
+  if (!strand_->Post(std::move(task))) *posted = false;  // the pool has stopped
 }
 
 bool Session::Handle(StreamId stream, const v1::SessionRequest& request) {
   const Clock::time_point arrival = Clock::now();
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    if (owner_ != stream || closed_) {
-      stats_.set_refused(stats_.refused() + 1);
-      return false;
-    }
-    last_activity_ = arrival;
-  }
   switch (request.message_case()) {
-    case v1::SessionRequest::kFrame: HandleFrame(request.frame()); break;
-    case v1::SessionRequest::kVio: HandleVio(request.vio(), arrival); break;
-    case v1::SessionRequest::kGps: HandleGps(request.gps()); break;
-    case v1::SessionRequest::kOpen: {
-      std::lock_guard<std::mutex> lock(mutex_);
-      SendError("open: the session is already open");
-      break;
-    }
-    default: {
-      std::lock_guard<std::mutex> lock(mutex_);
-      SendError("request: no message set (expected frame, vio, gps or close)");
-      break;
-    }
+    case v1::SessionRequest::kFrame: return HandleFrame(stream, request.frame());
+    case v1::SessionRequest::kVio: return HandleVio(stream, request.vio(), arrival);
+    case v1::SessionRequest::kGps: return HandleGps(stream, request.gps());
+    case v1::SessionRequest::kOpen: return HandleOther(stream, "open: the session is already open");
+    default:
+      return HandleOther(stream, "request: no message set (expected frame, vio, gps or close)");
   }
+}
+
+bool Session::HandleOther(StreamId stream, const std::string& error) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!OwnedBy(stream)) return false;
+  last_activity_ = Clock::now();
+  SendError(error);
   return true;
 }
 
-void Session::HandleFrame(const v1::RigFrame& frame) {
+bool Session::HandleFrame(StreamId stream, const v1::RigFrame& frame) {
   // Parsed (a copy of up to max_features_per_camera descriptors per camera) outside the lock.
   std::optional<RigFrame> parsed;
   std::string error;
@@ -171,17 +176,24 @@ void Session::HandleFrame(const v1::RigFrame& frame) {
     error = message.str();
   }
   std::lock_guard<std::mutex> lock(mutex_);
+  if (!OwnedBy(stream)) return false;
+  last_activity_ = Clock::now();
   stats_.set_frames_received(stats_.frames_received() + 1);
-  if (!parsed) return SendError(error);
+  if (!parsed) {
+    SendError(error);
+    return true;
+  }
   if (mailbox_) stats_.set_frames_dropped(stats_.frames_dropped() + 1);
   mailbox_ = std::move(parsed);
-  if (localize_posted_) return;
-  localize_posted_ = true;
-  strand_->Post([self = shared_from_this()] { self->LocalizeNext(); });
+  if (!localize_posted_)
+    PostToStrand(&localize_posted_, [self = shared_from_this()] { self->LocalizeNext(); });
+  return true;
 }
 
-void Session::HandleVio(const v1::VioMotion& motion, Clock::time_point arrival) {
+bool Session::HandleVio(StreamId stream, const v1::VioMotion& motion, Clock::time_point arrival) {
   std::lock_guard<std::mutex> lock(mutex_);
+  if (!OwnedBy(stream)) return false;
+  last_activity_ = arrival;
   try {
     const FusedPose pose = front_.AddVio(FromProto(motion, "vio"), "vio");
     stats_.set_vio_motions(stats_.vio_motions() + 1);
@@ -189,17 +201,16 @@ void Session::HandleVio(const v1::VioMotion& motion, Clock::time_point arrival) 
     ToProto(pose, response.mutable_fused());
     Send(std::move(response));
     // A localization that waited for this VIO is decided on the strand, never here.
-    if (!release_posted_ && front_.HasReleasable()) {
-      release_posted_ = true;
-      strand_->Post([self = shared_from_this()] { self->ReleaseDeferred(); });
-    }
+    if (!release_posted_ && front_.HasReleasable())
+      PostToStrand(&release_posted_, [self = shared_from_this()] { self->ReleaseDeferred(); });
   } catch (const InputError& error) {
     SendError(error.what());
   }
   KeepRecent(&vio_ms_, std::chrono::duration<double, std::milli>(Clock::now() - arrival).count());
+  return true;
 }
 
-void Session::HandleGps(const v1::GpsFix& fix) {
+bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
   std::optional<PosePrior> prior;
   std::string error;
   try {
@@ -210,13 +221,19 @@ void Session::HandleGps(const v1::GpsFix& fix) {
     error = input_error.what();
   }
   std::lock_guard<std::mutex> lock(mutex_);
-  if (!prior) return SendError(error);
+  if (!OwnedBy(stream)) return false;
+  last_activity_ = Clock::now();
+  if (!prior) {
+    SendError(error);
+    return true;
+  }
   try {
     front_.AddGps(fix.timestamp(), *prior, "gps");
     stats_.set_gps_fixes(stats_.gps_fixes() + 1);
   } catch (const InputError& input_error) {
     SendError(input_error.what());
   }
+  return true;
 }
 
 void Session::Apply(FusionFrontEnd::Decision* decision) {
@@ -245,12 +262,20 @@ void Session::LocalizeNext() {
     mailbox_.reset();
     prior = front_.PriorFor(frame.timestamp, &predicted);
   }
+  // A held localization the VIO has reached is decided before this newer one (as PoseFusion
+  // does when the VIO arrives), so that it is neither replaced nor made stale by it.
+  DecideReleased();
   LocalizationResult result;
-  {
+  try {
     std::ostringstream what;
     what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
     const Watchdog::Scope scope(context_.watchdog, what.str());
     result = context_.localizer->Localize(rig_, frame, mode_, prior ? &*prior : nullptr);
+  } catch (const std::exception& error) {  // not expected: the frame was validated
+    std::lock_guard<std::mutex> lock(mutex_);
+    SendError(std::string("frame (t=") + std::to_string(frame.timestamp) +
+              "): localization failed: " + error.what());
+    return;
   }
   std::optional<FusionFrontEnd::Decision> decision;
   if (result.success()) {
@@ -301,10 +326,17 @@ void Session::LocalizeNext() {
 }
 
 void Session::ReleaseDeferred() {
-  std::optional<FusionFrontEnd::Decision> decision;
   {
     std::lock_guard<std::mutex> lock(mutex_);
     release_posted_ = false;
+  }
+  DecideReleased();
+}
+
+void Session::DecideReleased() {
+  std::optional<FusionFrontEnd::Decision> decision;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
     if (closed_) return;
     std::optional<Localization> localization = front_.TakeReleasable();
     if (!localization) return;
@@ -340,6 +372,7 @@ bool Session::Close(StreamId stream) {
   closed.mutable_closed()->set_code(v1::CLOSE_CODE_CLIENT);
   *closed.mutable_closed()->mutable_stats() = StatsLocked();
   Send(std::move(closed));
+  if (sink_) stats_.set_responses_dropped(stats_.responses_dropped() + sink_->dropped());
   sink_.reset();  // the stream ends itself after CloseSession
   owner_ = 0;
   return true;
@@ -376,9 +409,20 @@ void Session::End(v1::CloseCode code, const std::string& reason) {
   EndLocked(code, reason);
 }
 
-void Session::EndAfterPendingWork(v1::CloseCode code, const std::string& reason) {
-  const bool posted = strand_->Post([self = shared_from_this(), code, reason] { self->End(code, reason); });
-  if (!posted) End(code, reason);
+void Session::EndAfterPendingWork(v1::CloseCode code, const std::string& reason,
+                                  std::function<void(const v1::SessionStats&)> on_ended) {
+  auto end = [self = shared_from_this(), code, reason, on_ended = std::move(on_ended)] {
+    v1::SessionStats stats;
+    bool ended = false;
+    {
+      std::lock_guard<std::mutex> lock(self->mutex_);
+      ended = !self->closed_;
+      if (ended) stats = self->StatsLocked();
+      self->EndLocked(code, reason);
+    }
+    if (ended && on_ended) on_ended(stats);
+  };
+  if (!strand_->Post(end)) end();
 }
 
 }  // namespace rigloc

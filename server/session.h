@@ -4,7 +4,7 @@
 // Who owns what:
 //   - the window back end (WindowBackEnd: the sliding window and its solve) belongs to the
 //     session's strand: only its tasks (localize the newest frame, decide a released deferred
-//     localization, end the session) touch it, one at a time, so it has no lock;
+//     localization) touch it, one at a time, so it has no lock;
 //   - the front end (FusionFrontEnd: VIO, GPS, gate, camera-rate pose), the frame mailbox, the
 //     owning stream and the statistics are guarded by `mutex_`, taken by stream threads for
 //     each message and by strand tasks around the gate and the two snapshot hand-overs; it is
@@ -18,6 +18,7 @@
 #pragma once
 
 #include <chrono>
+#include <functional>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -86,8 +87,9 @@ class Session : public std::enable_shared_from_this<Session> {
           LocalizationMode mode, bool return_inliers, const SessionContext& context);
 
   // Gives the session to `stream` and sends SessionOpened on `sink`. The stream that owned it
-  // before, if any, gets SessionClosed (TAKEN_OVER) and its stream ends.
-  void Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed);
+  // before, if any, gets SessionClosed (TAKEN_OVER) and its stream ends. False (nothing sent)
+  // when the session has ended meanwhile.
+  bool Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed);
   // A frame, VIO motion or GPS fix from `stream`. Bad input is answered with SessionError on the
   // session's sink; nothing throws. False when `stream` does not own the session (refused).
   bool Handle(StreamId stream, const v1::SessionRequest& request);
@@ -98,8 +100,10 @@ class Session : public std::enable_shared_from_this<Session> {
   // Ends the session now (expired, evicted): SessionClosed on its stream, if attached, which
   // then ends. Frames not yet localized are dropped.
   void End(v1::CloseCode code, const std::string& reason);
-  // Ends the session after the work already on its strand (draining: frames in flight finish).
-  void EndAfterPendingWork(v1::CloseCode code, const std::string& reason);
+  // Ends the session after the work already on its strand (draining: frames in flight finish);
+  // `on_ended` then receives its final statistics.
+  void EndAfterPendingWork(v1::CloseCode code, const std::string& reason,
+                           std::function<void(const v1::SessionStats&)> on_ended);
 
   const std::string& vehicle_id() const { return vehicle_id_; }
   const std::string& peer() const { return peer_; }
@@ -121,9 +125,17 @@ class Session : public std::enable_shared_from_this<Session> {
   void SendError(const std::string& message);      // under mutex_
   void EndLocked(v1::CloseCode code, const std::string& reason);  // under mutex_
   v1::SessionStats StatsLocked() const;            // under mutex_
-  void HandleFrame(const v1::RigFrame& frame);
-  void HandleVio(const v1::VioMotion& motion, std::chrono::steady_clock::time_point arrival);
-  void HandleGps(const v1::GpsFix& fix);
+  // Each acts only if `stream` still owns the open session (checked under the same lock).
+  bool HandleFrame(StreamId stream, const v1::RigFrame& frame);
+  bool HandleVio(StreamId stream, const v1::VioMotion& motion,
+                 std::chrono::steady_clock::time_point arrival);
+  bool HandleGps(StreamId stream, const v1::GpsFix& fix);
+  bool HandleOther(StreamId stream, const std::string& error);
+  bool OwnedBy(StreamId stream);  // under mutex_; counts a refusal
+  // Strand: decides the held localization if the VIO has reached it (before any newer one).
+  void DecideReleased();
+  // Strand: Post, resetting `posted` when the pool no longer runs tasks.
+  void PostToStrand(bool* posted, std::function<void()> task);
 
   const std::string vehicle_id_;
   const std::string peer_;
@@ -145,7 +157,7 @@ class Session : public std::enable_shared_from_this<Session> {
   bool localize_posted_ = false;  // a LocalizeNext is on the strand and has not taken the mailbox
   bool release_posted_ = false;   // likewise ReleaseDeferred
   std::chrono::steady_clock::time_point last_activity_ = std::chrono::steady_clock::now();
-  std::chrono::steady_clock::time_point detached_at_;
+  std::chrono::steady_clock::time_point detached_at_ = last_activity_;
   v1::SessionStats stats_;
   std::vector<double> solve_ms_;  // the last window optimizations
   std::vector<double> vio_ms_;    // the last VIO updates (server side)

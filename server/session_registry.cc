@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <algorithm>
 #include <cstring>
 #include <sstream>
 #include <vector>
@@ -113,12 +114,13 @@ SessionRegistry::OpenResult SessionRegistry::Refuse(OpenResult result, int code,
 }
 
 std::map<std::string, std::shared_ptr<Session>>::iterator SessionRegistry::OldestDetached(
-    const std::string& peer) {
+    const std::string& peer, const std::vector<std::shared_ptr<Session>>& excluded) {
   const auto now = Clock::now();
   auto oldest = sessions_.end();
   double oldest_seconds = -1;
   for (auto it = sessions_.begin(); it != sessions_.end(); ++it) {
     if (!peer.empty() && it->second->peer() != peer) continue;
+    if (std::find(excluded.begin(), excluded.end(), it->second) != excluded.end()) continue;
     const double seconds = it->second->detached_seconds(now);
     if (seconds > oldest_seconds) {
       oldest_seconds = seconds;
@@ -133,22 +135,33 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
                                                   std::shared_ptr<ResponseSink> sink) {
   OpenResult result;
   const std::string& id = request.vehicle_id();
-  if (draining_)
-    return Refuse(result, grpc::StatusCode::UNAVAILABLE,
-                  "the server is draining (shutting down); reconnect, to another replica if there "
-                  "is one, and open the session again",
-                  peer);
+  // Everything about the request is checked before any session is touched.
+  std::optional<RigCalibration> rig;
+  LocalizationMode mode = localizer_.options().mode;
+  bool return_inliers = true;
+  std::string rig_bytes;
   try {
     CheckVehicleId(id, "open.vehicle_id");
+    if (request.has_rig()) {
+      rig = FromProto(request.rig(), "open.rig");
+      request.rig().SerializeToString(&rig_bytes);
+    }
+    mode = ModeFromProto(request.options().mode(), localizer_.options().mode, "open.options.mode");
+    return_inliers = !request.options().has_return_inliers() || request.options().return_inliers();
   } catch (const InputError& error) {
     return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
   }
-  std::string rig_bytes;
-  if (request.has_rig()) request.rig().SerializeToString(&rig_bytes);
   std::shared_ptr<Session> session;
   std::vector<std::shared_ptr<Session>> evicted;
   {
     std::unique_lock<std::mutex> lock(mutex_);
+    if (draining_) {
+      lock.unlock();
+      return Refuse(result, grpc::StatusCode::UNAVAILABLE,
+                    "the server is draining (shutting down); reconnect, to another replica if "
+                    "there is one, and open the session again",
+                    peer);
+    }
     auto it = sessions_.find(id);
     if (it != sessions_.end() && it->second->closed()) {  // ended, not yet forgotten
       sessions_.erase(it);
@@ -156,7 +169,7 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
     }
     if (it != sessions_.end()) {
       session = it->second;
-      if (request.has_rig() && rig_bytes != session->rig_bytes()) {
+      if (rig && rig_bytes != session->rig_bytes()) {
         lock.unlock();
         return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
                       "open.rig differs from the rig of vehicle '" + id +
@@ -165,15 +178,21 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
                       peer);
       }
       result.resumed = true;
-      ++resumed_;
     } else {
-      // Admission: a detached session gives up its slot before a new vehicle is refused.
+      if (!rig) {
+        lock.unlock();
+        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
+                      "open.rig is missing (required for a new session)", peer);
+      }
+      // Admission: detached sessions give up their slots before a new vehicle is refused; the
+      // victims are chosen first and evicted only if the open then succeeds.
       size_t of_peer = 0;
       for (const auto& [other_id, other] : sessions_) of_peer += other->peer() == peer;
-      while (of_peer >= options_.max_sessions_per_peer || sessions_.size() >= options_.max_sessions) {
+      size_t total = sessions_.size();
+      while (of_peer >= options_.max_sessions_per_peer || total >= options_.max_sessions) {
         const bool peer_full = of_peer >= options_.max_sessions_per_peer;
-        auto victim = OldestDetached(peer_full ? peer : std::string());
-        if (victim == sessions_.end() || victim->second->attached()) {
+        auto victim = OldestDetached(peer_full ? peer : std::string(), evicted);
+        if (victim == sessions_.end()) {
           lock.unlock();
           return Refuse(result, grpc::StatusCode::RESOURCE_EXHAUSTED,
                         peer_full ? "client " + peer + " holds its maximum of " +
@@ -186,30 +205,28 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
                         peer);
         }
         if (victim->second->peer() == peer) --of_peer;
+        --total;
         evicted.push_back(victim->second);
-        sessions_.erase(victim);
-        ++evicted_;
-      }
-      if (!request.has_rig()) {
-        lock.unlock();
-        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
-                      "open.rig is missing (required for a new session)", peer);
       }
       try {
-        RigCalibration rig = FromProto(request.rig(), "open.rig");
-        const LocalizationMode mode =
-            ModeFromProto(request.options().mode(), localizer_.options().mode, "open.options.mode");
-        const bool return_inliers =
-            !request.options().has_return_inliers() || request.options().return_inliers();
-        session = std::make_shared<Session>(id, peer, std::move(rig), rig_bytes, mode,
+        session = std::make_shared<Session>(id, peer, std::move(*rig), rig_bytes, mode,
                                             return_inliers, context_);
       } catch (const InputError& error) {
         lock.unlock();
         return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
       }
+      for (const auto& victim : evicted) sessions_.erase(victim->vehicle_id());
+      evicted_ += evicted.size();
       sessions_[id] = session;
-      ++opened_;
     }
+    // Under the registry's lock, so that neither the reaper nor another open ends the session
+    // between its admission and its attachment.
+    if (!session->Attach(stream, std::move(sink), result.resumed)) {
+      lock.unlock();
+      return Refuse(result, grpc::StatusCode::UNAVAILABLE, "the session ended while opening; open it again",
+                    peer);
+    }
+    ++(result.resumed ? resumed_ : opened_);
   }
   for (const auto& victim : evicted) {
     CountEnded(victim->Stats(), nullptr);
@@ -217,7 +234,6 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
     spdlog::info("session '{}' evicted (detached) to admit '{}'", EscapeForLog(victim->vehicle_id()),
                  EscapeForLog(id));
   }
-  session->Attach(stream, std::move(sink), result.resumed);
   spdlog::info("session '{}' {} from {}", EscapeForLog(id), result.resumed ? "resumed" : "opened",
                EscapeForLog(peer));
   result.session = std::move(session);
@@ -266,7 +282,7 @@ size_t SessionRegistry::ExpireIdle(Clock::time_point now) {
     }
   }
   for (const auto& [session, reason] : expired) {
-    if (session->closed()) continue;  // ended by a drain or eviction; counted there
+    if (session->closed()) continue;  // ended by a drain, an eviction or a close; counted there
     CountEnded(session->Stats(), &expired_);
     session->End(v1::CLOSE_CODE_EXPIRED, reason);
     spdlog::info("session '{}' {}", EscapeForLog(session->vehicle_id()), reason);
@@ -275,13 +291,12 @@ size_t SessionRegistry::ExpireIdle(Clock::time_point now) {
 }
 
 void SessionRegistry::SetStallCallback(std::function<void(bool)> callback) {
-  std::lock_guard<std::mutex> lock(mutex_);
+  std::lock_guard<std::mutex> lock(callback_mutex_);
   on_stall_ = std::move(callback);
 }
 
 void SessionRegistry::CheckWatchdog(Clock::time_point now) {
   const auto overdue = watchdog_.OverdueAt(now, options_.localization_budget_s);
-  std::function<void(bool)> callback;
   bool changed = false;
   {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -289,27 +304,31 @@ void SessionRegistry::CheckWatchdog(Clock::time_point now) {
     if (stalled && !stalled_) overdue_ += overdue.size();
     changed = stalled != stalled_;
     stalled_ = stalled;
-    callback = on_stall_;
   }
   for (const auto& task : overdue)
     if (changed) spdlog::error("watchdog: {} has run for {:.1f} s (budget {} s); health NOT_SERVING",
                                EscapeForLog(task.what), task.seconds, options_.localization_budget_s);
   if (changed && overdue.empty()) spdlog::warn("watchdog: no localization is overdue any more");
-  if (changed && callback) callback(!overdue.empty());
+  // Called under callback_mutex_, so that SetStallCallback waits for a call in progress.
+  std::lock_guard<std::mutex> lock(callback_mutex_);
+  if (changed && on_stall_) on_stall_(!overdue.empty());
 }
 
 void SessionRegistry::StartDrain() {
-  if (draining_.exchange(true)) return;
   std::vector<std::shared_ptr<Session>> sessions;
   {
+    // Under the lock, so that no open admits a session that this drain does not see.
     std::lock_guard<std::mutex> lock(mutex_);
+    if (draining_) return;
+    draining_ = true;
     for (const auto& [id, session] : sessions_) sessions.push_back(session);
   }
   spdlog::info("draining {} sessions", sessions.size());
   for (const auto& session : sessions)
-    session->EndAfterPendingWork(v1::CLOSE_CODE_DRAINING,
-                                 "the server is draining (shutting down): reconnect and open the "
-                                 "session again");
+    session->EndAfterPendingWork(
+        v1::CLOSE_CODE_DRAINING,
+        "the server is draining (shutting down): reconnect and open the session again",
+        [this](const v1::SessionStats& stats) { CountEnded(stats, &drained_); });
 }
 
 bool SessionRegistry::WaitDrained(Clock::time_point deadline) const {
@@ -350,6 +369,7 @@ void SessionRegistry::AddServerStats(v1::ServerStats* out) const {
   out->set_sessions_expired(expired_);
   out->set_sessions_refused(refused_);
   out->set_sessions_evicted(evicted_);
+  out->set_sessions_drained(drained_);
   out->set_draining(draining_);
   out->set_localizations_overdue(overdue_);
   *out->mutable_session_totals() = totals;

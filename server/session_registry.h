@@ -18,6 +18,7 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "core/util/executor.h"
 #include "core/util/logging.h"
@@ -84,7 +85,8 @@ class SessionRegistry {
   OpenResult Refuse(OpenResult result, int code, std::string message, const std::string& peer);
   // The detached session of `peer` (or of anyone, when peer is empty) detached the longest;
   // under mutex_.
-  std::map<std::string, std::shared_ptr<Session>>::iterator OldestDetached(const std::string& peer);
+  std::map<std::string, std::shared_ptr<Session>>::iterator OldestDetached(
+      const std::string& peer, const std::vector<std::shared_ptr<Session>>& excluded);
   void Reap();
 
   const Localizer& localizer_;
@@ -93,14 +95,16 @@ class SessionRegistry {
   Watchdog watchdog_;
   const SessionContext context_;
   std::atomic<StreamId> next_stream_{1};
-  std::atomic<bool> draining_{false};
+  std::atomic<bool> draining_{false};  // set under mutex_ (Open checks it there)
 
-  mutable std::mutex mutex_;  // guards sessions_, the counters, ended_, stalled_, on_stall_
+  mutable std::mutex mutex_;  // guards sessions_, the counters, ended_, stalled_
   std::map<std::string, std::shared_ptr<Session>> sessions_;
-  uint64_t opened_ = 0, resumed_ = 0, closed_ = 0, expired_ = 0, refused_ = 0, evicted_ = 0;
+  uint64_t opened_ = 0, resumed_ = 0, closed_ = 0, expired_ = 0, refused_ = 0, evicted_ = 0,
+           drained_ = 0;
   uint64_t overdue_ = 0;
   v1::SessionStats ended_;  // the counters of ended sessions, summed
   bool stalled_ = false;
+  std::mutex callback_mutex_;  // guards on_stall_ and is held while it runs
   std::function<void(bool)> on_stall_;
   RateLimiter refusal_log_;
 

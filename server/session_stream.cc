@@ -23,11 +23,16 @@ void SessionSink::Send(v1::SessionResponse response) {
   std::unique_lock<std::mutex> lock(mutex_);
   if (!writer_ || finish_status_ || broken_) return;
   if (queue_.size() >= max_queued_) {
-    // Drop the oldest queued fused pose (a newer one supersedes it), else this response.
+    // Drop the oldest queued fused pose (a newer one supersedes it), else this response; a
+    // SessionClosed (at most one per stream) is never dropped.
     auto it = std::find_if(queue_.begin(), queue_.end(), [](const Queued& q) { return q.fused; });
-    ++dropped_;
-    if (it == queue_.end()) return;
-    queue_.erase(it);
+    if (it != queue_.end()) {
+      queue_.erase(it);
+      ++dropped_;
+    } else if (response.message_case() != v1::SessionResponse::kClosed) {
+      ++dropped_;
+      return;
+    }
   }
   queue_.push_back(std::move(item));
   Advance(lock);
@@ -143,6 +148,7 @@ bool SessionStream::Dispatch() {
     // Taken over (this stream got SessionClosed and is finishing) or ended.
     spdlog::debug("session '{}': a message of a stream that no longer owns it was refused",
                   EscapeForLog(session_->vehicle_id()));
+    sink_->RequestFinish(grpc::Status::OK);  // no-op when the session's end already asked
     return false;
   }
   return true;

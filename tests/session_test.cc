@@ -337,6 +337,69 @@ TEST_F(SessionTest, ReleasedDeferredFrameIsDecidedOnTheStrandAndReported) {
   EXPECT_EQ(opened.session->Stats().deferred_released(), 1u);
 }
 
+// An open that is refused must not have evicted anyone: the victims are chosen first and
+// evicted only when the open succeeds.
+TEST_F(SessionTest, ARefusedOpenEvictsNobody) {
+  SessionOptions options;
+  options.max_sessions = 2;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  const auto parked = Open(manager, OpenRequest("parked"), std::make_shared<RecordingSink>(), "ipv4:10.0.0.1");
+  ASSERT_TRUE(parked.session);
+  parked.session->Detach(parked.stream);
+  ASSERT_TRUE(Open(manager, OpenRequest("driving"), std::make_shared<RecordingSink>(), "ipv4:10.0.0.2").session);
+  v1::OpenSession no_rig;
+  no_rig.set_vehicle_id("newcomer");
+  const auto refused = Open(manager, no_rig, std::make_shared<RecordingSink>(), "ipv4:10.0.0.3");
+  EXPECT_EQ(refused.error_code, grpc::StatusCode::INVALID_ARGUMENT);
+  v1::OpenSession bad_rig = OpenRequest("newcomer");
+  bad_rig.mutable_rig()->mutable_cameras(0)->clear_params();
+  EXPECT_EQ(Open(manager, bad_rig, std::make_shared<RecordingSink>(), "ipv4:10.0.0.3").error_code,
+            grpc::StatusCode::INVALID_ARGUMENT);
+  v1::ServerStats stats;
+  manager.AddServerStats(&stats);
+  EXPECT_EQ(stats.sessions_evicted(), 0u);
+  EXPECT_EQ(manager.num_sessions(), 2u);
+  v1::OpenSession resume;
+  resume.set_vehicle_id("parked");
+  EXPECT_TRUE(Open(manager, resume, std::make_shared<RecordingSink>()).resumed);
+}
+
+// A held (deferred) localization is decided before a newer frame that was already queued on
+// the strand when the VIO reached it: it is neither replaced by the newer one nor made stale.
+TEST_F(SessionTest, AHeldLocalizationIsDecidedBeforeANewerQueuedFrame) {
+  SessionOptions options;
+  options.threads = 1;
+  SessionRegistry manager(*localizer_, std::nullopt, options);
+  auto sink = std::make_shared<RecordingSink>();
+  const auto opened = Open(manager, OpenRequest("ordered"), sink);
+  ASSERT_TRUE(opened.session);
+  size_t next_vio = 0, next_frame = 0;
+  Stream(manager, opened, &next_vio, &next_frame, 4.0, /*wait_each_frame=*/true);
+  ASSERT_GT(opened.session->Stats().fusion_accepted(), 0u);
+  ASSERT_LT(next_frame + 1, Traversal().frames.size());
+  const double held_time = Traversal().frames[next_frame].timestamp;
+  opened.session->Handle(opened.stream, Frame(next_frame));  // ahead of the VIO: held
+  manager.WaitIdle();
+  // Hold the worker; the next frame is queued, then the VIO reaches the held one.
+  std::mutex hold;
+  std::unique_lock<std::mutex> held(hold);
+  std::atomic<bool> worker_held{false};
+  manager.pool().Post([&] {
+    worker_held = true;
+    std::lock_guard<std::mutex> wait(hold);
+  });
+  while (!worker_held) std::this_thread::yield();
+  opened.session->Handle(opened.stream, Frame(next_frame + 1));
+  while (next_vio < Traversal().vio.size() && Traversal().vio[next_vio].timestamp_prev < held_time - 1e-9)
+    opened.session->Handle(opened.stream, Vio(next_vio++));
+  held.unlock();
+  manager.WaitIdle();
+  const auto deferred = sink->Of(v1::SessionResponse::kDeferred);
+  ASSERT_EQ(deferred.size(), 1u);
+  EXPECT_DOUBLE_EQ(deferred[0].deferred().timestamp(), held_time);
+  EXPECT_EQ(deferred[0].deferred().fusion(), v1::FUSION_DECISION_ACCEPTED);
+}
+
 // A 1e9 m VIO motion (finite, so it passed the API's checks) used to make a predicted prior
 // without bounds and a grid query that never ended; the worker was lost for good. Now the
 // motion is refused naming the field, the session goes on, and another vehicle's frame is
@@ -456,6 +519,10 @@ TEST_F(SessionTest, DrainFinishesFramesThenClosesWithReconnect) {
   EXPECT_TRUE(sink->ended());
   const auto refused = Open(manager, OpenRequest("late"), std::make_shared<RecordingSink>());
   EXPECT_EQ(refused.error_code, grpc::StatusCode::UNAVAILABLE);
+  v1::ServerStats stats;
+  manager.AddServerStats(&stats);
+  EXPECT_EQ(stats.sessions_drained(), 1u);
+  EXPECT_EQ(stats.session_totals().frames_localized(), 1u);
   EXPECT_FALSE(opened.session->Handle(opened.stream, Vio(10)));
 }
 

@@ -8,9 +8,10 @@ namespace rigloc {
 
 WorkerPool::WorkerPool(std::string name, int threads, size_t max_queued,
                        std::function<void()> on_start)
-    : name_(std::move(name)), max_queued_(max_queued), on_start_(std::move(on_start)) {
+    : name_(std::move(name)), max_queued_(max_queued), on_start_(std::move(on_start)), threads_(threads) {
   RIGLOC_CHECK_INPUT(threads >= 1, name_, ": threads = ", threads, ". Violated constraint: threads >= 1");
   RIGLOC_CHECK_INPUT(max_queued >= 1, name_, ": max_queued = 0. Violated constraint: max_queued >= 1");
+  std::lock_guard<std::mutex> lock(mutex_);
   for (int k = 0; k < threads; ++k) workers_.emplace_back([this] { Work(); });
 }
 
@@ -30,14 +31,14 @@ bool WorkerPool::TryPost(Task task) { return Push(std::move(task), /*bounded=*/t
 bool WorkerPool::Post(Task task) { return Push(std::move(task), /*bounded=*/false); }
 
 void WorkerPool::Stop() {
+  std::vector<std::thread> workers;
   {
     std::lock_guard<std::mutex> lock(mutex_);
-    if (stopped_ && workers_.empty()) return;
     stopped_ = true;
+    workers.swap(workers_);  // a second caller finds none to join
   }
   ready_.notify_all();
-  for (std::thread& worker : workers_) worker.join();
-  workers_.clear();
+  for (std::thread& worker : workers) worker.join();
 }
 
 void WorkerPool::WaitIdle() const {

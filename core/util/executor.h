@@ -45,7 +45,7 @@ class WorkerPool {
 
   size_t queued() const;
   size_t running() const;
-  int threads() const { return static_cast<int>(workers_.size()); }
+  int threads() const { return threads_; }
   const std::string& name() const { return name_; }
 
  private:
@@ -55,13 +55,14 @@ class WorkerPool {
   const std::string name_;
   const size_t max_queued_;
   std::function<void()> on_start_;
-  mutable std::mutex mutex_;  // guards queue_, running_, stopped_
+  mutable std::mutex mutex_;  // guards queue_, running_, stopped_, workers_
   std::condition_variable ready_;
   mutable std::condition_variable idle_;
   std::deque<Task> queue_;
   size_t running_ = 0;
   bool stopped_ = false;
-  std::vector<std::thread> workers_;
+  const int threads_;
+  std::vector<std::thread> workers_;  // guarded by mutex_ (Stop takes them)
 };
 
 // Tasks of one strand run one at a time, in order, on a WorkerPool. Post is thread-safe. A
