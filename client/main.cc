@@ -28,6 +28,7 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
+#include "core/io/binary_io.h"
 #include "core/util/strings.h"
 #include "core/eval/chart.h"
 #include "core/eval/trajectory.h"
@@ -63,8 +64,30 @@ std::chrono::system_clock::time_point Deadline(double seconds) {
                   static_cast<int>(status.error_code()), ")");
 }
 
+// --tls-ca, --tls-cert, --tls-key, --token-file (docs/API.md, "Credentials").
+ChannelSecurity SecurityFromFlags(const Flags& flags) {
+  ChannelSecurity security;
+  if (!flags.GetString("tls-ca").empty()) security.ca_pem = ReadFileBytes(flags.GetString("tls-ca"));
+  RIGLOC_CHECK_INPUT(flags.GetString("tls-cert").empty() == flags.GetString("tls-key").empty(),
+                     "flags --tls-cert and --tls-key go together");
+  if (!flags.GetString("tls-cert").empty()) {
+    RIGLOC_CHECK_INPUT(!security.ca_pem.empty(), "flag --tls-cert needs --tls-ca (the server's CA)");
+    security.cert_pem = ReadFileBytes(flags.GetString("tls-cert"));
+    security.key_pem = ReadFileBytes(flags.GetString("tls-key"));
+  }
+  if (!flags.GetString("token-file").empty()) {
+    RIGLOC_CHECK_INPUT(!security.ca_pem.empty(),
+                       "flag --token-file needs --tls-ca: a token is only sent over TLS");
+    const std::vector<std::string> words = SplitWhitespace(ReadFileBytes(flags.GetString("token-file")));
+    RIGLOC_CHECK_INPUT(words.size() == 1, flags.GetString("token-file"),
+                       ": expected one token (as 'rigloc token new' printed it)");
+    security.token = words[0];
+  }
+  return security;
+}
+
 int Health(const Flags& flags) {
-  auto stub = grpc::health::v1::Health::NewStub(MakeChannel(flags.GetString("server")));
+  auto stub = grpc::health::v1::Health::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
   grpc::ClientContext context;
   context.set_deadline(Deadline(flags.GetDouble("timeout")));
   grpc::health::v1::HealthCheckRequest request;
@@ -77,7 +100,7 @@ int Health(const Flags& flags) {
 }
 
 int MapInfo(const Flags& flags) {
-  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
   grpc::ClientContext context;
   context.set_deadline(Deadline(flags.GetDouble("timeout")));
   v1::MapInfo info;
@@ -99,7 +122,7 @@ int MapInfo(const Flags& flags) {
 
 // The server's counters as JSON (field names as in the proto, zeros included), as grpcurl shows them.
 int ServerStats(const Flags& flags) {
-  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
   grpc::ClientContext context;
   context.set_deadline(Deadline(flags.GetDouble("timeout")));
   v1::ServerStats stats;
@@ -127,7 +150,7 @@ v1::LocalizationMode ModeFlag(const std::string& mode) {
 int Replay(const Flags& flags) {
   RIGLOC_CHECK_INPUT(flags.GetInt("max-frames") >= 0, "flag --max-frames must be >= 0");
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
-  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
   v1::LocalizeRequest request;
   ToProto(traversal.rig, request.mutable_rig());
   request.mutable_options()->set_return_inliers(flags.GetBool("inliers"));
@@ -182,6 +205,8 @@ int Session(const Flags& flags) {
                      "flags --detach-after-frames and --max-frames must be >= 0");
   RIGLOC_CHECK_INPUT(flags.GetDouble("linger") >= 0 && flags.GetDouble("linger") <= 60,
                      "flag --linger must be within 0..60 seconds");
+  RIGLOC_CHECK_INPUT(flags.GetInt("reconnects") >= 0 && flags.GetInt("reconnects") <= 1000,
+                     "flag --reconnects must be within 0..1000, got ", flags.GetInt("reconnects"));
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   RIGLOC_CHECK_INPUT(!traversal.vio.empty(), flags.GetString("query"),
                      ": a session replay needs VIO motions (vio.txt)");
@@ -199,13 +224,11 @@ int Session(const Flags& flags) {
   options.linger_s = flags.GetDouble("linger");
   options.verbose = flags.GetBool("verbose");
   options.slack_s = flags.GetDouble("timeout");
-  RIGLOC_CHECK_INPUT(flags.GetInt("reconnects") >= 0 && flags.GetInt("reconnects") <= 1000,
-                     "flag --reconnects must be within 0..1000, got ", flags.GetInt("reconnects"));
   options.max_reconnects = static_cast<size_t>(flags.GetInt("reconnects"));
   const size_t num_frames = FramesToReplay(traversal, options.max_frames);
   Progress progress("session " + options.vehicle + " " + flags.GetString("query"), num_frames);
   options.on_frame_sent = [&](size_t sent) { progress.Update(sent); };
-  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server")));
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
   const ReplayReport report = ReplaySession(*stub, traversal, options);
   progress.Done();
   if (!report.status.ok()) FailRpc("Session", report.status);
@@ -274,6 +297,7 @@ int Load(const Flags& flags) {
   RIGLOC_CHECK_INPUT(flags.GetDouble("linger") >= 0 && flags.GetDouble("linger") <= 60,
                      "flag --linger must be within 0..60 seconds");
   const v1::LocalizationMode mode = ModeFlag(flags.GetString("mode"));
+  const ChannelSecurity security = SecurityFromFlags(flags);
   if (!flags.GetString("plot").empty()) {
     const std::filesystem::path folder =
         std::filesystem::absolute(flags.GetString("plot")).parent_path();
@@ -321,7 +345,7 @@ int Load(const Flags& flags) {
           std::lock_guard<std::mutex> lock(progress_mutex);
           progress.Update(++frames_sent_total);
         };
-        auto stub = v1::Localization::NewStub(MakeChannel(server, /*own_connection=*/true));
+        auto stub = v1::Localization::NewStub(MakeChannel(server, security, /*own_connection=*/true));
         reports[v] = ReplaySession(*stub, traversal, options);
       });
     for (auto& vehicle : vehicles) vehicle.join();
@@ -405,6 +429,10 @@ int main(int argc, char** argv) {
   Flags flags(kUsage);
   flags.AddString("server", "127.0.0.1:50051", "server address host:port");
   flags.AddDouble("timeout", 30, "deadline per call, seconds (a session: its replay time plus this)");
+  flags.AddString("tls-ca", "", "TLS: the CA certificate (PEM) that signed the server's (default: plaintext)");
+  flags.AddString("tls-cert", "", "mutual TLS: this client's certificate (PEM)");
+  flags.AddString("tls-key", "", "mutual TLS: this client's private key (PEM)");
+  flags.AddString("token-file", "", "a file holding this client's bearer token (sent over TLS only)");
   if (command == "replay") {
     flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, ...)");
     flags.AddRequired("out-poses", "TUM file for the estimated world_from_rig poses");

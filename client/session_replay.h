@@ -20,9 +20,20 @@
 
 namespace rigloc {
 
+// How a client reaches the server: plaintext, or TLS (the CA that signed the server's
+// certificate, optionally a client certificate for mutual TLS) with an optional bearer token
+// sent as `authorization: Bearer TOKEN` on every call (only over TLS).
+struct ChannelSecurity {
+  std::string ca_pem;    // empty: plaintext
+  std::string cert_pem;  // client certificate (mutual TLS)
+  std::string key_pem;
+  std::string token;
+};
+
 // A channel to `address` with 64 MB messages. `own_connection`: a TCP connection of its own
 // (gRPC otherwise shares one between channels with equal arguments), as a separate vehicle has.
-std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, bool own_connection = false);
+std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ChannelSecurity& security,
+                                           bool own_connection = false);
 
 struct ReplayOptions {
   std::string vehicle = "vehicle-1";

@@ -15,7 +15,9 @@ spec:
       containers:
         - name: rigloc-server
           image: rigloc:latest
-          args: ["--map", "/maps/map.rlm", "--threads", "4"]
+          # Plaintext inside the cluster (TLS with --tls-cert/--tls-key and --tokens from Secrets
+          # is the next step of deploy/, not done yet).
+          args: ["--map", "/maps/map.rlm", "--threads", "4", "--insecure"]
           ports:
             - {name: grpc, containerPort: 50051}
           readinessProbe:

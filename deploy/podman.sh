@@ -59,7 +59,7 @@ case "${1:-}" in
     out="$(mktemp -d)"
     trap '"${podman[@]}" rm -f "$name" >/dev/null 2>&1 || true' EXIT
     "${podman[@]}" run -d --name "$name" --network host "${run_flags[@]}" \
-      -v "$(dirname "$map")":/maps:ro "$tag" --map "/maps/$(basename "$map")" --listen "127.0.0.1:$port" >/dev/null
+      -v "$(dirname "$map")":/maps:ro "$tag" --map "/maps/$(basename "$map")" --listen "127.0.0.1:$port" --insecure >/dev/null
     for _ in $(seq 1 120); do
       "$bin/client/rigloc-client" health --server "127.0.0.1:$port" --timeout 1 >/dev/null 2>&1 && break
       sleep 1

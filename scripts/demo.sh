@@ -22,9 +22,10 @@ echo "== 2/5 building the map $out/map.rlm"
   --database "$out/world/map/database.db" --out "$out/map.rlm" \
   --geo-origin "$out/world/map/geo_origin.txt"
 
-echo "== 3/5 starting rigloc-server on loopback"
+echo "== 3/5 starting rigloc-server on loopback (plaintext: --insecure)"
 rm -f "$out/server.port"
-"$bin/server/rigloc-server" --map "$out/map.rlm" --listen 127.0.0.1:0 \
+# Plaintext on loopback (--insecure); a fleet server runs with --tls-cert/--tls-key and --tokens.
+"$bin/server/rigloc-server" --map "$out/map.rlm" --listen 127.0.0.1:0 --insecure \
   --port-file "$out/server.port" > "$out/server.log" 2>&1 &
 server_pid=$!
 trap 'kill $server_pid 2>/dev/null || true; wait $server_pid 2>/dev/null || true' EXIT

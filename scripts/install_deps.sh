@@ -9,7 +9,7 @@ PACKAGES=(
   build-essential cmake pkg-config
   libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
-  libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev
+  libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev libssl-dev openssl
 )
 case "${1:-}" in
   "") PACKAGES+=(colmap) ;;

@@ -1,9 +1,15 @@
+# Credentials (tokens file, hashes): used by the server and by `rigloc token new`.
+add_library(rigloc_credentials credentials.cc)
+add_library(rigloc::credentials ALIAS rigloc_credentials)
+target_include_directories(rigloc_credentials PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rigloc_credentials PUBLIC rigloc::util OpenSSL::Crypto)
+
 add_library(rigloc_service localization_service.cc session.cc session_registry.cc session_stream.cc
             watchdog.cc api_conversion.cc)
 add_library(rigloc::service ALIAS rigloc_service)
 target_include_directories(rigloc_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rigloc_service PUBLIC rigloc::api rigloc::localizer rigloc::fusion rigloc::map
-                      rigloc::eval)
+                      rigloc::eval rigloc::credentials)
 
 add_executable(rigloc-server main.cc)
 target_link_libraries(rigloc-server PRIVATE rigloc::service gRPC::grpc++_reflection)

@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <cmath>
 #include <sstream>
 
@@ -44,7 +45,8 @@ LocalizationService::LocalizationService(std::shared_ptr<const Map> map, Service
       options_(std::move(options)),
       localizer_(*map_, options_.localizer),
       unary_pool_("localize worker", options_.threads, options_.max_queued_requests),
-      invalid_log_(std::chrono::seconds(5)) {
+      invalid_log_(std::chrono::seconds(5)),
+      auth_log_(std::chrono::seconds(5)) {
   geodetic_origin_ = MapGeodeticOrigin(*map_);
   options_.sessions.max_features_per_camera = options_.max_features_per_camera;
   sessions_ = std::make_unique<SessionRegistry>(localizer_, geodetic_origin_, options_.sessions);
@@ -60,24 +62,75 @@ LocalizationService::LocalizationService(std::shared_ptr<const Map> map, Service
   map_info_.set_list_size_max(stats.list_size_max);
   map_info_.set_covisibility_mean(stats.covisibility_mean);
   for (const auto& [part, bytes] : stats.bytes) (*map_info_.mutable_bytes())[part] = bytes;
-  for (const auto& [key, value] : map_->metadata) (*map_info_.mutable_metadata())[key] = value;
+  // Paths of the machine that built the map (source.*) are reduced to their file names.
+  for (const auto& [key, value] : map_->metadata)
+    (*map_info_.mutable_metadata())[key] =
+        key.rfind("source.", 0) == 0 ? std::filesystem::path(value).filename().string() : value;
   map_info_.set_map_file_version(kMapFileVersion);
-  map_info_.set_map_path(options_.map_path);
+  // The file's name only: a client learns nothing of the server's file system.
+  map_info_.set_map_path(std::filesystem::path(options_.map_path).filename().string());
 }
 
 LocalizationService::~LocalizationService() { StopWorkers(); }
+
+grpc::Status LocalizationService::Authorize(grpc::CallbackServerContext* context, const char* rpc,
+                                            bool operator_rpc, Credential* credential) {
+  if (!options_.authenticator) {
+    credential->name = "anonymous";
+    credential->role = Role::kOperator;
+    credential->any_vehicle = true;
+    return grpc::Status::OK;
+  }
+  std::string authorization, certificate;
+  const auto& metadata = context->client_metadata();
+  const auto found = metadata.find("authorization");
+  if (found != metadata.end()) authorization.assign(found->second.data(), found->second.size());
+  const std::shared_ptr<const grpc::AuthContext> auth = context->auth_context();
+  if (auth && auth->IsPeerAuthenticated()) {
+    const auto names = auth->FindPropertyValues("x509_common_name");
+    if (!names.empty()) certificate.assign(names.front().data(), names.front().size());
+  }
+  const Authenticator::Result result = options_.authenticator->Authenticate(authorization, certificate);
+  grpc::Status status = grpc::Status::OK;
+  if (!result.ok) {
+    ++unauthenticated_;
+    status = grpc::Status(grpc::StatusCode::UNAUTHENTICATED, std::string(rpc) + ": " + result.error);
+  } else if (operator_rpc && result.credential.role != Role::kOperator) {
+    ++permission_denied_;
+    status = grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                          std::string(rpc) + ": credential '" + result.credential.name +
+                              "' has the vehicle role; this call needs the operator role");
+  }
+  if (!status.ok()) {
+    uint64_t suppressed = 0;
+    if (auth_log_.Allow(&suppressed))
+      spdlog::warn("{} from {}: {} ({} more refusals not logged in the last 5 s)", rpc,
+                   EscapeForLog(context->peer()), EscapeForLog(status.error_message()), suppressed);
+    return status;
+  }
+  *credential = result.credential;
+  return grpc::Status::OK;
+}
 
 void LocalizationService::StopWorkers() { unary_pool_.Stop(); }
 
 grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* LocalizationService::Session(
     grpc::CallbackServerContext* context) {
-  return new SessionStream(sessions_.get(), context->peer(), options_.max_queued_responses);
+  Credential credential;
+  const grpc::Status status = Authorize(context, "Session", /*operator_rpc=*/false, &credential);
+  return new SessionStream(sessions_.get(), context->peer(), options_.max_queued_responses,
+                           status, std::move(credential));
 }
 
 grpc::ServerUnaryReactor* LocalizationService::GetMapInfo(grpc::CallbackServerContext* context,
                                                           const grpc::ByteBuffer* request,
                                                           grpc::ByteBuffer* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  Credential credential;
+  if (grpc::Status status = Authorize(context, "GetMapInfo", false, &credential); !status.ok()) {
+    reactor->Finish(status);
+    return reactor;
+  }
   v1::GetMapInfoRequest parsed;
   if (!ParseRequest(request, &parsed)) {
     reactor->Finish(NotParsed<v1::GetMapInfoRequest>());
@@ -92,6 +145,11 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
                                                         const grpc::ByteBuffer* request,
                                                         grpc::ByteBuffer* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  Credential credential;
+  if (grpc::Status status = Authorize(context, "Localize", false, &credential); !status.ok()) {
+    reactor->Finish(status);
+    return reactor;
+  }
   ++localize_requests_;
   auto parsed = std::make_shared<v1::LocalizeRequest>();
   if (!ParseRequest(request, parsed.get())) {
@@ -166,6 +224,11 @@ grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServ
                                                               const grpc::ByteBuffer* request,
                                                               grpc::ByteBuffer* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  Credential credential;
+  if (grpc::Status status = Authorize(context, "GetServerStats", true, &credential); !status.ok()) {
+    reactor->Finish(status);
+    return reactor;
+  }
   v1::GetServerStatsRequest parsed;
   if (!ParseRequest(request, &parsed)) {
     reactor->Finish(NotParsed<v1::GetServerStatsRequest>());
@@ -178,6 +241,8 @@ grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServ
   stats.set_localize_invalid(localize_invalid_);
   stats.set_localize_localized(localize_localized_);
   stats.set_localize_refused(localize_refused_);
+  stats.set_calls_unauthenticated(unauthenticated_);
+  stats.set_calls_permission_denied(permission_denied_);
   {
     std::lock_guard<std::mutex> lock(localize_ms_mutex_);
     if (!localize_ms_.empty()) {

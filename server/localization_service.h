@@ -21,6 +21,7 @@
 #include "core/map/map.h"
 #include "core/util/executor.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
+#include "server/credentials.h"
 #include "server/session_registry.h"
 
 namespace rigloc {
@@ -35,6 +36,8 @@ struct ServiceOptions {
   // Unary Localize: workers, and calls waiting for one before RESOURCE_EXHAUSTED.
   int threads = 4;
   size_t max_queued_requests = 256;
+  // Who may call what (server/credentials.h); null: every call is let in.
+  std::shared_ptr<const Authenticator> authenticator;
 };
 
 using LocalizationServiceBase = v1::Localization::WithRawCallbackMethod_GetMapInfo<
@@ -68,6 +71,10 @@ class LocalizationService final : public LocalizationServiceBase {
   void StopWorkers();
 
  private:
+  // Authenticates a call (docs/API.md, "Credentials"): OK with its credential, or the status
+  // to finish it with (UNAUTHENTICATED; PERMISSION_DENIED for an operator RPC without the role).
+  grpc::Status Authorize(grpc::CallbackServerContext* context, const char* rpc, bool operator_rpc,
+                         Credential* credential);
   void RunLocalize(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor,
                    const v1::LocalizeRequest& request, grpc::ByteBuffer* response);
 
@@ -86,6 +93,8 @@ class LocalizationService final : public LocalizationServiceBase {
   std::mutex localize_ms_mutex_;  // guards localize_ms_
   std::vector<double> localize_ms_;
   RateLimiter invalid_log_;
+  RateLimiter auth_log_;
+  std::atomic<uint64_t> unauthenticated_{0}, permission_denied_{0};
 };
 
 }  // namespace rigloc

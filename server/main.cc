@@ -2,7 +2,7 @@
 // reflection (for grpcurl) on one address. SIGTERM or SIGINT, at any time from the process's
 // first instant, drains it (docs/API.md, "Shutdown"): health NOT_SERVING, no new sessions, open
 // sessions closed with CLOSE_CODE_DRAINING after their frames in flight, exit 0 within
-// --drain-timeout. SIGHUP is logged and otherwise ignored.
+// --drain-timeout. SIGHUP reloads the --tokens file.
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
@@ -13,6 +13,7 @@
 #include <condition_variable>
 #include <chrono>
 #include <csignal>
+#include <functional>
 #include <iostream>
 #include <mutex>
 #include <thread>
@@ -47,6 +48,11 @@ class SignalWatcher {
     thread_.join();
   }
   bool stop_requested() const { return stop_; }
+  // What SIGHUP does (reload the credentials); runs on the signal thread.
+  void SetHangupHandler(std::function<void()> handler) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    on_hangup_ = std::move(handler);
+  }
   // Waits up to `timeout` for a stop request.
   bool WaitForStop(std::chrono::milliseconds timeout) {
     std::unique_lock<std::mutex> lock(mutex_);
@@ -60,7 +66,13 @@ class SignalWatcher {
       if (sigwait(&set_, &signal) != 0) continue;
       if (quit_) return;
       if (signal == SIGHUP) {
-        spdlog::warn("SIGHUP received: ignored (the server has nothing to reload)");
+        std::function<void()> handler;
+        {
+          std::lock_guard<std::mutex> lock(mutex_);
+          handler = on_hangup_;
+        }
+        if (handler) handler();
+        else spdlog::warn("SIGHUP received: ignored (no --tokens file to reload)");
         continue;
       }
       spdlog::info("{} received: draining", signal == SIGTERM ? "SIGTERM" : "SIGINT");
@@ -75,7 +87,8 @@ class SignalWatcher {
   sigset_t set_;
   std::atomic<bool> stop_{false};
   std::atomic<bool> quit_{false};  // main is returning
-  std::mutex mutex_;
+  std::mutex mutex_;  // guards on_hangup_ (and pairs with changed_)
+  std::function<void()> on_hangup_;
   std::condition_variable changed_;
   std::thread thread_;
 };
@@ -87,10 +100,19 @@ int main(int argc, char** argv) {
   SignalWatcher signals;  // before any other thread exists, so that every thread blocks them
   using namespace rigloc;
   Flags flags(
-      "rigloc-server --map FILE [--listen ADDR]\n"
+      "rigloc-server --map FILE (--tls-cert FILE --tls-key FILE | --insecure) [--listen ADDR]\n"
       "Serves rigloc.v1.Localization over gRPC for the map in FILE (built by 'rigloc map build').");
   flags.AddRequired("map", "map file (.rlm) to load");
   flags.AddString("listen", "127.0.0.1:50051", "address to listen on, host:port");
+  flags.AddString("tls-cert", "", "TLS: the server's certificate chain (PEM)");
+  flags.AddString("tls-key", "", "TLS: the server's private key (PEM)");
+  flags.AddString("tls-client-ca", "",
+                  "mutual TLS: require client certificates signed by this CA (PEM); a "
+                  "certificate's common name then stands for its vehicle when a call has no token");
+  flags.AddBool("insecure", false, "serve plaintext (no TLS), e.g. on loopback; required without --tls-cert");
+  flags.AddString("tokens", "",
+                  "credentials file (rigloc token new); calls then need 'authorization: Bearer "
+                  "TOKEN'; reloaded on SIGHUP");
   flags.AddInt("threads", 4, "workers for unary Localize calls");
   flags.AddInt("max-queued-requests", 256,
                "unary Localize calls waiting for a worker before RESOURCE_EXHAUSTED");
@@ -178,6 +200,38 @@ int main(int argc, char** argv) {
     options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
     RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
 
+    // Transport security and credentials, checked before the (long) map load.
+    const bool tls = !flags.GetString("tls-cert").empty() || !flags.GetString("tls-key").empty();
+    RIGLOC_CHECK_INPUT(tls || flags.GetBool("insecure"),
+                       "TLS is required: give --tls-cert and --tls-key, or --insecure to serve "
+                       "plaintext (e.g. on loopback)");
+    RIGLOC_CHECK_INPUT(!(tls && flags.GetBool("insecure")), "--insecure and --tls-cert/--tls-key exclude each other");
+    RIGLOC_CHECK_INPUT(!tls || (!flags.GetString("tls-cert").empty() && !flags.GetString("tls-key").empty()),
+                       "TLS needs both --tls-cert and --tls-key");
+    RIGLOC_CHECK_INPUT(flags.GetString("tls-client-ca").empty() || tls, "--tls-client-ca needs --tls-cert and --tls-key");
+    std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+    if (tls) {
+      grpc::SslServerCredentialsOptions ssl;
+      const std::string certificate = ReadFileBytes(flags.GetString("tls-cert"));
+      ssl.pem_key_cert_pairs.push_back({ReadFileBytes(flags.GetString("tls-key")), certificate});
+      if (!flags.GetString("tls-client-ca").empty()) {
+        ssl.pem_root_certs = ReadFileBytes(flags.GetString("tls-client-ca"));
+        ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+      }
+      credentials = grpc::SslServerCredentials(ssl);
+    }
+    if (!flags.GetString("tokens").empty() || !flags.GetString("tls-client-ca").empty()) {
+      auto authenticator = std::make_shared<Authenticator>(flags.GetString("tokens"),
+                                                           !flags.GetString("tls-client-ca").empty());
+      options.authenticator = authenticator;
+      signals.SetHangupHandler([authenticator] {
+        if (const auto error = authenticator->Reload())
+          spdlog::error("SIGHUP: credentials not reloaded, the old ones stay: {}", *error);
+        else
+          spdlog::info("SIGHUP: credentials reloaded");
+      });
+    }
+
     Timer timer;
     auto map = std::make_shared<const Map>(ReadMapFile(options.map_path));
     spdlog::info("loaded map {}: {} points, {} words, {} entries in {:.0f} ms", options.map_path,
@@ -202,7 +256,7 @@ int main(int argc, char** argv) {
     grpc::reflection::InitProtoReflectionServerBuilderPlugin();
     grpc::ServerBuilder builder;
     int port = 0;
-    builder.AddListeningPort(flags.GetString("listen"), grpc::InsecureServerCredentials(), &port);
+    builder.AddListeningPort(flags.GetString("listen"), credentials, &port);
     builder.RegisterService(&service);
     builder.SetMaxReceiveMessageSize(static_cast<int>(flags.GetInt("max-message-mb") << 20));
     std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
@@ -223,7 +277,10 @@ int main(int argc, char** argv) {
       ~StallCallbackReset() { sessions.SetStallCallback(nullptr); }
     } reset_stall_callback{service.sessions()};
     health->SetServingStatus(true);
-    spdlog::info("rigloc-server listening on {} (port {})", flags.GetString("listen"), port);
+    spdlog::info("rigloc-server listening on {} (port {}, {})", flags.GetString("listen"), port,
+                 tls ? (flags.GetString("tls-client-ca").empty() ? "TLS" : "mutual TLS")
+                     : "plaintext");
+    if (!tls) spdlog::warn("serving plaintext (--insecure): no TLS, anyone on the network can read and send");
     if (!flags.GetString("port-file").empty())
       WriteFileAtomically(flags.GetString("port-file"), std::to_string(port) + "\n");
 

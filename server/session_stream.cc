@@ -92,11 +92,17 @@ size_t SessionSink::dropped() const {
   return dropped_;
 }
 
-SessionStream::SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued)
+SessionStream::SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued,
+                             const grpc::Status& auth, Credential credential)
     : registry_(registry),
       peer_(std::move(peer)),
       id_(registry->NewStream()),
-      sink_(std::make_shared<SessionSink>(this, max_queued)) {
+      sink_(std::make_shared<SessionSink>(this, max_queued)),
+      credential_(std::move(credential)) {
+  if (!auth.ok()) {
+    sink_->RequestFinish(auth);  // nothing is read from an unauthenticated stream
+    return;
+  }
   StartRead(&request_bytes_);
 }
 
@@ -127,6 +133,13 @@ bool SessionStream::Dispatch() {
     if (request.message_case() != v1::SessionRequest::kOpen) {
       sink_->RequestFinish(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
                                         "the first request of a session must be 'open'"));
+      return false;
+    }
+    if (!credential_.MayActFor(request.open().vehicle_id())) {
+      sink_->RequestFinish(grpc::Status(
+          grpc::StatusCode::PERMISSION_DENIED,
+          "credential '" + credential_.name + "' may not act for vehicle '" +
+              EscapeForLog(request.open().vehicle_id()) + "'"));
       return false;
     }
     SessionRegistry::OpenResult opened =

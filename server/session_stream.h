@@ -24,6 +24,7 @@
 #include <string>
 
 #include "rigloc/v1/rigloc.grpc.pb.h"
+#include "server/credentials.h"
 #include "server/session_registry.h"
 
 namespace rigloc {
@@ -76,7 +77,10 @@ class SessionSink final : public ResponseSink {
 class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>,
                             public StreamWriter {
  public:
-  SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued);
+  // `auth`: the call's authentication (not OK: the stream is finished with it at once);
+  // `credential`: whom it authenticated, checked against the vehicle of `open`.
+  SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued,
+                const grpc::Status& auth, Credential credential);
 
   void OnReadDone(bool ok) override;
   void OnWriteDone(bool ok) override { sink_->WriteDone(ok); }
@@ -100,6 +104,7 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   const std::shared_ptr<SessionSink> sink_;
   grpc::ByteBuffer request_bytes_;
   uint64_t requests_read_ = 0;
+  const Credential credential_;
   std::shared_ptr<Session> session_;  // set by the first request (open); read-side only
 };
 

@@ -47,7 +47,16 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
              2, "/nonexistent"});
   ExpectCli({"tools/rigloc/rigloc map info", 2, "flag --map is required"});
   ExpectCli({"server/rigloc-server", 2, "flag --map is required"});
-  ExpectCli({"server/rigloc-server --map /nonexistent.rlm", 2, "/nonexistent.rlm: cannot open"});
+  ExpectCli({"server/rigloc-server --map /nonexistent.rlm --insecure", 2, "/nonexistent.rlm: cannot open"});
+  ExpectCli({"server/rigloc-server --map x", 2, "TLS is required: give --tls-cert and --tls-key, or --insecure"});
+  ExpectCli({"server/rigloc-server --map x --insecure --tls-cert c --tls-key k", 2, "exclude each other"});
+  ExpectCli({"server/rigloc-server --map x --tls-cert c", 2, "TLS needs both --tls-cert and --tls-key"});
+  ExpectCli({"server/rigloc-server --map x --tls-cert /nonexistent.pem --tls-key k", 2, "/nonexistent.pem: cannot open"});
+  ExpectCli({"server/rigloc-server --map x --insecure --tokens /nonexistent.tokens", 2, "/nonexistent.tokens: cannot open"});
+  ExpectCli({"client/rigloc-client health --token-file t", 2, "--token-file needs --tls-ca"});
+  ExpectCli({"client/rigloc-client health --tls-ca /nonexistent.pem", 2, "/nonexistent.pem: cannot open"});
+  ExpectCli({"tools/rigloc/rigloc token new --file /tmp/x.tokens --vehicles car-1 --role admin", 2, "role 'admin' is not vehicle or operator"});
+  ExpectCli({"tools/rigloc/rigloc token new --file /tmp/x.tokens --vehicles 'car 1'", 2, "is not a vehicle id"});
   ExpectCli({"server/rigloc-server --map x --threads 0", 2, "--threads"});
   ExpectCli({"server/rigloc-server --map x --log-level loud", 2, "--log-level"});
   ExpectCli({"server/rigloc-server --map x --mode fast", 2, "mode 'fast' is unknown"});
@@ -84,6 +93,13 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client stats --server 127.0.0.1:1 --timeout 1", 2, "GetServerStats failed"});
   // Sessions, fusion evaluation, real images.
   ExpectCli({"server/rigloc-server --map x --session-threads 0", 2, "threads = 0"});
+  ExpectCli({"server/rigloc-server --map x --max-sessions-per-peer 0", 2, "--max-sessions-per-peer must be >= 1"});
+  ExpectCli({"server/rigloc-server --map x --session-detached-timeout 0", 2, "detached_timeout_s = 0"});
+  ExpectCli({"server/rigloc-server --map x --localization-budget 0", 2, "localization_budget_s = 0"});
+  ExpectCli({"server/rigloc-server --map x --drain-timeout 0", 2, "--drain-timeout must be within (0, 3600]"});
+  ExpectCli({"server/rigloc-server --map x --max-vio-speed 0", 2, "max_vio_speed_mps = 0"});
+  ExpectCli({"server/rigloc-server --map x --max-queued-requests 0", 2, "--max-queued-requests must be >= 1"});
+  ExpectCli({"client/rigloc-client session --query x --out-dir y --reconnects -1", 2, "--reconnects must be within 0..1000"});
   ExpectCli({"server/rigloc-server --map x --max-sessions 0", 2, "--max-sessions"});
   ExpectCli({"server/rigloc-server --map x --session-worker-nice 20", 2, "--session-worker-nice must be within 0-19, got 20"});
   ExpectCli({"server/rigloc-server --map x --session-idle-timeout -1", 2, "idle_timeout_s = -1"});
@@ -125,7 +141,7 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   const std::string dir = test::MakeTempDir("cli");
   std::ofstream(dir + "/junk.rlm") << "junk";
   ExpectCli({"tools/rigloc/rigloc map info --map " + dir + "/junk.rlm", 2, "junk.rlm"});
-  ExpectCli({"server/rigloc-server --map " + dir + "/junk.rlm", 2, "junk.rlm"});
+  ExpectCli({"server/rigloc-server --insecure --map " + dir + "/junk.rlm", 2, "junk.rlm"});
   std::ofstream(dir + "/gt.txt") << "0 0 0 0 0 0 0 1\n";
   std::ofstream(dir + "/est.txt") << "0 0 0\n";
   ExpectCli({"tools/rigloc/rigloc eval --groundtruth " + dir + "/gt.txt --estimate " + dir + "/est.txt",

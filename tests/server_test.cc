@@ -53,6 +53,8 @@ OwnServer StartOwnServer(const std::vector<std::string>& extra, const std::strin
   const std::string binary = test::BinDir() + "/server/rigloc-server";
   std::vector<std::string> args = {binary, "--map", map.empty() ? test::GetSmallWorld().map_path : map,
                                    "--listen", listen, "--port-file", port_file, "--log-level", "info"};
+  // Plaintext unless the test asks for TLS.
+  if (std::find(extra.begin(), extra.end(), "--tls-cert") == extra.end()) args.push_back("--insecure");
   args.insert(args.end(), extra.begin(), extra.end());
   std::vector<char*> argv;
   for (auto& arg : args) argv.push_back(arg.data());
@@ -101,7 +103,7 @@ class ServerTest : public ::testing::Test {
     const std::string port_file = dir + "/port";
     const std::string binary = test::BinDir() + "/server/rigloc-server";
     std::vector<std::string> args = {binary, "--map", small.map_path, "--listen", "127.0.0.1:0",
-                                     "--port-file", port_file, "--log-level", "warn"};
+                                     "--insecure", "--port-file", port_file, "--log-level", "warn"};
     std::vector<char*> argv;
     for (auto& arg : args) argv.push_back(arg.data());
     argv.push_back(nullptr);
@@ -780,6 +782,133 @@ TEST_F(ServerTest, SigtermDuringTheMapLoadIsNotLost) {
   const std::string log = ReadAll(server.log);
   EXPECT_NE(log.find("exiting without serving"), std::string::npos) << log;
   EXPECT_EQ(log.find("listening on"), std::string::npos) << log;
+}
+
+// Certificates made with Debian's openssl for the TLS tests (never committed): a CA, a server
+// certificate for 127.0.0.1 and localhost, a client certificate (common name car-1) and an
+// unrelated CA.
+struct TestPki {
+  std::string dir, ca, server_cert, server_key, client_cert, client_key, other_ca;
+};
+const TestPki& GetPki() {
+  static const TestPki pki = [] {
+    TestPki p;
+    p.dir = test::MakeTempDir("pki");
+    const std::string key = "-newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
+    const std::string script =
+        "cd " + p.dir + " && set -e && "
+        "openssl req -x509 " + key + " -keyout ca.key -out ca.pem -days 2 -subj /CN=rigloc-test-ca && "
+        "openssl req " + key + " -keyout server.key -out server.csr -subj /CN=localhost && "
+        "printf 'subjectAltName=IP:127.0.0.1,DNS:localhost\\n' > server.ext && "
+        "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem "
+        "-days 2 -extfile server.ext && "
+        "openssl req " + key + " -keyout client.key -out client.csr -subj /CN=car-1 && "
+        "openssl x509 -req -in client.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out client.pem -days 2 && "
+        "openssl req -x509 " + key + " -keyout other.key -out other.pem -days 2 -subj /CN=other-ca";
+    std::string output;
+    EXPECT_EQ(test::RunCommand(script, &output), 0) << output;
+    p.ca = p.dir + "/ca.pem";
+    p.server_cert = p.dir + "/server.pem";
+    p.server_key = p.dir + "/server.key";
+    p.client_cert = p.dir + "/client.pem";
+    p.client_key = p.dir + "/client.key";
+    p.other_ca = p.dir + "/other.pem";
+    return p;
+  }();
+  return pki;
+}
+
+// `rigloc token new`: appends a credential, writes its token to `token_file`.
+void NewToken(const std::string& tokens, const std::string& vehicles, const std::string& role,
+              const std::string& token_file) {
+  std::string output;
+  ASSERT_EQ(test::RunCommand(test::BinDir() + "/tools/rigloc/rigloc token new --file " + tokens +
+                                 " --vehicles '" + vehicles + "' --role " + role + " > " + token_file,
+                             &output),
+            0)
+      << output;
+}
+
+// TLS with per-vehicle tokens: plaintext and a wrong CA cannot connect; no token or an unknown
+// one is UNAUTHENTICATED; a vehicle's token opens its own session only and no operator RPC; an
+// operator's token reads the stats; a token added with `rigloc token new` works after SIGHUP,
+// without a restart.
+TEST_F(ServerTest, TlsAndPerVehicleTokens) {
+  const TestPki& pki = GetPki();
+  const std::string dir = test::MakeTempDir("tokens");
+  const std::string tokens = dir + "/tokens";
+  NewToken(tokens, "car-1", "vehicle", dir + "/car-1.token");
+  NewToken(tokens, "*", "operator", dir + "/operator.token");
+  EXPECT_EQ(fs::status(tokens).permissions() & fs::perms::others_read, fs::perms::none);
+  EXPECT_EQ(ReadAll(tokens).find(ReadAll(dir + "/car-1.token").substr(0, 20)), std::string::npos)
+      << "the tokens file must hold hashes only";
+  OwnServer server = StartOwnServer({"--tls-cert", pki.server_cert, "--tls-key", pki.server_key,
+                                     "--tokens", tokens, "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  const std::string client = test::BinDir() + "/client/rigloc-client ";
+  const std::string at = " --server " + server.address + " --timeout 5";
+  const std::string tls = at + " --tls-ca " + pki.ca;
+  std::string output;
+  // Transport.
+  EXPECT_NE(test::RunCommand(client + "health" + at, &output), 0) << output;  // plaintext
+  EXPECT_NE(test::RunCommand(client + "health" + at + " --tls-ca " + pki.other_ca, &output), 0) << output;
+  EXPECT_EQ(test::RunCommand(client + "health" + tls, &output), 0) << output;  // health needs no token
+  // Authentication.
+  EXPECT_NE(test::RunCommand(client + "map-info" + tls, &output), 0);
+  EXPECT_NE(output.find("no token"), std::string::npos) << output;
+  EXPECT_NE(output.find("gRPC code 16"), std::string::npos) << output;  // UNAUTHENTICATED
+  std::ofstream(dir + "/forged.token") << "rlt_0123456789\n";
+  EXPECT_NE(test::RunCommand(client + "map-info" + tls + " --token-file " + dir + "/forged.token", &output), 0);
+  EXPECT_NE(output.find("unknown token"), std::string::npos) << output;
+  // Authorization.
+  const std::string vehicle = tls + " --token-file " + dir + "/car-1.token";
+  EXPECT_EQ(test::RunCommand(client + "map-info" + vehicle, &output), 0) << output;
+  EXPECT_EQ(output.find(test::GetSmallWorld().folder), std::string::npos) << "server paths leak: " << output;
+  EXPECT_NE(test::RunCommand(client + "stats" + vehicle, &output), 0);
+  EXPECT_NE(output.find("needs the operator role"), std::string::npos) << output;
+  EXPECT_NE(output.find("gRPC code 7"), std::string::npos) << output;  // PERMISSION_DENIED
+  EXPECT_EQ(test::RunCommand(client + "stats" + tls + " --token-file " + dir + "/operator.token", &output), 0)
+      << output;
+  const std::string query = " --query " + test::GetSmallWorld().folder + "/queries/sunny --max-frames 2 --speed 0 --linger 0.2 --out-dir " + dir;
+  EXPECT_EQ(test::RunCommand(client + "session --vehicle car-1" + query + vehicle, &output), 0) << output;
+  EXPECT_NE(test::RunCommand(client + "session --vehicle car-2" + query + vehicle, &output), 0);
+  EXPECT_NE(output.find("may not act for vehicle 'car-2'"), std::string::npos) << output;
+  // A new credential, picked up on SIGHUP.
+  NewToken(tokens, "car-9", "vehicle", dir + "/car-9.token");
+  const std::string car9 = tls + " --token-file " + dir + "/car-9.token";
+  EXPECT_NE(test::RunCommand(client + "map-info" + car9, &output), 0);
+  kill(server.pid, SIGHUP);
+  bool reloaded = false;
+  for (int i = 0; i < 50 && !reloaded; ++i) {
+    reloaded = test::RunCommand(client + "map-info" + car9, &output) == 0;
+    if (!reloaded) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_TRUE(reloaded) << output << ReadAll(server.log);
+  EXPECT_EQ(test::RunCommand(client + "session --vehicle car-9" + query + car9, &output), 0) << output;
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 15), 0) << ReadAll(server.log);
+}
+
+// Mutual TLS: a client without a certificate signed by the client CA cannot connect; with one,
+// its common name stands for its vehicle (no token needed), and for that vehicle only.
+TEST_F(ServerTest, MutualTlsCertificateStandsForTheVehicle) {
+  const TestPki& pki = GetPki();
+  const std::string dir = test::MakeTempDir("mtls");
+  OwnServer server = StartOwnServer({"--tls-cert", pki.server_cert, "--tls-key", pki.server_key,
+                                     "--tls-client-ca", pki.ca, "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  const std::string client = test::BinDir() + "/client/rigloc-client ";
+  const std::string tls = " --server " + server.address + " --timeout 5 --tls-ca " + pki.ca;
+  const std::string with_cert = tls + " --tls-cert " + pki.client_cert + " --tls-key " + pki.client_key;
+  std::string output;
+  EXPECT_NE(test::RunCommand(client + "health" + tls, &output), 0) << output;  // no client certificate
+  EXPECT_EQ(test::RunCommand(client + "map-info" + with_cert, &output), 0) << output;
+  const std::string query = " --query " + test::GetSmallWorld().folder + "/queries/sunny --max-frames 2 --speed 0 --linger 0.2 --out-dir " + dir;
+  EXPECT_EQ(test::RunCommand(client + "session --vehicle car-1" + query + with_cert, &output), 0) << output;
+  EXPECT_NE(test::RunCommand(client + "session --vehicle car-2" + query + with_cert, &output), 0);
+  EXPECT_NE(output.find("may not act for vehicle 'car-2'"), std::string::npos) << output;
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 15), 0) << ReadAll(server.log);
 }
 
 }  // namespace

@@ -6,11 +6,13 @@
 #include <atomic>
 #include <condition_variable>
 #include <deque>
+#include <fstream>
 #include <mutex>
 #include <thread>
 
 #include "core/map/map_file.h"
 #include "proto/convert.h"
+#include "server/credentials.h"
 #include "server/session_registry.h"
 #include "server/session_stream.h"
 #include "tests/test_support.h"
@@ -747,6 +749,59 @@ TEST(SessionSinkTest, ConcurrentSendersAndAsynchronousWriteCompletions) {
   EXPECT_EQ(writer.written, 1500u);
   EXPECT_EQ(writer.finishes, 1);
   EXPECT_EQ(sink.dropped(), 0u);
+}
+
+// The tokens file: hashes only, roles, vehicle lists; every malformed line named with its number.
+TEST(CredentialsTest, TokensFileIsCheckedLineByLine) {
+  const std::string dir = test::MakeTempDir("credentials");
+  const std::string path = dir + "/tokens";
+  const std::string car = NewToken(), boss = NewToken();
+  EXPECT_EQ(car.size(), 4u + 64u);
+  EXPECT_NE(car, boss);
+  AppendCredentialLine(path, "# fleet A");
+  AppendCredentialLine(path, CredentialLine(car, Role::kVehicle, {"car-1", "car-2"}, "fleet-a"));
+  AppendCredentialLine(path, CredentialLine(boss, Role::kOperator, {"*"}, ""));
+  const CredentialStore store = CredentialStore::Load(path);
+  ASSERT_EQ(store.size(), 2u);
+  const Credential* vehicle = store.Find(car);
+  ASSERT_NE(vehicle, nullptr);
+  EXPECT_EQ(vehicle->name, "fleet-a");
+  EXPECT_EQ(vehicle->role, Role::kVehicle);
+  EXPECT_TRUE(vehicle->MayActFor("car-2"));
+  EXPECT_FALSE(vehicle->MayActFor("car-3"));
+  ASSERT_NE(store.Find(boss), nullptr);
+  EXPECT_TRUE(store.Find(boss)->MayActFor("anything"));
+  EXPECT_EQ(store.Find(car + "x"), nullptr);
+  // Authenticator: Bearer form, unknown tokens, no token.
+  Authenticator authenticator(path, /*certificate_identity=*/false);
+  EXPECT_TRUE(authenticator.Authenticate("Bearer " + car, "").ok);
+  EXPECT_EQ(authenticator.Authenticate("Basic " + car, "").error, "the authorization metadata must be 'Bearer <token>'");
+  EXPECT_EQ(authenticator.Authenticate("Bearer nope", "").error, "unknown token");
+  EXPECT_FALSE(authenticator.Authenticate("", "car-1").ok);  // certificates do not count here
+  Authenticator mtls("", /*certificate_identity=*/true);
+  const auto by_certificate = mtls.Authenticate("", "car-7");
+  ASSERT_TRUE(by_certificate.ok);
+  EXPECT_TRUE(by_certificate.credential.MayActFor("car-7"));
+  EXPECT_FALSE(by_certificate.credential.MayActFor("car-8"));
+  // Malformed files.
+  const std::vector<std::pair<std::string, std::string>> bad = {
+      {"sha256:abc vehicle car-1", "tokens:1: the first field must be sha256: and 64 lowercase hex digits"},
+      {"sha256:" + std::string(64, 'a') + " admin car-1", "tokens:1: role 'admin'"},
+      {"sha256:" + std::string(64, 'a') + " vehicle", "tokens:1: expected 'sha256:<hex>"},
+      {"sha256:" + std::string(64, 'a') + " vehicle car-1\nsha256:" + std::string(64, 'a') + " vehicle car-2",
+       "tokens:2: the same token appears twice"},
+  };
+  for (const auto& [text, fragment] : bad) {
+    std::ofstream(path) << text << "\n";
+    test::ExpectInputError([&] { CredentialStore::Load(path); }, {fragment});
+  }
+  // A reload that fails keeps the old credentials.
+  std::ofstream(path) << CredentialLine(car, Role::kVehicle, {"car-1"}, "") << "\n";
+  Authenticator reloading(path, false);
+  std::ofstream(path) << "garbage\n";
+  EXPECT_TRUE(reloading.Reload().has_value());
+  EXPECT_TRUE(reloading.Authenticate("Bearer " + car, "").ok);
+  test::ExpectInputError([&] { CredentialLine(car, Role::kVehicle, {"car 1"}, ""); }, {"is not a vehicle id"});
 }
 
 TEST(SessionIdTest, VehicleIdsAndPeers) {

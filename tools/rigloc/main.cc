@@ -25,6 +25,7 @@
 #include "core/sim/world.h"
 #include "core/util/error.h"
 #include "core/util/flags.h"
+#include "server/credentials.h"
 #include "core/util/progress.h"
 #include "core/util/logging.h"
 
@@ -41,7 +42,8 @@ constexpr const char* kUsage =
     "  query colmap  query frames from real images (COLMAP features, a rig description)\n"
     "  localize   localize a query traversal offline, without the server\n"
     "  eval       evaluate poses against ground truth: table, CSV and plot\n"
-    "  eval fusion  ATE/RPE of fused, localization-only and VIO-only trajectories, plot";
+    "  eval fusion  ATE/RPE of fused, localization-only and VIO-only trajectories, plot\n"
+    "  token new  append a credential to a server's tokens file and print its token once";
 
 std::vector<std::string> SplitComma(const std::string& text) {
   std::vector<std::string> parts;
@@ -514,6 +516,31 @@ int Eval(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Appends a credential (server/credentials.h) to a tokens file and prints its token once; the
+// file keeps only the token's SHA-256. A running server picks it up on SIGHUP.
+int TokenNew(const std::vector<std::string>& args) {
+  Flags flags(
+      "rigloc token new --file FILE --vehicles ID,ID,...|* [--role vehicle|operator] [--name NAME]\n"
+      "Appends a credential to FILE (created with mode 0600) and prints its bearer token once.");
+  flags.AddRequired("file", "the server's tokens file (rigloc-server --tokens)");
+  flags.AddRequired("vehicles", "vehicle ids the credential may act for, comma-separated, or *");
+  flags.AddString("role", "vehicle", "vehicle, or operator (also the operator RPCs)");
+  flags.AddString("name", "", "a name for logs (one word)");
+  if (!flags.Parse(args)) {
+    std::cout << flags.Help();
+    return 0;
+  }
+  const Role role = RoleFromName(flags.GetString("role"), "flag --role");
+  const std::vector<std::string> vehicles = SplitComma(flags.GetString("vehicles"));
+  if (std::filesystem::exists(flags.GetString("file")))
+    CredentialStore::Load(flags.GetString("file"));  // refuse to append to a malformed file
+  const std::string token = NewToken();
+  AppendCredentialLine(flags.GetString("file"),
+                       CredentialLine(token, role, vehicles, flags.GetString("name")));
+  std::cout << token << "\n";
+  return 0;
+}
+
 }  // namespace
 }  // namespace rigloc
 
@@ -537,12 +564,16 @@ int main(int argc, char** argv) {
       if (args[1] == "colmap") return MapColmap({args.begin() + 2, args.end()});
       ThrowInputError("unknown map subcommand '", args[1], "' (build, colmap, info)");
     }
+    if (command == "token") {
+      RIGLOC_CHECK_INPUT(args.size() >= 2 && args[1] == "new", "'rigloc token' needs the subcommand new");
+      return TokenNew({args.begin() + 2, args.end()});
+    }
     if (command == "query") {
       RIGLOC_CHECK_INPUT(args.size() >= 2 && args[1] == "colmap",
                          "'rigloc query' needs the subcommand colmap");
       return QueryColmap({args.begin() + 2, args.end()});
     }
     ThrowInputError("unknown command '", command,
-                    "' (sim, map build, map colmap, map info, query colmap, localize, eval)");
+                    "' (sim, map build, map colmap, map info, query colmap, localize, eval, token new)");
   });
 }
