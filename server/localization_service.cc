@@ -151,13 +151,26 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
     return reactor;
   }
   ++localize_requests_;
+  // The memory budget: the request's bytes (about twice that once decoded) are reserved until
+  // the call ends; past the budget the call is refused before it is decoded.
+  const size_t bytes = request->Length();
+  if (inflight_bytes_.fetch_add(bytes) + bytes > options_.max_inflight_bytes) {
+    inflight_bytes_ -= bytes;
+    ++localize_refused_;
+    reactor->Finish(grpc::Status(
+        grpc::StatusCode::RESOURCE_EXHAUSTED,
+        "the server is localizing " + std::to_string(options_.max_inflight_bytes >> 20) +
+            " MiB of requests (--max-inflight-mb); retry after a short backoff"));
+    return reactor;
+  }
   auto parsed = std::make_shared<v1::LocalizeRequest>();
   if (!ParseRequest(request, parsed.get())) {
+    inflight_bytes_ -= bytes;
     ++localize_invalid_;
     reactor->Finish(NotParsed<v1::LocalizeRequest>());
     return reactor;
   }
-  const bool queued = unary_pool_.TryPost([this, context, reactor, parsed, response] {
+  const bool queued = unary_pool_.TryPost([this, context, reactor, parsed, response, bytes] {
     try {
       RunLocalize(context, reactor, *parsed, response);
     } catch (const std::exception& error) {  // not expected (inputs were checked): still Finish
@@ -165,8 +178,10 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
       reactor->Finish(grpc::Status(grpc::StatusCode::INTERNAL,
                                    std::string("localization failed: ") + error.what()));
     }
+    inflight_bytes_ -= bytes;
   });
   if (!queued) {
+    inflight_bytes_ -= bytes;
     ++localize_refused_;
     reactor->Finish(grpc::Status(
         grpc::StatusCode::RESOURCE_EXHAUSTED,

@@ -36,6 +36,9 @@ struct ServiceOptions {
   // Unary Localize: workers, and calls waiting for one before RESOURCE_EXHAUSTED.
   int threads = 4;
   size_t max_queued_requests = 256;
+  // Bytes of Localize requests queued or being localized at once; beyond it RESOURCE_EXHAUSTED
+  // (a few huge requests must not take the memory every other client needs).
+  size_t max_inflight_bytes = size_t{512} << 20;
   // Who may call what (server/credentials.h); null: every call is let in.
   std::shared_ptr<const Authenticator> authenticator;
 };
@@ -95,6 +98,7 @@ class LocalizationService final : public LocalizationServiceBase {
   RateLimiter invalid_log_;
   RateLimiter auth_log_;
   std::atomic<uint64_t> unauthenticated_{0}, permission_denied_{0};
+  std::atomic<size_t> inflight_bytes_{0};
 };
 
 }  // namespace rigloc

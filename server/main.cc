@@ -7,12 +7,14 @@
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <pthread.h>
+#include <sys/resource.h>
 #include <spdlog/spdlog.h>
 
 #include <atomic>
 #include <condition_variable>
 #include <chrono>
 #include <csignal>
+#include <cstring>
 #include <functional>
 #include <iostream>
 #include <mutex>
@@ -93,6 +95,39 @@ class SignalWatcher {
   std::thread thread_;
 };
 
+// --listen must be host:port with a port in 0..65535 (gRPC took 99999 modulo 65536).
+void CheckListenAddress(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  RIGLOC_CHECK_INPUT(colon != std::string::npos && colon > 0, "flag --listen: '", address,
+                     "' is not host:port");
+  const std::string port = address.substr(colon + 1);
+  RIGLOC_CHECK_INPUT(!port.empty() && port.size() <= 5 &&
+                         port.find_first_not_of("0123456789") == std::string::npos &&
+                         std::stol(port) <= 65535,
+                     "flag --listen: port '", port, "' is not within 0..65535");
+}
+
+// Every session holds a connection: the open-files limit must cover them with headroom (after
+// running out, gRPC may stop accepting for good). Raises the soft limit up to the hard one.
+void EnsureFileDescriptors(size_t max_sessions) {
+  constexpr rlim_t kHeadroom = 128;
+  const rlim_t needed = static_cast<rlim_t>(max_sessions) + kHeadroom;
+  rlimit limit{};
+  RIGLOC_CHECK_INPUT(getrlimit(RLIMIT_NOFILE, &limit) == 0, "getrlimit(RLIMIT_NOFILE) failed");
+  if (limit.rlim_cur >= needed) return;
+  RIGLOC_CHECK_INPUT(limit.rlim_max == RLIM_INFINITY || limit.rlim_max >= needed,
+                     "the open-files limit (hard ", limit.rlim_max, ") is below --max-sessions + ",
+                     kHeadroom, " = ", needed,
+                     ": raise it (ulimit -n, systemd LimitNOFILE, podman --ulimit nofile) or lower "
+                     "--max-sessions");
+  const rlim_t before = limit.rlim_cur;
+  limit.rlim_cur = needed;
+  RIGLOC_CHECK_INPUT(setrlimit(RLIMIT_NOFILE, &limit) == 0, "cannot raise the open-files limit to ",
+                     needed, " for --max-sessions ", max_sessions, " (setrlimit: ", std::strerror(errno), ")");
+  spdlog::info("open-files limit raised from {} to {} (--max-sessions {} + {})", before, needed,
+               max_sessions, kHeadroom);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -138,6 +173,13 @@ int main(int argc, char** argv) {
                   "seconds a session stays resumable after its stream ended without close");
   flags.AddDouble("localization-budget", 10,
                   "seconds a localization may run before health turns NOT_SERVING (watchdog)");
+  flags.AddDouble("keepalive", 60,
+                  "seconds between the server's keepalive pings on a quiet connection (0: none)");
+  flags.AddDouble("max-connection-idle", 300,
+                  "seconds a connection without any call is kept before it is closed");
+  flags.AddInt("max-inflight-mb", 512,
+               "request bytes being decoded and localized at once before Localize answers "
+               "RESOURCE_EXHAUSTED (bounds the memory large requests can take)");
   flags.AddDouble("drain-timeout", 10,
                   "seconds from SIGTERM to exit: sessions drain, then calls still open are cancelled");
   flags.AddDouble("max-vio-speed", 100, "plausible VIO speed, m/s (faster motions are refused)");
@@ -161,6 +203,16 @@ int main(int argc, char** argv) {
                        "flag --threads must be within 1..256, got ", flags.GetInt("threads"));
     RIGLOC_CHECK_INPUT(flags.GetInt("max-queued-requests") >= 1,
                        "flag --max-queued-requests must be >= 1");
+    RIGLOC_CHECK_INPUT(flags.GetDouble("keepalive") >= 0 && flags.GetDouble("keepalive") <= 86400,
+                       "flag --keepalive must be within 0..86400 s, got ", flags.GetDouble("keepalive"));
+    RIGLOC_CHECK_INPUT(flags.GetDouble("max-connection-idle") >= 1 &&
+                           flags.GetDouble("max-connection-idle") <= 86400,
+                       "flag --max-connection-idle must be within 1..86400 s, got ",
+                       flags.GetDouble("max-connection-idle"));
+    RIGLOC_CHECK_INPUT(flags.GetInt("max-inflight-mb") >= flags.GetInt("max-message-mb"),
+                       "flag --max-inflight-mb (", flags.GetInt("max-inflight-mb"),
+                       ") must be at least --max-message-mb (", flags.GetInt("max-message-mb"), ")");
+    CheckListenAddress(flags.GetString("listen"));
     RIGLOC_CHECK_INPUT(flags.GetDouble("drain-timeout") > 0 && flags.GetDouble("drain-timeout") <= 3600,
                        "flag --drain-timeout must be within (0, 3600] s, got ",
                        flags.GetDouble("drain-timeout"));
@@ -194,6 +246,8 @@ int main(int argc, char** argv) {
     options.sessions.fusion.max_vio_turn_rate_deg_s = flags.GetDouble("max-vio-turn-rate");
     options.threads = static_cast<int>(flags.GetInt("threads"));
     options.max_queued_requests = static_cast<size_t>(flags.GetInt("max-queued-requests"));
+    options.max_inflight_bytes = static_cast<size_t>(flags.GetInt("max-inflight-mb")) << 20;
+    EnsureFileDescriptors(options.sessions.max_sessions);
     RIGLOC_CHECK_INPUT(flags.GetInt("session-worker-nice") >= 0 && flags.GetInt("session-worker-nice") <= 19,
                        "flag --session-worker-nice must be within 0-19, got ", flags.GetInt("session-worker-nice"));
     options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
@@ -259,6 +313,17 @@ int main(int argc, char** argv) {
     builder.AddListeningPort(flags.GetString("listen"), credentials, &port);
     builder.RegisterService(&service);
     builder.SetMaxReceiveMessageSize(static_cast<int>(flags.GetInt("max-message-mb") << 20));
+    // Connection hygiene: a second server on the same port fails instead of sharing it; quiet
+    // connections are pinged (dead peers found), connections without calls are closed.
+    builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+    if (flags.GetDouble("keepalive") > 0) {
+      builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
+                                 static_cast<int>(flags.GetDouble("keepalive") * 1000));
+      builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 20000);
+    }
+    builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000);
+    builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
+                               static_cast<int>(flags.GetDouble("max-connection-idle") * 1000));
     std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
     RIGLOC_CHECK_INPUT(server != nullptr && port != 0, "cannot listen on ",
                        flags.GetString("listen"), " (address in use or invalid)");

@@ -99,6 +99,12 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"server/rigloc-server --map x --drain-timeout 0", 2, "--drain-timeout must be within (0, 3600]"});
   ExpectCli({"server/rigloc-server --map x --max-vio-speed 0", 2, "max_vio_speed_mps = 0"});
   ExpectCli({"server/rigloc-server --map x --max-queued-requests 0", 2, "--max-queued-requests must be >= 1"});
+  ExpectCli({"server/rigloc-server --map x --insecure --listen 127.0.0.1:99999", 2, "port '99999' is not within 0..65535"});
+  ExpectCli({"server/rigloc-server --map x --insecure --listen nohost", 2, "'nohost' is not host:port"});
+  ExpectCli({"server/rigloc-server --map x --keepalive -1", 2, "--keepalive must be within 0..86400"});
+  ExpectCli({"server/rigloc-server --map x --max-connection-idle 0", 2, "--max-connection-idle must be within 1..86400"});
+  ExpectCli({"server/rigloc-server --map x --max-inflight-mb 8", 2, "--max-inflight-mb (8) must be at least --max-message-mb (64)"});
+  ExpectCli({"server/rigloc-server --map x --insecure --max-sessions 100000000", 2, "open-files limit"});
   ExpectCli({"client/rigloc-client session --query x --out-dir y --reconnects -1", 2, "--reconnects must be within 0..1000"});
   ExpectCli({"server/rigloc-server --map x --max-sessions 0", 2, "--max-sessions"});
   ExpectCli({"server/rigloc-server --map x --session-worker-nice 20", 2, "--session-worker-nice must be within 0-19, got 20"});

@@ -911,5 +911,57 @@ TEST_F(ServerTest, MutualTlsCertificateStandsForTheVehicle) {
   EXPECT_EQ(WaitForExit(server.pid, 15), 0) << ReadAll(server.log);
 }
 
+// A second server on a port in use fails to start (SO_REUSEPORT off) instead of sharing it.
+TEST_F(ServerTest, ASecondServerOnTheSamePortFails) {
+  std::string output;
+  const int code = test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --map " +
+                                        test::GetSmallWorld().map_path + " --listen " + address_,
+                                    &output);
+  EXPECT_EQ(code, 2) << output;
+  EXPECT_NE(output.find("cannot listen on " + address_), std::string::npos) << output;
+  ExpectHealthy();
+}
+
+// The bytes of Localize requests in flight are bounded: with room for one request, eight at once
+// get OK or RESOURCE_EXHAUSTED naming --max-inflight-mb, never anything else, and the server
+// goes on.
+TEST_F(ServerTest, InflightRequestBytesAreBounded) {
+  v1::LocalizeRequest request = GoodRequest();
+  // Pad the frame to ~0.7 MiB with copies of its features (still a valid request).
+  auto* camera = request.mutable_frame()->mutable_cameras(0);
+  const auto keypoints = camera->keypoints();
+  const std::string descriptors = camera->descriptors();
+  while (request.ByteSizeLong() < (700u << 10)) {
+    camera->mutable_keypoints()->Add(keypoints.begin(), keypoints.end());
+    camera->mutable_descriptors()->append(descriptors);
+  }
+  OwnServer server = StartOwnServer({"--max-message-mb", "1", "--max-inflight-mb", "1", "--threads", "1",
+                                     "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  grpc::ChannelArguments arguments;
+  arguments.SetMaxSendMessageSize(64 << 20);
+  auto stub = v1::Localization::NewStub(
+      grpc::CreateCustomChannel(server.address, grpc::InsecureChannelCredentials(), arguments));
+  std::atomic<int> ok{0}, refused{0}, other{0};
+  std::vector<std::thread> clients;
+  for (int k = 0; k < 8; ++k)
+    clients.emplace_back([&] {
+      grpc::ClientContext context;
+      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+      v1::LocalizeResponse response;
+      const grpc::Status status = stub->Localize(&context, request, &response);
+      if (status.ok()) ++ok;
+      else if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED &&
+               status.error_message().find("--max-inflight-mb") != std::string::npos) ++refused;
+      else ++other;
+    });
+  for (auto& client : clients) client.join();
+  EXPECT_GE(ok.load(), 1);
+  EXPECT_GE(refused.load(), 1);
+  EXPECT_EQ(other.load(), 0);
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 15), 0) << ReadAll(server.log);
+}
+
 }  // namespace
 }  // namespace rigloc
