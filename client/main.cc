@@ -286,10 +286,67 @@ std::vector<size_t> ParseVehicleCounts(const std::string& list) {
   return counts;
 }
 
+// Unary load: for each count, that many clients at once (a connection each) send Localize
+// calls for the traversal's frames back to back; one row per count with the throughput, the
+// latency and every status code that came back (an admitted call is queued, never refused).
+int LoadUnary(const Flags& flags, const std::vector<size_t>& counts) {
+  const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
+  RIGLOC_CHECK_INPUT(!traversal.frames.empty(), flags.GetString("query"), ": no frames");
+  const long long calls = flags.GetInt("calls-per-client");
+  RIGLOC_CHECK_INPUT(calls >= 1 && calls <= 100000, "flag --calls-per-client must be within 1..100000");
+  const ChannelSecurity security = SecurityFromFlags(flags);
+  const v1::LocalizationMode mode = ModeFlag(flags.GetString("mode"));
+  std::vector<v1::LocalizeRequest> requests(traversal.frames.size());
+  for (size_t f = 0; f < traversal.frames.size(); ++f) {
+    ToProto(traversal.rig, requests[f].mutable_rig());
+    ToProto(traversal.frames[f], requests[f].mutable_frame());
+    requests[f].mutable_options()->set_mode(mode);
+    requests[f].mutable_options()->set_return_inliers(false);
+  }
+  std::printf("%8s %7s %7s %7s | %9s | %8s %8s | %s\n", "clients", "calls", "ok", "errors", "calls/s",
+              "p50_ms", "p99_ms", "status codes");
+  for (const size_t n : counts) {
+    std::mutex mutex;
+    std::vector<double> latency_ms;
+    std::map<std::string, size_t> codes;
+    std::vector<std::thread> clients;
+    const auto start = std::chrono::steady_clock::now();
+    for (size_t c = 0; c < n; ++c)
+      clients.emplace_back([&, c] {
+        auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), security, true));
+        for (long long k = 0; k < calls; ++k) {
+          grpc::ClientContext context;
+          context.set_deadline(std::chrono::system_clock::now() +
+                               std::chrono::milliseconds(static_cast<long long>(flags.GetDouble("timeout") * 1000)));
+          v1::LocalizeResponse response;
+          const auto sent = std::chrono::steady_clock::now();
+          const grpc::Status status =
+              stub->Localize(&context, requests[(c * 7 + k) % requests.size()], &response);
+          const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - sent).count();
+          std::lock_guard<std::mutex> lock(mutex);
+          latency_ms.push_back(ms);
+          ++codes[status.ok() ? "OK" : "code " + std::to_string(static_cast<int>(status.error_code()))];
+        }
+      });
+    for (auto& client : clients) client.join();
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    std::string code_list;
+    for (const auto& [code, count] : codes) code_list += code + " " + std::to_string(count) + "  ";
+    const size_t ok = codes["OK"];
+    std::printf("%8zu %7zu %7zu %7zu | %9.1f | %8.2f %8.2f | %s\n", n, latency_ms.size(), ok,
+                latency_ms.size() - ok, latency_ms.size() / seconds, Percentile(latency_ms, 0.5),
+                Percentile(latency_ms, 0.99), code_list.c_str());
+    std::fflush(stdout);
+  }
+  return 0;
+}
+
 // Load test: for each vehicle count, that many vehicles replay the traversal as sessions at
 // once, each over its own connection, their starts spread over one frame interval; one table
 // row per count (client-side latencies include the client's own share of the machine).
 int Load(const Flags& flags) {
+  if (!flags.GetString("unary").empty())
+    return LoadUnary(flags, ParseVehicleCounts(flags.GetString("unary")));
   const std::vector<size_t> counts = ParseVehicleCounts(flags.GetString("vehicles"));
   const double speed = flags.GetDouble("speed");
   RIGLOC_CHECK_INPUT(speed > 0 && std::isfinite(speed), "flag --speed must be > 0 for a load test");
@@ -466,6 +523,10 @@ int main(int argc, char** argv) {
     flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
     flags.AddDouble("linger", 1, "seconds each vehicle waits for its last results");
     flags.AddString("plot", "", "write latency and drops against the vehicle count to PATH.png and PATH.svg");
+    flags.AddString("unary", "",
+                    "instead of sessions: comma-separated counts of clients sending Localize calls "
+                    "back to back (e.g. 1,4,16,64), one row each");
+    flags.AddInt("calls-per-client", 20, "unary mode: Localize calls per client");
   }
   return RunReportingInputErrors("rigloc-client", [&]() -> int {
     if (command != "health" && command != "map-info" && command != "stats" && command != "replay" &&

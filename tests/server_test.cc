@@ -963,5 +963,18 @@ TEST_F(ServerTest, InflightRequestBytesAreBounded) {
   EXPECT_EQ(WaitForExit(server.pid, 15), 0) << ReadAll(server.log);
 }
 
+// The unary load mode: eight clients at once, every call answered OK (queued, not refused).
+TEST_F(ServerTest, UnaryLoadHasNoRefusals) {
+  std::string output;
+  ASSERT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client load --server " + address_ +
+                                 " --query " + test::GetSmallWorld().folder +
+                                 "/queries/sunny --unary 1,8 --calls-per-client 3",
+                             &output),
+            0)
+      << output;
+  for (const std::string row : {"       1       3       3       0 |", "       8      24      24       0 |"})
+    EXPECT_NE(output.find(row), std::string::npos) << output;
+}
+
 }  // namespace
 }  // namespace rigloc
