@@ -162,6 +162,7 @@ int main(int argc, char** argv) {
   flags.AddInt("word-threads", 2,
                "threads assigning one frame's features to words (a process-wide pool)");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
+  flags.AddString("log-format", "text", "text, or json (one object per line, with the vehicle id)");
   flags.AddBool("guided-refinement", false,
                 "after a pose is accepted, match all features near their rays and refine on them");
   flags.AddString("port-file", "", "write the bound port here once serving (for --listen host:0)");
@@ -199,6 +200,7 @@ int main(int argc, char** argv) {
                            level == "error",
                        "flag --log-level: '", level, "' is not trace, debug, info, warn or error");
     spdlog::set_level(spdlog::level::from_str(level));
+    SetLogFormat(LogFormatFromName(flags.GetString("log-format")));
     RIGLOC_CHECK_INPUT(flags.GetInt("threads") >= 1 && flags.GetInt("threads") <= 256,
                        "flag --threads must be within 1..256, got ", flags.GetInt("threads"));
     RIGLOC_CHECK_INPUT(flags.GetInt("max-queued-requests") >= 1,

@@ -231,9 +231,11 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
   for (const auto& victim : evicted) {
     CountEnded(victim->Stats(), nullptr);
     victim->End(v1::CLOSE_CODE_EXPIRED, "evicted: detached, and its slot was needed");
+    const LogFields fields(victim->vehicle_id());
     spdlog::info("session '{}' evicted (detached) to admit '{}'", EscapeForLog(victim->vehicle_id()),
                  EscapeForLog(id));
   }
+  const LogFields fields(id);
   spdlog::info("session '{}' {} from {}", EscapeForLog(id), result.resumed ? "resumed" : "opened",
                EscapeForLog(peer));
   result.session = std::move(session);
@@ -248,6 +250,7 @@ bool SessionRegistry::Close(const std::shared_ptr<Session>& session, StreamId st
     if (it != sessions_.end() && it->second == session) sessions_.erase(it);
   }
   CountEnded(session->Stats(), &closed_);
+  const LogFields fields(session->vehicle_id());
   spdlog::info("session '{}' closed", EscapeForLog(session->vehicle_id()));
   return true;
 }
@@ -285,6 +288,7 @@ size_t SessionRegistry::ExpireIdle(Clock::time_point now) {
     if (session->closed()) continue;  // ended by a drain, an eviction or a close; counted there
     CountEnded(session->Stats(), &expired_);
     session->End(v1::CLOSE_CODE_EXPIRED, reason);
+    const LogFields fields(session->vehicle_id());
     spdlog::info("session '{}' {}", EscapeForLog(session->vehicle_id()), reason);
   }
   return expired.size();

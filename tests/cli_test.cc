@@ -102,6 +102,7 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"server/rigloc-server --map x --insecure --listen 127.0.0.1:99999", 2, "port '99999' is not within 0..65535"});
   ExpectCli({"server/rigloc-server --map x --insecure --listen nohost", 2, "'nohost' is not host:port"});
   ExpectCli({"server/rigloc-server --map x --keepalive -1", 2, "--keepalive must be within 0..86400"});
+  ExpectCli({"server/rigloc-server --map x --log-format xml", 2, "log format 'xml' is not text or json"});
   ExpectCli({"server/rigloc-server --map x --max-connection-idle 0", 2, "--max-connection-idle must be within 1..86400"});
   ExpectCli({"server/rigloc-server --map x --max-inflight-mb 8", 2, "--max-inflight-mb (8) must be at least --max-message-mb (64)"});
   ExpectCli({"server/rigloc-server --map x --insecure --max-sessions 100000000", 2, "open-files limit"});

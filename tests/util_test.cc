@@ -8,6 +8,11 @@
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <spdlog/sinks/ostream_sink.h>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <sstream>
 
 #include "core/util/error.h"
 #include "core/util/executor.h"
@@ -134,6 +139,29 @@ TEST(EscapeForLogTest, ClientStringsCannotForgeLogLines) {
   EXPECT_EQ(EscapeForLog("car\n[error] forged"), "car\\n[error] forged");
   EXPECT_EQ(EscapeForLog(std::string("a\x1b[31mb\\", 8)), "a\\x1b[31mb\\\\");
   EXPECT_EQ(EscapeForLog(std::string(300, 'x'), 10), std::string(10, 'x') + "...");
+}
+
+// JSON log lines: one object per line, strings escaped, the vehicle of the LogFields in scope.
+TEST(JsonLogTest, OneEscapedObjectPerLineWithTheVehicle) {
+  std::ostringstream stream;
+  auto sink = std::make_shared<spdlog::sinks::ostream_sink_mt>(stream);
+  auto previous = spdlog::default_logger();
+  spdlog::set_default_logger(std::make_shared<spdlog::logger>("json-test", sink));
+  SetLogFormat(LogFormat::kJson);
+  {
+    const LogFields fields("car-\"7\"");
+    spdlog::info("session '{}' opened", "car\n[error] forged");
+  }
+  spdlog::warn("plain");
+  spdlog::set_default_logger(previous);
+  const std::string text = stream.str();
+  ASSERT_EQ(std::count(text.begin(), text.end(), '\n'), 2) << text;
+  EXPECT_NE(text.find("\"level\":\"info\",\"msg\":\"session 'car\\n[error] forged' opened\",\"vehicle\":\"car-\\\"7\\\"\"}"),
+            std::string::npos) << text;
+  EXPECT_NE(text.find("\"level\":\"warning\",\"msg\":\"plain\"}\n"), std::string::npos) << text;
+  EXPECT_EQ(text.front(), '{');
+  EXPECT_THROW(LogFormatFromName("xml"), InputError);
+  EXPECT_EQ(JsonEscape(std::string("\x01\t", 2)), "\\u0001\\t");
 }
 
 }  // namespace
