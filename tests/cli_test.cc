@@ -144,6 +144,28 @@ TEST(CliTest, UnknownSimdCapIsReported) {
   EXPECT_NE(output.find("/nonexistent.rlm"), std::string::npos) << output;
 }
 
+// `rigloc token new` prints a token once and appends only its hash; a malformed tokens file is
+// refused (nothing appended) with its line named.
+TEST(CliTest, TokenNewAppendsAHashAndPrintsTheTokenOnce) {
+  const std::string dir = test::MakeTempDir("token");
+  std::string output;
+  ASSERT_EQ(test::RunCommand(test::BinDir() + "/tools/rigloc/rigloc token new --file " + dir +
+                                 "/tokens --vehicles car-1,car-2 --name fleet-a 2>/dev/null",
+                             &output),
+            0)
+      << output;
+  ASSERT_EQ(output.size(), 4u + 64u + 1u) << output;
+  EXPECT_EQ(output.compare(0, 4, "rlt_"), 0) << output;
+  std::ifstream file(dir + "/tokens");
+  std::string line;
+  std::getline(file, line);
+  EXPECT_EQ(line.compare(0, 7, "sha256:"), 0) << line;
+  EXPECT_NE(line.find(" vehicle car-1,car-2 fleet-a"), std::string::npos) << line;
+  EXPECT_EQ(line.find(output.substr(4, 16)), std::string::npos) << "the file must not hold the token";
+  std::ofstream(dir + "/bad") << "sha256:xyz vehicle car-1\n";
+  ExpectCli({"tools/rigloc/rigloc token new --file " + dir + "/bad --vehicles car-3", 2, "bad:1: the first field"});
+}
+
 TEST(CliTest, BadFilesGiveOneLineErrors) {
   const std::string dir = test::MakeTempDir("cli");
   std::ofstream(dir + "/junk.rlm") << "junk";

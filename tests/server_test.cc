@@ -29,6 +29,7 @@
 #include <grpcpp/generic/generic_stub.h>
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
+#include "server/credentials.h"
 #include "tests/test_support.h"
 
 extern char** environ;
@@ -818,15 +819,16 @@ const TestPki& GetPki() {
   return pki;
 }
 
-// `rigloc token new`: appends a credential, writes its token to `token_file`.
+// What `rigloc token new` does (tests/cli_test.cc runs the tool itself): appends a credential
+// to `tokens` and writes its token to `token_file`.
 void NewToken(const std::string& tokens, const std::string& vehicles, const std::string& role,
               const std::string& token_file) {
-  std::string output;
-  ASSERT_EQ(test::RunCommand(test::BinDir() + "/tools/rigloc/rigloc token new --file " + tokens +
-                                 " --vehicles '" + vehicles + "' --role " + role + " > " + token_file,
-                             &output),
-            0)
-      << output;
+  const std::string token = rigloc::NewToken();
+  std::vector<std::string> ids;
+  std::stringstream list(vehicles);
+  for (std::string id; std::getline(list, id, ',');) ids.push_back(id);
+  AppendCredentialLine(tokens, CredentialLine(token, RoleFromName(role, "role"), ids, ""));
+  std::ofstream(token_file) << token << "\n";
 }
 
 // TLS with per-vehicle tokens: plaintext and a wrong CA cannot connect; no token or an unknown
