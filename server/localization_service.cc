@@ -219,7 +219,13 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
     std::ostringstream what;
     what << "Localize from " << context->peer() << " t=" << frame.timestamp;
     const Watchdog::Scope scope(&sessions_->watchdog(), what.str());
-    result = localizer_.Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr);
+    const std::function<bool()> cancelled = [context] { return context->IsCancelled(); };
+    result = localizer_.Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
+                                 &cancelled);
+  }
+  if (context->IsCancelled()) {
+    reactor->Finish(grpc::Status(grpc::StatusCode::CANCELLED, result.reason));
+    return;
   }
   v1::LocalizeResponse out;
   ToProto(result, frame.timestamp, input.return_inliers, &out);

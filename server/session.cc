@@ -270,7 +270,8 @@ void Session::LocalizeNext() {
     std::ostringstream what;
     what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
     const Watchdog::Scope scope(context_.watchdog, what.str());
-    result = context_.localizer->Localize(rig_, frame, mode_, prior ? &*prior : nullptr);
+    const std::function<bool()> cancelled = [this] { return ended_.load(); };
+    result = context_.localizer->Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled);
   } catch (const std::exception& error) {  // not expected: the frame was validated
     std::lock_guard<std::mutex> lock(mutex_);
     SendError(std::string("frame (t=") + std::to_string(frame.timestamp) +
@@ -366,6 +367,7 @@ bool Session::Close(StreamId stream) {
     return false;
   }
   closed_ = true;
+  ended_ = true;
   mailbox_.reset();
   v1::SessionResponse closed;
   closed.mutable_closed()->set_reason("closed by the client");
@@ -390,6 +392,7 @@ void Session::Detach(StreamId stream) {
 void Session::EndLocked(v1::CloseCode code, const std::string& reason) {
   if (closed_) return;
   closed_ = true;
+  ended_ = true;
   mailbox_.reset();
   if (!sink_) return;
   v1::SessionResponse closed;

@@ -17,6 +17,7 @@
 // replaces it (counted as dropped), so a flood never grows a queue.
 #pragma once
 
+#include <atomic>
 #include <chrono>
 #include <functional>
 #include <cstdint>
@@ -153,6 +154,7 @@ class Session : public std::enable_shared_from_this<Session> {
   std::shared_ptr<ResponseSink> sink_;
   StreamId owner_ = 0;
   bool closed_ = false;
+  std::atomic<bool> ended_{false};  // closed_, readable without the lock (cancels a localization)
   std::optional<RigFrame> mailbox_;
   bool localize_posted_ = false;  // a LocalizeNext is on the strand and has not taken the mailbox
   bool release_posted_ = false;   // likewise ReleaseDeferred

@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include <functional>
+
 #include "core/eval/evaluation.h"
 #include "core/localizer/localizer.h"
 #include "core/matching/prepared_frame.h"
@@ -108,6 +110,30 @@ TEST(LocalizerTest, AcceptanceNeedsMoreThanHalfOfTheCameras) {
   LocalizerOptions relaxed;
   relaxed.acceptance.min_camera_fraction = 0.3;
   EXPECT_TRUE(Localizer(small.map, relaxed).Localize(query.traversal.rig, frame).success());
+}
+
+TEST(LocalizerTest, ACancelledCallStopsBetweenStages) {
+  const auto& small = test::GetSmallWorld();
+  const Localizer localizer(small.map, LocalizerOptions());
+  const auto& traversal = small.world.queries[0].traversal;
+  const RigFrame& frame = traversal.frames[0];
+  const std::function<bool()> at_once = [] { return true; };
+  for (const LocalizationMode mode : {LocalizationMode::kRig, LocalizationMode::kExhaustive}) {
+    const LocalizationResult result = localizer.Localize(traversal.rig, frame, mode, nullptr, &at_once);
+    EXPECT_EQ(result.status, LocalizationStatus::kNoPose);
+    EXPECT_NE(result.reason.find("cancelled after the word assignment"), std::string::npos) << result.reason;
+    EXPECT_EQ(result.stats.num_matches, 0u);
+  }
+  // Cancelled on the second poll: the rig mode stops inside its matching loop.
+  int polls = 0;
+  const std::function<bool()> later = [&] { return ++polls >= 2; };
+  const LocalizationResult later_result = localizer.Localize(traversal.rig, frame, LocalizationMode::kRig, nullptr, &later);
+  EXPECT_EQ(later_result.status, LocalizationStatus::kNoPose);
+  EXPECT_NE(later_result.reason.find("cancelled"), std::string::npos) << later_result.reason;
+  // Never cancelled: as without the check.
+  const std::function<bool()> never = [] { return false; };
+  EXPECT_EQ(localizer.Localize(traversal.rig, frame, LocalizationMode::kRig, nullptr, &never).status,
+            localizer.Localize(traversal.rig, frame, LocalizationMode::kRig).status);
 }
 
 TEST(LocalizerTest, EmptyFrameFailsWithAReason) {

@@ -286,14 +286,23 @@ bool Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& pre
 }
 
 LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame& frame,
-                                       LocalizationMode mode, const PosePrior* prior) const {
+                                       LocalizationMode mode, const PosePrior* prior,
+                                       const std::function<bool()>* cancelled) const {
   LocalizationResult result;
   auto& stats = result.stats;
   Timer total;
+  const auto is_cancelled = [&] { return cancelled && (*cancelled)(); };
+  const auto stop = [&](const char* where) {
+    result.status = LocalizationStatus::kNoPose;
+    result.reason = std::string("cancelled ") + where + " (the call was cancelled or its deadline passed)";
+    result.stats.time_total_ms = total.ElapsedMs();
+    return result;
+  };
   const PreparedFrame prepared = PrepareFrame(map_, rig, frame, options_.word_threads);
   stats.time_rays_ms = prepared.time_rays_ms;
   stats.time_words_ms = prepared.time_words_ms;
   stats.num_features = prepared.num_features();
+  if (is_cancelled()) return stop("after the word assignment");
 
   std::vector<uint32_t> cameras;
   if (mode == LocalizationMode::kActiveSearchMono) {
@@ -474,6 +483,7 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       std::vector<Match2D3D> batch;
       while (true) {
         batch.clear();
+        if (is_cancelled()) return stop("while matching");
         if (!matcher.NextBatch(options_.batch_size, &batch)) break;
         matches.insert(matches.end(), batch.begin(), batch.end());
         if (consume(batch)) break;
@@ -503,13 +513,14 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
     if (have_pose) rig_from_world = ransac.best().rig_from_world;
     if (ransac.accepted()) result.reason = "accepted after " + std::to_string(matches.size()) + " matches";
   }
+  if (is_cancelled()) return stop("before the refinement");
   result = Finish(rig, prepared, matches, cameras, have_pose, rig_from_world, max_angular_error,
                   std::move(result));
-  if (options_.guided_refinement && result.success() &&
+  if (options_.guided_refinement && result.success() && !is_cancelled() &&
       !RefineGuided(rig, prepared, cameras, max_angular_error, &result) &&
       mode != LocalizationMode::kExhaustive) {
     // The accepted pose failed verification: decide on every feature instead.
-    LocalizationResult retry = Localize(rig, frame, LocalizationMode::kExhaustive, prior);
+    LocalizationResult retry = Localize(rig, frame, LocalizationMode::kExhaustive, prior, cancelled);
     retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
     retry.stats.time_total_ms += total.ElapsedMs();
     return retry;

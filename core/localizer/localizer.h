@@ -23,6 +23,7 @@
 #include "core/geometry/rig.h"
 #include "core/io/query_format.h"
 #include "core/map/map.h"
+#include <functional>
 #include <memory>
 
 #include "core/map/map_index.h"
@@ -144,8 +145,12 @@ class Localizer {
 
   // Same, with another mode (the options are otherwise this localizer's) and an optional pose
   // prior for candidate filtering (must have passed PosePrior::Check).
+  // `cancelled`, when given, is polled between stages (after the word assignment, between the
+  // rig mode's matching batches, before refinement and before an exhaustive retry): once it
+  // returns true the localization stops with status kNoPose and the reason "cancelled: ...".
   LocalizationResult Localize(const RigCalibration& rig, const RigFrame& frame,
-                              LocalizationMode mode, const PosePrior* prior = nullptr) const;
+                              LocalizationMode mode, const PosePrior* prior = nullptr,
+                              const std::function<bool()>* cancelled = nullptr) const;
 
   const LocalizerOptions& options() const { return options_; }
   const std::shared_ptr<const MapIndex>& index() const { return index_; }
