@@ -48,6 +48,28 @@ class RecordingSink : public ResponseSink {
   bool ended_ = false;
 };
 
+// Occupies a pool's worker (the only one, in the tests that use it) until Release, so that what
+// is posted meanwhile waits.
+class HeldWorker {
+ public:
+  explicit HeldWorker(WorkerPool& pool) : lock_(mutex_) {
+    pool.Post([this] {
+      held_ = true;
+      std::lock_guard<std::mutex> wait(mutex_);
+    });
+    while (!held_) std::this_thread::yield();
+  }
+  ~HeldWorker() { Release(); }
+  void Release() {
+    if (lock_.owns_lock()) lock_.unlock();
+  }
+
+ private:
+  std::mutex mutex_;
+  std::unique_lock<std::mutex> lock_;
+  std::atomic<bool> held_{false};
+};
+
 class SessionTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
@@ -314,21 +336,14 @@ TEST_F(SessionTest, ReleasedDeferredFrameIsDecidedOnTheStrandAndReported) {
   ASSERT_FALSE(frames.empty());
   EXPECT_EQ(frames.back().frame().fusion(), v1::FUSION_DECISION_DEFERRED);
   // Hold the only worker, then send the VIO up to the frame.
-  std::mutex hold;
-  std::unique_lock<std::mutex> held(hold);
-  std::atomic<bool> worker_held{false};
-  manager.pool().Post([&] {
-    worker_held = true;
-    std::lock_guard<std::mutex> wait(hold);
-  });
-  while (!worker_held) std::this_thread::yield();
+  HeldWorker held(manager.pool());
   while (next_vio < Traversal().vio.size() &&
          Traversal().vio[next_vio].timestamp_prev < frame_time - 1e-9)
     opened.session->Handle(opened.stream, Vio(next_vio++));
   // Every VIO update was answered at once, the decision not yet made.
   EXPECT_EQ(sink->Of(v1::SessionResponse::kFused).size(), next_vio);
   EXPECT_TRUE(sink->Of(v1::SessionResponse::kDeferred).empty());
-  held.unlock();
+  held.Release();
   manager.WaitIdle();
   const auto deferred = sink->Of(v1::SessionResponse::kDeferred);
   ASSERT_EQ(deferred.size(), 1u);
@@ -383,18 +398,11 @@ TEST_F(SessionTest, AHeldLocalizationIsDecidedBeforeANewerQueuedFrame) {
   opened.session->Handle(opened.stream, Frame(next_frame));  // ahead of the VIO: held
   manager.WaitIdle();
   // Hold the worker; the next frame is queued, then the VIO reaches the held one.
-  std::mutex hold;
-  std::unique_lock<std::mutex> held(hold);
-  std::atomic<bool> worker_held{false};
-  manager.pool().Post([&] {
-    worker_held = true;
-    std::lock_guard<std::mutex> wait(hold);
-  });
-  while (!worker_held) std::this_thread::yield();
+  HeldWorker held(manager.pool());
   opened.session->Handle(opened.stream, Frame(next_frame + 1));
   while (next_vio < Traversal().vio.size() && Traversal().vio[next_vio].timestamp_prev < held_time - 1e-9)
     opened.session->Handle(opened.stream, Vio(next_vio++));
-  held.unlock();
+  held.Release();
   manager.WaitIdle();
   const auto deferred = sink->Of(v1::SessionResponse::kDeferred);
   ASSERT_EQ(deferred.size(), 1u);

@@ -215,12 +215,16 @@ void SlidingWindow::Clear() {
   prior_.reset();
 }
 
-Rigid3d SlidingWindow::CorrectVio(const Rigid3d& start_from_end, double dt) const {
+Rigid3d CorrectedVio(const Rigid3d& start_from_end, double dt, double scale, double yaw_rate_bias) {
   Eigen::Quaterniond rotation;
   Eigen::Vector3d translation;
-  CorrectVioMotion<double>(start_from_end.rotation, start_from_end.translation, vio_scale_,
-                           yaw_rate_bias_, dt, &rotation, &translation);
+  CorrectVioMotion<double>(start_from_end.rotation, start_from_end.translation, scale,
+                           yaw_rate_bias, dt, &rotation, &translation);
   return Rigid3d(rotation, translation);
+}
+
+Rigid3d SlidingWindow::CorrectVio(const Rigid3d& start_from_end, double dt) const {
+  return CorrectedVio(start_from_end, dt, vio_scale_, yaw_rate_bias_);
 }
 
 void SlidingWindow::MarginalizeOldest() {

@@ -100,6 +100,9 @@ void CorrectVioMotion(const Eigen::Quaternion<T>& rotation, const Eigen::Matrix<
   *corrected_translation = scale * (half * translation);
 }
 
+// CorrectVioMotion on a Rigid3d.
+Rigid3d CorrectedVio(const Rigid3d& start_from_end, double dt, double scale, double yaw_rate_bias);
+
 struct WindowSolveSummary {
   bool usable = false;
   int iterations = 0;

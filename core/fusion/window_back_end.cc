@@ -3,11 +3,7 @@
 namespace rigloc {
 
 Rigid3d WindowSnapshot::CorrectVio(const Rigid3d& start_from_end, double dt) const {
-  Eigen::Quaterniond rotation;
-  Eigen::Vector3d translation;
-  CorrectVioMotion<double>(start_from_end.rotation, start_from_end.translation, vio_scale,
-                           yaw_rate_bias, dt, &rotation, &translation);
-  return Rigid3d(rotation, translation);
+  return CorrectedVio(start_from_end, dt, vio_scale, yaw_rate_bias);
 }
 
 WindowBackEnd::WindowBackEnd(const RigCalibration& rig, SlidingWindowOptions options)
