@@ -27,15 +27,18 @@ std::string Hex(const unsigned char* bytes, size_t n) {
   return out;
 }
 
-bool IsIdCharacter(char c) { return c > 0x20 && c < 0x7f && c != ','; }
-
-void CheckId(const std::string& id, const std::string& what) {
-  RIGLOC_CHECK_INPUT(!id.empty() && id.size() <= 128 && std::all_of(id.begin(), id.end(), IsIdCharacter),
-                     what, ": '", EscapeForLog(id),
-                     "' is not a vehicle id (1..128 printable ASCII characters, no spaces or commas)");
-}
-
 }  // namespace
+
+void CheckVehicleId(const std::string& id, const std::string& field) {
+  RIGLOC_CHECK_INPUT(!id.empty() && id.size() <= 128, field, " must have 1..128 characters, got ",
+                     id.size());
+  for (size_t k = 0; k < id.size(); ++k) {
+    const unsigned char c = static_cast<unsigned char>(id[k]);
+    RIGLOC_CHECK_INPUT(c > 0x20 && c < 0x7f && c != ',', field, ": '", EscapeForLog(id),
+                       "' is not a vehicle id: character ", k, " (code ", static_cast<int>(c),
+                       ") is a space, a comma or not printable ASCII");
+  }
+}
 
 std::string RoleName(Role role) { return role == Role::kOperator ? "operator" : "vehicle"; }
 
@@ -67,7 +70,7 @@ std::string CredentialLine(const std::string& token, Role role, const std::vecto
   RIGLOC_CHECK_INPUT(!vehicles.empty(), "credential: no vehicle ids (give ids or *)");
   std::string ids;
   for (const std::string& id : vehicles) {
-    if (id != "*") CheckId(id, "credential");
+    if (id != "*") CheckVehicleId(id, "credential");
     ids += (ids.empty() ? "" : ",") + id;
   }
   RIGLOC_CHECK_INPUT(name.find_first_of(" \t\r\n") == std::string::npos && name.size() <= 128,
@@ -113,7 +116,7 @@ CredentialStore CredentialStore::Load(const std::string& path) {
         credential.any_vehicle = true;
         continue;
       }
-      CheckId(id, where);
+      CheckVehicleId(id, where);
       credential.vehicles.push_back(id);
     }
     RIGLOC_CHECK_INPUT(credential.any_vehicle || !credential.vehicles.empty(), where, ": no vehicle ids");

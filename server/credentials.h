@@ -42,6 +42,11 @@ class CredentialStore {
   std::unordered_map<std::string, Credential> by_hash_;  // hex SHA-256 of the token
 };
 
+// The rule for vehicle ids everywhere (sessions, tokens files): 1..128 printable ASCII
+// characters, no spaces or commas (ids reach logs, and the tokens file lists them with commas).
+// Throws InputError naming `field` otherwise.
+void CheckVehicleId(const std::string& id, const std::string& field);
+
 // Lowercase hex SHA-256 of `text` (OpenSSL).
 std::string Sha256Hex(const std::string& text);
 // A new random token: "rlt_" and 64 hex digits (32 bytes from OpenSSL's CSPRNG).

@@ -56,17 +56,6 @@ std::string PeerAddress(const std::string& peer) {
   return peer.substr(0, colon);
 }
 
-void CheckVehicleId(const std::string& id, const std::string& field) {
-  RIGLOC_CHECK_INPUT(!id.empty() && id.size() <= 128, field, " must have 1..128 characters, got ",
-                     id.size());
-  for (size_t k = 0; k < id.size(); ++k) {
-    const unsigned char c = static_cast<unsigned char>(id[k]);
-    RIGLOC_CHECK_INPUT(c > 0x20 && c < 0x7f, field, ": character ", k, " (code ",
-                       static_cast<int>(c),
-                       ") is not printable ASCII; use letters, digits and punctuation without spaces");
-  }
-}
-
 SessionRegistry::SessionRegistry(const Localizer& localizer, std::optional<Geodetic> geodetic_origin,
                                  SessionOptions options)
     : localizer_(localizer),

@@ -23,6 +23,7 @@
 #include "core/util/executor.h"
 #include "core/util/logging.h"
 #include "core/util/strings.h"
+#include "server/credentials.h"  // CheckVehicleId
 #include "server/session.h"
 #include "server/watchdog.h"
 
@@ -66,7 +67,6 @@ class SessionRegistry {
   // Draining: new opens are refused (UNAVAILABLE); every session ends with CLOSE_CODE_DRAINING
   // once the work already on its strand is done. Returns at once.
   void StartDrain();
-  bool draining() const { return draining_; }
   // Waits until every session has ended and the pool is idle, or until `deadline`. True when
   // drained.
   bool WaitDrained(std::chrono::steady_clock::time_point deadline) const;
@@ -118,8 +118,5 @@ class SessionRegistry {
 // "ipv4:10.0.0.7", "ipv6:[::1]:5000" -> "ipv6:[::1]").
 std::string PeerAddress(const std::string& peer);
 
-// Whether a vehicle id is acceptable: 1..128 printable ASCII characters, no spaces or control
-// characters (ids reach logs and metrics). Throws InputError naming the field otherwise.
-void CheckVehicleId(const std::string& id, const std::string& field);
 
 }  // namespace rigloc

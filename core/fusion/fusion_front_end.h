@@ -120,7 +120,7 @@ class FusionFrontEnd {
   };
   // The consistency gate for a localization (throws InputError for non-finite input). A
   // localization ahead of the VIO is held (kDeferred, replacing an older held one) until
-  // TakeReleased() hands it back.
+  // TakeReleasable() hands it back.
   Decision Decide(Localization localization);
   // Whether the VIO now covers the held localization.
   bool HasReleasable() const;

@@ -8,7 +8,7 @@ Rigid3d WindowSnapshot::CorrectVio(const Rigid3d& start_from_end, double dt) con
 
 WindowBackEnd::WindowBackEnd(const RigCalibration& rig, SlidingWindowOptions options)
     : window_(rig, options) {
-  Publish(/*optimized=*/false);
+  Publish();
 }
 
 void WindowBackEnd::Apply(WindowCommand command) {
@@ -27,28 +27,24 @@ void WindowBackEnd::Apply(WindowCommand command) {
                         node.motion_from_previous);
       break;
   }
-  ++generation_;
-  Publish(/*optimized=*/false);
+  Publish();
 }
 
 WindowSolveSummary WindowBackEnd::Optimize() {
   const WindowSolveSummary summary = window_.Optimize();
-  if (summary.usable) Publish(/*optimized=*/true);
+  if (summary.usable) Publish();
   return summary;
 }
 
-void WindowBackEnd::Publish(bool optimized) {
+void WindowBackEnd::Publish() {
   auto snapshot = std::make_shared<WindowSnapshot>();
-  snapshot->generation = generation_;
   snapshot->tracking = !window_.empty();
-  snapshot->num_nodes = window_.size();
   if (!window_.empty()) {
     snapshot->newest_timestamp = window_.newest().timestamp;
     snapshot->newest_rig_from_world = window_.newest().rig_from_world;
   }
   snapshot->vio_scale = window_.vio_scale();
   snapshot->yaw_rate_bias = window_.yaw_rate_bias();
-  snapshot->optimized = optimized;
   snapshot_ = std::move(snapshot);
 }
 

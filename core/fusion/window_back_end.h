@@ -17,14 +17,11 @@ namespace rigloc {
 
 // What the front end needs of the window: its newest node and the VIO corrections.
 struct WindowSnapshot {
-  uint64_t generation = 0;  // increases with every change of the window
-  bool tracking = false;    // the window has nodes
-  size_t num_nodes = 0;
+  bool tracking = false;  // the window has nodes
   double newest_timestamp = 0;
   Rigid3d newest_rig_from_world;
   double vio_scale = 1;
   double yaw_rate_bias = 0;  // rad/s
-  bool optimized = false;    // the window was optimized since its last change
 
   // A VIO motion over dt seconds corrected by this scale and yaw-rate bias (CorrectVioMotion).
   Rigid3d CorrectVio(const Rigid3d& start_from_end, double dt) const;
@@ -65,10 +62,9 @@ class WindowBackEnd {
   const SlidingWindow& window() const { return window_; }
 
  private:
-  void Publish(bool optimized);
+  void Publish();
 
   SlidingWindow window_;
-  uint64_t generation_ = 0;
   std::shared_ptr<const WindowSnapshot> snapshot_;
 };
 

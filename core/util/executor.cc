@@ -8,7 +8,7 @@ namespace rigloc {
 
 WorkerPool::WorkerPool(std::string name, int threads, size_t max_queued,
                        std::function<void()> on_start)
-    : name_(std::move(name)), max_queued_(max_queued), on_start_(std::move(on_start)), threads_(threads) {
+    : name_(std::move(name)), max_queued_(max_queued), on_start_(std::move(on_start)) {
   RIGLOC_CHECK_INPUT(threads >= 1, name_, ": threads = ", threads, ". Violated constraint: threads >= 1");
   RIGLOC_CHECK_INPUT(max_queued >= 1, name_, ": max_queued = 0. Violated constraint: max_queued >= 1");
   std::lock_guard<std::mutex> lock(mutex_);

@@ -45,7 +45,6 @@ class WorkerPool {
 
   size_t queued() const;
   size_t running() const;
-  int threads() const { return threads_; }
   const std::string& name() const { return name_; }
 
  private:
@@ -61,7 +60,6 @@ class WorkerPool {
   std::deque<Task> queue_;
   size_t running_ = 0;
   bool stopped_ = false;
-  const int threads_;
   std::vector<std::thread> workers_;  // guarded by mutex_ (Stop takes them)
 };
 
