@@ -60,7 +60,7 @@ struct Result {
   v1::SessionStats stats;
 };
 
-Result RunSession(const Localizer& localizer, const Variant& variant, const std::string& query_dir,
+Result RunSession(const MapStore& maps, const Variant& variant, const std::string& query_dir,
                   const std::string& condition, double speed, size_t max_frames,
                   const SlidingWindowOptions& window, const SimOptions& sim,
                   std::optional<double> vio_noise_scale) {
@@ -82,7 +82,7 @@ Result RunSession(const Localizer& localizer, const Variant& variant, const std:
   options.fusion.window.estimate_vio_scale = variant.scale;
   options.fusion.window.estimate_yaw_rate_bias = variant.bias;
   options.fusion.predict_prior = variant.predicted_prior;
-  SessionRegistry manager(localizer, std::nullopt, options);
+  SessionRegistry manager(maps, options);
   const StreamId stream = manager.NewStream();
   auto sink = std::make_shared<CollectingSink>();
   v1::OpenSession open;
@@ -292,15 +292,14 @@ int Run(int argc, char** argv) {
   }
   const std::string dir = flags.GetString("work-dir") + "/onenorth";
   Prepare(workload, dir);
-  const Map map = ReadMapFile(dir + "/map.rlm");
-  const Localizer localizer(map, LocalizerOptions());
+  const MapStore maps(ServedMap::Load(dir + "/map.rlm", LocalizerOptions(), 1));
   std::vector<Result> results;
   std::stringstream conditions(flags.GetString("conditions"));
   std::string condition;
   while (std::getline(conditions, condition, ','))
     for (const auto& vio_noise_scale : vio_noise_scales)
       for (const Variant& variant : variants)
-        results.push_back(RunSession(localizer, variant, dir + "/world/queries/" + condition,
+        results.push_back(RunSession(maps, variant, dir + "/world/queries/" + condition,
                                      condition, flags.GetDouble("speed"), flags.GetInt("frames"),
                                      window, workload.sim, vio_noise_scale));
   std::printf("\n%-10s %-9s %5s | %8s %8s %8s %8s | %8s %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",

@@ -47,6 +47,8 @@ constexpr const char* kUsage =
     "  health    --server ADDR                 check grpc.health.v1 (exit 0 when SERVING)\n"
     "  map-info  --server ADDR                 print the server's map description\n"
     "  stats     --server ADDR                 print the server's counters (JSON)\n"
+    "  reload    --server ADDR [--map-file NAME] [--force]\n"
+    "                                          swap in a new map (operator; waits for the load)\n"
     "  replay    --server ADDR --query DIR --out-poses FILE --out-stats FILE\n"
     "                                          localize every frame of a query traversal\n"
     "  session   --server ADDR --query DIR --out-dir DIR [--vehicle ID] [--speed X]\n"
@@ -107,7 +109,7 @@ int MapInfo(const Flags& flags) {
   const grpc::Status status = stub->GetMapInfo(&context, v1::GetMapInfoRequest(), &info);
   if (!status.ok()) FailRpc("GetMapInfo", status);
   std::cout << "map          " << info.map_path() << " (format v" << info.map_file_version()
-            << ")\n"
+            << ", id " << info.map_id() << ", generation " << info.generation() << ")\n"
             << "points       " << info.num_points() << "\n"
             << "images       " << info.num_images() << "\n"
             << "words        " << info.num_words() << " (" << info.empty_words() << " empty)\n"
@@ -135,6 +137,26 @@ int ServerStats(const Flags& flags) {
   std::string json;
   google::protobuf::util::MessageToJsonString(stats, &json, options);
   std::cout << json << "\n";
+  return 0;
+}
+
+// ReloadMap: waits for the load (--timeout covers it) and prints the map now served.
+int ReloadMap(const Flags& flags) {
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
+  grpc::ClientContext context;
+  context.set_deadline(Deadline(flags.GetDouble("timeout")));
+  v1::ReloadMapRequest request;
+  request.set_map_file(flags.GetString("map-file"));
+  request.set_force(flags.GetBool("force"));
+  v1::ReloadMapResponse response;
+  const grpc::Status status = stub->ReloadMap(&context, request, &response);
+  if (!status.ok()) FailRpc("ReloadMap", status);
+  std::cout << "serving " << response.map().map_path() << " (id " << response.map().map_id()
+            << ", generation " << response.map().generation() << ", " << response.map().num_points()
+            << " points), was generation " << response.previous_generation() << "; loaded in "
+            << response.load_s() << " s";
+  if (response.sessions_ended() > 0) std::cout << "; " << response.sessions_ended() << " sessions ended (frame changed)";
+  std::cout << "\n";
   return 0;
 }
 
@@ -515,6 +537,10 @@ int main(int argc, char** argv) {
     flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
     flags.AddBool("verbose", false, "print every frame result");
   }
+  if (command == "reload") {
+    flags.AddString("map-file", "", "file name in the served map's folder (default: the served file, re-read)");
+    flags.AddBool("force", false, "swap in a map in another frame (every session ends)");
+  }
   if (command == "load") {
     flags.AddRequired("query", "query traversal folder every vehicle replays (rig.txt, frames.bin, vio.txt)");
     flags.AddString("vehicles", "1,4,16", "comma-separated vehicle counts, one run each");
@@ -530,8 +556,9 @@ int main(int argc, char** argv) {
   }
   return RunReportingInputErrors("rigloc-client", [&]() -> int {
     if (command != "health" && command != "map-info" && command != "stats" && command != "replay" &&
-        command != "session" && command != "load")
-      ThrowInputError("unknown command '", command, "' (health, map-info, stats, replay, session, load)");
+        command != "session" && command != "load" && command != "reload")
+      ThrowInputError("unknown command '", command,
+                      "' (health, map-info, stats, reload, replay, session, load)");
     if (!flags.Parse(std::vector<std::string>(argv + 2, argv + argc))) {
       std::cout << flags.Help();
       return 0;
@@ -540,6 +567,7 @@ int main(int argc, char** argv) {
     if (command == "health") return Health(flags);
     if (command == "map-info") return MapInfo(flags);
     if (command == "stats") return ServerStats(flags);
+    if (command == "reload") return ReloadMap(flags);
     if (command == "session") return Session(flags);
     if (command == "load") return Load(flags);
     return Replay(flags);

@@ -3,16 +3,18 @@
 # are already installed are left alone, and apt is not touched when nothing is missing.
 set -euo pipefail
 
-# --no-colmap: without COLMAP (the real-image mapping path and its test), e.g. in the container
-# image's build stage, which builds only the server, client and CLI.
+# --no-colmap: without COLMAP (the real-image mapping path and its test) and Prometheus (the
+# metrics test's scraper), e.g. in the container image's build stage, which builds only the
+# server, client and CLI.
 PACKAGES=(
   build-essential cmake pkg-config
   libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev libssl-dev openssl
+  prometheus-cpp-dev
 )
 case "${1:-}" in
-  "") PACKAGES+=(colmap) ;;
+  "") PACKAGES+=(colmap prometheus) ;;  # prometheus: the metrics test scrapes with it
   --no-colmap) ;;
   *) echo "install_deps: unknown option '$1' (expected nothing or --no-colmap)" >&2; exit 2 ;;
 esac

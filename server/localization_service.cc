@@ -10,6 +10,7 @@
 #include "core/eval/evaluation.h"
 #include "core/map/map_file.h"
 #include "core/util/strings.h"
+#include "core/util/timer.h"
 #include "proto/convert.h"
 #include "server/api_conversion.h"
 #include "server/session_stream.h"
@@ -40,38 +41,22 @@ grpc::Status NotParsed() {
 
 }  // namespace
 
-LocalizationService::LocalizationService(std::shared_ptr<const Map> map, ServiceOptions options)
-    : map_(std::move(map)),
-      options_(std::move(options)),
-      localizer_(*map_, options_.localizer),
+LocalizationService::LocalizationService(std::shared_ptr<const ServedMap> map, ServiceOptions options)
+    : options_(std::move(options)),
+      maps_(std::move(map)),
       unary_pool_("localize worker", options_.threads, options_.max_queued_requests),
       invalid_log_(std::chrono::seconds(5)),
       auth_log_(std::chrono::seconds(5)) {
-  geodetic_origin_ = MapGeodeticOrigin(*map_);
   options_.sessions.max_features_per_camera = options_.max_features_per_camera;
-  sessions_ = std::make_unique<SessionRegistry>(localizer_, geodetic_origin_, options_.sessions);
-  const MapStats stats = ComputeMapStats(*map_);
-  map_info_.set_num_points(stats.num_points);
-  map_info_.set_num_images(stats.num_images);
-  map_info_.set_num_words(stats.num_words);
-  map_info_.set_num_entries(stats.num_entries);
-  map_info_.set_empty_words(stats.empty_words);
-  map_info_.set_list_size_mean(stats.list_size_mean);
-  map_info_.set_list_size_median(stats.list_size_median);
-  map_info_.set_list_size_p99(stats.list_size_p99);
-  map_info_.set_list_size_max(stats.list_size_max);
-  map_info_.set_covisibility_mean(stats.covisibility_mean);
-  for (const auto& [part, bytes] : stats.bytes) (*map_info_.mutable_bytes())[part] = bytes;
-  // Paths of the machine that built the map (source.*) are reduced to their file names.
-  for (const auto& [key, value] : map_->metadata)
-    (*map_info_.mutable_metadata())[key] =
-        key.rfind("source.", 0) == 0 ? std::filesystem::path(value).filename().string() : value;
-  map_info_.set_map_file_version(kMapFileVersion);
-  // The file's name only: a client learns nothing of the server's file system.
-  map_info_.set_map_path(std::filesystem::path(options_.map_path).filename().string());
+  metrics_ = std::make_unique<ServerMetrics>([this] { return CollectStats(); });
+  sessions_ = std::make_unique<SessionRegistry>(maps_, options_.sessions, metrics_.get());
 }
 
-LocalizationService::~LocalizationService() { StopWorkers(); }
+LocalizationService::~LocalizationService() {
+  StopWorkers();
+  // Sessions end (and their strands finish) before the map store they read goes.
+  sessions_.reset();
+}
 
 grpc::Status LocalizationService::Authorize(grpc::CallbackServerContext* context, const char* rpc,
                                             bool operator_rpc, Credential* credential) {
@@ -112,7 +97,56 @@ grpc::Status LocalizationService::Authorize(grpc::CallbackServerContext* context
   return grpc::Status::OK;
 }
 
-void LocalizationService::StopWorkers() { unary_pool_.Stop(); }
+template <typename Request>
+bool LocalizationService::Admit(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor,
+                                const char* rpc, bool operator_rpc, const grpc::ByteBuffer* bytes,
+                                Request* request, Credential* credential) {
+  if (grpc::Status status = Authorize(context, rpc, operator_rpc, credential); !status.ok()) {
+    Answer(reactor, rpc, status);
+    return false;
+  }
+  if (!ParseRequest(bytes, request)) {
+    Answer(reactor, rpc, NotParsed<Request>());
+    return false;
+  }
+  return true;
+}
+
+void LocalizationService::StopWorkers() {
+  unary_pool_.Stop();
+  std::thread reload;
+  {
+    std::lock_guard<std::mutex> lock(reload_mutex_);
+    stopping_ = true;
+    reload.swap(reload_thread_);
+  }
+  // A map load is not interrupted: shutdown waits for it (docs/API.md, "Map reload").
+  if (reload.joinable()) reload.join();
+}
+
+void LocalizationService::Answer(grpc::ServerUnaryReactor* reactor, const char* rpc,
+                                 const grpc::Status& status) {
+  metrics_->CountCall(rpc, status.error_code());
+  reactor->Finish(status);
+}
+
+void LocalizationService::CountRefused() {
+  ++localize_refused_;
+  last_refusal_ns_ = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                         std::chrono::steady_clock::now().time_since_epoch())
+                         .count();
+}
+
+bool LocalizationService::Saturated() const {
+  const int64_t last = last_refusal_ns_;
+  if (last == 0) return false;
+  const int64_t now = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                          std::chrono::steady_clock::now().time_since_epoch())
+                          .count();
+  if (now - last > 1000000000) return false;
+  const size_t capacity = options_.max_queued_requests + static_cast<size_t>(options_.threads);
+  return inflight_calls_ * 4 >= capacity * 3 || inflight_bytes_ * 4 >= options_.max_inflight_bytes * 3;
+}
 
 grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* LocalizationService::Session(
     grpc::CallbackServerContext* context) {
@@ -127,17 +161,10 @@ grpc::ServerUnaryReactor* LocalizationService::GetMapInfo(grpc::CallbackServerCo
                                                           grpc::ByteBuffer* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   Credential credential;
-  if (grpc::Status status = Authorize(context, "GetMapInfo", false, &credential); !status.ok()) {
-    reactor->Finish(status);
-    return reactor;
-  }
   v1::GetMapInfoRequest parsed;
-  if (!ParseRequest(request, &parsed)) {
-    reactor->Finish(NotParsed<v1::GetMapInfoRequest>());
-    return reactor;
-  }
-  WriteResponse(map_info_, response);
-  reactor->Finish(grpc::Status::OK);
+  if (!Admit(context, reactor, "GetMapInfo", false, request, &parsed, &credential)) return reactor;
+  WriteResponse(maps_.Current()->info(), response);
+  Answer(reactor, "GetMapInfo", grpc::Status::OK);
   return reactor;
 }
 
@@ -147,7 +174,7 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   Credential credential;
   if (grpc::Status status = Authorize(context, "Localize", false, &credential); !status.ok()) {
-    reactor->Finish(status);
+    Answer(reactor, "Localize", status);
     return reactor;
   }
   ++localize_requests_;
@@ -156,8 +183,8 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
   const size_t bytes = request->Length();
   if (inflight_bytes_.fetch_add(bytes) + bytes > options_.max_inflight_bytes) {
     inflight_bytes_ -= bytes;
-    ++localize_refused_;
-    reactor->Finish(grpc::Status(
+    CountRefused();
+    Answer(reactor, "Localize", grpc::Status(
         grpc::StatusCode::RESOURCE_EXHAUSTED,
         "the server is localizing " + std::to_string(options_.max_inflight_bytes >> 20) +
             " MiB of requests (--max-inflight-mb); retry after a short backoff"));
@@ -167,23 +194,26 @@ grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerCont
   if (!ParseRequest(request, parsed.get())) {
     inflight_bytes_ -= bytes;
     ++localize_invalid_;
-    reactor->Finish(NotParsed<v1::LocalizeRequest>());
+    Answer(reactor, "Localize", NotParsed<v1::LocalizeRequest>());
     return reactor;
   }
+  ++inflight_calls_;
   const bool queued = unary_pool_.TryPost([this, context, reactor, parsed, response, bytes] {
     try {
       RunLocalize(context, reactor, *parsed, response);
     } catch (const std::exception& error) {  // not expected (inputs were checked): still Finish
       spdlog::error("Localize from {}: {}", EscapeForLog(context->peer()), error.what());
-      reactor->Finish(grpc::Status(grpc::StatusCode::INTERNAL,
+      Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::INTERNAL,
                                    std::string("localization failed: ") + error.what()));
     }
     inflight_bytes_ -= bytes;
+    --inflight_calls_;
   });
   if (!queued) {
     inflight_bytes_ -= bytes;
-    ++localize_refused_;
-    reactor->Finish(grpc::Status(
+    --inflight_calls_;
+    CountRefused();
+    Answer(reactor, "Localize", grpc::Status(
         grpc::StatusCode::RESOURCE_EXHAUSTED,
         "the server's " + std::to_string(options_.max_queued_requests) +
             " queued Localize calls are waiting for its workers; retry after a short backoff "
@@ -197,12 +227,14 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
                                       const v1::LocalizeRequest& request,
                                       grpc::ByteBuffer* response) {
   if (context->IsCancelled()) {  // the client gave up (deadline, cancel) while it waited
-    reactor->Finish(grpc::Status(grpc::StatusCode::CANCELLED, "cancelled before it was localized"));
+    Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::CANCELLED, "cancelled before it was localized"));
     return;
   }
+  // The map current now serves this call to its end, whatever a reload swaps in meanwhile.
+  const std::shared_ptr<const ServedMap> served = maps_.Current();
   LocalizeInput input;
   try {
-    input = LocalizeInputFromProto(request, geodetic_origin_, options_.localizer.mode,
+    input = LocalizeInputFromProto(request, served->geodetic_origin(), options_.localizer.mode,
                                    options_.max_features_per_camera);
   } catch (const InputError& error) {
     ++localize_invalid_;
@@ -210,7 +242,7 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
     if (invalid_log_.Allow(&suppressed))
       spdlog::warn("Localize from {}: invalid request: {} ({} more not logged in the last 5 s)",
                    EscapeForLog(context->peer()), EscapeForLog(error.what()), suppressed);
-    reactor->Finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what()));
+    Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, error.what()));
     return;
   }
   const RigFrame& frame = input.frame;
@@ -220,17 +252,18 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
     what << "Localize from " << context->peer() << " t=" << frame.timestamp;
     const Watchdog::Scope scope(&sessions_->watchdog(), what.str());
     const std::function<bool()> cancelled = [context] { return context->IsCancelled(); };
-    result = localizer_.Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
+    result = served->localizer().Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
                                  &cancelled);
   }
   if (context->IsCancelled()) {
-    reactor->Finish(grpc::Status(grpc::StatusCode::CANCELLED, result.reason));
+    Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::CANCELLED, result.reason));
     return;
   }
   v1::LocalizeResponse out;
   ToProto(result, frame.timestamp, input.return_inliers, &out);
   WriteResponse(out, response);
   if (result.status == LocalizationStatus::kLocalized) ++localize_localized_;
+  metrics_->ObserveLocalization("unary", result);
   {
     std::lock_guard<std::mutex> lock(localize_ms_mutex_);
     if (localize_ms_.size() >= 10000) localize_ms_.erase(localize_ms_.begin(), localize_ms_.begin() + 5000);
@@ -238,7 +271,7 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
   }
   spdlog::debug("Localize t={:.3f}: {} ({} inliers, {:.1f} ms)", frame.timestamp,
                 StatusName(result.status), result.stats.num_inliers, result.stats.time_total_ms);
-  reactor->Finish(grpc::Status::OK);
+  Answer(reactor, "Localize", grpc::Status::OK);
 }
 
 grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServerContext* context,
@@ -246,15 +279,15 @@ grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServ
                                                               grpc::ByteBuffer* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   Credential credential;
-  if (grpc::Status status = Authorize(context, "GetServerStats", true, &credential); !status.ok()) {
-    reactor->Finish(status);
-    return reactor;
-  }
   v1::GetServerStatsRequest parsed;
-  if (!ParseRequest(request, &parsed)) {
-    reactor->Finish(NotParsed<v1::GetServerStatsRequest>());
-    return reactor;
-  }
+  if (!Admit(context, reactor, "GetServerStats", true, request, &parsed, &credential)) return reactor;
+  const v1::ServerStats stats = CollectStats();
+  WriteResponse(stats, response);
+  Answer(reactor, "GetServerStats", grpc::Status::OK);
+  return reactor;
+}
+
+v1::ServerStats LocalizationService::CollectStats() const {
   v1::ServerStats stats;
   stats.set_uptime_s(
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count());
@@ -264,6 +297,13 @@ grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServ
   stats.set_localize_refused(localize_refused_);
   stats.set_calls_unauthenticated(unauthenticated_);
   stats.set_calls_permission_denied(permission_denied_);
+  const std::shared_ptr<const ServedMap> served = maps_.Current();
+  stats.set_map_id(served->id());
+  stats.set_map_generation(served->generation());
+  stats.set_map_reloads_failed(reloads_failed_);
+  stats.set_localize_inflight(inflight_calls_);
+  stats.set_localize_inflight_bytes(inflight_bytes_);
+  stats.set_saturated(Saturated());
   {
     std::lock_guard<std::mutex> lock(localize_ms_mutex_);
     if (!localize_ms_.empty()) {
@@ -272,9 +312,130 @@ grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServ
     }
   }
   sessions_->AddServerStats(&stats);
-  WriteResponse(stats, response);
-  reactor->Finish(grpc::Status::OK);
+  return stats;
+}
+
+grpc::ServerUnaryReactor* LocalizationService::ReloadMap(grpc::CallbackServerContext* context,
+                                                         const grpc::ByteBuffer* request,
+                                                         grpc::ByteBuffer* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  Credential credential;
+  v1::ReloadMapRequest parsed;
+  if (!Admit(context, reactor, "ReloadMap", true, request, &parsed, &credential)) return reactor;
+  spdlog::info("ReloadMap from {} ({}): map_file '{}'{}", EscapeForLog(context->peer()),
+               EscapeForLog(credential.name), EscapeForLog(parsed.map_file()),
+               parsed.force() ? ", forced" : "");
+  // The reactor is finished by the reload thread; a client that goes meanwhile does not stop
+  // the load (the answer is dropped by gRPC).
+  const grpc::Status started = StartReload(
+      parsed, /*skip_unchanged=*/false,
+      [this, reactor, response](const grpc::Status& status, const v1::ReloadMapResponse& out) {
+        if (status.ok()) WriteResponse(out, response);
+        Answer(reactor, "ReloadMap", status);
+      });
+  if (!started.ok()) Answer(reactor, "ReloadMap", started);
   return reactor;
+}
+
+grpc::Status LocalizationService::StartReload(const v1::ReloadMapRequest& request,
+                                              bool skip_unchanged, ReloadDone done) {
+  const std::string& name = request.map_file();
+  if (name.find('/') != std::string::npos || name == "." || name == ".." ||
+      name.find('\0') != std::string::npos)
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        "map_file '" + EscapeForLog(name) +
+                            "' must be a file name in the served map's directory, without '/'");
+  const std::shared_ptr<const ServedMap> current = maps_.Current();
+  const std::filesystem::path served_path(current->path());
+  const std::string path = name.empty() ? current->path() : (served_path.parent_path() / name).string();
+  if (skip_unchanged && name.empty()) {
+    try {
+      if (StampOfFile(path) == current->stamp()) {
+        spdlog::info("map reload: {} is unchanged since it was loaded; not reloaded",
+                     served_path.filename().string());
+        v1::ReloadMapResponse out;
+        *out.mutable_map() = current->info();
+        out.set_previous_generation(current->generation());
+        done(grpc::Status::OK, out);
+        return grpc::Status::OK;
+      }
+    } catch (const InputError&) {  // reported by the load below
+    }
+  }
+  std::lock_guard<std::mutex> lock(reload_mutex_);
+  if (stopping_)
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server is shutting down");
+  if (reloading_)
+    return grpc::Status(grpc::StatusCode::ABORTED,
+                        "a map reload is in progress; retry when it has finished");
+  reloading_ = true;
+  if (reload_thread_.joinable()) reload_thread_.join();  // the previous one, finished
+  reload_thread_ = std::thread([this, path, force = request.force(), done = std::move(done)] {
+    // The reload counts as finished before its answer goes out: a caller that reloads again as
+    // soon as it has the answer is not refused.
+    Reload(path, force, [this, &done](const grpc::Status& status, const v1::ReloadMapResponse& out) {
+      {
+        std::lock_guard<std::mutex> lock(reload_mutex_);
+        reloading_ = false;
+      }
+      reload_done_.notify_all();
+      done(status, out);
+    });
+  });
+  return grpc::Status::OK;
+}
+
+void LocalizationService::WaitReload() {
+  std::unique_lock<std::mutex> lock(reload_mutex_);
+  reload_done_.wait(lock, [this] { return !reloading_; });
+}
+
+void LocalizationService::Reload(const std::string& path, bool force, ReloadDone done) {
+  const std::string file = std::filesystem::path(path).filename().string();
+  auto fail = [&](grpc::StatusCode code, const std::string& message) {
+    ++reloads_failed_;
+    spdlog::error("map reload of {} refused; the map being served stays: {}", file, message);
+    done(grpc::Status(code, message), v1::ReloadMapResponse());
+  };
+  const std::shared_ptr<const ServedMap> current = maps_.Current();
+  Timer timer;
+  std::shared_ptr<const ServedMap> next;
+  try {
+    next = ServedMap::Load(path, options_.localizer, current->generation() + 1);
+  } catch (const InputError& error) {
+    // The server's own paths stay out of the answer: the file is named by its name.
+    std::string message = error.what();
+    for (size_t at; (at = message.find(path)) != std::string::npos;) message.replace(at, path.size(), file);
+    fail(grpc::StatusCode::FAILED_PRECONDITION, message);
+    return;
+  } catch (const std::bad_alloc&) {
+    fail(grpc::StatusCode::RESOURCE_EXHAUSTED,
+         "not enough memory to load " + file + " next to the map being served");
+    return;
+  }
+  const double load_s = timer.ElapsedMs() / 1000;
+  const bool frame_changed = next->frame() != current->frame();
+  if (frame_changed && !force) {
+    fail(grpc::StatusCode::FAILED_PRECONDITION,
+         file + " is in another frame (geodetic origin " + next->frame() + ", served: " +
+             current->frame() + "); give force to swap it in and end every session");
+    return;
+  }
+  const std::shared_ptr<const ServedMap> previous = maps_.Swap(next);
+  v1::ReloadMapResponse out;
+  if (frame_changed)
+    out.set_sessions_ended(sessions_->EndAllForMapChange(
+        "the server's map changed frame (a forced reload): reopen the session with the rig"));
+  *out.mutable_map() = next->info();
+  out.set_previous_generation(previous->generation());
+  out.set_load_s(load_s);
+  spdlog::info("map reloaded: {} (id {}, generation {}, {} points) replaces id {} (generation {}) "
+               "after a {:.1f} s load{}",
+               file, next->id(), next->generation(), next->map().num_points(), previous->id(),
+               previous->generation(), load_s,
+               frame_changed ? "; frame changed, sessions ended: " + std::to_string(out.sessions_ended()) : "");
+  done(grpc::Status::OK, out);
+  // `previous` is freed here, or by the last call still using it.
 }
 
 }  // namespace rigloc

@@ -5,11 +5,14 @@
 // localization: unary Localize calls go to a pool of `threads` workers behind a bounded queue
 // (RESOURCE_EXHAUSTED with a retry hint when it is full; a call whose client has gone by the
 // time a worker takes it is not localized); sessions run on the SessionRegistry's strands.
-// GetMapInfo and GetServerStats are answered at once on the callback thread.
+// GetMapInfo and GetServerStats are answered at once on the callback thread; ReloadMap loads
+// on a thread of its own and swaps the map in (server/map_store.h).
 #pragma once
 
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
+#include <thread>
 #include <functional>
 #include <memory>
 #include <mutex>
@@ -22,6 +25,8 @@
 #include "core/util/executor.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
 #include "server/credentials.h"
+#include "server/map_store.h"
+#include "server/metrics.h"
 #include "server/session_registry.h"
 
 namespace rigloc {
@@ -29,7 +34,6 @@ namespace rigloc {
 struct ServiceOptions {
   LocalizerOptions localizer;
   size_t max_features_per_camera = 20000;
-  std::string map_path;
   SessionOptions sessions;
   // Responses queued per session stream before fused poses are dropped (a client not reading).
   size_t max_queued_responses = 4096;
@@ -45,12 +49,13 @@ struct ServiceOptions {
 
 using LocalizationServiceBase = v1::Localization::WithRawCallbackMethod_GetMapInfo<
     v1::Localization::WithRawCallbackMethod_Localize<v1::Localization::WithRawCallbackMethod_Session<
-        v1::Localization::WithRawCallbackMethod_GetServerStats<v1::Localization::Service>>>>;
+        v1::Localization::WithRawCallbackMethod_GetServerStats<
+            v1::Localization::WithRawCallbackMethod_ReloadMap<v1::Localization::Service>>>>>;
 
 class LocalizationService final : public LocalizationServiceBase {
  public:
   // Throws InputError for invalid options.
-  LocalizationService(std::shared_ptr<const Map> map, ServiceOptions options);
+  LocalizationService(std::shared_ptr<const ServedMap> map, ServiceOptions options);
   ~LocalizationService() override;
 
   grpc::ServerUnaryReactor* GetMapInfo(grpc::CallbackServerContext* context,
@@ -64,8 +69,29 @@ class LocalizationService final : public LocalizationServiceBase {
   grpc::ServerUnaryReactor* GetServerStats(grpc::CallbackServerContext* context,
                                            const grpc::ByteBuffer* request,
                                            grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* ReloadMap(grpc::CallbackServerContext* context,
+                                      const grpc::ByteBuffer* request,
+                                      grpc::ByteBuffer* response) override;
+
+  // Starts a reload (what ReloadMap and SIGHUP do): checks the request, then loads on the
+  // reload thread and calls `done` there with the outcome (the old map serves until the swap).
+  // A non-OK status returned here (a reload in progress, a bad file name, stopping) means
+  // nothing started and `done` is not called. With `skip_unchanged`, a file whose size and
+  // modification time are those of the served map is not reloaded (done gets OK, generation
+  // unchanged).
+  using ReloadDone = std::function<void(const grpc::Status&, const v1::ReloadMapResponse&)>;
+  grpc::Status StartReload(const v1::ReloadMapRequest& request, bool skip_unchanged, ReloadDone done);
+  // Waits for a reload in progress to end (tests, shutdown).
+  void WaitReload();
+  std::shared_ptr<const ServedMap> current_map() const { return maps_.Current(); }
+  // Whether unary calls are being refused for lack of room (health turns NOT_SERVING): a
+  // refusal within the last second and the queue or byte budget still over 3/4 full.
+  bool Saturated() const;
 
   SessionRegistry& sessions() { return *sessions_; }
+  ServerMetrics& metrics() { return *metrics_; }
+  // What GetServerStats answers (and the metrics' state part).
+  v1::ServerStats CollectStats() const;
   // Shutdown, step 1: no new sessions, open ones told to reconnect after their frames in flight.
   void StartDrain() { sessions_->StartDrain(); }
   // Step 2 (after the server's Shutdown, which cancels the calls still open at its deadline):
@@ -78,14 +104,21 @@ class LocalizationService final : public LocalizationServiceBase {
   // to finish it with (UNAUTHENTICATED; PERMISSION_DENIED for an operator RPC without the role).
   grpc::Status Authorize(grpc::CallbackServerContext* context, const char* rpc, bool operator_rpc,
                          Credential* credential);
+  // Authenticates a unary call and parses its request: false, the call answered, when either
+  // fails.
+  template <typename Request>
+  bool Admit(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor, const char* rpc,
+             bool operator_rpc, const grpc::ByteBuffer* bytes, Request* request, Credential* credential);
   void RunLocalize(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor,
                    const v1::LocalizeRequest& request, grpc::ByteBuffer* response);
+  void Reload(const std::string& path, bool force, ReloadDone done);  // on reload_thread_
+  void CountRefused();
+  // Finishes a unary call and counts it (rigloc_rpc_calls_total).
+  void Answer(grpc::ServerUnaryReactor* reactor, const char* rpc, const grpc::Status& status);
 
-  std::shared_ptr<const Map> map_;
   ServiceOptions options_;
-  Localizer localizer_;
-  v1::MapInfo map_info_;
-  std::optional<Geodetic> geodetic_origin_;
+  MapStore maps_;
+  std::unique_ptr<ServerMetrics> metrics_;
   std::unique_ptr<SessionRegistry> sessions_;
   WorkerPool unary_pool_;
 
@@ -93,12 +126,20 @@ class LocalizationService final : public LocalizationServiceBase {
   const std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now();
   std::atomic<uint64_t> localize_requests_{0}, localize_invalid_{0}, localize_localized_{0},
       localize_refused_{0};
-  std::mutex localize_ms_mutex_;  // guards localize_ms_
+  mutable std::mutex localize_ms_mutex_;  // guards localize_ms_
   std::vector<double> localize_ms_;
   RateLimiter invalid_log_;
   RateLimiter auth_log_;
   std::atomic<uint64_t> unauthenticated_{0}, permission_denied_{0};
   std::atomic<size_t> inflight_bytes_{0};
+  std::atomic<uint64_t> inflight_calls_{0};
+  std::atomic<int64_t> last_refusal_ns_{0};  // steady clock; 0: never
+
+  std::mutex reload_mutex_;  // guards reloading_, reload_thread_, stopping_
+  std::condition_variable reload_done_;
+  bool reloading_ = false, stopping_ = false;
+  std::thread reload_thread_;
+  std::atomic<uint64_t> reloads_failed_{0};
 };
 
 }  // namespace rigloc

@@ -2,10 +2,12 @@
 // reflection (for grpcurl) on one address. SIGTERM or SIGINT, at any time from the process's
 // first instant, drains it (docs/API.md, "Shutdown"): health NOT_SERVING, no new sessions, open
 // sessions closed with CLOSE_CODE_DRAINING after their frames in flight, exit 0 within
-// --drain-timeout. SIGHUP reloads the --tokens file.
+// --drain-timeout. SIGHUP reloads the --tokens file and the map file when it changed on disk
+// (ReloadMap's rules). --metrics-listen serves Prometheus metrics over HTTP.
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <prometheus/exposer.h>
 #include <pthread.h>
 #include <sys/resource.h>
 #include <spdlog/spdlog.h>
@@ -15,8 +17,11 @@
 #include <chrono>
 #include <csignal>
 #include <cstring>
+#include <filesystem>
+#include <fstream>
 #include <functional>
 #include <iostream>
+#include <sstream>
 #include <mutex>
 #include <thread>
 
@@ -74,7 +79,7 @@ class SignalWatcher {
           handler = on_hangup_;
         }
         if (handler) handler();
-        else spdlog::warn("SIGHUP received: ignored (no --tokens file to reload)");
+        else spdlog::warn("SIGHUP received: ignored (the server is still starting)");
         continue;
       }
       spdlog::info("{} received: draining", signal == SIGTERM ? "SIGTERM" : "SIGINT");
@@ -95,17 +100,86 @@ class SignalWatcher {
   std::thread thread_;
 };
 
-// --listen must be host:port with a port in 0..65535 (gRPC took 99999 modulo 65536).
-void CheckListenAddress(const std::string& address) {
+// A listen address must be host:port with a port in 0..65535 (gRPC took 99999 modulo 65536).
+void CheckListenAddress(const std::string& address, const char* flag) {
   const size_t colon = address.rfind(':');
-  RIGLOC_CHECK_INPUT(colon != std::string::npos && colon > 0, "flag --listen: '", address,
+  RIGLOC_CHECK_INPUT(colon != std::string::npos && colon > 0, "flag --", flag, ": '", address,
                      "' is not host:port");
   const std::string port = address.substr(colon + 1);
   RIGLOC_CHECK_INPUT(!port.empty() && port.size() <= 5 &&
                          port.find_first_not_of("0123456789") == std::string::npos &&
                          std::stol(port) <= 65535,
-                     "flag --listen: port '", port, "' is not within 0..65535");
+                     "flag --", flag, ": port '", port, "' is not within 0..65535");
 }
+
+// Whether a TCP socket listens on `port` (/proc/net/tcp and tcp6, state 0A). gRPC 1.51 closes
+// its listener for good when accept fails with EMFILE (open files exhausted); the main loop
+// restarts the server when this turns false.
+bool ListenerAlive(int port) {
+  char wanted[8];
+  std::snprintf(wanted, sizeof(wanted), ":%04X", port);
+  for (const char* table : {"/proc/net/tcp", "/proc/net/tcp6"}) {
+    std::ifstream file(table);
+    std::string line;
+    std::getline(file, line);  // header
+    while (std::getline(file, line)) {
+      std::istringstream fields(line);
+      std::string slot, local, remote, state;
+      if (!(fields >> slot >> local >> remote >> state)) continue;
+      if (state == "0A" && local.size() > 5 && local.compare(local.size() - 5, 5, wanted) == 0) return true;
+    }
+  }
+  return false;
+}
+
+// The soft limit of open files, and how many this process has open (the limit when even
+// /proc/self/fd cannot be opened: none left).
+size_t OpenFilesLimit() {
+  rlimit limit{};
+  getrlimit(RLIMIT_NOFILE, &limit);
+  return limit.rlim_cur == RLIM_INFINITY ? size_t{1} << 20 : static_cast<size_t>(limit.rlim_cur);
+}
+size_t OpenFiles() {
+  size_t count = 0;
+  std::error_code error;
+  auto it = std::filesystem::directory_iterator("/proc/self/fd", error);
+  if (error) return OpenFilesLimit();
+  for (; !error && it != std::filesystem::directory_iterator(); it.increment(error)) ++count;
+  return count;
+}
+
+// Health: SERVING unless draining, a localization is past the watchdog's budget, or unary calls
+// are refused for lack of room. Set from the stall callback, the main loop and the drain.
+class Health {
+ public:
+  explicit Health(grpc::HealthCheckServiceInterface* service) : service_(service) {}
+  // A restarted server's health service, given the current status.
+  void Rebind(grpc::HealthCheckServiceInterface* service) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    service_ = service;
+    service_->SetServingStatus(serving_);
+  }
+  void SetStalled(bool stalled) { Update([&] { stalled_ = stalled; }); }
+  void SetSaturated(bool saturated) { Update([&] { saturated_ = saturated; }); }
+  void SetDraining() { Update([&] { draining_ = true; }); }
+
+ private:
+  template <typename Change>
+  void Update(Change change) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    const bool before = serving_;
+    change();
+    serving_ = !stalled_ && !draining_ && !saturated_;
+    if (serving_ != before || !set_) service_->SetServingStatus(serving_);
+    if (set_ && serving_ != before && !draining_)
+      spdlog::warn("health {}{}", serving_ ? "SERVING again" : "NOT_SERVING: ",
+                   serving_ ? "" : (stalled_ ? "a localization is overdue" : "Localize calls are refused for lack of room"));
+    set_ = true;
+  }
+  grpc::HealthCheckServiceInterface* service_;
+  std::mutex mutex_;  // guards the flags; held while the status is set
+  bool stalled_ = false, draining_ = false, saturated_ = false, serving_ = false, set_ = false;
+};
 
 // Every session holds a connection: the open-files limit must cover them with headroom (after
 // running out, gRPC may stop accepting for good). Raises the soft limit up to the hard one.
@@ -166,6 +240,10 @@ int main(int argc, char** argv) {
   flags.AddBool("guided-refinement", false,
                 "after a pose is accepted, match all features near their rays and refine on them");
   flags.AddString("port-file", "", "write the bound port here once serving (for --listen host:0)");
+  flags.AddString("metrics-listen", "",
+                  "serve Prometheus metrics over HTTP at http://ADDR/metrics, host:port (off when "
+                  "empty; plaintext: bind it to an internal address)");
+  flags.AddString("metrics-port-file", "", "write the metrics port here once serving (for host:0)");
   flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
   flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
   flags.AddInt("max-sessions", 1000, "sessions held at once");
@@ -214,7 +292,9 @@ int main(int argc, char** argv) {
     RIGLOC_CHECK_INPUT(flags.GetInt("max-inflight-mb") >= flags.GetInt("max-message-mb"),
                        "flag --max-inflight-mb (", flags.GetInt("max-inflight-mb"),
                        ") must be at least --max-message-mb (", flags.GetInt("max-message-mb"), ")");
-    CheckListenAddress(flags.GetString("listen"));
+    CheckListenAddress(flags.GetString("listen"), "listen");
+    if (!flags.GetString("metrics-listen").empty())
+      CheckListenAddress(flags.GetString("metrics-listen"), "metrics-listen");
     RIGLOC_CHECK_INPUT(flags.GetDouble("drain-timeout") > 0 && flags.GetDouble("drain-timeout") <= 3600,
                        "flag --drain-timeout must be within (0, 3600] s, got ",
                        flags.GetDouble("drain-timeout"));
@@ -224,7 +304,6 @@ int main(int argc, char** argv) {
                        "flag --max-message-mb must be within 1..1024");
 
     ServiceOptions options;
-    options.map_path = flags.GetString("map");
     options.max_features_per_camera = static_cast<size_t>(flags.GetInt("max-features-per-camera"));
     options.localizer.max_reprojection_error_px = flags.GetDouble("inlier-threshold-px");
     options.localizer.matching.ratio_2d3d = flags.GetDouble("ratio");
@@ -276,32 +355,60 @@ int main(int argc, char** argv) {
       }
       credentials = grpc::SslServerCredentials(ssl);
     }
+    std::shared_ptr<Authenticator> authenticator;
     if (!flags.GetString("tokens").empty() || !flags.GetString("tls-client-ca").empty()) {
-      auto authenticator = std::make_shared<Authenticator>(flags.GetString("tokens"),
-                                                           !flags.GetString("tls-client-ca").empty());
+      authenticator = std::make_shared<Authenticator>(flags.GetString("tokens"),
+                                                      !flags.GetString("tls-client-ca").empty());
       options.authenticator = authenticator;
-      signals.SetHangupHandler([authenticator] {
-        if (const auto error = authenticator->Reload())
-          spdlog::error("SIGHUP: credentials not reloaded, the old ones stay: {}", *error);
-        else
-          spdlog::info("SIGHUP: credentials reloaded");
-      });
     }
 
     Timer timer;
-    auto map = std::make_shared<const Map>(ReadMapFile(options.map_path));
-    spdlog::info("loaded map {}: {} points, {} words, {} entries in {:.0f} ms", options.map_path,
-                 map->num_points(), map->num_words(), map->num_entries(), timer.ElapsedMs());
+    std::shared_ptr<const ServedMap> map = ServedMap::Load(flags.GetString("map"), options.localizer, 1);
+    spdlog::info("loaded map {} (id {}): {} points, {} words, {} entries, index built, in {:.0f} ms",
+                 flags.GetString("map"), map->id(), map->map().num_points(), map->map().num_words(),
+                 map->map().num_entries(), timer.ElapsedMs());
     if (signals.stop_requested()) {
       spdlog::info("stopped during the map load; exiting without serving");
       return 0;
     }
-    timer.Restart();
-    LocalizationService service(map, options);
-    spdlog::info("map index (co-visible neighbours) built in {:.0f} ms", timer.ElapsedMs());
-    if (signals.stop_requested()) {
-      spdlog::info("stopped during the start; exiting without serving");
-      return 0;
+    LocalizationService service(std::move(map), options);
+    // SIGHUP: the credentials, then the map if its file changed (loaded on the reload thread;
+    // the old map serves until the swap).
+    signals.SetHangupHandler([authenticator, &service] {
+      if (authenticator) {
+        if (const auto error = authenticator->Reload())
+          spdlog::error("SIGHUP: credentials not reloaded, the old ones stay: {}", *error);
+        else
+          spdlog::info("SIGHUP: credentials reloaded");
+      }
+      const grpc::Status started = service.StartReload(
+          v1::ReloadMapRequest(), /*skip_unchanged=*/true,
+          [](const grpc::Status& status, const v1::ReloadMapResponse&) {
+            if (!status.ok()) spdlog::error("SIGHUP: map not reloaded: {}", status.error_message());
+          });
+      if (!started.ok()) spdlog::warn("SIGHUP: map not reloaded: {}", started.error_message());
+    });
+    // Removed before `service` goes, on every path (the handler refers to it).
+    struct HangupReset {
+      SignalWatcher& signals;
+      ~HangupReset() { signals.SetHangupHandler(nullptr); }
+    } reset_hangup{signals};
+
+    std::unique_ptr<prometheus::Exposer> exposer;  // destroyed before `service`: no scrape outlives it
+    if (!flags.GetString("metrics-listen").empty()) {
+      try {
+        exposer = std::make_unique<prometheus::Exposer>(flags.GetString("metrics-listen"), 2);
+      } catch (const std::exception& error) {
+        ThrowInputError("cannot serve metrics on --metrics-listen ", flags.GetString("metrics-listen"),
+                        " (address in use or invalid): ", error.what());
+      }
+      service.metrics().Expose(*exposer);
+      const std::vector<int> ports = exposer->GetListeningPorts();
+      RIGLOC_CHECK_INPUT(!ports.empty(), "cannot serve metrics on --metrics-listen ",
+                         flags.GetString("metrics-listen"));
+      spdlog::info("metrics at http://{}/metrics (port {})", flags.GetString("metrics-listen"), ports.front());
+      if (!flags.GetString("metrics-port-file").empty())
+        WriteFileAtomically(flags.GetString("metrics-port-file"), std::to_string(ports.front()) + "\n");
     }
 
     grpc::EnableDefaultHealthCheckService(true);
@@ -310,9 +417,11 @@ int main(int argc, char** argv) {
     // and invoke failed). Referencing the generated health.proto links it into the pool.
     RIGLOC_ASSERT(grpc::health::v1::HealthCheckRequest::descriptor() != nullptr);
     grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-    grpc::ServerBuilder builder;
     int port = 0;
-    builder.AddListeningPort(flags.GetString("listen"), credentials, &port);
+    // Builds and starts the gRPC server on `address` (again after its listener died).
+    auto build_server = [&](const std::string& address) {
+    grpc::ServerBuilder builder;
+    builder.AddListeningPort(address, credentials, &port);
     builder.RegisterService(&service);
     builder.SetMaxReceiveMessageSize(static_cast<int>(flags.GetInt("max-message-mb") << 20));
     // Connection hygiene: a second server on the same port fails instead of sharing it; quiet
@@ -326,24 +435,22 @@ int main(int argc, char** argv) {
     builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000);
     builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
                                static_cast<int>(flags.GetDouble("max-connection-idle") * 1000));
-    std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+    return builder.BuildAndStart();
+    };
+    std::unique_ptr<grpc::Server> server = build_server(flags.GetString("listen"));
     RIGLOC_CHECK_INPUT(server != nullptr && port != 0, "cannot listen on ",
                        flags.GetString("listen"), " (address in use or invalid)");
-    // Health: SERVING unless draining or a localization is past the watchdog's budget.
-    grpc::HealthCheckServiceInterface* health = server->GetHealthCheckService();
-    std::mutex health_mutex;
-    bool draining = false;
-    service.sessions().SetStallCallback([&](bool stalled) {
-      std::lock_guard<std::mutex> lock(health_mutex);
-      health->SetServingStatus(!stalled && !draining);
-    });
+    const std::string bound_address =
+        flags.GetString("listen").substr(0, flags.GetString("listen").rfind(':') + 1) + std::to_string(port);
+    Health health(server->GetHealthCheckService());
+    service.sessions().SetStallCallback([&](bool stalled) { health.SetStalled(stalled); });
     // The callback refers to this scope: removed (waiting for a call in progress) before it
     // ends, on every path.
     struct StallCallbackReset {
       SessionRegistry& sessions;
       ~StallCallbackReset() { sessions.SetStallCallback(nullptr); }
     } reset_stall_callback{service.sessions()};
-    health->SetServingStatus(true);
+    health.SetSaturated(false);
     spdlog::info("rigloc-server listening on {} (port {}, {})", flags.GetString("listen"), port,
                  tls ? (flags.GetString("tls-client-ca").empty() ? "TLS" : "mutual TLS")
                      : "plaintext");
@@ -351,23 +458,45 @@ int main(int argc, char** argv) {
     if (!flags.GetString("port-file").empty())
       WriteFileAtomically(flags.GetString("port-file"), std::to_string(port) + "\n");
 
-    while (!signals.WaitForStop(std::chrono::milliseconds(500))) {
+    // The main loop: readiness follows saturation; a dead listener (open files exhausted) is
+    // replaced by restarting the server once there is room again: its connections close
+    // (sessions detach and stay resumable), and clients reconnect.
+    uint64_t restarts = 0;
+    while (!signals.WaitForStop(std::chrono::milliseconds(200))) {
+      health.SetSaturated(service.Saturated());
+      if (ListenerAlive(port)) continue;
+      spdlog::error("the gRPC listener on port {} is gone ({} of {} open files in use): "
+                    "restarting the server; clients reconnect", port, OpenFiles(), OpenFilesLimit());
+      server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
+      server.reset();
+      while (!signals.stop_requested()) {
+        if (OpenFiles() + 64 < OpenFilesLimit()) {
+          const int previous_port = port;
+          server = build_server(bound_address);
+          if (server && port == previous_port) break;
+          server.reset();
+          port = previous_port;
+        }
+        spdlog::warn("restarting the server on {}: not possible yet ({} of {} open files); retrying",
+                     bound_address, OpenFiles(), OpenFilesLimit());
+        signals.WaitForStop(std::chrono::seconds(1));
+      }
+      if (!server) break;  // stopping
+      health.Rebind(server->GetHealthCheckService());
+      spdlog::warn("server restarted on {} (restart {})", bound_address, ++restarts);
     }
     const auto deadline = std::chrono::steady_clock::now() +
                           std::chrono::microseconds(static_cast<long long>(
                               flags.GetDouble("drain-timeout") * 1e6));
-    {
-      std::lock_guard<std::mutex> lock(health_mutex);
-      draining = true;
-      health->SetServingStatus(false);
-    }
+    health.SetDraining();
     service.StartDrain();
     const bool drained = service.sessions().WaitDrained(deadline - std::chrono::milliseconds(
         static_cast<long long>(flags.GetDouble("drain-timeout") * 200)));
     spdlog::info("sessions {}; shutting down", drained ? "drained" : "not all drained in time");
-    server->Shutdown(std::chrono::system_clock::now() +
-                     std::chrono::duration_cast<std::chrono::system_clock::duration>(
-                         deadline - std::chrono::steady_clock::now()));
+    if (server)
+      server->Shutdown(std::chrono::system_clock::now() +
+                       std::chrono::duration_cast<std::chrono::system_clock::duration>(
+                           deadline - std::chrono::steady_clock::now()));
     service.StopWorkers();
     spdlog::info("stopped");
     return 0;

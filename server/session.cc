@@ -146,14 +146,31 @@ void Session::PostToStrand(bool* posted, std::function<void()> task) {
 
 bool Session::Handle(StreamId stream, const v1::SessionRequest& request) {
   const Clock::time_point arrival = Clock::now();
+  bool owned = false;
+  const char* kind = "other";
   switch (request.message_case()) {
-    case v1::SessionRequest::kFrame: return HandleFrame(stream, request.frame());
-    case v1::SessionRequest::kVio: return HandleVio(stream, request.vio(), arrival);
-    case v1::SessionRequest::kGps: return HandleGps(stream, request.gps());
-    case v1::SessionRequest::kOpen: return HandleOther(stream, "open: the session is already open");
+    case v1::SessionRequest::kFrame:
+      kind = "frame";
+      owned = HandleFrame(stream, request.frame());
+      break;
+    case v1::SessionRequest::kVio:
+      kind = "vio";
+      owned = HandleVio(stream, request.vio(), arrival);
+      break;
+    case v1::SessionRequest::kGps:
+      kind = "gps";
+      owned = HandleGps(stream, request.gps());
+      break;
+    case v1::SessionRequest::kOpen:
+      owned = HandleOther(stream, "open: the session is already open");
+      break;
     default:
-      return HandleOther(stream, "request: no message set (expected frame, vio, gps or close)");
+      owned = HandleOther(stream, "request: no message set (expected frame, vio, gps or close)");
   }
+  if (context_.metrics)
+    context_.metrics->ObserveSessionMessage(
+        kind, std::chrono::duration<double>(Clock::now() - arrival).count());
+  return owned;
 }
 
 bool Session::HandleOther(StreamId stream, const std::string& error) {
@@ -216,7 +233,7 @@ bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
   try {
     RIGLOC_CHECK_INPUT(fix.has_prior(), "gps.prior is missing");
     RIGLOC_CHECK_INPUT(std::isfinite(fix.timestamp()), "gps.timestamp must be finite");
-    prior = PriorFromProto(fix.prior(), context_.geodetic_origin, "gps.prior");
+    prior = PriorFromProto(fix.prior(), context_.maps->Current()->geodetic_origin(), "gps.prior");
   } catch (const InputError& input_error) {
     error = input_error.what();
   }
@@ -247,7 +264,10 @@ void Session::CountDecision(const FusionUpdate& update) {
   if (update.decision == FusionDecision::kAccepted || update.decision == FusionDecision::kRestarted)
     stats_.set_fusion_accepted(stats_.fusion_accepted() + 1);
   if (update.decision == FusionDecision::kGated) stats_.set_fusion_gated(stats_.fusion_gated() + 1);
-  if (update.solve.time_ms > 0) KeepRecent(&solve_ms_, update.solve.time_ms);
+  if (update.solve.time_ms > 0) {
+    KeepRecent(&solve_ms_, update.solve.time_ms);
+    if (context_.metrics) context_.metrics->ObserveWindowSolve(update.solve.time_ms / 1000);
+  }
 }
 
 void Session::LocalizeNext() {
@@ -271,7 +291,9 @@ void Session::LocalizeNext() {
     what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
     const Watchdog::Scope scope(context_.watchdog, what.str());
     const std::function<bool()> cancelled = [this] { return ended_.load(); };
-    result = context_.localizer->Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled);
+    const std::shared_ptr<const ServedMap> served = context_.maps->Current();
+    result = served->localizer().Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled);
+    if (context_.metrics && !ended_) context_.metrics->ObserveLocalization("session", result);
   } catch (const std::exception& error) {  // not expected: the frame was validated
     std::lock_guard<std::mutex> lock(mutex_);
     SendError(std::string("frame (t=") + std::to_string(frame.timestamp) +
@@ -398,7 +420,7 @@ void Session::EndLocked(v1::CloseCode code, const std::string& reason) {
   v1::SessionResponse closed;
   closed.mutable_closed()->set_reason(reason);
   closed.mutable_closed()->set_code(code);
-  closed.mutable_closed()->set_reconnect(code == v1::CLOSE_CODE_DRAINING);
+  closed.mutable_closed()->set_reconnect(code == v1::CLOSE_CODE_DRAINING || code == v1::CLOSE_CODE_MAP_CHANGED);
   *closed.mutable_closed()->mutable_stats() = StatsLocked();
   sink_->Send(std::move(closed));
   sink_->End();

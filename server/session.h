@@ -32,6 +32,8 @@
 #include "core/localizer/localizer.h"
 #include "core/util/executor.h"
 #include "rigloc/v1/rigloc.pb.h"
+#include "server/map_store.h"
+#include "server/metrics.h"
 #include "server/watchdog.h"
 
 namespace rigloc {
@@ -74,11 +76,11 @@ struct SessionOptions {
 
 // What every session shares (owned by the SessionRegistry).
 struct SessionContext {
-  const Localizer* localizer = nullptr;
-  std::optional<Geodetic> geodetic_origin;
+  const MapStore* maps = nullptr;  // each localization runs on the map current at its start
   const SessionOptions* options = nullptr;
   WorkerPool* pool = nullptr;
   Watchdog* watchdog = nullptr;
+  ServerMetrics* metrics = nullptr;  // null: not measured (tests)
 };
 
 class Session : public std::enable_shared_from_this<Session> {

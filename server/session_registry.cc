@@ -56,9 +56,9 @@ std::string PeerAddress(const std::string& peer) {
   return peer.substr(0, colon);
 }
 
-SessionRegistry::SessionRegistry(const Localizer& localizer, std::optional<Geodetic> geodetic_origin,
-                                 SessionOptions options)
-    : localizer_(localizer),
+SessionRegistry::SessionRegistry(const MapStore& maps, SessionOptions options,
+                                 ServerMetrics* metrics)
+    : maps_(maps),
       options_([&] {
         std::string error;
         RIGLOC_CHECK_INPUT(options.IsValid(&error), "session options: ", error);
@@ -66,7 +66,7 @@ SessionRegistry::SessionRegistry(const Localizer& localizer, std::optional<Geode
       }()),
       pool_("session worker", options_.threads, /*max_queued=*/1 << 20,
             LowerPriority(options_.worker_nice)),
-      context_{&localizer_, geodetic_origin, &options_, &pool_, &watchdog_},
+      context_{&maps_, &options_, &pool_, &watchdog_, metrics},
       refusal_log_(std::chrono::seconds(5)) {
   reaper_ = std::thread([this] { Reap(); });
 }
@@ -126,7 +126,8 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
   const std::string& id = request.vehicle_id();
   // Everything about the request is checked before any session is touched.
   std::optional<RigCalibration> rig;
-  LocalizationMode mode = localizer_.options().mode;
+  const LocalizationMode default_mode = maps_.Current()->localizer().options().mode;
+  LocalizationMode mode = default_mode;
   bool return_inliers = true;
   std::string rig_bytes;
   try {
@@ -135,7 +136,7 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
       rig = FromProto(request.rig(), "open.rig");
       request.rig().SerializeToString(&rig_bytes);
     }
-    mode = ModeFromProto(request.options().mode(), localizer_.options().mode, "open.options.mode");
+    mode = ModeFromProto(request.options().mode(), default_mode, "open.options.mode");
     return_inliers = !request.options().has_return_inliers() || request.options().return_inliers();
   } catch (const InputError& error) {
     return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
@@ -324,6 +325,18 @@ void SessionRegistry::StartDrain() {
         [this](const v1::SessionStats& stats) { CountEnded(stats, &drained_); });
 }
 
+size_t SessionRegistry::EndAllForMapChange(const std::string& reason) {
+  std::vector<std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (const auto& [id, session] : sessions_) sessions.push_back(session);
+  }
+  for (const auto& session : sessions)
+    session->EndAfterPendingWork(v1::CLOSE_CODE_MAP_CHANGED, reason,
+                                 [this](const v1::SessionStats& stats) { CountEnded(stats, &map_changed_); });
+  return sessions.size();
+}
+
 bool SessionRegistry::WaitDrained(Clock::time_point deadline) const {
   while (true) {
     bool all_ended = true;
@@ -363,6 +376,7 @@ void SessionRegistry::AddServerStats(v1::ServerStats* out) const {
   out->set_sessions_refused(refused_);
   out->set_sessions_evicted(evicted_);
   out->set_sessions_drained(drained_);
+  out->set_sessions_map_changed(map_changed_);
   out->set_draining(draining_);
   out->set_localizations_overdue(overdue_);
   *out->mutable_session_totals() = totals;

@@ -24,6 +24,7 @@
 #include "core/util/logging.h"
 #include "core/util/strings.h"
 #include "server/credentials.h"  // CheckVehicleId
+#include "server/metrics.h"
 #include "server/session.h"
 #include "server/watchdog.h"
 
@@ -31,9 +32,9 @@ namespace rigloc {
 
 class SessionRegistry {
  public:
-  // Throws InputError for invalid options. `localizer` must outlive the registry.
-  SessionRegistry(const Localizer& localizer, std::optional<Geodetic> geodetic_origin,
-                  SessionOptions options);
+  // Throws InputError for invalid options. `maps` (and `metrics`, which may be null) must
+  // outlive the registry.
+  SessionRegistry(const MapStore& maps, SessionOptions options, ServerMetrics* metrics = nullptr);
   // Ends every session (their streams end), then stops the pool and the reaper.
   ~SessionRegistry();
 
@@ -70,11 +71,15 @@ class SessionRegistry {
   // Waits until every session has ended and the pool is idle, or until `deadline`. True when
   // drained.
   bool WaitDrained(std::chrono::steady_clock::time_point deadline) const;
+  // Ends every session with CLOSE_CODE_MAP_CHANGED once the work on its strand is done (a
+  // forced reload changed the map's frame). Returns how many it ends.
+  size_t EndAllForMapChange(const std::string& reason);
 
   size_t num_sessions() const;
   // Waits until no localization is queued or running (tests).
   void WaitIdle() const { pool_.WaitIdle(); }
   Watchdog& watchdog() { return watchdog_; }
+  ServerMetrics* metrics() const { return context_.metrics; }
   WorkerPool& pool() { return pool_; }
 
   // The session fields of ServerStats (sessions_* and session_totals).
@@ -89,7 +94,7 @@ class SessionRegistry {
       const std::string& peer, const std::vector<std::shared_ptr<Session>>& excluded);
   void Reap();
 
-  const Localizer& localizer_;
+  const MapStore& maps_;
   const SessionOptions options_;
   WorkerPool pool_;
   Watchdog watchdog_;
@@ -100,7 +105,7 @@ class SessionRegistry {
   mutable std::mutex mutex_;  // guards sessions_, the counters, ended_, stalled_
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t opened_ = 0, resumed_ = 0, closed_ = 0, expired_ = 0, refused_ = 0, evicted_ = 0,
-           drained_ = 0;
+           drained_ = 0, map_changed_ = 0;
   uint64_t overdue_ = 0;
   v1::SessionStats ended_;  // the counters of ended sessions, summed
   bool stalled_ = false;

@@ -91,6 +91,7 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>::StartWrite(message);
   }
   void Finish(const grpc::Status& status) override {
+    if (ServerMetrics* metrics = registry_->metrics()) metrics->CountCall("Session", status.error_code());
     grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>::Finish(status);
   }
 

@@ -30,6 +30,7 @@
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
 #include "server/credentials.h"
+#include "tests/server_process.h"
 #include "tests/test_support.h"
 
 extern char** environ;
@@ -37,64 +38,6 @@ extern char** environ;
 namespace rigloc {
 namespace {
 namespace fs = std::filesystem;
-
-// A rigloc-server of its own (the tests that stop it), on a free port unless `listen` is given.
-struct OwnServer {
-  pid_t pid = -1;
-  int port = 0;
-  std::string address;
-  std::string log;  // its stderr
-};
-OwnServer StartOwnServer(const std::vector<std::string>& extra, const std::string& listen = "127.0.0.1:0",
-                         const std::string& map = "", bool wait_for_port = true) {
-  OwnServer server;
-  const std::string dir = test::MakeTempDir("own-server");
-  const std::string port_file = dir + "/port";
-  server.log = dir + "/server.log";
-  const std::string binary = test::BinDir() + "/server/rigloc-server";
-  std::vector<std::string> args = {binary, "--map", map.empty() ? test::GetSmallWorld().map_path : map,
-                                   "--listen", listen, "--port-file", port_file, "--log-level", "info"};
-  // Plaintext unless the test asks for TLS.
-  if (std::find(extra.begin(), extra.end(), "--tls-cert") == extra.end()) args.push_back("--insecure");
-  args.insert(args.end(), extra.begin(), extra.end());
-  std::vector<char*> argv;
-  for (auto& arg : args) argv.push_back(arg.data());
-  argv.push_back(nullptr);
-  posix_spawn_file_actions_t actions;
-  posix_spawn_file_actions_init(&actions);
-  posix_spawn_file_actions_addopen(&actions, 2, server.log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  EXPECT_EQ(posix_spawn(&server.pid, binary.c_str(), &actions, nullptr, argv.data(), environ), 0);
-  posix_spawn_file_actions_destroy(&actions);
-  if (!wait_for_port) return server;
-  for (int i = 0; i < 600 && !fs::exists(port_file); ++i)
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  EXPECT_TRUE(fs::exists(port_file)) << "server did not start";
-  std::ifstream(port_file) >> server.port;
-  server.address = "127.0.0.1:" + std::to_string(server.port);
-  return server;
-}
-// Waits up to `timeout_s` for the process to end: its exit code, -2 when it ended by a signal,
-// -1 when it had not ended (it is then killed).
-int WaitForExit(pid_t pid, double timeout_s, double* seconds = nullptr) {
-  const auto start = std::chrono::steady_clock::now();
-  int status = 0;
-  while (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() < timeout_s) {
-    if (waitpid(pid, &status, WNOHANG) == pid) {
-      if (seconds) *seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-      return WIFEXITED(status) ? WEXITSTATUS(status) : -2;
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
-  kill(pid, SIGKILL);
-  waitpid(pid, &status, 0);
-  return -1;
-}
-std::string ReadAll(const std::string& path) {
-  std::ifstream in(path);
-  std::stringstream text;
-  text << in.rdbuf();
-  return text.str();
-}
 
 class ServerTest : public ::testing::Test {
  protected:
@@ -767,8 +710,15 @@ TEST_F(ServerTest, SigtermDuringTheMapLoadIsNotLost) {
   const std::string fifo = dir + "/map.rlm";
   ASSERT_EQ(mkfifo(fifo.c_str(), 0600), 0);
   OwnServer server = StartOwnServer({}, "127.0.0.1:0", fifo, /*wait_for_port=*/false);
-  const int fd = ::open(fifo.c_str(), O_WRONLY);  // returns once the server opened it to read
-  ASSERT_GE(fd, 0);
+  // Opens once the server opened it to read (polled: a server that never reads fails the test
+  // instead of hanging it).
+  int fd = -1;
+  for (int i = 0; i < 600 && fd < 0; ++i) {
+    fd = ::open(fifo.c_str(), O_WRONLY | O_NONBLOCK);
+    if (fd < 0) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_GE(fd, 0) << ReadAll(server.log);
+  fcntl(fd, F_SETFL, fcntl(fd, F_GETFL) & ~O_NONBLOCK);
   kill(server.pid, SIGTERM);
   std::this_thread::sleep_for(std::chrono::milliseconds(200));
   const std::string bytes = ReadAll(test::GetSmallWorld().map_path);
@@ -869,8 +819,14 @@ TEST_F(ServerTest, TlsAndPerVehicleTokens) {
   EXPECT_NE(test::RunCommand(client + "stats" + vehicle, &output), 0);
   EXPECT_NE(output.find("needs the operator role"), std::string::npos) << output;
   EXPECT_NE(output.find("gRPC code 7"), std::string::npos) << output;  // PERMISSION_DENIED
+  EXPECT_NE(test::RunCommand(client + "reload" + vehicle, &output), 0);
+  EXPECT_NE(output.find("ReloadMap: credential"), std::string::npos) << output;
+  EXPECT_NE(output.find("needs the operator role"), std::string::npos) << output;
   EXPECT_EQ(test::RunCommand(client + "stats" + tls + " --token-file " + dir + "/operator.token", &output), 0)
       << output;
+  EXPECT_EQ(test::RunCommand(client + "reload" + tls + " --token-file " + dir + "/operator.token", &output), 0)
+      << output;
+  EXPECT_NE(output.find("generation 2"), std::string::npos) << output;
   const std::string query = " --query " + test::GetSmallWorld().folder + "/queries/sunny --max-frames 2 --speed 0 --linger 0.2 --out-dir " + dir;
   EXPECT_EQ(test::RunCommand(client + "session --vehicle car-1" + query + vehicle, &output), 0) << output;
   EXPECT_NE(test::RunCommand(client + "session --vehicle car-2" + query + vehicle, &output), 0);

@@ -76,9 +76,12 @@ class SessionTest : public ::testing::Test {
     // spdlog's registry is a function-local static inside its library, which TSan does not see
     // initialized; made here, before any thread logs (as the server's main does).
     spdlog::default_logger_raw();
-    localizer_ = new Localizer(test::GetSmallWorld().map, LocalizerOptions());
+    const Map& map = test::GetSmallWorld().map;
+    maps_ = new MapStore(std::make_shared<const ServedMap>(
+        std::shared_ptr<const Map>(&map, [](const Map*) {}), LocalizerOptions(), "small.rlm",
+        "small", FileStamp(), 1));
   }
-  static void TearDownTestSuite() { delete localizer_; }
+  static void TearDownTestSuite() { delete maps_; }
 
   // A session opened by a stream of its own (as SessionStream does).
   struct Opened : SessionRegistry::OpenResult {
@@ -123,12 +126,12 @@ class SessionTest : public ::testing::Test {
     }
   }
 
-  static Localizer* localizer_;
+  static MapStore* maps_;
 };
-Localizer* SessionTest::localizer_ = nullptr;
+MapStore* SessionTest::maps_ = nullptr;
 
 TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
-  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*maps_, SessionOptions());
   auto sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("car-1"), sink);
   ASSERT_TRUE(opened.session) << opened.error;
@@ -160,7 +163,7 @@ TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
 TEST_F(SessionTest, FrameFloodIsDroppedNotQueued) {
   SessionOptions options;
   options.threads = 1;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   auto sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("flood"), sink);
   ASSERT_TRUE(opened.session);
@@ -176,7 +179,7 @@ TEST_F(SessionTest, FrameFloodIsDroppedNotQueued) {
 }
 
 TEST_F(SessionTest, ResumeKeepsTheFusionState) {
-  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*maps_, SessionOptions());
   auto first = std::make_shared<RecordingSink>();
   auto opened = Open(manager, OpenRequest("car-2"), first);
   ASSERT_TRUE(opened.session);
@@ -217,7 +220,7 @@ TEST_F(SessionTest, ResumeKeepsTheFusionState) {
 TEST_F(SessionTest, IdleSessionsExpire) {
   SessionOptions options;
   options.idle_timeout_s = 5;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   auto attached = std::make_shared<RecordingSink>();
   auto detached = std::make_shared<RecordingSink>();
   const auto a = Open(manager, OpenRequest("attached"), attached);
@@ -239,7 +242,7 @@ TEST_F(SessionTest, IdleSessionsExpire) {
 }
 
 TEST_F(SessionTest, BadMessagesAreReportedAndTheSessionGoesOn) {
-  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*maps_, SessionOptions());
   auto sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("car-3"), sink);
   ASSERT_TRUE(opened.session);
@@ -263,8 +266,8 @@ TEST_F(SessionTest, BadMessagesAreReportedAndTheSessionGoesOn) {
   request.mutable_gps()->mutable_prior()->set_position_uncertainty_m(-3);
   bad.push_back({request, "gps.prior"});
   request.Clear();
-  request.mutable_gps()->mutable_prior()->mutable_geodetic()->set_latitude_deg(10);
-  bad.push_back({request, "no geodetic origin"});
+  request.mutable_gps()->mutable_prior()->mutable_geodetic()->set_latitude_deg(95);
+  bad.push_back({request, "latitude must be within"});
   request.Clear();
   bad.push_back({request, "no message set"});
   request.Clear();
@@ -291,7 +294,7 @@ TEST_F(SessionTest, BadMessagesAreReportedAndTheSessionGoesOn) {
 TEST_F(SessionTest, BadOpenRequestsAndTheSessionLimit) {
   SessionOptions options;
   options.max_sessions = 1;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   v1::OpenSession open = OpenRequest("");
   auto result = Open(manager, open, std::make_shared<RecordingSink>());
   EXPECT_EQ(result.error_code, grpc::StatusCode::INVALID_ARGUMENT);
@@ -320,7 +323,7 @@ TEST_F(SessionTest, BadOpenRequestsAndTheSessionLimit) {
 TEST_F(SessionTest, ReleasedDeferredFrameIsDecidedOnTheStrandAndReported) {
   SessionOptions options;
   options.threads = 1;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   auto sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("deferred"), sink);
   ASSERT_TRUE(opened.session) << opened.error;
@@ -359,7 +362,7 @@ TEST_F(SessionTest, ReleasedDeferredFrameIsDecidedOnTheStrandAndReported) {
 TEST_F(SessionTest, ARefusedOpenEvictsNobody) {
   SessionOptions options;
   options.max_sessions = 2;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   const auto parked = Open(manager, OpenRequest("parked"), std::make_shared<RecordingSink>(), "ipv4:10.0.0.1");
   ASSERT_TRUE(parked.session);
   parked.session->Detach(parked.stream);
@@ -386,7 +389,7 @@ TEST_F(SessionTest, ARefusedOpenEvictsNobody) {
 TEST_F(SessionTest, AHeldLocalizationIsDecidedBeforeANewerQueuedFrame) {
   SessionOptions options;
   options.threads = 1;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   auto sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("ordered"), sink);
   ASSERT_TRUE(opened.session);
@@ -417,7 +420,7 @@ TEST_F(SessionTest, AHeldLocalizationIsDecidedBeforeANewerQueuedFrame) {
 TEST_F(SessionTest, ImplausibleVioIsRefusedAndOtherVehiclesGoOn) {
   SessionOptions options;
   options.threads = 1;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   auto sink = std::make_shared<RecordingSink>(), other_sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("jumpy"), sink);
   const auto other = Open(manager, OpenRequest("steady"), other_sink);
@@ -444,7 +447,7 @@ TEST_F(SessionTest, ImplausibleVioIsRefusedAndOtherVehiclesGoOn) {
 
 // A stream that was taken over can no longer feed or close the vehicle's session.
 TEST_F(SessionTest, TakenOverStreamIsRefused) {
-  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*maps_, SessionOptions());
   auto old_sink = std::make_shared<RecordingSink>(), new_sink = std::make_shared<RecordingSink>();
   const auto old_stream = Open(manager, OpenRequest("car-9"), old_sink);
   ASSERT_TRUE(old_stream.session);
@@ -478,7 +481,7 @@ TEST_F(SessionTest, AbandonedSessionsDoNotKeepANewVehicleOut) {
   options.max_sessions = 1000;
   options.max_sessions_per_peer = 1000;
   options.detached_timeout_s = 2;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   for (int k = 0; k < 1000; ++k) {
     const auto opened = Open(manager, OpenRequest("abandoned-" + std::to_string(k)),
                              std::make_shared<RecordingSink>(), "ipv4:10.0.0.1");
@@ -499,7 +502,7 @@ TEST_F(SessionTest, AbandonedSessionsDoNotKeepANewVehicleOut) {
   // Attached sessions of one peer: its share is capped, other peers still get in.
   SessionOptions per_peer;
   per_peer.max_sessions_per_peer = 3;
-  SessionRegistry limited(*localizer_, std::nullopt, per_peer);
+  SessionRegistry limited(*maps_, per_peer);
   for (int k = 0; k < 3; ++k)
     ASSERT_TRUE(Open(limited, OpenRequest("p" + std::to_string(k)), std::make_shared<RecordingSink>(),
                      "ipv4:10.0.0.1").session);
@@ -513,7 +516,7 @@ TEST_F(SessionTest, AbandonedSessionsDoNotKeepANewVehicleOut) {
 // Draining: a frame in flight is finished and answered, then the session is closed with
 // DRAINING and reconnect = true; new sessions are refused UNAVAILABLE.
 TEST_F(SessionTest, DrainFinishesFramesThenClosesWithReconnect) {
-  SessionRegistry manager(*localizer_, std::nullopt, SessionOptions());
+  SessionRegistry manager(*maps_, SessionOptions());
   auto sink = std::make_shared<RecordingSink>();
   const auto opened = Open(manager, OpenRequest("drained"), sink);
   ASSERT_TRUE(opened.session);
@@ -540,7 +543,7 @@ TEST_F(SessionTest, DrainFinishesFramesThenClosesWithReconnect) {
 TEST_F(SessionTest, WatchdogReportsOverdueLocalizations) {
   SessionOptions options;
   options.localization_budget_s = 1;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   std::vector<bool> calls;
   manager.SetStallCallback([&](bool stalled) { calls.push_back(stalled); });
   const auto now = std::chrono::steady_clock::now();
@@ -666,7 +669,7 @@ TEST_F(SessionTest, ConcurrentStreamsTakeOversAndTheReaper) {
   options.threads = 2;
   options.idle_timeout_s = 0.05;
   options.detached_timeout_s = 0.02;
-  SessionRegistry manager(*localizer_, std::nullopt, options);
+  SessionRegistry manager(*maps_, options);
   std::atomic<bool> stop{false};
   std::atomic<size_t> opens{0};
   std::vector<std::shared_ptr<RecordingSink>> sinks[4];

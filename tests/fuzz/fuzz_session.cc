@@ -29,8 +29,11 @@ rigloc::SessionOptions OneWorker() {
 }
 
 rigloc::SessionRegistry& Manager() {
-  static const rigloc::Localizer localizer(rigloc::fuzz::GetTinyWorld().map, rigloc::LocalizerOptions());
-  static rigloc::SessionRegistry manager(localizer, std::nullopt, OneWorker());
+  const rigloc::Map& map = rigloc::fuzz::GetTinyWorld().map;
+  static const rigloc::MapStore maps(std::make_shared<const rigloc::ServedMap>(
+      std::shared_ptr<const rigloc::Map>(&map, [](const rigloc::Map*) {}), rigloc::LocalizerOptions(),
+      "tiny.rlm", "tiny", rigloc::FileStamp(), 1));
+  static rigloc::SessionRegistry manager(maps, OneWorker());
   return manager;
 }
 

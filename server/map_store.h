@@ -1,0 +1,80 @@
+// The map a server serves, and its replacement without downtime (docs/API.md, "Map reload").
+//
+// A ServedMap is immutable once built: the map, its localizer (with the co-visibility index),
+// its description (MapInfo with id and generation) and its frame. The MapStore holds the current
+// one; every call takes a reference at its start (Current) and keeps it to its end, so a reload
+// (Swap) lets calls in flight finish on the old map, which is freed by whoever drops the last
+// reference. Ownership: the store's pointer is guarded by its mutex; the maps are shared
+// read-only.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+
+#include "core/geometry/geodetic.h"
+#include "core/localizer/localizer.h"
+#include "core/map/map.h"
+#include "rigloc/v1/rigloc.pb.h"
+
+namespace rigloc {
+
+// Identifies the bytes of a file: a changed file has another size or modification time.
+struct FileStamp {
+  uint64_t size = 0;
+  int64_t mtime_ns = 0;
+  bool operator==(const FileStamp& other) const {
+    return size == other.size && mtime_ns == other.mtime_ns;
+  }
+};
+// Throws InputError naming `path` when it cannot be read.
+FileStamp StampOfFile(const std::string& path);
+
+class ServedMap {
+ public:
+  // Reads a map file (throws InputError naming the file and what is wrong with it) and builds
+  // its localizer.
+  static std::shared_ptr<const ServedMap> Load(const std::string& path,
+                                               const LocalizerOptions& options,
+                                               uint64_t generation);
+  // A map already in memory (tests, benches); `id` names it.
+  ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& options, std::string path,
+            std::string id, FileStamp stamp, uint64_t generation);
+
+  const Map& map() const { return *map_; }
+  const Localizer& localizer() const { return localizer_; }
+  const std::optional<Geodetic>& geodetic_origin() const { return geodetic_origin_; }
+  // What a reload compares: the geodetic origin ("none" for a map in a local frame).
+  const std::string& frame() const { return frame_; }
+  const std::string& id() const { return id_; }
+  const std::string& path() const { return path_; }
+  const FileStamp& stamp() const { return stamp_; }
+  uint64_t generation() const { return generation_; }
+  // With map_path reduced to the file's name and source.* metadata to file names.
+  const v1::MapInfo& info() const { return info_; }
+
+ private:
+  std::shared_ptr<const Map> map_;
+  Localizer localizer_;  // refers to *map_
+  std::optional<Geodetic> geodetic_origin_;
+  std::string frame_, id_, path_;
+  FileStamp stamp_;
+  uint64_t generation_ = 0;
+  v1::MapInfo info_;
+};
+
+class MapStore {
+ public:
+  explicit MapStore(std::shared_ptr<const ServedMap> initial);
+  std::shared_ptr<const ServedMap> Current() const;
+  // Serves `next` from now on; returns the previous map.
+  std::shared_ptr<const ServedMap> Swap(std::shared_ptr<const ServedMap> next);
+
+ private:
+  mutable std::mutex mutex_;  // guards current_
+  std::shared_ptr<const ServedMap> current_;
+};
+
+}  // namespace rigloc

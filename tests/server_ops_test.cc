@@ -1,0 +1,498 @@
+// Operating a server (docs/API.md, "Map reload", "Metrics", "Health"): a map swapped in under
+// load without a failed call, SIGHUP reloading a changed map file, the metrics scraped by a real
+// Prometheus server, readiness off while Localize calls are refused for lack of room, and the
+// server accepting again after a flood of connections exhausted its open files.
+#include <arpa/inet.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
+#include <unistd.h>
+#include <fcntl.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <thread>
+
+#include "core/map/map_file.h"
+#include "grpc/health/v1/health.grpc.pb.h"
+#include "proto/convert.h"
+#include "rigloc/v1/rigloc.grpc.pb.h"
+#include "tests/server_process.h"
+#include "tests/test_support.h"
+
+extern char** environ;
+
+namespace rigloc {
+namespace {
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+std::unique_ptr<v1::Localization::Stub> Stub(const std::string& address) {
+  grpc::ChannelArguments arguments;
+  arguments.SetMaxSendMessageSize(64 << 20);
+  // A channel of its own per stub: tests that need concurrent connections get them.
+  arguments.SetInt("rigloc.test.channel", rand());
+  return v1::Localization::NewStub(
+      grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), arguments));
+}
+
+std::chrono::system_clock::time_point In(double seconds) {
+  return std::chrono::system_clock::now() + std::chrono::milliseconds(static_cast<long>(seconds * 1000));
+}
+
+v1::LocalizeRequest GoodRequest(size_t i) {
+  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  v1::LocalizeRequest request;
+  ToProto(traversal.rig, request.mutable_rig());
+  ToProto(traversal.frames[i % 5], request.mutable_frame());
+  return request;
+}
+
+grpc::Status Reload(const std::string& address, const std::string& file, bool force,
+                    v1::ReloadMapResponse* response) {
+  grpc::ClientContext context;
+  context.set_deadline(In(60));
+  v1::ReloadMapRequest request;
+  request.set_map_file(file);
+  request.set_force(force);
+  return Stub(address)->ReloadMap(&context, request, response);
+}
+
+v1::MapInfo MapInfoOf(const std::string& address) {
+  grpc::ClientContext context;
+  context.set_deadline(In(10));
+  v1::MapInfo info;
+  EXPECT_TRUE(Stub(address)->GetMapInfo(&context, v1::GetMapInfoRequest(), &info).ok());
+  return info;
+}
+
+// The small world's map with its metadata changed by `change`, written to `path`.
+void WriteVariant(const std::string& path, const std::function<void(Map&)>& change) {
+  Map map = ReadMapFile(test::GetSmallWorld().map_path);
+  change(map);
+  WriteMapFile(path, map);
+}
+
+// An HTTP GET on loopback: the status code (0 when nothing answered) and the body.
+int HttpGet(int port, const std::string& target, std::string* body) {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_port = htons(static_cast<uint16_t>(port));
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  if (connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0) {
+    close(fd);
+    return 0;
+  }
+  const std::string request = "GET " + target + " HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n";
+  if (send(fd, request.data(), request.size(), 0) != static_cast<ssize_t>(request.size())) {
+    close(fd);
+    return 0;
+  }
+  std::string response;
+  char buffer[4096];
+  for (ssize_t n; (n = recv(fd, buffer, sizeof(buffer), 0)) > 0;) response.append(buffer, static_cast<size_t>(n));
+  close(fd);
+  int code = 0;
+  if (std::sscanf(response.c_str(), "HTTP/%*s %d", &code) != 1) return 0;
+  const size_t end = response.find("\r\n\r\n");
+  *body = end == std::string::npos ? "" : response.substr(end + 4);
+  return code;
+}
+
+int FreePort() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
+  socklen_t length = sizeof(address);
+  getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
+  close(fd);
+  return ntohs(address.sin_port);
+}
+
+std::string UrlEncode(const std::string& text) {
+  std::string out;
+  for (const unsigned char c : text) {
+    if (std::isalnum(c) || c == '_' || c == '.' || c == '-') {
+      out += static_cast<char>(c);
+    } else {
+      char hex[4];
+      std::snprintf(hex, sizeof(hex), "%%%02X", c);
+      out += hex;
+    }
+  }
+  return out;
+}
+
+// Kills a test's server and joins its client threads when the test ends early (a failed
+// ASSERT), so that neither outlives it.
+struct Cleanup {
+  pid_t pid = -1;
+  std::atomic<bool>* stop = nullptr;
+  std::vector<std::thread>* threads = nullptr;
+  ~Cleanup() {
+    if (stop) *stop = true;
+    if (threads)
+      for (auto& thread : *threads)
+        if (thread.joinable()) thread.join();
+    if (pid > 0 && kill(pid, 0) == 0) {
+      kill(pid, SIGKILL);
+      WaitForExit(pid, 10);
+    }
+  }
+};
+
+void StopServer(const OwnServer& server) {
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 30), 0) << ReadAll(server.log);
+}
+
+// ReloadMap under load: four clients localize back to back while maps are swapped in; not one
+// call fails and every answer is a localization (no answer comes from a half-loaded map). A
+// corrupt file, a file in another frame, a path and a missing file are refused with the reason
+// and the served map stays; forced, the map in another frame ends the open session with
+// CLOSE_CODE_MAP_CHANGED.
+TEST(ServerOpsTest, ReloadMapSwapsUnderLoadWithoutAFailedCall) {
+  const std::string dir = test::MakeTempDir("reload");
+  fs::copy_file(test::GetSmallWorld().map_path, dir + "/map.rlm");
+  WriteVariant(dir + "/rebuilt.rlm", [](Map& map) { map.metadata["build.note"] = "rebuilt"; });
+  WriteVariant(dir + "/elsewhere.rlm", [](Map& map) { map.metadata["geo.origin"] = "47.1 8.5 400"; });
+  {
+    const std::string bytes = ReadAll(dir + "/map.rlm");
+    std::ofstream(dir + "/corrupt.rlm", std::ios::binary) << bytes.substr(0, bytes.size() / 2);
+  }
+  OwnServer server = StartOwnServer({"--threads", "2", "--log-level", "info"}, "127.0.0.1:0", dir + "/map.rlm");
+  ASSERT_GT(server.port, 0);
+  Cleanup cleanup{server.pid};
+  const v1::MapInfo first = MapInfoOf(server.address);
+  EXPECT_EQ(first.generation(), 1u);
+  EXPECT_EQ(first.map_id().size(), 16u);
+
+  std::atomic<bool> stop{false};
+  std::atomic<int> calls{0}, failed{0}, not_localized{0};
+  std::vector<std::thread> clients;
+  Cleanup join_clients{-1, &stop, &clients};
+  for (int k = 0; k < 4; ++k)
+    clients.emplace_back([&, k] {
+      auto stub = Stub(server.address);
+      for (size_t i = static_cast<size_t>(k); !stop; ++i) {
+        grpc::ClientContext context;
+        context.set_deadline(In(30));
+        v1::LocalizeResponse response;
+        const grpc::Status status = stub->Localize(&context, GoodRequest(i), &response);
+        ++calls;
+        if (!status.ok()) ++failed;
+        else if (response.status() != v1::LOCALIZATION_STATUS_LOCALIZED) ++not_localized;
+      }
+    });
+  uint64_t generation = 1;
+  for (const char* file : {"rebuilt.rlm", "map.rlm", "rebuilt.rlm", ""}) {
+    v1::ReloadMapResponse response;
+    const grpc::Status status = Reload(server.address, file, false, &response);
+    ASSERT_TRUE(status.ok()) << file << ": " << status.error_message();
+    EXPECT_EQ(response.previous_generation(), generation);
+    EXPECT_EQ(response.map().generation(), ++generation);
+    EXPECT_EQ(response.map().map_path(), *file ? file : "rebuilt.rlm");
+  }
+  const std::string rebuilt_id = MapInfoOf(server.address).map_id();
+  EXPECT_NE(rebuilt_id, first.map_id());
+  EXPECT_EQ(MapInfoOf(server.address).generation(), generation);
+
+  // Refusals: the reason named, the served map unchanged.
+  const std::pair<const char*, std::pair<grpc::StatusCode, const char*>> refused[] = {
+      {"corrupt.rlm", {grpc::StatusCode::FAILED_PRECONDITION, "corrupt.rlm"}},
+      {"elsewhere.rlm", {grpc::StatusCode::FAILED_PRECONDITION, "another frame"}},
+      {"missing.rlm", {grpc::StatusCode::FAILED_PRECONDITION, "No such file"}},
+      {"../map.rlm", {grpc::StatusCode::INVALID_ARGUMENT, "without '/'"}},
+      {"..", {grpc::StatusCode::INVALID_ARGUMENT, "file name"}}};
+  for (const auto& [file, expected] : refused) {
+    v1::ReloadMapResponse response;
+    const grpc::Status status = Reload(server.address, file, false, &response);
+    EXPECT_EQ(status.error_code(), expected.first) << file << ": " << status.error_message();
+    EXPECT_NE(status.error_message().find(expected.second), std::string::npos) << status.error_message();
+    EXPECT_EQ(status.error_message().find(dir), std::string::npos) << "server path in: " << status.error_message();
+  }
+  stop = true;
+  for (auto& client : clients) client.join();
+  EXPECT_GT(calls.load(), 20);
+  EXPECT_EQ(failed.load(), 0);
+  EXPECT_EQ(not_localized.load(), 0);
+  EXPECT_EQ(MapInfoOf(server.address).generation(), generation);
+  EXPECT_EQ(MapInfoOf(server.address).map_id(), rebuilt_id);
+
+  // A session, then the forced change of frame.
+  grpc::ClientContext session_context;
+  session_context.set_deadline(In(60));
+  auto stub = Stub(server.address);
+  auto stream = stub->Session(&session_context);
+  v1::SessionRequest open;
+  open.mutable_open()->set_vehicle_id("car-1");
+  ToProto(test::GetSmallWorld().world.queries[0].traversal.rig, open.mutable_open()->mutable_rig());
+  ASSERT_TRUE(stream->Write(open));
+  v1::SessionResponse response;
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(response.has_opened());
+  v1::ReloadMapResponse forced;
+  const grpc::Status status = Reload(server.address, "elsewhere.rlm", true, &forced);
+  ASSERT_TRUE(status.ok()) << status.error_message();
+  EXPECT_EQ(forced.sessions_ended(), 1u);
+  bool closed = false;
+  while (stream->Read(&response))
+    if (response.has_closed()) {
+      closed = true;
+      EXPECT_EQ(response.closed().code(), v1::CLOSE_CODE_MAP_CHANGED);
+      EXPECT_TRUE(response.closed().reconnect());
+    }
+  EXPECT_TRUE(closed);
+  stream->Finish();
+  StopServer(server);
+}
+
+// SIGHUP reloads the map file when it changed on disk (replaced atomically, as a deploy does),
+// and leaves it when it did not.
+TEST(ServerOpsTest, SighupReloadsAChangedMapFile) {
+  const std::string dir = test::MakeTempDir("sighup");
+  fs::copy_file(test::GetSmallWorld().map_path, dir + "/map.rlm");
+  OwnServer server = StartOwnServer({"--log-level", "info"}, "127.0.0.1:0", dir + "/map.rlm");
+  ASSERT_GT(server.port, 0);
+  Cleanup cleanup{server.pid};
+  const std::string id = MapInfoOf(server.address).map_id();
+  kill(server.pid, SIGHUP);
+  for (int i = 0; i < 100 && ReadAll(server.log).find("unchanged") == std::string::npos; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_NE(ReadAll(server.log).find("unchanged"), std::string::npos) << ReadAll(server.log);
+  EXPECT_EQ(MapInfoOf(server.address).generation(), 1u);
+
+  WriteVariant(dir + "/map.rlm", [](Map& map) { map.metadata["build.note"] = "new survey"; });
+  kill(server.pid, SIGHUP);
+  v1::MapInfo info;
+  for (int i = 0; i < 200; ++i) {
+    info = MapInfoOf(server.address);
+    if (info.generation() == 2) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_EQ(info.generation(), 2u) << ReadAll(server.log);
+  EXPECT_NE(info.map_id(), id);
+  EXPECT_EQ(info.metadata().at("build.note"), "new survey");
+  StopServer(server);
+}
+
+// A Prometheus server (Debian's) scrapes --metrics-listen every second; its query API shows the
+// counters and histograms following the traffic sent.
+TEST(ServerOpsTest, PrometheusScrapesTheMetrics) {
+  const std::string prometheus = "/usr/bin/prometheus";
+  ASSERT_TRUE(fs::exists(prometheus)) << "Debian's prometheus package is needed (scripts/install_deps.sh)";
+  const std::string dir = test::MakeTempDir("prometheus");
+  OwnServer server = StartOwnServer({"--metrics-listen", "127.0.0.1:0", "--metrics-port-file",
+                                     dir + "/metrics-port", "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  Cleanup cleanup{server.pid};
+  int metrics_port = 0;
+  std::ifstream(dir + "/metrics-port") >> metrics_port;
+  ASSERT_GT(metrics_port, 0);
+  std::string body;
+  ASSERT_EQ(HttpGet(metrics_port, "/metrics", &body), 200);
+  EXPECT_NE(body.find("rigloc_map_generation 1"), std::string::npos) << body;
+
+  const int prometheus_port = FreePort();
+  std::ofstream(dir + "/prometheus.yml")
+      << "global:\n  scrape_interval: 1s\n  evaluation_interval: 1s\n"
+      << "scrape_configs:\n  - job_name: rigloc\n    static_configs:\n"
+      << "      - targets: ['127.0.0.1:" << metrics_port << "']\n";
+  std::vector<std::string> args = {prometheus, "--config.file=" + dir + "/prometheus.yml",
+                                   "--storage.tsdb.path=" + dir + "/data",
+                                   "--web.listen-address=127.0.0.1:" + std::to_string(prometheus_port)};
+  std::vector<char*> argv;
+  for (auto& arg : args) argv.push_back(arg.data());
+  argv.push_back(nullptr);
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  const std::string prometheus_log = dir + "/prometheus.log";
+  posix_spawn_file_actions_addopen(&actions, 2, prometheus_log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  pid_t prometheus_pid = -1;
+  ASSERT_EQ(posix_spawn(&prometheus_pid, prometheus.c_str(), &actions, nullptr, argv.data(), environ), 0);
+  posix_spawn_file_actions_destroy(&actions);
+  Cleanup stop_prometheus{prometheus_pid};
+
+  // The value of an instant query (its single sample), or -1 when there is none yet.
+  auto query = [&](const std::string& promql) {
+    std::string json;
+    if (HttpGet(prometheus_port, "/api/v1/query?query=" + UrlEncode(promql), &json) != 200) return -1.0;
+    const size_t value = json.rfind("\"value\":[");
+    if (value == std::string::npos) return -1.0;
+    const size_t quote = json.find(",\"", value);
+    return quote == std::string::npos ? -1.0 : std::atof(json.c_str() + quote + 2);
+  };
+  auto wait_for = [&](const std::string& promql, double expected) {
+    double value = -1;
+    for (int i = 0; i < 300 && value != expected; ++i) {
+      value = query(promql);
+      if (value != expected) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+    return value;
+  };
+  EXPECT_EQ(wait_for("up{job=\"rigloc\"}", 1), 1) << ReadAll(prometheus_log);
+
+  auto localize = [&](int n) {
+    auto stub = Stub(server.address);
+    for (int i = 0; i < n; ++i) {
+      grpc::ClientContext context;
+      v1::LocalizeResponse response;
+      ASSERT_TRUE(stub->Localize(&context, GoodRequest(static_cast<size_t>(i)), &response).ok());
+    }
+  };
+  localize(3);
+  {
+    grpc::ClientContext context;
+    v1::LocalizeResponse response;
+    v1::LocalizeRequest bad = GoodRequest(0);
+    bad.mutable_frame()->mutable_cameras()->RemoveLast();
+    EXPECT_EQ(Stub(server.address)->Localize(&context, bad, &response).error_code(),
+              grpc::StatusCode::INVALID_ARGUMENT);
+  }
+  std::string output;
+  ASSERT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + server.address +
+                                 " --vehicle car-1 --query " + test::GetSmallWorld().folder +
+                                 "/queries/sunny --max-frames 3 --speed 0 --linger 0.3 --out-dir " + dir,
+                             &output),
+            0)
+      << output;
+  const std::string localize_ok = "sum(rigloc_rpc_calls_total{rpc=\"Localize\",code=\"OK\"})";
+  EXPECT_EQ(wait_for(localize_ok, 3), 3);
+  EXPECT_EQ(wait_for("sum(rigloc_rpc_calls_total{rpc=\"Localize\",code=\"INVALID_ARGUMENT\"})", 1), 1);
+  EXPECT_EQ(wait_for("sum(rigloc_localization_stage_seconds_count{source=\"unary\",stage=\"ransac\"})", 3), 3);
+  EXPECT_EQ(wait_for("sum(rigloc_session_events_total{event=\"opened\"})", 1), 1);
+  EXPECT_EQ(wait_for("sum(rigloc_session_events_total{event=\"closed\"})", 1), 1);
+  EXPECT_EQ(wait_for("sum(rigloc_session_frames_total{outcome=\"received\"})", 3), 3);
+  EXPECT_EQ(wait_for("sum(rigloc_rpc_calls_total{rpc=\"Session\",code=\"OK\"})", 1), 1);
+  EXPECT_GT(query("sum(rigloc_session_message_seconds_count{kind=\"vio\"})"), 0);
+  EXPECT_GT(query("sum(rigloc_localizations_total{source=\"session\"})"), 0);
+  EXPECT_EQ(query("rigloc_map_generation"), 1);
+  // The counters move with the next traffic.
+  localize(4);
+  EXPECT_EQ(wait_for(localize_ok, 7), 7);
+  EXPECT_EQ(wait_for("sum(rigloc_localizations_total{source=\"unary\",status=\"localized\"})", 7), 7);
+
+  kill(prometheus_pid, SIGTERM);
+  EXPECT_GE(WaitForExit(prometheus_pid, 30), 0);
+  StopServer(server);
+}
+
+// Readiness: while Localize calls are refused for lack of room, health is NOT_SERVING (a load
+// balancer sends new calls elsewhere); it is SERVING again once the load is gone.
+TEST(ServerOpsTest, ReadinessIsOffWhileSaturated) {
+  OwnServer server = StartOwnServer({"--threads", "1", "--max-queued-requests", "2", "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  Cleanup cleanup{server.pid};
+  // Heavy calls: the frame's features repeated, matched exhaustively.
+  v1::LocalizeRequest request = GoodRequest(0);
+  request.mutable_options()->set_mode(v1::LOCALIZATION_MODE_EXHAUSTIVE);
+  for (auto& camera : *request.mutable_frame()->mutable_cameras()) {
+    const auto keypoints = camera.keypoints();
+    const std::string descriptors = camera.descriptors();
+    for (int copy = 0; copy < 8; ++copy) {
+      camera.mutable_keypoints()->Add(keypoints.begin(), keypoints.end());
+      camera.mutable_descriptors()->append(descriptors);
+    }
+  }
+  auto health = grpc::health::v1::Health::NewStub(
+      grpc::CreateChannel(server.address, grpc::InsecureChannelCredentials()));
+  auto serving = [&] {
+    grpc::ClientContext context;
+    context.set_deadline(In(5));
+    grpc::health::v1::HealthCheckResponse response;
+    return health->Check(&context, grpc::health::v1::HealthCheckRequest(), &response).ok() &&
+           response.status() == grpc::health::v1::HealthCheckResponse::SERVING;
+  };
+  EXPECT_TRUE(serving());
+  std::atomic<bool> stop{false};
+  std::atomic<int> refused{0}, other{0};
+  std::vector<std::thread> clients;
+  Cleanup join_clients{-1, &stop, &clients};
+  for (int k = 0; k < 12; ++k)
+    clients.emplace_back([&] {
+      auto stub = Stub(server.address);
+      while (!stop) {
+        grpc::ClientContext context;
+        context.set_deadline(In(60));
+        v1::LocalizeResponse response;
+        const grpc::Status status = stub->Localize(&context, request, &response);
+        if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED &&
+            status.error_message().find("retry") != std::string::npos)
+          ++refused;
+        else if (!status.ok())
+          ++other;
+      }
+    });
+  bool seen_not_serving = false;
+  const auto until = Clock::now() + std::chrono::seconds(20);
+  while (!seen_not_serving && Clock::now() < until) {
+    seen_not_serving = !serving();
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  stop = true;
+  for (auto& client : clients) client.join();
+  EXPECT_GT(refused.load(), 0);
+  EXPECT_EQ(other.load(), 0);
+  EXPECT_TRUE(seen_not_serving) << "health stayed SERVING while calls were refused";
+  bool serving_again = false;
+  for (int i = 0; i < 100 && !serving_again; ++i) {
+    serving_again = serving();
+    if (!serving_again) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_TRUE(serving_again) << ReadAll(server.log);
+  StopServer(server);
+}
+
+// Open files exhausted by a flood of idle connections: gRPC's listener dies (it does not retry
+// accept after EMFILE); the server restarts its listener and accepts again once the flood ends.
+TEST(ServerOpsTest, AcceptsAgainAfterOpenFilesRanOut) {
+  OwnServer server = StartOwnServer({"--max-sessions", "16", "--log-level", "info"});
+  ASSERT_GT(server.port, 0);
+  Cleanup cleanup{server.pid};
+  rlimit limit{200, 200};
+  ASSERT_EQ(prlimit(server.pid, RLIMIT_NOFILE, &limit, nullptr), 0) << std::strerror(errno);
+  auto health = [&] {
+    std::string output;
+    return test::RunCommand(test::BinDir() + "/client/rigloc-client health --timeout 3 --server " +
+                                server.address,
+                            &output) == 0;
+  };
+  EXPECT_TRUE(health());
+  std::vector<int> flood;
+  for (int i = 0; i < 300; ++i) {
+    const int fd = socket(AF_INET, SOCK_STREAM | SOCK_NONBLOCK, 0);
+    sockaddr_in address{};
+    address.sin_family = AF_INET;
+    address.sin_port = htons(static_cast<uint16_t>(server.port));
+    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
+    flood.push_back(fd);
+  }
+  for (int i = 0; i < 100 && ReadAll(server.log).find("Too many open files") == std::string::npos; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_NE(ReadAll(server.log).find("Too many open files"), std::string::npos)
+      << "the flood did not exhaust the server's open files";
+  for (const int fd : flood) close(fd);
+  bool accepting = false;
+  for (int i = 0; i < 30 && !accepting; ++i) {
+    accepting = health();
+    if (!accepting) std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  }
+  EXPECT_TRUE(accepting) << ReadAll(server.log);
+  EXPECT_NE(ReadAll(server.log).find("restarting the server"), std::string::npos) << ReadAll(server.log);
+  StopServer(server);
+}
+
+}  // namespace
+}  // namespace rigloc
