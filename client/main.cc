@@ -70,6 +70,9 @@ std::chrono::system_clock::time_point Deadline(double seconds) {
 ChannelSecurity SecurityFromFlags(const Flags& flags) {
   ChannelSecurity security;
   if (!flags.GetString("tls-ca").empty()) security.ca_pem = ReadFileBytes(flags.GetString("tls-ca"));
+  security.server_name = flags.GetString("tls-server-name");
+  RIGLOC_CHECK_INPUT(security.server_name.empty() || !security.ca_pem.empty(),
+                     "flag --tls-server-name needs --tls-ca");
   RIGLOC_CHECK_INPUT(flags.GetString("tls-cert").empty() == flags.GetString("tls-key").empty(),
                      "flags --tls-cert and --tls-key go together");
   if (!flags.GetString("tls-cert").empty()) {
@@ -512,6 +515,9 @@ int main(int argc, char** argv) {
   flags.AddString("tls-cert", "", "mutual TLS: this client's certificate (PEM)");
   flags.AddString("tls-key", "", "mutual TLS: this client's private key (PEM)");
   flags.AddString("token-file", "", "a file holding this client's bearer token (sent over TLS only)");
+  flags.AddString("tls-server-name", "",
+                  "TLS: the name the server's certificate must carry, when not the --server host "
+                  "(e.g. a probe reaching 127.0.0.1)");
   if (command == "replay") {
     flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, ...)");
     flags.AddRequired("out-poses", "TUM file for the estimated world_from_rig poses");

@@ -28,6 +28,9 @@ struct ChannelSecurity {
   std::string cert_pem;  // client certificate (mutual TLS)
   std::string key_pem;
   std::string token;
+  // The name the server's certificate must carry, when it is not the address's host (e.g. a
+  // probe inside a pod reaching 127.0.0.1 with a certificate for the service's DNS name).
+  std::string server_name;
 };
 
 // A channel to `address` with 64 MB messages. `own_connection`: a TCP connection of its own

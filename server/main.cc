@@ -112,24 +112,42 @@ void CheckListenAddress(const std::string& address, const char* flag) {
                      "flag --", flag, ": port '", port, "' is not within 0..65535");
 }
 
-// Whether a TCP socket listens on `port` (/proc/net/tcp and tcp6, state 0A). gRPC 1.51 closes
-// its listener for good when accept fails with EMFILE (open files exhausted); the main loop
-// restarts the server when this turns false.
-bool ListenerAlive(int port) {
+// The state of the listening socket on `port`, from /proc/net/tcp and tcp6 (state 0A; for a
+// listening socket rx_queue is its accept queue). gRPC 1.51 stops accepting for good when accept
+// fails with EMFILE (open files exhausted): its socket stays, its queue fills. The main loop
+// restarts the server when the listener is not accepting for 2 s.
+enum class Listener { kAccepting, kBacklogged, kGone, kUnreadable };
+const char* ListenerName(Listener state) {
+  switch (state) {
+    case Listener::kAccepting: return "accepting";
+    case Listener::kBacklogged: return "not accepting (connections wait in its queue)";
+    case Listener::kGone: return "gone";
+    case Listener::kUnreadable: return "unknown (/proc/net/tcp cannot be opened: no open files left)";
+  }
+  return "";
+}
+Listener CheckListener(int port) {
   char wanted[8];
   std::snprintf(wanted, sizeof(wanted), ":%04X", port);
+  bool read = false;
   for (const char* table : {"/proc/net/tcp", "/proc/net/tcp6"}) {
     std::ifstream file(table);
+    if (!file) continue;
+    read = true;
     std::string line;
     std::getline(file, line);  // header
     while (std::getline(file, line)) {
       std::istringstream fields(line);
-      std::string slot, local, remote, state;
-      if (!(fields >> slot >> local >> remote >> state)) continue;
-      if (state == "0A" && local.size() > 5 && local.compare(local.size() - 5, 5, wanted) == 0) return true;
+      std::string slot, local, remote, state, queues;
+      if (!(fields >> slot >> local >> remote >> state >> queues)) continue;
+      if (state != "0A" || local.size() <= 5 || local.compare(local.size() - 5, 5, wanted) != 0) continue;
+      const size_t colon = queues.find(':');
+      const unsigned long backlog =
+          colon == std::string::npos ? 0 : std::strtoul(queues.c_str() + colon + 1, nullptr, 16);
+      return backlog > 0 ? Listener::kBacklogged : Listener::kAccepting;
     }
   }
-  return false;
+  return read ? Listener::kGone : Listener::kUnreadable;
 }
 
 // The soft limit of open files, and how many this process has open (the limit when even
@@ -458,15 +476,20 @@ int main(int argc, char** argv) {
     if (!flags.GetString("port-file").empty())
       WriteFileAtomically(flags.GetString("port-file"), std::to_string(port) + "\n");
 
-    // The main loop: readiness follows saturation; a dead listener (open files exhausted) is
-    // replaced by restarting the server once there is room again: its connections close
-    // (sessions detach and stay resumable), and clients reconnect.
+    // The main loop: readiness follows saturation; a listener not accepting for 2 s (open files
+    // exhausted) is replaced by restarting the server once there is room again: its
+    // connections close (sessions detach and stay resumable), and clients reconnect.
     uint64_t restarts = 0;
+    int not_accepting = 0;
     while (!signals.WaitForStop(std::chrono::milliseconds(200))) {
       health.SetSaturated(service.Saturated());
-      if (ListenerAlive(port)) continue;
-      spdlog::error("the gRPC listener on port {} is gone ({} of {} open files in use): "
-                    "restarting the server; clients reconnect", port, OpenFiles(), OpenFilesLimit());
+      const Listener listener = CheckListener(port);
+      not_accepting = listener == Listener::kAccepting ? 0 : not_accepting + 1;
+      if (not_accepting < 10) continue;
+      not_accepting = 0;
+      spdlog::error("the gRPC listener on port {} is {} ({} of {} open files in use): "
+                    "restarting the server; clients reconnect",
+                    port, ListenerName(listener), OpenFiles(), OpenFilesLimit());
       server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
       server.reset();
       while (!signals.stop_requested()) {

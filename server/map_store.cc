@@ -15,8 +15,8 @@ namespace rigloc {
 
 FileStamp StampOfFile(const std::string& path) {
   struct stat status {};
-  RIGLOC_CHECK_INPUT(::stat(path.c_str(), &status) == 0, "map file ", path, ": ",
-                     std::strerror(errno));
+  RIGLOC_CHECK_INPUT(::stat(path.c_str(), &status) == 0, path, ": cannot open (",
+                     std::strerror(errno), ")");
   FileStamp stamp;
   stamp.size = static_cast<uint64_t>(status.st_size);
   stamp.mtime_ns = static_cast<int64_t>(status.st_mtim.tv_sec) * 1000000000 + status.st_mtim.tv_nsec;

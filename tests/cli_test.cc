@@ -54,10 +54,16 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"server/rigloc-server --map x --tls-cert /nonexistent.pem --tls-key k", 2, "/nonexistent.pem: cannot open"});
   ExpectCli({"server/rigloc-server --map x --insecure --tokens /nonexistent.tokens", 2, "/nonexistent.tokens: cannot open"});
   ExpectCli({"client/rigloc-client health --token-file t", 2, "--token-file needs --tls-ca"});
+  ExpectCli({"client/rigloc-client health --tls-server-name rigloc.fleet", 2, "--tls-server-name needs --tls-ca"});
+  ExpectCli({"client/rigloc-client reload --force maybe", 2, "--force"});
   ExpectCli({"client/rigloc-client health --tls-ca /nonexistent.pem", 2, "/nonexistent.pem: cannot open"});
   ExpectCli({"tools/rigloc/rigloc token new --file /tmp/x.tokens --vehicles car-1 --role admin", 2, "role 'admin' is not vehicle or operator"});
   ExpectCli({"tools/rigloc/rigloc token new --file /tmp/x.tokens --vehicles 'car 1'", 2, "is not a vehicle id"});
   ExpectCli({"server/rigloc-server --map x --threads 0", 2, "--threads"});
+  ExpectCli({"server/rigloc-server --map x --insecure --metrics-listen 127.0.0.1:99999", 2,
+             "flag --metrics-listen: port '99999' is not within 0..65535"});
+  ExpectCli({"server/rigloc-server --map x --insecure --metrics-listen nohost", 2,
+             "flag --metrics-listen: 'nohost' is not host:port"});
   ExpectCli({"server/rigloc-server --map x --log-level loud", 2, "--log-level"});
   ExpectCli({"server/rigloc-server --map x --mode fast", 2, "mode 'fast' is unknown"});
   ExpectCli({"tools/rigloc/rigloc localize --map x --query y --out-poses a --out-stats b --mode fast",
