@@ -204,6 +204,8 @@ int Replay(const Flags& flags) {
     frame_stats.num_features = response.stats().num_features();
     frame_stats.num_matches = response.stats().num_matches();
     frame_stats.num_inliers = response.stats().num_inliers();
+    frame_stats.inliers_per_camera = JoinSemicolons(response.stats().inliers_per_camera());
+    frame_stats.calibration_suspects = JoinSemicolons(response.calibration_suspects());
     stats.push_back(frame_stats);
     if (response.status() == v1::LOCALIZATION_STATUS_LOCALIZED) {
       ++localized;

@@ -44,6 +44,18 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
       match->set_angular_error_deg(inlier.angular_error * 180 / M_PI);
     }
   }
+  for (const CameraCheck& check : result.camera_checks) {
+    auto* camera = out->add_cameras();
+    camera->set_camera_index(check.camera);
+    camera->set_matches(static_cast<uint32_t>(check.matches));
+    camera->set_rig_pose_inliers(static_cast<uint32_t>(check.rig_inliers));
+    camera->set_own_pose_inliers(static_cast<uint32_t>(check.own_inliers));
+    camera->set_judged(check.judged);
+    camera->set_suspect(check.judged && !check.consistent);
+    camera->set_position_offset_m(check.position_offset_m);
+    camera->set_rotation_offset_deg(check.rotation_offset_rad * 180 / M_PI);
+  }
+  for (uint32_t camera : result.calibration_suspects) out->add_calibration_suspects(camera);
   const auto& s = result.stats;
   auto* stats = out->mutable_stats();
   stats->set_num_features(static_cast<uint32_t>(s.num_features));

@@ -255,6 +255,8 @@ int main(int argc, char** argv) {
                "threads assigning one frame's features to words (a process-wide pool)");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
   flags.AddString("log-format", "text", "text, or json (one object per line, with the vehicle id)");
+  flags.AddBool("camera-check", true,
+                "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
   flags.AddBool("guided-refinement", false,
                 "after a pose is accepted, match all features near their rays and refine on them");
   flags.AddString("port-file", "", "write the bound port here once serving (for --listen host:0)");
@@ -328,6 +330,7 @@ int main(int argc, char** argv) {
     options.localizer.active_search.ratio_2d3d = flags.GetDouble("ratio");
     options.localizer.mode = ModeFromName(flags.GetString("mode"));
     options.localizer.guided_refinement = flags.GetBool("guided-refinement");
+    options.localizer.camera_check.enabled = flags.GetBool("camera-check");
     options.localizer.word_threads = static_cast<int>(flags.GetInt("word-threads"));
     options.localizer.parallel = flags.GetBool("pose-thread");
     std::string error;

@@ -192,3 +192,77 @@ TEST(LocalizerTest, WordsDoNotDependOnTheNumberOfWordThreads) {
 
 }  // namespace
 }  // namespace rigloc
+
+namespace rigloc {
+namespace {
+
+// The rig with camera `c` of its calibration made wrong.
+RigCalibration Perturbed(RigCalibration rig, const std::string& how, uint32_t c) {
+  Rigid3d& cam_from_rig = rig.cameras[c].cam_from_rig;
+  if (how == "shift 0.5 m" || how == "shift 2 m") {
+    // The camera's centre moves along the rig's x axis.
+    const double metres = how == "shift 2 m" ? 2.0 : 0.5;
+    cam_from_rig.translation -= cam_from_rig.rotation * Eigen::Vector3d(metres, 0, 0);
+  } else if (how == "rotate 5 deg") {
+    cam_from_rig.rotation =
+        Eigen::Quaterniond(Eigen::AngleAxisd(5 * M_PI / 180, Eigen::Vector3d::UnitY())) * cam_from_rig.rotation;
+  } else if (how == "swap with the next") {
+    std::swap(rig.cameras[c].cam_from_rig, rig.cameras[(c + 1) % rig.cameras.size()].cam_from_rig);
+  }
+  return rig;
+}
+
+// A wrong calibration never gives a confident wrong pose: every LOCALIZED result is within
+// 0.25 m (3D) and 2 deg of the truth, and the cameras that disagree are named. With the right
+// calibration, hardly any frame names a suspect.
+TEST(CameraCheckTest, WrongCalibrationsAreNeverConfidentlyWrong) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[0];
+  ASSERT_EQ(query.ground_truth.size(), query.traversal.frames.size());
+  const Localizer localizer(small.map, LocalizerOptions());
+  std::printf("%-20s %8s %9s %10s %9s %11s\n", "calibration", "frames", "localized", "suspected",
+              "named", "max err m");
+  for (const std::string how : {"right", "shift 0.5 m", "shift 2 m", "rotate 5 deg", "swap with the next"}) {
+    const uint32_t wrong = 1;
+    const RigCalibration rig = how == "right" ? query.traversal.rig : Perturbed(query.traversal.rig, how, wrong);
+    size_t localized = 0, suspected = 0, named = 0;
+    double max_error = 0;
+    for (size_t i = 0; i < query.traversal.frames.size(); ++i) {
+      const LocalizationResult result = localizer.Localize(rig, query.traversal.frames[i]);
+      if (!result.calibration_suspects.empty()) ++suspected;
+      for (uint32_t c : result.calibration_suspects) named += c == wrong || (how == "swap with the next" && c == wrong + 1);
+      if (!result.success()) continue;
+      ++localized;
+      const Rigid3d truth = query.ground_truth[i].world_from_rig;
+      const double error = (result.world_from_rig().translation - truth.translation).norm();
+      const double angle = result.world_from_rig().rotation.angularDistance(truth.rotation) * 180 / M_PI;
+      max_error = std::max(max_error, error);
+      EXPECT_LT(error, 0.25) << how << ", frame " << i << ": " << result.reason;
+      EXPECT_LT(angle, 2.0) << how << ", frame " << i << ": " << result.reason;
+      if (how == "right") EXPECT_EQ(result.camera_checks.size(), rig.cameras.size());
+    }
+    std::printf("%-20s %8zu %9zu %10zu %9zu %11.3f\n", how.c_str(), query.traversal.frames.size(),
+                localized, suspected, named, max_error);
+    if (how == "right") {
+      EXPECT_LE(suspected * 10, query.traversal.frames.size()) << "suspects on a right calibration";
+      EXPECT_GE(localized * 10, query.traversal.frames.size() * 9);
+    } else {
+      EXPECT_TRUE(named > 0 || localized == 0) << how << ": the wrong camera was never named";
+    }
+  }
+}
+
+TEST(CameraCheckTest, InvalidOptionsAreRejected) {
+  LocalizerOptions options;
+  options.camera_check.min_explained = 1.5;
+  std::string error;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("camera_check.min_explained"), std::string::npos) << error;
+  options = LocalizerOptions();
+  options.camera_check.min_own_inliers = 2;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("camera_check.min_own_inliers"), std::string::npos) << error;
+}
+
+}  // namespace
+}  // namespace rigloc

@@ -165,6 +165,8 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
     s.num_features = static_cast<size_t>(ParseInt(fields[3], where + " num_features"));
     s.num_matches = static_cast<size_t>(ParseInt(fields[4], where + " num_matches"));
     s.num_inliers = static_cast<size_t>(ParseInt(fields[5], where + " num_inliers"));
+    if (fields.size() > 6) s.inliers_per_camera = fields[6];
+    if (fields.size() > 7) s.calibration_suspects = fields[7];
     stats.push_back(s);
   }
   return stats;
@@ -172,12 +174,12 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
 
 void WriteFrameStatsCsv(const std::string& path, const std::vector<FrameStats>& stats) {
   std::ostringstream out;
-  out << kStatsHeader << "\n";
+  out << kStatsHeader << ",inliers_per_camera,calibration_suspects\n";
   for (const auto& s : stats) {
     char buffer[256];
-    std::snprintf(buffer, sizeof(buffer), "%.6f,%s,%.3f,%zu,%zu,%zu\n", s.timestamp,
+    std::snprintf(buffer, sizeof(buffer), "%.6f,%s,%.3f,%zu,%zu,%zu,", s.timestamp,
                   s.status.c_str(), s.runtime_ms, s.num_features, s.num_matches, s.num_inliers);
-    out << buffer;
+    out << buffer << s.inliers_per_camera << "," << s.calibration_suspects << "\n";
   }
   WriteFileAtomically(path, out.str());
 }

@@ -29,7 +29,18 @@ struct FrameStats {
   size_t num_features = 0;
   size_t num_matches = 0;
   size_t num_inliers = 0;
+  // Per-camera diagnostics: inliers per camera of the rig ("12;30;0") and the calibration
+  // suspects ("2"); empty when unknown.
+  std::string inliers_per_camera;
+  std::string calibration_suspects;
 };
+// "a;b;c" of a list of counts or indices.
+template <typename List>
+std::string JoinSemicolons(const List& values) {
+  std::string out;
+  for (const auto& value : values) out += (out.empty() ? "" : ";") + std::to_string(value);
+  return out;
+}
 
 struct FrameEvaluation {
   double timestamp = 0;

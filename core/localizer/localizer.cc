@@ -5,6 +5,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <sstream>
 #include <condition_variable>
 #include <deque>
 #include <mutex>
@@ -40,6 +41,7 @@ bool LocalizerOptions::IsValid(std::string* error) const {
   if (!matching.IsValid(error)) return false;
   if (!active_search.IsValid(error)) return false;
   if (!acceptance.IsValid(error)) return false;
+  if (!camera_check.IsValid(error)) return false;
   if (!(max_reprojection_error_px > 0 && max_reprojection_error_px <= 100)) {
     *error = "max_reprojection_error_px = " + std::to_string(max_reprojection_error_px) +
              ". Violated constraint: 0 < max_reprojection_error_px <= 100";
@@ -157,6 +159,7 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
                                      const std::vector<uint32_t>& cameras, bool have_pose,
                                      const Rigid3d& initial_rig_from_world,
                                      double max_angular_error, LocalizationResult result) const {
+  const LocalizationResult input = result;  // for an estimate without suspect cameras
   auto& stats = result.stats;
   stats.num_matches = matches.size();
   result.inliers_per_camera.assign(rig.cameras.size(), 0);
@@ -213,6 +216,52 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
     result.reason = failed;
   else if (result.reason.empty())
     result.reason = "accepted";
+  if (!result.success() || !options_.camera_check.enabled || cameras.size() < 2) return result;
+
+  // Calibration consistency: each camera alone against the accepted rig pose.
+  const std::vector<CameraCheck> checks =
+      CheckCameras(cams_from_rig, correspondences, rig_from_world, max_angular_error,
+                   options_.camera_check, options_.ransac);
+  std::vector<char> suspect(rig.cameras.size(), 0);
+  size_t judged_consistent = 0;
+  std::ostringstream why;
+  for (CameraCheck check : checks) {
+    check.camera = cameras[check.camera];
+    if (check.judged && !check.consistent) {
+      suspect[check.camera] = 1;
+      result.calibration_suspects.push_back(check.camera);
+      why << (result.calibration_suspects.size() > 1 ? "; " : "") << "camera " << check.camera
+          << ": the other cameras' pose explains " << check.others_inliers << " of the "
+          << check.own_inliers << " matches its own pose explains (" << check.position_offset_m
+          << " m, " << check.rotation_offset_rad * 180 / M_PI << " deg from the rig pose)";
+    }
+    judged_consistent += check.judged && check.consistent;
+    result.camera_checks.push_back(check);
+  }
+  if (result.calibration_suspects.empty()) return result;
+  if (judged_consistent >= 2 && judged_consistent > result.calibration_suspects.size()) {
+    // A consistent majority: the pose again, on the other cameras' matches only.
+    std::vector<Match2D3D> kept;
+    for (const Match2D3D& match : matches)
+      if (!suspect[match.camera]) kept.push_back(match);
+    std::vector<uint32_t> kept_cameras;
+    for (uint32_t c : cameras)
+      if (!suspect[c]) kept_cameras.push_back(c);
+    LocalizationResult again = Finish(rig, prepared, kept, kept_cameras, true, rig_from_world,
+                                      max_angular_error, input);
+    again.camera_checks = result.camera_checks;
+    again.calibration_suspects.insert(again.calibration_suspects.begin(),
+                                      result.calibration_suspects.begin(),
+                                      result.calibration_suspects.end());
+    again.reason = (again.success() ? "accepted without the calibration suspects (" : "rejected: without the calibration suspects (") +
+                   why.str() + "): " + again.reason;
+    if (!again.success()) again.status = LocalizationStatus::kRejected;
+    again.stats.time_refine_ms += stats.time_refine_ms;
+    return again;
+  }
+  result.status = LocalizationStatus::kRejected;
+  result.reason = "the cameras disagree on the pose, no consistent majority (calibration suspect: " +
+                  why.str() + ")";
   return result;
 }
 

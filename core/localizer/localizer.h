@@ -26,6 +26,7 @@
 #include <functional>
 #include <memory>
 
+#include "core/localizer/camera_check.h"
 #include "core/map/map_index.h"
 #include "core/matching/active_search.h"
 #include "core/matching/exhaustive_matcher.h"
@@ -84,6 +85,11 @@ struct LocalizerOptions {
   // Verification: below this fraction of inliers among the guided matches the accepted pose is
   // rejected and the frame decided again in exhaustive mode.
   double guided_min_ratio = 0.8;
+  // Calibration consistency (core/localizer/camera_check.h): after a rig pose is accepted, each
+  // camera alone against it. One camera (or a minority of the judged cameras) disagreeing: the
+  // pose is estimated again without it and the result names it in calibration_suspects; no
+  // consistent majority: rejected.
+  CameraCheckOptions camera_check;
 
   bool IsValid(std::string* error) const;
 };
@@ -128,6 +134,11 @@ struct LocalizationResult {
   Rigid3d rig_from_world;
   std::vector<InlierMatch> inliers;
   std::vector<size_t> inliers_per_camera;
+  // Per camera of the rig (empty when the check did not run: no accepted pose, one camera).
+  std::vector<CameraCheck> camera_checks;
+  // Cameras whose matches disagree with the rig pose (their cam_from_rig is suspect); a
+  // localized result was estimated without them.
+  std::vector<uint32_t> calibration_suspects;
   LocalizationStats stats;
   bool success() const { return status == LocalizationStatus::kLocalized; }
   Rigid3d world_from_rig() const { return rig_from_world.Inverse(); }

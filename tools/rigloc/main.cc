@@ -359,6 +359,8 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddDouble("prior-position-m", 50, "with --prior: position uncertainty d, metres");
   flags.AddDouble("prior-heading-deg", 10, "with --prior: heading uncertainty theta, degrees");
   flags.AddBool("verbose", false, "print why frames failed");
+  flags.AddBool("camera-check", true,
+                "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
   flags.AddBool("guided-refinement", false,
                 "after a pose is accepted, match all features near their rays and refine");
   if (!flags.Parse(args)) {
@@ -375,6 +377,7 @@ int Localize(const std::vector<std::string>& args) {
   options.mode = mode;
   options.parallel = flags.GetBool("parallel");
   options.guided_refinement = flags.GetBool("guided-refinement");
+  options.camera_check.enabled = flags.GetBool("camera-check");
   std::vector<GpsPrior> priors;
   PosePrior prior_bounds;
   if (!flags.GetString("prior").empty()) {
@@ -405,7 +408,10 @@ int Localize(const std::vector<std::string>& args) {
     if (result.success()) poses.push_back({frame.timestamp, result.world_from_rig()});
     stats.push_back({frame.timestamp, StatusName(result.status), result.stats.time_total_ms,
                      result.stats.num_features, result.stats.num_matches,
-                     result.stats.num_inliers});
+                     result.stats.num_inliers, JoinSemicolons(result.inliers_per_camera),
+                     JoinSemicolons(result.calibration_suspects)});
+    if (!result.calibration_suspects.empty())
+      std::fprintf(stderr, "frame t=%.3f: calibration suspect: %s\n", frame.timestamp, result.reason.c_str());
     progress.Update(i + 1);
   }
   progress.Done();

@@ -1,0 +1,75 @@
+#include "core/localizer/camera_check.h"
+
+#include <cmath>
+#include <string>
+
+namespace rigloc {
+
+bool CameraCheckOptions::IsValid(std::string* error) const {
+  if (!(min_explained >= 0 && min_explained <= 1)) {
+    *error = "camera_check.min_explained = " + std::to_string(min_explained) +
+             ". Violated constraint: within [0, 1]";
+    return false;
+  }
+  if (min_own_inliers < 4) {
+    *error = "camera_check.min_own_inliers = " + std::to_string(min_own_inliers) +
+             ". Violated constraint: >= 4 (a P3P sample and one more)";
+    return false;
+  }
+  return true;
+}
+
+std::vector<CameraCheck> CheckCameras(const std::vector<Rigid3d>& cams_from_rig,
+                                      const std::vector<RigCorrespondence>& correspondences,
+                                      const Rigid3d& rig_from_world, double max_angular_error,
+                                      const CameraCheckOptions& options, RansacOptions ransac) {
+  std::vector<std::vector<RigCorrespondence>> per_camera(cams_from_rig.size());
+  for (RigCorrespondence c : correspondences) {
+    const uint32_t slot = c.camera;
+    c.camera = 0;
+    per_camera[slot].push_back(c);
+  }
+  ransac.max_angular_error = max_angular_error;
+  const std::vector<Rigid3d> identity(1);
+  std::vector<char> rig_mask;
+  CountInliers(cams_from_rig, correspondences, rig_from_world, max_angular_error, &rig_mask);
+  std::vector<CameraCheck> checks(cams_from_rig.size());
+  for (size_t slot = 0; slot < cams_from_rig.size(); ++slot) {
+    CameraCheck& check = checks[slot];
+    check.camera = static_cast<uint32_t>(slot);
+    const std::vector<RigCorrespondence>& own = per_camera[slot];
+    check.matches = own.size();
+    const Rigid3d rig_implied = cams_from_rig[slot] * rig_from_world;  // cam_from_world
+    check.rig_inliers = CountInliers(identity, own, rig_implied, max_angular_error, nullptr);
+    if (own.size() < options.min_matches) continue;
+    const RansacResult alone = EstimateRigPoseRansac(identity, own, ransac);
+    if (!alone.success || alone.num_inliers < options.min_own_inliers) continue;
+    const Rigid3d cam_from_world =
+        RefineRigPose(identity, own, alone.inlier_mask, alone.rig_from_world, max_angular_error);
+    check.own_inliers = CountInliers(identity, own, cam_from_world, max_angular_error, nullptr);
+    if (check.own_inliers < options.min_own_inliers) continue;
+    // The pose of the others: the accepted pose refined on the other cameras' inliers.
+    std::vector<char> others_mask = rig_mask;
+    size_t others = 0;
+    for (size_t i = 0; i < correspondences.size(); ++i) {
+      if (correspondences[i].camera == slot) others_mask[i] = 0;
+      others += others_mask[i];
+    }
+    if (others < options.min_own_inliers) continue;
+    const Rigid3d others_pose =
+        RefineRigPose(cams_from_rig, correspondences, others_mask, rig_from_world, max_angular_error);
+    const Rigid3d others_implied = cams_from_rig[slot] * others_pose;
+    for (const RigCorrespondence& c : own)
+      check.others_inliers += AngularError(Rigid3d(), cam_from_world, c) < max_angular_error &&
+                              AngularError(Rigid3d(), others_implied, c) < max_angular_error;
+    check.judged = true;
+    check.consistent = static_cast<double>(check.others_inliers) >=
+                       options.min_explained * static_cast<double>(check.own_inliers);
+    check.position_offset_m =
+        (cam_from_world.Inverse().translation - rig_implied.Inverse().translation).norm();
+    check.rotation_offset_rad = cam_from_world.rotation.angularDistance(rig_implied.rotation);
+  }
+  return checks;
+}
+
+}  // namespace rigloc
