@@ -184,6 +184,12 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc eval --groundtruth " + dir + "/gt.txt --estimate " + dir +
                  "/gt.txt --stats " + dir + "/gt.txt",
              2, "header"});
+  std::ofstream(dir + "/twice.txt") << "0 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n1 5 0 0 0 0 0 1\n";
+  ExpectCli({"tools/rigloc/rigloc eval --groundtruth " + dir + "/twice.txt --estimate " + dir + "/gt.txt",
+             2, "twice.txt: two poses at timestamp 1.000000"});
+  ExpectCli({"tools/rigloc/rigloc eval --groundtruth " + dir + "/gt.txt --estimate " + dir +
+                 "/gt.txt --position flat",
+             2, "flag --position: 'flat' is not 3d or ground-plane"});
   // rigloc eval fusion: bad trajectories, VIO files and flags name the file and line.
   const std::string fusion = "tools/rigloc/rigloc eval fusion --groundtruth " + dir + "/gt.txt";
   ExpectCli({fusion + " --fused " + dir + "/est.txt", 2, "est.txt:1"});
@@ -215,6 +221,29 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({localize + dir + "/gt.txt", 2, "gt.txt:1: expected T X Y Z HEADING_DEG"});
   ExpectCli({localize + small.folder + "/queries/sunny/gps.txt --prior-position-m -1", 2,
              "position_uncertainty"});
+}
+
+}  // namespace
+}  // namespace rigloc
+
+namespace rigloc {
+namespace {
+
+// rigloc eval measures position in 3D unless asked for the ground plane, and says which: an
+// estimate 3 m above the truth and 0.1 m beside it is 3.002 m off in 3D, 0.1 m on the ground.
+TEST(CliTest, EvalSaysHowItMeasuresPosition) {
+  const std::string dir = test::MakeTempDir("cli-eval");
+  std::ofstream(dir + "/gt.txt") << "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n";
+  std::ofstream(dir + "/est.txt") << "0 0.1 0 3 0 0 0 1\n1 1.1 0 3 0 0 0 1\n";
+  const std::string eval = test::BinDir() + "/tools/rigloc/rigloc eval --groundtruth " + dir +
+                           "/gt.txt --estimate " + dir + "/est.txt";
+  std::string output;
+  ASSERT_EQ(test::RunCommand(eval, &output), 0) << output;
+  EXPECT_NE(output.find("med_pos_3d"), std::string::npos) << output;
+  EXPECT_NE(output.find("3.002m"), std::string::npos) << output;
+  ASSERT_EQ(test::RunCommand(eval + " --position ground-plane", &output), 0) << output;
+  EXPECT_NE(output.find("med_pos_xy"), std::string::npos) << output;
+  EXPECT_NE(output.find("0.100m"), std::string::npos) << output;
 }
 
 }  // namespace

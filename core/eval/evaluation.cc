@@ -34,9 +34,19 @@ double Percentile(std::vector<double> values, double fraction) {
   return values[lower] + (position - lower) * (values[upper] - values[lower]);
 }
 
+std::string PositionErrorName(PositionError kind) {
+  return kind == PositionError::k3d ? "3d" : "ground-plane";
+}
+
+PositionError PositionErrorFromName(const std::string& name, const std::string& what) {
+  if (name == "3d") return PositionError::k3d;
+  if (name == "ground-plane") return PositionError::kGroundPlane;
+  ThrowInputError(what, ": '", name, "' is not 3d or ground-plane");
+}
+
 EvaluationSummary Evaluate(const std::string& name, const std::vector<StampedPose>& ground_truth,
                            const std::vector<StampedPose>& estimates,
-                           const std::vector<FrameStats>& stats, double tolerance) {
+                           const std::vector<FrameStats>& stats, double tolerance, PositionError position) {
   EvaluationSummary summary;
   summary.name = name;
   auto find_near = [tolerance](const auto& items, double timestamp) -> decltype(&items[0]) {
@@ -62,10 +72,9 @@ EvaluationSummary Evaluate(const std::string& name, const std::vector<StampedPos
       frame.rotation_error_deg =
           RotationAngle(estimate->world_from_rig.rotation, truth.world_from_rig.rotation) * 180 /
           M_PI;
-      frame.position_error_m =
-          (estimate->world_from_rig.translation - truth.world_from_rig.translation)
-              .head<2>()
-              .norm();
+      const Eigen::Vector3d offset =
+          estimate->world_from_rig.translation - truth.world_from_rig.translation;
+      frame.position_error_m = position == PositionError::k3d ? offset.norm() : offset.head<2>().norm();
       rotation_errors.push_back(frame.rotation_error_deg);
       position_errors.push_back(frame.position_error_m);
       for (size_t c = 0; c < classes.size(); ++c)
@@ -81,6 +90,7 @@ EvaluationSummary Evaluate(const std::string& name, const std::vector<StampedPos
     summary.frames.push_back(frame);
   }
   summary.num_frames = ground_truth.size();
+  summary.position = position;
   for (size_t c = 0; c < classes.size(); ++c)
     summary.class_percentages.push_back(
         summary.num_frames ? 100.0 * counts[c] / summary.num_frames : 0.0);
@@ -104,8 +114,10 @@ std::string FormatEvaluationTable(const std::vector<EvaluationSummary>& summarie
     std::snprintf(buffer, sizeof(buffer), " %11s", c.Label().c_str());
     out << buffer;
   }
-  std::snprintf(buffer, sizeof(buffer), " %9s %8s %9s %9s %8s\n", "med_rot", "med_pos",
-                "mean_ms", "median_ms", "p90_ms");
+  // The position column says how it was measured (3D or on the ground plane).
+  const bool ground = !summaries.empty() && summaries.front().position == PositionError::kGroundPlane;
+  std::snprintf(buffer, sizeof(buffer), " %9s %10s %9s %9s %8s\n", "med_rot",
+                ground ? "med_pos_xy" : "med_pos_3d", "mean_ms", "median_ms", "p90_ms");
   out << buffer;
   for (const auto& s : summaries) {
     std::snprintf(buffer, sizeof(buffer), "%-22s %7zu %8.1f%%", s.name.c_str(), s.num_frames,
@@ -115,7 +127,7 @@ std::string FormatEvaluationTable(const std::vector<EvaluationSummary>& summarie
       std::snprintf(buffer, sizeof(buffer), " %10.1f%%", p);
       out << buffer;
     }
-    std::snprintf(buffer, sizeof(buffer), " %8.3fd %7.3fm %9.2f %9.2f %8.2f\n",
+    std::snprintf(buffer, sizeof(buffer), " %8.3fd %9.3fm %9.2f %9.2f %8.2f\n",
                   s.median_rotation_error_deg, s.median_position_error_m, s.runtime_mean_ms,
                   s.runtime_median_ms, s.runtime_p90_ms);
     out << buffer;

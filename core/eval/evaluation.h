@@ -46,12 +46,20 @@ struct FrameEvaluation {
   double timestamp = 0;
   bool has_estimate = false;
   double rotation_error_deg = 0;
-  double position_error_m = 0;  // ground plane (xy)
+  double position_error_m = 0;  // 3D, or on the ground plane (xy): EvaluationSummary::position
   double runtime_ms = 0;
 };
 
+// How position error is measured: in 3D, or on the ground plane (x, y of the map frame), as the
+// paper's vehicle tables do (a vehicle's height is known from the road).
+enum class PositionError { k3d, kGroundPlane };
+std::string PositionErrorName(PositionError kind);  // "3d", "ground-plane"
+// Throws InputError naming `what` for anything but "3d" or "ground-plane".
+PositionError PositionErrorFromName(const std::string& name, const std::string& what);
+
 struct EvaluationSummary {
   std::string name;
+  PositionError position = PositionError::kGroundPlane;
   size_t num_frames = 0;
   size_t num_estimates = 0;
   std::vector<double> class_percentages;  // one per PaperErrorClasses()
@@ -66,7 +74,8 @@ struct EvaluationSummary {
 // Pairs estimates with ground truth by timestamp (within `tolerance` seconds).
 EvaluationSummary Evaluate(const std::string& name, const std::vector<StampedPose>& ground_truth,
                            const std::vector<StampedPose>& estimates,
-                           const std::vector<FrameStats>& stats, double tolerance = 1e-3);
+                           const std::vector<FrameStats>& stats, double tolerance = 1e-3,
+                           PositionError position = PositionError::kGroundPlane);
 
 std::string FormatEvaluationTable(const std::vector<EvaluationSummary>& summaries);
 void WriteEvaluationCsv(const std::string& path, const EvaluationSummary& summary);

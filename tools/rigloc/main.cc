@@ -489,6 +489,16 @@ int EvalFusion(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Poses are paired by timestamp: two with the same one would pair the wrong poses.
+void CheckDistinctTimestamps(const std::vector<StampedPose>& poses, const std::string& path) {
+  std::vector<double> times;
+  for (const StampedPose& pose : poses) times.push_back(pose.timestamp);
+  std::sort(times.begin(), times.end());
+  for (size_t i = 1; i < times.size(); ++i)
+    RIGLOC_CHECK_INPUT(times[i] - times[i - 1] > 1e-3, path, ": two poses at timestamp ",
+                       std::to_string(times[i]), " (within 1 ms): timestamps must be distinct");
+}
+
 int Eval(const std::vector<std::string>& args) {
   if (!args.empty() && args[0] == "fusion") return EvalFusion({args.begin() + 1, args.end()});
   Flags flags(
@@ -499,17 +509,22 @@ int Eval(const std::vector<std::string>& args) {
   flags.AddString("stats", "", "per-frame statistics CSV (for runtimes)");
   flags.AddString("name", "run", "name of the run in the table");
   flags.AddString("out-dir", "", "folder for <name>_frames.csv and <name>_trajectory.{png,svg}");
+  flags.AddString("position", "3d",
+                  "position error in 3d, or on the ground-plane (x, y; the paper's vehicle tables)");
   if (!flags.Parse(args)) {
     std::cout << flags.Help();
     return 0;
   }
+  const PositionError position = PositionErrorFromName(flags.GetString("position"), "flag --position");
   const auto ground_truth = ReadTumFile(flags.GetString("groundtruth"));
   RIGLOC_CHECK_INPUT(!ground_truth.empty(), flags.GetString("groundtruth"), ": no poses");
   const auto estimates = ReadTumFile(flags.GetString("estimate"));
+  CheckDistinctTimestamps(ground_truth, flags.GetString("groundtruth"));
+  CheckDistinctTimestamps(estimates, flags.GetString("estimate"));
   std::vector<FrameStats> stats;
   if (!flags.GetString("stats").empty()) stats = ReadFrameStatsCsv(flags.GetString("stats"));
   const std::string name = flags.GetString("name");
-  const EvaluationSummary summary = Evaluate(name, ground_truth, estimates, stats);
+  const EvaluationSummary summary = Evaluate(name, ground_truth, estimates, stats, 1e-3, position);
   std::cout << FormatEvaluationTable({summary});
   if (!flags.GetString("out-dir").empty()) {
     const std::filesystem::path dir = flags.GetString("out-dir");
