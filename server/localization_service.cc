@@ -52,6 +52,41 @@ LocalizationService::LocalizationService(std::shared_ptr<const ServedMap> map, S
   sessions_ = std::make_unique<SessionRegistry>(maps_, options_.sessions, metrics_.get());
 }
 
+namespace {
+
+// Runs `task` once on each of the pool's `threads` workers: every task waits until all have
+// started, so no worker takes two. Returns when all have run.
+void OnEachWorker(WorkerPool& pool, int threads, const std::function<void()>& task) {
+  struct Barrier {
+    std::mutex mutex;
+    std::condition_variable all;
+    int arrived = 0;
+  };
+  auto barrier = std::make_shared<Barrier>();
+  for (int i = 0; i < threads; ++i)
+    pool.Post([barrier, threads, task] {
+      task();
+      std::unique_lock<std::mutex> lock(barrier->mutex);
+      ++barrier->arrived;
+      barrier->all.notify_all();
+      barrier->all.wait(lock, [&] { return barrier->arrived >= threads; });
+    });
+  std::unique_lock<std::mutex> lock(barrier->mutex);
+  barrier->all.wait(lock, [&] { return barrier->arrived >= threads; });
+}
+
+}  // namespace
+
+void LocalizationService::WarmUpWorkers() {
+  const std::shared_ptr<const ServedMap> served = maps_.Current();
+  const Timer timer;
+  const std::function<void()> warm = [&served] { served->WarmUp(); };
+  OnEachWorker(unary_pool_, options_.threads, warm);
+  OnEachWorker(sessions_->pool(), options_.sessions.threads, warm);
+  spdlog::info("workers warmed up in {:.0f} ms ({} localize, {} session)", timer.ElapsedMs(),
+               options_.threads, options_.sessions.threads);
+}
+
 LocalizationService::~LocalizationService() {
   StopWorkers();
   // Sessions end (and their strands finish) before the map store they read goes.

@@ -90,6 +90,9 @@ class LocalizationService final : public LocalizationServiceBase {
 
   SessionRegistry& sessions() { return *sessions_; }
   ServerMetrics& metrics() { return *metrics_; }
+  // Localizes a synthetic frame once on every worker (ServedMap::WarmUp), so that the first
+  // requests do not pay for cold threads; the server calls it before it reports SERVING.
+  void WarmUpWorkers();
   // What GetServerStats answers (and the metrics' state part).
   v1::ServerStats CollectStats() const;
   // Shutdown, step 1: no new sessions, open ones told to reconnect after their frames in flight.

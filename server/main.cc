@@ -385,14 +385,16 @@ int main(int argc, char** argv) {
 
     Timer timer;
     std::shared_ptr<const ServedMap> map = ServedMap::Load(flags.GetString("map"), options.localizer, 1);
-    spdlog::info("loaded map {} (id {}): {} points, {} words, {} entries, index built, in {:.0f} ms",
+    spdlog::info("loaded map {} (id {}): {} points, {} words, {} entries, index built and warmed "
+                 "up ({:.0f} ms), in {:.0f} ms",
                  flags.GetString("map"), map->id(), map->map().num_points(), map->map().num_words(),
-                 map->map().num_entries(), timer.ElapsedMs());
+                 map->map().num_entries(), map->warmup_ms(), timer.ElapsedMs());
     if (signals.stop_requested()) {
       spdlog::info("stopped during the map load; exiting without serving");
       return 0;
     }
     LocalizationService service(std::move(map), options);
+    service.WarmUpWorkers();
     // SIGHUP: the credentials, then the map if its file changed (loaded on the reload thread;
     // the old map serves until the swap).
     signals.SetHangupHandler([authenticator, &service] {

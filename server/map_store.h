@@ -54,6 +54,12 @@ class ServedMap {
   uint64_t generation() const { return generation_; }
   // With map_path reduced to the file's name and source.* metadata to file names.
   const v1::MapInfo& info() const { return info_; }
+  // Localizes a synthetic two-camera frame of the vocabulary's words once (the result does not
+  // matter), so that what a first request needs on the calling thread (its scratch buffers,
+  // the word assignment's thread pool, the map's pages) is ready. Run once at construction and
+  // by the server on each of its workers before it reports SERVING.
+  void WarmUp() const;
+  double warmup_ms() const { return warmup_ms_; }  // the construction's warm-up
 
  private:
   std::shared_ptr<const Map> map_;
@@ -63,6 +69,7 @@ class ServedMap {
   FileStamp stamp_;
   uint64_t generation_ = 0;
   v1::MapInfo info_;
+  double warmup_ms_ = 0;
 };
 
 class MapStore {

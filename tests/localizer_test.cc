@@ -239,7 +239,9 @@ TEST(CameraCheckTest, WrongCalibrationsAreNeverConfidentlyWrong) {
       max_error = std::max(max_error, error);
       EXPECT_LT(error, 0.25) << how << ", frame " << i << ": " << result.reason;
       EXPECT_LT(angle, 2.0) << how << ", frame " << i << ": " << result.reason;
-      if (how == "right") EXPECT_EQ(result.camera_checks.size(), rig.cameras.size());
+      if (how == "right") {
+        EXPECT_EQ(result.camera_checks.size(), rig.cameras.size());
+      }
     }
     std::printf("%-20s %8zu %9zu %10zu %9zu %11.3f\n", how.c_str(), query.traversal.frames.size(),
                 localized, suspected, named, max_error);
