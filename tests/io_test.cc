@@ -119,6 +119,17 @@ TEST(ColmapModelTest, BadModelsGiveClearErrors) {
     WriteFileAtomically(bin + "/cameras.bin", cameras);
     ExpectInputError([&] { ReadColmapModel(bin); }, {"cameras.bin", "4294967936 x"});
   }
+  // A quaternion that is not unit (was normalized silently), in text and in binary.
+  {
+    ColmapModel scaled = model;
+    scaled.images.begin()->second.cam_from_world.rotation.coeffs() *= 1.4;
+    const std::string text = test::MakeTempDir("model-quat");
+    WriteColmapModelText(scaled, text);
+    ExpectInputError([&] { ReadColmapModel(text); }, {"images.txt:", "norm 1.4", "unit quaternion"});
+    const std::string binary = test::MakeTempDir("model-quat-bin");
+    WriteColmapModelBinary(scaled, binary);
+    ExpectInputError([&] { ReadColmapModel(binary); }, {"images.bin", "norm 1.4", "unit quaternion"});
+  }
   // A track that names a keypoint that does not exist.
   model.points3D[1].track.push_back({5, 99});
   WriteColmapModelText(model, dir);

@@ -77,7 +77,11 @@ void ReadImagesText(const std::string& path, ColmapModel* model) {
     const Eigen::Quaterniond rotation(
         ParseDouble(tokens[1], where + " QW"), ParseDouble(tokens[2], where + " QX"),
         ParseDouble(tokens[3], where + " QY"), ParseDouble(tokens[4], where + " QZ"));
-    RIGLOC_CHECK_INPUT(rotation.norm() > 1e-9, where, ": quaternion has zero norm");
+    // COLMAP writes unit quaternions; another norm is a damaged or hand-made file (a silent
+    // normalization would hide which pose was meant).
+    RIGLOC_CHECK_INPUT(rotation.coeffs().allFinite() && std::abs(rotation.norm() - 1) < 1e-3, where,
+                       ": quaternion (QW QX QY QZ) has norm ", rotation.norm(),
+                       ", expected a unit quaternion");
     image.cam_from_world = Rigid3d(
         rotation, Eigen::Vector3d(ParseDouble(tokens[5], where + " TX"),
                                   ParseDouble(tokens[6], where + " TY"),
@@ -180,8 +184,9 @@ ColmapModel ReadColmapModelBinary(const std::string& folder) {
       for (double& v : q) v = reader.Get<double>();
       for (double& v : t) v = reader.Get<double>();
       const Eigen::Quaterniond rotation(q[0], q[1], q[2], q[3]);
-      RIGLOC_CHECK_INPUT(rotation.norm() > 1e-9 && rotation.coeffs().allFinite(), path,
-                         ": image ", image.image_id, " has an invalid quaternion");
+      RIGLOC_CHECK_INPUT(rotation.coeffs().allFinite() && std::abs(rotation.norm() - 1) < 1e-3, path,
+                         ": image ", image.image_id, " has a quaternion of norm ", rotation.norm(),
+                         ", expected a unit quaternion");
       image.cam_from_world = Rigid3d(rotation, Eigen::Vector3d(t[0], t[1], t[2]));
       image.camera_id = reader.Get<uint32_t>();
       for (char c = reader.Get<char>(); c != '\0'; c = reader.Get<char>()) image.name += c;
