@@ -148,7 +148,7 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
 
 int Run(int argc, char** argv) {
   Flags flags(
-      "rigloc-real-bench [--data DIR] [--scenes a,b] [--work-dir DIR] [--no-colmap]\n"
+      "rigloc-real-bench [--data DIR] [--scenes a,b] [--work-dir DIR] [--colmap=false]\n"
       "Maps and localizes the Strecha scenes; COLMAP's registration side by side.");
   flags.AddString("data", "../shared/data/strecha", "folder of the scenes");
   flags.AddString("scenes", "fountain-P11,Herz-Jesus-P8,entry-P10", "comma-separated scenes");
