@@ -146,6 +146,12 @@ double ExtractFeatures(const ColmapCliOptions& options, const std::string& datab
     }
     spdlog::info("extracting SIFT features of {} images (camera {} {})", groups[g].second.size(),
                  CameraModelName(groups[g].first.model), CameraParams(groups[g].first));
+    // COLMAP downscales larger images for SIFT (keypoints are scaled back): said, not hidden.
+    const Camera& camera = groups[g].first;
+    if (std::max(camera.width, camera.height) > options.max_image_size)
+      spdlog::warn("{}x{} images are downscaled to {} px on their longer side for SIFT "
+                   "(--SiftExtraction.max_image_size; fewer, coarser features than at full size)",
+                   camera.width, camera.height, options.max_image_size);
     seconds += RunColmap(
         options, "feature_extractor",
         {"--database_path", database_path, "--image_path", image_dir, "--image_list_path", list,
