@@ -120,6 +120,16 @@ TEST(RealImagesTest, BadInputNamesTheProblem) {
                              &output),
             2);
   EXPECT_NE(output.find("frames.txt:1: 2 images for a rig of 1 cameras"), std::string::npos) << output;
+  // Two frames at one timestamp; and a failed run leaves no traversal of an earlier one.
+  fs::create_directories(dir + "/q");
+  std::ofstream(dir + "/q/frames.bin") << "an earlier run's frames";
+  std::ofstream(dir + "/frames.txt") << "0 a.jpg\n0.0001 b.jpg\n";
+  EXPECT_EQ(test::RunCommand(rigloc + " query colmap --images " + dir + " --rig " + dir +
+                                 "/rig.txt --frames " + dir + "/frames.txt --out " + dir + "/q",
+                             &output),
+            2);
+  EXPECT_NE(output.find("frames.txt:2: timestamp 0.000100 repeats an earlier frame's"), std::string::npos) << output;
+  EXPECT_FALSE(fs::exists(dir + "/q/frames.bin"));
   // A database without the model's images.
   ColmapDatabase::Create(dir + "/empty.db");
   ColmapModel model = ReadColmapModel(dir + "/model");

@@ -281,6 +281,10 @@ int QueryColmap(const std::vector<std::string>& args) {
   const RigCalibration rig = ReadRigCalibration(flags.GetString("rig"));
   const std::string out = flags.GetString("out");
   std::filesystem::create_directories(out);
+  // A traversal of an earlier run would look usable if this one failed: it goes first, and the
+  // new one is written only once everything it needs has been read and checked.
+  for (const char* file : {"rig.txt", "frames.bin", "groundtruth.txt"})
+    std::filesystem::remove(std::filesystem::path(out) / file);
   const std::string database =
       flags.GetString("database").empty() ? out + "/query.db" : flags.GetString("database");
   std::vector<std::pair<double, std::vector<std::string>>> frames;
@@ -299,6 +303,10 @@ int QueryColmap(const std::vector<std::string>& args) {
       while (stream >> name) names.push_back(name);
       RIGLOC_CHECK_INPUT(names.size() == rig.cameras.size(), flags.GetString("frames"), ":", number,
                          ": ", names.size(), " images for a rig of ", rig.cameras.size(), " cameras");
+      for (const auto& [earlier, unused] : frames)
+        RIGLOC_CHECK_INPUT(std::abs(earlier - timestamp) > 1e-3, flags.GetString("frames"), ":",
+                           number, ": timestamp ", std::to_string(timestamp),
+                           " repeats an earlier frame's (within 1 ms): timestamps must be distinct");
       frames.push_back({timestamp, names});
     }
   }
@@ -308,11 +316,9 @@ int QueryColmap(const std::vector<std::string>& args) {
     for (size_t c = 0; c < names.size(); ++c) images.push_back({names[c], rig.cameras[c].camera});
   ExtractFeatures(colmap, database, flags.GetString("images"), images, out + "/colmap");
   const std::vector<RigFrame> rig_frames = FramesFromDatabase(database, frames);
-  WriteRigCalibration(out + "/rig.txt", rig);
-  WriteRigFrames(out + "/frames.bin", rig.cameras.size(), rig_frames);
+  std::vector<StampedPose> poses;
   if (!flags.GetString("groundtruth-model").empty()) {
     const ColmapModel truth = ReadColmapModel(flags.GetString("groundtruth-model"));
-    std::vector<StampedPose> poses;
     for (const auto& [timestamp, names] : frames) {
       auto it = std::find_if(truth.images.begin(), truth.images.end(),
                              [&](const auto& entry) { return entry.second.name == names[0]; });
@@ -321,8 +327,11 @@ int QueryColmap(const std::vector<std::string>& args) {
       // world_from_rig = world_from_cam0 * cam0_from_rig.
       poses.push_back({timestamp, it->second.cam_from_world.Inverse() * rig.cameras[0].cam_from_rig});
     }
-    WriteTumFile(out + "/groundtruth.txt", poses);
   }
+  // Each file is written atomically; frames.bin, which makes the folder a traversal, last.
+  WriteRigCalibration(out + "/rig.txt", rig);
+  if (!poses.empty()) WriteTumFile(out + "/groundtruth.txt", poses);
+  WriteRigFrames(out + "/frames.bin", rig.cameras.size(), rig_frames);
   std::printf("wrote %zu frames of a %zu-camera rig to %s\n", rig_frames.size(),
               rig.cameras.size(), out.c_str());
   return 0;
