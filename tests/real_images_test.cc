@@ -130,6 +130,24 @@ TEST(RealImagesTest, BadInputNamesTheProblem) {
             2);
   EXPECT_NE(output.find("frames.txt:2: timestamp 0.000100 repeats an earlier frame's"), std::string::npos) << output;
   EXPECT_FALSE(fs::exists(dir + "/q/frames.bin"));
+  // An image of another size than its rig camera (COLMAP records the size it read).
+  {
+    ColmapDatabase database = ColmapDatabase::Create(dir + "/sizes.db");
+    Camera camera;
+    camera.model = CameraModelId::kPinhole;
+    camera.width = 200;
+    camera.height = 100;
+    camera.params = {50, 50, 100, 50};
+    const uint32_t image = database.WriteImage("a.jpg", database.WriteCamera(camera));
+    FeatureSet features;
+    features.keypoints = {1, 1};
+    features.descriptors.assign(kDescriptorDim, 7);
+    database.WriteFeatures(image, features);
+  }
+  const RigCalibration square = ReadRigCalibration(dir + "/rig.txt");  // 100 x 100
+  test::ExpectInputError([&] { FramesFromDatabase(dir + "/sizes.db", {{0.0, {"a.jpg"}}}, &square); },
+                         {"image 'a.jpg' is 200x100 but the rig's camera 0 ('cam') is 100x100"});
+  EXPECT_EQ(FramesFromDatabase(dir + "/sizes.db", {{0.0, {"a.jpg"}}}).size(), 1u);  // unchecked
   // A database without the model's images.
   ColmapDatabase::Create(dir + "/empty.db");
   ColmapModel model = ReadColmapModel(dir + "/model");

@@ -116,6 +116,14 @@ std::vector<DatabaseImage> ColmapDatabase::ReadImages() const {
   return images;
 }
 
+std::pair<int, int> ColmapDatabase::ReadCameraSize(uint32_t camera_id) const {
+  Statement stmt(db_, "SELECT width, height FROM cameras WHERE camera_id = ?", path_);
+  sqlite3_bind_int64(stmt.get(), 1, camera_id);
+  RIGLOC_CHECK_INPUT(sqlite3_step(stmt.get()) == SQLITE_ROW, path_, ": has no camera ", camera_id);
+  return {static_cast<int>(sqlite3_column_int64(stmt.get(), 0)),
+          static_cast<int>(sqlite3_column_int64(stmt.get(), 1))};
+}
+
 FeatureSet ColmapDatabase::ReadFeatures(uint32_t image_id) const {
   FeatureSet features;
   const std::string what = path_ + ": image " + std::to_string(image_id);

@@ -40,6 +40,9 @@ class ColmapDatabase {
   ~ColmapDatabase();
 
   std::vector<DatabaseImage> ReadImages() const;
+  // The width and height COLMAP recorded for a camera (from its images); throws InputError
+  // naming the database when the camera is missing.
+  std::pair<int, int> ReadCameraSize(uint32_t camera_id) const;
   // Throws InputError naming the database and image if features are missing or malformed
   // (e.g. descriptors that are not 128-D).
   FeatureSet ReadFeatures(uint32_t image_id) const;

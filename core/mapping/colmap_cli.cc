@@ -286,19 +286,29 @@ KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const Colmap
 
 std::vector<RigFrame> FramesFromDatabase(
     const std::string& database_path,
-    const std::vector<std::pair<double, std::vector<std::string>>>& frames) {
+    const std::vector<std::pair<double, std::vector<std::string>>>& frames,
+    const RigCalibration* rig) {
   const ColmapDatabase database = ColmapDatabase::OpenReadOnly(database_path);
-  std::map<std::string, uint32_t> ids;
-  for (const DatabaseImage& image : database.ReadImages()) ids[image.name] = image.image_id;
+  std::map<std::string, DatabaseImage> by_name;
+  for (const DatabaseImage& image : database.ReadImages()) by_name[image.name] = image;
   std::vector<RigFrame> out;
   out.reserve(frames.size());
   for (const auto& [timestamp, names] : frames) {
     RigFrame& frame = out.emplace_back();
     frame.timestamp = timestamp;
-    for (const std::string& name : names) {
-      auto it = ids.find(name);
-      RIGLOC_CHECK_INPUT(it != ids.end(), database_path, ": has no image named '", name, "'");
-      frame.cameras.push_back(database.ReadFeatures(it->second));
+    for (size_t c = 0; c < names.size(); ++c) {
+      auto it = by_name.find(names[c]);
+      RIGLOC_CHECK_INPUT(it != by_name.end(), database_path, ": has no image named '", names[c], "'");
+      if (rig) {
+        // The rig's intrinsics are for images of its size: another size means another camera
+        // or a resized image, and every ray would be wrong.
+        const auto [width, height] = database.ReadCameraSize(it->second.camera_id);
+        const Camera& camera = rig->cameras[c].camera;
+        RIGLOC_CHECK_INPUT(width == camera.width && height == camera.height, "image '", names[c],
+                           "' is ", width, "x", height, " but the rig's camera ", c, " ('",
+                           rig->cameras[c].name, "') is ", camera.width, "x", camera.height);
+      }
+      frame.cameras.push_back(database.ReadFeatures(it->second.image_id));
     }
   }
   return out;

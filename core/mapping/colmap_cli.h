@@ -70,10 +70,11 @@ KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const Colmap
 
 // Rig frames from a COLMAP database, read in one pass: frame k has timestamp frames[k].first and
 // for rig camera c the features of image frames[k].second[c]. Throws InputError naming a missing
-// image.
+// image, or (with `rig`) an image whose size is not its rig camera's.
 std::vector<RigFrame> FramesFromDatabase(
     const std::string& database_path,
-    const std::vector<std::pair<double, std::vector<std::string>>>& frames);
+    const std::vector<std::pair<double, std::vector<std::string>>>& frames,
+    const RigCalibration* rig = nullptr);
 
 // A virtual rig of posed model images (e.g. consecutive photos of a static scene): the rig frame
 // is the first image's camera frame, cam_from_rig from the images' poses, cameras named by image.

@@ -315,7 +315,7 @@ int QueryColmap(const std::vector<std::string>& args) {
   for (const auto& [timestamp, names] : frames)
     for (size_t c = 0; c < names.size(); ++c) images.push_back({names[c], rig.cameras[c].camera});
   ExtractFeatures(colmap, database, flags.GetString("images"), images, out + "/colmap");
-  const std::vector<RigFrame> rig_frames = FramesFromDatabase(database, frames);
+  const std::vector<RigFrame> rig_frames = FramesFromDatabase(database, frames, &rig);
   std::vector<StampedPose> poses;
   if (!flags.GetString("groundtruth-model").empty()) {
     const ColmapModel truth = ReadColmapModel(flags.GetString("groundtruth-model"));
