@@ -33,6 +33,10 @@ struct Errors {
   size_t rig_size = 1;  // images per query
   size_t queries = 0;
   std::vector<double> rotation_deg, position_m, time_ms;  // per localized query
+  // Per localized rig query: the fewest inliers any of its cameras had; and the queries whose
+  // result named a calibration suspect (docs/ARCHITECTURE.md, pipeline step 6).
+  std::vector<double> min_camera_inliers;
+  size_t suspected = 0;
 };
 
 void Add(Errors* errors, const Rigid3d& world_from_estimate, const Rigid3d& world_from_truth,
@@ -106,7 +110,12 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
           FramesFromDatabase(query_db, {{static_cast<double>(first), names}}).front();
       ++errors.queries;
       const LocalizationResult result = localizer->Localize(rig, frame);
-      if (result.success()) Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
+      errors.suspected += !result.calibration_suspects.empty();
+      if (result.success()) {
+        Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
+        errors.min_camera_inliers.push_back(static_cast<double>(
+            *std::min_element(result.inliers_per_camera.begin(), result.inliers_per_camera.end())));
+      }
     }
     results.push_back(errors);
   }
@@ -172,14 +181,15 @@ int Run(int argc, char** argv) {
                                  flags.GetBool("colmap")))
       all.push_back(std::move(errors));
   }
-  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s\n", "scene", "method", "queries",
-              "2/.25", "5/.5", "10/5", "med_rot", "med_pos", "ms/query");
+  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s\n", "scene", "method", "queries",
+              "2/.25", "5/.5", "10/5", "med_rot", "med_pos_3d", "ms/query", "cam_inl", "suspect");
   for (const Errors& e : all)
-    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f\n", e.scene.c_str(),
+    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f %8.0f %8zu\n", e.scene.c_str(),
                 e.method.c_str(), e.queries, Within(e, 2, 0.25), Within(e, 5, 0.5),
                 Within(e, 10, 5), e.rotation_deg.empty() ? NAN : Percentile(e.rotation_deg, 0.5),
                 e.position_m.empty() ? NAN : Percentile(e.position_m, 0.5),
-                e.time_ms.empty() ? NAN : Percentile(e.time_ms, 0.5));
+                e.time_ms.empty() ? NAN : Percentile(e.time_ms, 0.5),
+                e.min_camera_inliers.empty() ? NAN : Percentile(e.min_camera_inliers, 0.5), e.suspected);
   std::printf("\nratios against COLMAP, same run: median position error, time per query (for a rig:\n"
               "COLMAP's time per image times the rig's images)\n");
   for (const Errors& c : all) {
@@ -193,6 +203,8 @@ int Run(int argc, char** argv) {
                     Percentile(r.position_m, 0.5) / Percentile(c.position_m, 0.5),
                     r.rig_size * Percentile(c.time_ms, 0.5) / Percentile(r.time_ms, 0.5));
   }
+  std::printf("cam_inl: median over localized queries of the fewest inliers of any camera; suspect: "
+              "queries naming a calibration suspect\n");
   std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
               "matching to every map image + image_registrator, per query; extraction excluded\n");
   return 0;
