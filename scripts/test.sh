@@ -26,4 +26,4 @@ export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$root/
 export RIGLOC_TEST_CACHE="$root/build/test_cache"
 export RIGLOC_TEST_SLOWDOWN=10  # replays at a multiple of real time slow down to match
 ctest --output-on-failure -j"$(nproc)" --timeout 900 \
-      -R '^(PooledParallelForTest|StrandTest|WorkerPoolTest|RateLimiterTest|EscapeForLogTest|SessionTest|SessionSinkTest|SessionIdTest|SessionOptionsTest|ServerTest|ServerOpsTest)\.'
+      -R '^(PooledParallelForTest|StrandTest|WorkerPoolTest|RateLimiterTest|EscapeForLogTest|SessionTest|SessionSinkTest|SessionIdTest|SessionOptionsTest|SessionMapChangeTest|ServerTest|ServerOpsTest)\.'

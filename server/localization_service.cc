@@ -63,14 +63,24 @@ void OnEachWorker(WorkerPool& pool, int threads, const std::function<void()>& ta
     int arrived = 0;
   };
   auto barrier = std::make_shared<Barrier>();
-  for (int i = 0; i < threads; ++i)
-    pool.Post([barrier, threads, task] {
-      task();
+  auto arrive = [barrier] {
+    std::lock_guard<std::mutex> lock(barrier->mutex);
+    ++barrier->arrived;
+    barrier->all.notify_all();
+  };
+  for (int i = 0; i < threads; ++i) {
+    const bool posted = pool.Post([barrier, threads, task, arrive] {
+      try {
+        task();
+      } catch (const std::exception& error) {  // a warm-up that fails must not hang the start
+        spdlog::warn("warm-up failed: {}", error.what());
+      }
+      arrive();
       std::unique_lock<std::mutex> lock(barrier->mutex);
-      ++barrier->arrived;
-      barrier->all.notify_all();
       barrier->all.wait(lock, [&] { return barrier->arrived >= threads; });
     });
+    if (!posted) arrive();
+  }
   std::unique_lock<std::mutex> lock(barrier->mutex);
   barrier->all.wait(lock, [&] { return barrier->arrived >= threads; });
 }
@@ -397,32 +407,41 @@ grpc::Status LocalizationService::StartReload(const v1::ReloadMapRequest& reques
     } catch (const InputError&) {  // reported by the load below
     }
   }
-  std::lock_guard<std::mutex> lock(reload_mutex_);
+  std::unique_lock<std::mutex> lock(reload_mutex_);
   if (stopping_)
     return grpc::Status(grpc::StatusCode::UNAVAILABLE, "the server is shutting down");
   if (reloading_)
     return grpc::Status(grpc::StatusCode::ABORTED,
                         "a map reload is in progress; retry when it has finished");
   reloading_ = true;
-  if (reload_thread_.joinable()) reload_thread_.join();  // the previous one, finished
+  // The previous reload has answered; it may still be freeing the old map: joined outside the
+  // lock, so that nothing waits on a callback thread behind it but this call.
+  std::thread previous = std::move(reload_thread_);
   reload_thread_ = std::thread([this, path, force = request.force(), done = std::move(done)] {
     // The reload counts as finished before its answer goes out: a caller that reloads again as
     // soon as it has the answer is not refused.
-    Reload(path, force, [this, &done](const grpc::Status& status, const v1::ReloadMapResponse& out) {
+    bool answered = false;
+    const ReloadDone finish = [this, &done, &answered](const grpc::Status& status,
+                                                       const v1::ReloadMapResponse& out) {
+      answered = true;
       {
         std::lock_guard<std::mutex> lock(reload_mutex_);
         reloading_ = false;
       }
-      reload_done_.notify_all();
       done(status, out);
-    });
+    };
+    try {
+      Reload(path, force, finish);
+    } catch (const std::exception& error) {  // not expected: the call is still answered
+      spdlog::error("map reload failed: {}", error.what());
+      if (!answered)
+        finish(grpc::Status(grpc::StatusCode::INTERNAL, std::string("map reload failed: ") + error.what()),
+               v1::ReloadMapResponse());
+    }
   });
+  lock.unlock();
+  if (previous.joinable()) previous.join();
   return grpc::Status::OK;
-}
-
-void LocalizationService::WaitReload() {
-  std::unique_lock<std::mutex> lock(reload_mutex_);
-  reload_done_.wait(lock, [this] { return !reloading_; });
 }
 
 void LocalizationService::Reload(const std::string& path, bool force, ReloadDone done) {

@@ -81,8 +81,6 @@ class LocalizationService final : public LocalizationServiceBase {
   // unchanged).
   using ReloadDone = std::function<void(const grpc::Status&, const v1::ReloadMapResponse&)>;
   grpc::Status StartReload(const v1::ReloadMapRequest& request, bool skip_unchanged, ReloadDone done);
-  // Waits for a reload in progress to end (tests, shutdown).
-  void WaitReload();
   std::shared_ptr<const ServedMap> current_map() const { return maps_.Current(); }
   // Whether unary calls are being refused for lack of room (health turns NOT_SERVING): a
   // refusal within the last second and the queue or byte budget still over 3/4 full.
@@ -139,7 +137,6 @@ class LocalizationService final : public LocalizationServiceBase {
   std::atomic<int64_t> last_refusal_ns_{0};  // steady clock; 0: never
 
   std::mutex reload_mutex_;  // guards reloading_, reload_thread_, stopping_
-  std::condition_variable reload_done_;
   bool reloading_ = false, stopping_ = false;
   std::thread reload_thread_;
   std::atomic<uint64_t> reloads_failed_{0};

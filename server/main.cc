@@ -55,9 +55,11 @@ class SignalWatcher {
     thread_.join();
   }
   bool stop_requested() const { return stop_; }
-  // What SIGHUP does (reload the credentials); runs on the signal thread.
+  // What SIGHUP does (reload the credentials and the map); runs on the signal thread. Returns
+  // once a handler already running has returned, so that what the old one refers to may go.
   void SetHangupHandler(std::function<void()> handler) {
-    std::lock_guard<std::mutex> lock(mutex_);
+    std::unique_lock<std::mutex> lock(mutex_);
+    changed_.wait(lock, [this] { return !hangup_running_; });
     on_hangup_ = std::move(handler);
   }
   // Waits up to `timeout` for a stop request.
@@ -77,9 +79,15 @@ class SignalWatcher {
         {
           std::lock_guard<std::mutex> lock(mutex_);
           handler = on_hangup_;
+          hangup_running_ = static_cast<bool>(handler);
         }
         if (handler) handler();
         else spdlog::warn("SIGHUP received: ignored (the server is still starting)");
+        {
+          std::lock_guard<std::mutex> lock(mutex_);
+          hangup_running_ = false;
+        }
+        changed_.notify_all();
         continue;
       }
       spdlog::info("{} received: draining", signal == SIGTERM ? "SIGTERM" : "SIGINT");
@@ -94,8 +102,9 @@ class SignalWatcher {
   sigset_t set_;
   std::atomic<bool> stop_{false};
   std::atomic<bool> quit_{false};  // main is returning
-  std::mutex mutex_;  // guards on_hangup_ (and pairs with changed_)
+  std::mutex mutex_;  // guards on_hangup_, hangup_running_ (and pairs with changed_)
   std::function<void()> on_hangup_;
+  bool hangup_running_ = false;
   std::condition_variable changed_;
   std::thread thread_;
 };
@@ -171,11 +180,12 @@ size_t OpenFiles() {
 class Health {
  public:
   explicit Health(grpc::HealthCheckServiceInterface* service) : service_(service) {}
-  // A restarted server's health service, given the current status.
+  // A restarted server's health service, given the current status; null while there is no
+  // server (the old one's service is freed with it).
   void Rebind(grpc::HealthCheckServiceInterface* service) {
     std::lock_guard<std::mutex> lock(mutex_);
     service_ = service;
-    service_->SetServingStatus(serving_);
+    if (service_) service_->SetServingStatus(serving_);
   }
   void SetStalled(bool stalled) { Update([&] { stalled_ = stalled; }); }
   void SetSaturated(bool saturated) { Update([&] { saturated_ = saturated; }); }
@@ -188,7 +198,7 @@ class Health {
     const bool before = serving_;
     change();
     serving_ = !stalled_ && !draining_ && !saturated_;
-    if (serving_ != before || !set_) service_->SetServingStatus(serving_);
+    if (service_ && (serving_ != before || !set_)) service_->SetServingStatus(serving_);
     if (set_ && serving_ != before && !draining_)
       spdlog::warn("health {}{}", serving_ ? "SERVING again" : "NOT_SERVING: ",
                    serving_ ? "" : (stalled_ ? "a localization is overdue" : "Localize calls are refused for lack of room"));
@@ -496,6 +506,7 @@ int main(int argc, char** argv) {
                     "restarting the server; clients reconnect",
                     port, ListenerName(listener), OpenFiles(), OpenFilesLimit());
       server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
+      health.Rebind(nullptr);
       server.reset();
       while (!signals.stop_requested()) {
         if (OpenFiles() + 64 < OpenFilesLimit()) {

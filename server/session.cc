@@ -49,6 +49,7 @@ Session::Session(std::string vehicle_id, std::string peer, RigCalibration rig,
       mode_(mode),
       return_inliers_(return_inliers),
       context_(context),
+      map_frame_(context.maps->Current()->frame()),
       strand_(std::make_shared<Strand>(context.pool)),
       back_(rig_, context.options->fusion.window),
       front_(rig_, context.options->fusion, back_.snapshot()) {}
@@ -227,13 +228,23 @@ bool Session::HandleVio(StreamId stream, const v1::VioMotion& motion, Clock::tim
   return true;
 }
 
+bool Session::EndIfMapChanged(const ServedMap& served) {
+  if (served.frame() == map_frame_) return false;
+  std::lock_guard<std::mutex> lock(mutex_);
+  EndLocked(v1::CLOSE_CODE_MAP_CHANGED,
+            "the server's map changed frame (a forced reload): reopen the session with the rig");
+  return true;
+}
+
 bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
+  const std::shared_ptr<const ServedMap> served = context_.maps->Current();
+  if (EndIfMapChanged(*served)) return true;  // never converted through the new map's origin
   std::optional<PosePrior> prior;
   std::string error;
   try {
     RIGLOC_CHECK_INPUT(fix.has_prior(), "gps.prior is missing");
     RIGLOC_CHECK_INPUT(std::isfinite(fix.timestamp()), "gps.timestamp must be finite");
-    prior = PriorFromProto(fix.prior(), context_.maps->Current()->geodetic_origin(), "gps.prior");
+    prior = PriorFromProto(fix.prior(), served->geodetic_origin(), "gps.prior");
   } catch (const InputError& input_error) {
     error = input_error.what();
   }
@@ -285,13 +296,16 @@ void Session::LocalizeNext() {
   // A held localization the VIO has reached is decided before this newer one (as PoseFusion
   // does when the VIO arrives), so that it is neither replaced nor made stale by it.
   DecideReleased();
+  // The map current now serves this localization to its end; one in another frame ends the
+  // session instead (its priors and window are in the old frame).
+  const std::shared_ptr<const ServedMap> served = context_.maps->Current();
+  if (EndIfMapChanged(*served)) return;
   LocalizationResult result;
   try {
     std::ostringstream what;
     what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
     const Watchdog::Scope scope(context_.watchdog, what.str());
     const std::function<bool()> cancelled = [this] { return ended_.load(); };
-    const std::shared_ptr<const ServedMap> served = context_.maps->Current();
     result = served->localizer().Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled);
     if (context_.metrics && !ended_) context_.metrics->ObserveLocalization("session", result);
   } catch (const std::exception& error) {  // not expected: the frame was validated

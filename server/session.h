@@ -126,6 +126,9 @@ class Session : public std::enable_shared_from_this<Session> {
   void CountDecision(const FusionUpdate& update);  // under mutex_
   void Send(v1::SessionResponse response);         // under mutex_
   void SendError(const std::string& message);      // under mutex_
+  // Ends the session (CLOSE_CODE_MAP_CHANGED) when `served` is in another frame than the map it
+  // was opened on; takes mutex_.
+  bool EndIfMapChanged(const ServedMap& served);
   void EndLocked(v1::CloseCode code, const std::string& reason);  // under mutex_
   v1::SessionStats StatsLocked() const;            // under mutex_
   // Each acts only if `stream` still owns the open session (checked under the same lock).
@@ -147,6 +150,10 @@ class Session : public std::enable_shared_from_this<Session> {
   const LocalizationMode mode_;
   const bool return_inliers_;
   const SessionContext context_;
+  // The frame (ServedMap::frame) of the map the session was opened on: its fused state lives in
+  // it. A map in another frame (a forced reload) ends the session at its next frame or fix,
+  // before anything is localized or converted on the new map.
+  const std::string map_frame_;
   const std::shared_ptr<Strand> strand_;
 
   WindowBackEnd back_;  // the strand's

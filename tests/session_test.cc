@@ -840,3 +840,48 @@ TEST(SessionOptionsTest, InvalidOptionsAreNamed) {
 
 }  // namespace
 }  // namespace rigloc
+
+namespace rigloc {
+namespace {
+
+// A session lives in the frame of the map it was opened on: once a map in another frame is
+// served, its next frame ends it with CLOSE_CODE_MAP_CHANGED (reconnect) instead of being
+// localized on the new map with priors and a window in the old frame; a map in the same frame
+// changes nothing.
+TEST(SessionMapChangeTest, AnotherFrameEndsTheSessionAtItsNextFrame) {
+  const auto& small = test::GetSmallWorld();
+  auto served = [&](const std::string& origin) {
+    auto map = std::make_shared<Map>(DeserializeMap(SerializeMap(small.map), "a copy"));
+    map->metadata["geo.origin"] = origin;
+    return std::make_shared<const ServedMap>(map, LocalizerOptions(), "m.rlm", origin, FileStamp(), 1);
+  };
+  MapStore maps(served("1.3 103.8 10"));
+  SessionRegistry registry(maps, SessionOptions());
+  const auto& traversal = small.world.queries[0].traversal;
+  v1::OpenSession open;
+  open.set_vehicle_id("car-1");
+  ToProto(traversal.rig, open.mutable_rig());
+  auto sink = std::make_shared<RecordingSink>();
+  const StreamId stream = registry.NewStream();
+  const auto opened = registry.Open(open, "ipv4:127.0.0.1", stream, sink);
+  ASSERT_TRUE(opened.session) << opened.error;
+  v1::SessionRequest frame;
+  ToProto(traversal.frames[0], frame.mutable_frame());
+  maps.Swap(served("1.3 103.8 10"));  // the same frame: goes on
+  EXPECT_TRUE(opened.session->Handle(stream, frame));
+  registry.WaitIdle();
+  EXPECT_EQ(sink->Of(v1::SessionResponse::kFrame).size(), 1u);
+  EXPECT_TRUE(sink->Of(v1::SessionResponse::kClosed).empty());
+  maps.Swap(served("47.1 8.5 400"));  // another frame
+  ToProto(traversal.frames[1], frame.mutable_frame());
+  opened.session->Handle(stream, frame);
+  registry.WaitIdle();
+  EXPECT_EQ(sink->Of(v1::SessionResponse::kFrame).size(), 1u) << "localized on the new map";
+  const auto closed = sink->Of(v1::SessionResponse::kClosed);
+  ASSERT_EQ(closed.size(), 1u);
+  EXPECT_EQ(closed[0].closed().code(), v1::CLOSE_CODE_MAP_CHANGED);
+  EXPECT_TRUE(closed[0].closed().reconnect());
+}
+
+}  // namespace
+}  // namespace rigloc
