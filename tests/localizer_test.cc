@@ -264,6 +264,10 @@ TEST(CameraCheckTest, InvalidOptionsAreRejected) {
   options.camera_check.min_own_inliers = 2;
   EXPECT_FALSE(options.IsValid(&error));
   EXPECT_NE(error.find("camera_check.min_own_inliers"), std::string::npos) << error;
+  options = LocalizerOptions();
+  options.camera_check.others_angle_factor = 0.5;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("camera_check.others_angle_factor"), std::string::npos) << error;
 }
 
 }  // namespace

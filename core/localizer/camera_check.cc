@@ -11,6 +11,11 @@ bool CameraCheckOptions::IsValid(std::string* error) const {
              ". Violated constraint: within [0, 1]";
     return false;
   }
+  if (!(others_angle_factor >= 1 && others_angle_factor <= 10)) {
+    *error = "camera_check.others_angle_factor = " + std::to_string(others_angle_factor) +
+             ". Violated constraint: within [1, 10]";
+    return false;
+  }
   if (min_own_inliers < 4) {
     *error = "camera_check.min_own_inliers = " + std::to_string(min_own_inliers) +
              ". Violated constraint: >= 4 (a P3P sample and one more)";
@@ -59,9 +64,10 @@ std::vector<CameraCheck> CheckCameras(const std::vector<Rigid3d>& cams_from_rig,
     const Rigid3d others_pose =
         RefineRigPose(cams_from_rig, correspondences, others_mask, rig_from_world, max_angular_error);
     const Rigid3d others_implied = cams_from_rig[slot] * others_pose;
+    const double others_angle = options.others_angle_factor * max_angular_error;
     for (const RigCorrespondence& c : own)
       check.others_inliers += AngularError(Rigid3d(), cam_from_world, c) < max_angular_error &&
-                              AngularError(Rigid3d(), others_implied, c) < max_angular_error;
+                              AngularError(Rigid3d(), others_implied, c) < others_angle;
     check.judged = true;
     check.consistent = static_cast<double>(check.others_inliers) >=
                        options.min_explained * static_cast<double>(check.own_inliers);

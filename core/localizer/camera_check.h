@@ -27,6 +27,12 @@ struct CameraCheckOptions {
   // The other cameras' pose must explain at least this fraction of the matches the camera's
   // own pose explains; below it the camera is a calibration suspect.
   double min_explained = 0.5;
+  // The angle (a multiple of the inlier angle) within which the others' pose must explain the
+  // camera's matches. 1 is strict and safe: no perturbed rig of CameraCheckTest is localized
+  // more than 0.15 m off, but on the demo's overcast queries with a GPS prior (few matches per
+  // camera) 5 of 101 correct frames are rejected. 1.5 or 2 reject none of them and let 2 of the
+  // 21 frames with a camera shifted 0.5 m through 0.71 m off (docs/BENCHMARKS.md).
+  double others_angle_factor = 1.0;
 
   bool IsValid(std::string* error) const;
 };
