@@ -254,6 +254,42 @@ TEST(CameraCheckTest, WrongCalibrationsAreNeverConfidentlyWrong) {
   }
 }
 
+// The small world's overcast frames have few matches per camera, so the pose of the others is
+// uncertain along weak directions and the count alone rejects right cameras (the frame at
+// t = 25.5 in rig mode: its own pose 1.2 cm from the rig pose, the others' pose explaining 1 of
+// its 28 matches). The joint test must keep every frame the unchecked localizer localizes; with
+// min_joint_f = 0 (the count alone) the same frames lose at least one.
+TEST(CameraCheckTest, RightCamerasWithUncertainOthersAreTrusted) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[1];
+  auto localized = [&](bool check, double min_joint_f, size_t* suspected) {
+    LocalizerOptions options;
+    options.parallel = false;
+    options.camera_check.enabled = check;
+    options.camera_check.min_joint_f = min_joint_f;
+    const Localizer localizer(small.map, options);
+    size_t count = 0;
+    *suspected = 0;
+    for (const auto& frame : query.traversal.frames) {
+      const LocalizationResult result = localizer.Localize(query.traversal.rig, frame);
+      count += result.success();
+      *suspected += !result.calibration_suspects.empty();
+    }
+    return count;
+  };
+  size_t suspected_off = 0, suspected_joint = 0, suspected_count = 0;
+  const size_t off = localized(false, 0, &suspected_off);
+  const size_t joint = localized(true, CameraCheckOptions().min_joint_f, &suspected_joint);
+  const size_t count_only = localized(true, 0, &suspected_count);
+  std::printf("overcast, %zu frames: localized %zu unchecked, %zu with the joint test (%zu named a "
+              "suspect), %zu with the count alone (%zu)\n",
+              query.traversal.frames.size(), off, joint, suspected_joint, count_only,
+              suspected_count);
+  EXPECT_EQ(joint, off);
+  EXPECT_EQ(suspected_joint, 0u);
+  EXPECT_LT(count_only, off) << "the case no longer exercises the joint test";
+}
+
 TEST(CameraCheckTest, InvalidOptionsAreRejected) {
   LocalizerOptions options;
   options.camera_check.min_explained = 1.5;
@@ -268,6 +304,10 @@ TEST(CameraCheckTest, InvalidOptionsAreRejected) {
   options.camera_check.others_angle_factor = 0.5;
   EXPECT_FALSE(options.IsValid(&error));
   EXPECT_NE(error.find("camera_check.others_angle_factor"), std::string::npos) << error;
+  options = LocalizerOptions();
+  options.camera_check.min_joint_f = -1;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("camera_check.min_joint_f"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -1,6 +1,8 @@
 #include "core/localizer/camera_check.h"
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <string>
 
 namespace rigloc {
@@ -16,6 +18,11 @@ bool CameraCheckOptions::IsValid(std::string* error) const {
              ". Violated constraint: within [1, 10]";
     return false;
   }
+  if (!(min_joint_f >= 0 && min_joint_f <= 1e6)) {
+    *error = "camera_check.min_joint_f = " + std::to_string(min_joint_f) +
+             ". Violated constraint: within [0, 1e6]";
+    return false;
+  }
   if (min_own_inliers < 4) {
     *error = "camera_check.min_own_inliers = " + std::to_string(min_own_inliers) +
              ". Violated constraint: >= 4 (a P3P sample and one more)";
@@ -23,6 +30,58 @@ bool CameraCheckOptions::IsValid(std::string* error) const {
   }
   return true;
 }
+
+namespace {
+
+// Sum of squared angular errors of the masked correspondences under a pose.
+double SquaredErrorSum(const std::vector<Rigid3d>& cams_from_rig,
+                       const std::vector<RigCorrespondence>& correspondences,
+                       const std::vector<char>& mask, const Rigid3d& rig_from_world) {
+  double sum = 0;
+  for (size_t i = 0; i < correspondences.size(); ++i) {
+    if (!mask[i]) continue;
+    const double e = AngularError(cams_from_rig[correspondences[i].camera], rig_from_world,
+                                  correspondences[i]);
+    sum += e * e;
+  }
+  return sum;
+}
+
+// The F statistic of one rig pose for the `own` and `others` masked sets against a pose for
+// each (see camera_check.h). Least squares: the refinement's Cauchy scale far above the
+// errors of these inlier sets.
+double JointF(const std::vector<Rigid3d>& cams_from_rig,
+              const std::vector<RigCorrespondence>& correspondences, const std::vector<char>& own,
+              const Rigid3d& own_rig_from_world, const std::vector<char>& others,
+              const Rigid3d& others_rig_from_world, double max_angular_error) {
+  const double scale = 100 * max_angular_error;
+  std::vector<char> joint(correspondences.size(), 0);
+  size_t n = 0;
+  for (size_t i = 0; i < joint.size(); ++i) {
+    joint[i] = own[i] || others[i];
+    n += joint[i];
+  }
+  const Rigid3d own_fit =
+      RefineRigPose(cams_from_rig, correspondences, own, own_rig_from_world, scale);
+  const Rigid3d others_fit =
+      RefineRigPose(cams_from_rig, correspondences, others, others_rig_from_world, scale);
+  // Started from both separate fits, the better joint fit: least squares from one start can
+  // stop in the other's basin.
+  double joint_cost = std::numeric_limits<double>::infinity();
+  for (const Rigid3d& start : {own_fit, others_fit})
+    joint_cost = std::min(joint_cost, SquaredErrorSum(cams_from_rig, correspondences, joint,
+                                                      RefineRigPose(cams_from_rig, correspondences,
+                                                                    joint, start, scale)));
+  const double separate_cost = SquaredErrorSum(cams_from_rig, correspondences, own, own_fit) +
+                               SquaredErrorSum(cams_from_rig, correspondences, others, others_fit);
+  // Two error components per ray, 6 parameters per separate pose.
+  const double dof = 2.0 * static_cast<double>(n) - 12;
+  if (!(dof > 0)) return 0;
+  const double variance = std::max(separate_cost / dof, 1e-18);
+  return std::max(joint_cost - separate_cost, 0.0) / 6 / variance;
+}
+
+}  // namespace
 
 std::vector<CameraCheck> CheckCameras(const std::vector<Rigid3d>& cams_from_rig,
                                       const std::vector<RigCorrespondence>& correspondences,
@@ -69,11 +128,23 @@ std::vector<CameraCheck> CheckCameras(const std::vector<Rigid3d>& cams_from_rig,
       check.others_inliers += AngularError(Rigid3d(), cam_from_world, c) < max_angular_error &&
                               AngularError(Rigid3d(), others_implied, c) < others_angle;
     check.judged = true;
-    check.consistent = static_cast<double>(check.others_inliers) >=
-                       options.min_explained * static_cast<double>(check.own_inliers);
     check.position_offset_m =
         (cam_from_world.Inverse().translation - rig_implied.Inverse().translation).norm();
     check.rotation_offset_rad = cam_from_world.rotation.angularDistance(rig_implied.rotation);
+    check.consistent = static_cast<double>(check.others_inliers) >=
+                       options.min_explained * static_cast<double>(check.own_inliers);
+    if (check.consistent) continue;
+    // The count failed: is the disagreement more than the others' pose uncertainty allows?
+    // The camera's own inliers, as a mask over all correspondences (own is in slot order).
+    std::vector<char> own_mask(correspondences.size(), 0);
+    for (size_t i = 0, k = 0; i < correspondences.size(); ++i) {
+      if (correspondences[i].camera != slot) continue;
+      own_mask[i] = AngularError(Rigid3d(), cam_from_world, own[k++]) < max_angular_error;
+    }
+    const Rigid3d own_rig_from_world = cams_from_rig[slot].Inverse() * cam_from_world;
+    check.joint_f = JointF(cams_from_rig, correspondences, own_mask, own_rig_from_world,
+                           others_mask, others_pose, max_angular_error);
+    check.consistent = check.joint_f <= options.min_joint_f;
   }
   return checks;
 }

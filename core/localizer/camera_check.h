@@ -7,6 +7,17 @@
 // rig pose is pulled toward a compromise that explains everyone's matches loosely (a 0.5 m
 // shift moved the rig pose 0.6 m and passed). The test is a count ratio, so it needs no bound
 // in metres or degrees that would depend on the scene's depth; the offsets are for people.
+//
+// The count alone ignores how uncertain the others' pose is: with one other camera seeing a
+// few points, the pose refined on them alone can be far off along a weak direction, and a right
+// camera was then rejected (the demo's overcast rig frame at t = 25.5: its own pose 1.2 cm from
+// the rig pose, the others' pose explaining 1 of its 28 matches). So a camera that fails the
+// count must also fail a joint test of nested models: one rig pose for the camera's own inliers
+// and the others' inliers together, against a pose for each. With a right calibration the joint
+// fit's extra squared error is noise, chi-square with 6 degrees of freedom in units of the
+// residual variance (estimated from the separate fits); the F statistic (extra error / 6) /
+// variance must exceed `min_joint_f` for the camera to be a suspect. A poorly constrained
+// others' pose gives way at little cost and the camera stays trusted.
 #pragma once
 
 #include <cstddef>
@@ -33,6 +44,9 @@ struct CameraCheckOptions {
   // camera) 5 of 101 correct frames are rejected. 1.5 or 2 reject none of them and let 2 of the
   // 21 frames with a camera shifted 0.5 m through 0.71 m off (docs/BENCHMARKS.md).
   double others_angle_factor = 1.0;
+  // The joint test's F statistic above which the camera is a suspect (when the count fails
+  // too). 4.6 is chi-square with 6 degrees of freedom at p = 1e-4, over 6.
+  double min_joint_f = 4.6;
 
   bool IsValid(std::string* error) const;
 };
@@ -46,6 +60,9 @@ struct CameraCheck {
   size_t own_inliers = 0;  // of them, explained by the camera's own pose (0 when not judged)
   bool judged = false;     // enough matches, and its own pose found
   bool consistent = true;
+  // The joint test (run only when the count fails, else 0): the joint fit's extra squared
+  // error over 6, in units of the separate fits' residual variance.
+  double joint_f = 0;
   // The camera's own pose against the one the rig pose implies (when judged).
   double position_offset_m = 0;
   double rotation_offset_rad = 0;

@@ -233,7 +233,8 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
       why << (result.calibration_suspects.size() > 1 ? "; " : "") << "camera " << check.camera
           << ": the other cameras' pose explains " << check.others_inliers << " of the "
           << check.own_inliers << " matches its own pose explains (" << check.position_offset_m
-          << " m, " << check.rotation_offset_rad * 180 / M_PI << " deg from the rig pose)";
+          << " m, " << check.rotation_offset_rad * 180 / M_PI
+          << " deg from the rig pose; one pose for both: F = " << check.joint_f << ")";
     }
     judged_consistent += check.judged && check.consistent;
     result.camera_checks.push_back(check);
