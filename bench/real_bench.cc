@@ -16,6 +16,7 @@
 #include <sstream>
 
 #include "core/eval/evaluation.h"
+#include "core/eval/rig_perturbation.h"
 #include "core/io/colmap_database.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
@@ -54,6 +55,32 @@ double Within(const Errors& errors, double degrees, double metres) {
   return errors.queries ? 100.0 * count / errors.queries : 0;
 }
 
+// Wrong calibrations (--perturb): per scene, rig size, localizer and perturbation of the rig's
+// last camera, over every combination of the query images.
+struct PerturbedRow {
+  std::string scene, method, perturbation;
+  size_t queries = 0, localized = 0, suspected = 0, named = 0;
+  size_t wrong = 0;  // LOCALIZED more than 0.25 m (3D) or 2 deg off
+  double max_error_m = 0;  // of a LOCALIZED query
+  std::vector<double> position_m;
+};
+
+// Every k-subset of {0..n-1}, in lexicographic order.
+std::vector<std::vector<size_t>> Combinations(size_t n, size_t k) {
+  std::vector<std::vector<size_t>> all;
+  std::vector<size_t> pick(k);
+  for (size_t i = 0; i < k; ++i) pick[i] = i;
+  while (k <= n) {
+    all.push_back(pick);
+    size_t i = k;
+    while (i > 0 && pick[i - 1] == n - k + i - 1) --i;
+    if (i == 0) break;
+    ++pick[i - 1];
+    for (size_t j = i; j < k; ++j) pick[j] = pick[j - 1] + 1;
+  }
+  return all;
+}
+
 std::vector<const ColmapImage*> SortedImages(const ColmapModel& model) {
   std::vector<const ColmapImage*> images;
   for (const auto& [id, image] : model.images) images.push_back(&image);
@@ -63,7 +90,7 @@ std::vector<const ColmapImage*> SortedImages(const ColmapModel& model) {
 
 std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& work,
                              const ColmapCliOptions& colmap, const MapBuilderOptions& builder,
-                             bool run_colmap) {
+                             bool run_colmap, std::vector<PerturbedRow>* perturbed) {
   const std::string scene = fs::path(scene_dir).filename().string();
   const ColmapModel model = ReadColmapModel(scene_dir);
   const std::string image_dir = scene_dir + "/images";
@@ -82,6 +109,8 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
   guided_options.guided_refinement = true;
   const Localizer plain(map, LocalizerOptions());
   const Localizer guided(map, guided_options);
+  plain.WarmUp();  // the first query's time is then a warm one's
+  guided.WarmUp();
 
   // Query features from the same extractor.
   const std::string query_db = work + "/query.db";
@@ -118,6 +147,45 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
       }
     }
     results.push_back(errors);
+  }
+  if (perturbed) {
+    for (const Localizer* localizer : {&plain, &guided})
+      for (size_t rig_size : {2, 3}) {
+        const auto combinations = Combinations(queries.size(), rig_size);
+        for (const RigPerturbation& perturbation : StandardRigPerturbations()) {
+          PerturbedRow row;
+          row.scene = scene;
+          row.method = "rig of " + std::to_string(rig_size) + (localizer == &guided ? " +g" : "");
+          row.perturbation = perturbation.Name();
+          for (const auto& picked : combinations) {
+            std::vector<const ColmapImage*> images;
+            std::vector<std::string> names;
+            for (size_t k : picked) {
+              images.push_back(queries[k]);
+              names.push_back(queries[k]->name);
+            }
+            const uint32_t wrong = static_cast<uint32_t>(rig_size - 1);
+            const RigCalibration rig = Perturb(VirtualRig(model, images), perturbation, wrong);
+            const Rigid3d world_from_rig = images.front()->cam_from_world.Inverse();
+            const RigFrame frame = FramesFromDatabase(query_db, {{0.0, names}}).front();
+            const LocalizationResult result = localizer->Localize(rig, frame);
+            ++row.queries;
+            row.suspected += !result.calibration_suspects.empty();
+            for (uint32_t c : result.calibration_suspects)
+              row.named += IsPerturbed(rig, perturbation, wrong, c);
+            if (!result.success()) continue;
+            ++row.localized;
+            const double error = (result.world_from_rig().translation - world_from_rig.translation).norm();
+            const double angle = RotationAngle(result.world_from_rig().rotation, world_from_rig.rotation);
+            row.position_m.push_back(error);
+            row.max_error_m = std::max(row.max_error_m, error);
+            row.wrong += error > 0.25 || angle > 2 * M_PI / 180;
+          }
+          spdlog::info("{} {} {}: {} of {} localized, {} more than 0.25 m / 2 deg off", scene,
+                       row.method, row.perturbation, row.localized, row.queries, row.wrong);
+          perturbed->push_back(row);
+        }
+      }
   }
   if (!run_colmap) return results;
 
@@ -157,13 +225,16 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
 
 int Run(int argc, char** argv) {
   Flags flags(
-      "rigloc-real-bench [--data DIR] [--scenes a,b] [--work-dir DIR] [--colmap=false]\n"
+      "rigloc-real-bench [--data DIR] [--scenes a,b] [--work-dir DIR] [--colmap=false] [--perturb]\n"
       "Maps and localizes the Strecha scenes; COLMAP's registration side by side.");
   flags.AddString("data", "../shared/data/strecha", "folder of the scenes");
   flags.AddString("scenes", "fountain-P11,Herz-Jesus-P8,entry-P10", "comma-separated scenes");
   flags.AddString("work-dir", "out/real", "work folder");
   flags.AddBool("colmap", true, "also register the queries with COLMAP");
   flags.AddInt("words", 512, "vocabulary size of the maps");
+  flags.AddBool("perturb", false,
+                "also localize every 2- and 3-image rig with its last camera's calibration made "
+                "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
     return 0;
@@ -172,13 +243,15 @@ int Run(int argc, char** argv) {
   MapBuilderOptions builder;
   builder.num_words = static_cast<int>(flags.GetInt("words"));
   std::vector<Errors> all;
+  std::vector<PerturbedRow> perturbed;
   std::stringstream scenes(flags.GetString("scenes"));
   std::string scene;
   while (std::getline(scenes, scene, ',')) {
     const std::string dir = flags.GetString("data") + "/" + scene;
     RIGLOC_CHECK_INPUT(fs::exists(dir + "/images.txt"), dir, ": not a scene (no images.txt)");
     for (auto& errors : RunScene(dir, flags.GetString("work-dir") + "/" + scene, colmap, builder,
-                                 flags.GetBool("colmap")))
+                                 flags.GetBool("colmap"),
+                                 flags.GetBool("perturb") ? &perturbed : nullptr))
       all.push_back(std::move(errors));
   }
   std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s\n", "scene", "method", "queries",
@@ -207,6 +280,19 @@ int Run(int argc, char** argv) {
               "queries naming a calibration suspect\n");
   std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
               "matching to every map image + image_registrator, per query; extraction excluded\n");
+  if (!perturbed.empty()) {
+    std::printf("\nwrong calibrations: the rig's last camera perturbed, every combination of the "
+                "query images\n%-14s %-11s %-19s %7s %9s %9s %6s %6s %11s %11s\n",
+                "scene", "method", "calibration", "queries", "localized", "suspected", "named",
+                "wrong", "med_pos_3d", "max_pos_3d");
+    for (const PerturbedRow& r : perturbed)
+      std::printf("%-14s %-11s %-19s %7zu %9zu %9zu %6zu %6zu %10.4fm %10.4fm\n", r.scene.c_str(),
+                  r.method.c_str(), r.perturbation.c_str(), r.queries, r.localized, r.suspected,
+                  r.named, r.wrong, r.position_m.empty() ? NAN : Percentile(r.position_m, 0.5),
+                  r.max_error_m);
+    std::printf("suspected: queries naming a calibration suspect; named: names of the perturbed "
+                "camera(s); wrong: LOCALIZED more than 0.25 m (3D) or 2 deg off\n");
+  }
   return 0;
 }
 

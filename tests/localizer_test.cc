@@ -3,6 +3,7 @@
 #include <functional>
 
 #include "core/eval/evaluation.h"
+#include "core/eval/rig_perturbation.h"
 #include "core/localizer/localizer.h"
 #include "core/matching/prepared_frame.h"
 #include "core/util/error.h"
@@ -197,21 +198,6 @@ namespace rigloc {
 namespace {
 
 // The rig with camera `c` of its calibration made wrong.
-RigCalibration Perturbed(RigCalibration rig, const std::string& how, uint32_t c) {
-  Rigid3d& cam_from_rig = rig.cameras[c].cam_from_rig;
-  if (how == "shift 0.5 m" || how == "shift 2 m") {
-    // The camera's centre moves along the rig's x axis.
-    const double metres = how == "shift 2 m" ? 2.0 : 0.5;
-    cam_from_rig.translation -= cam_from_rig.rotation * Eigen::Vector3d(metres, 0, 0);
-  } else if (how == "rotate 5 deg") {
-    cam_from_rig.rotation =
-        Eigen::Quaterniond(Eigen::AngleAxisd(5 * M_PI / 180, Eigen::Vector3d::UnitY())) * cam_from_rig.rotation;
-  } else if (how == "swap with the next") {
-    std::swap(rig.cameras[c].cam_from_rig, rig.cameras[(c + 1) % rig.cameras.size()].cam_from_rig);
-  }
-  return rig;
-}
-
 // A wrong calibration never gives a confident wrong pose: every LOCALIZED result is within
 // 0.25 m (3D) and 2 deg of the truth, and the cameras that disagree are named. With the right
 // calibration, hardly any frame names a suspect.
@@ -222,15 +208,16 @@ TEST(CameraCheckTest, WrongCalibrationsAreNeverConfidentlyWrong) {
   const Localizer localizer(small.map, LocalizerOptions());
   std::printf("%-20s %8s %9s %10s %9s %11s\n", "calibration", "frames", "localized", "suspected",
               "named", "max err m");
-  for (const std::string how : {"right", "shift 0.5 m", "shift 2 m", "rotate 5 deg", "swap with the next"}) {
+  for (const RigPerturbation& perturbation : StandardRigPerturbations()) {
+    const std::string how = perturbation.Name();
     const uint32_t wrong = 1;
-    const RigCalibration rig = how == "right" ? query.traversal.rig : Perturbed(query.traversal.rig, how, wrong);
+    const RigCalibration rig = Perturb(query.traversal.rig, perturbation, wrong);
     size_t localized = 0, suspected = 0, named = 0;
     double max_error = 0;
     for (size_t i = 0; i < query.traversal.frames.size(); ++i) {
       const LocalizationResult result = localizer.Localize(rig, query.traversal.frames[i]);
       if (!result.calibration_suspects.empty()) ++suspected;
-      for (uint32_t c : result.calibration_suspects) named += c == wrong || (how == "swap with the next" && c == wrong + 1);
+      for (uint32_t c : result.calibration_suspects) named += IsPerturbed(rig, perturbation, wrong, c);
       if (!result.success()) continue;
       ++localized;
       const Rigid3d truth = query.ground_truth[i].world_from_rig;
@@ -248,7 +235,11 @@ TEST(CameraCheckTest, WrongCalibrationsAreNeverConfidentlyWrong) {
     if (how == "right") {
       EXPECT_LE(suspected * 10, query.traversal.frames.size()) << "suspects on a right calibration";
       EXPECT_GE(localized * 10, query.traversal.frames.size() * 9);
-    } else {
+    } else if (perturbation.kind == RigPerturbation::Kind::kSwap ||
+               (perturbation.kind == RigPerturbation::Kind::kShift && perturbation.amount >= 0.5) ||
+               (perturbation.kind == RigPerturbation::Kind::kRotate &&
+                perturbation.amount >= 5 * M_PI / 180 - 1e-9)) {
+      // Small errors (0.1 m, 1 deg) may go unnamed as long as the pose stays within the bounds.
       EXPECT_TRUE(named > 0 || localized == 0) << how << ": the wrong camera was never named";
     }
   }

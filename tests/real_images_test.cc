@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 
+#include "core/eval/rig_perturbation.h"
 #include "core/io/colmap_database.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
@@ -80,6 +81,46 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
     }
     EXPECT_EQ(good, total) << "rigs of " << rig_size;
   }
+
+  // Wrong calibrations (issue 23): the last camera of each rig of 2 and 3 shifted, rotated or
+  // swapped is never LOCALIZED more than 0.25 m or 2 deg off, with or without guided
+  // refinement; with it (every feature matched, so every camera used: without it a rig of 3 is
+  // often accepted on its first two cameras) a 3-camera rig with a camera moved 0.5 m names it.
+  const Localizer plain(map, LocalizerOptions());
+  for (const Localizer* used : {&plain, &localizer})
+  for (const RigPerturbation& perturbation : StandardRigPerturbations())
+    for (size_t rig_size : {2, 3}) {
+      size_t localized = 0, named = 0;
+      for (size_t first = 0; first + rig_size <= queries.size(); ++first) {
+        const std::vector<const ColmapImage*> images(queries.begin() + first,
+                                                     queries.begin() + first + rig_size);
+        const uint32_t wrong = static_cast<uint32_t>(rig_size - 1);
+        const RigCalibration rig = Perturb(VirtualRig(model, images), perturbation, wrong);
+        const Rigid3d world_from_rig = images.front()->cam_from_world.Inverse();
+        std::vector<std::string> names;
+        for (const ColmapImage* image : images) names.push_back(image->name);
+        const LocalizationResult result =
+            used->Localize(rig, FramesFromDatabase(query_db, {{0.0, names}}).front());
+        for (uint32_t c : result.calibration_suspects) named += IsPerturbed(rig, perturbation, wrong, c);
+        if (!result.success()) continue;
+        ++localized;
+        const double rotation = RotationAngle(result.world_from_rig().rotation, world_from_rig.rotation);
+        const double position = (result.world_from_rig().translation - world_from_rig.translation).norm();
+        EXPECT_LT(position, 0.25) << perturbation.Name() << ", rig of " << rig_size << " from "
+                                  << names[0] << (used == &plain ? "" : " +g");
+        EXPECT_LT(rotation, 2 * M_PI / 180) << perturbation.Name() << ", rig of " << rig_size;
+      }
+      const char* how = used == &plain ? "" : " +g";
+      std::printf("%-20s rig of %zu%s: %zu localized, the wrong camera named %zu times\n",
+                  perturbation.Name().c_str(), rig_size, how, localized, named);
+      if (perturbation.Name() == "right") {
+        EXPECT_EQ(named, 0u);
+        EXPECT_EQ(localized, queries.size() + 1 - rig_size);
+      }
+      if (perturbation.Name() == "shift 0.5 m" && rig_size == 3 && used == &localizer) {
+        EXPECT_GT(named, 0u);
+      }
+    }
 }
 
 TEST(RealImagesTest, BadInputNamesTheProblem) {
