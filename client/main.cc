@@ -265,8 +265,9 @@ int Session(const Flags& flags) {
   WriteTumFile((out_dir / "localization.tum").string(), report.localizations);
   WriteFrameStatsCsv((out_dir / "frames.csv").string(), report.frame_stats);
   {
-    std::ofstream latency((out_dir / "vio_latency_ms.txt").string());
+    std::ostringstream latency;
     for (double ms : report.vio_latency_ms) latency << ms << "\n";
+    WriteFileAtomically((out_dir / "vio_latency_ms.txt").string(), latency.str());
   }
   const auto& stats = report.closed.stats();
   std::printf("session %s (%s): sent %zu frames, %zu VIO motions; %zu frame results, %zu fused "

@@ -15,40 +15,6 @@
 
 namespace rigloc {
 
-namespace {
-
-// Two pinhole cameras back to back, each with up to 300 features: the vocabulary's centroids
-// as descriptors, on a grid of keypoints.
-void WarmUpLocalizer(const Map& map, const Localizer& localizer) {
-  RigCalibration rig;
-  RigFrame frame;
-  const auto& centroids = map.vocabulary.centroids();
-  const size_t features = std::min<size_t>(300, static_cast<size_t>(centroids.rows()));
-  for (int c = 0; c < 2; ++c) {
-    RigCamera camera;
-    camera.name = "warm-up " + std::to_string(c);
-    camera.camera.model = CameraModelId::kPinhole;
-    camera.camera.width = 640;
-    camera.camera.height = 480;
-    camera.camera.params = {500, 500, 320, 240};
-    camera.cam_from_rig.rotation = Eigen::Quaterniond(Eigen::AngleAxisd(c * M_PI, Eigen::Vector3d::UnitY()));
-    rig.cameras.push_back(camera);
-    FeatureSet set;
-    for (size_t k = 0; k < features; ++k) {
-      set.keypoints.push_back(static_cast<float>(10 + (k * 37) % 620));
-      set.keypoints.push_back(static_cast<float>(10 + (k * 53) % 460));
-      const size_t word = (k * 7919 + static_cast<size_t>(c) * 104729) % static_cast<size_t>(centroids.rows());
-      for (int d = 0; d < centroids.cols(); ++d)
-        set.descriptors.push_back(static_cast<uint8_t>(std::clamp(centroids(static_cast<Eigen::Index>(word), d), 0.0f, 255.0f)));
-    }
-    frame.cameras.push_back(std::move(set));
-  }
-  if (features == 0) return;
-  localizer.Localize(rig, frame);  // the result does not matter
-}
-
-}  // namespace
-
 FileStamp StampOfFile(const std::string& path) {
   struct stat status {};
   RIGLOC_CHECK_INPUT(::stat(path.c_str(), &status) == 0, path, ": cannot open (",
@@ -108,7 +74,7 @@ ServedMap::ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& opt
   warmup_ms_ = timer.ElapsedMs();
 }
 
-void ServedMap::WarmUp() const { WarmUpLocalizer(*map_, localizer_); }
+void ServedMap::WarmUp() const { localizer_.WarmUp(); }
 
 MapStore::MapStore(std::shared_ptr<const ServedMap> initial) : current_(std::move(initial)) {
   RIGLOC_ASSERT(current_ != nullptr);

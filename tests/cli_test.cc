@@ -1,6 +1,8 @@
 // Every executable: --help works, bad flags and bad files give a one-line error and a non-zero exit.
 #include <gtest/gtest.h>
 
+#include "core/eval/evaluation.h"
+
 #include <fstream>
 
 #include "tests/test_support.h"
@@ -244,6 +246,30 @@ TEST(CliTest, EvalSaysHowItMeasuresPosition) {
   ASSERT_EQ(test::RunCommand(eval + " --position ground-plane", &output), 0) << output;
   EXPECT_NE(output.find("med_pos_xy"), std::string::npos) << output;
   EXPECT_NE(output.find("0.100m"), std::string::npos) << output;
+}
+
+// rigloc localize warms up by default; without it the statistics mark the first frame cold,
+// and a statistics file with a bad cold field is refused naming its line.
+TEST(CliTest, LocalizeMarksAColdFirstFrame) {
+  const auto& small = test::GetSmallWorld();
+  const std::string dir = test::MakeTempDir("cli-cold");
+  const std::string localize = test::BinDir() + "/tools/rigloc/rigloc localize --map " +
+                               small.map_path + " --query " + small.folder +
+                               "/queries/sunny --out-poses " + dir + "/p.tum --out-stats " + dir;
+  std::string output;
+  for (const bool warm : {true, false}) {
+    const std::string stats = dir + (warm ? "/warm.csv" : "/cold.csv");
+    ASSERT_EQ(test::RunCommand(localize + (warm ? "/warm.csv" : "/cold.csv --warm-up=false"), &output), 0)
+        << output;
+    const std::vector<FrameStats> frames = ReadFrameStatsCsv(stats);
+    ASSERT_GE(frames.size(), 2u);
+    EXPECT_EQ(frames[0].cold, !warm);
+    for (size_t i = 1; i < frames.size(); ++i) EXPECT_FALSE(frames[i].cold) << i;
+  }
+  std::ofstream(dir + "/bad.csv") << "timestamp,status,runtime_ms,num_features,num_matches,"
+                                     "num_inliers,inliers_per_camera,calibration_suspects,cold\n"
+                                     "0,localized,1.0,10,5,5,5,,yes\n";
+  test::ExpectInputError([&] { ReadFrameStatsCsv(dir + "/bad.csv"); }, {"bad.csv:2", "cold"});
 }
 
 }  // namespace

@@ -179,6 +179,11 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
     s.num_inliers = static_cast<size_t>(ParseInt(fields[5], where + " num_inliers"));
     if (fields.size() > 6) s.inliers_per_camera = fields[6];
     if (fields.size() > 7) s.calibration_suspects = fields[7];
+    if (fields.size() > 8) {
+      RIGLOC_CHECK_INPUT(fields[8] == "0" || fields[8] == "1", where, ": cold must be 0 or 1, not '",
+                         fields[8], "'");
+      s.cold = fields[8] == "1";
+    }
     stats.push_back(s);
   }
   return stats;
@@ -186,12 +191,13 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
 
 void WriteFrameStatsCsv(const std::string& path, const std::vector<FrameStats>& stats) {
   std::ostringstream out;
-  out << kStatsHeader << ",inliers_per_camera,calibration_suspects\n";
+  out << kStatsHeader << ",inliers_per_camera,calibration_suspects,cold\n";
   for (const auto& s : stats) {
     char buffer[256];
     std::snprintf(buffer, sizeof(buffer), "%.6f,%s,%.3f,%zu,%zu,%zu,", s.timestamp,
                   s.status.c_str(), s.runtime_ms, s.num_features, s.num_matches, s.num_inliers);
-    out << buffer << s.inliers_per_camera << "," << s.calibration_suspects << "\n";
+    out << buffer << s.inliers_per_camera << "," << s.calibration_suspects << "," << (s.cold ? 1 : 0)
+        << "\n";
   }
   WriteFileAtomically(path, out.str());
 }

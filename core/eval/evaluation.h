@@ -33,6 +33,9 @@ struct FrameStats {
   // suspects ("2"); empty when unknown.
   std::string inliers_per_camera;
   std::string calibration_suspects;
+  // The first frame of a process that did not warm up first (Localizer::WarmUp): its runtime
+  // includes first-touch costs (3-4x a warm frame's).
+  bool cold = false;
 };
 // "a;b;c" of a list of counts or indices.
 template <typename List>

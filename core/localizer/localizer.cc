@@ -1,5 +1,6 @@
 #include "core/localizer/localizer.h"
 
+#include <algorithm>
 #include <limits>
 
 #include <atomic>
@@ -589,5 +590,36 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
   stats.time_total_ms = total.ElapsedMs();
   return result;
 }
+
+// Two pinhole cameras back to back, each with up to 300 features: the vocabulary's centroids
+// as descriptors, on a grid of keypoints.
+void Localizer::WarmUp() const {
+  RigCalibration rig;
+  RigFrame frame;
+  const auto& centroids = map_.vocabulary.centroids();
+  const size_t features = std::min<size_t>(300, static_cast<size_t>(centroids.rows()));
+  for (int c = 0; c < 2; ++c) {
+    RigCamera camera;
+    camera.name = "warm-up " + std::to_string(c);
+    camera.camera.model = CameraModelId::kPinhole;
+    camera.camera.width = 640;
+    camera.camera.height = 480;
+    camera.camera.params = {500, 500, 320, 240};
+    camera.cam_from_rig.rotation = Eigen::Quaterniond(Eigen::AngleAxisd(c * M_PI, Eigen::Vector3d::UnitY()));
+    rig.cameras.push_back(camera);
+    FeatureSet set;
+    for (size_t k = 0; k < features; ++k) {
+      set.keypoints.push_back(static_cast<float>(10 + (k * 37) % 620));
+      set.keypoints.push_back(static_cast<float>(10 + (k * 53) % 460));
+      const size_t word = (k * 7919 + static_cast<size_t>(c) * 104729) % static_cast<size_t>(centroids.rows());
+      for (int d = 0; d < centroids.cols(); ++d)
+        set.descriptors.push_back(static_cast<uint8_t>(std::clamp(centroids(static_cast<Eigen::Index>(word), d), 0.0f, 255.0f)));
+    }
+    frame.cameras.push_back(std::move(set));
+  }
+  if (features == 0) return;
+  Localize(rig, frame);  // the result does not matter
+}
+
 
 }  // namespace rigloc

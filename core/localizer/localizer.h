@@ -163,6 +163,12 @@ class Localizer {
                               LocalizationMode mode, const PosePrior* prior = nullptr,
                               const std::function<bool()>* cancelled = nullptr) const;
 
+  // Localizes a synthetic two-camera frame of the map's own visual words, so that what the first
+  // real frame needs (pages of the map and index, allocator arenas, lazily built tables) is
+  // touched before it arrives: the first frame of a process cost 3-4x without it. On the
+  // calling thread; the result does not matter.
+  void WarmUp() const;
+
   const LocalizerOptions& options() const { return options_; }
   const std::shared_ptr<const MapIndex>& index() const { return index_; }
 

@@ -372,6 +372,9 @@ int Localize(const std::vector<std::string>& args) {
                 "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
   flags.AddBool("guided-refinement", false,
                 "after a pose is accepted, match all features near their rays and refine");
+  flags.AddBool("warm-up", true,
+                "localize a synthetic frame first, so that the first frame's runtime is a warm "
+                "one's (without it, the statistics mark the first frame cold)");
   if (!flags.Parse(args)) {
     std::cout << flags.Help();
     return 0;
@@ -398,6 +401,8 @@ int Localize(const std::vector<std::string>& args) {
                        priors.size(), " priors for ", traversal.frames.size(), " frames");
   }
   const Localizer localizer(map, options);
+  const bool warm = flags.GetBool("warm-up");
+  if (warm) localizer.WarmUp();
   std::vector<StampedPose> poses;
   std::vector<FrameStats> stats;
   Progress progress("localizing", traversal.frames.size());
@@ -418,7 +423,7 @@ int Localize(const std::vector<std::string>& args) {
     stats.push_back({frame.timestamp, StatusName(result.status), result.stats.time_total_ms,
                      result.stats.num_features, result.stats.num_matches,
                      result.stats.num_inliers, JoinSemicolons(result.inliers_per_camera),
-                     JoinSemicolons(result.calibration_suspects)});
+                     JoinSemicolons(result.calibration_suspects), !warm && i == 0});
     if (!result.calibration_suspects.empty())
       std::fprintf(stderr, "frame t=%.3f: calibration suspect: %s\n", frame.timestamp, result.reason.c_str());
     progress.Update(i + 1);
