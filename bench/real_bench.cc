@@ -38,6 +38,8 @@ struct Errors {
   // result named a calibration suspect (docs/ARCHITECTURE.md, pipeline step 6).
   std::vector<double> min_camera_inliers;
   size_t suspected = 0;
+  // LOCALIZED queries returned unrefined because the guided verification failed (+g only).
+  size_t unrefined = 0;
 };
 
 void Add(Errors* errors, const Rigid3d& world_from_estimate, const Rigid3d& world_from_truth,
@@ -140,6 +142,8 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
       ++errors.queries;
       const LocalizationResult result = localizer->Localize(rig, frame);
       errors.suspected += !result.calibration_suspects.empty();
+      errors.unrefined += result.success() && result.stats.pose_refinement ==
+                                                  LocalizationStats::PoseRefinement::kPlainVerificationFailed;
       if (result.success()) {
         Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
         errors.min_camera_inliers.push_back(static_cast<double>(
@@ -254,15 +258,17 @@ int Run(int argc, char** argv) {
                                  flags.GetBool("perturb") ? &perturbed : nullptr))
       all.push_back(std::move(errors));
   }
-  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s\n", "scene", "method", "queries",
-              "2/.25", "5/.5", "10/5", "med_rot", "med_pos_3d", "ms/query", "cam_inl", "suspect");
+  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s\n", "scene", "method", "queries",
+              "2/.25", "5/.5", "10/5", "med_rot", "med_pos_3d", "ms/query", "cam_inl", "suspect",
+              "unrefined");
   for (const Errors& e : all)
-    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f %8.0f %8zu\n", e.scene.c_str(),
+    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f %8.0f %8zu %9zu\n", e.scene.c_str(),
                 e.method.c_str(), e.queries, Within(e, 2, 0.25), Within(e, 5, 0.5),
                 Within(e, 10, 5), e.rotation_deg.empty() ? NAN : Percentile(e.rotation_deg, 0.5),
                 e.position_m.empty() ? NAN : Percentile(e.position_m, 0.5),
                 e.time_ms.empty() ? NAN : Percentile(e.time_ms, 0.5),
-                e.min_camera_inliers.empty() ? NAN : Percentile(e.min_camera_inliers, 0.5), e.suspected);
+                e.min_camera_inliers.empty() ? NAN : Percentile(e.min_camera_inliers, 0.5), e.suspected,
+                e.unrefined);
   std::printf("\nratios against COLMAP, same run: median position error, time per query (for a rig:\n"
               "COLMAP's time per image times the rig's images)\n");
   for (const Errors& c : all) {
@@ -277,7 +283,8 @@ int Run(int argc, char** argv) {
                     r.rig_size * Percentile(c.time_ms, 0.5) / Percentile(r.time_ms, 0.5));
   }
   std::printf("cam_inl: median over localized queries of the fewest inliers of any camera; suspect: "
-              "queries naming a calibration suspect\n");
+              "queries naming a calibration suspect; unrefined: +g queries returned as the plain "
+              "pose because the guided verification failed\n");
   std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
               "matching to every map image + image_registrator, per query; extraction excluded\n");
   if (!perturbed.empty()) {

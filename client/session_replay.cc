@@ -211,8 +211,15 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
     reader.join();
     report.status = stream->Finish();
     if (stopped() || replay_done) break;
-    if (opened_here && (reconnect_asked ||
-                        report.status.error_code() == grpc::StatusCode::UNAVAILABLE)) {
+    // The first open refused by a draining server (UNAVAILABLE, its message saying to
+    // reconnect) is retried like a lost session. No server at all fails at once, as before.
+    const bool first_open_refused =
+        !reconnecting && !opened_here && !report.opened &&
+        report.status.error_code() == grpc::StatusCode::UNAVAILABLE &&
+        report.status.error_message().find("reconnect") != std::string::npos;
+    if ((opened_here && (reconnect_asked ||
+                         report.status.error_code() == grpc::StatusCode::UNAVAILABLE)) ||
+        first_open_refused) {
       // The server asked for a reconnect (draining) or went away mid-replay.
       if (report.reconnects >= options.max_reconnects) break;
       ++report.reconnects;

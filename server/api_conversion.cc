@@ -77,6 +77,17 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
   stats->set_back_matches(static_cast<uint32_t>(s.back_matches));
   stats->set_prior_candidates(static_cast<uint32_t>(s.prior_candidates));
   stats->set_guided_matches(static_cast<uint32_t>(s.guided_matches));
+  switch (s.pose_refinement) {
+    case LocalizationStats::PoseRefinement::kPlain:
+      stats->set_pose_refinement(v1::POSE_REFINEMENT_PLAIN);
+      break;
+    case LocalizationStats::PoseRefinement::kGuided:
+      stats->set_pose_refinement(v1::POSE_REFINEMENT_GUIDED);
+      break;
+    case LocalizationStats::PoseRefinement::kPlainVerificationFailed:
+      stats->set_pose_refinement(v1::POSE_REFINEMENT_PLAIN_VERIFICATION_FAILED);
+      break;
+  }
 }
 
 PosePrior PriorFromProto(const v1::PosePrior& p, const std::optional<Geodetic>& origin,

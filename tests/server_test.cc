@@ -685,7 +685,12 @@ TEST_F(ServerTest, SigtermDrainsAndTheClientReconnects) {
   pid_t client = -1;
   const char* argv[] = {"/bin/sh", "-c", command.c_str(), nullptr};
   ASSERT_EQ(posix_spawn(&client, "/bin/sh", nullptr, nullptr, const_cast<char**>(argv), environ), 0);
-  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  // SIGTERM once the session is open (under ThreadSanitizer the client can take seconds).
+  const auto open_deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (ReadAll(first.log).find("session 'car-drain' opened") == std::string::npos &&
+         std::chrono::steady_clock::now() < open_deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
   kill(first.pid, SIGTERM);
   double seconds = 0;
   EXPECT_EQ(WaitForExit(first.pid, 15, &seconds), 0) << ReadAll(first.log);

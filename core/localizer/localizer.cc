@@ -317,6 +317,7 @@ bool Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& pre
     if (refined.success() && refined.inliers.size() > result->inliers.size() &&
         kept >= options_.guided_min_kept * accepted.size()) {
       refined.stats.time_refine_ms = result->stats.time_refine_ms;
+      refined.stats.pose_refinement = LocalizationStats::PoseRefinement::kGuided;
       *result = std::move(refined);
     }
   }
@@ -567,14 +568,25 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
   if (is_cancelled()) return stop("before the refinement");
   result = Finish(rig, prepared, matches, cameras, have_pose, rig_from_world, max_angular_error,
                   std::move(result));
-  if (options_.guided_refinement && result.success() && !is_cancelled() &&
-      !RefineGuided(rig, prepared, cameras, max_angular_error, &result) &&
-      mode != LocalizationMode::kExhaustive) {
-    // The accepted pose failed verification: decide on every feature instead.
-    LocalizationResult retry = Localize(rig, frame, LocalizationMode::kExhaustive, prior, cancelled);
-    retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
-    retry.stats.time_total_ms += total.ElapsedMs();
-    return retry;
+  if (options_.guided_refinement && result.success() && !is_cancelled()) {
+    LocalizationResult plain = result;
+    if (!RefineGuided(rig, prepared, cameras, max_angular_error, &result)) {
+      if (mode != LocalizationMode::kExhaustive) {
+        // An early pose failed verification: decide on every feature instead.
+        LocalizationResult retry =
+            Localize(rig, frame, LocalizationMode::kExhaustive, prior, cancelled);
+        retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
+        retry.stats.time_total_ms += total.ElapsedMs();
+        return retry;
+      }
+      // Decided on every feature: the plain pose stands, without the guided refinement.
+      plain.reason += "; the plain pose, not refined (" + result.reason + ")";
+      plain.stats.guided_matches = result.stats.guided_matches;
+      plain.stats.descriptor_comparisons = result.stats.descriptor_comparisons;
+      plain.stats.time_refine_ms = result.stats.time_refine_ms;
+      plain.stats.pose_refinement = LocalizationStats::PoseRefinement::kPlainVerificationFailed;
+      result = std::move(plain);
+    }
   }
   if (prior && result.success()) {
     // A pose outside the prior's bounds contradicts the prior: report it, do not accept it.

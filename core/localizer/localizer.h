@@ -82,8 +82,13 @@ struct LocalizerOptions {
   double guided_ratio = 0.8;
   // The refined pose is kept only if this fraction of the accepted pose's inliers stay inliers.
   double guided_min_kept = 0.9;
-  // Verification: below this fraction of inliers among the guided matches the accepted pose is
-  // rejected and the frame decided again in exhaustive mode.
+  // Verification: below this fraction of inliers among the guided matches, a pose accepted by
+  // a prioritized mode (early, possibly on a consistent wrong cluster of repeated structure) is
+  // set aside and the frame decided again in exhaustive mode. A pose decided on every feature
+  // (exhaustive mode, or that retry) that fails it is returned as its plain RANSAC pose, without
+  // the guided refinement, and the result says so (stats.pose_refinement): a correct pose is never lost
+  // to the verification (a Strecha image with 210 of 268 guided matches as inliers was rejected,
+  // its plain pose 4 mm off).
   double guided_min_ratio = 0.8;
   // Calibration consistency (core/localizer/camera_check.h): after a rig pose is accepted, each
   // camera alone against it. One camera (or a minority of the judged cameras) disagreeing: the
@@ -117,6 +122,11 @@ struct LocalizationStats {
   double time_prior_ms = 0;     // pre-selection of the candidates around the prior
   size_t back_matches = 0;
   size_t guided_matches = 0;  // matches of the guided refinement (0 when off)
+  // Which pose a LOCALIZED result returns: RANSAC's, refined on its inliers ("plain"); the
+  // guided refinement's ("guided"); or the plain one because the guided verification failed on
+  // a pose decided on every feature ("plain, guided verification failed").
+  enum class PoseRefinement { kPlain, kGuided, kPlainVerificationFailed };
+  PoseRefinement pose_refinement = PoseRefinement::kPlain;
   int ransac_iterations = 0;
   double time_rays_ms = 0;
   double time_words_ms = 0;
