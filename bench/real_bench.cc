@@ -235,7 +235,8 @@ int Run(int argc, char** argv) {
   flags.AddString("scenes", "fountain-P11,Herz-Jesus-P8,entry-P10", "comma-separated scenes");
   flags.AddString("work-dir", "out/real", "work folder");
   flags.AddBool("colmap", true, "also register the queries with COLMAP");
-  flags.AddInt("words", 512, "vocabulary size of the maps");
+  flags.AddInt("words", 0,
+                "vocabulary size of the maps; 0: sized to each map as rigloc map does (a word per 8 points)");
   flags.AddBool("perturb", false,
                 "also localize every 2- and 3-image rig with its last camera's calibration made "
                 "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");

@@ -215,5 +215,21 @@ TEST(MapBuilderTest, BadInputsNameTheFileAndProblem) {
   ExpectInputError([&] { BuildMap(model, database, options); }, {"pq_subspaces = 5"});
 }
 
+// The vocabulary sized to the map: a word per 8 points, nearest power of two, within [16, 2^20]
+// and no more words than descriptors.
+TEST(MapBuilderTest, WordsAreSizedToTheMap) {
+  EXPECT_EQ(WordsForMap(4969, 50000), 512);    // the test world
+  EXPECT_EQ(WordsForMap(17190, 200000), 2048);  // the demo map
+  EXPECT_EQ(WordsForMap(1032, 10000), 128);     // a sparse car-rig map
+  EXPECT_EQ(WordsForMap(4133, 14084), 512);     // fountain-P11's even images
+  EXPECT_EQ(WordsForMap(10, 100), 16);
+  EXPECT_EQ(WordsForMap(100000000, 1ull << 30), 1 << 20);
+  EXPECT_EQ(WordsForMap(100000, 3000), 2048);   // capped by the descriptors
+  MapBuilderOptions options;
+  std::string error;
+  EXPECT_TRUE(options.IsValid(&error)) << error;
+  EXPECT_EQ(options.num_words, 0);
+}
+
 }  // namespace
 }  // namespace rigloc

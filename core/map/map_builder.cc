@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <map>
 #include <tuple>
 #include <numeric>
@@ -18,12 +19,21 @@
 
 namespace rigloc {
 
+int WordsForMap(size_t num_points, size_t num_descriptors) {
+  const double wanted = std::max(1.0, static_cast<double>(num_points) / kPointsPerWord);
+  int words = 1 << static_cast<int>(std::lround(std::log2(wanted)));
+  words = std::clamp(words, 16, 1 << 20);
+  while (words > 2 && static_cast<size_t>(words) > num_descriptors) words /= 2;
+  return words;
+}
+
 bool MapBuilderOptions::IsValid(std::string* error) const {
   auto fail = [&](const std::string& name, long long value, const std::string& rule) {
     *error = name + " = " + std::to_string(value) + ". Violated constraint: " + rule;
     return false;
   };
-  if (num_words < 2) return fail("num_words", num_words, "num_words >= 2");
+  if (num_words != 0 && num_words < 2)
+    return fail("num_words", num_words, "0 (sized to the map) or num_words >= 2");
   if (kmeans_iterations < 1) return fail("kmeans_iterations", kmeans_iterations, ">= 1");
   if (max_descriptors_per_point < 1)
     return fail("max_descriptors_per_point", max_descriptors_per_point, ">= 1");
@@ -33,7 +43,7 @@ bool MapBuilderOptions::IsValid(std::string* error) const {
   if (coarse_candidates < 1) return fail("coarse_candidates", coarse_candidates, ">= 1");
   if (flann_branching < 2) return fail("flann_branching", flann_branching, ">= 2");
   if (num_threads < 1) return fail("num_threads", num_threads, ">= 1");
-  if (max_training_descriptors < static_cast<size_t>(num_words))
+  if (max_training_descriptors < static_cast<size_t>(std::max(num_words, 16)))
     return fail("max_training_descriptors", static_cast<long long>(max_training_descriptors),
                 ">= num_words");
   return true;
@@ -125,8 +135,13 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
   }
   features.clear();
   spdlog::info("{} points, {} track descriptors used", num_points, num_descriptors);
-  RIGLOC_CHECK_INPUT(num_descriptors >= static_cast<size_t>(options.num_words), model_folder,
-                     ": ", num_descriptors, " descriptors are too few for ", options.num_words,
+  const int num_words =
+      options.num_words > 0 ? options.num_words : WordsForMap(num_points, num_descriptors);
+  if (options.num_words == 0)
+    spdlog::info("vocabulary sized to the map: {} words for {} points (a word per {} points, "
+                 "nearest power of two; --words sets it)", num_words, num_points, kPointsPerWord);
+  RIGLOC_CHECK_INPUT(num_descriptors >= static_cast<size_t>(num_words), model_folder,
+                     ": ", num_descriptors, " descriptors are too few for ", num_words,
                      " words (use fewer words)");
 
   // Vocabulary.
@@ -140,10 +155,10 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
     training.resize(n, 128);
     for (size_t i = 0; i < n; ++i) training.row(i) = descriptors.row(order[i]);
   }
-  spdlog::info("training vocabulary: {} words on {} descriptors", options.num_words,
+  spdlog::info("training vocabulary: {} words on {} descriptors", num_words,
                training.rows());
   VocabularyOptions vocabulary_options;
-  vocabulary_options.num_words = options.num_words;
+  vocabulary_options.num_words = num_words;
   vocabulary_options.kmeans_iterations = options.kmeans_iterations;
   vocabulary_options.seed = options.seed;
   vocabulary_options.num_threads = options.num_threads;
@@ -241,7 +256,9 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
 
   map.metadata["source.model"] = model_folder;
   map.metadata["source.database"] = database_path;
-  map.metadata["build.num_words"] = std::to_string(options.num_words);
+  map.metadata["build.num_words"] = std::to_string(num_words);
+  map.metadata["build.num_words_rule"] =
+      options.num_words > 0 ? "given" : "a word per " + std::to_string(kPointsPerWord) + " points";
   map.metadata["build.pq_subspaces"] = std::to_string(options.pq_subspaces);
   map.metadata["build.max_descriptors_per_point"] =
       std::to_string(options.max_descriptors_per_point);

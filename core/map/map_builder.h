@@ -13,8 +13,19 @@
 
 namespace rigloc {
 
+// The vocabulary sized to the map: one word per kPointsPerWord map points, rounded to the
+// nearest power of two (so 5.7-11.3 points per word), within [16, 2^20] and no more than the
+// track descriptors. Measured (docs/BENCHMARKS.md, "Vocabulary size"): on the Strecha maps
+// (1,188-4,133 points) a word per 2 points already lost a fountain-P11 image and a 1,032-point
+// car-rig map lost a camera at 0.5; 8 keeps a 4x margin, and fewer words only cost time (2-3x
+// at 32 words). It gives the 4,969-point test world 512 words and the 17,190-point demo
+// map 2048, the sizes they were tuned with.
+constexpr size_t kPointsPerWord = 8;
+int WordsForMap(size_t num_points, size_t num_descriptors);
+
 struct MapBuilderOptions {
-  int num_words = 2048;
+  // 0: sized to the map (WordsForMap); else the vocabulary size.
+  int num_words = 0;
   int kmeans_iterations = 12;
   size_t max_training_descriptors = 100000;
   // Track descriptors used per point (evenly spread over the track); all images still count for

@@ -104,7 +104,8 @@ int Sim(const std::vector<std::string>& args) {
 // The map builder's flags, shared by 'map build' and 'map colmap'.
 void AddBuilderFlags(Flags* flags) {
   MapBuilderOptions defaults;
-  flags->AddInt("words", defaults.num_words, "vocabulary size");
+  flags->AddInt("words", defaults.num_words,
+                 "vocabulary size; 0: sized to the map, a word per 8 points (nearest power of two)");
   flags->AddInt("pq-subspaces", defaults.pq_subspaces, "PQ sub-spaces (code bytes per entry)");
   flags->AddInt("descriptors-per-point", defaults.max_descriptors_per_point,
                 "track descriptors used per point");
