@@ -40,6 +40,10 @@ struct Errors {
   size_t suspected = 0;
   // LOCALIZED queries returned unrefined because the guided verification failed (+g only).
   size_t unrefined = 0;
+  // Rigs: per LOCALIZED rig query, its position error over the median of its cameras' errors
+  // when each is localized alone by the same localizer (issue 23's target: at most 1).
+  std::vector<double> rig_over_cameras;
+  size_t rig_not_worse = 0;
 };
 
 void Add(Errors* errors, const Rigid3d& world_from_estimate, const Rigid3d& world_from_truth,
@@ -122,6 +126,8 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
   ExtractFeatures(colmap, query_db, image_dir, query_images, work + "/query");
 
   std::vector<Errors> results;
+  // Each query image's position error alone, per localizer (for the rigs' comparison).
+  std::map<const Localizer*, std::map<std::string, double>> single_error;
   // Single images and virtual rigs of 2 and 3 consecutive query images.
   for (const Localizer* localizer : {&plain, &guided})
   for (size_t rig_size : {1, 2, 3}) {
@@ -148,6 +154,16 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
         Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
         errors.min_camera_inliers.push_back(static_cast<double>(
             *std::min_element(result.inliers_per_camera.begin(), result.inliers_per_camera.end())));
+        const double error = errors.position_m.back();
+        if (rig_size == 1) single_error[localizer][names[0]] = error;
+        std::vector<double> cameras;
+        for (const std::string& name : names)
+          if (single_error[localizer].count(name)) cameras.push_back(single_error[localizer][name]);
+        if (rig_size > 1 && !cameras.empty()) {
+          const double median = Percentile(cameras, 0.5);
+          errors.rig_over_cameras.push_back(error / std::max(median, 1e-9));
+          errors.rig_not_worse += error <= median;
+        }
       }
     }
     results.push_back(errors);
@@ -259,17 +275,18 @@ int Run(int argc, char** argv) {
                                  flags.GetBool("perturb") ? &perturbed : nullptr))
       all.push_back(std::move(errors));
   }
-  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s\n", "scene", "method", "queries",
+  std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s %8s %9s\n", "scene", "method", "queries",
               "2/.25", "5/.5", "10/5", "med_rot", "med_pos_3d", "ms/query", "cam_inl", "suspect",
-              "unrefined");
+              "unrefined", "vs_cams", "not_worse");
   for (const Errors& e : all)
-    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f %8.0f %8zu %9zu\n", e.scene.c_str(),
+    std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f %8.0f %8zu %9zu %7.2fx %5zu/%-3zu\n", e.scene.c_str(),
                 e.method.c_str(), e.queries, Within(e, 2, 0.25), Within(e, 5, 0.5),
                 Within(e, 10, 5), e.rotation_deg.empty() ? NAN : Percentile(e.rotation_deg, 0.5),
                 e.position_m.empty() ? NAN : Percentile(e.position_m, 0.5),
                 e.time_ms.empty() ? NAN : Percentile(e.time_ms, 0.5),
                 e.min_camera_inliers.empty() ? NAN : Percentile(e.min_camera_inliers, 0.5), e.suspected,
-                e.unrefined);
+                e.unrefined, e.rig_over_cameras.empty() ? NAN : Percentile(e.rig_over_cameras, 0.5),
+                e.rig_not_worse, e.rig_over_cameras.size());
   std::printf("\nratios against COLMAP, same run: median position error, time per query (for a rig:\n"
               "COLMAP's time per image times the rig's images)\n");
   for (const Errors& c : all) {
@@ -285,7 +302,9 @@ int Run(int argc, char** argv) {
   }
   std::printf("cam_inl: median over localized queries of the fewest inliers of any camera; suspect: "
               "queries naming a calibration suspect; unrefined: +g queries returned as the plain "
-              "pose because the guided verification failed\n");
+              "pose because the guided verification failed\nvs_cams: median over rig queries of the "
+              "rig's position error over the median of its images' errors alone (same localizer); "
+              "not_worse: rig queries with a ratio <= 1\n");
   std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
               "matching to every map image + image_registrator, per query; extraction excluded\n");
   if (!perturbed.empty()) {

@@ -4,6 +4,7 @@
 // Workloads:
 //   onenorth  4 cameras (front, left, rear, right), a few hundred features each, sunny + overcast
 //   robotcar  3 cameras (left, rear, right), ~4000 features each, overcast
+//   carrig    6 cameras around a car, a sparse map from two rig frames (--rig-vs-cameras)
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
@@ -11,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <random>
 #include <sstream>
 
 #include "core/eval/evaluation.h"
@@ -65,11 +67,117 @@ void PrintTable(const std::vector<Row>& rows) {
   }
 }
 
+// --rig-vs-cameras: every frame localized as the rig and camera by camera (each camera alone,
+// a 1-camera rig with its cam_from_rig), with and without guided refinement. Issue 23's target:
+// the rig's position error at most the median of its cameras' errors.
+struct RigVsCameras {
+  std::string workload, condition, method;
+  size_t frames = 0, rig_localized = 0, camera_localized = 0, camera_attempts = 0;
+  size_t compared = 0, rig_not_worse = 0;  // frames with a rig pose and >= 1 camera pose
+  std::vector<double> rig_error_m, camera_median_error_m, ratio;
+  std::vector<double> rig_along_m, camera_along_m;  // error along the rig's x axis (travel)
+};
+
+// Every camera's cam_from_rig moved by `metres` and turned by `radians`, in random directions
+// (seeded): a calibration as good as a real one, not perfect.
+RigCalibration WithCalibrationError(RigCalibration rig, double metres, double radians) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> normal(0, 1);
+  auto direction = [&] { return Eigen::Vector3d(normal(rng), normal(rng), normal(rng)).normalized(); };
+  for (RigCamera& camera : rig.cameras) {
+    const Eigen::Quaterniond turn(Eigen::AngleAxisd(radians, direction()));
+    camera.cam_from_rig.rotation = turn * camera.cam_from_rig.rotation;
+    camera.cam_from_rig.translation = turn * camera.cam_from_rig.translation + metres * direction();
+  }
+  return rig;
+}
+
+void RunRigVsCameras(const std::string& name, const std::string& condition, const Map& map,
+                     const std::shared_ptr<const MapIndex>& index, const LocalizerOptions& base,
+                     QueryTraversal traversal, const std::vector<StampedPose>& truth,
+                     double calibration_error_m, double calibration_error_rad,
+                     std::vector<RigVsCameras>* out) {
+  // The true calibration evaluates the cameras; the localizer gets the erroneous one.
+  const RigCalibration true_rig = traversal.rig;
+  traversal.rig = WithCalibrationError(traversal.rig, calibration_error_m, calibration_error_rad);
+  for (const bool guided : {false, true}) {
+    LocalizerOptions options = base;
+    options.mode = LocalizationMode::kRig;
+    options.guided_refinement = guided;
+    const Localizer localizer(map, options, index);
+    RigVsCameras row;
+    row.workload = name;
+    row.condition = condition;
+    row.method = guided ? "rig mode +g" : "rig mode";
+    Progress progress(name + " " + condition + " " + row.method + ": rig vs cameras", truth.size());
+    for (size_t f = 0; f < truth.size(); ++f) {
+      const RigFrame& frame = traversal.frames[f];
+      const Rigid3d& world_from_rig = truth[f].world_from_rig;
+      const Eigen::Matrix3d rig_from_world_rotation = world_from_rig.rotation.inverse().toRotationMatrix();
+      ++row.frames;
+      const LocalizationResult rig = localizer.Localize(traversal.rig, frame);
+      std::vector<double> camera_errors;
+      for (size_t c = 0; c < traversal.rig.cameras.size(); ++c) {
+        RigCalibration one;
+        one.cameras.push_back(traversal.rig.cameras[c]);
+        RigFrame alone;
+        alone.timestamp = frame.timestamp;
+        alone.cameras.push_back(frame.cameras[c]);
+        ++row.camera_attempts;
+        const LocalizationResult result = localizer.Localize(one, alone);
+        if (!result.success()) continue;
+        ++row.camera_localized;
+        const Rigid3d cam_from_rig = true_rig.cameras[c].cam_from_rig;
+        const Eigen::Vector3d estimate = (result.world_from_rig() * cam_from_rig.Inverse()).translation;
+        const Eigen::Vector3d actual = (world_from_rig * cam_from_rig.Inverse()).translation;
+        camera_errors.push_back((estimate - actual).norm());
+        row.camera_along_m.push_back((rig_from_world_rotation * (estimate - actual)).x());
+      }
+      if (!rig.success()) {
+        progress.Update(f + 1);
+        continue;
+      }
+      ++row.rig_localized;
+      const Eigen::Vector3d offset = rig.world_from_rig().translation - world_from_rig.translation;
+      row.rig_error_m.push_back(offset.norm());
+      row.rig_along_m.push_back((rig_from_world_rotation * offset).x());
+      if (!camera_errors.empty()) {
+        const double median = Percentile(camera_errors, 0.5);
+        ++row.compared;
+        row.rig_not_worse += offset.norm() <= median;
+        row.camera_median_error_m.push_back(median);
+        row.ratio.push_back(offset.norm() / std::max(median, 1e-9));
+      }
+      progress.Update(f + 1);
+    }
+    progress.Done();
+    out->push_back(std::move(row));
+  }
+}
+
+void PrintRigVsCameras(const std::vector<RigVsCameras>& rows) {
+  std::printf("\n%-9s %-9s %-12s %6s %7s %9s %10s %11s %9s %10s %10s %11s\n", "workload", "cond",
+              "method", "frames", "rig_loc", "cams_loc", "rig_med_m", "cams_med_m", "ratio",
+              "rig<=cams", "rig_along", "cams_along");
+  for (const auto& r : rows)
+    std::printf("%-9s %-9s %-12s %6zu %7zu %4zu/%-4zu %10.4f %11.4f %8.2fx %5zu/%-4zu %+10.4f %+11.4f\n",
+                r.workload.c_str(), r.condition.c_str(), r.method.c_str(), r.frames,
+                r.rig_localized, r.camera_localized, r.camera_attempts,
+                r.rig_error_m.empty() ? NAN : Median(r.rig_error_m),
+                r.camera_median_error_m.empty() ? NAN : Median(r.camera_median_error_m),
+                r.ratio.empty() ? NAN : Median(r.ratio), r.rig_not_worse, r.compared,
+                Mean(r.rig_along_m), Mean(r.camera_along_m));
+  std::printf("rig_med_m: median rig position error; cams_med_m: median over frames of the median "
+              "of the cameras' own position errors (each camera alone); ratio: median of rig / "
+              "cameras per frame; rig<=cams: frames where the rig is no worse than the median "
+              "camera; *_along: mean signed error along the rig's x axis (direction of travel)\n");
+}
+
 int Run(int argc, char** argv) {
   Flags flags(
-      "rigloc-bench [--workload onenorth|onenorth-dense|robotcar|all] [--work-dir DIR] [--frames N]\n"
+      "rigloc-bench [--workload onenorth|onenorth-dense|robotcar|carrig|all] [--work-dir DIR] [--frames N]\n"
       "Runs all localization modes on the same frames and prints one table.");
-  flags.AddString("workload", "all", "onenorth, onenorth-dense, robotcar or all");
+  flags.AddString("workload", "all", "onenorth, onenorth-dense, robotcar, carrig or all (the first three)");
   flags.AddString("work-dir", "out/bench", "cache for worlds and maps");
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
   flags.AddString("modes", "rig,active-search-gc,exhaustive,active-search-mono",
@@ -81,6 +189,17 @@ int Run(int argc, char** argv) {
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
   flags.AddString("per-frame", "", "also write one CSV line per (mode, frame) to this file");
+  flags.AddDouble("calibration-error-m", 0,
+                  "--rig-vs-cameras: move every camera's cam_from_rig by this much (random "
+                  "directions, seeded) before localizing");
+  flags.AddDouble("calibration-error-deg", 0,
+                  "--rig-vs-cameras: and turn it by this much");
+  flags.AddDouble("calibration-sigma-m", 0,
+                  "the localizer's calibration uncertainty, metres (0: the calibration is trusted)");
+  flags.AddDouble("calibration-sigma-deg", 0, "the localizer's calibration uncertainty, degrees");
+  flags.AddBool("rig-vs-cameras", false,
+                "instead of the modes: localize every frame as the rig and each camera alone "
+                "(rig mode, with and without guided refinement) and compare their position errors");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
     return 0;
@@ -102,6 +221,8 @@ int Run(int argc, char** argv) {
   base.parallel = flags.GetBool("parallel");
   base.iterative_ransac.local_optimization = flags.GetBool("local-optimization");
   base.word_threads = static_cast<int>(flags.GetInt("word-threads"));
+  base.calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
+  base.calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
   RIGLOC_CHECK_INPUT(flags.GetInt("batch-size") >= 1, "flag --batch-size must be >= 1, got ",
                      flags.GetInt("batch-size"));
   base.batch_size = static_cast<size_t>(flags.GetInt("batch-size"));
@@ -119,6 +240,7 @@ int Run(int argc, char** argv) {
                  "ransac_iterations,comparisons\n";
   }
   std::vector<Row> rows;
+  std::vector<RigVsCameras> rig_vs_cameras;
   for (const auto& name : workloads) {
     const Workload workload = MakeWorkload(name);
     const std::string dir = flags.GetString("work-dir") + "/" + name;
@@ -135,6 +257,12 @@ int Run(int argc, char** argv) {
       size_t n = traversal.frames.size();
       if (flags.GetInt("frames") > 0) n = std::min<size_t>(n, flags.GetInt("frames"));
       const std::vector<StampedPose> truth(ground_truth.begin(), ground_truth.begin() + n);
+      if (flags.GetBool("rig-vs-cameras")) {
+        RunRigVsCameras(name, condition, map, index, base, traversal, truth,
+                        flags.GetDouble("calibration-error-m"),
+                        flags.GetDouble("calibration-error-deg") * M_PI / 180, &rig_vs_cameras);
+        continue;
+      }
       // Runs: every mode without prior, then (with --prior) every mode with the GPS prior.
       const size_t runs = modes.size() * (flags.GetBool("prior") ? 2 : 1);
       std::vector<Row> condition_rows(runs);
@@ -197,6 +325,10 @@ int Run(int argc, char** argv) {
         rows.push_back(std::move(row));
       }
     }
+  }
+  if (flags.GetBool("rig-vs-cameras")) {
+    PrintRigVsCameras(rig_vs_cameras);
+    return 0;
   }
   PrintTable(rows);
   // Ratios against the baselines measured in the same run (medians).

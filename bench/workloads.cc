@@ -18,7 +18,9 @@ std::string Stamp(const Workload& w) {
   out << "v9 " << static_cast<int>(w.map.assignment) << " " << w.sim.clutter_scale << ' ' << w.sim.seed << ' ' << w.sim.loop_length << ' ' << w.sim.rig_layout << ' '
       << w.sim.facade_density << ' ' << w.sim.ground_density << ' ' << w.sim.map_frame_spacing
       << ' ' << w.sim.map_detect_probability << ' ' << w.sim.max_features_per_camera << ' '
-      << w.map.num_words << ' ' << w.map.max_descriptors_per_point;
+      << w.map.num_words << ' ' << w.map.max_descriptors_per_point << ' ' << w.sim.map_points
+      << ' ' << w.sim.map_segment_length << ' ' << w.sim.query_frame_spacing << ' '
+      << w.sim.camera_model << ' ' << w.sim.camera_trigger_offset_s;
   for (const auto& c : w.sim.conditions) out << ' ' << c;
   return out.str();
 }
@@ -50,8 +52,24 @@ Workload MakeWorkload(const std::string& name) {
     workload.sim.conditions = {"overcast"};
     workload.map.num_words = 8192;
     workload.map.max_descriptors_per_point = 8;
+  } else if (name == "carrig" || name == "carrig-unsynced") {
+    // A car with six cameras around its body and a sparse map from two earlier rig frames
+    // 10 m apart (issue 23's real rig: ~1,000 map points), the map points triangulated from
+    // the mapping keypoints; queries every 0.5 m along the mapped stretch, 3 m to the side.
+    workload.sim.rig_layout = "car6";
+    workload.sim.map_points = "triangulate";
+    workload.sim.map_segment_length = 10;
+    workload.sim.map_frame_spacing = 10;
+    workload.sim.query_frame_spacing = 0.5;
+    workload.sim.facade_density = 1.5;
+    workload.sim.ground_density = 0.3;
+    workload.sim.map_detect_probability = 0.8;
+    workload.sim.conditions = {"sunny"};
+    workload.map.num_words = 0;  // sized to the map
+    // carrig-unsynced: the cameras expose one after the other, 5 ms apart (5 cm at 10 m/s).
+    if (name == "carrig-unsynced") workload.sim.camera_trigger_offset_s = 0.005;
   } else {
-    ThrowInputError("workload '", name, "' is unknown (onenorth, onenorth-dense, robotcar)");
+    ThrowInputError("workload '", name, "' is unknown (onenorth, onenorth-dense, robotcar, carrig, carrig-unsynced)");
   }
   return workload;
 }

@@ -265,6 +265,11 @@ int main(int argc, char** argv) {
                "threads assigning one frame's features to words (a process-wide pool)");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
   flags.AddString("log-format", "text", "text, or json (one object per line, with the vehicle id)");
+  flags.AddDouble("calibration-sigma-m", 0,
+                  "the rig calibration's uncertainty, metres per axis (with --calibration-sigma-deg): "
+                  "the rig pose then also estimates small extrinsic corrections under this prior; "
+                  "0 trusts the calibration");
+  flags.AddDouble("calibration-sigma-deg", 0, "the rig calibration's uncertainty, degrees per axis");
   flags.AddBool("camera-check", true,
                 "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
   flags.AddBool("guided-refinement", false,
@@ -341,6 +346,8 @@ int main(int argc, char** argv) {
     options.localizer.mode = ModeFromName(flags.GetString("mode"));
     options.localizer.guided_refinement = flags.GetBool("guided-refinement");
     options.localizer.camera_check.enabled = flags.GetBool("camera-check");
+    options.localizer.calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
+    options.localizer.calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
     options.localizer.word_threads = static_cast<int>(flags.GetInt("word-threads"));
     options.localizer.parallel = flags.GetBool("pose-thread");
     std::string error;

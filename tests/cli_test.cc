@@ -223,6 +223,11 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({localize + dir + "/gt.txt", 2, "gt.txt:1: expected T X Y Z HEADING_DEG"});
   ExpectCli({localize + small.folder + "/queries/sunny/gps.txt --prior-position-m -1", 2,
              "position_uncertainty"});
+  // A calibration uncertainty needs both sigmas.
+  ExpectCli({"tools/rigloc/rigloc localize --map " + small.map_path + " --query " + small.folder +
+                 "/queries/sunny --out-poses " + dir + "/p.tum --out-stats " + dir +
+                 "/s.csv --calibration-sigma-m 0.02",
+             2, "calibration_uncertainty"});
 }
 
 }  // namespace

@@ -2,6 +2,7 @@
 
 #include <random>
 
+#include "core/pose/calibrated_refinement.h"
 #include "core/pose/generalized_absolute_pose.h"
 #include "core/pose/ray_residual.h"
 #include "tests/test_support.h"
@@ -185,6 +186,60 @@ TEST(RefineRigPoseTest, ConvergesFromAPerturbedPoseDespiteOutliers) {
   const Rigid3d start(Eigen::Quaterniond::Identity(), Eigen::Vector3d(1, 2, 3));
   const Rigid3d same = RefineRigPose(problem.cams_from_rig, problem.correspondences, two, start, 0.005);
   EXPECT_EQ(same.translation, start.translation);
+}
+
+// A rig whose calibration is slightly wrong: the rays were observed by the true rig, the
+// refinement is given camera 1 turned by 0.3 deg and moved 2 cm. The rigid refinement moves the
+// rig pose toward a compromise; with the calibration uncertainty stated (2 cm, 0.2 deg) the
+// rig pose stays closer to the truth, over 20 random problems, and with the right calibration
+// it stays within a few millimetres of the rigid refinement's.
+TEST(CalibratedRefinementTest, ASlightlyWrongCameraPullsTheRigPoseLess) {
+  std::mt19937_64 rng(5);
+  const CalibrationUncertainty uncertainty{0.02, 0.2 * M_PI / 180};
+  double rigid_sum = 0, calibrated_sum = 0;
+  for (int trial = 0; trial < 20; ++trial) {
+    const Problem problem = MakeProblem(6, 300, 0, 5e-4, rng);
+    const std::vector<char> all(problem.correspondences.size(), 1);
+    std::vector<Rigid3d> wrong = problem.cams_from_rig;
+    const Eigen::Quaterniond turn(Eigen::AngleAxisd(0.3 * M_PI / 180, Eigen::Vector3d::UnitY()));
+    wrong[1].rotation = turn * wrong[1].rotation;
+    wrong[1].translation = turn * wrong[1].translation + Eigen::Vector3d(0.02, 0, 0);
+    auto position_error = [&](const Rigid3d& estimate) {
+      return (estimate.Inverse().translation - problem.rig_from_world.Inverse().translation).norm();
+    };
+    const Rigid3d rigid = RefineRigPose(wrong, problem.correspondences, all, problem.rig_from_world, 0.01);
+    std::vector<Rigid3d> corrections;
+    const Rigid3d calibrated = RefineRigPoseWithCalibrationUncertainty(
+        wrong, problem.correspondences, all, rigid, 0.01, uncertainty, &corrections);
+    rigid_sum += position_error(rigid);
+    calibrated_sum += position_error(calibrated);
+    ASSERT_EQ(corrections.size(), 6u);
+    // The wrong camera gets the largest rotation correction.
+    double largest = 0;
+    size_t largest_camera = 0;
+    for (size_t c = 0; c < corrections.size(); ++c) {
+      const double angle = RotationAngle(corrections[c].rotation, Eigen::Quaterniond::Identity());
+      if (angle > largest) largest = angle, largest_camera = c;
+    }
+    EXPECT_EQ(largest_camera, 1u) << trial;
+    // Right calibration: hardly any cost.
+    const Rigid3d right_rigid =
+        RefineRigPose(problem.cams_from_rig, problem.correspondences, all, problem.rig_from_world, 0.01);
+    const Rigid3d right_calibrated = RefineRigPoseWithCalibrationUncertainty(
+        problem.cams_from_rig, problem.correspondences, all, right_rigid, 0.01, uncertainty);
+    EXPECT_LT(position_error(right_calibrated), position_error(right_rigid) + 0.005) << trial;
+  }
+  std::printf("mean position error over 20 rigs with camera 1 off: rigid %.4f m, with the "
+              "calibration uncertainty %.4f m\n", rigid_sum / 20, calibrated_sum / 20);
+  EXPECT_LT(calibrated_sum, 0.7 * rigid_sum);
+  // Off, or one camera: the pose comes back unchanged.
+  const Problem problem = MakeProblem(1, 50, 0, 0, rng);
+  const std::vector<char> all(problem.correspondences.size(), 1);
+  const Rigid3d start(Eigen::Quaterniond::Identity(), Eigen::Vector3d(1, 2, 3));
+  EXPECT_EQ(RefineRigPoseWithCalibrationUncertainty(problem.cams_from_rig, problem.correspondences,
+                                                    all, start, 0.01, uncertainty)
+                .translation,
+            start.translation);
 }
 
 // A weakly constrained pose: one camera seeing a 3 m x 2 m planar patch 40 m away (a narrow

@@ -43,6 +43,14 @@ bool LocalizerOptions::IsValid(std::string* error) const {
   if (!active_search.IsValid(error)) return false;
   if (!acceptance.IsValid(error)) return false;
   if (!camera_check.IsValid(error)) return false;
+  if (!(calibration_uncertainty.translation_m >= 0 && calibration_uncertainty.translation_m <= 1 &&
+        calibration_uncertainty.rotation_rad >= 0 && calibration_uncertainty.rotation_rad <= 0.2) ||
+      (calibration_uncertainty.translation_m > 0) != (calibration_uncertainty.rotation_rad > 0)) {
+    *error = "calibration_uncertainty = " + std::to_string(calibration_uncertainty.translation_m) +
+             " m, " + std::to_string(calibration_uncertainty.rotation_rad) +
+             " rad. Violated constraint: both 0, or within (0, 1] m and (0, 0.2] rad";
+    return false;
+  }
   if (!(max_reprojection_error_px > 0 && max_reprojection_error_px <= 100)) {
     *error = "max_reprojection_error_px = " + std::to_string(max_reprojection_error_px) +
              ". Violated constraint: 0 < max_reprojection_error_px <= 100";
@@ -192,6 +200,11 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
         RefineRigPose(cams_from_rig, correspondences, mask, rig_from_world, max_angular_error);
     CountInliers(cams_from_rig, correspondences, rig_from_world, max_angular_error, &mask);
   }
+  // The inliers stay those of the rigid calibration; only the pose accounts for its errors.
+  if (options_.calibration_uncertainty.enabled())
+    rig_from_world = RefineRigPoseWithCalibrationUncertainty(
+        cams_from_rig, correspondences, mask, rig_from_world, max_angular_error,
+        options_.calibration_uncertainty);
   stats.time_refine_ms = timer.ElapsedMs();
   result.rig_from_world = rig_from_world;
   for (size_t i = 0; i < matches.size(); ++i) {

@@ -27,6 +27,7 @@
 #include <memory>
 
 #include "core/localizer/camera_check.h"
+#include "core/pose/calibrated_refinement.h"
 #include "core/map/map_index.h"
 #include "core/matching/active_search.h"
 #include "core/matching/exhaustive_matcher.h"
@@ -95,6 +96,10 @@ struct LocalizerOptions {
   // pose is estimated again without it and the result names it in calibration_suspects; no
   // consistent majority: rejected.
   CameraCheckOptions camera_check;
+  // The rig calibration's uncertainty (core/pose/calibrated_refinement.h): when set, the final
+  // refinement of a rig pose also estimates a small correction of every camera's extrinsic
+  // under this prior, so that a camera slightly off does not pull the rig pose (0: trusted).
+  CalibrationUncertainty calibration_uncertainty;
 
   bool IsValid(std::string* error) const;
 };

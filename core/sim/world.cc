@@ -6,6 +6,7 @@
 #include <atomic>
 #include <cmath>
 #include <filesystem>
+#include <optional>
 #include <random>
 #include <unordered_map>
 
@@ -249,10 +250,66 @@ void GeneratePoints(SimWorld* world, const RoadLoop& road,
   }
 }
 
+// A track triangulated from its images' noisy keypoints with the known poses: the midpoint
+// linear solution, then Gauss-Newton on the angular errors. Nothing for a track whose rays are
+// within 2 deg of parallel or whose point lands behind a camera (a triangulator drops those).
+std::optional<Eigen::Vector3d> TriangulateTrack(const SimWorld& world,
+                                                const std::vector<CameraFeatures>& images,
+                                                const std::vector<Rigid3d>& world_from_rigs,
+                                                const std::vector<ColmapTrackElement>& track,
+                                                size_t num_cameras) {
+  std::vector<Eigen::Vector3d> centers, rays;
+  for (const ColmapTrackElement& element : track) {
+    const size_t index = element.image_id - 1;
+    const size_t frame = index / num_cameras, c = index % num_cameras;
+    const Camera& camera = world.rig.cameras[c].camera;
+    const FeatureSet& features = images[index].features;
+    const Eigen::Vector2d pixel(features.keypoints[2 * element.point2D_idx],
+                                features.keypoints[2 * element.point2D_idx + 1]);
+    const Rigid3d world_from_cam = world_from_rigs[frame] * world.rig.cameras[c].cam_from_rig.Inverse();
+    centers.push_back(world_from_cam.translation);
+    rays.push_back((world_from_cam.rotation * camera.CamFromImg(pixel)).normalized());
+  }
+  double max_angle = 0;
+  for (size_t i = 0; i < rays.size(); ++i)
+    for (size_t j = i + 1; j < rays.size(); ++j)
+      max_angle = std::max(max_angle, std::acos(std::clamp(rays[i].dot(rays[j]), -1.0, 1.0)));
+  if (max_angle < 2 * M_PI / 180) return std::nullopt;
+  // Midpoint: minimise the squared distances to the rays.
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d b = Eigen::Vector3d::Zero();
+  for (size_t i = 0; i < rays.size(); ++i) {
+    const Eigen::Matrix3d P = Eigen::Matrix3d::Identity() - rays[i] * rays[i].transpose();
+    A += P;
+    b += P * centers[i];
+  }
+  Eigen::Vector3d x = A.ldlt().solve(b);
+  for (int iteration = 0; iteration < 5; ++iteration) {
+    Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d g = Eigen::Vector3d::Zero();
+    for (size_t i = 0; i < rays.size(); ++i) {
+      const Eigen::Vector3d d = x - centers[i];
+      const double n = d.norm();
+      const Eigen::Vector3d u = d / n;
+      const Eigen::Matrix3d J = (Eigen::Matrix3d::Identity() - u * u.transpose()) / n;
+      H += J.transpose() * J;
+      g += J.transpose() * (u - rays[i]);
+    }
+    x -= H.ldlt().solve(g);
+  }
+  for (size_t i = 0; i < rays.size(); ++i)
+    if ((x - centers[i]).dot(rays[i]) <= 0) return std::nullopt;
+  if (!x.allFinite()) return std::nullopt;
+  return x;
+}
+
 void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& grid,
                      const std::vector<std::array<uint8_t, 128>>& centers) {
   const auto& options = world->options;
-  const int num_frames = static_cast<int>(road.length() / options.map_frame_spacing);
+  const double mapped = options.map_segment_length > 0 ? options.map_segment_length : road.length();
+  const int num_frames = options.map_segment_length > 0
+                             ? static_cast<int>(std::floor(mapped / options.map_frame_spacing + 1e-9)) + 1
+                             : static_cast<int>(road.length() / options.map_frame_spacing);
   const size_t num_cameras = world->rig.cameras.size();
   ConditionOptions mapping;
   mapping.name = "mapping";
@@ -304,10 +361,17 @@ void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& gri
   uint64_t next_id = 1;
   for (size_t p = 0; p < world->points.size(); ++p) {
     if (tracks[p].size() < 2) continue;
-    point3D_id[p] = static_cast<int64_t>(next_id);
     ColmapPoint3D point;
-    point.xyz = world->points[p].position +
-                Eigen::Vector3d(position_noise(rng), position_noise(rng), position_noise(rng));
+    if (options.map_points == "triangulate") {
+      const std::optional<Eigen::Vector3d> xyz =
+          TriangulateTrack(*world, images, world_from_rigs, tracks[p], num_cameras);
+      if (!xyz) continue;  // too short a baseline, as a triangulator would drop it
+      point.xyz = *xyz;
+    } else {
+      point.xyz = world->points[p].position +
+                  Eigen::Vector3d(position_noise(rng), position_noise(rng), position_noise(rng));
+    }
+    point3D_id[p] = static_cast<int64_t>(next_id);
     point.track = std::move(tracks[p]);
     model.points3D[next_id++] = std::move(point);
   }
@@ -345,8 +409,13 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
   std::mt19937_64 rng(Mix(options.seed, 5000 + condition_index));
   std::normal_distribution<double> normal(0, 1);
   std::uniform_real_distribution<double> uniform(0, 1);
-  const double s0 = road.length() * uniform(rng);
-  const double duration = road.length() / options.speed;
+  double s0 = road.length() * uniform(rng);
+  double duration = road.length() / options.speed;
+  if (options.map_segment_length > 0) {
+    // Along the mapped segment only, from its start.
+    s0 = 0;
+    duration = options.map_segment_length / options.speed;
+  }
   const int num_steps = static_cast<int>(duration * options.vio_rate);
   const int steps_per_frame =
       std::max(1, static_cast<int>(std::lround(options.query_frame_spacing / options.speed *
@@ -377,7 +446,11 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
       frame.timestamp = t;
       for (size_t c = 0; c < world.rig.cameras.size(); ++c) {
         std::mt19937_64 frame_rng(Mix(options.seed, 100000 * (condition_index + 1) + i, c));
-        const auto visible = VisiblePoints(world, grid, world_from_rig, c);
+        const Rigid3d world_from_rig_at_exposure =
+            options.camera_trigger_offset_s == 0
+                ? world_from_rig
+                : pose_at(t + static_cast<double>(c) * options.camera_trigger_offset_s);
+        const auto visible = VisiblePoints(world, grid, world_from_rig_at_exposure, c);
         frame.cameras.push_back(DetectFeatures(world, visible, condition,
                                                condition.detect_probability, centers,
                                                world.rig.cameras[c].camera, frame_rng)
@@ -458,9 +531,16 @@ void SimOptions::Check() const {
                      "camera_model = ", camera_model,
                      ". Violated constraint: PINHOLE or OPENCV_FISHEYE");
   for (const auto& name : conditions) ConditionByName(name);
-  RIGLOC_CHECK_INPUT(rig_layout == "front-left-rear-right" || rig_layout == "left-rear-right",
+  RIGLOC_CHECK_INPUT(rig_layout == "front-left-rear-right" || rig_layout == "left-rear-right" ||
+                         rig_layout == "car6",
                      "rig_layout = ", rig_layout,
-                     ". Violated constraint: front-left-rear-right or left-rear-right");
+                     ". Violated constraint: front-left-rear-right, left-rear-right or car6");
+  RIGLOC_CHECK_INPUT(map_points == "noise" || map_points == "triangulate", "map_points = ",
+                     map_points, ". Violated constraint: noise or triangulate");
+  require(std::abs(camera_trigger_offset_s) <= 0.1, "camera_trigger_offset_s",
+          camera_trigger_offset_s, "|camera_trigger_offset_s| <= 0.1 s");
+  require(map_segment_length >= 0 && map_segment_length <= loop_length, "map_segment_length",
+          map_segment_length, "0 <= map_segment_length <= loop_length");
 }
 
 RigCalibration MakeRig(const SimOptions& options) {
@@ -476,10 +556,19 @@ RigCalibration MakeRig(const SimOptions& options) {
     double yaw;
     Eigen::Vector3d position_in_rig;
   };
-  const Mount mounts[] = {{"front", 0, {1.5, 0, 0}},
-                          {"left", M_PI / 2, {0.2, 0.8, 0}},
-                          {"rear", M_PI, {-1.0, 0, 0}},
-                          {"right", -M_PI / 2, {0.2, -0.8, 0}}};
+  const Mount four[] = {{"front", 0, {1.5, 0, 0}},
+                        {"left", M_PI / 2, {0.2, 0.8, 0}},
+                        {"rear", M_PI, {-1.0, 0, 0}},
+                        {"right", -M_PI / 2, {0.2, -0.8, 0}}};
+  // A car body of 4.5 x 1.8 m, the rig frame at its centre.
+  const Mount six[] = {{"front", 0, {2.2, 0, 0}},
+                       {"front-left", M_PI / 3, {1.6, 0.9, 0}},
+                       {"rear-left", 2 * M_PI / 3, {-1.6, 0.9, 0}},
+                       {"rear", M_PI, {-2.2, 0, 0}},
+                       {"rear-right", -2 * M_PI / 3, {-1.6, -0.9, 0}},
+                       {"front-right", -M_PI / 3, {1.6, -0.9, 0}}};
+  std::vector<Mount> mounts(std::begin(four), std::end(four));
+  if (options.rig_layout == "car6") mounts.assign(std::begin(six), std::end(six));
   for (const auto& mount : mounts) {
     if (options.rig_layout == "left-rear-right" && std::string(mount.name) == "front") continue;
     RigCamera camera;

@@ -48,7 +48,9 @@ struct SimOptions {
   double point_descriptor_spread = 16;  // sigma of a point around its cluster centre
   double repeated_fraction = 0.1;       // points that copy another point's appearance
   std::string camera_model = "PINHOLE";  // or OPENCV_FISHEYE
-  // "front-left-rear-right" (One North-like) or "left-rear-right" (RobotCar-like).
+  // "front-left-rear-right" (One North-like), "left-rear-right" (RobotCar-like) or "car6" (six
+  // cameras around a 4.5 x 1.8 m car body, 60 deg apart, facing front, front-left, rear-left,
+  // rear, rear-right, front-right).
   std::string rig_layout = "front-left-rear-right";
   int image_width = 640;
   int image_height = 480;
@@ -58,6 +60,19 @@ struct SimOptions {
   double map_frame_spacing = 1.0;  // metres
   double map_detect_probability = 0.7;
   double map_point_noise = 0.02;   // metres, triangulation error of map points
+  // How map points get their positions: "noise" (the true position plus isotropic
+  // map_point_noise) or "triangulate" (triangulated from the mapping images' noisy keypoints
+  // with the known poses, as COLMAP's point_triangulator would: errors along the viewing rays,
+  // largest for points seen along the direction of travel).
+  std::string map_points = "noise";
+  // Metres of road mapped, from the start of the loop (0: the whole loop). With a segment the
+  // query traversals drive along it only (from its start, for its length), e.g. a map of two
+  // rig frames 10 m apart (map_segment_length 10, map_frame_spacing 10) as a car rig's map
+  // "from two earlier timestamps".
+  double map_segment_length = 0;
+  // Unsynchronized cameras: in query frames, camera c exposes at the frame's timestamp plus
+  // c x camera_trigger_offset_s (the rig moves meanwhile). 0: synchronized.
+  double camera_trigger_offset_s = 0;
   double speed = 10;               // m/s
   double query_frame_spacing = 10;  // metres between localization frames
   double vio_rate = 30;            // Hz

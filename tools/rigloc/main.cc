@@ -369,6 +369,11 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddDouble("prior-position-m", 50, "with --prior: position uncertainty d, metres");
   flags.AddDouble("prior-heading-deg", 10, "with --prior: heading uncertainty theta, degrees");
   flags.AddBool("verbose", false, "print why frames failed");
+  flags.AddDouble("calibration-sigma-m", 0,
+                  "the rig calibration's uncertainty, metres per axis (with --calibration-sigma-deg): "
+                  "the rig pose then also estimates small extrinsic corrections under this prior; "
+                  "0 trusts the calibration");
+  flags.AddDouble("calibration-sigma-deg", 0, "the rig calibration's uncertainty, degrees per axis");
   flags.AddBool("camera-check", true,
                 "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
   flags.AddBool("guided-refinement", false,
@@ -391,6 +396,8 @@ int Localize(const std::vector<std::string>& args) {
   options.parallel = flags.GetBool("parallel");
   options.guided_refinement = flags.GetBool("guided-refinement");
   options.camera_check.enabled = flags.GetBool("camera-check");
+  options.calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
+  options.calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
   std::vector<GpsPrior> priors;
   PosePrior prior_bounds;
   if (!flags.GetString("prior").empty()) {
