@@ -23,6 +23,7 @@ endfunction()
 rigloc_test(camera_test)
 rigloc_test(generalized_pose_test DEPS rigloc::pose)
 rigloc_test(pq_test DEPS rigloc::pq)
+rigloc_test(sim_test DEPS rigloc::sim)
 rigloc_test(vocabulary_test DEPS rigloc::vocabulary)
 # The kernel tests again with the vector kernels capped, so every kernel this CPU can run is
 # checked (core/util/simd.h).
