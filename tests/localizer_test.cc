@@ -93,6 +93,46 @@ TEST(LocalizerTest, GuidedRefinementAddsInliersWithoutHurtingPoses) {
   EXPECT_LE(guided_summary.median_position_error_m, plain_summary.median_position_error_m * 1.1);
 }
 
+// A guided verification that nothing passes (every guided match must be an inlier): an early
+// rig-mode pose is decided again exhaustively, and an exhaustive decision is never lost to
+// the verification, it is returned as its plain pose and says so.
+TEST(LocalizerTest, FailedGuidedVerificationKeepsTheExhaustivePlainPose) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[0];
+  LocalizerOptions strict;
+  strict.guided_refinement = true;
+  strict.guided_min_ratio = 1.0;
+  strict.parallel = false;
+  LocalizerOptions plain_options;
+  plain_options.parallel = false;
+  const Localizer guided(small.map, strict);
+  const Localizer plain(small.map, plain_options);
+  size_t unrefined = 0, frames = 0;
+  for (size_t i = 0; i < query.traversal.frames.size(); i += 4) {
+    const RigFrame& frame = query.traversal.frames[i];
+    const LocalizationResult exhaustive_plain =
+        plain.Localize(query.traversal.rig, frame, LocalizationMode::kExhaustive);
+    if (!exhaustive_plain.success()) continue;
+    ++frames;
+    for (const LocalizationMode mode : {LocalizationMode::kExhaustive, LocalizationMode::kRig}) {
+      const LocalizationResult result = guided.Localize(query.traversal.rig, frame, mode);
+      ASSERT_TRUE(result.success()) << ModeName(mode) << " t=" << frame.timestamp << ": " << result.reason;
+      if (result.stats.pose_refinement != LocalizationStats::PoseRefinement::kPlainVerificationFailed)
+        continue;  // every guided match an inlier: it passed after all
+      ++unrefined;
+      EXPECT_NE(result.reason.find("the plain pose, not refined"), std::string::npos) << result.reason;
+      EXPECT_GT(result.stats.guided_matches, 0u);
+      if (mode == LocalizationMode::kRig) {
+        EXPECT_NE(result.reason.find("exhaustive retry"), std::string::npos) << result.reason;
+      }
+      // The plain exhaustive decision, unrefined.
+      EXPECT_LT((result.world_from_rig().translation - exhaustive_plain.world_from_rig().translation).norm(), 1e-6);
+    }
+  }
+  ASSERT_GT(frames, 3u);
+  EXPECT_GE(unrefined, frames);  // most of the 2 x frames results
+}
+
 TEST(LocalizerTest, AcceptanceNeedsMoreThanHalfOfTheCameras) {
   const auto& small = test::GetSmallWorld();
   const auto& query = small.world.queries[0];
