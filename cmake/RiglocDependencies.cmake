@@ -9,6 +9,7 @@ find_package(spdlog REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC REQUIRED)
 find_package(SQLite3 REQUIRED)
+find_package(ZLIB REQUIRED)  # CRC-32 of map file sections (core/util/crc32.h)
 find_package(OpenSSL REQUIRED)  # token hashes and random tokens (server/credentials.h)
 find_package(prometheus-cpp CONFIG REQUIRED)  # metrics (server/metrics.h): core, and pull (civetweb) to serve them
 if(RIGLOC_BUILD_TESTS)

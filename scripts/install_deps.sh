@@ -8,7 +8,7 @@ set -euo pipefail
 # server, client and CLI.
 PACKAGES=(
   build-essential cmake pkg-config
-  libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
+  zlib1g-dev libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev libssl-dev openssl
   prometheus-cpp-dev

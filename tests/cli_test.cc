@@ -73,6 +73,13 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --assignment lsh", 2,
              "flag --assignment: 'lsh'"});
   ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --rig-layout octopus", 2, "rig_layout = octopus"});
+  {
+    // A path the file system refuses (a file where a folder must go): one line, exit 2.
+    const std::string file = test::MakeTempDir("cli-fs") + "/a-file";
+    std::ofstream(file) << "x";
+    ExpectCli({"tools/rigloc/rigloc sim --length 100 --out " + file + "/world", 2,
+               "filesystem error"});
+  }
   ExpectCli({"bench/rigloc-bench --workload moon", 2, "workload 'moon' is unknown"});
   ExpectCli({"bench/rigloc-bench --modes fast", 2, "mode 'fast' is unknown"});
   ExpectCli({"bench/rigloc-bench --word-threads 0", 2, "word_threads = 0"});

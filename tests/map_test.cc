@@ -231,5 +231,13 @@ TEST(MapBuilderTest, WordsAreSizedToTheMap) {
   EXPECT_EQ(options.num_words, 0);
 }
 
+// CRC-32 (zlib's): the standard check value, and a running CRC continues across pieces.
+TEST(Crc32Test, CheckValueAndContinuation) {
+  const char* text = "123456789";
+  EXPECT_EQ(Crc32(0, text, 9), 0xCBF43926u);
+  EXPECT_EQ(Crc32(Crc32(0, text, 4), text + 4, 5), 0xCBF43926u);
+  EXPECT_EQ(Crc32(0, text, 0), 0u);
+}
+
 }  // namespace
 }  // namespace rigloc

@@ -1,26 +1,13 @@
 #include "core/util/crc32.h"
 
-#include <array>
+#include <zlib.h>
 
 namespace rigloc {
-namespace {
-std::array<uint32_t, 256> MakeTable() {
-  std::array<uint32_t, 256> table{};
-  for (uint32_t i = 0; i < 256; ++i) {
-    uint32_t c = i;
-    for (int k = 0; k < 8; ++k) c = (c & 1) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
-    table[i] = c;
-  }
-  return table;
-}
-}  // namespace
 
+// zlib's (Debian's libz, already linked through OpenCV and Ceres' dependencies); the same
+// polynomial and conditioning as the hand-written table it replaced, so map files are unchanged.
 uint32_t Crc32(uint32_t crc, const void* data, size_t size) {
-  static const std::array<uint32_t, 256> kTable = MakeTable();
-  const auto* bytes = static_cast<const uint8_t*>(data);
-  crc = ~crc;
-  for (size_t i = 0; i < size; ++i) crc = kTable[(crc ^ bytes[i]) & 0xFF] ^ (crc >> 8);
-  return ~crc;
+  return static_cast<uint32_t>(crc32_z(crc, static_cast<const Bytef*>(data), size));
 }
 
 }  // namespace rigloc

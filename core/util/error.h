@@ -8,6 +8,7 @@
 
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <iostream>
 #include <sstream>
 #include <stdexcept>
@@ -27,6 +28,11 @@ int RunReportingInputErrors(const char* program, Body&& body) {
   try {
     return body();
   } catch (const InputError& error) {
+    std::cerr << program << ": " << error.what() << "\n";
+    return 2;
+  } catch (const std::filesystem::filesystem_error& error) {
+    // A path the user gave that the file system refuses (permissions, a file where a folder
+    // is needed, a full disk): one line too, not an abort.
     std::cerr << program << ": " << error.what() << "\n";
     return 2;
   }

@@ -62,7 +62,7 @@ int Sim(const std::vector<std::string>& args) {
   flags.AddDouble("length", defaults.loop_length, "road loop length, metres");
   flags.AddString("camera-model", defaults.camera_model, "PINHOLE or OPENCV_FISHEYE");
   flags.AddDouble("focal", defaults.focal_length, "focal length, pixels");
-  flags.AddString("rig-layout", defaults.rig_layout, "front-left-rear-right or left-rear-right");
+  flags.AddString("rig-layout", defaults.rig_layout, "front-left-rear-right, left-rear-right or car6");
   flags.AddDouble("map-spacing", defaults.map_frame_spacing, "metres between mapping frames");
   flags.AddInt("width", defaults.image_width, "image width, pixels");
   flags.AddInt("height", defaults.image_height, "image height, pixels");
@@ -93,6 +93,9 @@ int Sim(const std::vector<std::string>& args) {
   RIGLOC_CHECK_INPUT(flags.GetInt("features-per-camera") >= 1,
                      "flag --features-per-camera must be >= 1");
   options.max_features_per_camera = static_cast<int>(flags.GetInt("features-per-camera"));
+  options.Check();
+  // Fail before the simulation, not after it, if the output folder cannot be made.
+  std::filesystem::create_directories(flags.GetString("out"));
   const SimWorld world = SimulateWorld(options);
   WriteWorld(world, flags.GetString("out"), flags.GetBool("text-model"));
   std::printf("world written to %s: %zu points, %zu mapping images, %zu map points\n",
