@@ -1,7 +1,9 @@
-# One folder = one library; dependencies point one way:
-# util -> geometry -> io -> cluster -> vocabulary, pq -> map -> matching -> pose -> prior
-#   -> localizer, fusion (pose, prior; independent of the localizer)
-# sim (synthetic worlds) and eval (errors, tables, plots) sit beside them.
+# One folder = one library; dependencies point one way (each library's CMakeLists.txt names
+# its direct ones):
+#   util <- geometry <- io;  util <- cluster <- vocabulary, pq
+#   io, vocabulary, pq <- map <- matching;  map, geometry <- prior;  geometry <- pose
+#   matching, pose, prior <- localizer;  io, pose, prior <- fusion (independent of the localizer)
+#   io <- mapping (the COLMAP CLI), sim (synthetic worlds), eval (errors, tables, plots)
 function(rigloc_library name)
   cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
   add_library(rigloc_${name} ${ARG_SOURCES})

@@ -5,7 +5,8 @@
 // Minimal solver: generalized P3P (Kneip, Furgale, Siegwart, ICRA 2013) as implemented by OpenGV's
 // absolute_pose::gp3p, inside RANSAC (Fischler & Bolles 1981) with an angular inlier test
 //   angle(f_i, cam_from_rig[c_i] * rig_from_world * X_i) < max_angular_error,
-// then non-linear refinement of the angular residual on the inliers with Ceres (Cauchy loss).
+// then non-linear refinement of the ray residual on the inliers (RefineRigPose: its own
+// Levenberg-Marquardt with the Cauchy loss; a Ceres problem cost more in set-up than in solving).
 #pragma once
 
 #include <cstdint>
