@@ -18,4 +18,4 @@ target_link_libraries(rigloc-kernels PRIVATE rigloc::sim rigloc::localizer bench
 
 # Real images (Strecha scenes) through COLMAP, with COLMAP's own registration side by side.
 add_executable(rigloc-real-bench real_bench.cc)
-target_link_libraries(rigloc-real-bench PRIVATE rigloc::mapping rigloc::localizer rigloc::eval)
+target_link_libraries(rigloc-real-bench PRIVATE rigloc::mapping rigloc::localizer rigloc::eval rigloc::features)

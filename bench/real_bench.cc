@@ -17,6 +17,8 @@
 
 #include "core/eval/evaluation.h"
 #include "core/eval/rig_perturbation.h"
+#include "core/features/sift.h"
+#include "core/util/timer.h"
 #include "core/io/colmap_database.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
@@ -96,7 +98,8 @@ std::vector<const ColmapImage*> SortedImages(const ColmapModel& model) {
 
 std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& work,
                              const ColmapCliOptions& colmap, const MapBuilderOptions& builder,
-                             bool run_colmap, std::vector<PerturbedRow>* perturbed) {
+                             bool run_colmap, bool run_opencv, std::vector<PerturbedRow>* perturbed,
+                             std::vector<double>* opencv_ms) {
   const std::string scene = fs::path(scene_dir).filename().string();
   const ColmapModel model = ReadColmapModel(scene_dir);
   const std::string image_dir = scene_dir + "/images";
@@ -129,12 +132,25 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
   // Each query image's position error alone, per localizer (for the rigs' comparison).
   std::map<const Localizer*, std::map<std::string, double>> single_error;
   // Single images and virtual rigs of 2 and 3 consecutive query images.
+  // The same queries with features from OpenCV's SIFT (core/features/sift.h, what
+  // rigloc-client localize --images sends) instead of COLMAP's extractor.
+  std::map<std::string, FeatureSet> opencv_features;
+  if (run_opencv)
+    for (const ColmapImage* image : queries) {
+      const cv::Mat gray = ReadGrayImage(image_dir + "/" + image->name);
+      const Timer timer;
+      opencv_features[image->name] = ExtractSift(gray, SiftOptions(), image->name);
+      opencv_ms->push_back(timer.ElapsedMs());
+    }
+  for (const bool opencv : {false, true})
   for (const Localizer* localizer : {&plain, &guided})
   for (size_t rig_size : {1, 2, 3}) {
+    if (opencv && !run_opencv) continue;
     Errors errors;
     errors.scene = scene;
     errors.rig_size = rig_size;
-    errors.method = (rig_size == 1 ? "rigloc single" : "rigloc rig of " + std::to_string(rig_size)) +
+    errors.method = std::string(opencv ? "opencv " : "rigloc ") +
+                    (rig_size == 1 ? "single" : "rig of " + std::to_string(rig_size)) +
                     (localizer == &guided ? " +g" : "");
     for (size_t first = 0; first + rig_size <= queries.size(); ++first) {
       const std::vector<const ColmapImage*> images(queries.begin() + first,
@@ -143,8 +159,9 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
       const Rigid3d world_from_rig = images.front()->cam_from_world.Inverse();  // ground truth
       std::vector<std::string> names;
       for (const ColmapImage* image : images) names.push_back(image->name);
-      const RigFrame frame =
-          FramesFromDatabase(query_db, {{static_cast<double>(first), names}}).front();
+      RigFrame frame = FramesFromDatabase(query_db, {{static_cast<double>(first), names}}).front();
+      if (opencv)
+        for (size_t k = 0; k < names.size(); ++k) frame.cameras[k] = opencv_features.at(names[k]);
       ++errors.queries;
       const LocalizationResult result = localizer->Localize(rig, frame);
       errors.suspected += !result.calibration_suspects.empty();
@@ -155,10 +172,11 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
         errors.min_camera_inliers.push_back(static_cast<double>(
             *std::min_element(result.inliers_per_camera.begin(), result.inliers_per_camera.end())));
         const double error = errors.position_m.back();
-        if (rig_size == 1) single_error[localizer][names[0]] = error;
+        const std::string key = opencv ? "opencv " : "";
+        if (rig_size == 1) single_error[localizer][key + names[0]] = error;
         std::vector<double> cameras;
         for (const std::string& name : names)
-          if (single_error[localizer].count(name)) cameras.push_back(single_error[localizer][name]);
+          if (single_error[localizer].count(key + name)) cameras.push_back(single_error[localizer][key + name]);
         if (rig_size > 1 && !cameras.empty()) {
           const double median = Percentile(cameras, 0.5);
           errors.rig_over_cameras.push_back(error / std::max(median, 1e-9));
@@ -253,6 +271,9 @@ int Run(int argc, char** argv) {
   flags.AddBool("colmap", true, "also register the queries with COLMAP");
   flags.AddInt("words", 0,
                 "vocabulary size of the maps; 0: sized to each map as rigloc map does (a word per 8 points)");
+  flags.AddBool("opencv", true,
+                "also localize the queries with features from OpenCV's SIFT (rigloc-client "
+                "localize --images) instead of COLMAP's extractor (the opencv rows)");
   flags.AddBool("perturb", false,
                 "also localize every 2- and 3-image rig with its last camera's calibration made "
                 "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");
@@ -265,14 +286,15 @@ int Run(int argc, char** argv) {
   builder.num_words = static_cast<int>(flags.GetInt("words"));
   std::vector<Errors> all;
   std::vector<PerturbedRow> perturbed;
+  std::vector<double> opencv_ms;
   std::stringstream scenes(flags.GetString("scenes"));
   std::string scene;
   while (std::getline(scenes, scene, ',')) {
     const std::string dir = flags.GetString("data") + "/" + scene;
     RIGLOC_CHECK_INPUT(fs::exists(dir + "/images.txt"), dir, ": not a scene (no images.txt)");
     for (auto& errors : RunScene(dir, flags.GetString("work-dir") + "/" + scene, colmap, builder,
-                                 flags.GetBool("colmap"),
-                                 flags.GetBool("perturb") ? &perturbed : nullptr))
+                                 flags.GetBool("colmap"), flags.GetBool("opencv"),
+                                 flags.GetBool("perturb") ? &perturbed : nullptr, &opencv_ms))
       all.push_back(std::move(errors));
   }
   std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s %8s %9s\n", "scene", "method", "queries",
@@ -307,6 +329,9 @@ int Run(int argc, char** argv) {
               "not_worse: rig queries with a ratio <= 1\n");
   std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
               "matching to every map image + image_registrator, per query; extraction excluded\n");
+  if (!opencv_ms.empty())
+    std::printf("opencv: query features from OpenCV's SIFT, %zu images, extraction %.0f ms per "
+                "image (median; not in ms/query)\n", opencv_ms.size(), Percentile(opencv_ms, 0.5));
   if (!perturbed.empty()) {
     std::printf("\nwrong calibrations: the rig's last camera perturbed, every combination of the "
                 "query images\n%-14s %-11s %-19s %7s %9s %9s %6s %6s %11s %11s\n",

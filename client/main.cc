@@ -23,6 +23,8 @@
 #include <iostream>
 
 #include "core/eval/evaluation.h"
+#include "core/features/sift.h"
+#include "core/util/timer.h"
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
 #include "core/util/error.h"
@@ -49,6 +51,8 @@ constexpr const char* kUsage =
     "  stats     --server ADDR                 print the server's counters (JSON)\n"
     "  reload    --server ADDR [--map-file NAME] [--force]\n"
     "                                          swap in a new map (operator; waits for the load)\n"
+    "  localize  --server ADDR --rig RIG --images CAM0.jpg,CAM1.jpg,... [--timestamp T]\n"
+    "                                          one rig frame from camera images (SIFT with OpenCV)\n"
     "  replay    --server ADDR --query DIR --out-poses FILE --out-stats FILE\n"
     "                                          localize every frame of a query traversal\n"
     "  session   --server ADDR --query DIR --out-dir DIR [--vehicle ID] [--speed X]\n"
@@ -170,6 +174,61 @@ v1::LocalizationMode ModeFlag(const std::string& mode) {
   if (mode == "active-search-gc") return v1::LOCALIZATION_MODE_ACTIVE_SEARCH_GC;
   if (mode == "active-search-mono") return v1::LOCALIZATION_MODE_ACTIVE_SEARCH_MONO;
   ThrowInputError("flag --mode: '", mode, "' is not a known mode");
+}
+
+// One rig frame from camera images: SIFT extracted here with OpenCV, normalized as the map's
+// features are (core/features/sift.h), sent as one Localize call. Prints the status, the pose
+// as a TUM line (t tx ty tz qx qy qz qw, world_from_rig) and the inliers per camera.
+int LocalizeImages(const Flags& flags) {
+  const RigCalibration rig = ReadRigCalibration(flags.GetString("rig"));
+  const std::vector<std::string> paths = SplitCommas(flags.GetString("images"));
+  for (const std::string& path : paths)
+    RIGLOC_CHECK_INPUT(!path.empty(), "flag --images: an empty file name in '",
+                       flags.GetString("images"), "'");
+  RIGLOC_CHECK_INPUT(paths.size() == rig.cameras.size(), "flag --images: ", paths.size(),
+                     " images for a rig of ", rig.cameras.size(), " cameras (",
+                     flags.GetString("rig"), "); give one per camera, in the rig's order");
+  SiftOptions sift;
+  sift.max_features = static_cast<int>(flags.GetInt("max-features"));
+  sift.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
+  std::string error;
+  RIGLOC_CHECK_INPUT(sift.IsValid(&error), "flags --max-features / --max-image-size: ", error);
+  RigFrame frame;
+  frame.timestamp = flags.GetDouble("timestamp");
+  double extraction_ms = 0;
+  for (size_t c = 0; c < paths.size(); ++c) {
+    const cv::Mat image = ReadGrayImage(paths[c]);
+    const Camera& camera = rig.cameras[c].camera;
+    RIGLOC_CHECK_INPUT(image.cols == camera.width && image.rows == camera.height, paths[c], ": ",
+                       image.cols, "x", image.rows, " pixels, but camera ", c, " ('",
+                       rig.cameras[c].name, "') of the rig is ", camera.width, "x", camera.height);
+    const Timer timer;
+    frame.cameras.push_back(ExtractSift(image, sift, paths[c]));
+    extraction_ms += timer.ElapsedMs();
+  }
+  CheckRigFrame(frame, rig, "frame from --images");
+  v1::LocalizeRequest request;
+  ToProto(rig, request.mutable_rig());
+  ToProto(frame, request.mutable_frame());
+  request.mutable_options()->set_return_inliers(false);
+  request.mutable_options()->set_mode(ModeFlag(flags.GetString("mode")));
+  auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
+  grpc::ClientContext context;
+  context.set_deadline(Deadline(flags.GetDouble("timeout")));
+  v1::LocalizeResponse response;
+  const grpc::Status status = stub->Localize(&context, request, &response);
+  if (!status.ok()) FailRpc("Localize", status);
+  std::fprintf(stderr, "features:");
+  for (const FeatureSet& set : frame.cameras) std::fprintf(stderr, " %zu", set.size());
+  std::fprintf(stderr, " (SIFT with OpenCV, %.0f ms); server: %.1f ms, %u inliers (%s per camera)\n",
+               extraction_ms, response.stats().time_total_ms(), response.stats().num_inliers(),
+               JoinSemicolons(response.stats().inliers_per_camera()).c_str());
+  std::printf("%s: %s\n", v1::LocalizationStatus_Name(response.status()).c_str(),
+              response.reason().c_str());
+  if (response.status() != v1::LOCALIZATION_STATUS_LOCALIZED) return 1;
+  const Rigid3d world_from_rig = FromProto(response.world_from_rig(), "response.world_from_rig");
+  std::printf("%s\n", FormatTumLine({frame.timestamp, world_from_rig}).c_str());
+  return 0;
 }
 
 int Replay(const Flags& flags) {
@@ -530,6 +589,15 @@ int main(int argc, char** argv) {
     flags.AddBool("prior", false, "send the traversal's GPS priors (gps.txt) with the frames");
     flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
   }
+  if (command == "localize") {
+    flags.AddRequired("rig", "rig calibration file (docs/FORMATS.md), the cameras in the images' order");
+    flags.AddRequired("images", "comma-separated image files, one per rig camera");
+    flags.AddDouble("timestamp", 0, "the frame's timestamp, seconds");
+    flags.AddInt("max-features", SiftOptions().max_features, "SIFT: most features per image");
+    flags.AddInt("max-image-size", SiftOptions().max_image_size,
+                 "SIFT: larger images are downscaled to this many pixels on their longer side");
+    flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+  }
   if (command == "session") {
     flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, vio.txt, gps.txt)");
     flags.AddRequired("out-dir", "folder for fused.tum, localization.tum, frames.csv");
@@ -565,9 +633,9 @@ int main(int argc, char** argv) {
   }
   return RunReportingInputErrors("rigloc-client", [&]() -> int {
     if (command != "health" && command != "map-info" && command != "stats" && command != "replay" &&
-        command != "session" && command != "load" && command != "reload")
+        command != "session" && command != "load" && command != "reload" && command != "localize")
       ThrowInputError("unknown command '", command,
-                      "' (health, map-info, stats, reload, replay, session, load)");
+                      "' (health, map-info, stats, reload, localize, replay, session, load)");
     if (!flags.Parse(std::vector<std::string>(argv + 2, argv + argc))) {
       std::cout << flags.Help();
       return 0;
@@ -579,6 +647,7 @@ int main(int argc, char** argv) {
     if (command == "reload") return ReloadMap(flags);
     if (command == "session") return Session(flags);
     if (command == "load") return Load(flags);
+    if (command == "localize") return LocalizeImages(flags);
     return Replay(flags);
   });
 }

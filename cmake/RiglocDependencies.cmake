@@ -1,7 +1,7 @@
 # All dependencies are Debian 12 packages (scripts/install_deps.sh installs them).
 find_package(Threads REQUIRED)
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
-find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs features2d)
 find_package(Ceres REQUIRED)
 find_package(opengv REQUIRED)
 find_package(flann REQUIRED)

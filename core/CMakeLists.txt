@@ -3,7 +3,8 @@
 #   util <- geometry <- io;  util <- cluster <- vocabulary, pq
 #   io, vocabulary, pq <- map <- matching;  map, geometry <- prior;  geometry <- pose
 #   matching, pose, prior <- localizer;  io, pose, prior <- fusion (independent of the localizer)
-#   io <- mapping (the COLMAP CLI), sim (synthetic worlds), eval (errors, tables, plots)
+#   io <- mapping (the COLMAP CLI), sim (synthetic worlds), eval (errors, tables, plots),
+#     features (SIFT of camera images with OpenCV, for clients)
 function(rigloc_library name)
   cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
   add_library(rigloc_${name} ${ARG_SOURCES})
@@ -30,3 +31,4 @@ add_subdirectory(fusion)
 add_subdirectory(mapping)
 add_subdirectory(sim)
 add_subdirectory(eval)
+add_subdirectory(features)

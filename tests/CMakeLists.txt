@@ -24,6 +24,7 @@ rigloc_test(camera_test)
 rigloc_test(generalized_pose_test DEPS rigloc::pose)
 rigloc_test(pq_test DEPS rigloc::pq)
 rigloc_test(sim_test DEPS rigloc::sim)
+rigloc_test(features_test DEPS rigloc::features)
 rigloc_test(vocabulary_test DEPS rigloc::vocabulary)
 # The kernel tests again with the vector kernels capped, so every kernel this CPU can run is
 # checked (core/util/simd.h).
@@ -42,11 +43,11 @@ rigloc_test(active_search_test DEPS rigloc::localizer rigloc::eval)
 rigloc_test(prior_test DEPS rigloc::localizer rigloc::eval)
 rigloc_test(fusion_test DEPS rigloc::fusion rigloc::eval)
 rigloc_test(session_test DEPS rigloc::service)
-rigloc_test(real_images_test DEPS rigloc::mapping rigloc::localizer rigloc::eval)
-add_dependencies(real_images_test rigloc)
 # Server processes of a test's own (tests/server_process.h).
 add_library(rigloc_server_process server_process.cc)
 target_link_libraries(rigloc_server_process PUBLIC rigloc_test_support)
+rigloc_test(real_images_test DEPS rigloc::mapping rigloc::localizer rigloc::eval rigloc_server_process)
+add_dependencies(real_images_test rigloc rigloc-server rigloc-client)
 rigloc_test(server_test DEPS rigloc::api rigloc::eval rigloc::credentials rigloc_reflection_proto
             rigloc_server_process)
 add_dependencies(server_test rigloc-server rigloc-client)

@@ -230,6 +230,19 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({localize + dir + "/gt.txt", 2, "gt.txt:1: expected T X Y Z HEADING_DEG"});
   ExpectCli({localize + small.folder + "/queries/sunny/gps.txt --prior-position-m -1", 2,
              "position_uncertainty"});
+  // rigloc-client localize --images: the images must match the rig, and be images.
+  {
+    std::ofstream pgm(dir + "/tiny.pgm", std::ios::binary);
+    pgm << "P5\n16 16\n255\n" << std::string(256, '\x80');
+  }
+  const std::string client = "client/rigloc-client localize --server 127.0.0.1:1 --timeout 1 --rig " +
+                             small.folder + "/queries/sunny/rig.txt --images ";
+  ExpectCli({client + dir + "/tiny.pgm", 2, "1 images for a rig of 4 cameras"});
+  ExpectCli({client + dir + "/tiny.pgm,,a,b", 2, "an empty file name"});
+  ExpectCli({client + dir + "/nope.jpg,a,b,c", 2, "nope.jpg: cannot read the image"});
+  const std::string four = dir + "/tiny.pgm," + dir + "/tiny.pgm," + dir + "/tiny.pgm," + dir + "/tiny.pgm";
+  ExpectCli({client + four, 2, "16x16 pixels, but camera 0"});
+  ExpectCli({client + four + " --max-features 0", 2, "max_features = 0"});
   // A calibration uncertainty needs both sigmas.
   ExpectCli({"tools/rigloc/rigloc localize --map " + small.map_path + " --query " + small.folder +
                  "/queries/sunny --out-poses " + dir + "/p.tum --out-stats " + dir +

@@ -3,13 +3,18 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <csignal>
 #include <fstream>
+#include <sstream>
 
 #include "core/eval/rig_perturbation.h"
 #include "core/io/colmap_database.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
+#include "core/map/map_file.h"
 #include "core/mapping/colmap_cli.h"
+#include "core/io/query_format.h"
+#include "tests/server_process.h"
 #include "tests/test_support.h"
 
 namespace rigloc {
@@ -121,6 +126,55 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
         EXPECT_GT(named, 0u);
       }
     }
+
+  // A vehicle's client that starts from camera images (rigloc-client localize --images: SIFT
+  // with OpenCV, core/features/sift.h) against a server holding this map: single images and a
+  // rig of 2 within 2 deg / 0.25 m.
+  const std::string map_path = work + "/fountain.rlm";
+  WriteMapFile(map_path, map);
+  OwnServer server = StartOwnServer({}, "127.0.0.1:0", map_path);
+  ASSERT_GT(server.port, 0) << ReadAll(server.log);
+  size_t good = 0, total = 0;
+  for (size_t first = 0; first < queries.size(); ++first)
+    for (size_t rig_size : {1, 2}) {
+      if (first + rig_size > queries.size() || (rig_size == 2 && first % 2 == 1)) continue;
+      const std::vector<const ColmapImage*> rig_images(queries.begin() + first,
+                                                       queries.begin() + first + rig_size);
+      const std::string rig_path = work + "/client_rig.txt";
+      WriteRigCalibration(rig_path, VirtualRig(model, rig_images));
+      std::string list;
+      for (const ColmapImage* image : rig_images) list += (list.empty() ? "" : ",") + images + "/" + image->name;
+      std::string output;
+      const int code = test::RunCommand(test::BinDir() + "/client/rigloc-client localize --server " +
+                                            server.address + " --rig " + rig_path + " --images " + list,
+                                        &output);
+      ++total;
+      if (code != 0) {
+        ADD_FAILURE() << "rigloc-client localize " << list << ": " << output;
+        continue;
+      }
+      const std::vector<std::string> lines = [&] {
+        std::vector<std::string> out;
+        std::istringstream stream(output);
+        for (std::string line; std::getline(stream, line);) out.push_back(line);
+        return out;
+      }();
+      std::vector<double> tum;
+      std::istringstream last(lines.back());
+      for (double value; last >> value;) tum.push_back(value);
+      ASSERT_EQ(tum.size(), 8u) << output;
+      const Rigid3d truth = rig_images.front()->cam_from_world.Inverse();
+      const Eigen::Vector3d position(tum[1], tum[2], tum[3]);
+      const Eigen::Quaterniond rotation(tum[7], tum[4], tum[5], tum[6]);
+      const double error = (position - truth.translation).norm();
+      const double angle = RotationAngle(rotation, truth.rotation);
+      std::printf("rigloc-client localize, %zu image(s) from %s: %.4f m, %.3f deg\n", rig_size,
+                  rig_images.front()->name.c_str(), error, angle * 180 / M_PI);
+      good += error < 0.25 && angle < 2 * M_PI / 180;
+    }
+  EXPECT_EQ(good, total);
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 30), 0) << ReadAll(server.log);
 }
 
 TEST(RealImagesTest, BadInputNamesTheProblem) {

@@ -19,6 +19,18 @@ std::vector<std::string> SplitWhitespace(const std::string& line) {
   return tokens;
 }
 
+std::vector<std::string> SplitCommas(const std::string& text) {
+  std::vector<std::string> items;
+  size_t begin = 0;
+  while (true) {
+    const size_t comma = text.find(',', begin);
+    items.push_back(text.substr(begin, comma == std::string::npos ? std::string::npos : comma - begin));
+    if (comma == std::string::npos) break;
+    begin = comma + 1;
+  }
+  return items;
+}
+
 double ParseDouble(const std::string& token, const std::string& what) {
   errno = 0;
   char* end = nullptr;

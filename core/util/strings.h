@@ -8,6 +8,8 @@ namespace rigloc {
 
 // Splits on runs of white space.
 std::vector<std::string> SplitWhitespace(const std::string& line);
+// Splits "a,b,,c" into {"a", "b", "", "c"} (empty items kept, for the caller to refuse).
+std::vector<std::string> SplitCommas(const std::string& text);
 // Parses a whole token as a number; throws InputError naming `what` on failure or non-finite value.
 double ParseDouble(const std::string& token, const std::string& what);
 long long ParseInt(const std::string& token, const std::string& what);
