@@ -36,6 +36,9 @@ struct Row {
   std::vector<double> latency_ms, localized_latency_ms, rays_ms, words_ms, matching_ms, ransac_ms;
   std::vector<double> unshared_ms;  // latency less the rays and words every mode computes alike
   std::vector<double> features_matched, comparisons, iterations, matches;
+  // Pose uncertainty (issue 22), per LOCALIZED frame with a valid covariance: whether the true
+  // error is within the stated 68 % horizontal radius / heading bound, and the NEES.
+  std::vector<double> within_horizontal, within_heading, nees, stated_horizontal_m;
 };
 
 double Median(const std::vector<double>& v) { return Percentile(v, 0.5); }
@@ -294,6 +297,15 @@ int Run(int argc, char** argv) {
           if (result.success()) {
             row.localized_latency_ms.push_back(s.time_total_ms);
             estimates[m].push_back({traversal.frames[f].timestamp, result.world_from_rig()});
+            if (result.uncertainty.valid) {
+              const Rigid3d estimate = result.world_from_rig(), actual = truth[f].world_from_rig;
+              const double horizontal = (estimate.translation - actual.translation).head<2>().norm();
+              const double heading = std::abs(HeadingError(estimate, actual));
+              row.within_horizontal.push_back(horizontal <= result.uncertainty.horizontal_m);
+              row.within_heading.push_back(heading <= result.uncertainty.heading_rad);
+              row.nees.push_back(NormalizedSquaredError(result.uncertainty, PoseErrorInRig(estimate, actual)));
+              row.stated_horizontal_m.push_back(result.uncertainty.horizontal_m);
+            }
           }
           row.rays_ms.push_back(s.time_rays_ms);
           row.words_ms.push_back(s.time_words_ms);
@@ -331,6 +343,17 @@ int Run(int argc, char** argv) {
     return 0;
   }
   PrintTable(rows);
+  std::printf("\npose uncertainty (issue 22), LOCALIZED frames: share of true errors within the "
+              "stated 68 %% bounds (calibrated: 60-76 %%), mean NEES (calibrated: 6), median "
+              "stated horizontal radius:\n");
+  for (const auto& r : rows) {
+    if (r.nees.empty()) continue;
+    std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
+                "median %6.2f  h68 %.4f m\n",
+                r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), r.nees.size(),
+                100 * Mean(r.within_horizontal), 100 * Mean(r.within_heading), Mean(r.nees),
+                Median(r.nees), Median(r.stated_horizontal_m));
+  }
   // Ratios against the baselines measured in the same run (medians).
   std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets; of the medians "
               "without the rays and words all modes share), same run:\n");

@@ -31,6 +31,13 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
   if (result.success()) {
     ToProto(result.world_from_rig(), out->mutable_world_from_rig());
     ToProto(result.rig_from_world, out->mutable_rig_from_world());
+    if (result.uncertainty.valid) {
+      for (int r = 0; r < 6; ++r)
+        for (int c = 0; c < 6; ++c) out->add_covariance(result.uncertainty.covariance(r, c));
+      out->mutable_accuracy()->set_horizontal_m(result.uncertainty.horizontal_m);
+      out->mutable_accuracy()->set_vertical_m(result.uncertainty.vertical_m);
+      out->mutable_accuracy()->set_heading_deg(result.uncertainty.heading_rad * 180 / M_PI);
+    }
   }
   if (return_inliers) {
     for (const auto& inlier : result.inliers) {

@@ -2,8 +2,11 @@
 
 #include <random>
 
+#include <Eigen/Eigenvalues>
+
 #include "core/pose/calibrated_refinement.h"
 #include "core/pose/generalized_absolute_pose.h"
+#include "core/pose/pose_uncertainty.h"
 #include "core/pose/ray_residual.h"
 #include "tests/test_support.h"
 
@@ -240,6 +243,66 @@ TEST(CalibratedRefinementTest, ASlightlyWrongCameraPullsTheRigPoseLess) {
                                                     all, start, 0.01, uncertainty)
                 .translation,
             start.translation);
+}
+
+// The pose covariance (issue 22): calibrated on random rigs with known ray noise (NEES mean
+// near 6, about 68 % of the errors within the 68 % radii), shrinking with more inliers,
+// elongated along a single camera's viewing direction, symmetric and positive definite.
+TEST(PoseUncertaintyTest, CalibratedOnRandomRigsAndShapedByTheGeometry) {
+  std::mt19937_64 rng(17);
+  double nees_sum = 0;
+  size_t within_horizontal = 0, within_heading = 0, trials = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    const Problem problem = MakeProblem(3, 120, 0, 1e-3, rng);
+    const std::vector<char> all(problem.correspondences.size(), 1);
+    const Rigid3d refined = RefineRigPose(problem.cams_from_rig, problem.correspondences, all,
+                                          problem.rig_from_world, 1.0);
+    const PoseUncertainty u = EstimatePoseUncertainty(problem.cams_from_rig, problem.correspondences, all, refined);
+    ASSERT_TRUE(u.valid) << trial;
+    ASSERT_TRUE(u.covariance.allFinite());
+    EXPECT_LT((u.covariance - u.covariance.transpose()).norm(), 1e-12 * u.covariance.norm());
+    using Solver6 = Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>>;
+    EXPECT_GT(Solver6(u.covariance).eigenvalues().minCoeff(), 0);
+    EXPECT_NEAR(u.sigma_ray, 1e-3, 3e-4);
+    const Rigid3d estimate = refined.Inverse(), truth = problem.rig_from_world.Inverse();
+    nees_sum += NormalizedSquaredError(u, PoseErrorInRig(estimate, truth));
+    within_horizontal += (estimate.translation - truth.translation).head<2>().norm() <= u.horizontal_m;
+    within_heading += std::abs(HeadingError(estimate, truth)) <= u.heading_rad;
+    ++trials;
+  }
+  std::printf("300 random rigs: NEES mean %.2f (6 expected), %.1f %% within the horizontal 68 %% "
+              "radius, %.1f %% within the heading bound\n", nees_sum / trials,
+              100.0 * within_horizontal / trials, 100.0 * within_heading / trials);
+  EXPECT_NEAR(nees_sum / trials, 6.0, 1.0);
+  EXPECT_NEAR(100.0 * within_horizontal / trials, 68.0, 8.0);
+  EXPECT_NEAR(100.0 * within_heading / trials, 68.0, 8.0);
+
+  // More inliers, less uncertainty (about 1/n).
+  std::mt19937_64 same_a(3), same_b(3);
+  const Problem few = MakeProblem(3, 100, 0, 1e-3, same_a);
+  const Problem many = MakeProblem(3, 400, 0, 1e-3, same_b);
+  auto trace = [](const Problem& p) {
+    const std::vector<char> all(p.correspondences.size(), 1);
+    return EstimatePoseUncertainty(p.cams_from_rig, p.correspondences, all, p.rig_from_world)
+        .covariance.trace();
+  };
+  EXPECT_LT(trace(many), 0.5 * trace(few));
+
+  // One camera seeing a narrow cone of distant points: uncertain along its viewing direction.
+  const Problem one = MakeProblem(1, 200, 0, 1e-3, rng);
+  const std::vector<char> all(one.correspondences.size(), 1);
+  const PoseUncertainty u = EstimatePoseUncertainty(one.cams_from_rig, one.correspondences, all, one.rig_from_world);
+  ASSERT_TRUE(u.valid);
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> position(u.covariance.bottomRightCorner<3, 3>());
+  const Eigen::Vector3d weakest = position.eigenvectors().col(2);  // largest eigenvalue
+  const Eigen::Vector3d optical_axis_in_rig = one.cams_from_rig[0].rotation.conjugate() * Eigen::Vector3d::UnitZ();
+  EXPECT_GT(std::abs(weakest.dot(optical_axis_in_rig)), 0.9);
+  // Too few inliers: not valid, nothing made up.
+  std::vector<char> three(one.correspondences.size(), 0);
+  three[0] = three[1] = three[2] = 1;
+  EXPECT_FALSE(EstimatePoseUncertainty(one.cams_from_rig, one.correspondences, three, one.rig_from_world).valid);
+  // A circular Gaussian's 68 % radius: 1.5096 sigma.
+  EXPECT_NEAR(Radius2D(Eigen::Matrix2d::Identity() * 4.0, 0.68), 2 * 1.5096, 1e-3);
 }
 
 // A weakly constrained pose: one camera seeing a 3 m x 2 m planar patch 40 m away (a narrow

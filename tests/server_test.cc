@@ -3,6 +3,8 @@
 #include <google/protobuf/util/json_util.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
+
+#include <cmath>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/wait.h>
@@ -187,6 +189,20 @@ TEST_F(ServerTest, LocalizeReturnsPoseAndInliers) {
   const Rigid3d estimate = FromProto(response.world_from_rig(), "response");
   EXPECT_LT((estimate.translation - truth.translation).norm(), 0.25);
   EXPECT_GT(response.stats().time_total_ms(), 0.0);
+  // How far to trust it (issue 22): a symmetric 6x6 covariance and 68 % accuracies.
+  ASSERT_EQ(response.covariance_size(), 36);
+  for (int r = 0; r < 6; ++r) {
+    EXPECT_GT(response.covariance(r * 6 + r), 0.0);
+    for (int c = 0; c < 6; ++c) {
+      EXPECT_TRUE(std::isfinite(response.covariance(r * 6 + c)));
+      EXPECT_DOUBLE_EQ(response.covariance(r * 6 + c), response.covariance(c * 6 + r));
+    }
+  }
+  EXPECT_GT(response.accuracy().horizontal_m(), 0.0);
+  EXPECT_LT(response.accuracy().horizontal_m(), 1.0);
+  EXPECT_GT(response.accuracy().vertical_m(), 0.0);
+  EXPECT_GT(response.accuracy().heading_deg(), 0.0);
+  EXPECT_LT(response.accuracy().heading_deg(), 5.0);
 }
 
 TEST_F(ServerTest, MalformedRequestsGetInvalidArgumentAndServerStaysUp) {

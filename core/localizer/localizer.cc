@@ -205,6 +205,7 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
     rig_from_world = RefineRigPoseWithCalibrationUncertainty(
         cams_from_rig, correspondences, mask, rig_from_world, max_angular_error,
         options_.calibration_uncertainty);
+  result.uncertainty = EstimatePoseUncertainty(cams_from_rig, correspondences, mask, rig_from_world);
   stats.time_refine_ms = timer.ElapsedMs();
   result.rig_from_world = rig_from_world;
   for (size_t i = 0; i < matches.size(); ++i) {

@@ -28,6 +28,7 @@
 
 #include "core/localizer/camera_check.h"
 #include "core/pose/calibrated_refinement.h"
+#include "core/pose/pose_uncertainty.h"
 #include "core/map/map_index.h"
 #include "core/matching/active_search.h"
 #include "core/matching/exhaustive_matcher.h"
@@ -154,6 +155,8 @@ struct LocalizationResult {
   // Cameras whose matches disagree with the rig pose (their cam_from_rig is suspect); a
   // localized result was estimated without them.
   std::vector<uint32_t> calibration_suspects;
+  // How far to trust the pose (core/pose/pose_uncertainty.h), from the final refinement.
+  PoseUncertainty uncertainty;
   LocalizationStats stats;
   bool success() const { return status == LocalizationStatus::kLocalized; }
   Rigid3d world_from_rig() const { return rig_from_world.Inverse(); }

@@ -1,0 +1,118 @@
+#include "core/pose/pose_uncertainty.h"
+
+#include <Eigen/Eigenvalues>
+#include <cmath>
+
+namespace rigloc {
+namespace {
+// Two-sided 68 % of a 1-D Gaussian, in sigmas.
+constexpr double k68 = 0.994458;
+}  // namespace
+
+double Radius2D(const Eigen::Matrix2d& covariance, double probability) {
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> solver(covariance);
+  const double l1 = std::max(solver.eigenvalues()(0), 0.0), l2 = std::max(solver.eigenvalues()(1), 0.0);
+  if (!(l1 + l2 > 0)) return 0;
+  // P(|e| < r) = 1/(2 pi) Int (1 - exp(-r^2 / (2 g(phi)))) dphi, g = l1 cos^2 + l2 sin^2
+  // (whitened polar coordinates), solved for r by bisection.
+  auto probability_within = [&](double r) {
+    constexpr int kSteps = 128;
+    double sum = 0;
+    for (int k = 0; k < kSteps; ++k) {
+      const double phi = (k + 0.5) * 2 * M_PI / kSteps;
+      const double g = l1 * std::cos(phi) * std::cos(phi) + l2 * std::sin(phi) * std::sin(phi);
+      sum += g > 0 ? 1 - std::exp(-r * r / (2 * g)) : 1;
+    }
+    return sum / kSteps;
+  };
+  double low = 0, high = 10 * std::sqrt(std::max(l1, l2));
+  for (int i = 0; i < 60; ++i) {
+    const double mid = 0.5 * (low + high);
+    (probability_within(mid) < probability ? low : high) = mid;
+  }
+  return 0.5 * (low + high);
+}
+
+PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_rig,
+                                        const std::vector<RigCorrespondence>& correspondences,
+                                        const std::vector<char>& inlier_mask,
+                                        const Rigid3d& rig_from_world) {
+  PoseUncertainty out;
+  using Matrix6 = Eigen::Matrix<double, 6, 6>;
+  // The refinement's parameters: rig_from_world' = (Exp(w) R, t + dt); J of the ray residual
+  // u - f as in RefineRigPose.
+  const Eigen::Matrix3d R = rig_from_world.RotationMatrix();
+  const Eigen::Vector3d& t = rig_from_world.translation;
+  Matrix6 H = Matrix6::Zero();
+  double squared = 0;
+  size_t n = 0;
+  for (size_t i = 0; i < correspondences.size(); ++i) {
+    if (!inlier_mask[i]) continue;
+    const RigCorrespondence& c = correspondences[i];
+    const Eigen::Matrix3d Rc = cams_from_rig[c.camera].RotationMatrix();
+    const Eigen::Vector3d rotated = R * c.point_in_world;
+    const Eigen::Vector3d in_cam = Rc * (rotated + t) + cams_from_rig[c.camera].translation;
+    const double norm = in_cam.norm();
+    if (!(norm > 0)) continue;
+    const Eigen::Vector3d u = in_cam / norm;
+    const Eigen::Matrix3d d = (Eigen::Matrix3d::Identity() - u * u.transpose()) * Rc / norm;
+    Eigen::Matrix<double, 3, 6> J;
+    J.leftCols<3>() = -d * CrossMatrix(rotated);
+    J.rightCols<3>() = d;
+    H += J.transpose() * J;
+    squared += (u - c.ray_in_cam).squaredNorm();
+    ++n;
+  }
+  if (n < 4) return out;
+  // Two error components per ray (the residual lies in the tangent plane), 6 parameters.
+  const double variance = std::max(squared / (2.0 * n - 6), 1e-16);
+  const Eigen::LDLT<Matrix6> ldlt(H);
+  if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff()))
+    return out;
+  const Matrix6 covariance_wt = variance * ldlt.solve(Matrix6::Identity());
+  // [w; dt] = M [dtheta; dp] with M = [[-I, 0], [[t]x, -I]], so [dtheta; dp] = N [w; dt],
+  // N = [[-I, 0], [-[t]x, -I]] (docs: the right perturbation of world_from_rig).
+  Matrix6 N = Matrix6::Zero();
+  N.topLeftCorner<3, 3>() = -Eigen::Matrix3d::Identity();
+  N.bottomLeftCorner<3, 3>() = -CrossMatrix(t);
+  N.bottomRightCorner<3, 3>() = -Eigen::Matrix3d::Identity();
+  const Matrix6 unsymmetric = N * covariance_wt * N.transpose();
+  const Matrix6 covariance = 0.5 * (unsymmetric + unsymmetric.transpose());  // no aliasing
+  if (!covariance.allFinite()) return out;
+  out.covariance = covariance;
+  out.sigma_ray = std::sqrt(variance);
+  // World frame: position error R^T dp, rotation error R^T dtheta (world_from_rig = R^T).
+  const Eigen::Matrix3d Rt = R.transpose();
+  const Eigen::Matrix3d position = Rt * covariance.bottomRightCorner<3, 3>() * R;
+  const Eigen::Matrix3d rotation = Rt * covariance.topLeftCorner<3, 3>() * R;
+  out.horizontal_m = Radius2D(position.topLeftCorner<2, 2>(), 0.68);
+  out.vertical_m = k68 * std::sqrt(std::max(position(2, 2), 0.0));
+  out.heading_rad = k68 * std::sqrt(std::max(rotation(2, 2), 0.0));
+  out.valid = true;
+  return out;
+}
+
+Eigen::Matrix<double, 6, 1> PoseErrorInRig(const Rigid3d& world_from_rig_estimate,
+                                           const Rigid3d& world_from_rig_truth) {
+  // truth = estimate * (Exp(dtheta), dp): dtheta = Log(Q_est^T Q_true), dp = Q_est^T (c_true - c_est).
+  const Eigen::Quaterniond relative = world_from_rig_estimate.rotation.conjugate() * world_from_rig_truth.rotation;
+  const Eigen::AngleAxisd axis_angle(relative.normalized());
+  Eigen::Matrix<double, 6, 1> error;
+  error.head<3>() = axis_angle.angle() * axis_angle.axis();
+  error.tail<3>() = world_from_rig_estimate.rotation.conjugate() *
+                    (world_from_rig_truth.translation - world_from_rig_estimate.translation);
+  return error;
+}
+
+double HeadingError(const Rigid3d& world_from_rig_estimate, const Rigid3d& world_from_rig_truth) {
+  const Eigen::Vector3d in_rig = PoseErrorInRig(world_from_rig_estimate, world_from_rig_truth).head<3>();
+  return (world_from_rig_estimate.rotation * in_rig).z();
+}
+
+double NormalizedSquaredError(const PoseUncertainty& uncertainty,
+                              const Eigen::Matrix<double, 6, 1>& error) {
+  if (!uncertainty.valid) return 0;
+  return error.dot(uncertainty.covariance.ldlt().solve(error));
+}
+
+}  // namespace rigloc

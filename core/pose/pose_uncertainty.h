@@ -1,0 +1,50 @@
+// How far to trust a rig pose (beyond the paper; issue 22): the covariance of world_from_rig
+// from the final refinement's normal equations on the inliers, scaled by the measured
+// residuals, and the accuracies a person reads (68 %: horizontal and vertical position,
+// heading), as ARCore Geospatial returns with every pose.
+//
+// The covariance is of a right perturbation of world_from_rig in the rig frame:
+//   world_from_rig_true = world_from_rig * (Exp(dtheta), dp),  [dtheta (rad); dp (m)],
+// row-major 6x6 in that order. Horizontal and vertical are the world frame's x-y plane and
+// z axis, heading the rotation about the world's z axis (the map's frame: ENU with a
+// geodetic origin).
+#pragma once
+
+#include <Eigen/Core>
+#include <vector>
+
+#include "core/geometry/rigid3.h"
+#include "core/pose/generalized_absolute_pose.h"
+
+namespace rigloc {
+
+struct PoseUncertainty {
+  bool valid = false;  // false: too few inliers, or a singular problem
+  Eigen::Matrix<double, 6, 6> covariance = Eigen::Matrix<double, 6, 6>::Zero();
+  double horizontal_m = 0;  // radius holding 68 % of the horizontal position error
+  double vertical_m = 0;    // 68 % bound of the vertical error
+  double heading_rad = 0;   // 68 % bound of the heading error
+  double sigma_ray = 0;     // the residual scale used (radians per ray component)
+};
+
+// From the masked correspondences (the inliers) at `rig_from_world` (the refined pose).
+PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_rig,
+                                        const std::vector<RigCorrespondence>& correspondences,
+                                        const std::vector<char>& inlier_mask,
+                                        const Rigid3d& rig_from_world);
+
+// The error of an estimate against the truth in the covariance's terms: [dtheta; dp] with
+// truth = estimate * (Exp(dtheta), dp); and its normalized squared error (chi-square, 6 dof,
+// for a calibrated covariance).
+Eigen::Matrix<double, 6, 1> PoseErrorInRig(const Rigid3d& world_from_rig_estimate,
+                                           const Rigid3d& world_from_rig_truth);
+// The heading error as the accuracy states it: the world-z component of the rotation error
+// (radians, signed); for an upright rig the change of its yaw.
+double HeadingError(const Rigid3d& world_from_rig_estimate, const Rigid3d& world_from_rig_truth);
+double NormalizedSquaredError(const PoseUncertainty& uncertainty,
+                              const Eigen::Matrix<double, 6, 1>& error);
+
+// The radius holding `probability` of a 2-D zero-mean Gaussian with this covariance.
+double Radius2D(const Eigen::Matrix2d& covariance, double probability);
+
+}  // namespace rigloc
