@@ -23,6 +23,8 @@
 #include <iostream>
 
 #include "core/eval/evaluation.h"
+#include <opencv2/core/utils/logger.hpp>
+
 #include "core/features/sift.h"
 #include "core/util/timer.h"
 #include "core/io/query_format.h"
@@ -180,6 +182,8 @@ v1::LocalizationMode ModeFlag(const std::string& mode) {
 // features are (core/features/sift.h), sent as one Localize call. Prints the status, the pose
 // as a TUM line (t tx ty tz qx qy qz qw, world_from_rig) and the inliers per camera.
 int LocalizeImages(const Flags& flags) {
+  // Errors are ours, one line each: OpenCV's own warnings (an undecodable file) would add one.
+  cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_ERROR);
   const RigCalibration rig = ReadRigCalibration(flags.GetString("rig"));
   const std::vector<std::string> paths = SplitCommas(flags.GetString("images"));
   for (const std::string& path : paths)

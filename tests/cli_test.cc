@@ -240,6 +240,8 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
   ExpectCli({client + dir + "/tiny.pgm", 2, "1 images for a rig of 4 cameras"});
   ExpectCli({client + dir + "/tiny.pgm,,a,b", 2, "an empty file name"});
   ExpectCli({client + dir + "/nope.jpg,a,b,c", 2, "nope.jpg: cannot read the image"});
+  std::ofstream(dir + "/garbage.jpg") << "not a JPEG";
+  ExpectCli({client + dir + "/garbage.jpg,a,b,c", 2, "garbage.jpg: cannot read the image"});
   const std::string four = dir + "/tiny.pgm," + dir + "/tiny.pgm," + dir + "/tiny.pgm," + dir + "/tiny.pgm";
   ExpectCli({client + four, 2, "16x16 pixels, but camera 0"});
   ExpectCli({client + four + " --max-features 0", 2, "max_features = 0"});

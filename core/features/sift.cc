@@ -4,7 +4,6 @@
 #include <cmath>
 #include <filesystem>
 
-#include <opencv2/core/utils/logger.hpp>
 #include <opencv2/features2d.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -30,9 +29,8 @@ bool SiftOptions::IsValid(std::string* error) const {
 }
 
 cv::Mat ReadGrayImage(const std::string& path) {
+  // Checked first: OpenCV would also print a warning of its own for a missing file.
   RIGLOC_CHECK_INPUT(std::filesystem::is_regular_file(path), path, ": cannot read the image (no such file)");
-  // Our one-line error says it; OpenCV's own warning would be a second line.
-  cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_ERROR);
   cv::Mat image = cv::imread(path, cv::IMREAD_GRAYSCALE);
   RIGLOC_CHECK_INPUT(!image.empty(), path, ": cannot read the image (missing, or not an image "
                                            "format OpenCV reads)");
