@@ -143,8 +143,14 @@ TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
   const auto frames = sink->Of(v1::SessionResponse::kFrame);
   EXPECT_EQ(frames.size(), Traversal().frames.size());
   size_t accepted = 0;
-  for (const auto& frame : frames)
+  for (const auto& frame : frames) {
     accepted += frame.frame().fusion() == v1::FUSION_DECISION_ACCEPTED;
+    // Every localized frame says how far to trust it (issue 22).
+    if (frame.frame().localization().status() == v1::LOCALIZATION_STATUS_LOCALIZED) {
+      EXPECT_EQ(frame.frame().localization().covariance_size(), 36);
+      EXPECT_GT(frame.frame().localization().accuracy().horizontal_m(), 0.0);
+    }
+  }
   EXPECT_GE(accepted, frames.size() * 8 / 10);
   // The window's VIO estimates reach the client: the world's VIO overstates distances by 1 %.
   std::printf("last frame: vio_scale %.4f, yaw-rate bias %.4f deg/s\n", frames.back().frame().vio_scale(),
