@@ -15,6 +15,7 @@
 #include <map>
 #include <sstream>
 
+#include "bench/json_rows.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/rig_perturbation.h"
 #include "core/features/sift.h"
@@ -283,6 +284,7 @@ int Run(int argc, char** argv) {
   flags.AddBool("colmap", true, "also register the queries with COLMAP");
   flags.AddInt("words", 0,
                 "vocabulary size of the maps; 0: sized to each map as rigloc map does (a word per 8 points)");
+  flags.AddString("json", "", "also write every printed row to this file as JSON (docs/BENCHMARKS.md)");
   flags.AddBool("opencv", true,
                 "also localize the queries with features from OpenCV's SIFT (rigloc-client "
                 "localize --images) instead of COLMAP's extractor (the opencv rows)");
@@ -312,6 +314,24 @@ int Run(int argc, char** argv) {
   std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s %8s %9s\n", "scene", "method", "queries",
               "2/.25", "5/.5", "10/5", "med_rot", "med_pos_3d", "ms/query", "cam_inl", "suspect",
               "unrefined", "vs_cams", "not_worse");
+  JsonRows json;
+  for (const Errors& e : all) {
+    json.Row("real");
+    json.Add("scene", e.scene);
+    json.Add("method", e.method);
+    json.Add("queries", e.queries);
+    json.Add("within_2deg_0.25m_pct", Within(e, 2, 0.25));
+    json.Add("within_5deg_0.5m_pct", Within(e, 5, 0.5));
+    json.Add("within_10deg_5m_pct", Within(e, 10, 5));
+    json.Add("med_rot_deg", e.rotation_deg.empty() ? NAN : Percentile(e.rotation_deg, 0.5));
+    json.Add("med_pos_3d_m", e.position_m.empty() ? NAN : Percentile(e.position_m, 0.5));
+    json.Add("ms_per_query", e.time_ms.empty() ? NAN : Percentile(e.time_ms, 0.5));
+    json.Add("cam_inl", e.min_camera_inliers.empty() ? NAN : Percentile(e.min_camera_inliers, 0.5));
+    json.Add("suspect", e.suspected);
+    json.Add("unrefined", e.unrefined);
+    json.Add("vs_cams", e.rig_over_cameras.empty() ? NAN : Percentile(e.rig_over_cameras, 0.5));
+    json.Add("not_worse", e.rig_not_worse);
+  }
   for (const Errors& e : all)
     std::printf("%-14s %-19s %7zu %7.1f%% %7.1f%% %7.1f%% %8.3fd %9.4fm %10.1f %8.0f %8zu %9zu %7.2fx %5zu/%-3zu\n", e.scene.c_str(),
                 e.method.c_str(), e.queries, Within(e, 2, 0.25), Within(e, 5, 0.5),
@@ -360,6 +380,19 @@ int Run(int argc, char** argv) {
                 "query images\n%-14s %-11s %-19s %7s %9s %9s %6s %6s %11s %11s\n",
                 "scene", "method", "calibration", "queries", "localized", "suspected", "named",
                 "wrong", "med_pos_3d", "max_pos_3d");
+    for (const PerturbedRow& r : perturbed) {
+      json.Row("wrong_calibrations");
+      json.Add("scene", r.scene);
+      json.Add("method", r.method);
+      json.Add("calibration", r.perturbation);
+      json.Add("queries", r.queries);
+      json.Add("localized", r.localized);
+      json.Add("suspected", r.suspected);
+      json.Add("named", r.named);
+      json.Add("wrong", r.wrong);
+      json.Add("med_pos_3d_m", r.position_m.empty() ? NAN : Percentile(r.position_m, 0.5));
+      json.Add("max_pos_3d_m", r.max_error_m);
+    }
     for (const PerturbedRow& r : perturbed)
       std::printf("%-14s %-11s %-19s %7zu %9zu %9zu %6zu %6zu %10.4fm %10.4fm\n", r.scene.c_str(),
                   r.method.c_str(), r.perturbation.c_str(), r.queries, r.localized, r.suspected,
@@ -368,6 +401,7 @@ int Run(int argc, char** argv) {
     std::printf("suspected: queries naming a calibration suspect; named: names of the perturbed "
                 "camera(s); wrong: LOCALIZED more than 0.25 m (3D) or 2 deg off\n");
   }
+  if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
   return 0;
 }
 

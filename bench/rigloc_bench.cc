@@ -25,6 +25,7 @@
 #include "core/util/progress.h"
 #include "core/util/timer.h"
 #include "core/util/logging.h"
+#include "bench/json_rows.h"
 #include "bench/workloads.h"
 
 namespace rigloc {
@@ -46,6 +47,38 @@ double Mean(const std::vector<double>& v) {
   double sum = 0;
   for (double x : v) sum += x;
   return v.empty() ? 0.0 : sum / v.size();
+}
+
+void AddJson(const std::vector<Row>& rows, JsonRows* json) {
+  for (const auto& r : rows) {
+    const auto& s = r.summary;
+    json->Row("modes");
+    json->Add("workload", s.name);
+    json->Add("mode", r.mode);
+    json->Add("cond", r.condition);
+    json->Add("loc_pct", s.num_frames ? 100.0 * s.num_estimates / s.num_frames : 0.0);
+    const char* classes[] = {"within_2deg_0.25m_pct", "within_5deg_0.5m_pct", "within_10deg_5m_pct",
+                             "within_15deg_10m_pct", "within_20deg_20m_pct"};
+    for (int k = 0; k < 5; ++k) json->Add(classes[k], s.class_percentages[k]);
+    json->Add("med_ms", Median(r.latency_ms));
+    json->Add("mean_ms", Mean(r.latency_ms));
+    json->Add("p90_ms", Percentile(r.latency_ms, 0.9));
+    json->Add("p99_ms", Percentile(r.latency_ms, 0.99));
+    json->Add("loc_med_ms", Median(r.localized_latency_ms));
+    json->Add("rays_ms", Median(r.rays_ms));
+    json->Add("words_ms", Median(r.words_ms));
+    json->Add("match_ms", Median(r.matching_ms));
+    json->Add("ransac_ms", Median(r.ransac_ms));
+    json->Add("feats", Median(r.features_matched));
+    json->Add("compars", Median(r.comparisons));
+    json->Add("iters", Median(r.iterations));
+    json->Add("matches", Median(r.matches));
+    if (!r.nees.empty()) {
+      json->Add("within_horizontal68_pct", 100 * Mean(r.within_horizontal));
+      json->Add("within_heading68_pct", 100 * Mean(r.within_heading));
+      json->Add("nees_mean", Mean(r.nees));
+    }
+  }
 }
 
 void PrintTable(const std::vector<Row>& rows) {
@@ -158,7 +191,24 @@ void RunRigVsCameras(const std::string& name, const std::string& condition, cons
   }
 }
 
-void PrintRigVsCameras(const std::vector<RigVsCameras>& rows) {
+void PrintRigVsCameras(const std::vector<RigVsCameras>& rows, JsonRows* json) {
+  for (const auto& r : rows) {
+    json->Row("rig_vs_cameras");
+    json->Add("workload", r.workload);
+    json->Add("cond", r.condition);
+    json->Add("method", r.method);
+    json->Add("frames", r.frames);
+    json->Add("rig_loc", r.rig_localized);
+    json->Add("cams_loc", r.camera_localized);
+    json->Add("cams_attempted", r.camera_attempts);
+    json->Add("rig_med_m", r.rig_error_m.empty() ? NAN : Median(r.rig_error_m));
+    json->Add("cams_med_m", r.camera_median_error_m.empty() ? NAN : Median(r.camera_median_error_m));
+    json->Add("ratio", r.ratio.empty() ? NAN : Median(r.ratio));
+    json->Add("rig_not_worse", r.rig_not_worse);
+    json->Add("compared", r.compared);
+    json->Add("rig_along_m", Mean(r.rig_along_m));
+    json->Add("cams_along_m", Mean(r.camera_along_m));
+  }
   std::printf("\n%-9s %-9s %-12s %6s %7s %9s %10s %11s %9s %10s %10s %11s\n", "workload", "cond",
               "method", "frames", "rig_loc", "cams_loc", "rig_med_m", "cams_med_m", "ratio",
               "rig<=cams", "rig_along", "cams_along");
@@ -192,6 +242,7 @@ int Run(int argc, char** argv) {
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
   flags.AddString("per-frame", "", "also write one CSV line per (mode, frame) to this file");
+  flags.AddString("json", "", "also write every printed row to this file as JSON (docs/BENCHMARKS.md)");
   flags.AddDouble("calibration-error-m", 0,
                   "--rig-vs-cameras: move every camera's cam_from_rig by this much (random "
                   "directions, seeded) before localizing");
@@ -338,11 +389,15 @@ int Run(int argc, char** argv) {
       }
     }
   }
+  JsonRows json;
   if (flags.GetBool("rig-vs-cameras")) {
-    PrintRigVsCameras(rig_vs_cameras);
+    PrintRigVsCameras(rig_vs_cameras, &json);
+    if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
     return 0;
   }
   PrintTable(rows);
+  AddJson(rows, &json);
+  if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
   std::printf("\npose uncertainty (issue 22), LOCALIZED frames: share of true errors within the "
               "stated 68 %% bounds (calibrated: 60-76 %%), mean NEES (calibrated: 6), median "
               "stated horizontal radius:\n");

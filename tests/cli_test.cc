@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include "core/eval/evaluation.h"
+#include "core/io/binary_io.h"
 
 #include <fstream>
 
@@ -273,6 +274,22 @@ TEST(CliTest, EvalSaysHowItMeasuresPosition) {
   ASSERT_EQ(test::RunCommand(eval + " --position ground-plane", &output), 0) << output;
   EXPECT_NE(output.find("med_pos_xy"), std::string::npos) << output;
   EXPECT_NE(output.find("0.100m"), std::string::npos) << output;
+}
+
+// --json: one object per printed row (the tiny carrig workload's rig-vs-cameras table).
+TEST(CliTest, BenchWritesItsRowsAsJson) {
+  const std::string dir = test::MakeTempDir("cli-json");
+  const std::string bench = test::BinDir() + "/bench/rigloc-bench --workload carrig --rig-vs-cameras --work-dir " + dir;
+  std::string output;
+  ASSERT_EQ(test::RunCommand(bench + " --json " + dir + "/rows.json", &output), 0) << output;
+  const std::string json = ReadFileBytes(dir + "/rows.json");
+  EXPECT_EQ(json.rfind("[\n  {\"table\": \"rig_vs_cameras\"", 0), 0u) << json;
+  EXPECT_NE(json.find("\"method\": \"rig mode +g\""), std::string::npos) << json;
+  EXPECT_NE(json.find("\"ratio\": "), std::string::npos) << json;
+  ASSERT_GE(json.size(), 4u);
+  EXPECT_EQ(json.substr(json.size() - 4), "}\n]\n") << json;
+  EXPECT_NE(test::RunCommand(bench + " --json /nonexistent/dir/rows.json", &output), 0);
+  EXPECT_NE(output.find("rows.json"), std::string::npos) << output;
 }
 
 // rigloc localize warms up by default; without it the statistics mark the first frame cold,
