@@ -28,6 +28,7 @@
 #include "core/io/binary_io.h"
 #include "core/map/map_file.h"
 #include "core/util/error.h"
+#include "core/localizer/localizer_flags.h"
 #include "core/util/flags.h"
 #include "core/util/timer.h"
 #include "core/util/logging.h"
@@ -255,8 +256,7 @@ int main(int argc, char** argv) {
                "unary Localize calls waiting for a worker before RESOURCE_EXHAUSTED");
   flags.AddInt("max-features-per-camera", 20000, "reject frames with more keypoints per camera");
   flags.AddInt("max-message-mb", 64, "largest request accepted, MiB");
-  flags.AddDouble("inlier-threshold-px", 4.0, "RANSAC inlier threshold in pixels");
-  flags.AddDouble("ratio", 0.7, "2D-3D ratio test threshold");
+  AddLocalizerFlags(&flags);
   flags.AddString("mode", "rig",
                   "default mode: rig, exhaustive, active-search-gc or active-search-mono");
   flags.AddBool("pose-thread", false,
@@ -265,15 +265,6 @@ int main(int argc, char** argv) {
                "threads assigning one frame's features to words (a process-wide pool)");
   flags.AddString("log-level", "info", "trace, debug, info, warn, error");
   flags.AddString("log-format", "text", "text, or json (one object per line, with the vehicle id)");
-  flags.AddDouble("calibration-sigma-m", 0,
-                  "the rig calibration's uncertainty, metres per axis (with --calibration-sigma-deg): "
-                  "the rig pose then also estimates small extrinsic corrections under this prior; "
-                  "0 trusts the calibration");
-  flags.AddDouble("calibration-sigma-deg", 0, "the rig calibration's uncertainty, degrees per axis");
-  flags.AddBool("camera-check", true,
-                "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
-  flags.AddBool("guided-refinement", false,
-                "after a pose is accepted, match all features near their rays and refine on them");
   flags.AddString("port-file", "", "write the bound port here once serving (for --listen host:0)");
   flags.AddString("metrics-listen", "",
                   "serve Prometheus metrics over HTTP at http://ADDR/metrics, host:port (off when "
@@ -340,14 +331,8 @@ int main(int argc, char** argv) {
 
     ServiceOptions options;
     options.max_features_per_camera = static_cast<size_t>(flags.GetInt("max-features-per-camera"));
-    options.localizer.max_reprojection_error_px = flags.GetDouble("inlier-threshold-px");
-    options.localizer.matching.ratio_2d3d = flags.GetDouble("ratio");
-    options.localizer.active_search.ratio_2d3d = flags.GetDouble("ratio");
+    ApplyLocalizerFlags(flags, &options.localizer);
     options.localizer.mode = ModeFromName(flags.GetString("mode"));
-    options.localizer.guided_refinement = flags.GetBool("guided-refinement");
-    options.localizer.camera_check.enabled = flags.GetBool("camera-check");
-    options.localizer.calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
-    options.localizer.calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
     options.localizer.word_threads = static_cast<int>(flags.GetInt("word-threads"));
     options.localizer.parallel = flags.GetBool("pose-thread");
     std::string error;

@@ -24,6 +24,7 @@
 #include "core/map/map_file.h"
 #include "core/sim/world.h"
 #include "core/util/error.h"
+#include "core/localizer/localizer_flags.h"
 #include "core/util/flags.h"
 #include "server/credentials.h"
 #include "core/util/progress.h"
@@ -363,8 +364,7 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddRequired("query", "query traversal folder");
   flags.AddRequired("out-poses", "TUM output of world_from_rig");
   flags.AddRequired("out-stats", "CSV output of per-frame statistics");
-  flags.AddDouble("inlier-threshold-px", 4.0, "RANSAC inlier threshold, pixels");
-  flags.AddDouble("ratio", 0.7, "2D-3D ratio test threshold");
+  AddLocalizerFlags(&flags);
   flags.AddString("mode", "rig", "rig, exhaustive, active-search-gc or active-search-mono");
   flags.AddBool("parallel", false, "rig mode: pose estimation on its own thread");
   flags.AddString("prior", "", "GPS priors file (T X Y Z HEADING_DEG ...; e.g. the query's gps.txt), "
@@ -372,15 +372,6 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddDouble("prior-position-m", 50, "with --prior: position uncertainty d, metres");
   flags.AddDouble("prior-heading-deg", 10, "with --prior: heading uncertainty theta, degrees");
   flags.AddBool("verbose", false, "print why frames failed");
-  flags.AddDouble("calibration-sigma-m", 0,
-                  "the rig calibration's uncertainty, metres per axis (with --calibration-sigma-deg): "
-                  "the rig pose then also estimates small extrinsic corrections under this prior; "
-                  "0 trusts the calibration");
-  flags.AddDouble("calibration-sigma-deg", 0, "the rig calibration's uncertainty, degrees per axis");
-  flags.AddBool("camera-check", true,
-                "check each camera alone against an accepted rig pose; name and leave out those that disagree (calibration suspects)");
-  flags.AddBool("guided-refinement", false,
-                "after a pose is accepted, match all features near their rays and refine");
   flags.AddBool("warm-up", true,
                 "localize a synthetic frame first, so that the first frame's runtime is a warm "
                 "one's (without it, the statistics mark the first frame cold)");
@@ -392,15 +383,9 @@ int Localize(const std::vector<std::string>& args) {
   const Map map = ReadMapFile(flags.GetString("map"));
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   LocalizerOptions options;
-  options.max_reprojection_error_px = flags.GetDouble("inlier-threshold-px");
-  options.matching.ratio_2d3d = flags.GetDouble("ratio");
-  options.active_search.ratio_2d3d = flags.GetDouble("ratio");
+  ApplyLocalizerFlags(flags, &options);
   options.mode = mode;
   options.parallel = flags.GetBool("parallel");
-  options.guided_refinement = flags.GetBool("guided-refinement");
-  options.camera_check.enabled = flags.GetBool("camera-check");
-  options.calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
-  options.calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
   std::vector<GpsPrior> priors;
   PosePrior prior_bounds;
   if (!flags.GetString("prior").empty()) {
