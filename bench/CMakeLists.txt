@@ -14,7 +14,7 @@ target_link_libraries(rigloc-fusion-bench PRIVATE rigloc_bench_workloads rigloc:
 # Kernels (Google Benchmark): word assignment, PQ scans, minimal solvers.
 add_executable(rigloc-kernels kernels_benchmark.cc)
 target_include_directories(rigloc-kernels PRIVATE ${PROJECT_SOURCE_DIR})
-target_link_libraries(rigloc-kernels PRIVATE rigloc::sim rigloc::localizer benchmark::benchmark)
+target_link_libraries(rigloc-kernels PRIVATE rigloc::sim rigloc::localizer rigloc::fusion benchmark::benchmark)
 
 # Real images (Strecha scenes) through COLMAP, with COLMAP's own registration side by side.
 add_executable(rigloc-real-bench real_bench.cc)

@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "bench/workloads.h"
+#include "core/eval/calibration.h"
 #include "core/eval/chart.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/trajectory.h"
@@ -58,7 +59,25 @@ struct Result {
   double fusion_bound_m = 0;  // CausalFusionAteBound for this VIO noise and localization ATE
   std::vector<double> localization_ms, comparisons, solve_ms;
   v1::SessionStats stats;
+  // The stated uncertainty of the camera-rate poses against the truth (issue 22).
+  std::vector<CalibrationSample> fused_calibration, gps_calibration;
+  std::vector<double> gate_distances;  // of the accepted localizations
 };
+
+// The truth at `timestamp` (within 1 ms), if there is one.
+const StampedPose* TruthAt(const std::vector<StampedPose>& truth, double timestamp) {
+  const auto it = std::lower_bound(truth.begin(), truth.end(), timestamp - 1e-3,
+                                   [](const StampedPose& pose, double t) { return pose.timestamp < t; });
+  return it != truth.end() && std::abs(it->timestamp - timestamp) <= 1e-3 ? &*it : nullptr;
+}
+
+PoseUncertainty UncertaintyFromProto(const v1::FusedPose& pose, const Rigid3d& world_from_rig) {
+  if (pose.covariance_size() != 36) return PoseUncertainty();
+  Matrix6d covariance;
+  for (int r = 0; r < 6; ++r)
+    for (int c = 0; c < 6; ++c) covariance(r, c) = pose.covariance(6 * r + c);
+  return UncertaintyFromCovariance(covariance, world_from_rig);
+}
 
 Result RunSession(const MapStore& maps, const Variant& variant, const std::string& query_dir,
                   const std::string& condition, double speed, size_t max_frames,
@@ -109,6 +128,8 @@ Result RunSession(const MapStore& maps, const Variant& variant, const std::strin
       request.Clear();
       request.mutable_gps()->set_timestamp(gps.timestamp);
       ToProto(gps, request.mutable_gps()->mutable_prior());
+      if (gps.sigma_position > 0) request.mutable_gps()->set_sigma_position_m(gps.sigma_position);
+      if (gps.sigma_heading > 0) request.mutable_gps()->set_sigma_heading_deg(gps.sigma_heading * 180 / M_PI);
       opened.session->Handle(stream, request);
     }
     request.Clear();
@@ -138,10 +159,21 @@ Result RunSession(const MapStore& maps, const Variant& variant, const std::strin
   result.stats = opened.session->Stats();
   std::vector<StampedPose> fused, localizations;
   std::lock_guard<std::mutex> lock(sink->mutex);
+  while (!truth.empty() && truth.back().timestamp > t_end + 1e-6) truth.pop_back();
   for (const auto& response : sink->responses) {
-    if (response.has_fused() && response.fused().source() == v1::POSE_SOURCE_FUSED)
-      fused.push_back({response.fused().timestamp(), FromProto(response.fused().world_from_rig(), "fused")});
+    if (response.has_fused() && response.fused().source() != v1::POSE_SOURCE_NONE) {
+      const Rigid3d pose = FromProto(response.fused().world_from_rig(), "fused");
+      const bool from_window = response.fused().source() == v1::POSE_SOURCE_FUSED;
+      if (from_window) fused.push_back({response.fused().timestamp(), pose});
+      const PoseUncertainty uncertainty = UncertaintyFromProto(response.fused(), pose);
+      const StampedPose* actual = TruthAt(truth, response.fused().timestamp());
+      if (uncertainty.valid && actual)
+        (from_window ? result.fused_calibration : result.gps_calibration)
+            .push_back(SampleCalibration(uncertainty, pose, actual->world_from_rig));
+    }
     if (!response.has_frame()) continue;
+    if (response.frame().fusion() == v1::FUSION_DECISION_ACCEPTED && response.frame().gate_threshold() > 0)
+      result.gate_distances.push_back(response.frame().gate_distance());
     const auto& localization = response.frame().localization();
     result.localization_ms.push_back(localization.stats().time_total_ms());
     result.comparisons.push_back(static_cast<double>(localization.stats().descriptor_comparisons()));
@@ -150,7 +182,6 @@ Result RunSession(const MapStore& maps, const Variant& variant, const std::strin
       localizations.push_back({localization.timestamp(), FromProto(localization.world_from_rig(), "loc")});
   }
   result.localized_percent = 100.0 * localizations.size() / num_frames;
-  while (!truth.empty() && truth.back().timestamp > t_end + 1e-6) truth.pop_back();
   result.fused = EvaluateTrajectory("fused", truth, fused);
   result.localization = EvaluateTrajectory("localization", truth, localizations);
   result.vio = EvaluateTrajectory("vio-only", truth, IntegrateVio(truth.front(), traversal.vio));
@@ -219,6 +250,9 @@ int Run(int argc, char** argv) {
   flags.AddString("plot", "",
                   "with --vio-noise: write the fused and localization ATE against the noise factor "
                   "to PATH.png and PATH.svg");
+  flags.AddString("calibration-plot", "",
+                  "write the share of fused poses within k times their stated 68 % bounds against "
+                  "k (horizontal, heading) to PATH.png and PATH.svg");
   flags.AddString("vio-noise", "",
                   "comma-separated factors on the world's VIO white noise and yaw-bias walk; the "
                   "VIO is simulated again from the ground truth for each (empty = the world's own)");
@@ -320,6 +354,27 @@ int Run(int argc, char** argv) {
       "VIO white noise and locATE (CausalFusionAteBound); RPE over 1 s; solve: window optimization [ms]; "
       "vio: server-side time per VIO update [ms] (p50, p99); vio (3rd column): the world's own VIO "
       "(file) or its noise scaled by the factor\n");
+  std::printf("\nUncertainty of the camera-rate poses (FusedPose.covariance) against the truth: shares "
+              "of true errors within the stated 68 %% bounds (calibrated: 60-76 %%), NEES mean "
+              "(calibrated: 6) and median (5.35), the median stated horizontal radius; gate: "
+              "median Mahalanobis distance of the accepted localizations\n");
+  for (const Result& r : results) {
+    const std::string name = r.variant + " " + r.condition + " " + r.vio_noise;
+    std::printf("  %s", FormatCalibration(name + " fused", SummarizeCalibration(r.fused_calibration)).c_str());
+    if (!r.gps_calibration.empty())
+      std::printf("  %s", FormatCalibration(name + " gps", SummarizeCalibration(r.gps_calibration)).c_str());
+    if (!r.gate_distances.empty())
+      std::printf("  %-28s gate distance median %.2f p90 %.2f (threshold %.2f)\n", (name + " gate").c_str(),
+                  Percentile(r.gate_distances, 0.5), Percentile(r.gate_distances, 0.9),
+                  std::sqrt(PoseFusionOptions().gate_chi_square));
+  }
+  if (!flags.GetString("calibration-plot").empty()) {
+    std::vector<std::pair<std::string, std::vector<CalibrationSample>>> sets;
+    for (const Result& r : results)
+      sets.push_back({r.variant + " " + r.condition, r.fused_calibration});
+    PlotCalibration(flags.GetString("calibration-plot"), "rigloc-fusion-bench: fused pose uncertainty", sets);
+    std::printf("wrote %s.png and .svg\n", flags.GetString("calibration-plot").c_str());
+  }
   if (!flags.GetString("plot").empty()) PlotSweep(flags, results);
   return 0;
 }

@@ -5,6 +5,7 @@
 #include <random>
 
 #include "core/cluster/kmeans.h"
+#include "core/fusion/sliding_window.h"
 #include "core/pose/generalized_absolute_pose.h"
 #include "core/prior/pose_prior.h"
 #include "core/sim/world.h"
@@ -155,6 +156,50 @@ void BM_RefineRigPose(benchmark::State& state) {
     benchmark::DoNotOptimize(RefineRigPose(cams_from_rig, correspondences, mask, start, 0.005));
 }
 BENCHMARK(BM_RefineRigPose)->Arg(50)->Arg(200)->Arg(1000)->Unit(benchmark::kMicrosecond);
+
+// A sliding-window solve as a session runs it: 10 nodes 1 s apart on a 10 m/s straight, each
+// with 200 rays over 3 cameras, VIO links between them; with and without the newest node's
+// marginal covariance (SlidingWindowOptions::compute_covariance).
+void BM_WindowSolve(benchmark::State& state) {
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<double> u(-1, 1), depth(5, 40);
+  std::normal_distribution<double> noise(0, 0.7 / 300);
+  RigCalibration rig;
+  for (int c = 0; c < 3; ++c) {
+    RigCamera camera;
+    camera.name = "cam" + std::to_string(c);
+    camera.camera.model = CameraModelId::kPinhole;
+    camera.camera.width = 640;
+    camera.camera.height = 480;
+    camera.camera.params = {300, 300, 320, 240};
+    camera.cam_from_rig = Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(2 * M_PI * c / 3, Eigen::Vector3d::UnitY())),
+                                  Eigen::Vector3d(0.3 * c, 0, 0));
+    rig.cameras.push_back(camera);
+  }
+  SlidingWindowOptions options;
+  options.compute_covariance = state.range(0) != 0;
+  SlidingWindow window(rig, options);
+  for (int k = 0; k < 10; ++k) {
+    const Rigid3d world_from_rig(Eigen::Quaterniond::Identity(), Eigen::Vector3d(10.0 * k, 0, 0));
+    std::vector<RayObservation> rays;
+    for (int i = 0; i < 200; ++i) {
+      RayObservation o;
+      o.camera = static_cast<uint32_t>(i % 3);
+      const Eigen::Vector3d ray = Eigen::Vector3d(0.5 * u(rng), 0.5 * u(rng), 1).normalized();
+      o.point_in_world = world_from_rig * rig.cameras[o.camera].cam_from_rig.Inverse() * (depth(rng) * ray);
+      o.ray_in_cam = (ray + Eigen::Vector3d(noise(rng), noise(rng), 0)).normalized();
+      rays.push_back(o);
+    }
+    IntegratedMotion motion;
+    motion.start_from_end = Rigid3d(Eigen::Quaterniond::Identity(), Eigen::Vector3d(10, 0, 0));
+    motion.sigma_translation = 0.03;
+    motion.sigma_rotation = 1e-3;
+    motion.distance = 10;
+    window.AddNode(k, world_from_rig.Inverse(), std::move(rays), motion);
+  }
+  for (auto _ : state) benchmark::DoNotOptimize(window.Optimize());
+}
+BENCHMARK(BM_WindowSolve)->Arg(0)->Arg(1)->ArgNames({"covariance"})->Unit(benchmark::kMicrosecond);
 
 // Pose-prior pre-selection on a large map: grid query around the prior plus the per-frame setup.
 void BM_PriorPreselection(benchmark::State& state) {

@@ -16,6 +16,7 @@
 #include <sstream>
 
 #include "bench/json_rows.h"
+#include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/rig_perturbation.h"
 #include "core/features/sift.h"
@@ -48,7 +49,7 @@ struct Errors {
   std::vector<double> rig_over_cameras;
   size_t rig_not_worse = 0;
   // Pose uncertainty (issue 22): true errors within the stated 68 % bounds, and the NEES.
-  std::vector<double> within_horizontal, within_heading, nees;
+  std::vector<CalibrationSample> calibration;
 };
 
 void Add(Errors* errors, const Rigid3d& world_from_estimate, const Rigid3d& world_from_truth,
@@ -174,16 +175,8 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
         Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
         errors.min_camera_inliers.push_back(static_cast<double>(
             *std::min_element(result.inliers_per_camera.begin(), result.inliers_per_camera.end())));
-        if (result.uncertainty.valid) {
-          const Rigid3d estimate = result.world_from_rig();
-          errors.within_horizontal.push_back(
-              (estimate.translation - world_from_rig.translation).head<2>().norm() <=
-              result.uncertainty.horizontal_m);
-          errors.within_heading.push_back(std::abs(HeadingError(estimate, world_from_rig)) <=
-                                          result.uncertainty.heading_rad);
-          errors.nees.push_back(
-              NormalizedSquaredError(result.uncertainty, PoseErrorInRig(estimate, world_from_rig)));
-        }
+        if (result.uncertainty.valid)
+          errors.calibration.push_back(SampleCalibration(result.uncertainty, result.world_from_rig(), world_from_rig));
         const double error = errors.position_m.back();
         const std::string key = opencv ? "opencv " : "";
         if (rig_size == 1) single_error[localizer][key + names[0]] = error;
@@ -365,12 +358,11 @@ int Run(int argc, char** argv) {
               "stated 68 %% bounds (the scenes' x-y plane and z axis; calibrated: 60-76 %%), NEES "
               "(calibrated: mean 6)\n");
   for (const Errors& e : all) {
-    if (e.nees.empty()) continue;
-    double h = 0, g = 0, n = 0;
-    for (size_t k = 0; k < e.nees.size(); ++k) h += e.within_horizontal[k], g += e.within_heading[k], n += e.nees[k];
+    if (e.calibration.empty()) continue;
+    const CalibrationSummary c = SummarizeCalibration(e.calibration);
     std::printf("  %-14s %-19s %3zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f\n",
-                e.scene.c_str(), e.method.c_str(), e.nees.size(), 100 * h / e.nees.size(),
-                100 * g / e.nees.size(), n / e.nees.size(), Percentile(e.nees, 0.5));
+                e.scene.c_str(), e.method.c_str(), c.poses, c.within_horizontal_pct,
+                c.within_heading_pct, c.nees_mean, c.nees_median);
   }
   if (!opencv_ms.empty())
     std::printf("opencv: query features from OpenCV's SIFT, %zu images, extraction %.0f ms per "

@@ -15,6 +15,7 @@
 #include <random>
 #include <sstream>
 
+#include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/localizer/localizer.h"
 #include "core/map/map_builder.h"
@@ -27,6 +28,7 @@
 #include "core/util/logging.h"
 #include "bench/json_rows.h"
 #include "bench/workloads.h"
+#include "core/eval/calibration.h"
 
 namespace rigloc {
 namespace {
@@ -39,7 +41,7 @@ struct Row {
   std::vector<double> features_matched, comparisons, iterations, matches;
   // Pose uncertainty (issue 22), per LOCALIZED frame with a valid covariance: whether the true
   // error is within the stated 68 % horizontal radius / heading bound, and the NEES.
-  std::vector<double> within_horizontal, within_heading, nees, stated_horizontal_m;
+  std::vector<CalibrationSample> calibration;
 };
 
 double Median(const std::vector<double>& v) { return Percentile(v, 0.5); }
@@ -73,10 +75,11 @@ void AddJson(const std::vector<Row>& rows, JsonRows* json) {
     json->Add("compars", Median(r.comparisons));
     json->Add("iters", Median(r.iterations));
     json->Add("matches", Median(r.matches));
-    if (!r.nees.empty()) {
-      json->Add("within_horizontal68_pct", 100 * Mean(r.within_horizontal));
-      json->Add("within_heading68_pct", 100 * Mean(r.within_heading));
-      json->Add("nees_mean", Mean(r.nees));
+    if (!r.calibration.empty()) {
+      const CalibrationSummary calibration = SummarizeCalibration(r.calibration);
+      json->Add("within_horizontal68_pct", calibration.within_horizontal_pct);
+      json->Add("within_heading68_pct", calibration.within_heading_pct);
+      json->Add("nees_mean", calibration.nees_mean);
     }
   }
 }
@@ -348,15 +351,9 @@ int Run(int argc, char** argv) {
           if (result.success()) {
             row.localized_latency_ms.push_back(s.time_total_ms);
             estimates[m].push_back({traversal.frames[f].timestamp, result.world_from_rig()});
-            if (result.uncertainty.valid) {
-              const Rigid3d estimate = result.world_from_rig(), actual = truth[f].world_from_rig;
-              const double horizontal = (estimate.translation - actual.translation).head<2>().norm();
-              const double heading = std::abs(HeadingError(estimate, actual));
-              row.within_horizontal.push_back(horizontal <= result.uncertainty.horizontal_m);
-              row.within_heading.push_back(heading <= result.uncertainty.heading_rad);
-              row.nees.push_back(NormalizedSquaredError(result.uncertainty, PoseErrorInRig(estimate, actual)));
-              row.stated_horizontal_m.push_back(result.uncertainty.horizontal_m);
-            }
+            if (result.uncertainty.valid)
+              row.calibration.push_back(
+                  SampleCalibration(result.uncertainty, result.world_from_rig(), truth[f].world_from_rig));
           }
           row.rays_ms.push_back(s.time_rays_ms);
           row.words_ms.push_back(s.time_words_ms);
@@ -402,12 +399,13 @@ int Run(int argc, char** argv) {
               "stated 68 %% bounds (calibrated: 60-76 %%), mean NEES (calibrated: 6), median "
               "stated horizontal radius:\n");
   for (const auto& r : rows) {
-    if (r.nees.empty()) continue;
+    if (r.calibration.empty()) continue;
+    const CalibrationSummary calibration = SummarizeCalibration(r.calibration);
     std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
                 "median %6.2f  h68 %.4f m\n",
-                r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), r.nees.size(),
-                100 * Mean(r.within_horizontal), 100 * Mean(r.within_heading), Mean(r.nees),
-                Median(r.nees), Median(r.stated_horizontal_m));
+                r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
+                calibration.within_horizontal_pct, calibration.within_heading_pct,
+                calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median);
   }
   // Ratios against the baselines measured in the same run (medians).
   std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets; of the medians "

@@ -325,7 +325,9 @@ int Session(const Flags& flags) {
   RIGLOC_CHECK_INPUT(report.opened, "Session: the server did not open the session");
 
   WriteTumFile((out_dir / "fused.tum").string(), report.fused);
+  WriteCovarianceFile((out_dir / "fused_covariance.txt").string(), report.fused_covariances);
   WriteTumFile((out_dir / "localization.tum").string(), report.localizations);
+  WriteCovarianceFile((out_dir / "localization_covariance.txt").string(), report.localization_covariances);
   WriteFrameStatsCsv((out_dir / "frames.csv").string(), report.frame_stats);
   {
     std::ostringstream latency;
@@ -353,7 +355,7 @@ int Session(const Flags& flags) {
                 "own time is above): median %.3f ms, p99 %.3f ms (%zu updates)\n",
                 Percentile(report.vio_latency_ms, 0.5), Percentile(report.vio_latency_ms, 0.99),
                 report.vio_latency_ms.size());
-  std::printf("wrote %s/{fused.tum,localization.tum,frames.csv,vio_latency_ms.txt}\n",
+  std::printf("wrote %s/{fused.tum,fused_covariance.txt,localization.tum,localization_covariance.txt,frames.csv,vio_latency_ms.txt}\n",
               out_dir.c_str());
   return 0;
 }
@@ -604,7 +606,7 @@ int main(int argc, char** argv) {
   }
   if (command == "session") {
     flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, vio.txt, gps.txt)");
-    flags.AddRequired("out-dir", "folder for fused.tum, localization.tum, frames.csv");
+    flags.AddRequired("out-dir", "folder for fused.tum, localization.tum (each with its _covariance.txt), frames.csv");
     flags.AddString("vehicle", "vehicle-1", "vehicle id of the session");
     flags.AddDouble("speed", 10, "replay speed, times real time (0 = as fast as possible)");
     flags.AddInt("max-frames", 0, "replay only up to the first N frames (0 = all)");

@@ -9,6 +9,14 @@
 #include "proto/convert.h"
 
 namespace rigloc {
+namespace {
+Eigen::Matrix<double, 6, 6> CovarianceFromProto(const google::protobuf::RepeatedField<double>& values) {
+  Eigen::Matrix<double, 6, 6> covariance;
+  for (int k = 0; k < 36; ++k) covariance(k / 6, k % 6) = values.Get(k);
+  return covariance;
+}
+}  // namespace
+
 
 std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ChannelSecurity& security,
                                            bool own_connection) {
@@ -88,8 +96,11 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
               report.vio_latency_ms.push_back(std::chrono::duration<double, std::milli>(now - it->second).count());
               vio_sent.erase(it);
             }
-            if (pose.source() == v1::POSE_SOURCE_FUSED)
+            if (pose.source() == v1::POSE_SOURCE_FUSED) {
               report.fused.push_back({pose.timestamp(), FromProto(pose.world_from_rig(), "fused")});
+              if (pose.covariance_size() == 36)
+                report.fused_covariances.push_back({pose.timestamp(), CovarianceFromProto(pose.covariance())});
+            }
             if (pose.source() == v1::POSE_SOURCE_GPS) ++report.gps_poses;
             break;
           }
@@ -119,9 +130,13 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
                            v1::PriorSource_Name(frame.prior()).c_str() + 13,
                            v1::FusionDecision_Name(frame.fusion()).c_str() + 16,
                            frame.position_deviation_m(), frame.rotation_deviation_deg());
-            if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED)
+            if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED) {
               report.localizations.push_back({localization.timestamp(),
                                               FromProto(localization.world_from_rig(), "localization")});
+              if (localization.covariance_size() == 36)
+                report.localization_covariances.push_back(
+                    {localization.timestamp(), CovarianceFromProto(localization.covariance())});
+            }
             break;
           }
           case v1::SessionResponse::kDeferred:
@@ -167,6 +182,9 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
         request.Clear();
         request.mutable_gps()->set_timestamp(gps.timestamp);
         ToProto(gps, request.mutable_gps()->mutable_prior());
+        if (gps.sigma_position > 0) request.mutable_gps()->set_sigma_position_m(gps.sigma_position);
+        if (gps.sigma_heading > 0)
+          request.mutable_gps()->set_sigma_heading_deg(gps.sigma_heading * 180 / M_PI);
         ok = ok && stream->Write(request);
       }
       request.Clear();

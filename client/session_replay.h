@@ -72,7 +72,9 @@ struct ReplayReport {
   std::vector<double> vio_latency_ms;    // client round trip: VIO motion sent -> its fused pose
   std::vector<double> frame_latency_ms;  // frame sent -> its result (dropped frames have none)
   std::vector<StampedPose> fused;
+  std::vector<StampedCovariance> fused_covariances;         // of the fused poses that state one
   std::vector<StampedPose> localizations;
+  std::vector<StampedCovariance> localization_covariances;  // likewise
   std::vector<FrameStats> frame_stats;
   std::map<std::string, size_t> decisions;  // fusion decision name -> count
   size_t deferred_decisions = 0;  // decisions on frames that were ahead of the VIO

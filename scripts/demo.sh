@@ -58,7 +58,7 @@ session_report="$(cat "$out/session.log")"
 fusion_table="$("$bin/tools/rigloc/rigloc" eval fusion \
   --groundtruth "$out/world/queries/overcast/groundtruth_vio.txt" --fused "$out/session/fused.tum" \
   --localization "$out/session/localization.tum" --vio "$out/world/queries/overcast/vio.txt" \
-  --name overcast_session --out-dir "$out/eval")"
+  --covariance "$out/session/fused_covariance.txt" --name overcast_session --out-dir "$out/eval")"
 
 kill $server_pid; wait $server_pid 2>/dev/null || true; trap - EXIT
 echo
@@ -73,4 +73,4 @@ echo "== streaming session (overcast): the server's fused poses at every VIO upd
 printf '%s\n' "$session_report" | grep -v '^wrote'
 printf '%s\n' "$fusion_table" | grep -v '^wrote'
 echo
-echo "plots: $out/eval/{sunny,overcast,overcast+prior}_trajectory.png, $out/eval/overcast_session_trajectories.png (and .svg)"
+echo "plots: $out/eval/{sunny,overcast,overcast+prior}_trajectory.png, $out/eval/overcast_session_{trajectories,calibration}.png (and .svg)"

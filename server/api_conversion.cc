@@ -7,6 +7,16 @@
 namespace rigloc {
 namespace {
 
+void ToProto(const PoseUncertainty& uncertainty, google::protobuf::RepeatedField<double>* covariance,
+             v1::PoseAccuracy* accuracy) {
+  for (int r = 0; r < 6; ++r)
+    for (int c = 0; c < 6; ++c) covariance->Add(uncertainty.covariance(r, c));
+  accuracy->set_horizontal_m(uncertainty.horizontal_m);
+  accuracy->set_vertical_m(uncertainty.vertical_m);
+  accuracy->set_heading_deg(uncertainty.heading_rad * 180 / M_PI);
+}
+
+
 v1::LocalizationStatus ToProto(LocalizationStatus status) {
   switch (status) {
     case LocalizationStatus::kLocalized:
@@ -31,13 +41,8 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
   if (result.success()) {
     ToProto(result.world_from_rig(), out->mutable_world_from_rig());
     ToProto(result.rig_from_world, out->mutable_rig_from_world());
-    if (result.uncertainty.valid) {
-      for (int r = 0; r < 6; ++r)
-        for (int c = 0; c < 6; ++c) out->add_covariance(result.uncertainty.covariance(r, c));
-      out->mutable_accuracy()->set_horizontal_m(result.uncertainty.horizontal_m);
-      out->mutable_accuracy()->set_vertical_m(result.uncertainty.vertical_m);
-      out->mutable_accuracy()->set_heading_deg(result.uncertainty.heading_rad * 180 / M_PI);
-    }
+    if (result.uncertainty.valid)
+      ToProto(result.uncertainty, out->mutable_covariance(), out->mutable_accuracy());
   }
   if (return_inliers) {
     for (const auto& inlier : result.inliers) {
@@ -163,6 +168,8 @@ void ToProto(const FusedPose& pose, v1::FusedPose* out) {
   if (pose.source != PoseSource::kNone) ToProto(pose.world_from_rig, out->mutable_world_from_rig());
   out->set_seconds_since_localization(pose.seconds_since_node);
   out->set_metres_since_localization(pose.metres_since_node);
+  if (pose.source != PoseSource::kNone && pose.uncertainty.valid)
+    ToProto(pose.uncertainty, out->mutable_covariance(), out->mutable_accuracy());
 }
 
 v1::FusionDecision ToProto(FusionDecision decision) {

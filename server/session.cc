@@ -240,11 +240,14 @@ bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
   const std::shared_ptr<const ServedMap> served = context_.maps->Current();
   if (EndIfMapChanged(*served)) return true;  // never converted through the new map's origin
   std::optional<PosePrior> prior;
+  GpsSigmas sigmas;
   std::string error;
   try {
     RIGLOC_CHECK_INPUT(fix.has_prior(), "gps.prior is missing");
     RIGLOC_CHECK_INPUT(std::isfinite(fix.timestamp()), "gps.timestamp must be finite");
     prior = PriorFromProto(fix.prior(), served->geodetic_origin(), "gps.prior");
+    if (fix.has_sigma_position_m()) sigmas.position_m = fix.sigma_position_m();
+    if (fix.has_sigma_heading_deg()) sigmas.heading_rad = fix.sigma_heading_deg() * M_PI / 180;
   } catch (const InputError& input_error) {
     error = input_error.what();
   }
@@ -256,7 +259,7 @@ bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
     return true;
   }
   try {
-    front_.AddGps(fix.timestamp(), *prior, "gps");
+    front_.AddGps(fix.timestamp(), *prior, "gps", sigmas);
     stats_.set_gps_fixes(stats_.gps_fixes() + 1);
   } catch (const InputError& input_error) {
     SendError(input_error.what());
@@ -316,7 +319,8 @@ void Session::LocalizeNext() {
   }
   std::optional<FusionFrontEnd::Decision> decision;
   if (result.success()) {
-    Localization localization{frame.timestamp, result.rig_from_world, {}};
+    Localization localization{frame.timestamp, result.rig_from_world, {}, std::nullopt};
+    if (result.uncertainty.valid) localization.covariance = result.uncertainty.covariance;
     localization.observations.reserve(result.inliers.size());
     for (const InlierMatch& inlier : result.inliers) {
       const FeatureSet& features = frame.cameras[inlier.camera];
@@ -351,6 +355,8 @@ void Session::LocalizeNext() {
     out->set_fusion(ToProto(update.decision));
     out->set_position_deviation_m(update.position_deviation_m);
     out->set_rotation_deviation_deg(update.rotation_deviation_deg);
+    out->set_gate_distance(update.gate_distance);
+    out->set_gate_threshold(update.gate_threshold);
     out->set_window_solve_ms(update.solve.time_ms);
   } else {
     out->set_fusion(v1::FUSION_DECISION_NOT_LOCALIZED);
@@ -391,6 +397,8 @@ void Session::DecideReleased() {
   out->set_fusion(ToProto(update.decision));
   out->set_position_deviation_m(update.position_deviation_m);
   out->set_rotation_deviation_deg(update.rotation_deviation_deg);
+  out->set_gate_distance(update.gate_distance);
+  out->set_gate_threshold(update.gate_threshold);
   out->set_window_solve_ms(update.solve.time_ms);
   ToProto(front_.Current(), out->mutable_fused());
   Send(std::move(response));

@@ -4,6 +4,7 @@
 #include "core/eval/evaluation.h"
 #include "core/io/binary_io.h"
 
+#include <filesystem>
 #include <fstream>
 
 #include "tests/test_support.h"
@@ -228,6 +229,22 @@ TEST(CliTest, BadFilesGiveOneLineErrors) {
                                small.folder + "/queries/sunny --out-poses " + dir +
                                "/p.tum --out-stats " + dir + "/s.csv --prior ";
   ExpectCli({localize + dir + "/one_gps.txt", 2, "has 1 priors for"});
+  // rigloc localize --out-covariance, then rigloc eval --covariance: the calibration line and
+  // its plot; a covariance file that matches nothing, or is malformed, is named.
+  ExpectCli({"tools/rigloc/rigloc localize --map " + small.map_path + " --query " + small.folder +
+                 "/queries/sunny --out-poses " + dir + "/p.tum --out-stats " + dir +
+                 "/s.csv --out-covariance " + dir + "/p_cov.txt",
+             0, "localized"});
+  const std::string calibration = "tools/rigloc/rigloc eval --groundtruth " + small.folder +
+                                  "/queries/sunny/groundtruth.txt --estimate " + dir + "/p.tum --covariance ";
+  ExpectCli({calibration + dir + "/p_cov.txt --name cal --out-dir " + dir + "/eval", 0, "NEES mean"});
+  EXPECT_TRUE(std::filesystem::exists(dir + "/eval/cal_calibration.png"));
+  EXPECT_TRUE(std::filesystem::exists(dir + "/eval/cal_calibration.svg"));
+  std::ofstream(dir + "/empty_cov.txt") << "# nothing\n";
+  ExpectCli({calibration + dir + "/empty_cov.txt", 2, "no covariance matches an estimate"});
+  ExpectCli({calibration + dir + "/gt.txt", 2, "gt.txt:1: a covariance line has 37 fields"});
+  ExpectCli({fusion + " --fused " + dir + "/gt.txt --covariance " + dir + "/empty_cov.txt", 2,
+             "no covariance matches a fused pose"});
   ExpectCli({localize + dir + "/gt.txt", 2, "gt.txt:1: expected T X Y Z HEADING_DEG"});
   ExpectCli({localize + small.folder + "/queries/sunny/gps.txt --prior-position-m -1", 2,
              "position_uncertainty"});

@@ -1,11 +1,13 @@
 // Fusion of drifting VIO with noisy, partly wrong localizations (core/fusion).
 #include <gtest/gtest.h>
 
+#include <Eigen/Eigenvalues>
 #include <random>
 
 #include "core/eval/trajectory.h"
 #include "core/fusion/pose_fusion.h"
 #include "core/fusion/vio_buffer.h"
+#include "core/pose/pose_uncertainty.h"
 #include "tests/test_support.h"
 
 namespace rigloc {
@@ -345,6 +347,14 @@ TEST(PoseFusion, BoundedErrorWithDriftingVioAndWrongLocalizations) {
         t, world_from_rig.Inverse(),
         Observations(rig, is_wrong ? world_from_rig : TrueWorldFromRig(t), &rng));
     if (update.decision == FusionDecision::kGated) ++gated;
+    // The gate states its decision as a Mahalanobis distance against its threshold.
+    if (update.decision == FusionDecision::kAccepted && update.gate_threshold > 0) {
+      EXPECT_LE(update.gate_distance, update.gate_threshold);
+    }
+    if (update.decision == FusionDecision::kGated) {
+      EXPECT_NEAR(update.gate_threshold, std::sqrt(PoseFusionOptions().gate_chi_square), 1e-12);
+      EXPECT_GT(update.gate_distance, update.gate_threshold);
+    }
     if (is_wrong && (update.decision == FusionDecision::kAccepted ||
                      update.decision == FusionDecision::kRestarted))
       ++wrong_accepted;
@@ -434,6 +444,178 @@ TEST(PoseFusion, RestartsFromConsistentGatedLocalizations) {
   EXPECT_EQ(decisions[4], FusionDecision::kRestarted);
   EXPECT_EQ(decisions[5], FusionDecision::kAccepted);
   EXPECT_LT(HorizontalError(fusion.Current().world_from_rig, TrueWorldFromRig(10)), 0.3);
+}
+
+// A random symmetric positive definite matrix with the given standard deviations.
+StateCovariance RandomCovariance(const Eigen::Matrix<double, 8, 1>& sigmas, std::mt19937_64* rng) {
+  std::normal_distribution<double> normal(0, 1);
+  StateCovariance a;
+  for (int i = 0; i < 8; ++i)
+    for (int j = 0; j < 8; ++j) a(i, j) = normal(*rng);
+  // Correlations from a random factor, scaled to the sigmas.
+  StateCovariance correlation = a * a.transpose() + 8 * StateCovariance::Identity();
+  const Eigen::Matrix<double, 8, 1> d = correlation.diagonal().cwiseSqrt().cwiseInverse();
+  correlation = d.asDiagonal() * correlation * d.asDiagonal();
+  return sigmas.asDiagonal() * correlation * sigmas.asDiagonal();
+}
+
+// The propagation of a state's covariance over VIO motions (with the scale's and the yaw-rate
+// bias' uncertainty and the motions' white noise) against a Monte-Carlo run of the same model.
+TEST(FusionUncertainty, PropagationMatchesMonteCarlo) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  const Scenario scenario = MakeVio(1.0, &rng);  // 30 motions, 10 m along a curve
+  Eigen::Matrix<double, 8, 1> sigmas;
+  sigmas << 0.01, 0.01, 0.02, 0.1, 0.1, 0.05, 0.02, 0.005;
+  const StateCovariance start = RandomCovariance(sigmas, &rng);
+  const double scale = 0.98, bias = 0.003, sigma_t = 0.005, sigma_r = 2e-4;
+  const Rigid3d world_from_start = TrueWorldFromRig(0);
+  StateCovariance propagated = start;
+  Rigid3d nominal = world_from_start;
+  for (const VioMotion& motion : scenario.vio) {
+    const double dt = motion.timestamp_curr - motion.timestamp_prev;
+    const Rigid3d step = CorrectedVio(motion.prev_rig_from_curr_rig, dt, scale, bias);
+    propagated = PropagateStateCovariance(propagated, step, scale, dt, sigma_t, sigma_r);
+    nominal = nominal * step;
+  }
+  const Eigen::LLT<StateCovariance> root(start);
+  ASSERT_EQ(root.info(), Eigen::Success);
+  const int samples = 20000;
+  Matrix6d empirical = Matrix6d::Zero();
+  for (int n = 0; n < samples; ++n) {
+    Eigen::Matrix<double, 8, 1> z;
+    for (int i = 0; i < 8; ++i) z[i] = normal(rng);
+    const Eigen::Matrix<double, 8, 1> delta = root.matrixL() * z;
+    const Eigen::Vector3d dtheta = delta.head<3>();
+    Rigid3d pose = world_from_start * Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(
+                                                  dtheta.norm(), dtheta.normalized())),
+                                              delta.segment<3>(3));
+    for (const VioMotion& motion : scenario.vio) {
+      const double dt = motion.timestamp_curr - motion.timestamp_prev;
+      const Eigen::Vector3d n_r = sigma_r * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+      const Eigen::Vector3d n_t = sigma_t * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+      const Rigid3d noisy(motion.prev_rig_from_curr_rig.rotation *
+                              Eigen::Quaterniond(Eigen::AngleAxisd(n_r.norm(), n_r.normalized())),
+                          motion.prev_rig_from_curr_rig.translation + n_t);
+      pose = pose * CorrectedVio(noisy, dt, scale + delta[6], bias + delta[7]);
+    }
+    const Eigen::Matrix<double, 6, 1> error = PoseErrorInRig(nominal, pose);
+    empirical += error * error.transpose() / samples;
+  }
+  const Matrix6d expected = propagated.topLeftCorner<6, 6>();
+  // Each entry within 10 % of the diagonal scale (20000 samples: ~1-2 % sampling error).
+  for (int i = 0; i < 6; ++i)
+    for (int j = 0; j < 6; ++j)
+      EXPECT_NEAR(empirical(i, j), expected(i, j), 0.1 * std::sqrt(expected(i, i) * expected(j, j)))
+          << "entry (" << i << ", " << j << ")";
+}
+
+// A window of one node has no VIO, only its rays: its covariance is the localization's from the
+// same rays (core/pose/pose_uncertainty.h), which checks the conversion from Ceres' tangent.
+TEST(FusionUncertainty, OneNodeWindowHasTheLocalizationsCovariance) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  SlidingWindowOptions options;
+  SlidingWindow window(rig, options);
+  const Rigid3d world_from_rig = TrueWorldFromRig(3);
+  const std::vector<RayObservation> observations = Observations(rig, world_from_rig, &rng);
+  window.AddNode(3, world_from_rig.Inverse(), observations, IntegratedMotion());
+  ASSERT_TRUE(window.Optimize().usable);
+  ASSERT_TRUE(window.newest_covariance().has_value());
+  std::vector<RigCorrespondence> correspondences;
+  for (const RayObservation& o : observations) correspondences.push_back({o.camera, o.ray_in_cam, o.point_in_world});
+  std::vector<Rigid3d> cams_from_rig;
+  for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+  const PoseUncertainty localization = EstimatePoseUncertainty(
+      cams_from_rig, correspondences, std::vector<char>(correspondences.size(), 1),
+      window.newest().rig_from_world);
+  ASSERT_TRUE(localization.valid);
+  const Matrix6d from_window = window.newest_covariance()->topLeftCorner<6, 6>();
+  for (int i = 0; i < 6; ++i)
+    for (int j = 0; j < 6; ++j)
+      EXPECT_NEAR(from_window(i, j), localization.covariance(i, j),
+                  0.05 * std::sqrt(localization.covariance(i, i) * localization.covariance(j, j)))
+          << "entry (" << i << ", " << j << ")";
+}
+
+// Every fused pose states a valid covariance (finite, symmetric, positive definite), the true
+// errors are consistent with it (NEES about 6), and the predicted prior's bounds follow it.
+TEST(FusionUncertainty, FusedPosesStateAConsistentCovariance) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  const Scenario scenario = MakeVio(60, &rng);
+  PoseFusion fusion(rig, PoseFusionOptions());
+  std::vector<Rigid3d> cams_from_rig;
+  for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+  double nees_sum = 0;
+  size_t poses = 0, within_horizontal = 0;
+  for (size_t k = 0; k < scenario.vio.size(); ++k) {
+    const FusedPose fused = fusion.AddVio(scenario.vio[k]);
+    const double t = scenario.vio[k].timestamp_curr;
+    if (fused.source == PoseSource::kFused && t > 10) {
+      const PoseUncertainty& u = fused.uncertainty;
+      ASSERT_TRUE(u.valid) << "t = " << t;
+      ASSERT_TRUE(u.covariance.allFinite());
+      EXPECT_LT((u.covariance - u.covariance.transpose()).cwiseAbs().maxCoeff(), 1e-12);
+      EXPECT_GT(Eigen::SelfAdjointEigenSolver<Matrix6d>(u.covariance).eigenvalues().minCoeff(), 0);
+      const Rigid3d truth = TrueWorldFromRig(t);
+      nees_sum += NormalizedSquaredError(u, PoseErrorInRig(fused.world_from_rig, truth));
+      within_horizontal += HorizontalError(fused.world_from_rig, truth) <= u.horizontal_m;
+      ++poses;
+      // The predicted prior's bounds: at least the floors, and at least prior_sigmas sigmas.
+      const std::optional<PosePrior> prior = fusion.PriorFor(t);
+      ASSERT_TRUE(prior.has_value());
+      EXPECT_GE(prior->position_uncertainty, PoseFusionOptions().prior_position_m);
+      EXPECT_GE(prior->position_uncertainty, PoseFusionOptions().prior_sigmas * u.horizontal_m / 1.5096 - 1e-9);
+    }
+    if ((k + 1) % 30 != 0) continue;
+    // A localization from rays of the true pose; its pose the rays' own estimate.
+    std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t), &rng);
+    std::vector<RigCorrespondence> correspondences;
+    for (const RayObservation& o : rays) correspondences.push_back({o.camera, o.ray_in_cam, o.point_in_world});
+    const Rigid3d rig_from_world = TrueWorldFromRig(t).Inverse();
+    const PoseUncertainty own = EstimatePoseUncertainty(
+        cams_from_rig, correspondences, std::vector<char>(correspondences.size(), 1), rig_from_world);
+    ASSERT_TRUE(own.valid);
+    fusion.AddLocalization(t, rig_from_world, std::move(rays), own.covariance);
+  }
+  ASSERT_GT(poses, 1000u);
+  const double nees_mean = nees_sum / poses;
+  const double within = 100.0 * within_horizontal / poses;
+  std::printf("fused poses %zu: NEES mean %.2f (6 when calibrated), %.1f %% within the 68 %% radius\n",
+              poses, nees_mean, within);
+  // One run's poses are correlated over time: wide bands, which a covariance off by a factor
+  // of two (in sigma) leaves.
+  EXPECT_GT(nees_mean, 2.0);
+  EXPECT_LT(nees_mean, 18.0);
+  EXPECT_GT(within, 35.0);
+  EXPECT_LT(within, 95.0);
+}
+
+// Before tracking the pose's uncertainty is the GPS fix's stated sigmas (a third of its bounds
+// when it states none); bad sigmas are refused, naming the field.
+TEST(FusionUncertainty, GpsPoseCarriesTheFixsSigmas) {
+  std::mt19937_64 rng(test::TestSeed());
+  const Scenario scenario = MakeVio(2, &rng);
+  PoseFusion fusion(TwoCameraRig(), PoseFusionOptions());
+  PosePrior gps;
+  gps.position_in_world = TrueWorldFromRig(1 / 30.0).translation;
+  gps.heading = YawOf(TrueWorldFromRig(1 / 30.0).rotation);
+  gps.position_uncertainty = 30;
+  gps.heading_uncertainty = 0.3;
+  fusion.AddVio(scenario.vio[0]);
+  fusion.AddGps(1 / 30.0, gps, GpsSigmas{2.0, 0.05});
+  FusedPose pose = fusion.AddVio(scenario.vio[1]);
+  ASSERT_EQ(pose.source, PoseSource::kGps);
+  ASSERT_TRUE(pose.uncertainty.valid);
+  EXPECT_NEAR(pose.uncertainty.horizontal_m, 1.5096 * 2.0, 0.05);  // the Rayleigh 68 % radius
+  EXPECT_NEAR(pose.uncertainty.heading_rad, 0.9945 * 0.05, 0.002);
+  fusion.AddGps(2 / 30.0, gps);  // no sigmas: a third of the bounds
+  pose = fusion.AddVio(scenario.vio[2]);
+  EXPECT_NEAR(pose.uncertainty.horizontal_m, 1.5096 * 10.0, 0.2);
+  EXPECT_NEAR(pose.uncertainty.heading_rad, 0.9945 * 0.1, 0.003);
+  ExpectInputError([&] { fusion.AddGps(3 / 30.0, gps, GpsSigmas{-1, 0}); }, {"gps fix.sigma_position_m = -1"});
+  ExpectInputError([&] { fusion.AddGps(3 / 30.0, gps, GpsSigmas{1, NAN}); }, {"gps fix.sigma_heading_deg"});
 }
 
 TEST(PoseFusion, BadLocalizationAndGpsInput) {

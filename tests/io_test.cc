@@ -282,5 +282,27 @@ TEST(TumTest, RoundTripAndBadLines) {
   ExpectInputError([&] { ReadTumFile(dir + "/none.txt"); }, {"none.txt", "cannot open"});
 }
 
+TEST(TumTest, CovarianceFileRoundTripAndBadLines) {
+  const std::string dir = test::MakeTempDir("covariance");
+  Eigen::Matrix<double, 6, 6> a = Eigen::Matrix<double, 6, 6>::Random();
+  const Eigen::Matrix<double, 6, 6> covariance = a * a.transpose() * 1e-4;
+  WriteCovarianceFile(dir + "/c.txt", {{2.5, covariance}});
+  const auto read = ReadCovarianceFile(dir + "/c.txt");
+  ASSERT_EQ(read.size(), 1u);
+  EXPECT_DOUBLE_EQ(read[0].timestamp, 2.5);
+  EXPECT_LT((read[0].covariance - covariance).cwiseAbs().maxCoeff(), 1e-12);
+  std::ofstream(dir + "/short.txt") << "1 2 3\n";
+  ExpectInputError([&] { ReadCovarianceFile(dir + "/short.txt"); }, {"short.txt:1", "37 fields"});
+  std::string line = "1";
+  for (int k = 0; k < 36; ++k) line += k == 1 ? " 5" : " 0";  // (0, 1) = 5, (1, 0) = 0
+  std::ofstream(dir + "/asymmetric.txt") << line << "\n";
+  ExpectInputError([&] { ReadCovarianceFile(dir + "/asymmetric.txt"); }, {"asymmetric.txt:1", "not symmetric"});
+  line = "1 nan";
+  for (int k = 1; k < 36; ++k) line += " 0";
+  std::ofstream(dir + "/nan.txt") << line << "\n";
+  ExpectInputError([&] { ReadCovarianceFile(dir + "/nan.txt"); }, {"nan.txt:1"});
+  ExpectInputError([&] { ReadCovarianceFile(dir + "/none.txt"); }, {"none.txt", "cannot open"});
+}
+
 }  // namespace
 }  // namespace rigloc

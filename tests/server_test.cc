@@ -532,12 +532,38 @@ TEST_F(ServerTest, SessionStreamErrors) {
   ASSERT_TRUE(stream->Write(request));
   ASSERT_TRUE(stream->Read(&response));
   EXPECT_TRUE(response.has_fused());
+  // A GPS fix with its sigmas: the pose before tracking states them (issue 22); a bad sigma is
+  // named.
+  request.Clear();
+  request.mutable_gps()->set_timestamp(traversal.vio[0].timestamp_curr);
+  ToProto(traversal.gps[0], request.mutable_gps()->mutable_prior());
+  request.mutable_gps()->set_sigma_position_m(3);
+  request.mutable_gps()->set_sigma_heading_deg(2);
+  ASSERT_TRUE(stream->Write(request));
+  request.Clear();
+  ToProto(traversal.vio[1], request.mutable_vio());
+  ASSERT_TRUE(stream->Write(request));
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(response.has_fused());
+  EXPECT_EQ(response.fused().source(), v1::POSE_SOURCE_GPS);
+  ASSERT_EQ(response.fused().covariance_size(), 36);
+  EXPECT_NEAR(response.fused().accuracy().horizontal_m(), 1.5096 * 3, 0.05);
+  EXPECT_NEAR(response.fused().accuracy().heading_deg(), 0.9945 * 2, 0.05);
+  request.Clear();
+  request.mutable_gps()->set_timestamp(traversal.vio[1].timestamp_curr);
+  ToProto(traversal.gps[0], request.mutable_gps()->mutable_prior());
+  request.mutable_gps()->set_sigma_position_m(-1);
+  ASSERT_TRUE(stream->Write(request));
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(response.has_error());
+  EXPECT_NE(response.error().message().find("gps.sigma_position_m = -1"), std::string::npos)
+      << response.error().message();
   request.Clear();
   request.mutable_close();
   ASSERT_TRUE(stream->Write(request));
   ASSERT_TRUE(stream->Read(&response));
   ASSERT_TRUE(response.has_closed());
-  EXPECT_EQ(response.closed().stats().errors(), 1u);
+  EXPECT_EQ(response.closed().stats().errors(), 2u);
   stream->WritesDone();
   EXPECT_TRUE(stream->Finish().ok());
   ExpectHealthy();

@@ -157,8 +157,20 @@ TEST_F(SessionTest, FusesAndReportsEveryFrameAndVioUpdate) {
               frames.back().frame().vio_yaw_rate_bias_deg_per_s());
   EXPECT_NEAR(frames.back().frame().vio_scale(), 1 / 1.01, 0.005);
   EXPECT_LT(std::abs(frames.back().frame().vio_yaw_rate_bias_deg_per_s()), 0.5);
+  // The gate states its decisions as Mahalanobis distances; fused poses carry a covariance.
+  for (const auto& frame : frames)
+    if (frame.frame().fusion() == v1::FUSION_DECISION_ACCEPTED && frame.frame().gate_threshold() > 0) {
+      EXPECT_LE(frame.frame().gate_distance(), frame.frame().gate_threshold());
+    }
   const auto fused = sink->Of(v1::SessionResponse::kFused);
   EXPECT_EQ(fused.back().fused().source(), v1::POSE_SOURCE_FUSED);
+  size_t with_covariance = 0, from_window = 0;
+  for (const auto& pose : fused) {
+    if (pose.fused().source() != v1::POSE_SOURCE_FUSED) continue;
+    ++from_window;
+    with_covariance += pose.fused().covariance_size() == 36 && pose.fused().accuracy().horizontal_m() > 0;
+  }
+  EXPECT_EQ(with_covariance, from_window);
   const auto closed = sink->Of(v1::SessionResponse::kClosed);
   ASSERT_EQ(closed.size(), 1u);
   EXPECT_EQ(closed[0].closed().stats().frames_dropped(), 0u);
@@ -274,6 +286,10 @@ TEST_F(SessionTest, BadMessagesAreReportedAndTheSessionGoesOn) {
   request.Clear();
   request.mutable_gps()->mutable_prior()->mutable_geodetic()->set_latitude_deg(95);
   bad.push_back({request, "latitude must be within"});
+  request.Clear();
+  request.mutable_gps()->mutable_prior();
+  request.mutable_gps()->set_sigma_heading_deg(NAN);
+  bad.push_back({request, "gps.sigma_heading_deg"});
   request.Clear();
   bad.push_back({request, "no message set"});
   request.Clear();

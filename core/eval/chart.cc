@@ -18,7 +18,7 @@ const char* const kSvg[] = {"#0050c8", "#dc0000", "#009600", "#ff8c00", "#a000a0
 
 std::string Tick(double value) {
   char text[32];
-  std::snprintf(text, sizeof(text), "%g", value);
+  std::snprintf(text, sizeof(text), "%.3g", value);
   return text;
 }
 

@@ -4,6 +4,8 @@
 #include <cmath>
 #include <sstream>
 
+#include <Eigen/Eigenvalues>
+
 #include "core/util/error.h"
 
 namespace rigloc {
@@ -30,6 +32,12 @@ bool PoseFusionOptions::IsValid(std::string* error) const {
   require(gate_position_m > 0, "gate_position_m", gate_position_m, "gate_position_m > 0");
   require(gate_position_per_metre >= 0, "gate_position_per_metre", gate_position_per_metre, ">= 0");
   require(gate_rotation_deg > 0, "gate_rotation_deg", gate_rotation_deg, "gate_rotation_deg > 0");
+  require(gate_chi_square > 0 && std::isfinite(gate_chi_square), "gate_chi_square", gate_chi_square,
+          "0 < gate_chi_square < inf");
+  require(prior_sigmas > 0 && std::isfinite(prior_sigmas), "prior_sigmas", prior_sigmas,
+          "0 < prior_sigmas < inf");
+  require(gps_tilt_sigma_deg > 0 && gps_tilt_sigma_deg <= 180, "gps_tilt_sigma_deg",
+          gps_tilt_sigma_deg, "0 < gps_tilt_sigma_deg <= 180");
   require(restart_after >= 2, "restart_after", restart_after, "restart_after >= 2");
   require(prior_position_m > 0, "prior_position_m", prior_position_m, "prior_position_m > 0");
   require(prior_position_per_metre >= 0, "prior_position_per_metre", prior_position_per_metre, ">= 0");
@@ -112,18 +120,85 @@ FusedPose FusionFrontEnd::AddVio(const VioMotion& motion, const std::string& fie
     current_.timestamp = t;
     current_.seconds_since_node = t - snapshot_->newest_timestamp;
     current_.metres_since_node += step.translation.norm();
+    if (current_covariance_)
+      current_covariance_ = PropagateStateCovariance(*current_covariance_, step, snapshot_->vio_scale,
+                                      motion.timestamp_curr - motion.timestamp_prev,
+                                      motion.sigma_translation, motion.sigma_rotation);
   } else {
     current_ = FusedPose();
     current_.timestamp = t;
+    current_covariance_.reset();
     if (gps_ && std::abs(t - gps_->first) <= options_.max_gps_age) {
       const Rigid3d world_from_fix = LevelPose(gps_->second.position_in_world, gps_->second.heading);
       const auto since_fix = vio_.Integrate(gps_->first, t);
       current_.source = PoseSource::kGps;
       current_.world_from_rig = since_fix ? world_from_fix * since_fix->start_from_end : world_from_fix;
+      current_covariance_ = GpsCovariance();
+      if (since_fix) {
+        current_covariance_ =
+            PropagateStateCovariance(*current_covariance_, since_fix->start_from_end, 1, std::abs(t - gps_->first),
+                      since_fix->sigma_translation, since_fix->sigma_rotation);
+        current_.metres_since_node = since_fix->distance;
+      }
+      current_.seconds_since_node = std::abs(t - gps_->first);
     }
   }
+  UpdateCurrentUncertainty();
   TrimVio();
   return current_;
+}
+
+StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rigid3d& corrected,
+                                         double scale, double dt, double sigma_translation,
+                                         double sigma_rotation) {
+  // [dtheta; dp]_end = A [dtheta; dp]_start + (the scale's and bias' effect on the motion) +
+  // the motion's own noise (per axis, isotropic, so in any frame).
+  Eigen::Matrix<double, 8, 8> F = Eigen::Matrix<double, 8, 8>::Identity();
+  F.topLeftCorner<6, 6>() = RightPerturbationTransport(corrected);
+  const Eigen::Matrix3d Rt = corrected.RotationMatrix().transpose();
+  const Eigen::Vector3d z = Eigen::Vector3d::UnitZ();
+  // Scale: t = s t_vio; a change ds moves the end by t / s in the start frame.
+  if (scale > 0) F.block<3, 1>(3, 6) = Rt * corrected.translation / scale;
+  // Yaw-rate bias (CorrectVioMotion): R Rz(-b dt) turns the end by -dt about its z, and
+  // Rz(-b dt / 2) t moves it by -dt / 2 z x t in the start frame.
+  F.block<3, 1>(0, 7) = -dt * z;
+  F.block<3, 1>(3, 7) = Rt * (-0.5 * dt * z.cross(corrected.translation));
+  StateCovariance propagated = F * start * F.transpose();
+  for (int i = 0; i < 3; ++i) {
+    propagated(i, i) += sigma_rotation * sigma_rotation;
+    propagated(3 + i, 3 + i) += sigma_translation * sigma_translation;
+  }
+  const StateCovariance symmetric = 0.5 * (propagated + propagated.transpose());
+  return symmetric;
+}
+
+void FusionFrontEnd::UpdateCurrentUncertainty() {
+  // The VIO's own sigmas and the window's scale and bias uncertainty, without the window's
+  // VIO floors: those weight the solve against VIO error that is not white, which the state's
+  // scale and yaw-rate bias (and their covariance) stand for here. The gate keeps them.
+  current_.uncertainty = PoseUncertainty();
+  if (!current_covariance_ || current_.source == PoseSource::kNone) return;
+  current_.uncertainty =
+      UncertaintyFromCovariance(current_covariance_->topLeftCorner<6, 6>(), current_.world_from_rig);
+}
+
+StateCovariance FusionFrontEnd::GpsCovariance() const {
+  // The levelled fix in its own rig frame: roll and pitch from gps_tilt_sigma_deg, heading about
+  // z, the position isotropic; the VIO's scale and bias at their priors.
+  const PosePrior& fix = gps_->second;
+  const double sigma_p = gps_sigmas_.position_m > 0 ? gps_sigmas_.position_m : fix.position_uncertainty / 3;
+  const double sigma_h = gps_sigmas_.heading_rad > 0 ? gps_sigmas_.heading_rad : fix.heading_uncertainty / 3;
+  const double sigma_tilt = options_.gps_tilt_sigma_deg * kDeg;
+  StateCovariance covariance = StateCovariance::Zero();
+  Eigen::Matrix<double, 8, 1> sigmas;
+  sigmas << sigma_tilt, sigma_tilt, sigma_h, sigma_p, sigma_p, sigma_p,
+      options_.window.estimate_vio_scale ? options_.window.vio_scale_sigma : 0.0,
+      options_.window.estimate_yaw_rate_bias ? options_.window.yaw_rate_bias_sigma : 0.0;
+  // Floors keep a fix stated as exact (bounds 0) positive definite.
+  for (int i = 0; i < 6; ++i) covariance(i, i) = std::max(sigmas[i] * sigmas[i], 1e-12);
+  covariance(6, 6) = sigmas[6] * sigmas[6];
+  covariance(7, 7) = sigmas[7] * sigmas[7];
+  return covariance;
 }
 
 void FusionFrontEnd::TrimVio() {
@@ -137,13 +212,22 @@ void FusionFrontEnd::TrimVio() {
   while (vio_.size() > options_.max_vio_motions) vio_.PopOldest();
 }
 
-void FusionFrontEnd::AddGps(double timestamp, const PosePrior& gps, const std::string& field) {
+void FusionFrontEnd::AddGps(double timestamp, const PosePrior& gps, const std::string& field,
+                            GpsSigmas sigmas) {
   RIGLOC_CHECK_INPUT(std::isfinite(timestamp), field, ".timestamp must be finite");
   RIGLOC_CHECK_INPUT(!gps_ || timestamp >= gps_->first, field, ".timestamp = ", timestamp,
                      " is before the previous fix's ", gps_ ? gps_->first : 0.0,
                      " (fixes must come in time order)");
   gps.Check(field);
+  RIGLOC_CHECK_INPUT(std::isfinite(sigmas.position_m) && sigmas.position_m >= 0 &&
+                         sigmas.position_m <= kMaxPriorPositionUncertainty,
+                     field, ".sigma_position_m = ", sigmas.position_m, " must be in [0, ",
+                     kMaxPriorPositionUncertainty, "]");
+  RIGLOC_CHECK_INPUT(std::isfinite(sigmas.heading_rad) && sigmas.heading_rad >= 0 &&
+                         sigmas.heading_rad <= M_PI,
+                     field, ".sigma_heading_deg = ", sigmas.heading_rad / kDeg, " must be in [0, 180]");
   gps_ = std::make_pair(timestamp, gps);
+  gps_sigmas_ = sigmas;
 }
 
 bool FusionFrontEnd::HasReleasable() const {
@@ -177,28 +261,53 @@ FusionFrontEnd::Decision FusionFrontEnd::Decide(Localization localization) {
 }
 
 bool FusionFrontEnd::Consistent(const Rigid3d& predicted_world_from_rig,
-                                const IntegratedMotion& motion, const Rigid3d& rig_from_world,
+                                const std::optional<StateCovariance>& predicted_covariance,
+                                const IntegratedMotion& motion, const Localization& localization,
                                 FusionUpdate* update) const {
-  const Rigid3d world_from_rig = rig_from_world.Inverse();
-  const double position_deviation =
+  const Rigid3d world_from_rig = localization.rig_from_world.Inverse();
+  update->position_deviation_m =
       (world_from_rig.translation - predicted_world_from_rig.translation).norm();
-  const double rotation_deviation =
-      RotationAngle(world_from_rig.rotation, predicted_world_from_rig.rotation);
-  update->position_deviation_m = position_deviation;
-  update->rotation_deviation_deg = rotation_deviation / kDeg;
-  const double max_position = options_.gate_position_m +
-                              options_.gate_position_per_metre * motion.distance +
-                              3 * std::sqrt(3.0) * motion.sigma_translation;
-  const double max_rotation = options_.gate_rotation_deg * kDeg + 3 * motion.sigma_rotation;
-  return position_deviation <= max_position && rotation_deviation <= max_rotation;
+  update->rotation_deviation_deg =
+      RotationAngle(world_from_rig.rotation, predicted_world_from_rig.rotation) / kDeg;
+  // S = prediction + localization + floor (see PoseFusionOptions).
+  Matrix6d S = Matrix6d::Zero();
+  if (predicted_covariance) {
+    S = predicted_covariance->topLeftCorner<6, 6>();
+  } else {
+    S.diagonal() << Eigen::Vector3d::Constant(motion.sigma_rotation * motion.sigma_rotation),
+        Eigen::Vector3d::Constant(motion.sigma_translation * motion.sigma_translation);
+  }
+  if (localization.covariance) S += *localization.covariance;
+  const double root = std::sqrt(options_.gate_chi_square);
+  const double floor_r = options_.gate_rotation_deg * kDeg / root;
+  const double floor_t = (options_.gate_position_m + options_.gate_position_per_metre * motion.distance) / root;
+  S.diagonal() += (Eigen::Matrix<double, 6, 1>() << Eigen::Vector3d::Constant(floor_r * floor_r),
+                   Eigen::Vector3d::Constant(floor_t * floor_t)).finished();
+  const Eigen::Matrix<double, 6, 1> e = PoseErrorInRig(predicted_world_from_rig, world_from_rig);
+  const double squared = e.dot(S.ldlt().solve(e));
+  update->gate_distance = std::sqrt(std::max(squared, 0.0));
+  update->gate_threshold = root;
+  return std::isfinite(squared) && squared <= options_.gate_chi_square;
 }
 
 bool FusionFrontEnd::Consistent(const Localization& earlier, const Localization& later,
                                 FusionUpdate* update) const {
   const auto motion = vio_.Integrate(earlier.timestamp, later.timestamp);
   if (!motion) return false;
-  return Consistent(earlier.rig_from_world.Inverse() * motion->start_from_end, *motion,
-                    later.rig_from_world, update);
+  // The earlier localization's own covariance carried over the raw VIO (scale and bias at their
+  // priors).
+  std::optional<StateCovariance> predicted;
+  if (earlier.covariance) {
+    StateCovariance start = StateCovariance::Zero();
+    start.topLeftCorner<6, 6>() = *earlier.covariance;
+    if (options_.window.estimate_vio_scale) start(6, 6) = std::pow(options_.window.vio_scale_sigma, 2);
+    if (options_.window.estimate_yaw_rate_bias)
+      start(7, 7) = std::pow(options_.window.yaw_rate_bias_sigma, 2);
+    predicted = PropagateStateCovariance(start, motion->start_from_end, 1, later.timestamp - earlier.timestamp,
+                          motion->sigma_translation, motion->sigma_rotation);
+  }
+  return Consistent(earlier.rig_from_world.Inverse() * motion->start_from_end, predicted, *motion,
+                    later, update);
 }
 
 void FusionFrontEnd::Restart(std::vector<Localization> localizations, WindowCommand* command) {
@@ -215,6 +324,7 @@ void FusionFrontEnd::Restart(std::vector<Localization> localizations, WindowComm
     node.timestamp = localizations[k].timestamp;
     node.rig_from_world = localizations[k].rig_from_world;
     node.observations = std::move(localizations[k].observations);
+    node.covariance = localizations[k].covariance;
     command->nodes.push_back(std::move(node));
   }
   gated_.clear();
@@ -253,14 +363,26 @@ FusionUpdate FusionFrontEnd::Process(Localization localization, WindowCommand* c
     update.decision = FusionDecision::kCandidate;
     return update;
   }
-  const Rigid3d predicted =
-      newest.newest_rig_from_world.Inverse() *
-      newest.CorrectVio(motion->start_from_end, localization.timestamp - newest.newest_timestamp);
-  if (Consistent(predicted, *motion, localization.rig_from_world, &update)) {
+  const double dt = localization.timestamp - newest.newest_timestamp;
+  const Rigid3d corrected = newest.CorrectVio(motion->start_from_end, dt);
+  const Rigid3d predicted = newest.newest_rig_from_world.Inverse() * corrected;
+  std::optional<StateCovariance> predicted_covariance;
+  if (newest.newest_covariance) {
+    predicted_covariance = PropagateStateCovariance(*newest.newest_covariance, corrected, newest.vio_scale, dt,
+                                     motion->sigma_translation, motion->sigma_rotation);
+    const double floor_t = options_.window.vio_sigma_translation_per_metre * newest.vio_scale * motion->distance;
+    const double floor_r = options_.window.vio_sigma_rotation_per_second * dt;
+    for (int i = 0; i < 3; ++i) {
+      (*predicted_covariance)(i, i) += floor_r * floor_r;
+      (*predicted_covariance)(3 + i, 3 + i) += floor_t * floor_t;
+    }
+  }
+  if (Consistent(predicted, predicted_covariance, *motion, localization, &update)) {
     command->kind = WindowCommand::Kind::kAppend;
     NodeToAdd node;
     node.timestamp = localization.timestamp;
     node.rig_from_world = localization.rig_from_world;
+    node.covariance = localization.covariance;
     node.observations = std::move(localization.observations);
     node.motion_from_previous = *motion;
     command->nodes.push_back(std::move(node));
@@ -295,14 +417,19 @@ void FusionFrontEnd::Publish(std::shared_ptr<const WindowSnapshot> snapshot) {
   current_.source = PoseSource::kFused;
   current_.timestamp = std::max(newest.newest_timestamp, vio_.latest_time());
   current_.world_from_rig = newest.newest_rig_from_world.Inverse();
+  current_covariance_ = newest.newest_covariance;
+  const double dt = current_.timestamp - newest.newest_timestamp;
   const auto since = vio_.Integrate(newest.newest_timestamp, current_.timestamp);
   if (since) {
-    current_.world_from_rig =
-        current_.world_from_rig *
-        newest.CorrectVio(since->start_from_end, current_.timestamp - newest.newest_timestamp);
+    const Rigid3d corrected = newest.CorrectVio(since->start_from_end, dt);
+    current_.world_from_rig = current_.world_from_rig * corrected;
     current_.metres_since_node = newest.vio_scale * since->distance;
+    if (current_covariance_)
+      current_covariance_ = PropagateStateCovariance(*current_covariance_, corrected, newest.vio_scale, dt,
+                                      since->sigma_translation, since->sigma_rotation);
   }
-  current_.seconds_since_node = current_.timestamp - newest.newest_timestamp;
+  current_.seconds_since_node = dt;
+  UpdateCurrentUncertainty();
 }
 
 std::optional<PosePrior> FusionFrontEnd::PriorFor(double timestamp, bool* predicted) const {
@@ -312,27 +439,48 @@ std::optional<PosePrior> FusionFrontEnd::PriorFor(double timestamp, bool* predic
     const WindowSnapshot& newest = *snapshot_;
     Rigid3d world_from_rig = current_.world_from_rig;
     double metres = current_.metres_since_node, seconds = current_.seconds_since_node;
+    std::optional<Matrix6d> covariance;
+    if (current_.uncertainty.valid) covariance = current_.uncertainty.covariance;
     if (std::abs(timestamp - current_.timestamp) > 1e-6) {
+      covariance.reset();
       const auto since = timestamp >= newest.newest_timestamp
                              ? vio_.Integrate(newest.newest_timestamp, timestamp)
                              : std::nullopt;
       if (since) {
-        world_from_rig = newest.newest_rig_from_world.Inverse() *
-                         newest.CorrectVio(since->start_from_end, timestamp - newest.newest_timestamp);
+        const double dt = timestamp - newest.newest_timestamp;
+        const Rigid3d corrected = newest.CorrectVio(since->start_from_end, dt);
+        world_from_rig = newest.newest_rig_from_world.Inverse() * corrected;
         metres = newest.vio_scale * since->distance;
-        seconds = timestamp - newest.newest_timestamp;
+        seconds = dt;
+        if (newest.newest_covariance) {
+          covariance = PropagateStateCovariance(*newest.newest_covariance, corrected, newest.vio_scale, dt,
+                                 since->sigma_translation, since->sigma_rotation)
+                           .topLeftCorner<6, 6>();
+        }
       }
-      // Otherwise (the frame is ahead of the VIO) the latest pose stands, with wider bounds.
+      // Otherwise (the frame is ahead of the VIO) the latest pose stands, with wider bounds
+      // (by the distance and time rule: the covariance does not know the motion since).
       else seconds += std::abs(timestamp - current_.timestamp);
     }
     PosePrior prior;
     prior.position_in_world = world_from_rig.translation;
     prior.heading = YawOf(world_from_rig.rotation);
-    prior.position_uncertainty =
-        std::min(options_.prior_position_m + options_.prior_position_per_metre * metres,
-                 kMaxPriorPositionUncertainty);
-    prior.heading_uncertainty = std::min(
-        (options_.prior_heading_deg + options_.prior_heading_per_second_deg * seconds) * kDeg, M_PI);
+    prior.position_uncertainty = options_.prior_position_m + options_.prior_position_per_metre * metres;
+    prior.heading_uncertainty = (options_.prior_heading_deg + options_.prior_heading_per_second_deg * seconds) * kDeg;
+    if (covariance && covariance->allFinite()) {
+      // From the propagated covariance (in the world frame), floored.
+      const Eigen::Matrix3d Q = world_from_rig.RotationMatrix();
+      const Eigen::Matrix3d position = Q * covariance->bottomRightCorner<3, 3>() * Q.transpose();
+      const Eigen::Matrix3d rotation = Q * covariance->topLeftCorner<3, 3>() * Q.transpose();
+      const double sigma_p = std::sqrt(std::max(
+          Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(position).eigenvalues().maxCoeff(), 0.0));
+      const double sigma_h = std::sqrt(std::max(rotation(2, 2), 0.0));
+      prior.position_uncertainty = std::max(options_.prior_position_m, options_.prior_sigmas * sigma_p);
+      prior.heading_uncertainty =
+          std::max(options_.prior_heading_deg * kDeg, options_.prior_sigmas * sigma_h);
+    }
+    prior.position_uncertainty = std::min(prior.position_uncertainty, kMaxPriorPositionUncertainty);
+    prior.heading_uncertainty = std::min(prior.heading_uncertainty, M_PI);
     // A state that drifted out of the map's frame predicts nothing (the API refuses such priors).
     if (prior.position_in_world.allFinite() &&
         prior.position_in_world.cwiseAbs().maxCoeff() <= kMaxPriorCoordinate &&

@@ -21,28 +21,40 @@
 
 #include "core/fusion/vio_buffer.h"
 #include "core/fusion/window_back_end.h"
+#include "core/pose/pose_uncertainty.h"
 #include "core/prior/pose_prior.h"
 
 namespace rigloc {
 
 struct PoseFusionOptions {
   SlidingWindowOptions window;
-  // Consistency gate: a localization is accepted when it is within
-  //   gate_position_m + gate_position_per_metre * distance (+ 3 sigma of the VIO) and
-  //   gate_rotation_deg + 3 sigma   of the VIO prediction from the newest node.
+  // Consistency gate: a localization is accepted when its deviation from the VIO prediction
+  // from the newest node, e = [dtheta; dp] (PoseErrorInRig), has a Mahalanobis distance
+  // e^T S^-1 e <= gate_chi_square (chi-square of 6 dof at 99.73 %, the 3 sigma of 6 dof), with
+  // S = the prediction's covariance (the newest node's, propagated with the VIO) + the
+  // localization's own + a floor for what neither models: sigmas of gate_rotation_deg and
+  // gate_position_m + gate_position_per_metre * distance, each divided by sqrt(gate_chi_square)
+  // (so that a deviation of only that much in one axis is just accepted).
   double gate_position_m = 1.0;
   double gate_position_per_metre = 0.03;
   double gate_rotation_deg = 3.0;
+  double gate_chi_square = 20.06;
   // Consecutive gated localizations that agree with each other and restart the window.
   int restart_after = 3;
-  // VIO-predicted prior: d = prior_position_m + prior_position_per_metre * distance since the
-  // newest node, theta = prior_heading_deg + prior_heading_per_second_deg * time since; capped
-  // at the API's bounds (d <= 10 km, theta <= 180 deg).
+  // VIO-predicted prior: d = max(prior_position_m, prior_sigmas * sigma_p) and
+  // theta = max(prior_heading_deg, prior_sigmas * sigma_heading), sigma_p the largest position
+  // sigma and sigma_heading the heading sigma of the propagated covariance. Without a
+  // covariance: d = prior_position_m + prior_position_per_metre * distance since the newest node,
+  // theta = prior_heading_deg + prior_heading_per_second_deg * time since. Capped at the API's
+  // bounds (d <= 10 km, theta <= 180 deg).
   bool predict_prior = true;
+  double prior_sigmas = 5.0;
   double prior_position_m = 5.0;
   double prior_position_per_metre = 0.05;
   double prior_heading_deg = 3.0;
   double prior_heading_per_second_deg = 0.5;
+  // Before tracking the pose is the GPS fix's, levelled: its roll and pitch sigma, degrees.
+  double gps_tilt_sigma_deg = 5.0;
   // After this many consecutive failed localizations with a predicted prior, use GPS instead.
   int prior_fallback_after = 2;
   // A GPS fix is used (for priors and the pose before tracking) up to this age, seconds.
@@ -74,6 +86,9 @@ struct FusedPose {
   Rigid3d world_from_rig;
   double seconds_since_node = 0;  // kFused: age of the newest node
   double metres_since_node = 0;
+  // How far to trust it (core/pose/pose_uncertainty.h): kFused, the newest node's marginal
+  // covariance propagated with the VIO since; kGps, the fix's stated sigmas propagated likewise.
+  PoseUncertainty uncertainty;
 };
 
 enum class FusionDecision {
@@ -91,6 +106,10 @@ struct FusionUpdate {
   double timestamp = 0;             // of the localization
   double position_deviation_m = 0;  // from the VIO prediction (when there was one)
   double rotation_deviation_deg = 0;
+  // The gate's decision: the Mahalanobis distance of the deviation and its threshold
+  // (sqrt(gate_chi_square)); 0 when there was no prediction.
+  double gate_distance = 0;
+  double gate_threshold = 0;
   WindowSolveSummary solve;         // when the window was optimized
 };
 
@@ -99,7 +118,22 @@ struct Localization {
   double timestamp = 0;
   Rigid3d rig_from_world;
   std::vector<RayObservation> observations;
+  std::optional<Matrix6d> covariance;  // its own (LocalizationResult::uncertainty), if known
 };
+
+// The 1-sigma figures of a GPS fix; 0: a third of the fix's bounds (d, theta).
+struct GpsSigmas {
+  double position_m = 0;
+  double heading_rad = 0;
+};
+
+// The covariance of [dtheta; dp; s; b] (StateCovariance) of a pose propagated from `start`
+// over a VIO motion: `corrected` = the motion start_from_end corrected by `scale` and the
+// yaw-rate bias (CorrectVioMotion) over `dt` seconds, with its own per-axis white-noise sigmas
+// (first order; the scale and bias are constant over the motion).
+StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rigid3d& corrected,
+                                         double scale, double dt, double sigma_translation,
+                                         double sigma_rotation);
 
 class FusionFrontEnd {
  public:
@@ -112,7 +146,8 @@ class FusionFrontEnd {
   FusedPose AddVio(const VioMotion& motion, const std::string& field = "vio");
   // A GPS fix with its bounds (must have passed PosePrior::Check). Throws InputError for a
   // non-finite timestamp or one before the previous fix's.
-  void AddGps(double timestamp, const PosePrior& gps, const std::string& field = "gps");
+  void AddGps(double timestamp, const PosePrior& gps, const std::string& field = "gps",
+              GpsSigmas sigmas = {});
 
   struct Decision {
     FusionUpdate update;
@@ -147,8 +182,13 @@ class FusionFrontEnd {
   FusionUpdate Process(Localization localization, WindowCommand* command);
   // Whether `later` agrees with `earlier` composed with the VIO between them.
   bool Consistent(const Localization& earlier, const Localization& later, FusionUpdate* update) const;
-  bool Consistent(const Rigid3d& predicted_world_from_rig, const IntegratedMotion& motion,
-                  const Rigid3d& rig_from_world, FusionUpdate* update) const;
+  bool Consistent(const Rigid3d& predicted_world_from_rig,
+                  const std::optional<StateCovariance>& predicted_covariance,
+                  const IntegratedMotion& motion, const Localization& localization,
+                  FusionUpdate* update) const;
+  // The uncertainty of current_ from current_covariance_ and the VIO's drift floors since.
+  void UpdateCurrentUncertainty();
+  StateCovariance GpsCovariance() const;
   void Restart(std::vector<Localization> localizations, WindowCommand* command);
   void CheckPlausible(const VioMotion& motion, const std::string& field) const;
   void TrimVio();
@@ -161,7 +201,10 @@ class FusionFrontEnd {
   std::vector<Localization> gated_;
   std::optional<Localization> deferred_;
   std::optional<std::pair<double, PosePrior>> gps_;  // timestamp, fix
+  GpsSigmas gps_sigmas_;
   FusedPose current_;
+  // current_'s covariance propagated step by step (without the drift floors), if known.
+  std::optional<StateCovariance> current_covariance_;
   int predicted_prior_failures_ = 0;
 };
 

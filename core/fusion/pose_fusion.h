@@ -40,12 +40,15 @@ class PoseFusion {
   // the fused pose at its end. A deferred localization the motion releases is processed here;
   // its update goes to `released`.
   FusedPose AddVio(const VioMotion& motion, std::vector<FusionUpdate>* released = nullptr);
-  // Adds an accepted localization with its inliers: the gate, then the window and its solve.
-  // Throws InputError for non-finite input.
+  // Adds an accepted localization with its inliers (and its own covariance, if known): the
+  // gate, then the window and its solve. Throws InputError for non-finite input.
   FusionUpdate AddLocalization(double timestamp, const Rigid3d& rig_from_world,
-                               std::vector<RayObservation> observations);
+                               std::vector<RayObservation> observations,
+                               std::optional<Matrix6d> covariance = std::nullopt);
   void ReportPredictedPriorFailure() { front_.ReportPredictedPriorFailure(); }
-  void AddGps(double timestamp, const PosePrior& gps) { front_.AddGps(timestamp, gps, "gps fix"); }
+  void AddGps(double timestamp, const PosePrior& gps, GpsSigmas sigmas = {}) {
+    front_.AddGps(timestamp, gps, "gps fix", sigmas);
+  }
 
   FusedPose Current() const { return front_.Current(); }
   std::optional<PosePrior> PriorFor(double timestamp, bool* predicted = nullptr) const {

@@ -2,9 +2,14 @@
 
 #include <ceres/ceres.h>
 
+#include <algorithm>
+#include <array>
+#include <map>
+#include <set>
 #include <cmath>
 #include <sstream>
 
+#include "core/pose/pose_uncertainty.h"
 #include "core/pose/ray_residual.h"
 #include "core/util/error.h"
 #include "core/util/timer.h"
@@ -112,7 +117,8 @@ namespace {
 // A node's rays: one block (RobustRaysCost) or one block per ray under a shared Cauchy loss.
 void AddRays(ceres::Problem* problem, const WindowNode& node, const std::vector<Rigid3d>& cams_from_rig,
              double ray_inverse_sigma, const SlidingWindowOptions& options, ceres::LossFunction* ray_loss,
-             double* rotation, double* translation) {
+             double* rotation, double* translation,
+             std::vector<ceres::ResidualBlockId>* ids = nullptr) {
   if (node.observations.empty()) return;
   if (options.one_block_per_node || ray_loss == nullptr) {
     std::vector<RayResidual> rays;
@@ -120,14 +126,17 @@ void AddRays(ceres::Problem* problem, const WindowNode& node, const std::vector<
     for (const RayObservation& observation : node.observations)
       rays.emplace_back(cams_from_rig[observation.camera], observation.ray_in_cam,
                         observation.point_in_world, ray_inverse_sigma);
-    problem->AddResidualBlock(new RobustRaysCost(std::move(rays), options.ray_loss_scale), nullptr,
-                              rotation, translation);
+    const ceres::ResidualBlockId id = problem->AddResidualBlock(
+        new RobustRaysCost(std::move(rays), options.ray_loss_scale), nullptr, rotation, translation);
+    if (ids) ids->push_back(id);
     return;
   }
-  for (const RayObservation& observation : node.observations)
-    problem->AddResidualBlock(RayResidual::Create(cams_from_rig[observation.camera], observation.ray_in_cam,
+  for (const RayObservation& observation : node.observations) {
+    const ceres::ResidualBlockId id = problem->AddResidualBlock(RayResidual::Create(cams_from_rig[observation.camera], observation.ray_in_cam,
                                                   observation.point_in_world, ray_inverse_sigma),
                               ray_loss, rotation, translation);
+    if (ids) ids->push_back(id);
+  }
 }
 
 // The VIO factor between `previous` and `node` (node.motion_from_previous), its sigmas floored.
@@ -137,11 +146,12 @@ void AddVioLink(ceres::Problem* problem, const WindowNode& previous, const Windo
                 double* yaw_rate_bias) {
   const IntegratedMotion& motion = node.motion_from_previous;
   const double dt = node.timestamp - previous.timestamp;
+  const double floor_t = options.vio_sigma_translation_per_metre * motion.distance;
+  const double floor_r = options.vio_sigma_rotation_per_second * dt;
   const double sigma_t =
-      std::sqrt(motion.sigma_translation * motion.sigma_translation +
-                std::pow(options.vio_sigma_translation_per_metre * motion.distance, 2) + 1e-8);
-  const double sigma_r = std::sqrt(motion.sigma_rotation * motion.sigma_rotation +
-                                   std::pow(options.vio_sigma_rotation_per_second * dt, 2) + 1e-10);
+      std::sqrt(motion.sigma_translation * motion.sigma_translation + floor_t * floor_t + 1e-8);
+  const double sigma_r =
+      std::sqrt(motion.sigma_rotation * motion.sigma_rotation + floor_r * floor_r + 1e-10);
   problem->AddResidualBlock(
       new ceres::AutoDiffCostFunction<RelativePoseResidual, 6, 4, 3, 4, 3, 1, 1>(
           new RelativePoseResidual(motion.start_from_end, dt, sigma_t, sigma_r)),
@@ -165,6 +175,113 @@ void AddPriors(ceres::Problem* problem, const std::optional<MarginalPrior>& prio
   problem->AddResidualBlock(new ceres::AutoDiffCostFunction<ScalarPriorResidual, 1, 1>(
                                 new ScalarPriorResidual(0, options.yaw_rate_bias_sigma)),
                             nullptr, yaw_rate_bias);
+}
+
+// The marginal covariance of `wanted` (tangent sizes 3, 3, 1, 1: the newest node's rotation and
+// translation, the scale, the bias; nullptr for one that is not estimated) from the problem's
+// Jacobian at its current values over the estimated `blocks` (which include the wanted ones).
+// The rays' information is scaled by their measured residuals (as a localization's covariance
+// is, core/pose/pose_uncertainty.h): ray_sigma_px is the solve's robust weight, not a measured
+// noise. `ray_blocks`: the rays' residual blocks; `nodes`: the nodes they belong to.
+std::optional<StateCovariance> MarginalCovariance(ceres::Problem* problem,
+                                                  const std::vector<double*>& blocks,
+                                                  const std::vector<ceres::ResidualBlockId>& ray_blocks,
+                                                  size_t nodes, const std::array<double*, 4>& wanted,
+                                                  const Rigid3d& newest_rig_from_world) {
+  // Columns of the estimated blocks in the normal matrix (tangent sizes).
+  std::map<const double*, int> column;
+  int num_cols = 0;
+  for (double* block : blocks) {
+    column[block] = num_cols;
+    num_cols += problem->ParameterBlockTangentSize(block);
+  }
+  // J^T J of the rays and of the other factors, one residual block at a time (Ceres' whole-
+  // problem Evaluate builds its program each call: 2.5 ms for a full window, against the
+  // solve's 1.8 ms).
+  Eigen::MatrixXd ray_information = Eigen::MatrixXd::Zero(num_cols, num_cols);
+  Eigen::MatrixXd other_information = Eigen::MatrixXd::Zero(num_cols, num_cols);
+  const std::set<ceres::ResidualBlockId> rays_set(ray_blocks.begin(), ray_blocks.end());
+  std::vector<ceres::ResidualBlockId> all;
+  problem->GetResidualBlocks(&all);
+  double squared = 0;
+  size_t ray_residuals = 0;
+  std::vector<double*> parameters;
+  std::vector<double> residuals;
+  std::vector<std::vector<double>> jacobians;
+  std::vector<double*> jacobian_pointers;
+  using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  for (const ceres::ResidualBlockId id : all) {
+    problem->GetParameterBlocksForResidualBlock(id, &parameters);
+    const int m = problem->GetCostFunctionForResidualBlock(id)->num_residuals();
+    residuals.resize(m);
+    jacobians.resize(parameters.size());
+    jacobian_pointers.assign(parameters.size(), nullptr);
+    for (size_t k = 0; k < parameters.size(); ++k) {
+      if (!column.count(parameters[k])) continue;  // held constant
+      jacobians[k].assign(static_cast<size_t>(m) * problem->ParameterBlockTangentSize(parameters[k]), 0.0);
+      jacobian_pointers[k] = jacobians[k].data();
+    }
+    double cost = 0;
+    if (!problem->EvaluateResidualBlock(id, /*apply_loss_function=*/true, &cost, residuals.data(),
+                                        jacobian_pointers.data()))
+      return std::nullopt;
+    const bool ray = rays_set.count(id) > 0;
+    if (ray) {
+      for (const double r : residuals) squared += r * r;
+      ray_residuals += m;
+    }
+    Eigen::MatrixXd& information = ray ? ray_information : other_information;
+    for (size_t a = 0; a < parameters.size(); ++a) {
+      if (!jacobian_pointers[a]) continue;
+      const int size_a = problem->ParameterBlockTangentSize(parameters[a]);
+      const Eigen::Map<const RowMajor> j_a(jacobian_pointers[a], m, size_a);
+      for (size_t b = 0; b < parameters.size(); ++b) {
+        if (!jacobian_pointers[b]) continue;
+        const int size_b = problem->ParameterBlockTangentSize(parameters[b]);
+        const Eigen::Map<const RowMajor> j_b(jacobian_pointers[b], m, size_b);
+        information.block(column[parameters[a]], column[parameters[b]], size_a, size_b) +=
+            j_a.transpose() * j_b;
+      }
+    }
+  }
+  // Three residuals per ray with two degrees of freedom; six parameters per node.
+  const double rays = ray_residuals / 3.0;
+  const double dof = 2 * rays - 6.0 * nodes;
+  const double variance_factor = dof > 0 ? std::clamp(squared / dof, 1e-4, 1e4) : 1.0;
+  const Eigen::MatrixXd information = ray_information / variance_factor + other_information;
+  const Eigen::LDLT<Eigen::MatrixXd> ldlt(information);
+  if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff()))
+    return std::nullopt;
+  // Columns of the wanted tangent entries: [w (3); dt (3); s; b].
+  std::vector<int> columns(8, -1);
+  const int sizes[4] = {3, 3, 1, 1}, first[4] = {0, 3, 6, 7};
+  for (int w = 0; w < 4; ++w) {
+    if (wanted[w] == nullptr) continue;
+    const auto it = column.find(wanted[w]);
+    if (it == column.end()) continue;
+    for (int i = 0; i < sizes[w]; ++i) columns[first[w] + i] = it->second + i;
+  }
+  if (columns[0] < 0 || columns[3] < 0) return std::nullopt;
+  Eigen::MatrixXd unit = Eigen::MatrixXd::Zero(num_cols, 8);
+  for (int i = 0; i < 8; ++i)
+    if (columns[i] >= 0) unit(columns[i], i) = 1;
+  const Eigen::MatrixXd solved = ldlt.solve(unit);
+  StateCovariance tangent = StateCovariance::Zero();
+  for (int i = 0; i < 8; ++i)
+    for (int j = 0; j < 8; ++j)
+      if (columns[i] >= 0 && columns[j] >= 0) tangent(i, j) = solved(columns[i], j);
+  // Ceres' quaternion tangent d is half the rotation vector (Plus(q, d) = [cos|d|, sin|d| d/|d|]
+  // q turns by 2|d|): w = 2 d. Then [w; dt] of rig_from_world to [dtheta; dp] of
+  // world_from_rig; s and b unchanged.
+  StateCovariance to_state = StateCovariance::Identity();
+  Matrix6d half_to_full = Matrix6d::Identity();
+  half_to_full.topLeftCorner<3, 3>() *= 2;
+  to_state.topLeftCorner<6, 6>() =
+      RightPerturbationFromRigFromWorldTangent(newest_rig_from_world) * half_to_full;
+  const StateCovariance unsymmetric = to_state * tangent * to_state.transpose();
+  const StateCovariance covariance = 0.5 * (unsymmetric + unsymmetric.transpose());
+  if (!covariance.allFinite()) return std::nullopt;
+  return covariance;
 }
 
 }  // namespace
@@ -201,6 +318,7 @@ void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
   node.observations = std::move(observations);
   node.motion_from_previous = motion_from_previous;
   nodes_.push_back(std::move(node));
+  newest_covariance_.reset();
   if (nodes_.size() > static_cast<size_t>(options_.window_size)) {
     if (options_.marginalize_oldest) MarginalizeOldest();
     nodes_.pop_front();
@@ -210,6 +328,7 @@ void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
 
 void SlidingWindow::Clear() {
   nodes_.clear();
+  newest_covariance_.reset();
   vio_scale_ = 1;
   yaw_rate_bias_ = 0;
   prior_.reset();
@@ -333,30 +452,41 @@ WindowSolveSummary SlidingWindow::Optimize() {
   ceres::EigenQuaternionManifold quaternion_manifold;
   std::vector<Eigen::Quaterniond> rotations(nodes_.size());
   std::vector<Eigen::Vector3d> translations(nodes_.size());
+  std::vector<ceres::ResidualBlockId> ray_blocks;
   double scale = vio_scale_, bias = yaw_rate_bias_;
   for (size_t k = 0; k < nodes_.size(); ++k) {
     rotations[k] = nodes_[k].rig_from_world.rotation;
     translations[k] = nodes_[k].rig_from_world.translation;
-    problem.AddParameterBlock(rotations[k].coeffs().data(), 4, &quaternion_manifold);
-    problem.AddParameterBlock(translations[k].data(), 3);
-    AddRays(&problem, nodes_[k], cams_from_rig_, ray_inverse_sigma_, options_, &ray_loss,
-            rotations[k].coeffs().data(), translations[k].data());
-    if (k > 0)
-      AddVioLink(&problem, nodes_[k - 1], nodes_[k], options_, rotations[k - 1].coeffs().data(),
-                 translations[k - 1].data(), rotations[k].coeffs().data(), translations[k].data(),
-                 &scale, &bias);
-    if (nodes_[k].fixed) {
-      problem.SetParameterBlockConstant(rotations[k].coeffs().data());
-      problem.SetParameterBlockConstant(translations[k].data());
-    }
   }
-  if (prior_ || nodes_.size() > 1)
-    AddPriors(&problem, prior_, options_, rotations[0].coeffs().data(), translations[0].data(),
-              &scale, &bias);
-  if (problem.HasParameterBlock(&scale) && !options_.estimate_vio_scale)
-    problem.SetParameterBlockConstant(&scale);
-  if (problem.HasParameterBlock(&bias) && !options_.estimate_yaw_rate_bias)
-    problem.SetParameterBlockConstant(&bias);
+  // The window's factors over rotations, translations, scale and bias; `robust`: the rays under
+  // their Cauchy loss (the solve), else plain least squares (the covariance: the rays are a
+  // localization's inliers, and the loss would bias the residuals' scale).
+  auto build = [&](ceres::Problem* problem, bool robust, std::vector<ceres::ResidualBlockId>* rays) {
+    SlidingWindowOptions ray_options = options_;
+    if (!robust) ray_options.ray_loss_scale = 1e6;  // rho(s) = s to 1e-12
+    for (size_t k = 0; k < nodes_.size(); ++k) {
+      problem->AddParameterBlock(rotations[k].coeffs().data(), 4, &quaternion_manifold);
+      problem->AddParameterBlock(translations[k].data(), 3);
+      AddRays(problem, nodes_[k], cams_from_rig_, ray_inverse_sigma_, ray_options,
+              robust ? &ray_loss : nullptr, rotations[k].coeffs().data(), translations[k].data(), rays);
+      if (k > 0)
+        AddVioLink(problem, nodes_[k - 1], nodes_[k], options_, rotations[k - 1].coeffs().data(),
+                   translations[k - 1].data(), rotations[k].coeffs().data(), translations[k].data(),
+                   &scale, &bias);
+      if (nodes_[k].fixed) {
+        problem->SetParameterBlockConstant(rotations[k].coeffs().data());
+        problem->SetParameterBlockConstant(translations[k].data());
+      }
+    }
+    if (prior_ || nodes_.size() > 1)
+      AddPriors(problem, prior_, options_, rotations[0].coeffs().data(), translations[0].data(),
+                &scale, &bias);
+    if (problem->HasParameterBlock(&scale) && !options_.estimate_vio_scale)
+      problem->SetParameterBlockConstant(&scale);
+    if (problem->HasParameterBlock(&bias) && !options_.estimate_yaw_rate_bias)
+      problem->SetParameterBlockConstant(&bias);
+  };
+  build(&problem, /*robust=*/true, nullptr);
   ceres::Solver::Options solver_options;
   // Each ray factor touches one node (7 of the ~70 parameters): the dense normal equations
   // spent most of the solve multiplying zeros (7.0 -> 3.2 ms median on overcast, 15.0 -> 4.3 ms
@@ -379,11 +509,31 @@ WindowSolveSummary SlidingWindow::Optimize() {
   for (size_t k = 0; k < nodes_.size(); ++k)
     finite = finite && rotations[k].coeffs().allFinite() && translations[k].allFinite();
   summary.usable = solver_summary.IsSolutionUsable() && finite;
+  newest_covariance_.reset();
   if (summary.usable) {
     for (size_t k = 0; k < nodes_.size(); ++k)
       nodes_[k].rig_from_world = Rigid3d(rotations[k].normalized(), translations[k]);
     if (problem.HasParameterBlock(&scale)) vio_scale_ = scale;
     if (problem.HasParameterBlock(&bias)) yaw_rate_bias_ = bias;
+    // The estimated blocks, in order, for the newest node's marginal covariance.
+    std::vector<double*> blocks;
+    for (size_t k = 0; k < nodes_.size(); ++k) {
+      if (nodes_[k].fixed) continue;
+      blocks.push_back(rotations[k].coeffs().data());
+      blocks.push_back(translations[k].data());
+    }
+    const bool scale_estimated = problem.HasParameterBlock(&scale) && options_.estimate_vio_scale;
+    const bool bias_estimated = problem.HasParameterBlock(&bias) && options_.estimate_yaw_rate_bias;
+    if (scale_estimated) blocks.push_back(&scale);
+    if (bias_estimated) blocks.push_back(&bias);
+    ceres::Problem covariance_problem(problem_options);
+    if (options_.compute_covariance) build(&covariance_problem, /*robust=*/false, &ray_blocks);
+    if (options_.compute_covariance && !nodes_.back().fixed)
+      newest_covariance_ = MarginalCovariance(
+          &covariance_problem, blocks, ray_blocks, nodes_.size(),
+          {rotations.back().coeffs().data(), translations.back().data(),
+           scale_estimated ? &scale : nullptr, bias_estimated ? &bias : nullptr},
+          nodes_.back().rig_from_world);
   }
   summary.time_ms = timer.ElapsedMs();
   return summary;

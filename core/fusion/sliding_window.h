@@ -58,6 +58,9 @@ struct SlidingWindowOptions {
   // at the current estimate). false: the next node is held fixed instead, as if its estimate
   // were exact.
   bool marginalize_oldest = true;
+  // After each solve, the newest node's marginal covariance (newest_covariance()), for the
+  // fused pose's stated accuracy and the gate; false (offline use) skips it.
+  bool compute_covariance = true;
 
   bool IsValid(std::string* error) const;
 };
@@ -103,6 +106,10 @@ void CorrectVioMotion(const Eigen::Quaternion<T>& rotation, const Eigen::Matrix<
 // CorrectVioMotion on a Rigid3d.
 Rigid3d CorrectedVio(const Rigid3d& start_from_end, double dt, double scale, double yaw_rate_bias);
 
+// The covariance of a fused state: [dtheta; dp] of a pose (right perturbation of
+// world_from_rig in the rig frame), the VIO scale, the yaw-rate bias.
+using StateCovariance = Eigen::Matrix<double, 8, 8>;
+
 struct WindowSolveSummary {
   bool usable = false;
   int iterations = 0;
@@ -134,6 +141,12 @@ class SlidingWindow {
   Rigid3d CorrectVio(const Rigid3d& start_from_end, double dt) const;
   // The prior on nodes().front() once a node was marginalized (marginalize_oldest).
   const std::optional<MarginalPrior>& marginal_prior() const { return prior_; }
+  // After a usable Optimize(): the marginal covariance of the newest node, the VIO scale and the
+  // yaw-rate bias, [dtheta; dp; s; b] (dtheta, dp: the right perturbation of its
+  // world_from_rig in its rig frame, as core/pose/pose_uncertainty.h), from the window's normal
+  // equations at the solution (the rays through their loss). Rows and columns of what is not
+  // estimated are zero. nullopt before a solve, after a change, or when singular.
+  const std::optional<StateCovariance>& newest_covariance() const { return newest_covariance_; }
 
  private:
   // Folds the oldest node's factors into prior_ on the second oldest (see MarginalPrior).
@@ -145,6 +158,7 @@ class SlidingWindow {
   double vio_scale_ = 1;
   double yaw_rate_bias_ = 0;
   std::optional<MarginalPrior> prior_;
+  std::optional<StateCovariance> newest_covariance_;
 };
 
 }  // namespace rigloc

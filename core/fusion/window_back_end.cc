@@ -17,14 +17,17 @@ void WindowBackEnd::Apply(WindowCommand command) {
       return;
     case WindowCommand::Kind::kClear:
       window_.Clear();
+      newest_localization_covariance_.reset();
       break;
     case WindowCommand::Kind::kRestart:
       window_.Clear();
       [[fallthrough]];
     case WindowCommand::Kind::kAppend:
-      for (NodeToAdd& node : command.nodes)
+      for (NodeToAdd& node : command.nodes) {
         window_.AddNode(node.timestamp, node.rig_from_world, std::move(node.observations),
                         node.motion_from_previous);
+        newest_localization_covariance_ = node.covariance;
+      }
       break;
   }
   Publish();
@@ -42,6 +45,12 @@ void WindowBackEnd::Publish() {
   if (!window_.empty()) {
     snapshot->newest_timestamp = window_.newest().timestamp;
     snapshot->newest_rig_from_world = window_.newest().rig_from_world;
+    if (window_.newest_covariance()) {
+      snapshot->newest_covariance = *window_.newest_covariance();
+    } else if (newest_localization_covariance_) {
+      snapshot->newest_covariance = StateCovariance::Zero();
+      snapshot->newest_covariance->topLeftCorner<6, 6>() = *newest_localization_covariance_;
+    }
   }
   snapshot->vio_scale = window_.vio_scale();
   snapshot->yaw_rate_bias = window_.yaw_rate_bias();

@@ -9,9 +9,11 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <vector>
 
 #include "core/fusion/sliding_window.h"
+#include "core/pose/pose_uncertainty.h"
 
 namespace rigloc {
 
@@ -22,6 +24,11 @@ struct WindowSnapshot {
   Rigid3d newest_rig_from_world;
   double vio_scale = 1;
   double yaw_rate_bias = 0;  // rad/s
+  // The covariance of [dtheta; dp] of the newest node (right perturbation of its world_from_rig
+  // in its rig frame), the scale and the bias: the window's marginal after a solve; between a
+  // node's arrival and the solve, the node's own localization covariance (scale and bias rows
+  // zero); nullopt when neither is known.
+  std::optional<StateCovariance> newest_covariance;
 
   // A VIO motion over dt seconds corrected by this scale and yaw-rate bias (CorrectVioMotion).
   Rigid3d CorrectVio(const Rigid3d& start_from_end, double dt) const;
@@ -33,6 +40,7 @@ struct NodeToAdd {
   Rigid3d rig_from_world;
   std::vector<RayObservation> observations;
   IntegratedMotion motion_from_previous;  // unused for the first node of a restart
+  std::optional<Matrix6d> covariance;     // the localization's own (pose_uncertainty.h)
 };
 
 // What the consistency gate decided to do to the window.
@@ -66,6 +74,7 @@ class WindowBackEnd {
 
   SlidingWindow window_;
   std::shared_ptr<const WindowSnapshot> snapshot_;
+  std::optional<Matrix6d> newest_localization_covariance_;
 };
 
 }  // namespace rigloc

@@ -1,6 +1,7 @@
 #include "core/pose/pose_uncertainty.h"
 
 #include <Eigen/Eigenvalues>
+#include <array>
 #include <cmath>
 
 namespace rigloc {
@@ -14,19 +15,24 @@ double Radius2D(const Eigen::Matrix2d& covariance, double probability) {
   const double l1 = std::max(solver.eigenvalues()(0), 0.0), l2 = std::max(solver.eigenvalues()(1), 0.0);
   if (!(l1 + l2 > 0)) return 0;
   // P(|e| < r) = 1/(2 pi) Int (1 - exp(-r^2 / (2 g(phi)))) dphi, g = l1 cos^2 + l2 sin^2
-  // (whitened polar coordinates), solved for r by bisection.
+  // (whitened polar coordinates), solved for r by bisection; the cos^2 of the 128 angles once.
+  constexpr int kSteps = 128;
+  static const std::array<double, kSteps> cos2 = [] {
+    std::array<double, kSteps> table{};
+    for (int k = 0; k < kSteps; ++k) table[k] = std::pow(std::cos((k + 0.5) * 2 * M_PI / kSteps), 2);
+    return table;
+  }();
+  std::array<double, kSteps> g{};
+  for (int k = 0; k < kSteps; ++k) g[k] = l1 * cos2[k] + l2 * (1 - cos2[k]);
   auto probability_within = [&](double r) {
-    constexpr int kSteps = 128;
     double sum = 0;
-    for (int k = 0; k < kSteps; ++k) {
-      const double phi = (k + 0.5) * 2 * M_PI / kSteps;
-      const double g = l1 * std::cos(phi) * std::cos(phi) + l2 * std::sin(phi) * std::sin(phi);
-      sum += g > 0 ? 1 - std::exp(-r * r / (2 * g)) : 1;
-    }
+    for (int k = 0; k < kSteps; ++k) sum += g[k] > 0 ? 1 - std::exp(-r * r / (2 * g[k])) : 1;
     return sum / kSteps;
   };
-  double low = 0, high = 10 * std::sqrt(std::max(l1, l2));
-  for (int i = 0; i < 60; ++i) {
+  // Between the radii of the smaller and the larger axis' circular Gaussian.
+  const double r68 = std::sqrt(-2 * std::log(1 - probability));
+  double low = r68 * std::sqrt(std::min(l1, l2)), high = r68 * std::sqrt(std::max(l1, l2));
+  for (int i = 0; i < 40 && high - low > 1e-9 * high; ++i) {
     const double mid = 0.5 * (low + high);
     (probability_within(mid) < probability ? low : high) = mid;
   }
@@ -69,22 +75,52 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   const Eigen::LDLT<Matrix6> ldlt(H);
   if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff()))
     return out;
+  // (White's heteroscedasticity-robust sandwich H^-1 (sum J^T r r^T J) H^-1 instead was tried
+  // on 2026-12-17: no better on the synthetic world, twice the NEES on the Strecha scenes.)
   const Matrix6 covariance_wt = variance * ldlt.solve(Matrix6::Identity());
-  // [w; dt] = M [dtheta; dp] with M = [[-I, 0], [[t]x, -I]], so [dtheta; dp] = N [w; dt],
-  // N = [[-I, 0], [-[t]x, -I]] (docs: the right perturbation of world_from_rig).
-  Matrix6 N = Matrix6::Zero();
-  N.topLeftCorner<3, 3>() = -Eigen::Matrix3d::Identity();
-  N.bottomLeftCorner<3, 3>() = -CrossMatrix(t);
-  N.bottomRightCorner<3, 3>() = -Eigen::Matrix3d::Identity();
+  const Matrix6 N = RightPerturbationFromRigFromWorldTangent(rig_from_world);
   const Matrix6 unsymmetric = N * covariance_wt * N.transpose();
   const Matrix6 covariance = 0.5 * (unsymmetric + unsymmetric.transpose());  // no aliasing
-  if (!covariance.allFinite()) return out;
-  out.covariance = covariance;
+  out = UncertaintyFromCovariance(covariance, rig_from_world.Inverse());
   out.sigma_ray = std::sqrt(variance);
-  // World frame: position error R^T dp, rotation error R^T dtheta (world_from_rig = R^T).
-  const Eigen::Matrix3d Rt = R.transpose();
-  const Eigen::Matrix3d position = Rt * covariance.bottomRightCorner<3, 3>() * R;
-  const Eigen::Matrix3d rotation = Rt * covariance.topLeftCorner<3, 3>() * R;
+  return out;
+}
+
+Matrix6d RightPerturbationFromRigFromWorldTangent(const Rigid3d& rig_from_world) {
+  // [w; dt] = M [dtheta; dp] with M = [[-I, 0], [[t]x, -I]], so [dtheta; dp] = N [w; dt],
+  // N = M^-1 = [[-I, 0], [-[t]x, -I]].
+  Matrix6d N = Matrix6d::Zero();
+  N.topLeftCorner<3, 3>() = -Eigen::Matrix3d::Identity();
+  N.bottomLeftCorner<3, 3>() = -CrossMatrix(rig_from_world.translation);
+  N.bottomRightCorner<3, 3>() = -Eigen::Matrix3d::Identity();
+  return N;
+}
+
+Matrix6d RightPerturbationTransport(const Rigid3d& start_from_end) {
+  // world_from_start (Exp(a), b) start_from_end = world_from_start start_from_end
+  // (R^T Exp(a) R, R^T (Exp(a) t + b - t)) ~ (Exp(R^T a), R^T (b - [t]x a)).
+  const Eigen::Matrix3d Rt = start_from_end.RotationMatrix().transpose();
+  Matrix6d A = Matrix6d::Zero();
+  A.topLeftCorner<3, 3>() = Rt;
+  A.bottomLeftCorner<3, 3>() = -Rt * CrossMatrix(start_from_end.translation);
+  A.bottomRightCorner<3, 3>() = Rt;
+  return A;
+}
+
+PoseUncertainty UncertaintyFromCovariance(const Matrix6d& covariance, const Rigid3d& world_from_rig) {
+  PoseUncertainty out;
+  if (!covariance.allFinite()) return out;
+  if (!((covariance - covariance.transpose()).cwiseAbs().maxCoeff() <=
+        1e-9 * covariance.cwiseAbs().maxCoeff()))
+    return out;
+  const Eigen::LLT<Matrix6d> cholesky(covariance);  // positive definite
+  if (cholesky.info() != Eigen::Success || !(cholesky.matrixL().toDenseMatrix().diagonal().minCoeff() > 0))
+    return out;
+  out.covariance = covariance;
+  // World frame: position error Q dp, rotation error Q dtheta (Q = world_from_rig's rotation).
+  const Eigen::Matrix3d Q = world_from_rig.RotationMatrix();
+  const Eigen::Matrix3d position = Q * covariance.bottomRightCorner<3, 3>() * Q.transpose();
+  const Eigen::Matrix3d rotation = Q * covariance.topLeftCorner<3, 3>() * Q.transpose();
   out.horizontal_m = Radius2D(position.topLeftCorner<2, 2>(), 0.68);
   out.vertical_m = k68 * std::sqrt(std::max(position(2, 2), 0.0));
   out.heading_rad = k68 * std::sqrt(std::max(rotation(2, 2), 0.0));

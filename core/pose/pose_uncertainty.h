@@ -27,6 +27,22 @@ struct PoseUncertainty {
   double sigma_ray = 0;     // the residual scale used (radians per ray component)
 };
 
+using Matrix6d = Eigen::Matrix<double, 6, 6>;
+
+// The derived accuracies of a covariance (a right perturbation of world_from_rig in the rig
+// frame, as above): valid when it is finite, symmetric and positive definite.
+PoseUncertainty UncertaintyFromCovariance(const Matrix6d& covariance, const Rigid3d& world_from_rig);
+
+// The Jacobian of [dtheta; dp] (the right perturbation of world_from_rig) with respect to the
+// tangent [w; dt] of rig_from_world' = (Exp(w) R, t + dt) (Ceres' EigenQuaternionManifold and an
+// additive translation): [[-I, 0], [-[t]x, -I]].
+Matrix6d RightPerturbationFromRigFromWorldTangent(const Rigid3d& rig_from_world);
+
+// The right perturbation of world_from_end = world_from_start * start_from_end from that of
+// world_from_start (first order): [dtheta; dp]_end = A [dtheta; dp]_start with
+// A = [[R^T, 0], [-R^T [t]x, R^T]], (R, t) = start_from_end.
+Matrix6d RightPerturbationTransport(const Rigid3d& start_from_end);
+
 // From the masked correspondences (the inliers) at `rig_from_world` (the refined pose).
 PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_rig,
                                         const std::vector<RigCorrespondence>& correspondences,

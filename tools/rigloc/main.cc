@@ -15,6 +15,7 @@
 #include <iostream>
 #include <sstream>
 
+#include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/plot.h"
 #include "core/eval/trajectory.h"
@@ -364,6 +365,9 @@ int Localize(const std::vector<std::string>& args) {
   flags.AddRequired("query", "query traversal folder");
   flags.AddRequired("out-poses", "TUM output of world_from_rig");
   flags.AddRequired("out-stats", "CSV output of per-frame statistics");
+  flags.AddString("out-covariance", "",
+                  "output of each localized pose's covariance (timestamp and 36 values, "
+                  "docs/FORMATS.md), for rigloc eval --covariance");
   AddLocalizerFlags(&flags);
   flags.AddString("mode", "rig", "rig, exhaustive, active-search-gc or active-search-mono");
   flags.AddBool("parallel", false, "rig mode: pose estimation on its own thread");
@@ -400,6 +404,7 @@ int Localize(const std::vector<std::string>& args) {
   const bool warm = flags.GetBool("warm-up");
   if (warm) localizer.WarmUp();
   std::vector<StampedPose> poses;
+  std::vector<StampedCovariance> covariances;
   std::vector<FrameStats> stats;
   Progress progress("localizing", traversal.frames.size());
   for (size_t i = 0; i < traversal.frames.size(); ++i) {
@@ -416,6 +421,8 @@ int Localize(const std::vector<std::string>& args) {
       std::fprintf(stderr, "frame t=%.3f: %s: %s\n", frame.timestamp,
                    StatusName(result.status).c_str(), result.reason.c_str());
     if (result.success()) poses.push_back({frame.timestamp, result.world_from_rig()});
+    if (result.success() && result.uncertainty.valid)
+      covariances.push_back({frame.timestamp, result.uncertainty.covariance});
     stats.push_back({frame.timestamp, StatusName(result.status), result.stats.time_total_ms,
                      result.stats.num_features, result.stats.num_matches,
                      result.stats.num_inliers, JoinSemicolons(result.inliers_per_camera),
@@ -427,9 +434,15 @@ int Localize(const std::vector<std::string>& args) {
   progress.Done();
   WriteTumFile(flags.GetString("out-poses"), poses);
   WriteFrameStatsCsv(flags.GetString("out-stats"), stats);
+  if (!flags.GetString("out-covariance").empty())
+    WriteCovarianceFile(flags.GetString("out-covariance"), covariances);
   std::printf("localized %zu of %zu frames\n", poses.size(), traversal.frames.size());
   return 0;
 }
+
+constexpr const char* kCalibrationLegend =
+    "uncertainty: true errors within the stated 68 % horizontal radius and heading bound "
+    "(calibrated: 60-76 %), NEES mean (6) and median (5.35), the median stated radius\n";
 
 int EvalFusion(const std::vector<std::string>& args) {
   Flags flags(
@@ -440,6 +453,9 @@ int EvalFusion(const std::vector<std::string>& args) {
   flags.AddRequired("fused", "TUM fused poses (rigloc-client session: fused.tum)");
   flags.AddString("localization", "", "TUM localization-only poses (localization.tum)");
   flags.AddString("vio", "", "VIO motions (vio.txt) for the VIO-only trajectory");
+  flags.AddString("covariance", "",
+                  "the fused poses' covariances (rigloc-client session: fused_covariance.txt): "
+                  "prints whether they are calibrated and, with --out-dir, plots it");
   flags.AddDouble("rpe-delta", 1.0, "time delta of the RPE, seconds");
   flags.AddString("name", "fusion", "name of the plot");
   flags.AddString("out-dir", "", "folder for <name>_trajectories.{png,svg}");
@@ -467,6 +483,12 @@ int EvalFusion(const std::vector<std::string>& args) {
     poses.push_back(IntegrateVio(ground_truth.front(), motions));
     names.push_back("vio-only");
   }
+  std::vector<CalibrationSample> calibration;  // checked before anything is printed
+  if (!flags.GetString("covariance").empty()) {
+    calibration = CalibrationSamples(ground_truth, poses[0], ReadCovarianceFile(flags.GetString("covariance")));
+    RIGLOC_CHECK_INPUT(!calibration.empty(), flags.GetString("covariance"),
+                       ": no covariance matches a fused pose and the ground truth by timestamp");
+  }
   std::vector<TrajectoryMetrics> metrics;
   for (size_t k = 0; k < poses.size(); ++k)
     metrics.push_back(EvaluateTrajectory(names[k], ground_truth, poses[k], delta));
@@ -486,9 +508,17 @@ int EvalFusion(const std::vector<std::string>& args) {
                   metrics[0].ate_rmse_m);
     }
   }
+  if (!calibration.empty())
+    std::cout << kCalibrationLegend << FormatCalibration("fused", SummarizeCalibration(calibration));
   if (!flags.GetString("out-dir").empty()) {
     const std::filesystem::path dir = flags.GetString("out-dir");
     std::filesystem::create_directories(dir);
+    if (!calibration.empty()) {
+      const std::string path = (dir / (flags.GetString("name") + "_calibration")).string();
+      PlotCalibration(path, flags.GetString("name") + ": stated 68 % accuracy against the true error",
+                      {{"fused", calibration}});
+      std::printf("wrote %s.{png,svg}\n", path.c_str());
+    }
     std::vector<PlottedTrajectory> plotted;
     for (size_t k = 0; k < poses.size(); ++k)
       plotted.push_back({&metrics[k], &poses[k], names[k] == "localization"});
@@ -517,6 +547,9 @@ int Eval(const std::vector<std::string>& args) {
   flags.AddRequired("groundtruth", "TUM ground truth (world_from_rig)");
   flags.AddRequired("estimate", "TUM estimates (world_from_rig); missing frames count as failures");
   flags.AddString("stats", "", "per-frame statistics CSV (for runtimes)");
+  flags.AddString("covariance", "",
+                  "the estimates' covariances (rigloc localize --out-covariance): prints whether "
+                  "they are calibrated and, with --out-dir, plots it");
   flags.AddString("name", "run", "name of the run in the table");
   flags.AddString("out-dir", "", "folder for <name>_frames.csv and <name>_trajectory.{png,svg}");
   flags.AddString("position", "3d",
@@ -535,10 +568,23 @@ int Eval(const std::vector<std::string>& args) {
   if (!flags.GetString("stats").empty()) stats = ReadFrameStatsCsv(flags.GetString("stats"));
   const std::string name = flags.GetString("name");
   const EvaluationSummary summary = Evaluate(name, ground_truth, estimates, stats, 1e-3, position);
+  std::vector<CalibrationSample> calibration;  // checked before anything is printed
+  if (!flags.GetString("covariance").empty()) {
+    calibration = CalibrationSamples(ground_truth, estimates, ReadCovarianceFile(flags.GetString("covariance")));
+    RIGLOC_CHECK_INPUT(!calibration.empty(), flags.GetString("covariance"),
+                       ": no covariance matches an estimate and the ground truth by timestamp");
+  }
   std::cout << FormatEvaluationTable({summary});
+  if (!calibration.empty())
+    std::cout << kCalibrationLegend << FormatCalibration(name, SummarizeCalibration(calibration));
   if (!flags.GetString("out-dir").empty()) {
     const std::filesystem::path dir = flags.GetString("out-dir");
     std::filesystem::create_directories(dir);
+    if (!calibration.empty()) {
+      const std::string path = (dir / (name + "_calibration")).string();
+      PlotCalibration(path, name + ": stated 68 % accuracy against the true error", {{name, calibration}});
+      std::printf("wrote %s.{png,svg}\n", path.c_str());
+    }
     WriteEvaluationCsv((dir / (name + "_frames.csv")).string(), summary);
     PlotTrajectory((dir / (name + "_trajectory")).string(), name, ground_truth, estimates, summary);
     std::printf("wrote %s and %s.{png,svg}\n", (dir / (name + "_frames.csv")).c_str(),

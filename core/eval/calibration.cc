@@ -1,0 +1,119 @@
+#include "core/eval/calibration.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+
+#include "core/eval/chart.h"
+#include "core/eval/evaluation.h"
+
+namespace rigloc {
+
+CalibrationSample SampleCalibration(const PoseUncertainty& uncertainty, const Rigid3d& estimate,
+                                    const Rigid3d& truth) {
+  CalibrationSample sample;
+  sample.horizontal_error_m = (estimate.translation - truth.translation).head<2>().norm();
+  sample.horizontal_m = uncertainty.horizontal_m;
+  sample.heading_error_rad = std::abs(HeadingError(estimate, truth));
+  sample.heading_rad = uncertainty.heading_rad;
+  sample.nees = NormalizedSquaredError(uncertainty, PoseErrorInRig(estimate, truth));
+  return sample;
+}
+
+namespace {
+// The element of `sorted` (by timestamp) within 1 ms of t, if any.
+template <typename T>
+const T* At(const std::vector<T>& sorted, double t) {
+  const auto it = std::lower_bound(sorted.begin(), sorted.end(), t - 1e-3,
+                                   [](const T& value, double time) { return value.timestamp < time; });
+  return it != sorted.end() && std::abs(it->timestamp - t) <= 1e-3 ? &*it : nullptr;
+}
+template <typename T>
+std::vector<T> SortedByTime(std::vector<T> values) {
+  std::sort(values.begin(), values.end(), [](const T& a, const T& b) { return a.timestamp < b.timestamp; });
+  return values;
+}
+}  // namespace
+
+std::vector<CalibrationSample> CalibrationSamples(const std::vector<StampedPose>& truth,
+                                                  const std::vector<StampedPose>& estimates,
+                                                  const std::vector<StampedCovariance>& covariances) {
+  const std::vector<StampedPose> sorted_truth = SortedByTime(truth);
+  const std::vector<StampedCovariance> sorted_covariances = SortedByTime(covariances);
+  std::vector<CalibrationSample> samples;
+  for (const StampedPose& estimate : estimates) {
+    const StampedPose* actual = At(sorted_truth, estimate.timestamp);
+    const StampedCovariance* covariance = At(sorted_covariances, estimate.timestamp);
+    if (!actual || !covariance) continue;
+    const PoseUncertainty uncertainty = UncertaintyFromCovariance(covariance->covariance, estimate.world_from_rig);
+    if (!uncertainty.valid) continue;
+    samples.push_back(SampleCalibration(uncertainty, estimate.world_from_rig, actual->world_from_rig));
+  }
+  return samples;
+}
+
+CalibrationSummary SummarizeCalibration(const std::vector<CalibrationSample>& samples) {
+  CalibrationSummary summary;
+  summary.poses = samples.size();
+  if (samples.empty()) return summary;
+  std::vector<double> nees, stated;
+  size_t horizontal = 0, heading = 0;
+  for (const CalibrationSample& sample : samples) {
+    horizontal += sample.horizontal_error_m <= sample.horizontal_m;
+    heading += sample.heading_error_rad <= sample.heading_rad;
+    nees.push_back(sample.nees);
+    stated.push_back(sample.horizontal_m);
+    summary.nees_mean += sample.nees / samples.size();
+  }
+  summary.within_horizontal_pct = 100.0 * horizontal / samples.size();
+  summary.within_heading_pct = 100.0 * heading / samples.size();
+  summary.nees_median = Percentile(nees, 0.5);
+  summary.horizontal_m_median = Percentile(stated, 0.5);
+  return summary;
+}
+
+std::string FormatCalibration(const std::string& name, const CalibrationSummary& s) {
+  char line[256];
+  std::snprintf(line, sizeof(line),
+                "%-28s poses %5zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f  h68 %.4f m\n",
+                name.c_str(), s.poses, s.within_horizontal_pct, s.within_heading_pct, s.nees_mean,
+                s.nees_median, s.horizontal_m_median);
+  return line;
+}
+
+void PlotCalibration(const std::string& path_without_extension, const std::string& title,
+                     const std::vector<std::pair<std::string, std::vector<CalibrationSample>>>& sets) {
+  std::vector<double> ks;
+  for (int k = -6; k <= 6; ++k) ks.push_back(std::pow(2.0, k / 2.0));
+  // A calibrated Gaussian: the heading's 68 % bound is 0.994 sigma, P(|e| <= k b) =
+  // erf(k b / (sigma sqrt 2)); the horizontal one (isotropic) a Rayleigh radius of 1.5096 sigma,
+  // P = 1 - exp(-(1.5096 k)^2 / 2).
+  ChartPanel horizontal{"share within k x the stated horizontal radius", false, 0, 1, {}};
+  ChartPanel heading{"share within k x the stated heading bound", false, 0, 1, {}};
+  ChartSeries ideal_horizontal{"calibrated (isotropic Gaussian)", {}}, ideal_heading{"calibrated (Gaussian)", {}};
+  for (double k : ks) {
+    ideal_horizontal.points.push_back({k, 1 - std::exp(-std::pow(1.5096 * k, 2) / 2)});
+    ideal_heading.points.push_back({k, std::erf(k * 0.994458 / std::sqrt(2.0))});
+  }
+  horizontal.series.push_back(ideal_horizontal);
+  heading.series.push_back(ideal_heading);
+  for (const auto& [name, samples] : sets) {
+    ChartSeries h{name, {}}, r{name, {}};
+    for (double k : ks) {
+      size_t within_h = 0, within_r = 0;
+      for (const CalibrationSample& sample : samples) {
+        within_h += sample.horizontal_error_m <= k * sample.horizontal_m;
+        within_r += sample.heading_error_rad <= k * sample.heading_rad;
+      }
+      const double n = std::max<size_t>(samples.size(), 1);
+      h.points.push_back({k, within_h / n});
+      r.points.push_back({k, within_r / n});
+    }
+    horizontal.series.push_back(h);
+    heading.series.push_back(r);
+  }
+  PlotChart(path_without_extension, title, "k (times the stated 68 % bound)", /*log_x=*/true,
+            {horizontal, heading});
+}
+
+}  // namespace rigloc
