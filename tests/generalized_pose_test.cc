@@ -7,6 +7,7 @@
 #include "core/pose/calibrated_refinement.h"
 #include "core/pose/generalized_absolute_pose.h"
 #include "core/pose/pose_uncertainty.h"
+#include "core/pose/ray_jacobian.h"
 #include "core/pose/ray_residual.h"
 #include "tests/test_support.h"
 
@@ -327,6 +328,70 @@ TEST(RefineRigPoseTest, ConvergesOnAWeaklyConstrainedPlanarScene) {
   const Rigid3d refined = RefineRigPose(cams_from_rig, correspondences, all, start, 0.005);
   EXPECT_LT(RotationAngle(refined.rotation, truth.rotation), 1e-6);
   EXPECT_LT((refined.Inverse().translation - truth.Inverse().translation).norm(), 1e-4);
+}
+
+Eigen::Matrix3d ExpMap(const Eigen::Vector3d& w) {
+  const double angle = w.norm();
+  return angle > 0 ? Eigen::AngleAxisd(angle, w / angle).toRotationMatrix() : Eigen::Matrix3d::Identity();
+}
+
+// The refiners' hand-derived ray Jacobians (core/pose/ray_jacobian.h) against central finite
+// differences of their own residual under their own parametrizations, at random poses, cameras
+// and points (PoseLib's way of checking its Jacobians).
+TEST(RayJacobianTest, MatchFiniteDifferences) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> n(0, 1);
+  const double h = 1e-6;
+  double worst_pose = 0, worst_calibrated = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const Eigen::Matrix3d Rc = RandomRotation(rng).toRotationMatrix(), R = RandomRotation(rng).toRotationMatrix();
+    const Eigen::Matrix3d A = ExpMap(0.05 * Eigen::Vector3d(n(rng), n(rng), n(rng)));
+    const Eigen::Vector3d tc(n(rng), n(rng), n(rng)), t(3 * n(rng), 3 * n(rng), 3 * n(rng));
+    const Eigen::Vector3d b = 0.05 * Eigen::Vector3d(n(rng), n(rng), n(rng));
+    const Eigen::Vector3d X = 10 * Eigen::Vector3d(n(rng), n(rng), n(rng));
+    const Eigen::Vector3d f = Eigen::Vector3d(n(rng), n(rng), n(rng)).normalized();
+    Eigen::Vector3d r;
+    Eigen::Matrix<double, 3, 6> J;
+    ASSERT_TRUE(RigPoseRayResidual(Rc, tc, R, t, X, f, &r, &J));
+    for (int k = 0; k < 6; ++k) {
+      Eigen::Matrix<double, 6, 1> step = Eigen::Matrix<double, 6, 1>::Zero();
+      step[k] = h;
+      Eigen::Vector3d plus, minus;
+      ASSERT_TRUE(RigPoseRayResidual(Rc, tc, ExpMap(step.head<3>()) * R, t + step.tail<3>(), X, f, &plus, nullptr));
+      ASSERT_TRUE(RigPoseRayResidual(Rc, tc, ExpMap(-step.head<3>()) * R, t - step.tail<3>(), X, f, &minus, nullptr));
+      worst_pose = std::max(worst_pose, ((plus - minus) / (2 * h) - J.col(k)).lpNorm<Eigen::Infinity>() /
+                                            std::max(1.0, J.col(k).lpNorm<Eigen::Infinity>()));
+    }
+    Eigen::Matrix<double, 3, 12> Jc;
+    ASSERT_TRUE(CalibratedRayResidual(Rc, tc, A, b, R, t, X, f, &r, &Jc));
+    for (int k = 0; k < 12; ++k) {
+      auto residual = [&](double sign) {
+        Eigen::Matrix<double, 12, 1> step = Eigen::Matrix<double, 12, 1>::Zero();
+        step[k] = sign * h;
+        const Eigen::Matrix3d turn = ExpMap(step.segment<3>(6));
+        Eigen::Vector3d out;
+        EXPECT_TRUE(CalibratedRayResidual(Rc, tc, turn * A, turn * b + step.segment<3>(9),
+                                          ExpMap(step.head<3>()) * R, t + step.segment<3>(3), X, f, &out, nullptr));
+        return out;
+      };
+      worst_calibrated =
+          std::max(worst_calibrated, ((residual(1) - residual(-1)) / (2 * h) - Jc.col(k)).lpNorm<Eigen::Infinity>() /
+                                         std::max(1.0, Jc.col(k).lpNorm<Eigen::Infinity>()));
+    }
+    // The rig-pose residual is the calibrated one at the identity perturbation.
+    Eigen::Vector3d r_pose, r_calibrated;
+    ASSERT_TRUE(RigPoseRayResidual(Rc, tc, R, t, X, f, &r_pose, nullptr));
+    ASSERT_TRUE(CalibratedRayResidual(Rc, tc, Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(), R, t, X, f,
+                                      &r_calibrated, nullptr));
+    EXPECT_LT((r_pose - r_calibrated).norm(), 1e-12);
+  }
+  std::printf("worst relative Jacobian error: rig pose %.2e, calibrated %.2e\n", worst_pose, worst_calibrated);
+  EXPECT_LT(worst_pose, 1e-6);
+  EXPECT_LT(worst_calibrated, 1e-6);
+  // A point at the camera centre has no ray.
+  Eigen::Vector3d r;
+  EXPECT_FALSE(RigPoseRayResidual(Eigen::Matrix3d::Identity(), Eigen::Vector3d::Zero(), Eigen::Matrix3d::Identity(),
+                                  Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::UnitZ(), &r, nullptr));
 }
 
 // The hand-derived ray cost equals the autodiff one, value and Jacobians, also at quaternions

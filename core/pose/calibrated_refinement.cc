@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cmath>
 
+#include "core/pose/ray_jacobian.h"
+
 namespace rigloc {
 namespace {
 
@@ -69,24 +71,15 @@ Rigid3d RefineRigPoseWithCalibrationUncertainty(
     for (size_t i : used) {
       const RigCorrespondence& c = correspondences[i];
       const size_t k = c.camera;
-      const Eigen::Vector3d in_rig = s.R * c.point_in_world + s.t;
-      const Eigen::Vector3d in_cam0 = cam_rotations[k] * in_rig + cams_from_rig[k].translation;
-      const Eigen::Vector3d z = s.A[k] * in_cam0 + s.b[k];
-      const double norm = z.norm();
-      if (!(norm > 0)) continue;
-      const Eigen::Vector3d u = z / norm;
-      const Eigen::Vector3d r = u - c.ray_in_cam;
+      Eigen::Vector3d r;
+      Eigen::Matrix<double, 3, 12> J;
+      if (!CalibratedRayResidual(cam_rotations[k], cams_from_rig[k].translation, s.A[k], s.b[k], s.R,
+                                 s.t, c.point_in_world, c.ray_in_cam, &r, H ? &J : nullptr))
+        continue;
       const double sq = r.squaredNorm();
       cost += 0.5 * a2 * std::log1p(sq / a2);
       if (!H) continue;
       const double weight = 1 / (1 + sq / a2);
-      const Eigen::Matrix3d du = (Eigen::Matrix3d::Identity() - u * u.transpose()) / norm;
-      const Eigen::Matrix3d dz_rig = s.A[k] * cam_rotations[k];
-      Eigen::Matrix<double, 3, 12> J;
-      J.block<3, 3>(0, 0) = -du * dz_rig * CrossMatrix(s.R * c.point_in_world);
-      J.block<3, 3>(0, 3) = du * dz_rig;
-      J.block<3, 3>(0, 6) = -du * CrossMatrix(z);
-      J.block<3, 3>(0, 9) = du;
       const int o = static_cast<int>(6 + 6 * k);
       const Eigen::Matrix<double, 12, 12> JtJ = weight * J.transpose() * J;
       const Eigen::Matrix<double, 12, 1> Jtr = weight * J.transpose() * r;

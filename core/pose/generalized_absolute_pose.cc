@@ -6,6 +6,8 @@
 #include <opengv/absolute_pose/methods.hpp>
 #include <random>
 
+#include "core/pose/ray_jacobian.h"
+
 namespace rigloc {
 
 bool RansacOptions::IsValid(std::string* error) const {
@@ -213,23 +215,17 @@ Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
       H->setZero();
       g->setZero();
     }
+    Eigen::Vector3d r;
+    Eigen::Matrix<double, 3, 6> J;
     for (size_t i : used) {
       const RigCorrespondence& c = correspondences[i];
-      const Eigen::Matrix3d& Rc = cam_rotations[c.camera];
-      const Eigen::Vector3d rotated = R * c.point_in_world;
-      const Eigen::Vector3d in_cam = Rc * (rotated + t) + cams_from_rig[c.camera].translation;
-      const double norm = in_cam.norm();
-      if (!(norm > 0)) continue;
-      const Eigen::Vector3d u = in_cam / norm;
-      const Eigen::Vector3d r = u - c.ray_in_cam;
+      if (!RigPoseRayResidual(cam_rotations[c.camera], cams_from_rig[c.camera].translation, R, t,
+                              c.point_in_world, c.ray_in_cam, &r, H ? &J : nullptr))
+        continue;
       const double s = r.squaredNorm();
       cost += 0.5 * a2 * std::log1p(s / a2);
       if (!H) continue;
       const double weight = 1 / (1 + s / a2);
-      const Eigen::Matrix3d d_rig = (Eigen::Matrix3d::Identity() - u * u.transpose()) * Rc / norm;
-      Eigen::Matrix<double, 3, 6> J;
-      J.leftCols<3>() = -d_rig * CrossMatrix(rotated);
-      J.rightCols<3>() = d_rig;
       H->noalias() += weight * J.transpose() * J;
       g->noalias() += weight * J.transpose() * r;
     }

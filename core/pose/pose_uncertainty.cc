@@ -4,6 +4,8 @@
 #include <array>
 #include <cmath>
 
+#include "core/pose/ray_jacobian.h"
+
 namespace rigloc {
 namespace {
 // Two-sided 68 % of a 1-D Gaussian, in sigmas.
@@ -55,18 +57,13 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     const RigCorrespondence& c = correspondences[i];
-    const Eigen::Matrix3d Rc = cams_from_rig[c.camera].RotationMatrix();
-    const Eigen::Vector3d rotated = R * c.point_in_world;
-    const Eigen::Vector3d in_cam = Rc * (rotated + t) + cams_from_rig[c.camera].translation;
-    const double norm = in_cam.norm();
-    if (!(norm > 0)) continue;
-    const Eigen::Vector3d u = in_cam / norm;
-    const Eigen::Matrix3d d = (Eigen::Matrix3d::Identity() - u * u.transpose()) * Rc / norm;
+    Eigen::Vector3d r;
     Eigen::Matrix<double, 3, 6> J;
-    J.leftCols<3>() = -d * CrossMatrix(rotated);
-    J.rightCols<3>() = d;
+    if (!RigPoseRayResidual(cams_from_rig[c.camera].RotationMatrix(), cams_from_rig[c.camera].translation,
+                            R, t, c.point_in_world, c.ray_in_cam, &r, &J))
+      continue;
     H += J.transpose() * J;
-    squared += (u - c.ray_in_cam).squaredNorm();
+    squared += r.squaredNorm();
     ++n;
   }
   if (n < 4) return out;
