@@ -17,6 +17,7 @@
 #include <sstream>
 #include <thread>
 
+#include "bench/json_rows.h"
 #include "bench/workloads.h"
 #include "core/eval/calibration.h"
 #include "core/eval/chart.h"
@@ -250,6 +251,7 @@ int Run(int argc, char** argv) {
   flags.AddString("plot", "",
                   "with --vio-noise: write the fused and localization ATE against the noise factor "
                   "to PATH.png and PATH.svg");
+  flags.AddString("json", "", "also write every printed row to this file as JSON (docs/BENCHMARKS.md)");
   flags.AddString("calibration-plot", "",
                   "write the share of fused poses within k times their stated 68 % bounds against "
                   "k (horizontal, heading) to PATH.png and PATH.svg");
@@ -367,6 +369,36 @@ int Run(int argc, char** argv) {
       std::printf("  %-28s gate distance median %.2f p90 %.2f (threshold %.2f)\n", (name + " gate").c_str(),
                   Percentile(r.gate_distances, 0.5), Percentile(r.gate_distances, 0.9),
                   std::sqrt(PoseFusionOptions().gate_chi_square));
+  }
+  if (!flags.GetString("json").empty()) {
+    JsonRows json;
+    for (const Result& r : results) {
+      json.Row("fusion");
+      json.Add("variant", r.variant);
+      json.Add("condition", r.condition);
+      json.Add("vio_noise", r.vio_noise);
+      json.Add("fused_ate_m", r.fused.ate_rmse_m);
+      json.Add("fused_ate_first_quarter_m", r.fused.ate_first_quarter_m);
+      json.Add("fused_ate_last_quarter_m", r.fused.ate_last_quarter_m);
+      json.Add("fused_rpe_translation_m", r.fused.rpe_translation_rmse_m);
+      json.Add("localization_ate_m", r.localization.ate_rmse_m);
+      json.Add("fusion_bound_m", r.fusion_bound_m);
+      json.Add("vio_ate_m", r.vio.ate_rmse_m);
+      json.Add("localized_pct", r.localized_percent);
+      json.Add("localization_med_ms", Percentile(r.localization_ms, 0.5));
+      json.Add("comparisons_med", Percentile(r.comparisons, 0.5));
+      json.Add("solve_med_ms", Percentile(r.solve_ms, 0.5));
+      json.Add("solve_p99_ms", Percentile(r.solve_ms, 0.99));
+      json.Add("vio_update_med_ms", r.stats.vio_update_ms_median());
+      json.Add("vio_update_p99_ms", r.stats.vio_update_ms_p99());
+      const CalibrationSummary calibration = SummarizeCalibration(r.fused_calibration);
+      json.Add("within_horizontal68_pct", calibration.poses ? calibration.within_horizontal_pct : NAN);
+      json.Add("within_heading68_pct", calibration.poses ? calibration.within_heading_pct : NAN);
+      json.Add("nees_mean", calibration.poses ? calibration.nees_mean : NAN);
+      json.Add("gate_distance_med", r.gate_distances.empty() ? NAN : Percentile(r.gate_distances, 0.5));
+    }
+    json.Write(flags.GetString("json"));
+    std::printf("wrote %s\n", flags.GetString("json").c_str());
   }
   if (!flags.GetString("calibration-plot").empty()) {
     std::vector<std::pair<std::string, std::vector<CalibrationSample>>> sets;
