@@ -123,7 +123,7 @@ TEST(ActiveSearchRulesTest, RatioTestRejectsAmbiguousMatch) {
     MatchingStats stats;
     EXPECT_TRUE(MatchExhaustive(map, prepared, MatchingOptions(), &stats).empty());
     EXPECT_EQ(stats.rejected_by_ratio, 1u);
-    ActiveSearchMatcher matcher(map, index, prepared, {0}, ActiveSearchOptions());
+    ActiveSearchMatcher matcher(map, index, prepared, {0}, MatchingOptions(), ActiveSearchOptions());
     std::vector<Match2D3D> matches;
     matcher.NextBatch(10, &matches);
     EXPECT_TRUE(matches.empty());
@@ -134,7 +134,7 @@ TEST(ActiveSearchRulesTest, RatioTestRejectsAmbiguousMatch) {
     const Map map = MapFromPoints({a, Pattern(64)}, 1);
     const MapIndex index = BuildMapIndex(map, 10, 1);
     const PreparedFrame prepared = PrepareFrame(map, query.rig, query.frame);
-    ActiveSearchMatcher matcher(map, index, prepared, {0}, ActiveSearchOptions());
+    ActiveSearchMatcher matcher(map, index, prepared, {0}, MatchingOptions(), ActiveSearchOptions());
     std::vector<Match2D3D> matches;
     matcher.NextBatch(10, &matches);
     ASSERT_EQ(matches.size(), 1u);
@@ -154,7 +154,7 @@ TEST(ActiveSearchRulesTest, BackMatchRejectsFeatureThatIsNotThePointsBest) {
   ASSERT_EQ(prepared.cameras[0].words[0], prepared.cameras[0].words[1]);
   ActiveSearchOptions options;
   options.back_matching = false;
-  ActiveSearchMatcher matcher(map, index, prepared, {0}, options);
+  ActiveSearchMatcher matcher(map, index, prepared, {0}, MatchingOptions(), options);
   std::vector<Match2D3D> matches;
   while (matcher.NextBatch(10, &matches)) {
   }
@@ -164,7 +164,7 @@ TEST(ActiveSearchRulesTest, BackMatchRejectsFeatureThatIsNotThePointsBest) {
   EXPECT_EQ(matcher.stats().rejected_by_back_match, 1u);
   // Without the bi-directional check the first feature would have taken the point.
   options.bidirectional = false;
-  ActiveSearchMatcher one_way(map, index, prepared, {0}, options);
+  ActiveSearchMatcher one_way(map, index, prepared, {0}, MatchingOptions(), options);
   std::vector<Match2D3D> one_way_matches;
   while (one_way.NextBatch(10, &one_way_matches)) {
   }
@@ -257,8 +257,9 @@ TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
       OneCameraCorrespondences(rng, kOneCameraPose, 120, [](int) { return false; });
   IterativeRansac::Covisibility no_covisibility;
   IterativeRansacOptions options;
-  options.max_angular_error = 0.01;
-  IterativeRansac ransac(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  RansacOptions ransac_options;
+  ransac_options.max_angular_error = 0.01;
+  IterativeRansac ransac(cams_from_rig, AcceptanceRule(), ransac_options, options, no_covisibility);
   size_t added = 0;
   for (; added < 90; added += 10) {
     ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
@@ -269,14 +270,14 @@ TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
   // ... and then the best of min_iterations_single_camera (20) samples, not the first.
   EXPECT_GE(ransac.iterations(), 20);
   // Below min_inliers (15) correspondences nothing could be accepted: no sampling at all.
-  IterativeRansac early(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  IterativeRansac early(cams_from_rig, AcceptanceRule(), ransac_options, options, no_covisibility);
   early.Add({correspondences.begin(), correspondences.begin() + 14});
   EXPECT_FALSE(early.Step());
   EXPECT_EQ(early.iterations(), 0);
   early.Add({correspondences.begin() + 14, correspondences.begin() + 15});
   early.Step();
   EXPECT_GT(early.iterations(), 0);
-  IterativeRansac few(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  IterativeRansac few(cams_from_rig, AcceptanceRule(), ransac_options, options, no_covisibility);
   few.Add({correspondences.begin(), correspondences.begin() + 30});
   EXPECT_FALSE(few.Step());
   EXPECT_TRUE(few.Finish());
@@ -301,12 +302,13 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
       });
   IterativeRansac::Covisibility no_covisibility;
   IterativeRansacOptions options;
-  options.max_angular_error = 0.01;
-  options.seed = 5;
+  RansacOptions ransac_options;
+  ransac_options.max_angular_error = 0.01;
+  ransac_options.seed = 5;
   // An unreachable rule: it never stops, so the hypothesis set can be inspected.
   AcceptanceRule never;
   never.min_inlier_ratio = 0.99;
-  IterativeRansac ransac(cams_from_rig, never, options, no_covisibility);
+  IterativeRansac ransac(cams_from_rig, never, ransac_options, options, no_covisibility);
   for (size_t begin = 0; begin < correspondences.size(); begin += 10) {
     ransac.Add({correspondences.begin() + begin, correspondences.begin() + begin + 10});
     EXPECT_FALSE(ransac.Step());
@@ -322,7 +324,7 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   std::vector<RigCorrespondence> two_cameras;
   for (const auto& corr : correspondences)
     if (corr.camera < 2) two_cameras.push_back(corr);
-  IterativeRansac half(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  IterativeRansac half(cams_from_rig, AcceptanceRule(), ransac_options, options, no_covisibility);
   half.Add(two_cameras);
   EXPECT_FALSE(half.Step());
   EXPECT_EQ(half.iterations(), 0);
@@ -331,7 +333,7 @@ TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   EXPECT_GT(half.iterations(), 0);
 
   // With the paper's rule it accepts as soon as enough correspondences have arrived.
-  IterativeRansac early(cams_from_rig, AcceptanceRule(), options, no_covisibility);
+  IterativeRansac early(cams_from_rig, AcceptanceRule(), ransac_options, options, no_covisibility);
   size_t used = 0;
   for (size_t begin = 0; begin < correspondences.size() && !early.accepted(); begin += 10) {
     early.Add({correspondences.begin() + begin, correspondences.begin() + begin + 10});
@@ -364,17 +366,18 @@ TEST(IterativeRansacTest, SamplesCovisiblePartnersOfTheFirstCorrespondence) {
   int guided = 0, uniform = 0;
   for (uint64_t seed = 1; seed <= 20; ++seed) {
     IterativeRansacOptions options;
-    options.max_angular_error = 0.01;
+    RansacOptions ransac_options;
+    ransac_options.max_angular_error = 0.01;
     options.iterations_per_batch = 15;
     options.min_iterations_single_camera = 0;  // accept at the first passing sample
-    options.seed = seed;
-    IterativeRansac with(cams_from_rig, AcceptanceRule(), options, covisible);
+    ransac_options.seed = seed;
+    IterativeRansac with(cams_from_rig, AcceptanceRule(), ransac_options, options, covisible);
     with.Add(correspondences);
     if (with.Step()) {
       ++guided;
       EXPECT_EQ(with.best().num_inliers, 20u);
     }
-    IterativeRansac without(cams_from_rig, AcceptanceRule(), options, IterativeRansac::Covisibility());
+    IterativeRansac without(cams_from_rig, AcceptanceRule(), ransac_options, options, IterativeRansac::Covisibility());
     without.Add(correspondences);
     uniform += without.Step();
   }
@@ -412,10 +415,11 @@ TEST(IterativeRansacTest, LocalOptimizationCarriesAOneCameraPoseToTheOtherCamera
     };
     for (bool lo : {true, false}) {
       IterativeRansacOptions options;
-      options.max_angular_error = 4.0 / 400;
-      options.seed = seed;
+      RansacOptions ransac_options;
+      ransac_options.max_angular_error = 4.0 / 400;
+      ransac_options.seed = seed;
       options.local_optimization = lo;
-      IterativeRansac ransac(cams_from_rig, AcceptanceRule(), options, same_camera);
+      IterativeRansac ransac(cams_from_rig, AcceptanceRule(), ransac_options, options, same_camera);
       ransac.Add(correspondences);
       const bool accepted = ransac.Step();
       (lo ? with_lo : without_lo) += accepted;

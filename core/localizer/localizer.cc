@@ -432,7 +432,8 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
              mode == LocalizationMode::kActiveSearchMono) {
     // Active Search per camera, each up to its own stop, then one RANSAC over all matches.
     for (uint32_t c : cameras) {
-      ActiveSearchMatcher matcher(map_, *index_, prepared, {c}, options_.active_search, filter);
+      ActiveSearchMatcher matcher(map_, *index_, prepared, {c}, options_.matching,
+                                  options_.active_search, filter);
       while (matcher.MatchesInCamera(c) < options_.active_search_max_matches &&
              matcher.NextBatch(options_.active_search_max_matches - matcher.MatchesInCamera(c),
                                &matches)) {
@@ -455,16 +456,17 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
     }
   } else {
     // rig: prioritized matching feeding iterative RANSAC, stopping at the first accepted pose.
-    ActiveSearchMatcher matcher(map_, *index_, prepared, cameras, options_.active_search, filter);
-    IterativeRansacOptions iterative = options_.iterative_ransac;
-    iterative.max_angular_error = max_angular_error;
-    iterative.seed = options_.ransac.seed;
+    ActiveSearchMatcher matcher(map_, *index_, prepared, cameras, options_.matching,
+                                options_.active_search, filter);
+    RansacOptions ransac_options = options_.ransac;
+    ransac_options.max_angular_error = max_angular_error;
     // Co-visibility of matches through their mapping images (owned by the pose thread).
     std::vector<uint32_t> match_points;
     auto covisible = [&](size_t a, size_t b) {
       return Covisible(map_, match_points[a], match_points[b]);
     };
-    IterativeRansac ransac(cams_from_rig, options_.acceptance, iterative, covisible);
+    IterativeRansac ransac(cams_from_rig, options_.acceptance, ransac_options, options_.iterative_ransac,
+                           covisible);
     double ransac_ms = 0;
     auto consume = [&](const std::vector<Match2D3D>& batch) {
       Timer step;

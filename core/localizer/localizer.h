@@ -47,10 +47,15 @@ using AcceptanceOptions = AcceptanceRule;
 
 struct LocalizerOptions {
   LocalizationMode mode = LocalizationMode::kRig;
-  MatchingOptions matching;        // exhaustive mode
+  // The 2D->3D matching of every mode (its ratio test); the exhaustive mode matches with it
+  // alone, the prioritized modes add Active Search's own options.
+  MatchingOptions matching;
   ActiveSearchOptions active_search;  // prioritized modes
+  // Both estimators' (the batch RANSAC of the exhaustive and Active Search modes, the iterative
+  // one of rig mode): the solver choice, the iteration cap, the seed. max_angular_error is not
+  // read: the threshold comes from max_reprojection_error_px and the rig's focal lengths.
   RansacOptions ransac;
-  IterativeRansacOptions iterative_ransac;
+  IterativeRansacOptions iterative_ransac;  // rig mode's own (hypotheses, batches, LO)
   AcceptanceOptions acceptance;
   // Threads assigning the frame's features to words (every mode; the words do not depend on it).
   int word_threads = 2;

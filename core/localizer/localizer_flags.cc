@@ -22,7 +22,6 @@ void AddLocalizerFlags(Flags* flags) {
 void ApplyLocalizerFlags(const Flags& flags, LocalizerOptions* options) {
   options->max_reprojection_error_px = flags.GetDouble("inlier-threshold-px");
   options->matching.ratio_2d3d = flags.GetDouble("ratio");
-  options->active_search.ratio_2d3d = flags.GetDouble("ratio");
   options->camera_check.enabled = flags.GetBool("camera-check");
   options->guided_refinement = flags.GetBool("guided-refinement");
   options->calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");

@@ -38,10 +38,6 @@ int SelectNextCamera(const std::vector<double>& next_costs, const std::vector<si
 }
 
 bool ActiveSearchOptions::IsValid(std::string* error) const {
-  if (!(ratio_2d3d > 0 && ratio_2d3d <= 1)) {
-    *error = "ratio_2d3d = " + std::to_string(ratio_2d3d) + ". Violated constraint: 0 < r <= 1";
-    return false;
-  }
   if (!(ratio_3d2d > 0 && ratio_3d2d <= 1)) {
     *error = "ratio_3d2d = " + std::to_string(ratio_3d2d) + ". Violated constraint: 0 < r <= 1";
     return false;
@@ -56,11 +52,13 @@ bool ActiveSearchOptions::IsValid(std::string* error) const {
 
 ActiveSearchMatcher::ActiveSearchMatcher(const Map& map, const MapIndex& index,
                                          const PreparedFrame& frame, std::vector<uint32_t> cameras,
+                                         const MatchingOptions& matching,
                                          const ActiveSearchOptions& options,
                                          const CandidateFilter* filter)
     : map_(map),
       index_(index),
       frame_(frame),
+      ratio_2d3d_(matching.ratio_2d3d),
       options_(options),
       filter_(filter),
       cameras_(std::move(cameras)),
@@ -190,7 +188,7 @@ void ActiveSearchMatcher::TryFeature(uint32_t camera, uint32_t feature,
   // (a tight prior, e.g. predicted by the fusion, leaves many words with one candidate).
   const bool lone = !std::isfinite(nearest.second);
   if (lone && !(filter_ && options_.bidirectional)) return;
-  const float ratio2 = static_cast<float>(options_.ratio_2d3d * options_.ratio_2d3d);
+  const float ratio2 = static_cast<float>(ratio_2d3d_ * ratio_2d3d_);
   if (!lone && !(nearest.best < ratio2 * nearest.second)) {
     ++stats_.rejected_by_ratio;
     return;

@@ -22,8 +22,9 @@
 
 namespace rigloc {
 
+// Active Search's own; its 2D->3D ratio test is MatchingOptions' (exhaustive_matcher.h), the
+// same for every mode.
 struct ActiveSearchOptions {
-  double ratio_2d3d = 0.7;
   double ratio_3d2d = 0.6;
   bool bidirectional = true;   // check each 2D->3D match backwards
   bool back_matching = true;   // match co-visible neighbours 3D->2D
@@ -44,8 +45,8 @@ class ActiveSearchMatcher {
  public:
   // `cameras`: the cameras of the frame to match (all for the rig, one for the monocular mode).
   ActiveSearchMatcher(const Map& map, const MapIndex& index, const PreparedFrame& frame,
-                      std::vector<uint32_t> cameras, const ActiveSearchOptions& options,
-                      const CandidateFilter* filter = nullptr);
+                      std::vector<uint32_t> cameras, const MatchingOptions& matching,
+                      const ActiveSearchOptions& options, const CandidateFilter* filter = nullptr);
 
   // Appends up to `max_new` new matches (2D->3D and back-matched). Returns false once every
   // feature has been tried and nothing was added.
@@ -83,6 +84,7 @@ class ActiveSearchMatcher {
   const Map& map_;
   const MapIndex& index_;
   const PreparedFrame& frame_;
+  double ratio_2d3d_;
   ActiveSearchOptions options_;
   const CandidateFilter* filter_;
   std::vector<uint32_t> cameras_;

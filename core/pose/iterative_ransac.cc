@@ -41,12 +41,14 @@ std::string AcceptanceRule::Check(size_t num_inliers, size_t num_correspondences
 }
 
 IterativeRansac::IterativeRansac(std::vector<Rigid3d> cams_from_rig, AcceptanceRule rule,
-                                 IterativeRansacOptions options, Covisibility covisible)
+                                 RansacOptions ransac, IterativeRansacOptions options,
+                                 Covisibility covisible)
     : cams_from_rig_(std::move(cams_from_rig)),
       rule_(rule),
+      ransac_(ransac),
       options_(options),
       covisible_(std::move(covisible)),
-      rng_(options.seed) {}
+      rng_(ransac.seed) {}
 
 void IterativeRansac::Add(const std::vector<RigCorrespondence>& batch) {
   recent_begin_ = correspondences_.size();
@@ -70,7 +72,7 @@ Hypothesis IterativeRansac::Score(const Rigid3d& rig_from_world, size_t needed) 
   hypothesis.rig_from_world = rig_from_world;
   std::vector<size_t> camera_inliers;
   hypothesis.num_inliers = CountInliersPerCamera(cams_from_rig_, correspondences_, rig_from_world,
-                                                 options_.max_angular_error, &camera_inliers,
+                                                 ransac_.max_angular_error, &camera_inliers,
                                                  nullptr, needed);
   for (size_t count : camera_inliers)
     hypothesis.cameras_with_inliers += count >= rule_.min_inliers_per_camera;
@@ -117,10 +119,10 @@ bool IterativeRansac::OptimizeBest() {
     return false;
   ++local_optimizations_;
   CountInliersPerCamera(cams_from_rig_, correspondences_, best.rig_from_world,
-                        options_.max_angular_error, nullptr, &mask_scratch_);
+                        ransac_.max_angular_error, nullptr, &mask_scratch_);
   Hypothesis refined =
       Score(RefineRigPose(cams_from_rig_, correspondences_, mask_scratch_, best.rig_from_world,
-                          options_.max_angular_error));
+                          ransac_.max_angular_error));
   if (refined.num_inliers >= best.num_inliers) {
     ++local_improvements_;
     refined.optimized_at = refined.num_inliers;
@@ -159,7 +161,7 @@ bool IterativeRansac::Step() {
   if (EarlyAcceptanceAllowed() && CheckBestOptimizing()) return true;
   const size_t n = correspondences_.size();
   if (!AcceptancePossible()) return false;
-  for (int k = 0; k < options_.iterations_per_batch && iterations_ < options_.max_iterations; ++k) {
+  for (int k = 0; k < options_.iterations_per_batch && iterations_ < ransac_.max_iterations; ++k) {
     ++iterations_;
     // First: a recent correspondence not yet sampled often enough, else any.
     size_t first = n;
@@ -185,7 +187,7 @@ bool IterativeRansac::Step() {
     const RigCorrespondence* sample[3] = {&correspondences_[first], &correspondences_[second],
                                           &correspondences_[third]};
     for (const Rigid3d& candidate :
-         SolveMinimal(cams_from_rig_, sample, options_.central_for_one_camera_samples))
+         SolveMinimal(cams_from_rig_, sample, ransac_.central_for_one_camera_samples))
       Consider(candidate);
     // Stop at the first hypothesis that passes, not at the end of the batch's iterations.
     if (EarlyAcceptanceAllowed() && !hypotheses_.empty() &&
@@ -230,10 +232,8 @@ bool IterativeRansac::PickCovisible(size_t first, size_t* second, size_t* third)
 bool IterativeRansac::Finish() {
   if (accepted_) return true;
   if (correspondences_.size() >= 3) {
-    RansacOptions ransac;
-    ransac.max_angular_error = options_.max_angular_error;
-    ransac.central_for_one_camera_samples = options_.central_for_one_camera_samples;
-    ransac.seed = options_.seed + 7;
+    RansacOptions ransac = ransac_;
+    ransac.seed = ransac_.seed + 7;
     const RansacResult result = EstimateRigPoseRansac(cams_from_rig_, correspondences_, ransac);
     iterations_ += result.iterations;
     if (result.success) Consider(result.rig_from_world);

@@ -37,10 +37,8 @@ struct IterativeRansacOptions {
   size_t num_hypotheses = 5;
   int iterations_per_batch = 20;
   int samples_per_recent = 3;
-  int max_iterations = 5000;
-  double max_angular_error = 0.01;
-  bool central_for_one_camera_samples = true;
-  uint64_t seed = 1;
+  // The inlier threshold, the solver choice, the iteration cap and the seed are the batch
+  // RANSAC's (RansacOptions, passed beside these): one place for both estimators.
   // With a single camera the paper's camera rule says nothing, and a repeated structure can give
   // a consistent wrong cluster of the first few dozen matches (entry-P10: 70 of 73 matches 22 m
   // off). Early acceptance (Step) then waits for Active Search's own stop, this many matches;
@@ -77,7 +75,7 @@ class IterativeRansac {
   // May be empty: the second and third correspondences of a sample are then drawn uniformly.
   using Covisibility = std::function<bool(size_t a, size_t b)>;
 
-  IterativeRansac(std::vector<Rigid3d> cams_from_rig, AcceptanceRule rule,
+  IterativeRansac(std::vector<Rigid3d> cams_from_rig, AcceptanceRule rule, RansacOptions ransac,
                   IterativeRansacOptions options, Covisibility covisible);
 
   // Adds correspondences; the next Step() samples from them first.
@@ -126,6 +124,7 @@ class IterativeRansac {
 
   std::vector<Rigid3d> cams_from_rig_;
   AcceptanceRule rule_;
+  RansacOptions ransac_;
   IterativeRansacOptions options_;
   Covisibility covisible_;
   std::vector<RigCorrespondence> correspondences_;
