@@ -3,15 +3,10 @@
 #include <algorithm>
 #include <limits>
 
-#include <atomic>
-#include <chrono>
 #include <cmath>
 #include <sstream>
-#include <condition_variable>
-#include <deque>
-#include <mutex>
-#include <thread>
 
+#include "core/localizer/strategies.h"
 #include "core/util/error.h"
 #include "core/util/timer.h"
 
@@ -148,18 +143,6 @@ double AngularThreshold(const RigCalibration& rig, const std::vector<uint32_t>& 
   return std::min(std::atan(pixels / (focal_sum / cameras.size())), M_PI / 18 * 0.999);
 }
 
-// Correspondences for `matches` in a rig restricted to `cameras` (camera indices remapped).
-std::vector<RigCorrespondence> ToCorrespondences(const Map& map, const PreparedFrame& prepared,
-                                                 const std::vector<Match2D3D>& matches,
-                                                 const std::vector<int>& camera_slot) {
-  std::vector<RigCorrespondence> correspondences(matches.size());
-  for (size_t i = 0; i < matches.size(); ++i) {
-    correspondences[i].camera = static_cast<uint32_t>(camera_slot[matches[i].camera]);
-    correspondences[i].ray_in_cam = prepared.cameras[matches[i].camera].rays_in_cam[matches[i].feature];
-    correspondences[i].point_in_world = map.points_in_world[matches[i].point];
-  }
-  return correspondences;
-}
 
 }  // namespace
 
@@ -354,9 +337,17 @@ bool Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& pre
 LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame& frame,
                                        LocalizationMode mode, const PosePrior* prior,
                                        const std::function<bool()>* cancelled) const {
+  const Timer total;
+  const PreparedFrame prepared = PrepareFrame(map_, rig, frame, options_.word_threads);
+  return LocalizePrepared(rig, prepared, mode, prior, cancelled, total);
+}
+
+LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const PreparedFrame& prepared,
+                                               LocalizationMode mode, const PosePrior* prior,
+                                               const std::function<bool()>* cancelled,
+                                               const Timer& total) const {
   LocalizationResult result;
-  auto& stats = result.stats;
-  Timer total;
+  LocalizationStats& stats = result.stats;
   const auto is_cancelled = [&] { return cancelled && (*cancelled)(); };
   const auto stop = [&](const char* where) {
     result.status = LocalizationStatus::kNoPose;
@@ -364,235 +355,48 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
     result.stats.time_total_ms = total.ElapsedMs();
     return result;
   };
-  const PreparedFrame prepared = PrepareFrame(map_, rig, frame, options_.word_threads);
   stats.time_rays_ms = prepared.time_rays_ms;
   stats.time_words_ms = prepared.time_words_ms;
   stats.num_features = prepared.num_features();
   if (is_cancelled()) return stop("after the word assignment");
 
-  std::vector<uint32_t> cameras;
-  if (mode == LocalizationMode::kActiveSearchMono) {
-    RIGLOC_CHECK_INPUT(options_.mono_camera < rig.cameras.size(), "mono_camera ",
-                       options_.mono_camera, " is not a camera of the rig");
-    cameras.push_back(options_.mono_camera);
-  } else {
-    for (uint32_t c = 0; c < rig.cameras.size(); ++c) cameras.push_back(c);
-  }
-  const double max_angular_error =
-      AngularThreshold(rig, cameras, options_.max_reprojection_error_px);
-  std::vector<Rigid3d> cams_from_rig;
-  std::vector<int> camera_slot(rig.cameras.size(), -1);
-  for (size_t k = 0; k < cameras.size(); ++k) {
-    camera_slot[cameras[k]] = static_cast<int>(k);
-    cams_from_rig.push_back(rig.cameras[cameras[k]].cam_from_rig);
-  }
-
+  StrategyInput input = StrategyInputFor(rig, prepared, mode);
+  input.cancelled = is_cancelled;
   // Candidate filtering with the pose prior, before any descriptor comparison.
   std::unique_ptr<PriorFilter> prior_filter;
-  CandidateFilter filter_function;
-  const CandidateFilter* filter = nullptr;
+  const CandidateFilter filter = [&](uint32_t camera, uint32_t feature, uint32_t point) {
+    return prior_filter->AllowsFeature(camera, feature, point);
+  };
   if (prior) {
+    const Timer prior_timer;
     PriorFilterOptions prior_options;
     prior_options.max_range = options_.prior_max_range;
-    prior_options.alpha = max_angular_error;
-    Timer prior_timer;
+    prior_options.alpha = input.max_angular_error;
     prior_filter = std::make_unique<PriorFilter>(map_, grid_, rig, *prior, prior_options);
     for (uint32_t c = 0; c < prepared.cameras.size(); ++c)
       prior_filter->SetRays(c, prepared.cameras[c].rays_in_cam);
     stats.prior_candidates = prior_filter->num_candidates();
     stats.time_prior_ms = prior_timer.ElapsedMs();
-    filter_function = [&](uint32_t camera, uint32_t feature, uint32_t point) {
-      return prior_filter->AllowsFeature(camera, feature, point);
-    };
-    filter = &filter_function;
+    input.filter = &filter;
   }
 
-  std::vector<Match2D3D> matches;
-  bool have_pose = false;
-  Rigid3d rig_from_world;
-  Timer timer;
-  if (mode == LocalizationMode::kExhaustive) {
-    MatchingStats matching_stats;
-    matches = MatchExhaustive(map_, prepared, options_.matching, &matching_stats, filter);
-    stats.time_matching_ms = timer.ElapsedMs();
-    stats.descriptor_comparisons = matching_stats.descriptor_comparisons;
-    stats.features_matched = matching_stats.features;
-    if (matches.size() >= options_.acceptance.min_inliers) {
-      RansacOptions ransac = options_.ransac;
-      ransac.max_angular_error = max_angular_error;
-      timer.Restart();
-      const RansacResult ransac_result = EstimateRigPoseRansac(
-          cams_from_rig, ToCorrespondences(map_, prepared, matches, camera_slot), ransac);
-      stats.time_ransac_ms = timer.ElapsedMs();
-      stats.ransac_iterations = ransac_result.iterations;
-      have_pose = ransac_result.success;
-      rig_from_world = ransac_result.rig_from_world;
-    }
-  } else if (mode == LocalizationMode::kActiveSearchGC ||
-             mode == LocalizationMode::kActiveSearchMono) {
-    // Active Search per camera, each up to its own stop, then one RANSAC over all matches.
-    for (uint32_t c : cameras) {
-      ActiveSearchMatcher matcher(map_, *index_, prepared, {c}, options_.matching,
-                                  options_.active_search, filter);
-      while (matcher.MatchesInCamera(c) < options_.active_search_max_matches &&
-             matcher.NextBatch(options_.active_search_max_matches - matcher.MatchesInCamera(c),
-                               &matches)) {
-      }
-      stats.descriptor_comparisons += matcher.stats().descriptor_comparisons;
-      stats.features_matched += matcher.stats().features;
-      stats.back_matches += matcher.stats().back_matches;
-    }
-    stats.time_matching_ms = timer.ElapsedMs();
-    if (matches.size() >= options_.acceptance.min_inliers) {
-      RansacOptions ransac = options_.ransac;
-      ransac.max_angular_error = max_angular_error;
-      timer.Restart();
-      const RansacResult ransac_result = EstimateRigPoseRansac(
-          cams_from_rig, ToCorrespondences(map_, prepared, matches, camera_slot), ransac);
-      stats.time_ransac_ms = timer.ElapsedMs();
-      stats.ransac_iterations = ransac_result.iterations;
-      have_pose = ransac_result.success;
-      rig_from_world = ransac_result.rig_from_world;
-    }
-  } else {
-    // rig: prioritized matching feeding iterative RANSAC, stopping at the first accepted pose.
-    ActiveSearchMatcher matcher(map_, *index_, prepared, cameras, options_.matching,
-                                options_.active_search, filter);
-    RansacOptions ransac_options = options_.ransac;
-    ransac_options.max_angular_error = max_angular_error;
-    // Co-visibility of matches through their mapping images (owned by the pose thread).
-    std::vector<uint32_t> match_points;
-    auto covisible = [&](size_t a, size_t b) {
-      return Covisible(map_, match_points[a], match_points[b]);
-    };
-    IterativeRansac ransac(cams_from_rig, options_.acceptance, ransac_options, options_.iterative_ransac,
-                           covisible);
-    double ransac_ms = 0;
-    auto consume = [&](const std::vector<Match2D3D>& batch) {
-      Timer step;
-      std::vector<RigCorrespondence> correspondences =
-          ToCorrespondences(map_, prepared, batch, camera_slot);
-      for (const auto& match : batch) match_points.push_back(match.point);
-      ransac.Add(correspondences);
-      const bool accepted = ransac.Step();
-      ransac_ms += step.ElapsedMs();
-      return accepted;
-    };
-    if (options_.parallel) {
-      std::mutex mutex;
-      std::condition_variable ready;
-      std::deque<std::vector<Match2D3D>> queue;
-      std::atomic<bool> done{false};  // set under the lock, read by the spin without it
-      // A mirror of queue.size() for waiting without the lock: each side spins briefly
-      // before it sleeps, as a batch takes ~10-20 us to make or to consume and a wake-up from a
-      // condition variable costs about as much here (with a sleep at every hand-off the two
-      // threads were slower than one).
-      std::atomic<size_t> queued{0};
-      std::atomic<bool> accepted{false};
-      std::condition_variable drained;
-      auto spin_until = [](const auto& condition) {
-        const auto deadline = std::chrono::steady_clock::now() + std::chrono::microseconds(100);
-        while (!condition()) {
-          if (std::chrono::steady_clock::now() > deadline) return;
-          std::this_thread::yield();
-        }
-      };
-      std::thread pose_thread([&] {
-        while (true) {
-          std::vector<Match2D3D> batch;
-          spin_until([&] { return queued > 0 || done; });
-          {
-            std::unique_lock<std::mutex> lock(mutex);
-            ready.wait(lock, [&] { return done || !queue.empty(); });
-            if (queue.empty()) return;
-            // Merge everything waiting: the estimator catches up with the matcher.
-            batch = std::move(queue.front());
-            queue.pop_front();
-            while (!queue.empty()) {
-              batch.insert(batch.end(), queue.front().begin(), queue.front().end());
-              queue.pop_front();
-            }
-            queued = 0;
-          }
-          drained.notify_one();
-          if (consume(batch)) {
-            accepted = true;
-            drained.notify_one();
-            return;
-          }
-        }
-      });
-      std::vector<Match2D3D> batch;
-      while (!accepted) {
-        batch.clear();
-        if (!matcher.NextBatch(options_.batch_size, &batch)) break;
-        matches.insert(matches.end(), batch.begin(), batch.end());
-        {
-          std::lock_guard<std::mutex> lock(mutex);
-          queue.push_back(batch);
-          queued = queue.size();
-        }
-        ready.notify_one();
-        // Back-pressure: matching stays at most two batches ahead of pose estimation, so it
-        // does not run far past the point where a pose gets accepted.
-        spin_until([&] { return queued < 2 || accepted; });
-        std::unique_lock<std::mutex> lock(mutex);
-        drained.wait_for(lock, std::chrono::milliseconds(20),
-                         [&] { return queue.size() < 2 || accepted; });
-      }
-      {
-        std::lock_guard<std::mutex> lock(mutex);
-        done = true;
-      }
-      ready.notify_one();
-      pose_thread.join();
-      // Matches the estimator had not seen when it accepted are kept for refinement and stats.
-    } else {
-      std::vector<Match2D3D> batch;
-      while (true) {
-        batch.clear();
-        if (is_cancelled()) return stop("while matching");
-        if (!matcher.NextBatch(options_.batch_size, &batch)) break;
-        matches.insert(matches.end(), batch.begin(), batch.end());
-        if (consume(batch)) break;
-      }
-    }
-    stats.time_matching_ms = timer.ElapsedMs() - (options_.parallel ? 0 : ransac_ms);
-    stats.descriptor_comparisons = matcher.stats().descriptor_comparisons;
-    stats.features_matched = matcher.stats().features;
-    stats.back_matches = matcher.stats().back_matches;
-    Timer finish;
-    if (ransac.accepted()) {
-      // Matching stops at the accepted pose: matches made after the estimator's last batch are
-      // dropped, so refinement and the acceptance check see what the estimator accepted.
-      matches.resize(ransac.correspondences().size());
-    } else {
-      // Features used up (or the estimator never caught up): a final RANSAC decides.
-      if (ransac.correspondences().size() < matches.size()) {
-        std::vector<Match2D3D> unseen(matches.begin() + ransac.correspondences().size(), matches.end());
-        ransac.Add(ToCorrespondences(map_, prepared, unseen, camera_slot));
-      }
-      ransac.Finish();
-      if (!ransac.accepted() && !ransac.rejection().empty()) result.reason = ransac.rejection();
-    }
-    stats.time_ransac_ms = ransac_ms + finish.ElapsedMs();
-    stats.ransac_iterations = ransac.iterations();
-    have_pose = ransac.has_hypothesis();
-    if (have_pose) rig_from_world = ransac.best().rig_from_world;
-    if (ransac.accepted()) result.reason = "accepted after " + std::to_string(matches.size()) + " matches";
-  }
+  // Match and estimate (the mode's strategy), then decide (refinement, acceptance, cameras).
+  const StrategyOutput estimate = MakeStrategy(mode, map_, *index_, options_)->MatchAndEstimate(input, &stats);
+  if (estimate.cancelled) return stop("while matching");
+  result.reason = estimate.reason;
   if (is_cancelled()) return stop("before the refinement");
-  result = Finish(rig, prepared, matches, cameras, have_pose, rig_from_world, max_angular_error,
-                  std::move(result));
+  result = Finish(rig, prepared, estimate.matches, input.cameras, estimate.have_pose,
+                  estimate.rig_from_world, input.max_angular_error, std::move(result));
+
   if (options_.guided_refinement && result.success() && !is_cancelled()) {
     LocalizationResult plain = result;
-    if (!RefineGuided(rig, prepared, cameras, max_angular_error, &result)) {
+    if (!RefineGuided(rig, prepared, input.cameras, input.max_angular_error, &result)) {
       if (mode != LocalizationMode::kExhaustive) {
-        // An early pose failed verification: decide on every feature instead.
+        // An early pose failed verification: decide on every feature instead (the same
+        // prepared frame; its time counts once, from the start of this localization).
         LocalizationResult retry =
-            Localize(rig, frame, LocalizationMode::kExhaustive, prior, cancelled);
+            LocalizePrepared(rig, prepared, LocalizationMode::kExhaustive, prior, cancelled, total);
         retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
-        retry.stats.time_total_ms += total.ElapsedMs();
         return retry;
       }
       // Decided on every feature: the plain pose stands, without the guided refinement.
@@ -604,19 +408,38 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
       result = std::move(plain);
     }
   }
-  if (prior && result.success()) {
-    // A pose outside the prior's bounds contradicts the prior: report it, do not accept it.
-    const double offset =
-        (result.world_from_rig().translation - prior->position_in_world).head<2>().norm();
-    if (offset > prior->position_uncertainty) {
-      result.status = LocalizationStatus::kRejected;
-      result.reason = "pose is " + std::to_string(offset) +
-                      " m from the prior, beyond its position uncertainty of " +
-                      std::to_string(prior->position_uncertainty) + " m";
-    }
-  }
-  stats.time_total_ms = total.ElapsedMs();
+  if (prior && result.success()) RejectOutsidePrior(*prior, &result);
+  result.stats.time_total_ms = total.ElapsedMs();
   return result;
+}
+
+StrategyInput Localizer::StrategyInputFor(const RigCalibration& rig, const PreparedFrame& prepared,
+                                          LocalizationMode mode) const {
+  StrategyInput input;
+  input.prepared = &prepared;
+  if (mode == LocalizationMode::kActiveSearchMono) {
+    RIGLOC_CHECK_INPUT(options_.mono_camera < rig.cameras.size(), "mono_camera ",
+                       options_.mono_camera, " is not a camera of the rig");
+    input.cameras.push_back(options_.mono_camera);
+  } else {
+    for (uint32_t c = 0; c < rig.cameras.size(); ++c) input.cameras.push_back(c);
+  }
+  input.max_angular_error = AngularThreshold(rig, input.cameras, options_.max_reprojection_error_px);
+  input.camera_slot.assign(rig.cameras.size(), -1);
+  for (size_t k = 0; k < input.cameras.size(); ++k) {
+    input.camera_slot[input.cameras[k]] = static_cast<int>(k);
+    input.cams_from_rig.push_back(rig.cameras[input.cameras[k]].cam_from_rig);
+  }
+  return input;
+}
+
+void RejectOutsidePrior(const PosePrior& prior, LocalizationResult* result) {
+  // A pose outside the prior's bounds contradicts the prior: report it, do not accept it.
+  const double offset = (result->world_from_rig().translation - prior.position_in_world).head<2>().norm();
+  if (offset <= prior.position_uncertainty) return;
+  result->status = LocalizationStatus::kRejected;
+  result->reason = "pose is " + std::to_string(offset) + " m from the prior, beyond its position uncertainty of " +
+                   std::to_string(prior.position_uncertainty) + " m";
 }
 
 // Two pinhole cameras back to back, each with up to 300 features: the vocabulary's centroids
