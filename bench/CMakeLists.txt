@@ -9,7 +9,7 @@ target_link_libraries(rigloc-bench PRIVATE rigloc_bench_workloads rigloc::locali
 
 # Sessions and fusion: ATE/RPE, window optimization and VIO update times, one table.
 add_executable(rigloc-fusion-bench fusion_bench.cc)
-target_link_libraries(rigloc-fusion-bench PRIVATE rigloc_bench_workloads rigloc::service)
+target_link_libraries(rigloc-fusion-bench PRIVATE rigloc_bench_workloads rigloc::service rigloc::eval)
 
 # Kernels (Google Benchmark): word assignment, PQ scans, minimal solvers.
 add_executable(rigloc-kernels kernels_benchmark.cc)

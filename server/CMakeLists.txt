@@ -9,7 +9,7 @@ add_library(rigloc_service localization_service.cc session.cc session_registry.c
 add_library(rigloc::service ALIAS rigloc_service)
 target_include_directories(rigloc_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rigloc_service PUBLIC rigloc::api rigloc::localizer rigloc::fusion rigloc::map
-                      rigloc::eval rigloc::credentials prometheus-cpp::core prometheus-cpp::pull)
+                      rigloc::credentials prometheus-cpp::core prometheus-cpp::pull)
 
 add_executable(rigloc-server main.cc)
 target_link_libraries(rigloc-server PRIVATE rigloc::service gRPC::grpc++_reflection)

@@ -7,7 +7,7 @@
 #include <cmath>
 #include <sstream>
 
-#include "core/eval/evaluation.h"
+#include "core/util/statistics.h"
 #include "core/map/map_file.h"
 #include "core/util/strings.h"
 #include "core/util/timer.h"

@@ -5,7 +5,7 @@
 #include <cmath>
 #include <sstream>
 
-#include "core/eval/evaluation.h"
+#include "core/util/statistics.h"
 #include "core/util/timer.h"
 #include "proto/convert.h"
 #include "server/api_conversion.h"

@@ -6,6 +6,7 @@
 
 #include "core/eval/trajectory.h"
 #include "core/fusion/pose_fusion.h"
+#include "core/fusion/ray_residual.h"
 #include "core/fusion/vio_buffer.h"
 #include "core/pose/pose_uncertainty.h"
 #include "tests/test_support.h"
@@ -103,6 +104,104 @@ std::vector<RayObservation> Observations(const RigCalibration& rig, const Rigid3
 
 double HorizontalError(const Rigid3d& a, const Rigid3d& b) {
   return (a.translation - b.translation).head<2>().norm();
+}
+
+Eigen::Quaterniond RandomRotation(std::mt19937_64& rng) {
+  std::normal_distribution<double> n(0, 1);
+  return Eigen::Quaterniond(n(rng), n(rng), n(rng), n(rng)).normalized();
+}
+
+// The hand-derived ray cost equals the autodiff one, value and Jacobians, also at quaternions
+// off the unit sphere (Ceres evaluates the ambient 4-D Jacobian) and for rays behind the camera.
+TEST(RayCostTest, MatchesAutoDiff) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n(0, 1);
+  double max_difference = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const Rigid3d cam_from_rig(RandomRotation(rng), Eigen::Vector3d(n(rng), n(rng), n(rng)));
+    const Eigen::Vector3d ray = Eigen::Vector3d(n(rng), n(rng), n(rng)).normalized();
+    const Eigen::Vector3d point = 10 * Eigen::Vector3d(n(rng), n(rng), n(rng));
+    const double weight = 0.5 + std::abs(n(rng));
+    std::unique_ptr<ceres::CostFunction> analytic(RayResidual::Create(cam_from_rig, ray, point, weight));
+    std::unique_ptr<ceres::CostFunction> autodiff(RayResidual::CreateAutoDiff(cam_from_rig, ray, point, weight));
+    // (x, y, z, w), scaled off the unit sphere by up to +-20 %.
+    Eigen::Vector4d q = RandomRotation(rng).coeffs() * (1 + 0.2 * std::tanh(n(rng)));
+    Eigen::Vector3d t(n(rng), n(rng), n(rng));
+    const double* parameters[2] = {q.data(), t.data()};
+    double r_a[3], r_b[3], jq_a[12], jq_b[12], jt_a[9], jt_b[9];
+    double* j_a[2] = {jq_a, jt_a};
+    double* j_b[2] = {jq_b, jt_b};
+    ASSERT_TRUE(analytic->Evaluate(parameters, r_a, j_a));
+    ASSERT_TRUE(autodiff->Evaluate(parameters, r_b, j_b));
+    for (int k = 0; k < 3; ++k) max_difference = std::max(max_difference, std::abs(r_a[k] - r_b[k]));
+    for (int k = 0; k < 12; ++k) max_difference = std::max(max_difference, std::abs(jq_a[k] - jq_b[k]));
+    for (int k = 0; k < 9; ++k) max_difference = std::max(max_difference, std::abs(jt_a[k] - jt_b[k]));
+    // Residuals alone (no Jacobians requested) agree too.
+    ASSERT_TRUE(analytic->Evaluate(parameters, r_a, nullptr));
+    for (int k = 0; k < 3; ++k) max_difference = std::max(max_difference, std::abs(r_a[k] - r_b[k]));
+  }
+  EXPECT_LT(max_difference, 1e-9);
+}
+
+// One RobustRaysCost block has the cost and the gradient of one RayCost block per ray under
+// ceres::CauchyLoss (the sliding window's two forms), with residuals small and large against
+// the loss scale (the series near 0 and the closed form), and a Jacobian that matches numeric
+// differentiation of its own residuals.
+TEST(RayCostTest, OneRobustBlockEqualsPerRayBlocksUnderCauchy) {
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> n(0, 1);
+  const double loss_scale = 1.0;
+  for (int trial = 0; trial < 20; ++trial) {
+    std::vector<RayResidual> rays;
+    for (int i = 0; i < 30; ++i) {
+      const Rigid3d cam_from_rig(RandomRotation(rng), Eigen::Vector3d(n(rng), n(rng), n(rng)));
+      const Eigen::Vector3d point = 10 * Eigen::Vector3d(n(rng), n(rng), n(rng));
+      // Weights from 1 to 1000: whitened residuals from ~1e-3 to ~1e3 times the loss scale.
+      rays.emplace_back(cam_from_rig, Eigen::Vector3d(n(rng), n(rng), n(rng)).normalized(), point,
+                        std::pow(10.0, 3 * std::abs(std::tanh(n(rng)))));
+    }
+    Eigen::Vector4d q = RandomRotation(rng).coeffs();
+    Eigen::Vector3d t(n(rng), n(rng), n(rng));
+    ceres::Problem per_ray, one_block;
+    for (const RayResidual& ray : rays)
+      per_ray.AddResidualBlock(new RayCost(ray), new ceres::CauchyLoss(loss_scale), q.data(), t.data());
+    one_block.AddResidualBlock(new RobustRaysCost(rays, loss_scale), nullptr, q.data(), t.data());
+    double cost_a, cost_b;
+    std::vector<double> gradient_a, gradient_b;
+    per_ray.Evaluate(ceres::Problem::EvaluateOptions(), &cost_a, nullptr, &gradient_a, nullptr);
+    one_block.Evaluate(ceres::Problem::EvaluateOptions(), &cost_b, nullptr, &gradient_b, nullptr);
+    EXPECT_NEAR(cost_a, cost_b, 1e-9 * std::max(1.0, cost_a));
+    ASSERT_EQ(gradient_a.size(), gradient_b.size());
+    for (size_t k = 0; k < gradient_a.size(); ++k)
+      EXPECT_NEAR(gradient_a[k], gradient_b[k], 1e-7 * std::max(1.0, std::abs(gradient_a[k])));
+    // The block's Jacobian against central differences of its residuals.
+    const RobustRaysCost cost(rays, loss_scale);
+    const size_t m = 3 * rays.size();
+    std::vector<double> residuals(m), jq(m * 4), jt(m * 3), plus(m), minus(m);
+    const double* parameters[2] = {q.data(), t.data()};
+    double* jacobians[2] = {jq.data(), jt.data()};
+    ASSERT_TRUE(cost.Evaluate(parameters, residuals.data(), jacobians));
+    double worst = 0;
+    for (int block = 0; block < 2; ++block)
+      for (int c = 0; c < (block == 0 ? 4 : 3); ++c) {
+        Eigen::Vector4d qp = q, qm = q;
+        Eigen::Vector3d tp = t, tm = t;
+        const double h = 1e-7;
+        if (block == 0) qp[c] += h, qm[c] -= h;
+        else tp[c] += h, tm[c] -= h;
+        const double* p_plus[2] = {qp.data(), tp.data()};
+        const double* p_minus[2] = {qm.data(), tm.data()};
+        ASSERT_TRUE(cost.Evaluate(p_plus, plus.data(), nullptr));
+        ASSERT_TRUE(cost.Evaluate(p_minus, minus.data(), nullptr));
+        const int cols = block == 0 ? 4 : 3;
+        const std::vector<double>& j = block == 0 ? jq : jt;
+        for (size_t row = 0; row < m; ++row) {
+          const double numeric = (plus[row] - minus[row]) / (2 * h);
+          worst = std::max(worst, std::abs(numeric - j[row * cols + c]) / std::max(1.0, std::abs(numeric)));
+        }
+      }
+    EXPECT_LT(worst, 1e-4) << "trial " << trial;
+  }
 }
 
 TEST(VioBuffer, IntegratesWholeAndPartialMotions) {

@@ -25,15 +25,6 @@ const std::vector<ErrorClass>& PaperErrorClasses() {
   return kClasses;
 }
 
-double Percentile(std::vector<double> values, double fraction) {
-  if (values.empty()) return 0;
-  std::sort(values.begin(), values.end());
-  const double position = fraction * (values.size() - 1);
-  const size_t lower = static_cast<size_t>(std::floor(position));
-  const size_t upper = std::min(values.size() - 1, lower + 1);
-  return values[lower] + (position - lower) * (values[upper] - values[lower]);
-}
-
 std::string PositionErrorName(PositionError kind) {
   return kind == PositionError::k3d ? "3d" : "ground-plane";
 }

@@ -5,6 +5,8 @@
 // A frame without an estimate counts as outside every class.
 #pragma once
 
+#include "core/util/statistics.h"  // Percentile, used with the evaluation
+
 #include <map>
 #include <optional>
 #include <string>
@@ -87,6 +89,5 @@ void WriteEvaluationCsv(const std::string& path, const EvaluationSummary& summar
 std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path);
 void WriteFrameStatsCsv(const std::string& path, const std::vector<FrameStats>& stats);
 
-double Percentile(std::vector<double> values, double fraction);
 
 }  // namespace rigloc

@@ -10,7 +10,7 @@
 #include <sstream>
 
 #include "core/pose/pose_uncertainty.h"
-#include "core/pose/ray_residual.h"
+#include "core/fusion/ray_residual.h"
 #include "core/util/error.h"
 #include "core/util/timer.h"
 

@@ -8,7 +8,7 @@
 //   r_vio: the relative pose rig_k_from_rig_k+1 predicted by the nodes against the VIO motion
 //          integrated over the interval (translation scaled by s), as [2 vec(q_err); t_err],
 //          whitened by the integrated sigmas (VioBuffer) with floors per metre and per second;
-//   r_ray: the ray residual (core/pose/ray_residual.h) of every 2D-3D inlier of node k through
+//   r_ray: the ray residual (core/fusion/ray_residual.h) of every 2D-3D inlier of node k through
 //          its camera of the rig, whitened by sigma_1 (pixels / focal length), Cauchy loss.
 // When the window is full the oldest node is marginalized: its factors become a Gaussian prior
 // on the next node, the VIO scale and the yaw-rate bias (MarginalPrior; with

@@ -6,7 +6,7 @@
 //     (RefineRigPose, EstimatePoseUncertainty);
 //   - also the camera's pose: z = A (Rc (R X + t) + tc) + b, the camera perturbed as
 //     (Exp(a) A, Exp(a) b + db): J = dr/d[w; dt; a; db] (RefineRigPoseWithCalibrationUncertainty).
-// The Ceres forms of the same residual (RayCost, RobustRaysCost in ray_residual.h, on a
+// The Ceres forms of the same residual (RayCost, RobustRaysCost in core/fusion/ray_residual.h, on a
 // quaternion's coefficients) are checked against autodiff there.
 #pragma once
 
