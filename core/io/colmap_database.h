@@ -9,23 +9,16 @@
 #include <vector>
 
 #include "core/geometry/camera.h"
+#include "core/types/features.h"
 
 struct sqlite3;
 
 namespace rigloc {
 
-constexpr int kDescriptorDim = 128;
-
 struct DatabaseImage {
   uint32_t image_id = 0;
   uint32_t camera_id = 0;
   std::string name;
-};
-
-struct FeatureSet {
-  std::vector<float> keypoints;      // x0, y0, x1, y1, ... (pixels, COLMAP convention)
-  std::vector<uint8_t> descriptors;  // row-major, kDescriptorDim bytes per keypoint
-  size_t size() const { return keypoints.size() / 2; }
 };
 
 class ColmapDatabase {

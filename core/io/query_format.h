@@ -14,30 +14,9 @@
 #include <vector>
 
 #include "core/geometry/rig.h"
-#include "core/io/colmap_database.h"
+#include "core/types/frame.h"
 
 namespace rigloc {
-
-struct RigFrame {
-  double timestamp = 0;
-  std::vector<FeatureSet> cameras;  // one per rig camera, in rig order
-};
-
-struct VioMotion {
-  double timestamp_prev = 0;
-  double timestamp_curr = 0;
-  Rigid3d prev_rig_from_curr_rig;
-  double sigma_translation = 0;  // metres, per axis
-  double sigma_rotation = 0;     // radians, per axis
-};
-
-struct GpsPrior {
-  double timestamp = 0;
-  Eigen::Vector3d position_in_world = Eigen::Vector3d::Zero();
-  double heading = 0;  // yaw of the rig's x axis about world z, radians
-  double sigma_position = 0;  // metres
-  double sigma_heading = 0;   // radians
-};
 
 RigCalibration ReadRigCalibration(const std::string& path);
 void WriteRigCalibration(const std::string& path, const RigCalibration& rig);

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "core/util/error.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 
@@ -36,10 +37,10 @@ void Map::CheckConsistency(const std::string& what) const {
       RIGLOC_CHECK_INPUT(point_images[k - 1] < point_images[k], what, ": co-visibility images of point ",
                          p, " are not strictly ascending");
   RIGLOC_CHECK_INPUT(vocabulary.num_words() >= 2, what, ": vocabulary has fewer than 2 words");
-  RIGLOC_CHECK_INPUT(vocabulary.centroids().cols() == 128, what, ": vocabulary is ",
+  RIGLOC_CHECK_INPUT(vocabulary.centroids().cols() == kDescriptorDim, what, ": vocabulary is ",
                      vocabulary.centroids().cols(), "-D, expected 128");
   RIGLOC_CHECK_INPUT(vocabulary.centroids().allFinite(), what, ": vocabulary is not finite");
-  RIGLOC_CHECK_INPUT(pq.dim() == 128, what, ": product quantizer is ", pq.dim(),
+  RIGLOC_CHECK_INPUT(pq.dim() == kDescriptorDim, what, ": product quantizer is ", pq.dim(),
                      "-D, expected 128");
   RIGLOC_CHECK_INPUT(word_offsets.size() == vocabulary.num_words() + 1, what,
                      ": inverted file has ", word_offsets.size(), " offsets for ",

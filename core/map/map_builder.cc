@@ -16,6 +16,7 @@
 #include "core/util/error.h"
 #include "core/util/parallel.h"
 #include "core/util/progress.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 
@@ -37,7 +38,7 @@ bool MapBuilderOptions::IsValid(std::string* error) const {
   if (kmeans_iterations < 1) return fail("kmeans_iterations", kmeans_iterations, ">= 1");
   if (max_descriptors_per_point < 1)
     return fail("max_descriptors_per_point", max_descriptors_per_point, ">= 1");
-  if (pq_subspaces < 1 || 128 % pq_subspaces != 0)
+  if (pq_subspaces < 1 || kDescriptorDim % pq_subspaces != 0)
     return fail("pq_subspaces", pq_subspaces, "divides 128");
   if (flann_checks < 1) return fail("flann_checks", flann_checks, ">= 1");
   if (coarse_candidates < 1) return fail("coarse_candidates", coarse_candidates, ">= 1");
@@ -121,14 +122,14 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
   // Flatten the chosen descriptors into a float matrix.
   size_t num_descriptors = 0;
   for (const auto& observations : chosen) num_descriptors += observations.size();
-  RowMatrixXf descriptors(num_descriptors, 128);
+  RowMatrixXf descriptors(num_descriptors, kDescriptorDim);
   std::vector<uint32_t> descriptor_point(num_descriptors);
   {
     size_t row = 0;
     for (size_t p = 0; p < num_points; ++p) {
       for (const auto& obs : chosen[p]) {
         const uint8_t* d = features[obs.image].descriptors.data() + obs.keypoint * 128ull;
-        for (int k = 0; k < 128; ++k) descriptors(row, k) = d[k];
+        for (int k = 0; k < kDescriptorDim; ++k) descriptors(row, k) = d[k];
         descriptor_point[row++] = static_cast<uint32_t>(p);
       }
     }
@@ -152,7 +153,7 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
     std::iota(order.begin(), order.end(), 0);
     std::shuffle(order.begin(), order.end(), rng);
     const size_t n = std::min(num_descriptors, options.max_training_descriptors);
-    training.resize(n, 128);
+    training.resize(n, kDescriptorDim);
     for (size_t i = 0; i < n; ++i) training.row(i) = descriptors.row(order[i]);
   }
   spdlog::info("training vocabulary: {} words on {} descriptors", num_words,
@@ -195,13 +196,13 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
   std::vector<Entry> entries;
   RowMatrixXf residuals;
   {
-    std::vector<std::pair<uint32_t, std::pair<Eigen::Matrix<float, 1, 128>, int>>> per_word;
-    std::vector<Eigen::Matrix<float, 1, 128>> rows;
+    std::vector<std::pair<uint32_t, std::pair<Eigen::Matrix<float, 1, kDescriptorDim>, int>>> per_word;
+    std::vector<Eigen::Matrix<float, 1, kDescriptorDim>> rows;
     size_t row = 0;
     for (size_t p = 0; p < num_points; ++p) {
-      std::map<int, std::pair<Eigen::Matrix<float, 1, 128>, int>> sums;
+      std::map<int, std::pair<Eigen::Matrix<float, 1, kDescriptorDim>, int>> sums;
       for (size_t i = 0; i < chosen[p].size(); ++i, ++row) {
-        auto& [sum, count] = sums.try_emplace(words[row], Eigen::Matrix<float, 1, 128>::Zero(), 0)
+        auto& [sum, count] = sums.try_emplace(words[row], Eigen::Matrix<float, 1, kDescriptorDim>::Zero(), 0)
                                  .first->second;
         sum += descriptors.row(row);
         ++count;
@@ -212,7 +213,7 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
                        map.vocabulary.centroids().row(word));
       }
     }
-    residuals.resize(rows.size(), 128);
+    residuals.resize(rows.size(), kDescriptorDim);
     for (size_t i = 0; i < rows.size(); ++i) residuals.row(i) = rows[i];
   }
   descriptors.resize(0, 0);
@@ -227,7 +228,7 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
     const size_t n = std::min(entries.size(), options.max_pq_training);
     RIGLOC_CHECK_INPUT(n >= ProductQuantizer::kNumCentroids, model_folder, ": only ", n,
                        " (word, point) entries, too few to train the product quantizer");
-    RowMatrixXf pq_training(n, 128);
+    RowMatrixXf pq_training(n, kDescriptorDim);
     for (size_t i = 0; i < n; ++i) pq_training.row(i) = residuals.row(order[i]);
     spdlog::info("training product quantizer: {} sub-spaces on {} residuals",
                  options.pq_subspaces, n);

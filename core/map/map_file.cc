@@ -4,6 +4,7 @@
 
 #include "core/io/binary_io.h"
 #include "core/util/crc32.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 namespace {
@@ -201,7 +202,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
       RIGLOC_CHECK_INPUT(coarse_candidates >= 1 && coarse_candidates <= 1024, r.what(),
                          ": coarse_candidates ", coarse_candidates, " is out of range");
     }
-    RIGLOC_CHECK_INPUT(cols == 128 && rows >= 2 && rows <= r.remaining() / (cols * 4), r.what(),
+    RIGLOC_CHECK_INPUT(cols == kDescriptorDim && rows >= 2 && rows <= r.remaining() / (cols * 4), r.what(),
                        ": vocabulary of ", rows, " x ", cols, " does not fit or is not 128-D");
     RIGLOC_CHECK_INPUT(checks >= 1 && branching >= 2, r.what(), ": invalid FLANN parameters");
     RowMatrixXf centroids(rows, cols);
@@ -214,7 +215,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
     auto r = section(kPqcb);
     const auto dim = r.Get<int32_t>();
     const auto num_subspaces = r.Get<int32_t>();
-    RIGLOC_CHECK_INPUT(dim == 128 && num_subspaces > 0 && num_subspaces <= 128 &&
+    RIGLOC_CHECK_INPUT(dim == kDescriptorDim && num_subspaces > 0 && num_subspaces <= kDescriptorDim &&
                            dim % num_subspaces == 0,
                        r.what(), ": invalid product quantizer (dim ", dim, ", ", num_subspaces,
                        " sub-spaces)");

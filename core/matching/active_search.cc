@@ -1,4 +1,5 @@
 #include "core/matching/active_search.h"
+#include "core/types/features.h"
 
 #include <algorithm>
 #include <cmath>
@@ -9,7 +10,7 @@ namespace {
 
 float SquaredDistance(const float* a, const float* b) {
   float sum = 0;
-  for (int k = 0; k < 128; ++k) {
+  for (int k = 0; k < kDescriptorDim; ++k) {
     const float d = a[k] - b[k];
     sum += d * d;
   }
@@ -66,7 +67,7 @@ ActiveSearchMatcher::ActiveSearchMatcher(const Map& map, const MapIndex& index,
       matches_in_camera_(frame.cameras.size(), 0),
       next_costs_(frame.cameras.size()),
       table_(static_cast<size_t>(map.pq.num_subspaces()) * ProductQuantizer::kNumCentroids),
-      decoded_(128) {
+      decoded_(kDescriptorDim) {
   const size_t num_words = static_cast<size_t>(map.vocabulary.num_words());
   for (uint32_t c : cameras_) {
     const PreparedCamera& camera = frame.cameras[c];
@@ -156,7 +157,7 @@ bool ActiveSearchMatcher::NearestFeatures(uint32_t camera, uint32_t point, int64
     // Decode the point's mean descriptor for this word: centroid + PQ residual.
     map_.pq.Decode(map_.EntryCode(entry), decoded_.data());
     const float* centroid = map_.vocabulary.centroids().row(word).data();
-    for (int d = 0; d < 128; ++d) decoded_[d] += centroid[d];
+    for (int d = 0; d < kDescriptorDim; ++d) decoded_[d] += centroid[d];
     for (uint32_t j = begin; j < end; ++j) {
       const uint32_t feature = state.word_features[j];
       if (filter_ && !(*filter_)(camera, feature, point)) continue;

@@ -1,4 +1,5 @@
 #include "core/matching/exhaustive_matcher.h"
+#include "core/types/features.h"
 
 #include <algorithm>
 #include <cmath>
@@ -38,9 +39,9 @@ size_t FindTwoNearestInWord(const Map& map, const float* descriptor, int word, f
   for (size_t e = begin; e < end; ++e)
     if (!filter || (*filter)(camera, feature, map.entry_points[e])) passing.push_back(static_cast<uint32_t>(e));
   if (passing.empty()) return 0;
-  float residual[128];
+  float residual[kDescriptorDim];
   const float* centroid = map.vocabulary.centroids().row(word).data();
-  for (int k = 0; k < 128; ++k) residual[k] = descriptor[k] - centroid[k];
+  for (int k = 0; k < kDescriptorDim; ++k) residual[k] = descriptor[k] - centroid[k];
   const bool direct = passing.size() <= kDirectMax;
   if (!direct) map.pq.ComputeDistanceTable(residual, table);
   for (const uint32_t e : passing) {

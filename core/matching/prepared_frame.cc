@@ -4,6 +4,7 @@
 
 #include "core/util/parallel.h"
 #include "core/util/timer.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 
@@ -20,9 +21,9 @@ PreparedFrame PrepareFrame(const Map& map, const RigCalibration& rig, const RigF
     for (size_t i = 0; i < n; ++i)
       camera.rays_in_cam[i] = rig.cameras[c].camera.CamFromImg(
           Eigen::Vector2d(features.keypoints[2 * i], features.keypoints[2 * i + 1]));
-    camera.descriptors.resize(n, 128);
+    camera.descriptors.resize(n, kDescriptorDim);
     for (size_t i = 0; i < n; ++i)
-      for (int k = 0; k < 128; ++k) camera.descriptors(i, k) = features.descriptors[i * 128 + k];
+      for (int k = 0; k < kDescriptorDim; ++k) camera.descriptors(i, k) = features.descriptors[i * kDescriptorDim + k];
   }
   prepared.time_rays_ms = timer.ElapsedMs();
   timer.Restart();

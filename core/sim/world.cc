@@ -11,10 +11,12 @@
 #include <unordered_map>
 
 #include "core/io/binary_io.h"
+#include "core/io/colmap_database.h"
 #include "core/sim/road.h"
 #include "core/util/error.h"
 #include "core/util/parallel.h"
 #include "core/util/progress.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 namespace {
@@ -60,11 +62,11 @@ class PointGrid {
   std::unordered_map<uint64_t, std::vector<uint32_t>> cells_;
 };
 
-std::array<uint8_t, 128> Perturb(const std::array<uint8_t, 128>& descriptor, double sigma,
+std::array<uint8_t, kDescriptorDim> Perturb(const std::array<uint8_t, kDescriptorDim>& descriptor, double sigma,
                                  std::mt19937_64& rng) {
   std::normal_distribution<double> noise(0, sigma);
-  std::array<uint8_t, 128> out;
-  for (int k = 0; k < 128; ++k)
+  std::array<uint8_t, kDescriptorDim> out;
+  for (int k = 0; k < kDescriptorDim; ++k)
     out[k] = static_cast<uint8_t>(std::clamp(descriptor[k] + noise(rng), 0.0, 255.0) + 0.5);
   return out;
 }
@@ -113,12 +115,12 @@ struct CameraFeatures {
 
 CameraFeatures DetectFeatures(const SimWorld& world, const std::vector<Observation>& visible,
                               const ConditionOptions& condition, double detect_probability,
-                              const std::vector<std::array<uint8_t, 128>>& centers,
+                              const std::vector<std::array<uint8_t, kDescriptorDim>>& centers,
                               const Camera& camera, std::mt19937_64& rng) {
   std::uniform_real_distribution<double> uniform(0, 1);
   std::normal_distribution<double> pixel_noise(0, condition.keypoint_noise_px);
   CameraFeatures out;
-  auto add = [&](const Eigen::Vector2d& pixel, const std::array<uint8_t, 128>& descriptor,
+  auto add = [&](const Eigen::Vector2d& pixel, const std::array<uint8_t, kDescriptorDim>& descriptor,
                  int64_t point) {
     out.features.keypoints.push_back(static_cast<float>(pixel.x()));
     out.features.keypoints.push_back(static_cast<float>(pixel.y()));
@@ -158,8 +160,8 @@ CameraFeatures DetectFeatures(const SimWorld& world, const std::vector<Observati
       kept.features.keypoints.push_back(out.features.keypoints[2 * i]);
       kept.features.keypoints.push_back(out.features.keypoints[2 * i + 1]);
       kept.features.descriptors.insert(kept.features.descriptors.end(),
-                                       out.features.descriptors.begin() + i * 128,
-                                       out.features.descriptors.begin() + (i + 1) * 128);
+                                       out.features.descriptors.begin() + i * kDescriptorDim,
+                                       out.features.descriptors.begin() + (i + 1) * kDescriptorDim);
       kept.point_of_feature.push_back(out.point_of_feature[i]);
     }
     return kept;
@@ -167,26 +169,26 @@ CameraFeatures DetectFeatures(const SimWorld& world, const std::vector<Observati
   return out;
 }
 
-std::vector<std::array<uint8_t, 128>> MakeAppearanceCenters(const SimOptions& options,
+std::vector<std::array<uint8_t, kDescriptorDim>> MakeAppearanceCenters(const SimOptions& options,
                                                             std::mt19937_64& rng) {
   // SIFT-like: non-negative, heavy-tailed components, L2 norm ~512, clipped to 255.
   std::lognormal_distribution<double> component(0, 0.9);
-  std::vector<std::array<uint8_t, 128>> centers(options.appearance_clusters);
+  std::vector<std::array<uint8_t, kDescriptorDim>> centers(options.appearance_clusters);
   for (auto& center : centers) {
-    double values[128], norm = 0;
+    double values[kDescriptorDim], norm = 0;
     for (double& v : values) {
       v = component(rng);
       norm += v * v;
     }
     norm = std::sqrt(norm);
-    for (int k = 0; k < 128; ++k)
+    for (int k = 0; k < kDescriptorDim; ++k)
       center[k] = static_cast<uint8_t>(std::min(255.0, 512 * values[k] / norm));
   }
   return centers;
 }
 
 void GeneratePoints(SimWorld* world, const RoadLoop& road,
-                    const std::vector<std::array<uint8_t, 128>>& centers, std::mt19937_64& rng) {
+                    const std::vector<std::array<uint8_t, kDescriptorDim>>& centers, std::mt19937_64& rng) {
   const auto& options = world->options;
   std::uniform_real_distribution<double> uniform(0, 1);
   std::normal_distribution<double> normal(0, 1);
@@ -304,7 +306,7 @@ std::optional<Eigen::Vector3d> TriangulateTrack(const SimWorld& world,
 }
 
 void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& grid,
-                     const std::vector<std::array<uint8_t, 128>>& centers) {
+                     const std::vector<std::array<uint8_t, kDescriptorDim>>& centers) {
   const auto& options = world->options;
   const double mapped = options.map_segment_length > 0 ? options.map_segment_length : road.length();
   const int num_frames = options.map_segment_length > 0
@@ -400,7 +402,7 @@ void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& gri
 }
 
 QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const PointGrid& grid,
-                         const std::vector<std::array<uint8_t, 128>>& centers,
+                         const std::vector<std::array<uint8_t, kDescriptorDim>>& centers,
                          const ConditionOptions& condition, uint64_t condition_index) {
   const auto& options = world.options;
   QuerySet set;

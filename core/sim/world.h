@@ -15,6 +15,7 @@
 #include "core/io/colmap_model.h"
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 
@@ -100,7 +101,7 @@ RigCalibration MakeRig(const SimOptions& options);
 struct SimPoint {
   Eigen::Vector3d position;
   Eigen::Vector3d normal;
-  std::array<uint8_t, 128> descriptor;
+  std::array<uint8_t, kDescriptorDim> descriptor;
 };
 
 struct QuerySet {

@@ -8,6 +8,7 @@
 
 #include "core/util/error.h"
 #include "core/util/simd.h"
+#include "core/types/features.h"
 
 namespace rigloc {
 
@@ -120,7 +121,7 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
       index_->cell_norms[c] = index_->cell_centroids[c].rowwise().squaredNorm();
     }
     if (assignment_ == WordAssignment::kTwoLevelInt16) {
-      RIGLOC_ASSERT(centroids_.cols() == 128);
+      RIGLOC_ASSERT(centroids_.cols() == kDescriptorDim);
       RIGLOC_CHECK_INPUT(centroids_.minCoeff() >= 0 && centroids_.maxCoeff() <= 255,
                          "vocabulary: two-level16 assignment needs centroid components within "
                          "[0, 255] (SIFT's range); they span [", centroids_.minCoeff(), ", ",
@@ -163,7 +164,7 @@ void Vocabulary::AssignTwoLevel(const float* descriptors, size_t n, int* words) 
   std::vector<float> dots(std::max<size_t>(num_cells, centroids_.rows()));
   std::vector<std::pair<float, int>> cells(num_cells);
   for (size_t i = 0; i < n; ++i) {
-    const float* query = descriptors + 128 * i;
+    const float* query = descriptors + kDescriptorDim * i;
     // ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c
     DotProducts128(query, index_->coarse.data(), num_cells, dots.data());
     for (int c = 0; c < num_cells; ++c) cells[c] = {index_->coarse_norms[c] - 2.0f * dots[c], c};
@@ -209,19 +210,19 @@ void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* wo
   } scratch;
   auto& [queries, distances, best, pointers, cell_of_pair, pair_order, cell_begin, cell_fill,
          best_rank] = scratch;
-  queries.resize(128 * std::min(n, kBatch));
+  queries.resize(kDescriptorDim * std::min(n, kBatch));
   distances.resize(kGroup * stride);
   pointers.resize(kGroup);
   cell_begin.resize(num_cells + 1);
   cell_fill.resize(num_cells);
   for (size_t batch = 0; batch < n; batch += kBatch) {
     const size_t m = std::min(kBatch, n - batch);
-    QuantizeI16(descriptors + 128 * batch, 128 * m, kFixedScale, queries.data());
+    QuantizeI16(descriptors + kDescriptorDim * batch, kDescriptorDim * m, kFixedScale, queries.data());
     // Coarse: ||x - c||^2 - ||x||^2 = ||c||^2 - 2 x.c, exact in int32; keep the nearest cells.
     cell_of_pair.resize(m * candidates);
     for (size_t group = 0; group < m; group += kGroup) {
       const size_t g = std::min(kGroup, m - group);
-      for (size_t q = 0; q < g; ++q) pointers[q] = queries.data() + 128 * (group + q);
+      for (size_t q = 0; q < g; ++q) pointers[q] = queries.data() + kDescriptorDim * (group + q);
       PackedDistancesI16(pointers.data(), g, index.coarse_packed.data(),
                          index.coarse_norms_i32.data(), coarse_blocks, distances.data(), stride);
       for (size_t q = 0; q < g; ++q)
@@ -247,7 +248,7 @@ void Vocabulary::AssignTwoLevelInt16(const float* descriptors, size_t n, int* wo
       for (int begin = cell_begin[cell]; begin < cell_begin[cell + 1]; begin += kGroup) {
         const size_t g = std::min<size_t>(kGroup, cell_begin[cell + 1] - begin);
         for (size_t q = 0; q < g; ++q)
-          pointers[q] = queries.data() + 128 * (pair_order[begin + q] / candidates);
+          pointers[q] = queries.data() + kDescriptorDim * (pair_order[begin + q] / candidates);
         PackedDistancesI16(pointers.data(), g, index.cell_packed[cell].data(),
                            index.cell_norms_i32[cell].data(), blocks, distances.data(), stride);
         for (size_t q = 0; q < g; ++q) {
