@@ -11,6 +11,9 @@ find_package(gRPC REQUIRED)
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)  # CRC-32 of map file sections (core/util/crc32.h)
 find_package(OpenSSL REQUIRED)  # token hashes and random tokens (server/credentials.h)
+# WGS84 <-> ECEF <-> local ENU (core/geometry/geodetic.h); Debian ships its find module here.
+list(APPEND CMAKE_MODULE_PATH /usr/share/cmake/geographiclib)
+find_package(GeographicLib REQUIRED)
 find_package(prometheus-cpp CONFIG REQUIRED)  # metrics (server/metrics.h): core, and pull (civetweb) to serve them
 if(RIGLOC_BUILD_TESTS)
   find_package(GTest REQUIRED)

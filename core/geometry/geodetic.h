@@ -1,6 +1,8 @@
 // WGS84 geodetic coordinates and the local east-north-up (ENU) frame of a geodetic origin.
 // The synthetic world's map frame is ENU at its origin (x east, y north, z up), so a GPS fix
-// (latitude, longitude, altitude) becomes a map-frame position with GeodeticToEnu.
+// (latitude, longitude, altitude) becomes a map-frame position with GeodeticToEnu. Computed by
+// GeographicLib (Geocentric::WGS84, LocalCartesian: exact to round-off); radians at this
+// interface, as everywhere inside rigloc.
 #pragma once
 
 #include <Eigen/Core>
