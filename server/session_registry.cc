@@ -62,7 +62,7 @@ SessionRegistry::SessionRegistry(const MapStore& maps, SessionOptions options,
       options_([&] {
         std::string error;
         RIGLOC_CHECK_INPUT(options.IsValid(&error), "session options: ", error);
-        return std::move(options);
+        return options;
       }()),
       pool_("session worker", options_.threads, /*max_queued=*/1 << 20,
             LowerPriority(options_.worker_nice)),

@@ -63,7 +63,7 @@ void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
   if (!writer_ || writing_ || finished_) return;
   StreamWriter* writer = writer_;
   if (!queue_.empty() && !broken_) {
-    in_flight_ = std::move(queue_.front().bytes);
+    in_flight_.Swap(&queue_.front().bytes);  // (a ByteBuffer has no move assignment)
     queue_.pop_front();
     writing_ = true;
     lock.unlock();

@@ -122,7 +122,7 @@ std::string StatusName(LocalizationStatus status) {
 }
 
 Localizer::Localizer(const Map& map, LocalizerOptions options, std::shared_ptr<const MapIndex> index)
-    : map_(map), options_(std::move(options)), index_(std::move(index)) {
+    : map_(map), options_(options), index_(std::move(index)) {
   std::string error;
   RIGLOC_CHECK_INPUT(options_.IsValid(&error), "localizer options: ", error);
   if (!index_)

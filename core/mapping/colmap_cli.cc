@@ -128,7 +128,9 @@ double ExtractFeatures(const ColmapCliOptions& options, const std::string& datab
       present.insert(image.name);
   // One extractor run per distinct camera (COLMAP takes one set of intrinsics per run).
   std::vector<std::pair<Camera, std::vector<std::string>>> groups;
-  for (const auto& [name, camera] : images) {
+  for (const auto& image : images) {
+    const std::string& name = image.first;
+    const Camera& camera = image.second;
     RIGLOC_CHECK_INPUT(fs::exists(fs::path(image_dir) / name), "image ", name, " not found in ",
                        image_dir);
     if (present.count(name)) continue;

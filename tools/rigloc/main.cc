@@ -325,7 +325,9 @@ int QueryColmap(const std::vector<std::string>& args) {
   std::vector<StampedPose> poses;
   if (!flags.GetString("groundtruth-model").empty()) {
     const ColmapModel truth = ReadColmapModel(flags.GetString("groundtruth-model"));
-    for (const auto& [timestamp, names] : frames) {
+    for (const auto& frame : frames) {
+      const double timestamp = frame.first;
+      const std::vector<std::string>& names = frame.second;
       auto it = std::find_if(truth.images.begin(), truth.images.end(),
                              [&](const auto& entry) { return entry.second.name == names[0]; });
       RIGLOC_CHECK_INPUT(it != truth.images.end(), flags.GetString("groundtruth-model"),
