@@ -142,7 +142,16 @@ LocalizeInput LocalizeInputFromProto(const v1::LocalizeRequest& request,
   input.mode = ModeFromProto(request.options().mode(), fallback_mode, "options.mode");
   input.return_inliers =
       !request.options().has_return_inliers() || request.options().return_inliers();
+  input.ratio = RatioFromProto(request.options(), "options.ratio");
   return input;
+}
+
+std::optional<double> RatioFromProto(const v1::LocalizeOptions& options, const std::string& field) {
+  if (!options.has_ratio()) return std::nullopt;
+  const double ratio = options.ratio();
+  RIGLOC_CHECK_INPUT(std::isfinite(ratio) && ratio > 0 && ratio <= 1, field, " = ", ratio,
+                     " must be in (0, 1]");
+  return ratio;
 }
 
 LocalizationMode ModeFromProto(v1::LocalizationMode mode, LocalizationMode fallback,

@@ -29,7 +29,10 @@ struct LocalizeInput {
   std::optional<PosePrior> prior;
   LocalizationMode mode = LocalizationMode::kRig;
   bool return_inliers = true;
+  std::optional<double> ratio;  // the request's own 2D->3D ratio test
 };
+// LocalizeOptions.ratio, if set; throws InputError naming `field` outside (0, 1].
+std::optional<double> RatioFromProto(const v1::LocalizeOptions& options, const std::string& field);
 LocalizeInput LocalizeInputFromProto(const v1::LocalizeRequest& request,
                                      const std::optional<Geodetic>& origin,
                                      LocalizationMode fallback_mode, size_t max_features_per_camera);

@@ -298,7 +298,7 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
     const Watchdog::Scope scope(&sessions_->watchdog(), what.str());
     const std::function<bool()> cancelled = [context] { return context->IsCancelled(); };
     result = served->localizer().Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
-                                 &cancelled);
+                                          &cancelled, input.ratio);
   }
   if (context->IsCancelled()) {
     Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::CANCELLED, result.reason));

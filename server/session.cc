@@ -41,13 +41,14 @@ bool SessionOptions::IsValid(std::string* error) const {
 
 Session::Session(std::string vehicle_id, std::string peer, RigCalibration rig,
                  std::string rig_bytes, LocalizationMode mode, bool return_inliers,
-                 const SessionContext& context)
+                 std::optional<double> ratio, const SessionContext& context)
     : vehicle_id_(std::move(vehicle_id)),
       peer_(std::move(peer)),
       rig_(std::move(rig)),
       rig_bytes_(std::move(rig_bytes)),
       mode_(mode),
       return_inliers_(return_inliers),
+      ratio_(ratio),
       context_(context),
       map_frame_(context.maps->Current()->frame()),
       strand_(std::make_shared<Strand>(context.pool)),
@@ -309,7 +310,7 @@ void Session::LocalizeNext() {
     what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
     const Watchdog::Scope scope(context_.watchdog, what.str());
     const std::function<bool()> cancelled = [this] { return ended_.load(); };
-    result = served->localizer().Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled);
+    result = served->localizer().Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled, ratio_);
     if (context_.metrics && !ended_) context_.metrics->ObserveLocalization("session", result);
   } catch (const std::exception& error) {  // not expected: the frame was validated
     std::lock_guard<std::mutex> lock(mutex_);

@@ -87,7 +87,8 @@ class Session : public std::enable_shared_from_this<Session> {
  public:
   // Throws InputError for an invalid rig or options.
   Session(std::string vehicle_id, std::string peer, RigCalibration rig, std::string rig_bytes,
-          LocalizationMode mode, bool return_inliers, const SessionContext& context);
+          LocalizationMode mode, bool return_inliers, std::optional<double> ratio,
+          const SessionContext& context);
 
   // Gives the session to `stream` and sends SessionOpened on `sink`. The stream that owned it
   // before, if any, gets SessionClosed (TAKEN_OVER) and its stream ends. False (nothing sent)
@@ -149,6 +150,7 @@ class Session : public std::enable_shared_from_this<Session> {
   const std::string rig_bytes_;  // serialized v1::RigCalibration, to compare on resume
   const LocalizationMode mode_;
   const bool return_inliers_;
+  const std::optional<double> ratio_;  // the session's own 2D->3D ratio test (open.options.ratio)
   const SessionContext context_;
   // The frame (ServedMap::frame) of the map the session was opened on: its fused state lives in
   // it. A map in another frame (a forced reload) ends the session at its next frame or fix,

@@ -129,6 +129,7 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
   const LocalizationMode default_mode = maps_.Current()->localizer().options().mode;
   LocalizationMode mode = default_mode;
   bool return_inliers = true;
+  std::optional<double> ratio;
   std::string rig_bytes;
   try {
     CheckVehicleId(id, "open.vehicle_id");
@@ -138,6 +139,7 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
     }
     mode = ModeFromProto(request.options().mode(), default_mode, "open.options.mode");
     return_inliers = !request.options().has_return_inliers() || request.options().return_inliers();
+    ratio = RatioFromProto(request.options(), "open.options.ratio");
   } catch (const InputError& error) {
     return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
   }
@@ -200,7 +202,7 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
       }
       try {
         session = std::make_shared<Session>(id, peer, std::move(*rig), rig_bytes, mode,
-                                            return_inliers, context_);
+                                            return_inliers, ratio, context_);
       } catch (const InputError& error) {
         lock.unlock();
         return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);

@@ -205,6 +205,43 @@ TEST_F(ServerTest, LocalizeReturnsPoseAndInliers) {
   EXPECT_LT(response.accuracy().heading_deg(), 5.0);
 }
 
+// The 2D->3D ratio test is the request's to set (issue 21): a looser one keeps more matches in
+// exhaustive mode; one outside (0, 1] is refused naming the field, in a call and in a session.
+TEST_F(ServerTest, RequestSetsItsOwnRatioTest) {
+  size_t matches[2] = {0, 0};
+  const double ratios[2] = {0.5, 0.95};
+  for (int k = 0; k < 2; ++k) {
+    v1::LocalizeRequest request = GoodRequest(1);
+    request.mutable_options()->set_mode(v1::LOCALIZATION_MODE_EXHAUSTIVE);
+    request.mutable_options()->set_ratio(ratios[k]);
+    v1::LocalizeResponse response;
+    ASSERT_TRUE(Call(request, &response).ok());
+    matches[k] = response.stats().num_matches();
+  }
+  EXPECT_GT(matches[1], matches[0]) << "ratio 0.5: " << matches[0] << ", 0.95: " << matches[1];
+  for (const double bad : {0.0, 1.5, -0.1, std::nan("")}) {
+    v1::LocalizeRequest request = GoodRequest(1);
+    request.mutable_options()->set_ratio(bad);
+    v1::LocalizeResponse response;
+    const grpc::Status status = Call(request, &response);
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << bad;
+    EXPECT_NE(status.error_message().find("options.ratio"), std::string::npos) << status.error_message();
+  }
+  grpc::ClientContext context;
+  auto stream = Stub()->Session(&context);
+  v1::SessionRequest open;
+  open.mutable_open()->set_vehicle_id("car-ratio");
+  ToProto(test::GetSmallWorld().world.queries[0].traversal.rig, open.mutable_open()->mutable_rig());
+  open.mutable_open()->mutable_options()->set_ratio(2);
+  ASSERT_TRUE(stream->Write(open));
+  v1::SessionResponse response;
+  EXPECT_FALSE(stream->Read(&response));
+  const grpc::Status status = stream->Finish();
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(status.error_message().find("open.options.ratio = 2"), std::string::npos) << status.error_message();
+  ExpectHealthy();
+}
+
 TEST_F(ServerTest, MalformedRequestsGetInvalidArgumentAndServerStaysUp) {
   v1::LocalizeRequest request = GoodRequest();
   request.clear_rig();

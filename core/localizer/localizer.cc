@@ -336,16 +336,23 @@ bool Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& pre
 
 LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame& frame,
                                        LocalizationMode mode, const PosePrior* prior,
-                                       const std::function<bool()>* cancelled) const {
+                                       const std::function<bool()>* cancelled,
+                                       std::optional<double> ratio_2d3d) const {
   const Timer total;
+  LocalizerOptions call = options_;
+  if (ratio_2d3d) {
+    RIGLOC_CHECK_INPUT(*ratio_2d3d > 0 && *ratio_2d3d <= 1, "ratio_2d3d = ", *ratio_2d3d,
+                       " must be in (0, 1]");
+    call.matching.ratio_2d3d = *ratio_2d3d;
+  }
   const PreparedFrame prepared = PrepareFrame(map_, rig, frame, options_.word_threads);
-  return LocalizePrepared(rig, prepared, mode, prior, cancelled, total);
+  return LocalizePrepared(rig, prepared, mode, prior, cancelled, total, call);
 }
 
 LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const PreparedFrame& prepared,
                                                LocalizationMode mode, const PosePrior* prior,
                                                const std::function<bool()>* cancelled,
-                                               const Timer& total) const {
+                                               const Timer& total, const LocalizerOptions& call) const {
   LocalizationResult result;
   LocalizationStats& stats = result.stats;
   const auto is_cancelled = [&] { return cancelled && (*cancelled)(); };
@@ -381,7 +388,7 @@ LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const 
   }
 
   // Match and estimate (the mode's strategy), then decide (refinement, acceptance, cameras).
-  const StrategyOutput estimate = MakeStrategy(mode, map_, *index_, options_)->MatchAndEstimate(input, &stats);
+  const StrategyOutput estimate = MakeStrategy(mode, map_, *index_, call)->MatchAndEstimate(input, &stats);
   if (estimate.cancelled) return stop("while matching");
   result.reason = estimate.reason;
   if (is_cancelled()) return stop("before the refinement");
@@ -395,7 +402,7 @@ LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const 
         // An early pose failed verification: decide on every feature instead (the same
         // prepared frame; its time counts once, from the start of this localization).
         LocalizationResult retry =
-            LocalizePrepared(rig, prepared, LocalizationMode::kExhaustive, prior, cancelled, total);
+            LocalizePrepared(rig, prepared, LocalizationMode::kExhaustive, prior, cancelled, total, call);
         retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
         return retry;
       }

@@ -78,9 +78,12 @@ class Localizer {
   // `cancelled`, when given, is polled between stages (after the word assignment, between the
   // rig mode's matching batches, before refinement and before an exhaustive retry): once it
   // returns true the localization stops with status kNoPose and the reason "cancelled: ...".
+  // `ratio_2d3d`, when given, replaces the options' 2D->3D ratio test for this call (a
+  // request's own; in (0, 1]).
   LocalizationResult Localize(const RigCalibration& rig, const RigFrame& frame,
                               LocalizationMode mode, const PosePrior* prior = nullptr,
-                              const std::function<bool()>* cancelled = nullptr) const;
+                              const std::function<bool()>* cancelled = nullptr,
+                              std::optional<double> ratio_2d3d = std::nullopt) const;
 
   // Localizes a synthetic two-camera frame of the map's own visual words, so that what the first
   // real frame needs (pages of the map and index, allocator arenas, lazily built tables) is
@@ -99,9 +102,11 @@ class Localizer {
                             LocalizationResult result) const;
   // Localize after the frame's preparation (the exhaustive retry reuses it); `total` runs from
   // the start of the localization.
+  // `call`: the options of this call (the localizer's, with the request's own ratio).
   LocalizationResult LocalizePrepared(const RigCalibration& rig, const PreparedFrame& prepared,
                                       LocalizationMode mode, const PosePrior* prior,
-                                      const std::function<bool()>* cancelled, const Timer& total) const;
+                                      const std::function<bool()>* cancelled, const Timer& total,
+                                      const LocalizerOptions& call) const;
   // The cameras a mode uses, their slots and the inlier threshold.
   StrategyInput StrategyInputFor(const RigCalibration& rig, const PreparedFrame& prepared,
                                  LocalizationMode mode) const;
