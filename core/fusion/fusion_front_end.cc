@@ -122,8 +122,8 @@ FusedPose FusionFrontEnd::AddVio(const VioMotion& motion, const std::string& fie
     current_.metres_since_node += step.translation.norm();
     if (current_covariance_)
       current_covariance_ = PropagateStateCovariance(*current_covariance_, step, snapshot_->vio_scale,
-                                      motion.timestamp_curr - motion.timestamp_prev,
-                                      motion.sigma_translation, motion.sigma_rotation);
+                                                     motion.timestamp_curr - motion.timestamp_prev,
+                                                     motion.sigma_translation, motion.sigma_rotation);
   } else {
     current_ = FusedPose();
     current_.timestamp = t;
@@ -134,13 +134,10 @@ FusedPose FusionFrontEnd::AddVio(const VioMotion& motion, const std::string& fie
       current_.source = PoseSource::kGps;
       current_.world_from_rig = since_fix ? world_from_fix * since_fix->start_from_end : world_from_fix;
       current_covariance_ = GpsCovariance();
-      if (since_fix) {
-        current_covariance_ =
-            PropagateStateCovariance(*current_covariance_, since_fix->start_from_end, 1, std::abs(t - gps_->first),
-                      since_fix->sigma_translation, since_fix->sigma_rotation);
-        current_.metres_since_node = since_fix->distance;
-      }
-      current_.seconds_since_node = std::abs(t - gps_->first);
+      if (since_fix)
+        current_covariance_ = PropagateStateCovariance(*current_covariance_, since_fix->start_from_end, 1,
+                                                       std::abs(t - gps_->first), since_fix->sigma_translation,
+                                                       since_fix->sigma_rotation);
     }
   }
   UpdateCurrentUncertainty();
@@ -304,7 +301,7 @@ bool FusionFrontEnd::Consistent(const Localization& earlier, const Localization&
     if (options_.window.estimate_yaw_rate_bias)
       start(7, 7) = std::pow(options_.window.yaw_rate_bias_sigma, 2);
     predicted = PropagateStateCovariance(start, motion->start_from_end, 1, later.timestamp - earlier.timestamp,
-                          motion->sigma_translation, motion->sigma_rotation);
+                                         motion->sigma_translation, motion->sigma_rotation);
   }
   return Consistent(earlier.rig_from_world.Inverse() * motion->start_from_end, predicted, *motion,
                     later, update);
@@ -369,7 +366,7 @@ FusionUpdate FusionFrontEnd::Process(Localization localization, WindowCommand* c
   std::optional<StateCovariance> predicted_covariance;
   if (newest.newest_covariance) {
     predicted_covariance = PropagateStateCovariance(*newest.newest_covariance, corrected, newest.vio_scale, dt,
-                                     motion->sigma_translation, motion->sigma_rotation);
+                                                    motion->sigma_translation, motion->sigma_rotation);
     const double floor_t = options_.window.vio_sigma_translation_per_metre * newest.vio_scale * motion->distance;
     const double floor_r = options_.window.vio_sigma_rotation_per_second * dt;
     for (int i = 0; i < 3; ++i) {
@@ -426,7 +423,7 @@ void FusionFrontEnd::Publish(std::shared_ptr<const WindowSnapshot> snapshot) {
     current_.metres_since_node = newest.vio_scale * since->distance;
     if (current_covariance_)
       current_covariance_ = PropagateStateCovariance(*current_covariance_, corrected, newest.vio_scale, dt,
-                                      since->sigma_translation, since->sigma_rotation);
+                                                     since->sigma_translation, since->sigma_rotation);
   }
   current_.seconds_since_node = dt;
   UpdateCurrentUncertainty();
@@ -454,7 +451,7 @@ std::optional<PosePrior> FusionFrontEnd::PriorFor(double timestamp, bool* predic
         seconds = dt;
         if (newest.newest_covariance) {
           covariance = PropagateStateCovariance(*newest.newest_covariance, corrected, newest.vio_scale, dt,
-                                 since->sigma_translation, since->sigma_rotation)
+                                                since->sigma_translation, since->sigma_rotation)
                            .topLeftCorner<6, 6>();
         }
       }
