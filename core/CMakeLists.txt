@@ -3,7 +3,7 @@
 #   util <- geometry <- io;  util <- cluster <- vocabulary, pq
 #   io, vocabulary, pq <- map <- matching;  map, geometry <- prior;  geometry <- pose
 #   matching, pose, prior <- localizer;  io, pose, prior <- fusion (independent of the localizer)
-#   io <- mapping (the COLMAP CLI), sim (synthetic worlds), eval (errors, tables, plots),
+#   io <- mapping (the COLMAP CLI), sim (synthetic worlds), eval (errors, tables, plots; and pose),
 #     features (SIFT of camera images with OpenCV, for clients)
 function(rigloc_library name)
   cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
@@ -11,9 +11,6 @@ function(rigloc_library name)
   add_library(rigloc::${name} ALIAS rigloc_${name})
   target_include_directories(rigloc_${name} PUBLIC ${PROJECT_SOURCE_DIR})
   target_link_libraries(rigloc_${name} PUBLIC ${ARG_DEPS})
-  # Test data built from the libraries (tests/CMakeLists.txt) is stale once one changes.
-  add_custom_command(TARGET rigloc_${name} POST_BUILD
-                     COMMAND ${CMAKE_COMMAND} -E rm -rf ${PROJECT_BINARY_DIR}/test_cache)
 endfunction()
 
 add_subdirectory(util)

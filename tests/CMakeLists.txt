@@ -1,26 +1,43 @@
 include(GoogleTest)
 
-# The small test world is built once into ${PROJECT_BINARY_DIR}/test_cache and shared by the
-# test processes (tests/test_support.cc); rebuilding any core library or the test support
-# empties the cache.
-set(RIGLOC_TEST_CACHE ${PROJECT_BINARY_DIR}/test_cache)
-
+# Helpers every test links (seeds, temp folders, commands; util and GoogleTest only), and the
+# small test world (tests/test_world.h: simulator and map builder) for the tests that use it.
 add_library(rigloc_test_support test_support.cc)
 target_include_directories(rigloc_test_support PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rigloc_test_support PUBLIC rigloc::sim rigloc::map GTest::gtest)
-add_custom_command(TARGET rigloc_test_support POST_BUILD
-                   COMMAND ${CMAKE_COMMAND} -E rm -rf ${RIGLOC_TEST_CACHE})
+target_link_libraries(rigloc_test_support PUBLIC rigloc::util GTest::gtest)
+add_library(rigloc_test_world test_world.cc)
+target_link_libraries(rigloc_test_world PUBLIC rigloc_test_support rigloc::sim rigloc::map)
 
+# The small test world is built once into ${PROJECT_BINARY_DIR}/test_cache and shared by the test
+# processes (tests/test_world.cc). It is made with the libraries below: when one of them (or the
+# world's own code) is rebuilt, this target empties the cache before any test is built.
+set(RIGLOC_TEST_CACHE ${PROJECT_BINARY_DIR}/test_cache)
+set(RIGLOC_TEST_CACHE_STAMP ${CMAKE_CURRENT_BINARY_DIR}/test_cache.stamp)
+add_custom_command(
+  OUTPUT ${RIGLOC_TEST_CACHE_STAMP}
+  COMMAND ${CMAKE_COMMAND} -E rm -rf ${RIGLOC_TEST_CACHE}
+  COMMAND ${CMAKE_COMMAND} -E touch ${RIGLOC_TEST_CACHE_STAMP}
+  DEPENDS rigloc_util rigloc_geometry rigloc_io rigloc_cluster rigloc_vocabulary rigloc_pq
+          rigloc_map rigloc_sim rigloc_test_world
+  COMMENT "Test data: a library it is made with changed, emptying ${RIGLOC_TEST_CACHE}")
+add_custom_target(rigloc_test_cache ALL DEPENDS ${RIGLOC_TEST_CACHE_STAMP})
+
+# rigloc_test(name [WORLD] DEPS libs...): a test links the helpers, the libraries it tests, and
+# the small world only when it says WORLD.
 function(rigloc_test name)
-  cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "WORLD" "" "DEPS" ${ARGN})
   add_executable(${name} ${name}.cc)
   target_link_libraries(${name} PRIVATE rigloc_test_support GTest::gtest_main ${ARG_DEPS})
+  if(ARG_WORLD)
+    target_link_libraries(${name} PRIVATE rigloc_test_world)
+    add_dependencies(${name} rigloc_test_cache)
+  endif()
   target_compile_definitions(${name} PRIVATE RIGLOC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
                        PROPERTIES ENVIRONMENT "RIGLOC_BIN_DIR=${PROJECT_BINARY_DIR}")
 endfunction()
 
-rigloc_test(camera_test)
+rigloc_test(camera_test DEPS rigloc::geometry)
 rigloc_test(generalized_pose_test DEPS rigloc::pose)
 rigloc_test(pq_test DEPS rigloc::pq)
 rigloc_test(sim_test DEPS rigloc::sim)
@@ -35,26 +52,26 @@ foreach(kernel avx2 sse2 portable)
   endforeach()
 endforeach()
 rigloc_test(io_test DEPS rigloc::io)
-rigloc_test(map_test DEPS rigloc::map)
+rigloc_test(map_test WORLD DEPS rigloc::map)
 rigloc_test(flags_test)
 rigloc_test(util_test)
 rigloc_test(batch_pipeline_test DEPS rigloc::localizer)
-rigloc_test(localizer_test DEPS rigloc::localizer rigloc::eval)
-rigloc_test(active_search_test DEPS rigloc::localizer rigloc::eval)
-rigloc_test(prior_test DEPS rigloc::localizer rigloc::eval)
+rigloc_test(localizer_test WORLD DEPS rigloc::localizer rigloc::eval)
+rigloc_test(active_search_test WORLD DEPS rigloc::localizer rigloc::eval)
+rigloc_test(prior_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(fusion_test DEPS rigloc::fusion rigloc::eval)
-rigloc_test(session_test DEPS rigloc::service)
+rigloc_test(session_test WORLD DEPS rigloc::service)
 # Server processes of a test's own (tests/server_process.h).
 add_library(rigloc_server_process server_process.cc)
-target_link_libraries(rigloc_server_process PUBLIC rigloc_test_support)
-rigloc_test(real_images_test DEPS rigloc::mapping rigloc::localizer rigloc::eval rigloc_server_process)
+target_link_libraries(rigloc_server_process PUBLIC rigloc_test_world)
+rigloc_test(real_images_test WORLD DEPS rigloc::mapping rigloc::localizer rigloc::eval rigloc_server_process)
 add_dependencies(real_images_test rigloc rigloc-server rigloc-client)
-rigloc_test(server_test DEPS rigloc::api rigloc::eval rigloc::credentials rigloc_reflection_proto
+rigloc_test(server_test WORLD DEPS rigloc::api rigloc::eval rigloc::credentials rigloc_reflection_proto
             rigloc_server_process)
 add_dependencies(server_test rigloc-server rigloc-client)
-rigloc_test(server_ops_test DEPS rigloc::api rigloc::map rigloc_server_process)
+rigloc_test(server_ops_test WORLD DEPS rigloc::api rigloc::map rigloc_server_process)
 add_dependencies(server_ops_test rigloc-server rigloc-client)
-rigloc_test(cli_test DEPS rigloc::eval)
+rigloc_test(cli_test WORLD DEPS rigloc::eval)
 add_dependencies(cli_test rigloc rigloc-server rigloc-client)
 if(TARGET rigloc-bench)
   add_dependencies(cli_test rigloc-bench)

@@ -14,6 +14,7 @@
 #include "core/matching/active_search.h"
 #include "core/pose/iterative_ransac.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 namespace rigloc {
 namespace {

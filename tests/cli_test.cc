@@ -8,6 +8,7 @@
 #include <fstream>
 
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 namespace rigloc {
 namespace {

@@ -8,6 +8,7 @@
 #include "core/matching/prepared_frame.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 namespace rigloc {
 namespace {

@@ -13,6 +13,7 @@
 #include "core/map/map_index.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 namespace rigloc {
 namespace {

@@ -10,6 +10,7 @@
 #include "core/localizer/localizer.h"
 #include "core/prior/pose_prior.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 namespace rigloc {
 namespace {

@@ -27,6 +27,7 @@
 #include "rigloc/v1/rigloc.grpc.pb.h"
 #include "tests/server_process.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 extern char** environ;
 

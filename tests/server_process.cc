@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 extern char** environ;
 

@@ -34,6 +34,7 @@
 #include "server/credentials.h"
 #include "tests/server_process.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 extern char** environ;
 

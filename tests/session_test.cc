@@ -16,6 +16,7 @@
 #include "server/session_registry.h"
 #include "server/session_stream.h"
 #include "tests/test_support.h"
+#include "tests/test_world.h"
 
 namespace rigloc {
 namespace {

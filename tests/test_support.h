@@ -1,5 +1,6 @@
 // Shared test helpers: seeds derived from the test name (printed, so a failure reproduces), temp
-// folders, and a small synthetic world with its map built once per test binary.
+// folders, child commands, InputError checks. Links only util and GoogleTest; the small synthetic
+// world is in tests/test_world.h.
 #pragma once
 
 #include <gtest/gtest.h>
@@ -10,9 +11,6 @@
 
 #include "core/util/error.h"
 
-#include "core/map/map.h"
-#include "core/sim/world.h"
-
 namespace rigloc::test {
 
 // Seed from the current test's full name; printed to the test log.
@@ -20,19 +18,6 @@ uint64_t TestSeed();
 
 // A fresh folder under the system temp dir, removed at process exit.
 std::string MakeTempDir(const std::string& tag);
-
-// Options of the small test world: a 300 m loop, sparse mapping, two conditions.
-SimOptions SmallWorldOptions();
-
-struct SmallWorld {
-  std::string folder;  // holds map/, queries/, map.rlm
-  std::string map_path;
-  SimWorld world;
-  Map map;
-};
-// Simulated, written and mapped once; under CTest (RIGLOC_BIN_DIR set) once per build for all
-// test processes, which read it from <build>/test_cache.
-const SmallWorld& GetSmallWorld();
 
 // Folder of the built executables (RIGLOC_BIN_DIR, set by CTest).
 std::string BinDir();

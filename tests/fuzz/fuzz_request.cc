@@ -4,7 +4,7 @@
 #include "core/localizer/localizer.h"
 #include "core/util/error.h"
 #include "proto/convert.h"
-#include "server/api_conversion.h"
+#include "proto/service_convert.h"
 #include "tests/fuzz/fuzz_support.h"
 
 namespace {
