@@ -72,14 +72,6 @@ const StampedPose* TruthAt(const std::vector<StampedPose>& truth, double timesta
   return it != truth.end() && std::abs(it->timestamp - timestamp) <= 1e-3 ? &*it : nullptr;
 }
 
-PoseUncertainty UncertaintyFromProto(const v1::FusedPose& pose, const Rigid3d& world_from_rig) {
-  if (pose.covariance_size() != 36) return PoseUncertainty();
-  Matrix6d covariance;
-  for (int r = 0; r < 6; ++r)
-    for (int c = 0; c < 6; ++c) covariance(r, c) = pose.covariance(6 * r + c);
-  return UncertaintyFromCovariance(covariance, world_from_rig);
-}
-
 Result RunSession(const MapStore& maps, const Variant& variant, const std::string& query_dir,
                   const std::string& condition, double speed, size_t max_frames,
                   const SlidingWindowOptions& window, const SimOptions& sim,
@@ -166,7 +158,7 @@ Result RunSession(const MapStore& maps, const Variant& variant, const std::strin
       const Rigid3d pose = FromProto(response.fused().world_from_rig(), "fused");
       const bool from_window = response.fused().source() == v1::POSE_SOURCE_FUSED;
       if (from_window) fused.push_back({response.fused().timestamp(), pose});
-      const PoseUncertainty uncertainty = UncertaintyFromProto(response.fused(), pose);
+      const PoseUncertainty uncertainty = UncertaintyFromProto(response.fused().covariance(), pose, "fused.covariance");
       const StampedPose* actual = TruthAt(truth, response.fused().timestamp());
       if (uncertainty.valid && actual)
         (from_window ? result.fused_calibration : result.gps_calibration)

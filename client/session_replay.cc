@@ -9,13 +9,6 @@
 #include "proto/convert.h"
 
 namespace rigloc {
-namespace {
-Eigen::Matrix<double, 6, 6> CovarianceFromProto(const google::protobuf::RepeatedField<double>& values) {
-  Eigen::Matrix<double, 6, 6> covariance;
-  for (int k = 0; k < 36; ++k) covariance(k / 6, k % 6) = values.Get(k);
-  return covariance;
-}
-}  // namespace
 
 
 std::shared_ptr<grpc::Channel> MakeChannel(const std::string& address, const ChannelSecurity& security,
@@ -98,8 +91,8 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
             }
             if (pose.source() == v1::POSE_SOURCE_FUSED) {
               report.fused.push_back({pose.timestamp(), FromProto(pose.world_from_rig(), "fused")});
-              if (pose.covariance_size() == 36)
-                report.fused_covariances.push_back({pose.timestamp(), CovarianceFromProto(pose.covariance())});
+              if (const auto covariance = CovarianceFromProto(pose.covariance(), "fused.covariance"))
+                report.fused_covariances.push_back({pose.timestamp(), *covariance});
             }
             if (pose.source() == v1::POSE_SOURCE_GPS) ++report.gps_poses;
             break;
@@ -133,9 +126,9 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
             if (localization.status() == v1::LOCALIZATION_STATUS_LOCALIZED) {
               report.localizations.push_back({localization.timestamp(),
                                               FromProto(localization.world_from_rig(), "localization")});
-              if (localization.covariance_size() == 36)
-                report.localization_covariances.push_back(
-                    {localization.timestamp(), CovarianceFromProto(localization.covariance())});
+              if (const auto covariance =
+                      CovarianceFromProto(localization.covariance(), "localization.covariance"))
+                report.localization_covariances.push_back({localization.timestamp(), *covariance});
             }
             break;
           }

@@ -1,5 +1,6 @@
 #include "proto/convert.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/util/error.h"
@@ -156,6 +157,38 @@ void ToProto(const GpsPrior& gps, v1::PosePrior* out) {
   out->mutable_position_in_world()->set_y(gps.position_in_world.y());
   out->mutable_position_in_world()->set_z(gps.position_in_world.z());
   out->set_heading_deg(gps.heading * 180 / M_PI);
+}
+
+void ToProto(const PoseUncertainty& uncertainty, google::protobuf::RepeatedField<double>* covariance,
+             v1::PoseAccuracy* accuracy) {
+  for (int r = 0; r < 6; ++r)
+    for (int c = 0; c < 6; ++c) covariance->Add(uncertainty.covariance(r, c));
+  accuracy->set_horizontal_m(uncertainty.horizontal_m);
+  accuracy->set_vertical_m(uncertainty.vertical_m);
+  accuracy->set_heading_deg(uncertainty.heading_rad * 180 / M_PI);
+}
+
+
+std::optional<Matrix6d> CovarianceFromProto(const google::protobuf::RepeatedField<double>& values,
+                                            const std::string& field) {
+  if (values.empty()) return std::nullopt;
+  RIGLOC_CHECK_INPUT(values.size() == 36, field, ": ", values.size(),
+                     " values, expected 36 (a 6x6 matrix, row-major)");
+  Matrix6d covariance;
+  for (int k = 0; k < 36; ++k) {
+    RIGLOC_CHECK_INPUT(std::isfinite(values.Get(k)), field, "[", k, "] is not finite");
+    covariance(k / 6, k % 6) = values.Get(k);
+  }
+  RIGLOC_CHECK_INPUT((covariance - covariance.transpose()).cwiseAbs().maxCoeff() <=
+                         1e-9 * std::max(1.0, covariance.cwiseAbs().maxCoeff()),
+                     field, " is not symmetric");
+  return covariance;
+}
+
+PoseUncertainty UncertaintyFromProto(const google::protobuf::RepeatedField<double>& values,
+                                     const Rigid3d& world_from_rig, const std::string& field) {
+  const std::optional<Matrix6d> covariance = CovarianceFromProto(values, field);
+  return covariance ? UncertaintyFromCovariance(*covariance, world_from_rig) : PoseUncertainty();
 }
 
 }  // namespace rigloc

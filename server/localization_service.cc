@@ -12,7 +12,7 @@
 #include "core/util/strings.h"
 #include "core/util/timer.h"
 #include "proto/convert.h"
-#include "server/api_conversion.h"
+#include "proto/service_convert.h"
 #include "server/session_stream.h"
 
 namespace rigloc {

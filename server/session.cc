@@ -8,7 +8,7 @@
 #include "core/util/statistics.h"
 #include "core/util/timer.h"
 #include "proto/convert.h"
-#include "server/api_conversion.h"
+#include "proto/service_convert.h"
 
 namespace rigloc {
 namespace {

@@ -14,7 +14,7 @@
 #include <spdlog/spdlog.h>
 
 #include "proto/convert.h"
-#include "server/api_conversion.h"
+#include "proto/service_convert.h"
 
 namespace rigloc {
 namespace {

@@ -1,5 +1,7 @@
-// Conversions of the service's request and response messages that need the localizer's types
-// or the map (proto/convert.h has the plain geometry and frame conversions).
+// The API's one conversion layer, part 2: the service's requests and results, which need the
+// localizer's and the fusion's types (part 1, proto/convert.h, has what a client needs: geometry,
+// rigs, frames, VIO, GPS, covariances). Two libraries (rigloc_api_service, rigloc_api) so that a
+// client does not link the localizer.
 #pragma once
 
 #include <optional>

@@ -1,4 +1,4 @@
-#include "server/api_conversion.h"
+#include "proto/service_convert.h"
 
 #include <cmath>
 
@@ -6,16 +6,6 @@
 
 namespace rigloc {
 namespace {
-
-void ToProto(const PoseUncertainty& uncertainty, google::protobuf::RepeatedField<double>* covariance,
-             v1::PoseAccuracy* accuracy) {
-  for (int r = 0; r < 6; ++r)
-    for (int c = 0; c < 6; ++c) covariance->Add(uncertainty.covariance(r, c));
-  accuracy->set_horizontal_m(uncertainty.horizontal_m);
-  accuracy->set_vertical_m(uncertainty.vertical_m);
-  accuracy->set_heading_deg(uncertainty.heading_rad * 180 / M_PI);
-}
-
 
 v1::LocalizationStatus ToProto(LocalizationStatus status) {
   switch (status) {
