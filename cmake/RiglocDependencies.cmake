@@ -14,6 +14,7 @@ find_package(OpenSSL REQUIRED)  # token hashes and random tokens (server/credent
 # WGS84 <-> ECEF <-> local ENU (core/geometry/geodetic.h); Debian ships its find module here.
 list(APPEND CMAKE_MODULE_PATH /usr/share/cmake/geographiclib)
 find_package(GeographicLib REQUIRED)
+find_package(CLI11 CONFIG REQUIRED)  # command-line flags and subcommands (core/util/flags.h)
 find_package(prometheus-cpp CONFIG REQUIRED)  # metrics (server/metrics.h): core, and pull (civetweb) to serve them
 if(RIGLOC_BUILD_TESTS)
   find_package(GTest REQUIRED)

@@ -32,7 +32,10 @@ void ExpectCli(const CliCase& c) {
 }
 
 TEST(CliTest, HelpForEveryExecutable) {
-  ExpectCli({"tools/rigloc/rigloc --help", 0, "commands:"});
+  ExpectCli({"tools/rigloc/rigloc --help", 0, "Commands:"});
+  ExpectCli({"tools/rigloc/rigloc map --help", 0, "colmap"});
+  ExpectCli({"tools/rigloc/rigloc map bogus", 2, "unknown command 'map bogus' (map build, map colmap, map info)"});
+  ExpectCli({"tools/rigloc/rigloc map", 2, "'rigloc map' needs a command: map build"});
   ExpectCli({"tools/rigloc/rigloc sim --help", 0, "--length"});
   ExpectCli({"tools/rigloc/rigloc map build --help", 0, "--database"});
   ExpectCli({"server/rigloc-server --help", 0, "--listen"});
@@ -47,7 +50,6 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --length 5", 2, "loop_length = 5"});
   ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --camera-model FOV", 2, "camera_model = FOV"});
   ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --conditions rainy", 2, "condition 'rainy'"});
-  ExpectCli({"tools/rigloc/rigloc map", 2, "needs a subcommand"});
   ExpectCli({"tools/rigloc/rigloc map build --model /nonexistent --database /nonexistent.db --out /tmp/m.rlm",
              2, "/nonexistent"});
   ExpectCli({"tools/rigloc/rigloc map info", 2, "flag --map is required"});
@@ -146,7 +148,7 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"client/rigloc-client load --query /nonexistent", 2, "/nonexistent: not a query folder"});
   ExpectCli({"client/rigloc-client load --query q --plot /nonexistent/load", 2,
              "flag --plot: folder /nonexistent does not exist"});
-  ExpectCli({"tools/rigloc/rigloc query", 2, "needs the subcommand colmap"});
+  ExpectCli({"tools/rigloc/rigloc query", 2, "'rigloc query' needs a command: query colmap"});
   ExpectCli({"tools/rigloc/rigloc map colmap --model m --images i --work w --out o --max-image-size 5",
              2, "max_image_size = 5"});
 }

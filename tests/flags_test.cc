@@ -27,7 +27,28 @@ TEST(FlagsTest, ParsesBothForms) {
 TEST(FlagsTest, HelpReturnsFalse) {
   Flags flags = MakeFlags();
   EXPECT_FALSE(flags.Parse({"--help"}));
-  EXPECT_NE(flags.Help().find("--threads"), std::string::npos);
+  const std::string help = flags.Help();
+  EXPECT_EQ(help.rfind("usage", 0), 0u) << help;  // the command's own usage comes first
+  EXPECT_NE(help.find("--threads INT=2"), std::string::npos) << help;
+  EXPECT_NE(help.find("--map TEXT REQUIRED"), std::string::npos) << help;
+  EXPECT_NE(help.find("--verbose [true|false]=false"), std::string::npos) << help;
+}
+
+TEST(FlagsTest, BooleansDefaultsAndWasSet) {
+  Flags flags = MakeFlags();
+  ASSERT_TRUE(flags.Parse({"--map", "m", "--verbose", "false", "--threads", "-3"}));
+  EXPECT_FALSE(flags.GetBool("verbose"));
+  EXPECT_TRUE(flags.WasSet("verbose"));
+  EXPECT_EQ(flags.GetInt("threads"), -3);
+  EXPECT_DOUBLE_EQ(flags.GetDouble("ratio"), 0.7);
+  EXPECT_FALSE(flags.WasSet("ratio"));
+  Flags alone = MakeFlags();
+  ASSERT_TRUE(alone.Parse({"--verbose", "--map=x"}));
+  EXPECT_TRUE(alone.GetBool("verbose"));
+  Flags twice = MakeFlags();
+  ASSERT_TRUE(twice.Parse({"--map", "a", "--threads", "3", "--map", "b"}));  // the last counts
+  EXPECT_EQ(twice.GetString("map"), "b");
+  EXPECT_EQ(alone.GetString("map"), "x");
 }
 
 TEST(FlagsTest, BadInputNamesTheFlag) {
@@ -45,7 +66,11 @@ TEST(FlagsTest, BadInputNamesTheFlag) {
   expect_error({"--map", "m", "--ratio", "nan"}, "flag --ratio");
   expect_error({"--map"}, "flag --map needs a value");
   expect_error({"--threads", "3"}, "flag --map is required");
-  expect_error({"--map", "m", "--verbose=maybe"}, "not true or false");
+  expect_error({"--map", "m", "--verbose=maybe"}, "flag --verbose: 'maybe' is not true or false");
+  expect_error({"--map", "m", "--verbose", "maybe"}, "flag --verbose: 'maybe' is not true or false");
+  expect_error({"--map", "m", "--ratio", "inf"}, "flag --ratio: 'inf' is not a finite number");
+  expect_error({"--map", "m", "--bogus=3"}, "unknown flag --bogus (see --help)");
+  expect_error({"--map", "m", "stray"}, "unexpected argument 'stray'");
 }
 
 }  // namespace

@@ -1,20 +1,34 @@
-// Command-line flags: "--name value" or "--name=value", each flag declared with its help text.
-// Unknown flags, missing values and malformed numbers raise InputError naming the flag.
+// Command-line flags on CLI11: "--name value" or "--name=value", each flag declared with its type,
+// default and help text; CLI11 parses, converts, validates and writes the help. Its errors become
+// one-line InputErrors naming the flag: unknown flags, missing values, malformed numbers or
+// booleans, missing required flags, stray arguments.
 #pragma once
 
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
+
+namespace CLI {
+class App;
+class Option;
+}  // namespace CLI
 
 namespace rigloc {
 
 class Flags {
  public:
-  explicit Flags(std::string usage) : usage_(std::move(usage)) {}
+  // `usage`: the command's synopsis and description, printed at the top of the help.
+  explicit Flags(std::string usage);
+  ~Flags();
+  Flags(Flags&&) noexcept;
+  Flags& operator=(Flags&&) noexcept;
 
   void AddString(const std::string& name, std::string default_value, std::string help);
+  // Finite numbers only ("nan" and "inf" are refused).
   void AddDouble(const std::string& name, double default_value, std::string help);
   void AddInt(const std::string& name, long long default_value, std::string help);
+  // "--name" alone means true; "--name=false" or "--name false" sets it explicitly.
   void AddBool(const std::string& name, bool default_value, std::string help);
   // A flag without a default that must be given.
   void AddRequired(const std::string& name, std::string help);
@@ -28,22 +42,22 @@ class Flags {
   long long GetInt(const std::string& name) const;
   bool GetBool(const std::string& name) const;
   bool WasSet(const std::string& name) const;
-  const std::vector<std::string>& positional() const { return positional_; }
 
  private:
   enum class Kind { kString, kDouble, kInt, kBool };
+  // Values are bound to CLI11 options by address: the map's nodes do not move.
   struct Flag {
-    Kind kind;
-    std::string value;
-    std::string help;
-    bool required = false;
-    bool set = false;
+    Kind kind = Kind::kString;
+    std::string text;  // kString; kBool as "true"/"false"
+    double number = 0;
+    long long integer = 0;
+    CLI::Option* option = nullptr;
   };
+  Flag& Declare(const std::string& name, Kind kind);
   const Flag& Find(const std::string& name) const;
-  std::string usage_;
+
+  std::unique_ptr<CLI::App> app_;
   std::map<std::string, Flag> flags_;
-  std::vector<std::string> order_;
-  std::vector<std::string> positional_;
 };
 
 }  // namespace rigloc

@@ -26,6 +26,7 @@
 #include "core/sim/world.h"
 #include "core/util/error.h"
 #include "core/localizer/localizer_flags.h"
+#include "core/util/commands.h"
 #include "core/util/flags.h"
 #include "server/credentials.h"
 #include "core/util/progress.h"
@@ -33,19 +34,6 @@
 
 namespace rigloc {
 namespace {
-
-constexpr const char* kUsage =
-    "rigloc COMMAND [flags]   (rigloc COMMAND --help for the flags of a command)\n"
-    "commands:\n"
-    "  sim        generate a synthetic driving world\n"
-    "  map build  build a map from a COLMAP model and database.db\n"
-    "  map colmap map images with known poses through COLMAP 3.8, then build the map\n"
-    "  map info   describe a map file\n"
-    "  query colmap  query frames from real images (COLMAP features, a rig description)\n"
-    "  localize   localize a query traversal offline, without the server\n"
-    "  eval       evaluate poses against ground truth: table, CSV and plot\n"
-    "  eval fusion  ATE/RPE of fused, localization-only and VIO-only trajectories, plot\n"
-    "  token new  append a credential to a server's tokens file and print its token once";
 
 std::vector<std::string> SplitComma(const std::string& text) {
   std::vector<std::string> parts;
@@ -626,33 +614,18 @@ int TokenNew(const std::vector<std::string>& args) {
 int main(int argc, char** argv) {
   rigloc::LogToStderr();
   using namespace rigloc;
-  std::vector<std::string> args(argv + 1, argv + argc);
-  if (args.empty() || args[0] == "--help" || args[0] == "-h") {
-    std::cout << kUsage << "\n";
-    return args.empty() ? 2 : 0;
-  }
-  return RunReportingInputErrors("rigloc", [&]() -> int {
-    const std::string command = args[0];
-    if (command == "sim") return Sim({args.begin() + 1, args.end()});
-    if (command == "localize") return Localize({args.begin() + 1, args.end()});
-    if (command == "eval") return Eval({args.begin() + 1, args.end()});
-    if (command == "map") {
-      RIGLOC_CHECK_INPUT(args.size() >= 2, "'rigloc map' needs a subcommand: build, colmap or info");
-      if (args[1] == "build") return MapBuild({args.begin() + 2, args.end()});
-      if (args[1] == "info") return MapInfo({args.begin() + 2, args.end()});
-      if (args[1] == "colmap") return MapColmap({args.begin() + 2, args.end()});
-      ThrowInputError("unknown map subcommand '", args[1], "' (build, colmap, info)");
-    }
-    if (command == "token") {
-      RIGLOC_CHECK_INPUT(args.size() >= 2 && args[1] == "new", "'rigloc token' needs the subcommand new");
-      return TokenNew({args.begin() + 2, args.end()});
-    }
-    if (command == "query") {
-      RIGLOC_CHECK_INPUT(args.size() >= 2 && args[1] == "colmap",
-                         "'rigloc query' needs the subcommand colmap");
-      return QueryColmap({args.begin() + 2, args.end()});
-    }
-    ThrowInputError("unknown command '", command,
-                    "' (sim, map build, map colmap, map info, query colmap, localize, eval, token new)");
-  });
+  CommandSet commands("rigloc", "rigloc COMMAND [flags]   (rigloc COMMAND --help for the flags of a command)");
+  commands.Add("sim", "generate a synthetic driving world", Sim);
+  commands.Add("map build", "build a map from a COLMAP model and database.db", MapBuild);
+  commands.Add("map colmap", "map images with known poses through COLMAP 3.8, then build the map", MapColmap);
+  commands.Add("map info", "describe a map file", MapInfo);
+  commands.Add("query colmap", "query frames from real images (COLMAP features, a rig description)",
+               QueryColmap);
+  commands.Add("localize", "localize a query traversal offline, without the server", Localize);
+  commands.Add("eval", "evaluate poses against ground truth: table, CSV and plot; "
+               "'eval fusion': ATE/RPE of fused, localization-only and VIO-only trajectories", Eval);
+  commands.Add("token new", "append a credential to a server's tokens file and print its token once",
+               TokenNew);
+  const std::vector<std::string> args(argv + 1, argv + argc);
+  return RunReportingInputErrors("rigloc", [&] { return commands.Dispatch(args); });
 }
