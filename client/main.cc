@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <numeric>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -25,13 +26,16 @@
 #include "core/eval/evaluation.h"
 #include <opencv2/core/utils/logger.hpp>
 
+#include "core/features/image_folder.h"
 #include "core/features/sift.h"
 #include "core/util/timer.h"
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
 #include "core/util/error.h"
+#include "core/util/commands.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
+#include "core/util/statistics.h"
 #include "core/io/binary_io.h"
 #include "core/util/strings.h"
 #include "core/eval/chart.h"
@@ -45,22 +49,6 @@
 namespace rigloc {
 namespace {
 
-constexpr const char* kUsage =
-    "rigloc-client COMMAND [flags]\n"
-    "commands:\n"
-    "  health    --server ADDR                 check grpc.health.v1 (exit 0 when SERVING)\n"
-    "  map-info  --server ADDR                 print the server's map description\n"
-    "  stats     --server ADDR                 print the server's counters (JSON)\n"
-    "  reload    --server ADDR [--map-file NAME] [--force]\n"
-    "                                          swap in a new map (operator; waits for the load)\n"
-    "  localize  --server ADDR --rig RIG --images CAM0.jpg,CAM1.jpg,... [--timestamp T]\n"
-    "                                          one rig frame from camera images (SIFT with OpenCV)\n"
-    "  replay    --server ADDR --query DIR --out-poses FILE --out-stats FILE\n"
-    "                                          localize every frame of a query traversal\n"
-    "  session   --server ADDR --query DIR --out-dir DIR [--vehicle ID] [--speed X]\n"
-    "                                          replay a traversal as a streaming session\n"
-    "  load      --server ADDR --query DIR [--vehicles 1,4,16] [--speed X] [--max-frames N]\n"
-    "                                          many vehicles' sessions at once, one table row per count";
 
 std::chrono::system_clock::time_point Deadline(double seconds) {
   return std::chrono::system_clock::now() +
@@ -197,19 +185,9 @@ int LocalizeImages(const Flags& flags) {
   sift.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
   std::string error;
   RIGLOC_CHECK_INPUT(sift.IsValid(&error), "flags --max-features / --max-image-size: ", error);
-  RigFrame frame;
-  frame.timestamp = flags.GetDouble("timestamp");
-  double extraction_ms = 0;
-  for (size_t c = 0; c < paths.size(); ++c) {
-    const cv::Mat image = ReadGrayImage(paths[c]);
-    const Camera& camera = rig.cameras[c].camera;
-    RIGLOC_CHECK_INPUT(image.cols == camera.width && image.rows == camera.height, paths[c], ": ",
-                       image.cols, "x", image.rows, " pixels, but camera ", c, " ('",
-                       rig.cameras[c].name, "') of the rig is ", camera.width, "x", camera.height);
-    const Timer timer;
-    frame.cameras.push_back(ExtractSift(image, sift, paths[c]));
-    extraction_ms += timer.ElapsedMs();
-  }
+  std::vector<double> extraction;
+  const RigFrame frame = ExtractRigFrame({flags.GetDouble("timestamp"), paths}, rig, sift, &extraction);
+  const double extraction_ms = std::accumulate(extraction.begin(), extraction.end(), 0.0);
   CheckRigFrame(frame, rig, "frame from --images");
   v1::LocalizeRequest request;
   ToProto(rig, request.mutable_rig());
@@ -287,6 +265,39 @@ int Replay(const Flags& flags) {
 }
 
 // Replays a traversal as one vehicle's session (client/session_replay.h) and writes what came back.
+// `session --images`: the folder's rig frames with SIFT extracted here (core/features/
+// image_folder.h) before the replay starts, with progress and the time per image; VIO and GPS
+// from their files.
+QueryTraversal TraversalFromImages(const Flags& flags) {
+  cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_ERROR);
+  RIGLOC_CHECK_INPUT(!flags.GetString("rig").empty() && !flags.GetString("vio").empty(),
+                     "flag --images needs --rig (the calibration) and --vio (the motions)");
+  QueryTraversal traversal;
+  traversal.rig = ReadRigCalibration(flags.GetString("rig"));
+  traversal.vio = ReadVioMotions(flags.GetString("vio"));
+  if (!flags.GetString("gps-file").empty()) traversal.gps = ReadGpsPriors(flags.GetString("gps-file"));
+  SiftOptions sift;
+  sift.max_features = static_cast<int>(flags.GetInt("max-features"));
+  sift.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
+  std::string error;
+  RIGLOC_CHECK_INPUT(sift.IsValid(&error), "flags --max-features / --max-image-size: ", error);
+  const ImageFolder folder = ListImageFolder(flags.GetString("images"), traversal.rig);
+  size_t limit = folder.frames.size();
+  if (flags.GetInt("max-frames") > 0) limit = std::min<size_t>(limit, flags.GetInt("max-frames"));
+  std::vector<double> extraction_ms;
+  Progress progress("extracting SIFT from the camera images", limit);
+  for (size_t f = 0; f < limit; ++f) {
+    traversal.frames.push_back(ExtractRigFrame(folder.frames[f], traversal.rig, sift, &extraction_ms));
+    CheckRigFrame(traversal.frames.back(), traversal.rig, folder.frames[f].paths.front());
+    progress.Update(f + 1);
+  }
+  progress.Done();
+  std::fprintf(stderr, "%zu rig frames from %s (%zu images in no complete frame); SIFT %.0f ms per image (median)\n",
+               traversal.frames.size(), flags.GetString("images").c_str(), folder.unused_images,
+               Percentile(extraction_ms, 0.5));
+  return traversal;
+}
+
 int Session(const Flags& flags) {
   const double speed = flags.GetDouble("speed");
   RIGLOC_CHECK_INPUT(speed >= 0 && std::isfinite(speed), "flag --speed must be >= 0");
@@ -297,8 +308,13 @@ int Session(const Flags& flags) {
                      "flag --linger must be within 0..60 seconds");
   RIGLOC_CHECK_INPUT(flags.GetInt("reconnects") >= 0 && flags.GetInt("reconnects") <= 1000,
                      "flag --reconnects must be within 0..1000, got ", flags.GetInt("reconnects"));
-  const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
-  RIGLOC_CHECK_INPUT(!traversal.vio.empty(), flags.GetString("query"),
+  RIGLOC_CHECK_INPUT(flags.GetString("query").empty() != flags.GetString("images").empty(),
+                     "give one of --query (a query traversal) and --images (camera images)");
+  const QueryTraversal traversal = flags.GetString("images").empty()
+                                       ? ReadQueryTraversal(flags.GetString("query"))
+                                       : TraversalFromImages(flags);
+  RIGLOC_CHECK_INPUT(!traversal.vio.empty(),
+                     flags.GetString("images").empty() ? flags.GetString("query") : flags.GetString("vio"),
                      ": a session replay needs VIO motions (vio.txt)");
   const std::filesystem::path out_dir = flags.GetString("out-dir");
   std::filesystem::create_directories(out_dir);
@@ -565,18 +581,9 @@ int Load(const Flags& flags) {
   return failures.empty() ? 0 : 1;
 }
 
-}  // namespace
-}  // namespace rigloc
-
-int main(int argc, char** argv) {
-  rigloc::LogToStderr();
-  using namespace rigloc;
-  if (argc < 2 || std::string(argv[1]) == "--help" || std::string(argv[1]) == "-h") {
-    std::cout << kUsage << "\n";
-    return argc < 2 ? 2 : 0;
-  }
-  const std::string command = argv[1];
-  Flags flags(kUsage);
+// The flags every command has: the server, the deadline, TLS and the token.
+Flags CommandFlags(const std::string& usage) {
+  Flags flags(usage);
   flags.AddString("server", "127.0.0.1:50051", "server address host:port");
   flags.AddDouble("timeout", 30, "deadline per call, seconds (a session: its replay time plus this)");
   flags.AddString("tls-ca", "", "TLS: the CA certificate (PEM) that signed the server's (default: plaintext)");
@@ -586,74 +593,127 @@ int main(int argc, char** argv) {
   flags.AddString("tls-server-name", "",
                   "TLS: the name the server's certificate must carry, when not the --server host "
                   "(e.g. a probe reaching 127.0.0.1)");
-  if (command == "replay") {
-    flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, ...)");
-    flags.AddRequired("out-poses", "TUM file for the estimated world_from_rig poses");
-    flags.AddRequired("out-stats", "CSV file for per-frame statistics");
-    flags.AddInt("max-frames", 0, "replay only the first N frames (0 = all)");
-    flags.AddBool("inliers", true, "ask for the inlier matches");
-    flags.AddBool("prior", false, "send the traversal's GPS priors (gps.txt) with the frames");
-    flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+  return flags;
+}
+
+void AddReplayFlags(Flags& flags) {
+  flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, ...)");
+  flags.AddRequired("out-poses", "TUM file for the estimated world_from_rig poses");
+  flags.AddRequired("out-stats", "CSV file for per-frame statistics");
+  flags.AddInt("max-frames", 0, "replay only the first N frames (0 = all)");
+  flags.AddBool("inliers", true, "ask for the inlier matches");
+  flags.AddBool("prior", false, "send the traversal's GPS priors (gps.txt) with the frames");
+  flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+}
+
+void AddLocalizeFlags(Flags& flags) {
+  flags.AddRequired("rig", "rig calibration file (docs/FORMATS.md), the cameras in the images' order");
+  flags.AddRequired("images", "comma-separated image files, one per rig camera");
+  flags.AddDouble("timestamp", 0, "the frame's timestamp, seconds");
+  flags.AddInt("max-features", SiftOptions().max_features, "SIFT: most features per image");
+  flags.AddInt("max-image-size", SiftOptions().max_image_size,
+               "SIFT: larger images are downscaled to this many pixels on their longer side");
+  flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+}
+
+void AddSessionFlags(Flags& flags) {
+  flags.AddString("query", "", "query traversal folder (rig.txt, frames.bin, vio.txt, gps.txt); or --images");
+  flags.AddString("images", "",
+                  "instead of --query: a folder of camera images, DIR/CAMERA_NAME/TIMESTAMP.jpg "
+                  "(docs/FORMATS.md), SIFT extracted here; needs --rig and --vio");
+  flags.AddString("rig", "", "with --images: the rig calibration file (camera names = subfolders)");
+  flags.AddString("vio", "", "with --images: the VIO motions (vio.txt format)");
+  flags.AddString("gps-file", "", "with --images: GPS fixes (gps.txt format; default none)");
+  flags.AddInt("max-features", SiftOptions().max_features, "with --images: SIFT, most features per image");
+  flags.AddInt("max-image-size", SiftOptions().max_image_size,
+               "with --images: SIFT, larger images are downscaled to this many pixels on their longer side");
+  flags.AddRequired("out-dir", "folder for fused.tum, localization.tum (each with its _covariance.txt), frames.csv");
+  flags.AddString("vehicle", "vehicle-1", "vehicle id of the session");
+  flags.AddDouble("speed", 10, "replay speed, times real time (0 = as fast as possible)");
+  flags.AddInt("max-frames", 0, "replay only up to the first N frames (0 = all)");
+  flags.AddBool("gps", true, "send the traversal's GPS fixes (gps.txt)");
+  flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+  flags.AddBool("resume", false, "resume the vehicle's session (open without the rig)");
+  flags.AddInt("reconnects", 5,
+               "reconnect at most this often when the server drains or goes away, going on "
+               "where the replay was (0: never)");
+  flags.AddInt("detach-after-frames", 0, "end the stream without closing after N frames (0 = close at the end)");
+  flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
+  flags.AddBool("verbose", false, "print every frame result");
+}
+
+void AddReloadFlags(Flags& flags) {
+  flags.AddString("map-file", "", "file name in the served map's folder (default: the served file, re-read)");
+  flags.AddBool("force", false, "swap in a map in another frame (every session ends)");
+}
+
+void AddLoadFlags(Flags& flags) {
+  flags.AddRequired("query", "query traversal folder every vehicle replays (rig.txt, frames.bin, vio.txt)");
+  flags.AddString("vehicles", "1,4,16", "comma-separated vehicle counts, one run each");
+  flags.AddDouble("speed", 1, "replay speed of every vehicle, times real time (> 0)");
+  flags.AddInt("max-frames", 20, "frames per vehicle (0 = the whole traversal)");
+  flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
+  flags.AddDouble("linger", 1, "seconds each vehicle waits for its last results");
+  flags.AddString("plot", "", "write latency and drops against the vehicle count to PATH.png and PATH.svg");
+  flags.AddString("unary", "",
+                  "instead of sessions: comma-separated counts of clients sending Localize calls "
+                  "back to back (e.g. 1,4,16,64), one row each");
+  flags.AddInt("calls-per-client", 20, "unary mode: Localize calls per client");
+}
+
+// Parses a command's flags (the common ones, then its own) and runs it.
+int RunCommand(const std::string& usage, void (*add_flags)(Flags&), int (*run)(const Flags&),
+               const std::vector<std::string>& args) {
+  Flags flags = CommandFlags(usage);
+  if (add_flags) add_flags(flags);
+  if (!flags.Parse(args)) {
+    std::cout << flags.Help();
+    return 0;
   }
-  if (command == "localize") {
-    flags.AddRequired("rig", "rig calibration file (docs/FORMATS.md), the cameras in the images' order");
-    flags.AddRequired("images", "comma-separated image files, one per rig camera");
-    flags.AddDouble("timestamp", 0, "the frame's timestamp, seconds");
-    flags.AddInt("max-features", SiftOptions().max_features, "SIFT: most features per image");
-    flags.AddInt("max-image-size", SiftOptions().max_image_size,
-                 "SIFT: larger images are downscaled to this many pixels on their longer side");
-    flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
-  }
-  if (command == "session") {
-    flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, vio.txt, gps.txt)");
-    flags.AddRequired("out-dir", "folder for fused.tum, localization.tum (each with its _covariance.txt), frames.csv");
-    flags.AddString("vehicle", "vehicle-1", "vehicle id of the session");
-    flags.AddDouble("speed", 10, "replay speed, times real time (0 = as fast as possible)");
-    flags.AddInt("max-frames", 0, "replay only up to the first N frames (0 = all)");
-    flags.AddBool("gps", true, "send the traversal's GPS fixes (gps.txt)");
-    flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
-    flags.AddBool("resume", false, "resume the vehicle's session (open without the rig)");
-    flags.AddInt("reconnects", 5,
-                 "reconnect at most this often when the server drains or goes away, going on "
-                 "where the replay was (0: never)");
-    flags.AddInt("detach-after-frames", 0, "end the stream without closing after N frames (0 = close at the end)");
-    flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
-    flags.AddBool("verbose", false, "print every frame result");
-  }
-  if (command == "reload") {
-    flags.AddString("map-file", "", "file name in the served map's folder (default: the served file, re-read)");
-    flags.AddBool("force", false, "swap in a map in another frame (every session ends)");
-  }
-  if (command == "load") {
-    flags.AddRequired("query", "query traversal folder every vehicle replays (rig.txt, frames.bin, vio.txt)");
-    flags.AddString("vehicles", "1,4,16", "comma-separated vehicle counts, one run each");
-    flags.AddDouble("speed", 1, "replay speed of every vehicle, times real time (> 0)");
-    flags.AddInt("max-frames", 20, "frames per vehicle (0 = the whole traversal)");
-    flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
-    flags.AddDouble("linger", 1, "seconds each vehicle waits for its last results");
-    flags.AddString("plot", "", "write latency and drops against the vehicle count to PATH.png and PATH.svg");
-    flags.AddString("unary", "",
-                    "instead of sessions: comma-separated counts of clients sending Localize calls "
-                    "back to back (e.g. 1,4,16,64), one row each");
-    flags.AddInt("calls-per-client", 20, "unary mode: Localize calls per client");
-  }
-  return RunReportingInputErrors("rigloc-client", [&]() -> int {
-    if (command != "health" && command != "map-info" && command != "stats" && command != "replay" &&
-        command != "session" && command != "load" && command != "reload" && command != "localize")
-      ThrowInputError("unknown command '", command,
-                      "' (health, map-info, stats, reload, localize, replay, session, load)");
-    if (!flags.Parse(std::vector<std::string>(argv + 2, argv + argc))) {
-      std::cout << flags.Help();
-      return 0;
-    }
-    RIGLOC_CHECK_INPUT(flags.GetDouble("timeout") > 0, "flag --timeout must be positive");
-    if (command == "health") return Health(flags);
-    if (command == "map-info") return MapInfo(flags);
-    if (command == "stats") return ServerStats(flags);
-    if (command == "reload") return ReloadMap(flags);
-    if (command == "session") return Session(flags);
-    if (command == "load") return Load(flags);
-    if (command == "localize") return LocalizeImages(flags);
-    return Replay(flags);
-  });
+  RIGLOC_CHECK_INPUT(flags.GetDouble("timeout") > 0, "flag --timeout must be positive");
+  return run(flags);
+}
+
+}  // namespace
+}  // namespace rigloc
+
+int main(int argc, char** argv) {
+  rigloc::LogToStderr();
+  using namespace rigloc;
+  struct Command {
+    const char* name;
+    const char* usage;  // the command's synopsis, first line of its --help
+    const char* description;
+    void (*add_flags)(Flags&);
+    int (*run)(const Flags&);
+  };
+  const Command table[] = {
+      {"health", "rigloc-client health --server ADDR", "check grpc.health.v1 (exit 0 when SERVING)",
+       nullptr, Health},
+      {"map-info", "rigloc-client map-info --server ADDR", "print the server's map description",
+       nullptr, MapInfo},
+      {"stats", "rigloc-client stats --server ADDR", "print the server's counters (JSON)", nullptr,
+       ServerStats},
+      {"reload", "rigloc-client reload --server ADDR [--map-file NAME] [--force]",
+       "swap in a new map (operator; waits for the load)", AddReloadFlags, ReloadMap},
+      {"localize",
+       "rigloc-client localize --server ADDR --rig RIG --images CAM0.jpg,CAM1.jpg,... [--timestamp T]",
+       "one rig frame from camera images (SIFT with OpenCV)", AddLocalizeFlags, LocalizeImages},
+      {"replay", "rigloc-client replay --server ADDR --query DIR --out-poses FILE --out-stats FILE",
+       "localize every frame of a query traversal", AddReplayFlags, Replay},
+      {"session",
+       "rigloc-client session --server ADDR --query DIR --out-dir DIR [--vehicle ID] [--speed X]",
+       "replay a traversal as a streaming session", AddSessionFlags, Session},
+      {"load",
+       "rigloc-client load --server ADDR --query DIR [--vehicles 1,4,16] [--speed X] [--max-frames N]",
+       "many vehicles' sessions at once, one table row per count", AddLoadFlags, Load},
+  };
+  CommandSet commands("rigloc-client",
+                      "rigloc-client COMMAND [flags]   (rigloc-client COMMAND --help for its flags)");
+  for (const Command& command : table)
+    commands.Add(command.name, command.description, [command](const std::vector<std::string>& args) {
+      return RunCommand(command.usage, command.add_flags, command.run, args);
+    });
+  const std::vector<std::string> args(argv + 1, argv + argc);
+  return RunReportingInputErrors("rigloc-client", [&] { return commands.Dispatch(args); });
 }

@@ -14,6 +14,7 @@
 #include "core/map/map_file.h"
 #include "core/mapping/colmap_cli.h"
 #include "core/io/query_format.h"
+#include "core/io/tum.h"
 #include "tests/server_process.h"
 #include "tests/test_support.h"
 
@@ -173,6 +174,54 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
       good += error < 0.25 && angle < 2 * M_PI / 180;
     }
   EXPECT_EQ(good, total);
+
+  // A streamed session from a folder of timestamped images (rigloc-client session --images):
+  // the held-out images of one camera as a one-camera rig, a second apart, with the true motions
+  // as VIO, replayed at twice real time (as fast as possible, the server would drop frames still
+  // arriving while one is localized); every localization within 2 deg / 0.25 m, and fused
+  // poses come back. Not every frame localizes: once tracking, the session's predicted prior is
+  // a level pose (position and heading about world z, as a vehicle's GPS prior is), and this
+  // scene's world is not z-up nor its one-camera rig x-forward, so those priors are wrong and
+  // frames under them are rejected (docs/STATUS.md).
+  {
+    const std::string folder = work + "/session_images";
+    RigCalibration rig = VirtualRig(model, {queries.front()});
+    rig.cameras.front().name = "cam0";
+    fs::create_directories(folder + "/cam0");
+    std::vector<VioMotion> vio;
+    std::vector<StampedPose> truth;
+    for (const ColmapImage* image : queries) {
+      if (image->camera_id != queries.front()->camera_id) continue;
+      const double t = 1.0 + truth.size();
+      truth.push_back({t, image->cam_from_world.Inverse()});
+      fs::copy_file(images + "/" + image->name,
+                    folder + "/cam0/" + std::to_string(static_cast<int>(t)) + ".000" +
+                        fs::path(image->name).extension().string());
+      if (truth.size() > 1) {
+        const Rigid3d& prev = truth[truth.size() - 2].world_from_rig;
+        vio.push_back({t - 1, t, prev.Inverse() * truth.back().world_from_rig, 0.01, 0.002});
+      }
+    }
+    ASSERT_GE(truth.size(), 3u);
+    WriteRigCalibration(folder + "/rig.txt", rig);
+    WriteVioMotions(folder + "/vio.txt", vio);
+    std::string output;
+    const int code = test::RunCommand(
+        test::BinDir() + "/client/rigloc-client session --server " + server.address + " --images " +
+            folder + " --rig " + folder + "/rig.txt --vio " + folder + "/vio.txt --speed 2 --out-dir " +
+            folder + "/out",
+        &output);
+    EXPECT_EQ(code, 0) << output;
+    EXPECT_NE(output.find(std::to_string(truth.size()) + " rig frames from"), std::string::npos) << output;
+    const std::vector<StampedPose> localized = ReadTumFile(folder + "/out/localization.tum");
+    EXPECT_GE(localized.size(), 2u) << output;  // at least those before the predicted priors
+    for (const StampedPose& pose : localized) {
+      const Rigid3d& expected = truth.at(static_cast<size_t>(std::lround(pose.timestamp)) - 1).world_from_rig;
+      EXPECT_LT((pose.world_from_rig.translation - expected.translation).norm(), 0.25) << pose.timestamp;
+      EXPECT_LT(RotationAngle(pose.world_from_rig.rotation, expected.rotation), 2 * M_PI / 180) << pose.timestamp;
+    }
+    EXPECT_FALSE(ReadTumFile(folder + "/out/fused.tum").empty()) << output;
+  }
   kill(server.pid, SIGTERM);
   EXPECT_EQ(WaitForExit(server.pid, 30), 0) << ReadAll(server.log);
 }
