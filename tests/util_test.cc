@@ -40,14 +40,18 @@ TEST(PooledParallelForTest, CoversEveryIndexOnce) {
 }
 
 TEST(PooledParallelForTest, RethrowsAChunksException) {
-  std::atomic<int> ran{0};
+  std::atomic<int> started{0}, finished{0};
   EXPECT_THROW(PooledParallelFor(100, 2, 4,
                                  [&](size_t begin, size_t) {
-                                   ++ran;
+                                   ++started;
                                    if (begin == 0) throw std::runtime_error("chunk failed");
+                                   ++finished;
                                  }),
                std::runtime_error);
-  EXPECT_EQ(ran, 4);  // the other chunks still ran, and finished before the rethrow
+  // Chunks not started yet are cancelled (TBB); those started finished before the rethrow.
+  EXPECT_GE(started, 1);
+  EXPECT_LE(started, 4);
+  EXPECT_EQ(finished, started - 1);
   // The pool is still usable afterwards.
   std::atomic<size_t> sum{0};
   PooledParallelFor(10, 2, 2, [&](size_t begin, size_t end) { sum += end - begin; });
@@ -132,6 +136,12 @@ TEST(RateLimiterTest, OneLinePerIntervalWithTheCountHeldBack) {
   std::this_thread::sleep_for(std::chrono::milliseconds(250));
   EXPECT_TRUE(limiter.Allow(&suppressed));
   EXPECT_EQ(suppressed, 1000u);
+}
+
+TEST(EscapeXmlTest, SvgLabelsStayText) {
+  EXPECT_EQ(EscapeXml("run <a & b>"), "run &lt;a &amp; b&gt;");
+  EXPECT_EQ(EscapeXml("it's \"x\""), "it&apos;s &quot;x&quot;");
+  EXPECT_EQ(EscapeXml("plain"), "plain");
 }
 
 TEST(EscapeForLogTest, ClientStringsCannotForgeLogLines) {

@@ -9,6 +9,7 @@
 
 #include "core/io/binary_io.h"
 #include "core/util/error.h"
+#include "core/util/strings.h"
 
 namespace rigloc {
 namespace {
@@ -35,7 +36,7 @@ void PlotChart(const std::string& path_without_extension, const std::string& tit
   auto text = [&](const std::string& s, cv::Point at, double scale) {
     cv::putText(image, s, at, cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
     svg << "<text x='" << at.x << "' y='" << at.y << "' font-family='sans-serif' font-size='"
-        << static_cast<int>(scale * 28) << "'>" << s << "</text>\n";
+        << static_cast<int>(scale * 28) << "'>" << EscapeXml(s) << "</text>\n";
   };
   text(title, cv::Point(10, 25), 0.6);
   // The x range and ticks from all series.
@@ -102,7 +103,7 @@ void PlotChart(const std::string& path_without_extension, const std::string& tit
                   1, cv::LINE_AA);
       svg << "<text x='" << legend.x + 25 << "' y='" << legend.y + 4
           << "' font-family='sans-serif' font-size='11' fill='" << kSvg[s % 5] << "'>"
-          << series.name << "</text>\n";
+          << EscapeXml(series.name) << "</text>\n";
       legend_x += 30 + 8 * static_cast<int>(series.name.size());
     }
   }

@@ -8,6 +8,7 @@
 #include <sstream>
 
 #include "core/io/binary_io.h"
+#include "core/util/strings.h"
 
 namespace rigloc {
 namespace {
@@ -52,7 +53,7 @@ void PlotTrajectory(const std::string& path_without_extension, const std::string
   std::ostringstream svg;
   svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
       << "'>\n<rect width='100%' height='100%' fill='white'/>\n";
-  svg << "<text x='10' y='22' font-family='sans-serif' font-size='16'>" << title << "</text>\n";
+  svg << "<text x='10' y='22' font-family='sans-serif' font-size='16'>" << EscapeXml(title) << "</text>\n";
   svg << "<polyline fill='none' stroke='#999' stroke-width='2' points='";
   for (size_t i = 0; i < ground_truth.size(); ++i) {
     const cv::Point2d p = to_px(ground_truth[i].world_from_rig.translation);

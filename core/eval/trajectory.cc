@@ -11,6 +11,7 @@
 #include "core/eval/evaluation.h"
 #include "core/io/binary_io.h"
 #include "core/util/error.h"
+#include "core/util/strings.h"
 
 namespace rigloc {
 namespace {
@@ -151,7 +152,7 @@ void PlotTrajectories(const std::string& path_without_extension, const std::stri
   std::ostringstream svg;
   svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
       << "'>\n<rect width='100%' height='100%' fill='white'/>\n"
-      << "<text x='10' y='22' font-family='sans-serif' font-size='16'>" << title << "</text>\n";
+      << "<text x='10' y='22' font-family='sans-serif' font-size='16'>" << EscapeXml(title) << "</text>\n";
   auto polyline = [&](const std::vector<cv::Point2d>& points, const cv::Scalar& bgr,
                       const char* color, int thickness) {
     svg << "<polyline fill='none' stroke='" << color << "' stroke-width='" << thickness
@@ -191,7 +192,7 @@ void PlotTrajectories(const std::string& path_without_extension, const std::stri
   cv::putText(image, label, cv::Point(45, chart_top + 15), cv::FONT_HERSHEY_SIMPLEX, 0.45,
               cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   svg << "<text x='45' y='" << chart_top + 15 << "' font-family='sans-serif' font-size='12'>"
-      << label << "</text>\n";
+      << EscapeXml(label) << "</text>\n";
   std::string legend = title + ":  grey truth";
   for (size_t k = 0; k < trajectories.size(); ++k) {
     const auto& trajectory = trajectories[k];
@@ -224,7 +225,7 @@ void PlotTrajectories(const std::string& path_without_extension, const std::stri
   }
   cv::putText(image, legend, cv::Point(10, 30), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0),
               1, cv::LINE_AA);
-  svg << "<text x='10' y='44' font-family='sans-serif' font-size='13'>" << legend << "</text>\n";
+  svg << "<text x='10' y='44' font-family='sans-serif' font-size='13'>" << EscapeXml(legend) << "</text>\n";
   svg << "</svg>\n";
   cv::imwrite(path_without_extension + ".png", image);
   WriteFileAtomically(path_without_extension + ".svg", svg.str());
