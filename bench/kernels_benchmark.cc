@@ -10,6 +10,7 @@
 #include "core/prior/pose_prior.h"
 #include "core/sim/world.h"
 #include "core/pq/product_quantizer.h"
+#include "core/util/parallel.h"
 #include "core/util/simd.h"
 #include "core/vocabulary/vocabulary.h"
 #include "core/util/logging.h"
@@ -88,6 +89,28 @@ void BM_AssignWordTwoLevelInt16(benchmark::State& state) {
   MeasureAssignment(state, vocabulary);
 }
 BENCHMARK(BM_AssignWordTwoLevelInt16)->Args({2048, 3})->Args({2048, 4})->Args({16384, 3})->Args({16384, 4});
+
+// A frame's word assignment as PrepareFrame runs it (core/matching/prepared_frame.cc): n
+// descriptors in chunks of >= 256, at most 4 per thread, on PooledParallelFor with `threads`;
+// ->Threads(2): two such calls at once, as a server's two workers make them.
+void BM_PooledAssign(benchmark::State& state) {
+  const Vocabulary& base = TestVocabulary(16384);
+  static const Vocabulary vocabulary(base.centroids(), 32, 16, WordAssignment::kTwoLevelInt16, 3);
+  const size_t n = static_cast<size_t>(state.range(0));
+  const int threads = static_cast<int>(state.range(1));
+  const RowMatrixXf queries = Clustered(n, 4 + state.thread_index());
+  std::vector<int> words(n);
+  const size_t chunks = std::min<size_t>(n / 256, 4 * threads);
+  for (auto _ : state)
+    PooledParallelFor(n, threads, chunks, [&](size_t begin, size_t end) {
+      vocabulary.Assign(queries.row(begin).data(), end - begin, words.data() + begin);
+    });
+  state.SetItemsProcessed(state.iterations() * n);
+}
+BENCHMARK(BM_PooledAssign)->ArgNames({"n", "threads"})->Args({1000, 1})->Args({1000, 2})
+    ->Args({6000, 1})->Args({6000, 2})->UseRealTime()->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_PooledAssign)->ArgNames({"n", "threads"})->Args({6000, 2})->Threads(2)->UseRealTime()
+    ->Unit(benchmark::kMicrosecond);
 
 void BM_PqTableAndScan(benchmark::State& state) {
   const RowMatrixXf data = Clustered(5000, 3);

@@ -15,6 +15,7 @@ find_package(OpenSSL REQUIRED)  # token hashes and random tokens (server/credent
 list(APPEND CMAKE_MODULE_PATH /usr/share/cmake/geographiclib)
 find_package(GeographicLib REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)  # command-line flags and subcommands (core/util/flags.h)
+find_package(TBB CONFIG REQUIRED)  # data-parallel loops (core/util/parallel.h)
 find_package(prometheus-cpp CONFIG REQUIRED)  # metrics (server/metrics.h): core, and pull (civetweb) to serve them
 if(RIGLOC_BUILD_TESTS)
   find_package(GTest REQUIRED)

@@ -1,5 +1,6 @@
-// Data-parallel loops over an index range: ParallelFor on threads of its own (long offline work),
-// PooledParallelFor on a process-wide pool (short work done per request, e.g. per frame).
+// Data-parallel loops over an index range, on oneTBB: ParallelFor for long offline work (one
+// contiguous chunk per thread), PooledParallelFor for short work done per request (e.g. a frame's
+// word assignment). Both run on TBB's worker threads, started once per process.
 #pragma once
 
 #include <cstddef>
@@ -10,16 +11,17 @@ namespace rigloc {
 // Number of worker threads to use by default (hardware concurrency, at least 1).
 int DefaultNumThreads();
 
-// Calls body(begin, end) on disjoint chunks of [0, n) from up to num_threads threads.
+// Calls body(begin, end) on min(num_threads, n) contiguous chunks of [0, n), one per thread
+// (callers size per-chunk scratch by the problem and report progress from the chunk at 0).
 void ParallelFor(size_t n, int num_threads, const std::function<void(size_t, size_t)>& body);
 
-// Calls body(begin, end) on disjoint chunks of [0, n), `chunks` of them, claimed one at a time by
-// the calling thread and by up to `threads` - 1 threads of a process-wide pool (DefaultNumThreads()
-// - 1 threads, started on first use, so their thread-local scratch outlives a call). More chunks
-// than threads let the caller take over chunks a pool thread has not woken up for yet; chunks no
-// pool thread has taken are run by the caller, so a busy pool (many concurrent calls, e.g. a
-// server's workers) degrades to running on the caller, never to waiting for other calls' work.
-// The first exception thrown by a chunk is rethrown after all started chunks have finished.
+// Calls body(begin, end) on disjoint chunks of [0, n), `chunks` of them, run by the calling
+// thread and up to `threads` - 1 TBB workers (at most DefaultNumThreads() in all). Each calling
+// thread has its own TBB arena with a slot reserved for it, so a call never waits for a slot and
+// never runs another call's chunks: when the workers are busy (many concurrent calls, e.g. a
+// server's workers), a call degrades to running its chunks on the caller. Thread-local scratch of
+// the workers outlives a call. The first exception thrown by a chunk is rethrown (TBB cancels the
+// chunks not started).
 void PooledParallelFor(size_t n, int threads, size_t chunks,
                        const std::function<void(size_t, size_t)>& body);
 
