@@ -50,48 +50,50 @@ bool MapBuilderOptions::IsValid(std::string* error) const {
   return true;
 }
 
-Map BuildMap(const std::string& model_folder, const std::string& database_path,
-             const MapBuilderOptions& options) {
-  std::string error;
-  RIGLOC_CHECK_INPUT(options.IsValid(&error), "map build options: ", error);
-  const ColmapModel model = ReadColmapModel(model_folder);
-  spdlog::info("read COLMAP model {}: {} images, {} points", model_folder, model.images.size(),
-               model.points3D.size());
-  RIGLOC_CHECK_INPUT(!model.points3D.empty(), model_folder,
-                     ": the model has no 3D points (triangulate first)");
+namespace {
+
+// The build's stages, in order (BuildMap). Each takes what the previous ones made.
+
+// Stage 1: the model's images, in id order, into the map; their features from the database by
+// name. Returns the features per map image; `image_index` maps COLMAP image ids to map images.
+std::vector<FeatureSet> ReadImagesAndFeatures(const ColmapModel& model, const std::string& model_folder,
+                                              const std::string& database_path, Map* map,
+                                              std::unordered_map<uint32_t, uint32_t>* image_index) {
   const ColmapDatabase database = ColmapDatabase::OpenReadOnly(database_path);
   std::unordered_map<std::string, uint32_t> database_ids;
   for (const auto& image : database.ReadImages()) database_ids[image.name] = image.image_id;
-
-  Map map;
-  // Images: the model's, in id order; their descriptors from the database by name.
-  std::unordered_map<uint32_t, uint32_t> image_index;  // COLMAP image id -> index in map.images
   std::vector<FeatureSet> features;
-  {
-    Progress progress("reading features", model.images.size());
-    for (const auto& [image_id, image] : model.images) {
-      const auto it = database_ids.find(image.name);
-      RIGLOC_CHECK_INPUT(it != database_ids.end(), database_path, ": image '", image.name,
-                         "' of the model ", model_folder, " is not in the database");
-      FeatureSet image_features = database.ReadFeatures(it->second);
-      RIGLOC_CHECK_INPUT(image_features.size() >= image.points2D.size(), database_path,
-                         ": image '", image.name, "' has ", image_features.size(),
-                         " keypoints but the model lists ", image.points2D.size());
-      image_index[image_id] = static_cast<uint32_t>(map.images.size());
-      map.images.push_back({image_id, image.name, image.cam_from_world});
-      features.push_back(std::move(image_features));
-      progress.Update(map.images.size());
-    }
-    progress.Done();
+  Progress progress("reading features", model.images.size());
+  for (const auto& [image_id, image] : model.images) {
+    const auto it = database_ids.find(image.name);
+    RIGLOC_CHECK_INPUT(it != database_ids.end(), database_path, ": image '", image.name,
+                       "' of the model ", model_folder, " is not in the database");
+    FeatureSet image_features = database.ReadFeatures(it->second);
+    RIGLOC_CHECK_INPUT(image_features.size() >= image.points2D.size(), database_path,
+                       ": image '", image.name, "' has ", image_features.size(),
+                       " keypoints but the model lists ", image.points2D.size());
+    (*image_index)[image_id] = static_cast<uint32_t>(map->images.size());
+    map->images.push_back({image_id, image.name, image.cam_from_world});
+    features.push_back(std::move(image_features));
+    progress.Update(map->images.size());
   }
+  progress.Done();
+  return features;
+}
 
-  // Points with co-visibility and the descriptors chosen from their tracks.
-  struct Observation {
-    uint32_t image;
-    uint32_t keypoint;
-  };
+struct Observation {
+  uint32_t image;
+  uint32_t keypoint;
+};
+
+// Stage 2: the points with their co-visibility (the images that saw each) into the map, and per
+// point the observations whose descriptors it keeps (at most max_descriptors_per_point, spread
+// evenly over the track).
+std::vector<std::vector<Observation>> AddPointsAndChooseObservations(
+    const ColmapModel& model, const std::unordered_map<uint32_t, uint32_t>& image_index,
+    int max_descriptors_per_point, Map* map) {
   std::vector<std::vector<Observation>> chosen;
-  map.point_image_offsets.push_back(0);
+  map->point_image_offsets.push_back(0);
   for (const auto& [point_id, point] : model.points3D) {
     if (point.track.empty()) continue;
     std::vector<uint32_t> images;
@@ -103,61 +105,54 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
     }
     std::sort(images.begin(), images.end());
     images.erase(std::unique(images.begin(), images.end()), images.end());
-    map.point_images.insert(map.point_images.end(), images.begin(), images.end());
-    map.point_image_offsets.push_back(static_cast<uint32_t>(map.point_images.size()));
-    if (observations.size() > static_cast<size_t>(options.max_descriptors_per_point)) {
+    map->point_images.insert(map->point_images.end(), images.begin(), images.end());
+    map->point_image_offsets.push_back(static_cast<uint32_t>(map->point_images.size()));
+    if (observations.size() > static_cast<size_t>(max_descriptors_per_point)) {
       std::vector<Observation> spread;
-      const double step = static_cast<double>(observations.size()) /
-                          options.max_descriptors_per_point;
-      for (int i = 0; i < options.max_descriptors_per_point; ++i)
+      const double step = static_cast<double>(observations.size()) / max_descriptors_per_point;
+      for (int i = 0; i < max_descriptors_per_point; ++i)
         spread.push_back(observations[static_cast<size_t>(i * step)]);
       observations = std::move(spread);
     }
     chosen.push_back(std::move(observations));
-    map.points_in_world.push_back(point.xyz);
-    map.point_ids.push_back(point_id);
+    map->points_in_world.push_back(point.xyz);
+    map->point_ids.push_back(point_id);
   }
-  const size_t num_points = map.points_in_world.size();
+  return chosen;
+}
 
-  // Flatten the chosen descriptors into a float matrix.
+// Stage 3: the chosen descriptors as float rows, point by point in the order chosen.
+RowMatrixXf GatherDescriptors(const std::vector<std::vector<Observation>>& chosen,
+                              const std::vector<FeatureSet>& features) {
   size_t num_descriptors = 0;
   for (const auto& observations : chosen) num_descriptors += observations.size();
   RowMatrixXf descriptors(num_descriptors, kDescriptorDim);
-  std::vector<uint32_t> descriptor_point(num_descriptors);
-  {
-    size_t row = 0;
-    for (size_t p = 0; p < num_points; ++p) {
-      for (const auto& obs : chosen[p]) {
-        const uint8_t* d = features[obs.image].descriptors.data() + obs.keypoint * 128ull;
-        for (int k = 0; k < kDescriptorDim; ++k) descriptors(row, k) = d[k];
-        descriptor_point[row++] = static_cast<uint32_t>(p);
-      }
+  size_t row = 0;
+  for (const auto& observations : chosen)
+    for (const auto& obs : observations) {
+      const uint8_t* d = features[obs.image].descriptors.data() + obs.keypoint * size_t{kDescriptorDim};
+      for (int k = 0; k < kDescriptorDim; ++k) descriptors(row, k) = d[k];
+      ++row;
     }
-  }
-  features.clear();
-  spdlog::info("{} points, {} track descriptors used", num_points, num_descriptors);
-  const int num_words =
-      options.num_words > 0 ? options.num_words : WordsForMap(num_points, num_descriptors);
-  if (options.num_words == 0)
-    spdlog::info("vocabulary sized to the map: {} words for {} points (a word per {} points, "
-                 "nearest power of two; --words sets it)", num_words, num_points, kPointsPerWord);
-  RIGLOC_CHECK_INPUT(num_descriptors >= static_cast<size_t>(num_words), model_folder,
-                     ": ", num_descriptors, " descriptors are too few for ", num_words,
-                     " words (use fewer words)");
+  return descriptors;
+}
 
-  // Vocabulary.
-  std::mt19937_64 rng(options.seed);
-  RowMatrixXf training;
-  {
-    std::vector<size_t> order(num_descriptors);
-    std::iota(order.begin(), order.end(), 0);
-    std::shuffle(order.begin(), order.end(), rng);
-    const size_t n = std::min(num_descriptors, options.max_training_descriptors);
-    training.resize(n, kDescriptorDim);
-    for (size_t i = 0; i < n; ++i) training.row(i) = descriptors.row(order[i]);
-  }
-  spdlog::info("training vocabulary: {} words on {} descriptors", num_words,
-               training.rows());
+// A random subset of at most `limit` rows, drawn with `rng`.
+RowMatrixXf SampleRows(const RowMatrixXf& rows, size_t limit, std::mt19937_64& rng) {
+  std::vector<size_t> order(rows.rows());
+  std::iota(order.begin(), order.end(), 0);
+  std::shuffle(order.begin(), order.end(), rng);
+  const size_t n = std::min<size_t>(rows.rows(), limit);
+  RowMatrixXf sample(n, rows.cols());
+  for (size_t i = 0; i < n; ++i) sample.row(i) = rows.row(order[i]);
+  return sample;
+}
+
+// Stage 4: the vocabulary, trained on a sample of the descriptors.
+Vocabulary TrainMapVocabulary(const RowMatrixXf& descriptors, int num_words,
+                              const MapBuilderOptions& options, std::mt19937_64& rng) {
+  const RowMatrixXf training = SampleRows(descriptors, options.max_training_descriptors, rng);
+  spdlog::info("training vocabulary: {} words on {} descriptors", num_words, training.rows());
   VocabularyOptions vocabulary_options;
   vocabulary_options.num_words = num_words;
   vocabulary_options.kmeans_iterations = options.kmeans_iterations;
@@ -167,111 +162,152 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
   vocabulary_options.flann_branching = options.flann_branching;
   vocabulary_options.assignment = options.assignment;
   vocabulary_options.coarse_candidates = options.coarse_candidates;
-  map.vocabulary = Vocabulary::Train(training, vocabulary_options);
+  return Vocabulary::Train(training, vocabulary_options);
+}
 
-  // Assign every chosen descriptor to its word.
+// Stage 5: every descriptor's word.
+std::vector<int> AssignWords(const Vocabulary& vocabulary, const RowMatrixXf& descriptors, int num_threads) {
+  const size_t num_descriptors = descriptors.rows();
   std::vector<int> words(num_descriptors);
-  {
-    Progress progress("assigning descriptors to words", num_descriptors);
-    constexpr size_t kChunk = 4096;
-    const size_t chunks = (num_descriptors + kChunk - 1) / kChunk;
-    std::atomic<size_t> done{0};
-    ParallelFor(chunks, options.num_threads, [&](size_t begin, size_t end) {
-      for (size_t c = begin; c < end; ++c) {
-        const size_t row = c * kChunk;
-        const size_t n = std::min(kChunk, num_descriptors - row);
-        map.vocabulary.Assign(descriptors.row(row).data(), n, words.data() + row);
-        done += n;
-        if (begin == 0) progress.Update(done.load());  // Progress is not thread-safe
-      }
-    });
-    progress.Done();
-  }
-
-  // One mean descriptor per (word, point); residual to the word centroid.
-  struct Entry {
-    uint32_t word;
-    uint32_t point;
-  };
-  std::vector<Entry> entries;
-  RowMatrixXf residuals;
-  {
-    std::vector<std::pair<uint32_t, std::pair<Eigen::Matrix<float, 1, kDescriptorDim>, int>>> per_word;
-    std::vector<Eigen::Matrix<float, 1, kDescriptorDim>> rows;
-    size_t row = 0;
-    for (size_t p = 0; p < num_points; ++p) {
-      std::map<int, std::pair<Eigen::Matrix<float, 1, kDescriptorDim>, int>> sums;
-      for (size_t i = 0; i < chosen[p].size(); ++i, ++row) {
-        auto& [sum, count] = sums.try_emplace(words[row], Eigen::Matrix<float, 1, kDescriptorDim>::Zero(), 0)
-                                 .first->second;
-        sum += descriptors.row(row);
-        ++count;
-      }
-      for (const auto& [word, sum_count] : sums) {
-        entries.push_back({static_cast<uint32_t>(word), static_cast<uint32_t>(p)});
-        rows.push_back(sum_count.first / static_cast<float>(sum_count.second) -
-                       map.vocabulary.centroids().row(word));
-      }
+  Progress progress("assigning descriptors to words", num_descriptors);
+  constexpr size_t kChunk = 4096;
+  const size_t chunks = (num_descriptors + kChunk - 1) / kChunk;
+  std::atomic<size_t> done{0};
+  ParallelFor(chunks, num_threads, [&](size_t begin, size_t end) {
+    for (size_t c = begin; c < end; ++c) {
+      const size_t row = c * kChunk;
+      const size_t n = std::min(kChunk, num_descriptors - row);
+      vocabulary.Assign(descriptors.row(row).data(), n, words.data() + row);
+      done += n;
+      if (begin == 0) progress.Update(done.load());  // Progress is not thread-safe
     }
-    residuals.resize(rows.size(), kDescriptorDim);
-    for (size_t i = 0; i < rows.size(); ++i) residuals.row(i) = rows[i];
-  }
-  descriptors.resize(0, 0);
-  spdlog::info("{} (word, point) entries, {:.2f} words per point", entries.size(),
-               static_cast<double>(entries.size()) / std::max<size_t>(1, num_points));
+  });
+  progress.Done();
+  return words;
+}
 
-  // Product quantizer on the residuals.
-  {
-    std::vector<size_t> order(entries.size());
-    std::iota(order.begin(), order.end(), 0);
-    std::shuffle(order.begin(), order.end(), rng);
-    const size_t n = std::min(entries.size(), options.max_pq_training);
-    RIGLOC_CHECK_INPUT(n >= ProductQuantizer::kNumCentroids, model_folder, ": only ", n,
-                       " (word, point) entries, too few to train the product quantizer");
-    RowMatrixXf pq_training(n, kDescriptorDim);
-    for (size_t i = 0; i < n; ++i) pq_training.row(i) = residuals.row(order[i]);
-    spdlog::info("training product quantizer: {} sub-spaces on {} residuals",
-                 options.pq_subspaces, n);
-    map.pq = ProductQuantizer::Train(pq_training, options.pq_subspaces, options.seed,
-                                     options.num_threads);
-  }
+struct Entry {
+  uint32_t word;
+  uint32_t point;
+};
 
-  // Inverted file sorted by (word, point).
+// Stage 6: one entry per (word, point), its mean descriptor's residual to the word's centroid
+// (the row of `residuals` with the entry's index).
+std::vector<Entry> MeanEntries(const std::vector<std::vector<Observation>>& chosen,
+                               const RowMatrixXf& descriptors, const std::vector<int>& words,
+                               const Vocabulary& vocabulary, RowMatrixXf* residuals) {
+  using Row = Eigen::Matrix<float, 1, kDescriptorDim>;
+  std::vector<Entry> entries;
+  std::vector<Row> rows;
+  size_t row = 0;
+  for (size_t p = 0; p < chosen.size(); ++p) {
+    std::map<int, std::pair<Row, int>> sums;
+    for (size_t i = 0; i < chosen[p].size(); ++i, ++row) {
+      auto& [sum, count] = sums.try_emplace(words[row], Row::Zero(), 0).first->second;
+      sum += descriptors.row(row);
+      ++count;
+    }
+    for (const auto& [word, sum_count] : sums) {
+      entries.push_back({static_cast<uint32_t>(word), static_cast<uint32_t>(p)});
+      rows.push_back(sum_count.first / static_cast<float>(sum_count.second) - vocabulary.centroids().row(word));
+    }
+  }
+  residuals->resize(rows.size(), kDescriptorDim);
+  for (size_t i = 0; i < rows.size(); ++i) residuals->row(i) = rows[i];
+  return entries;
+}
+
+// Stage 8: the inverted file, sorted by (word, point), with the entries' PQ codes.
+void BuildInvertedFile(const std::vector<Entry>& entries, const RowMatrixXf& residuals,
+                       int num_threads, Map* map) {
   std::vector<size_t> order(entries.size());
   std::iota(order.begin(), order.end(), 0);
   std::sort(order.begin(), order.end(), [&](size_t a, size_t b) {
     return std::tie(entries[a].word, entries[a].point) < std::tie(entries[b].word, entries[b].point);
   });
-  const size_t code_size = map.pq.code_size();
-  map.word_offsets.assign(map.vocabulary.num_words() + 1, 0);
-  map.entry_points.resize(entries.size());
-  map.entry_codes.resize(entries.size() * code_size);
-  ParallelFor(entries.size(), options.num_threads, [&](size_t begin, size_t end) {
+  const size_t code_size = map->pq.code_size();
+  map->word_offsets.assign(map->vocabulary.num_words() + 1, 0);
+  map->entry_points.resize(entries.size());
+  map->entry_codes.resize(entries.size() * code_size);
+  ParallelFor(entries.size(), num_threads, [&](size_t begin, size_t end) {
     for (size_t i = begin; i < end; ++i) {
-      map.entry_points[i] = entries[order[i]].point;
-      map.pq.Encode(residuals.row(order[i]).data(), map.entry_codes.data() + i * code_size);
+      map->entry_points[i] = entries[order[i]].point;
+      map->pq.Encode(residuals.row(order[i]).data(), map->entry_codes.data() + i * code_size);
     }
   });
-  for (const auto& entry : entries) ++map.word_offsets[entry.word + 1];
-  std::partial_sum(map.word_offsets.begin(), map.word_offsets.end(), map.word_offsets.begin());
+  for (const auto& entry : entries) ++map->word_offsets[entry.word + 1];
+  std::partial_sum(map->word_offsets.begin(), map->word_offsets.end(), map->word_offsets.begin());
+}
 
-  map.metadata["source.model"] = model_folder;
-  map.metadata["source.database"] = database_path;
-  map.metadata["build.num_words"] = std::to_string(num_words);
-  map.metadata["build.num_words_rule"] =
+// Stage 9: what the map was built from and with (`rigloc map info` shows it).
+void RecordBuild(const std::string& model_folder, const std::string& database_path, int num_words,
+                 const MapBuilderOptions& options, Map* map) {
+  auto& metadata = map->metadata;
+  metadata["source.model"] = model_folder;
+  metadata["source.database"] = database_path;
+  metadata["build.num_words"] = std::to_string(num_words);
+  metadata["build.num_words_rule"] =
       options.num_words > 0 ? "given" : "a word per " + std::to_string(kPointsPerWord) + " points";
-  map.metadata["build.pq_subspaces"] = std::to_string(options.pq_subspaces);
-  map.metadata["build.max_descriptors_per_point"] =
-      std::to_string(options.max_descriptors_per_point);
-  map.metadata["build.seed"] = std::to_string(options.seed);
-  map.metadata["build.word_assignment"] =
+  metadata["build.pq_subspaces"] = std::to_string(options.pq_subspaces);
+  metadata["build.max_descriptors_per_point"] = std::to_string(options.max_descriptors_per_point);
+  metadata["build.seed"] = std::to_string(options.seed);
+  metadata["build.word_assignment"] =
       options.assignment == WordAssignment::kFlann
           ? "flann (" + std::to_string(options.flann_checks) + " checks)"
-          : std::string(options.assignment == WordAssignment::kTwoLevelInt16 ? "two-level16"
-                                                                             : "two-level") +
+          : std::string(options.assignment == WordAssignment::kTwoLevelInt16 ? "two-level16" : "two-level") +
                 " (" + std::to_string(options.coarse_candidates) + " coarse cells)";
-  if (options.geodetic_origin)
-    map.metadata["geo.origin"] = FormatGeodeticOrigin(*options.geodetic_origin);
+  if (options.geodetic_origin) metadata["geo.origin"] = FormatGeodeticOrigin(*options.geodetic_origin);
+}
+
+}  // namespace
+
+Map BuildMap(const std::string& model_folder, const std::string& database_path,
+             const MapBuilderOptions& options) {
+  std::string error;
+  RIGLOC_CHECK_INPUT(options.IsValid(&error), "map build options: ", error);
+  const ColmapModel model = ReadColmapModel(model_folder);
+  spdlog::info("read COLMAP model {}: {} images, {} points", model_folder, model.images.size(),
+               model.points3D.size());
+  RIGLOC_CHECK_INPUT(!model.points3D.empty(), model_folder,
+                     ": the model has no 3D points (triangulate first)");
+  Map map;
+  std::unordered_map<uint32_t, uint32_t> image_index;  // COLMAP image id -> index in map.images
+  std::vector<FeatureSet> features =
+      ReadImagesAndFeatures(model, model_folder, database_path, &map, &image_index);
+  const std::vector<std::vector<Observation>> chosen =
+      AddPointsAndChooseObservations(model, image_index, options.max_descriptors_per_point, &map);
+  RowMatrixXf descriptors = GatherDescriptors(chosen, features);
+  features.clear();
+  const size_t num_points = map.points_in_world.size(), num_descriptors = descriptors.rows();
+  spdlog::info("{} points, {} track descriptors used", num_points, num_descriptors);
+
+  const int num_words = options.num_words > 0 ? options.num_words : WordsForMap(num_points, num_descriptors);
+  if (options.num_words == 0)
+    spdlog::info("vocabulary sized to the map: {} words for {} points (a word per {} points, "
+                 "nearest power of two; --words sets it)", num_words, num_points, kPointsPerWord);
+  RIGLOC_CHECK_INPUT(num_descriptors >= static_cast<size_t>(num_words), model_folder, ": ",
+                     num_descriptors, " descriptors are too few for ", num_words, " words (use fewer words)");
+  std::mt19937_64 rng(options.seed);  // the vocabulary's sample, then the quantizer's
+  map.vocabulary = TrainMapVocabulary(descriptors, num_words, options, rng);
+  const std::vector<int> words = AssignWords(map.vocabulary, descriptors, options.num_threads);
+
+  RowMatrixXf residuals;
+  const std::vector<Entry> entries = MeanEntries(chosen, descriptors, words, map.vocabulary, &residuals);
+  descriptors.resize(0, 0);
+  spdlog::info("{} (word, point) entries, {:.2f} words per point", entries.size(),
+               static_cast<double>(entries.size()) / std::max<size_t>(1, num_points));
+
+  // Stage 7: the product quantizer, trained on a sample of the residuals.
+  RIGLOC_CHECK_INPUT(std::min(entries.size(), options.max_pq_training) >= ProductQuantizer::kNumCentroids,
+                     model_folder, ": only ", std::min(entries.size(), options.max_pq_training),
+                     " (word, point) entries, too few to train the product quantizer");
+  const RowMatrixXf pq_training = SampleRows(residuals, options.max_pq_training, rng);
+  spdlog::info("training product quantizer: {} sub-spaces on {} residuals", options.pq_subspaces,
+               pq_training.rows());
+  map.pq = ProductQuantizer::Train(pq_training, options.pq_subspaces, options.seed, options.num_threads);
+
+  BuildInvertedFile(entries, residuals, options.num_threads, &map);
+  RecordBuild(model_folder, database_path, num_words, options, &map);
   map.CheckConsistency("built map");
   return map;
 }

@@ -1,6 +1,7 @@
 #include "core/map/map_index.h"
 
 #include <algorithm>
+#include <optional>
 #include <cmath>
 #include <unordered_map>
 
@@ -28,146 +29,187 @@ bool Covisible(const Map& map, uint32_t point_a, uint32_t point_b) {
   return false;
 }
 
-MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, NeighborSearch search) {
-  MapIndex index;
-  index.num_neighbors = num_neighbors;
+namespace {
+
+using Candidate = std::pair<float, uint32_t>;
+
+float SquaredDistance(const Map& map, uint32_t p, uint32_t q) {
+  return static_cast<float>((map.points_in_world[q] - map.points_in_world[p]).squaredNorm());
+}
+
+// point -> its (word, point) entries, and entry -> word.
+void IndexEntries(const Map& map, MapIndex* index) {
   const size_t num_points = map.num_points();
-  // point -> entries
-  index.entry_words.resize(map.num_entries());
+  index->entry_words.resize(map.num_entries());
   for (size_t w = 0; w < map.num_words(); ++w)
     for (uint32_t e = map.word_offsets[w]; e < map.word_offsets[w + 1]; ++e)
-      index.entry_words[e] = static_cast<uint32_t>(w);
-  index.point_entry_offsets.assign(num_points + 1, 0);
-  for (uint32_t point : map.entry_points) ++index.point_entry_offsets[point + 1];
+      index->entry_words[e] = static_cast<uint32_t>(w);
+  index->point_entry_offsets.assign(num_points + 1, 0);
+  for (uint32_t point : map.entry_points) ++index->point_entry_offsets[point + 1];
   for (size_t p = 0; p < num_points; ++p)
-    index.point_entry_offsets[p + 1] += index.point_entry_offsets[p];
-  index.point_entries.resize(map.num_entries());
-  std::vector<uint32_t> fill(index.point_entry_offsets.begin(), index.point_entry_offsets.end() - 1);
+    index->point_entry_offsets[p + 1] += index->point_entry_offsets[p];
+  index->point_entries.resize(map.num_entries());
+  std::vector<uint32_t> fill(index->point_entry_offsets.begin(), index->point_entry_offsets.end() - 1);
   for (size_t e = 0; e < map.num_entries(); ++e)
-    index.point_entries[fill[map.entry_points[e]]++] = static_cast<uint32_t>(e);
+    index->point_entries[fill[map.entry_points[e]]++] = static_cast<uint32_t>(e);
+}
 
-  // image -> points
-  std::vector<uint32_t> image_offsets(map.images.size() + 1, 0);
-  for (uint32_t image : map.point_images) ++image_offsets[image + 1];
-  for (size_t i = 0; i < map.images.size(); ++i) image_offsets[i + 1] += image_offsets[i];
-  std::vector<uint32_t> image_points(map.point_images.size());
-  {
-    std::vector<uint32_t> cursor(image_offsets.begin(), image_offsets.end() - 1);
-    for (size_t p = 0; p < num_points; ++p)
+// The co-visibility inverted: image -> the points it saw. Enumerate() lists all co-visible points
+// of a point, nearest `keep` first (the reference definition of the neighbours).
+class CovisibleEnumerator {
+ public:
+  explicit CovisibleEnumerator(const Map& map) : map_(map), offsets_(map.images.size() + 1, 0) {
+    for (uint32_t image : map.point_images) ++offsets_[image + 1];
+    for (size_t i = 0; i < map.images.size(); ++i) offsets_[i + 1] += offsets_[i];
+    points_.resize(map.point_images.size());
+    std::vector<uint32_t> cursor(offsets_.begin(), offsets_.end() - 1);
+    for (size_t p = 0; p < map.num_points(); ++p)
       for (uint32_t k = map.point_image_offsets[p]; k < map.point_image_offsets[p + 1]; ++k)
-        image_points[cursor[map.point_images[k]]++] = static_cast<uint32_t>(p);
+        points_[cursor[map.point_images[k]]++] = static_cast<uint32_t>(p);
   }
 
-  // Nearest co-visible neighbours per point, by (squared distance, id).
-  using Candidate = std::pair<float, uint32_t>;
-  auto squared_distance = [&](uint32_t p, uint32_t q) {
-    return static_cast<float>((map.points_in_world[q] - map.points_in_world[p]).squaredNorm());
-  };
-  // All co-visible points of p, nearest `keep` first (the reference definition).
-  auto enumerate = [&](uint32_t p, std::vector<uint32_t>& stamp, std::vector<Candidate>& candidates,
-                       std::vector<uint32_t>* out) {
+  // `stamp`: num_points entries of scratch, reused across calls of one thread.
+  void Enumerate(uint32_t p, size_t keep, std::vector<uint32_t>& stamp,
+                 std::vector<Candidate>& candidates, std::vector<uint32_t>* out) const {
     candidates.clear();
     const uint32_t mark = p + 1;
     stamp[p] = mark;
-    for (uint32_t k = map.point_image_offsets[p]; k < map.point_image_offsets[p + 1]; ++k) {
-      const uint32_t image = map.point_images[k];
-      for (uint32_t j = image_offsets[image]; j < image_offsets[image + 1]; ++j) {
-        const uint32_t q = image_points[j];
+    for (uint32_t k = map_.point_image_offsets[p]; k < map_.point_image_offsets[p + 1]; ++k) {
+      const uint32_t image = map_.point_images[k];
+      for (uint32_t j = offsets_[image]; j < offsets_[image + 1]; ++j) {
+        const uint32_t q = points_[j];
         if (stamp[q] == mark) continue;
         stamp[q] = mark;
-        candidates.emplace_back(squared_distance(p, q), q);
+        candidates.emplace_back(SquaredDistance(map_, p, q), q);
       }
     }
-    const size_t keep = std::min<size_t>(candidates.size(), num_neighbors);
+    keep = std::min(candidates.size(), keep);
     if (keep < candidates.size())
       std::nth_element(candidates.begin(), candidates.begin() + keep, candidates.end());
     std::sort(candidates.begin(), candidates.begin() + keep);
     out->clear();
     for (size_t i = 0; i < keep; ++i) out->push_back(candidates[i].second);
-  };
+  }
 
-  // The grid: cell size = the 90th percentile, over a sample of points, of the distance to the
-  // num_neighbors-th co-visible neighbour, so that most points are decided within their cells.
-  float cell = 0;
-  std::unordered_map<uint64_t, std::pair<uint32_t, uint32_t>> cells;  // key -> range in `by_cell`
-  std::vector<uint32_t> by_cell;
-  auto key_of = [&](const Eigen::Vector3d& x, int dx, int dy, int dz) {
-    const auto c = [&](double v, int d) {
-      // Clamped before the cast (a float beyond int64 is undefined behaviour); keys wrap at 2^21
-      // cells per axis anyway, and a map's points lie within 1e7 m (Map::CheckConsistency).
-      const double index = std::clamp(std::floor(v / cell), -1e15, 1e15);
-      return static_cast<uint64_t>(static_cast<int64_t>(index) + d + (1 << 20)) & 0x1FFFFF;
-    };
-    return (c(x.x(), dx) << 42) | (c(x.y(), dy) << 21) | c(x.z(), dz);
-  };
-  if (num_neighbors > 0 && search == NeighborSearch::kGrid && num_points > 0) {
+ private:
+  const Map& map_;
+  std::vector<uint32_t> offsets_;  // image -> range in points_
+  std::vector<uint32_t> points_;
+};
+
+// A hash grid of the points. Its cell is the 90th percentile, over a sample of points, of the
+// distance to the num_neighbors-th co-visible neighbour, so that most points are decided within
+// their cells; empty (cell 0) when no sampled point has that many.
+class PointHashGrid {
+ public:
+  PointHashGrid(const Map& map, const CovisibleEnumerator& covisible, size_t num_neighbors) {
+    const size_t num_points = map.num_points();
     std::vector<uint32_t> stamp(num_points, 0), list;
     std::vector<Candidate> candidates;
     std::vector<float> reach;
     const size_t step = std::max<size_t>(1, num_points / 256);
     for (size_t p = 0; p < num_points; p += step) {
-      enumerate(static_cast<uint32_t>(p), stamp, candidates, &list);
-      if (list.size() == static_cast<size_t>(num_neighbors))
-        reach.push_back(std::sqrt(squared_distance(static_cast<uint32_t>(p), list.back())));
+      covisible.Enumerate(static_cast<uint32_t>(p), num_neighbors, stamp, candidates, &list);
+      if (list.size() == num_neighbors)
+        reach.push_back(std::sqrt(SquaredDistance(map, static_cast<uint32_t>(p), list.back())));
     }
-    if (!reach.empty()) {
-      std::nth_element(reach.begin(), reach.begin() + reach.size() * 9 / 10, reach.end());
-      cell = std::max(reach[reach.size() * 9 / 10], 1e-3f);
-      std::vector<std::pair<uint64_t, uint32_t>> keyed(num_points);
-      for (size_t p = 0; p < num_points; ++p)
-        keyed[p] = {key_of(map.points_in_world[p], 0, 0, 0), static_cast<uint32_t>(p)};
-      std::sort(keyed.begin(), keyed.end());
-      by_cell.resize(num_points);
-      for (size_t i = 0; i < num_points; ++i) {
-        by_cell[i] = keyed[i].second;
-        auto [it, inserted] = cells.try_emplace(keyed[i].first, static_cast<uint32_t>(i), static_cast<uint32_t>(i));
-        it->second.second = static_cast<uint32_t>(i + 1);
-      }
+    if (reach.empty()) return;
+    std::nth_element(reach.begin(), reach.begin() + reach.size() * 9 / 10, reach.end());
+    cell_ = std::max(reach[reach.size() * 9 / 10], 1e-3f);
+    std::vector<std::pair<uint64_t, uint32_t>> keyed(num_points);
+    for (size_t p = 0; p < num_points; ++p) keyed[p] = {Key(map.points_in_world[p], 0, 0, 0), static_cast<uint32_t>(p)};
+    std::sort(keyed.begin(), keyed.end());
+    by_cell_.resize(num_points);
+    for (size_t i = 0; i < num_points; ++i) {
+      by_cell_[i] = keyed[i].second;
+      auto [it, inserted] = cells_.try_emplace(keyed[i].first, static_cast<uint32_t>(i), static_cast<uint32_t>(i));
+      it->second.second = static_cast<uint32_t>(i + 1);
     }
   }
 
+  float cell() const { return cell_; }
+
+  // Calls f(q) for every point q in the cells within `ring` cells of x's.
+  template <typename F>
+  void ForEachNear(const Eigen::Vector3d& x, int ring, F&& f) const {
+    for (int dx = -ring; dx <= ring; ++dx)
+      for (int dy = -ring; dy <= ring; ++dy)
+        for (int dz = -ring; dz <= ring; ++dz) {
+          const auto it = cells_.find(Key(x, dx, dy, dz));
+          if (it == cells_.end()) continue;
+          for (uint32_t i = it->second.first; i < it->second.second; ++i) f(by_cell_[i]);
+        }
+  }
+
+ private:
+  uint64_t Key(const Eigen::Vector3d& x, int dx, int dy, int dz) const {
+    const auto c = [&](double v, int d) {
+      // Clamped before the cast (a float beyond int64 is undefined behaviour); keys wrap at 2^21
+      // cells per axis anyway, and a map's points lie within 1e7 m (Map::CheckConsistency).
+      const double index = std::clamp(std::floor(v / cell_), -1e15, 1e15);
+      return static_cast<uint64_t>(static_cast<int64_t>(index) + d + (1 << 20)) & 0x1FFFFF;
+    };
+    return (c(x.x(), dx) << 42) | (c(x.y(), dy) << 21) | c(x.z(), dz);
+  }
+
+  float cell_ = 0;
+  std::unordered_map<uint64_t, std::pair<uint32_t, uint32_t>> cells_;  // key -> range in by_cell_
+  std::vector<uint32_t> by_cell_;
+};
+
+// The nearest `wanted` co-visible points of `point` among those within 1 and then 2 cells of the
+// grid; false (out unfinished) when fewer than `wanted` are that near.
+bool GridNeighbors(const Map& map, const PointHashGrid& grid, uint32_t point, size_t wanted,
+                   std::vector<Candidate>& candidates, std::vector<uint32_t>* out) {
+  const float cell_squared = grid.cell() * grid.cell();
+  for (int ring = 1; ring <= 2 && grid.cell() > 0; ++ring) {
+    // Cells within `ring` of the point's: every point within ring * cell is a candidate.
+    candidates.clear();
+    const float reach = ring * ring * cell_squared;
+    grid.ForEachNear(map.points_in_world[point], ring, [&](uint32_t q) {
+      const float d = SquaredDistance(map, point, q);
+      if (q != point && d <= reach) candidates.emplace_back(d, q);
+    });
+    // Nearest first, co-visible ones kept; sorted in growing slices, as most points need only
+    // the nearest few hundred candidates.
+    out->clear();
+    for (size_t done = 0; out->size() < wanted && done < candidates.size();) {
+      const size_t next = std::min(candidates.size(), std::max(2 * wanted, 2 * done));
+      if (next < candidates.size())
+        std::nth_element(candidates.begin() + done, candidates.begin() + next, candidates.end());
+      std::sort(candidates.begin() + done, candidates.begin() + next);
+      for (; done < next && out->size() < wanted; ++done)
+        if (Covisible(map, point, candidates[done].second)) out->push_back(candidates[done].second);
+    }
+    if (out->size() == wanted) return true;
+  }
+  return false;
+}
+
+}  // namespace
+
+MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, NeighborSearch search) {
+  MapIndex index;
+  index.num_neighbors = num_neighbors;
+  IndexEntries(map, &index);
+  const size_t num_points = map.num_points();
   std::vector<std::vector<uint32_t>> neighbors(num_points);
   if (num_neighbors > 0) {
+    // Nearest co-visible neighbours per point, by (squared distance, id): from the grid where
+    // the point's cells hold enough, else by enumerating all its co-visible points.
+    const size_t wanted = static_cast<size_t>(num_neighbors);
+    const CovisibleEnumerator covisible(map);
+    const std::optional<PointHashGrid> grid =
+        search == NeighborSearch::kGrid && num_points > 0
+            ? std::make_optional<PointHashGrid>(map, covisible, wanted)
+            : std::nullopt;
     ParallelFor(num_points, num_threads, [&](size_t begin, size_t end) {
       std::vector<uint32_t> stamp(num_points, 0);
       std::vector<Candidate> candidates;
-      const float cell_squared = cell * cell;
       for (size_t p = begin; p < end; ++p) {
         const uint32_t point = static_cast<uint32_t>(p);
-        // Cells within `ring` of the point's: every point within ring * cell is a candidate.
-        bool found = false;
-        for (int ring = 1; ring <= 2 && cell > 0 && !found; ++ring) {
-          candidates.clear();
-          const Eigen::Vector3d& x = map.points_in_world[p];
-          const float reach = ring * ring * cell_squared;
-          for (int dx = -ring; dx <= ring; ++dx)
-            for (int dy = -ring; dy <= ring; ++dy)
-              for (int dz = -ring; dz <= ring; ++dz) {
-                const auto it = cells.find(key_of(x, dx, dy, dz));
-                if (it == cells.end()) continue;
-                for (uint32_t i = it->second.first; i < it->second.second; ++i) {
-                  const uint32_t q = by_cell[i];
-                  const float d = squared_distance(point, q);
-                  if (q != point && d <= reach) candidates.emplace_back(d, q);
-                }
-              }
-          // Nearest first, co-visible ones kept; sorted in growing slices, as most points need
-          // only the nearest few hundred candidates.
-          std::vector<uint32_t>& out = neighbors[p];
-          out.clear();
-          const size_t wanted = static_cast<size_t>(num_neighbors);
-          for (size_t done = 0; out.size() < wanted && done < candidates.size();) {
-            const size_t next = std::min(candidates.size(), std::max(2 * wanted, 2 * done));
-            if (next < candidates.size())
-              std::nth_element(candidates.begin() + done, candidates.begin() + next, candidates.end());
-            std::sort(candidates.begin() + done, candidates.begin() + next);
-            for (; done < next && out.size() < wanted; ++done)
-              if (Covisible(map, point, candidates[done].second)) out.push_back(candidates[done].second);
-          }
-          found = out.size() == wanted;
-        }
-        if (found) continue;
-        enumerate(point, stamp, candidates, &neighbors[p]);
+        if (grid && GridNeighbors(map, *grid, point, wanted, candidates, &neighbors[p])) continue;
+        covisible.Enumerate(point, wanted, stamp, candidates, &neighbors[p]);
       }
     });
   }
