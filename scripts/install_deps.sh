@@ -11,7 +11,7 @@ PACKAGES=(
   zlib1g-dev libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev libssl-dev openssl
-  prometheus-cpp-dev libgeographiclib-dev libcli11-dev libtbb-dev
+  prometheus-cpp-dev libgeographiclib-dev libcli11-dev libtbb-dev libcairo2-dev
 )
 case "${1:-}" in
   "") PACKAGES+=(colmap prometheus) ;;  # prometheus: the metrics test scrapes with it

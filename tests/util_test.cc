@@ -138,12 +138,6 @@ TEST(RateLimiterTest, OneLinePerIntervalWithTheCountHeldBack) {
   EXPECT_EQ(suppressed, 1000u);
 }
 
-TEST(EscapeXmlTest, SvgLabelsStayText) {
-  EXPECT_EQ(EscapeXml("run <a & b>"), "run &lt;a &amp; b&gt;");
-  EXPECT_EQ(EscapeXml("it's \"x\""), "it&apos;s &quot;x&quot;");
-  EXPECT_EQ(EscapeXml("plain"), "plain");
-}
-
 TEST(EscapeForLogTest, ClientStringsCannotForgeLogLines) {
   EXPECT_EQ(EscapeForLog("car-1"), "car-1");
   EXPECT_EQ(EscapeForLog("car\n[error] forged"), "car\\n[error] forged");

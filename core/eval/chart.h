@@ -1,5 +1,6 @@
 // Line charts of a few series over a shared x axis (e.g. latency percentiles against the number
-// of vehicles of a load test), stacked panels in one figure, written as PNG (OpenCV) and SVG.
+// of vehicles of a load test), stacked panels in one figure, drawn once and written as PNG and
+// SVG (core/eval/canvas.h).
 #pragma once
 
 #include <string>

@@ -1,6 +1,6 @@
 // Plots like the paper's Fig. 3: the ground-truth trajectory (grey line) and the estimated rig
 // positions coloured by error class (green within 5 deg/0.5 m, orange within 10 deg/5 m, red
-// beyond), top view of the ground plane. Written as PNG (OpenCV) and SVG.
+// beyond), top view of the ground plane. Drawn once and written as PNG and SVG (canvas.h).
 #pragma once
 
 #include <string>

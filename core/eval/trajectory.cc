@@ -4,14 +4,12 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 #include <sstream>
 
+#include "core/eval/canvas.h"
 #include "core/eval/evaluation.h"
 #include "core/io/binary_io.h"
 #include "core/util/error.h"
-#include "core/util/strings.h"
 
 namespace rigloc {
 namespace {
@@ -126,109 +124,90 @@ std::string FormatTrajectoryTable(const std::vector<TrajectoryMetrics>& metrics)
   return out.str();
 }
 
+namespace {
+
+// The top view's frame: the ground truth's extent plus a margin, 1000 pixels wide.
+struct TopView {
+  double min_x = -1, max_x = 1, min_y = -1, max_y = 1, scale = 1;
+  int width = 1000, height = 200, top = 60;
+  TopView(const std::vector<StampedPose>& ground_truth, int top_margin) : top(top_margin) {
+    if (!ground_truth.empty()) {
+      min_x = min_y = std::numeric_limits<double>::max();
+      max_x = max_y = -min_x;
+    }
+    for (const auto& pose : ground_truth) {
+      const Eigen::Vector3d& p = pose.world_from_rig.translation;
+      min_x = std::min(min_x, p.x()), max_x = std::max(max_x, p.x());
+      min_y = std::min(min_y, p.y()), max_y = std::max(max_y, p.y());
+    }
+    const double margin = 0.08 * std::max({max_x - min_x, max_y - min_y, 1.0});
+    min_x -= margin, max_x += margin, min_y -= margin, max_y += margin;
+    scale = width / (max_x - min_x);
+    height = std::max(200, static_cast<int>((max_y - min_y) * scale));
+  }
+  Point2 operator()(const Eigen::Vector3d& p) const {
+    return {(p.x() - min_x) * scale, top + (max_y - p.y()) * scale};
+  }
+};
+
+}  // namespace
+
 void PlotTrajectories(const std::string& path_without_extension, const std::string& title,
                       const std::vector<StampedPose>& ground_truth,
                       const std::vector<PlottedTrajectory>& trajectories) {
-  static const cv::Scalar kBgr[] = {cv::Scalar(60, 160, 40), cv::Scalar(200, 110, 30),
-                                    cv::Scalar(40, 40, 220), cv::Scalar(0, 150, 255)};
-  static const char* kSvg[] = {"#28a03c", "#1e6ec8", "#dc2828", "#ff9600"};
-  double min_x = std::numeric_limits<double>::max(), max_x = -min_x, min_y = min_x, max_y = -min_x;
-  for (const auto& pose : ground_truth) {
-    const Eigen::Vector3d& p = pose.world_from_rig.translation;
-    min_x = std::min(min_x, p.x()), max_x = std::max(max_x, p.x());
-    min_y = std::min(min_y, p.y()), max_y = std::max(max_y, p.y());
-  }
-  if (ground_truth.empty()) min_x = min_y = -1, max_x = max_y = 1;
-  const double margin = 0.08 * std::max({max_x - min_x, max_y - min_y, 1.0});
-  min_x -= margin, max_x += margin, min_y -= margin, max_y += margin;
-  const int width = 1000, top = 60, chart_height = 260;
-  const double scale = width / (max_x - min_x);
-  const int map_height = std::max(200, static_cast<int>((max_y - min_y) * scale));
-  const int height = top + map_height + chart_height + 40;
-  auto to_px = [&](const Eigen::Vector3d& p) {
-    return cv::Point2d((p.x() - min_x) * scale, top + (max_y - p.y()) * scale);
-  };
-  cv::Mat image(height, width, CV_8UC3, cv::Scalar(255, 255, 255));
-  std::ostringstream svg;
-  svg << "<svg xmlns='http://www.w3.org/2000/svg' width='" << width << "' height='" << height
-      << "'>\n<rect width='100%' height='100%' fill='white'/>\n"
-      << "<text x='10' y='22' font-family='sans-serif' font-size='16'>" << EscapeXml(title) << "</text>\n";
-  auto polyline = [&](const std::vector<cv::Point2d>& points, const cv::Scalar& bgr,
-                      const char* color, int thickness) {
-    svg << "<polyline fill='none' stroke='" << color << "' stroke-width='" << thickness
-        << "' points='";
-    for (size_t i = 0; i < points.size(); ++i) {
-      svg << points[i].x << "," << points[i].y << " ";
-      if (i > 0) cv::line(image, points[i - 1], points[i], bgr, thickness, cv::LINE_AA);
-    }
-    svg << "'/>\n";
-  };
-  std::vector<cv::Point2d> points;
+  static const Rgb kColors[] = {Rgb::Hex(0x28a03c), Rgb::Hex(0x1e6ec8), Rgb::Hex(0xdc2828), Rgb::Hex(0xff9600)};
+  const TopView to_px(ground_truth, 60);
+  const int width = to_px.width, chart_height = 260;
+  const int height = to_px.top + to_px.height + chart_height + 40;
+  Canvas canvas(width, height);
+  std::vector<Point2> points;
   for (const auto& pose : ground_truth) points.push_back(to_px(pose.world_from_rig.translation));
-  polyline(points, cv::Scalar(160, 160, 160), "#a0a0a0", 4);
+  canvas.Polyline(points, Rgb::Hex(0xa0a0a0), 4);
   // Error chart: horizontal error over time, clamped at the chart's range.
   double t_min = ground_truth.empty() ? 0 : ground_truth.front().timestamp;
   double t_max = ground_truth.empty() ? 1 : std::max(t_min + 1e-9, ground_truth.back().timestamp);
   // Errors on a log scale from 1 cm to 100 m, so that centimetres and VIO drift both show.
   const double log_min = -2, log_max = 2;
-  const int chart_top = top + map_height + 20;
+  const int chart_top = to_px.top + to_px.height + 20;
   auto to_chart = [&](double t, double e) {
-    return cv::Point2d(40 + (t - t_min) / (t_max - t_min) * (width - 60),
-                       chart_top + chart_height -
-                           (std::clamp(std::log10(std::max(e, 1e-9)), log_min, log_max) - log_min) /
-                               (log_max - log_min) * chart_height);
+    return Point2{40 + (t - t_min) / (t_max - t_min) * (width - 60),
+                  chart_top + chart_height -
+                      (std::clamp(std::log10(std::max(e, 1e-9)), log_min, log_max) - log_min) /
+                          (log_max - log_min) * chart_height};
   };
-  cv::rectangle(image, to_chart(t_min, 100), to_chart(t_max, 0.01), cv::Scalar(0, 0, 0), 1);
   for (double e : {0.1, 1.0, 10.0}) {
-    cv::line(image, to_chart(t_min, e), to_chart(t_max, e), cv::Scalar(220, 220, 220), 1);
+    canvas.Line(to_chart(t_min, e), to_chart(t_max, e), Rgb::Hex(0xdcdcdc), 1);
     char tick[16];
     std::snprintf(tick, sizeof(tick), "%g", e);
-    cv::putText(image, tick, to_chart(t_min, e) + cv::Point2d(-38, 4), cv::FONT_HERSHEY_SIMPLEX,
-                0.4, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+    const Point2 at = to_chart(t_min, e);
+    canvas.Text(tick, {at.x - 38, at.y + 4}, 11);
   }
+  canvas.Rectangle(to_chart(t_min, 100), to_chart(t_max, 0.01), {}, 1);
   char label[256];
-  std::snprintf(label, sizeof(label),
-                "horizontal error [m], log scale 0.01 .. 100, over %.0f s", t_max - t_min);
-  cv::putText(image, label, cv::Point(45, chart_top + 15), cv::FONT_HERSHEY_SIMPLEX, 0.45,
-              cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
-  svg << "<text x='45' y='" << chart_top + 15 << "' font-family='sans-serif' font-size='12'>"
-      << EscapeXml(label) << "</text>\n";
+  std::snprintf(label, sizeof(label), "horizontal error [m], log scale 0.01 .. 100, over %.0f s", t_max - t_min);
+  canvas.Text(label, {45, chart_top + 15.0}, 12.5);
   std::string legend = title + ":  grey truth";
   for (size_t k = 0; k < trajectories.size(); ++k) {
     const auto& trajectory = trajectories[k];
-    const cv::Scalar bgr = kBgr[k % 4];
-    const char* color = kSvg[k % 4];
+    const Rgb color = kColors[k % 4];
     points.clear();
     for (const auto& pose : *trajectory.poses) points.push_back(to_px(pose.world_from_rig.translation));
-    if (trajectory.as_points) {
-      for (const auto& p : points) {
-        cv::circle(image, p, 3, bgr, cv::FILLED, cv::LINE_AA);
-        svg << "<circle cx='" << p.x << "' cy='" << p.y << "' r='3' fill='" << color << "'/>\n";
-      }
-    } else {
-      polyline(points, bgr, color, 2);
-    }
-    std::vector<cv::Point2d> chart;
+    std::vector<Point2> chart;
     for (const auto& [t, e] : trajectory.metrics->errors) chart.push_back(to_chart(t, e));
     if (trajectory.as_points) {
-      for (const auto& p : chart) {
-        cv::circle(image, p, 2, bgr, cv::FILLED, cv::LINE_AA);
-        svg << "<circle cx='" << p.x << "' cy='" << p.y << "' r='2' fill='" << color << "'/>\n";
-      }
+      for (const Point2& p : points) canvas.Dot(p, 3, color);
+      for (const Point2& p : chart) canvas.Dot(p, 2, color);
     } else {
-      polyline(chart, bgr, color, 1);
+      canvas.Polyline(points, color, 2);
+      canvas.Polyline(chart, color, 1);
     }
     char entry[128];
     std::snprintf(entry, sizeof(entry), ", %s (ATE %.2f m)", trajectory.metrics->name.c_str(),
                   trajectory.metrics->ate_rmse_m);
     legend += entry;
   }
-  cv::putText(image, legend, cv::Point(10, 30), cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0),
-              1, cv::LINE_AA);
-  svg << "<text x='10' y='44' font-family='sans-serif' font-size='13'>" << EscapeXml(legend) << "</text>\n";
-  svg << "</svg>\n";
-  cv::imwrite(path_without_extension + ".png", image);
-  WriteFileAtomically(path_without_extension + ".svg", svg.str());
+  canvas.Text(legend, {10, 30}, 14);
+  canvas.Write(path_without_extension);
 }
 
 double CausalFusionAteBound(double vio_step_sigma_m, double localization_ate_m,

@@ -19,9 +19,6 @@ std::string ToLower(std::string text);
 // A client-supplied string made safe for one log line: control characters, backslashes and
 // bytes outside printable ASCII become escapes (\n, \\, \x1b), and at most `max_length` bytes
 // of it are kept (then "..."), so a forged newline cannot start a log line of its own.
-// Text as XML character data or an attribute value: & < > " ' replaced by their entities (SVG
-// labels, which hold file names and user-chosen names).
-std::string EscapeXml(const std::string& text);
 std::string EscapeForLog(const std::string& text, size_t max_length = 256);
 
 }  // namespace rigloc
