@@ -231,12 +231,10 @@ void EnsureFileDescriptors(size_t max_sessions) {
                max_sessions, kHeadroom);
 }
 
-}  // namespace
+using namespace rigloc;  // the stages of main below
 
-int main(int argc, char** argv) {
-  rigloc::LogToStderr();  // before the signal thread, which logs (it replaces the default logger)
-  SignalWatcher signals;  // before any other thread exists, so that every thread blocks them
-  using namespace rigloc;
+// The server's flags (docs/API.md and --help list them). Over 80 lines: one declaration per flag.
+Flags ServerFlags() {
   Flags flags(
       "rigloc-server --map FILE (--tls-cert FILE --tls-key FILE | --insecure) [--listen ADDR]\n"
       "Serves rigloc.v1.Localization over gRPC for the map in FILE (built by 'rigloc map build').");
@@ -294,96 +292,225 @@ int main(int argc, char** argv) {
                "nice value of the localization workers, 0-19 (> 0: VIO answers go first, "
                "workers starve under competing load)");
   flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
+  return flags;
+}
+
+// The flags checked and turned into the service's options (before the map load); sets the log
+// level and format first, so that what follows logs as asked.
+ServiceOptions OptionsFromFlags(const Flags& flags) {
+  const std::string level = flags.GetString("log-level");
+  RIGLOC_CHECK_INPUT(level == "trace" || level == "debug" || level == "info" || level == "warn" ||
+                         level == "error",
+                     "flag --log-level: '", level, "' is not trace, debug, info, warn or error");
+  spdlog::set_level(spdlog::level::from_str(level));
+  SetLogFormat(LogFormatFromName(flags.GetString("log-format")));
+  RIGLOC_CHECK_INPUT(flags.GetInt("threads") >= 1 && flags.GetInt("threads") <= 256,
+                     "flag --threads must be within 1..256, got ", flags.GetInt("threads"));
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-queued-requests") >= 1,
+                     "flag --max-queued-requests must be >= 1");
+  RIGLOC_CHECK_INPUT(flags.GetDouble("keepalive") >= 0 && flags.GetDouble("keepalive") <= 86400,
+                     "flag --keepalive must be within 0..86400 s, got ", flags.GetDouble("keepalive"));
+  RIGLOC_CHECK_INPUT(flags.GetDouble("max-connection-idle") >= 1 &&
+                         flags.GetDouble("max-connection-idle") <= 86400,
+                     "flag --max-connection-idle must be within 1..86400 s, got ",
+                     flags.GetDouble("max-connection-idle"));
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-inflight-mb") >= flags.GetInt("max-message-mb"),
+                     "flag --max-inflight-mb (", flags.GetInt("max-inflight-mb"),
+                     ") must be at least --max-message-mb (", flags.GetInt("max-message-mb"), ")");
+  CheckListenAddress(flags.GetString("listen"), "listen");
+  if (!flags.GetString("metrics-listen").empty())
+    CheckListenAddress(flags.GetString("metrics-listen"), "metrics-listen");
+  RIGLOC_CHECK_INPUT(flags.GetDouble("drain-timeout") > 0 && flags.GetDouble("drain-timeout") <= 3600,
+                     "flag --drain-timeout must be within (0, 3600] s, got ",
+                     flags.GetDouble("drain-timeout"));
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-features-per-camera") >= 1,
+                     "flag --max-features-per-camera must be >= 1");
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-message-mb") >= 1 && flags.GetInt("max-message-mb") <= 1024,
+                     "flag --max-message-mb must be within 1..1024");
+
+  ServiceOptions options;
+  options.max_features_per_camera = static_cast<size_t>(flags.GetInt("max-features-per-camera"));
+  ApplyLocalizerFlags(flags, &options.localizer);
+  options.localizer.mode = ModeFromName(flags.GetString("mode"));
+  options.localizer.word_threads = static_cast<int>(flags.GetInt("word-threads"));
+  options.localizer.parallel = flags.GetBool("pose-thread");
+  std::string error;
+  RIGLOC_CHECK_INPUT(options.localizer.IsValid(&error), "localizer options: ", error);
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions") >= 1, "flag --max-sessions must be >= 1");
+  options.sessions.idle_timeout_s = flags.GetDouble("session-idle-timeout");
+  options.sessions.threads = static_cast<int>(flags.GetInt("session-threads"));
+  options.sessions.max_sessions = static_cast<size_t>(flags.GetInt("max-sessions"));
+  RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions-per-peer") >= 1,
+                     "flag --max-sessions-per-peer must be >= 1");
+  options.sessions.max_sessions_per_peer = static_cast<size_t>(flags.GetInt("max-sessions-per-peer"));
+  options.sessions.detached_timeout_s = flags.GetDouble("session-detached-timeout");
+  options.sessions.localization_budget_s = flags.GetDouble("localization-budget");
+  options.sessions.fusion.max_vio_speed_mps = flags.GetDouble("max-vio-speed");
+  options.sessions.fusion.max_vio_turn_rate_deg_s = flags.GetDouble("max-vio-turn-rate");
+  options.threads = static_cast<int>(flags.GetInt("threads"));
+  options.max_queued_requests = static_cast<size_t>(flags.GetInt("max-queued-requests"));
+  options.max_inflight_bytes = static_cast<size_t>(flags.GetInt("max-inflight-mb")) << 20;
+  EnsureFileDescriptors(options.sessions.max_sessions);
+  RIGLOC_CHECK_INPUT(flags.GetInt("session-worker-nice") >= 0 && flags.GetInt("session-worker-nice") <= 19,
+                     "flag --session-worker-nice must be within 0-19, got ", flags.GetInt("session-worker-nice"));
+  options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
+  options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
+  RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
+
+  return options;
+}
+
+// Transport security (TLS, mutual TLS or --insecure) and the authenticator (tokens, client
+// certificates), checked before the (long) map load.
+struct Security {
+  bool tls = false;
+  std::shared_ptr<grpc::ServerCredentials> credentials;
+  std::shared_ptr<Authenticator> authenticator;  // null: every call is anonymous
+};
+Security SecurityFromFlags(const Flags& flags) {
+  Security security;
+  const bool tls = security.tls = !flags.GetString("tls-cert").empty() || !flags.GetString("tls-key").empty();
+  RIGLOC_CHECK_INPUT(tls || flags.GetBool("insecure"),
+                     "TLS is required: give --tls-cert and --tls-key, or --insecure to serve "
+                     "plaintext (e.g. on loopback)");
+  RIGLOC_CHECK_INPUT(!(tls && flags.GetBool("insecure")), "--insecure and --tls-cert/--tls-key exclude each other");
+  RIGLOC_CHECK_INPUT(!tls || (!flags.GetString("tls-cert").empty() && !flags.GetString("tls-key").empty()),
+                     "TLS needs both --tls-cert and --tls-key");
+  RIGLOC_CHECK_INPUT(flags.GetString("tls-client-ca").empty() || tls, "--tls-client-ca needs --tls-cert and --tls-key");
+  security.credentials = grpc::InsecureServerCredentials();
+  if (tls) {
+    grpc::SslServerCredentialsOptions ssl;
+    const std::string certificate = ReadFileBytes(flags.GetString("tls-cert"));
+    ssl.pem_key_cert_pairs.push_back({ReadFileBytes(flags.GetString("tls-key")), certificate});
+    if (!flags.GetString("tls-client-ca").empty()) {
+      ssl.pem_root_certs = ReadFileBytes(flags.GetString("tls-client-ca"));
+      ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+    }
+    security.credentials = grpc::SslServerCredentials(ssl);
+  }
+  if (!flags.GetString("tokens").empty() || !flags.GetString("tls-client-ca").empty())
+    security.authenticator = std::make_shared<Authenticator>(flags.GetString("tokens"),
+                                                             !flags.GetString("tls-client-ca").empty());
+  return security;
+}
+
+// --metrics-listen: Prometheus metrics over HTTP (null when off).
+std::unique_ptr<prometheus::Exposer> ServeMetrics(const Flags& flags, LocalizationService& service) {
+  std::unique_ptr<prometheus::Exposer> exposer;
+  if (!flags.GetString("metrics-listen").empty()) {
+    try {
+      exposer = std::make_unique<prometheus::Exposer>(flags.GetString("metrics-listen"), 2);
+    } catch (const std::exception& error) {
+      ThrowInputError("cannot serve metrics on --metrics-listen ", flags.GetString("metrics-listen"),
+                      " (address in use or invalid): ", error.what());
+    }
+    service.metrics().Expose(*exposer);
+    const std::vector<int> ports = exposer->GetListeningPorts();
+    RIGLOC_CHECK_INPUT(!ports.empty(), "cannot serve metrics on --metrics-listen ",
+                       flags.GetString("metrics-listen"));
+    spdlog::info("metrics at http://{}/metrics (port {})", flags.GetString("metrics-listen"), ports.front());
+    if (!flags.GetString("metrics-port-file").empty())
+      WriteFileAtomically(flags.GetString("metrics-port-file"), std::to_string(ports.front()) + "\n");
+  }
+
+  return exposer;
+}
+
+// Builds and starts the gRPC server on `address` (again after its listener died); *port gets
+// the bound port (0 when it could not listen).
+std::unique_ptr<grpc::Server> BuildServer(const std::string& address, const Flags& flags,
+                                          const Security& security, LocalizationService& service,
+                                          int* port) {
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(address, security.credentials, port);
+  builder.RegisterService(&service);
+  builder.SetMaxReceiveMessageSize(static_cast<int>(flags.GetInt("max-message-mb") << 20));
+  // Connection hygiene: a second server on the same port fails instead of sharing it; quiet
+  // connections are pinged (dead peers found), connections without calls are closed.
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  if (flags.GetDouble("keepalive") > 0) {
+    builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
+                               static_cast<int>(flags.GetDouble("keepalive") * 1000));
+    builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 20000);
+  }
+  builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000);
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
+                             static_cast<int>(flags.GetDouble("max-connection-idle") * 1000));
+  return builder.BuildAndStart();
+}
+
+// The main loop until SIGTERM or SIGINT: readiness follows saturation; a listener not accepting
+// for 2 s (open files exhausted) is replaced by restarting the server once there is room again:
+// its connections close (sessions detach and stay resumable), and clients reconnect. *server is
+// null afterwards if it could not be restarted before the stop.
+void ServeUntilStopped(SignalWatcher& signals, const Flags& flags, const Security& security,
+                       LocalizationService& service, Health& health, const std::string& bound_address,
+                       int port, std::unique_ptr<grpc::Server>* server_slot) {
+  std::unique_ptr<grpc::Server>& server = *server_slot;
+  uint64_t restarts = 0;
+  int not_accepting = 0;
+  while (!signals.WaitForStop(std::chrono::milliseconds(200))) {
+    health.SetSaturated(service.Saturated());
+    const Listener listener = CheckListener(port);
+    not_accepting = listener == Listener::kAccepting ? 0 : not_accepting + 1;
+    if (not_accepting < 10) continue;
+    not_accepting = 0;
+    spdlog::error("the gRPC listener on port {} is {} ({} of {} open files in use): "
+                  "restarting the server; clients reconnect",
+                  port, ListenerName(listener), OpenFiles(), OpenFilesLimit());
+    server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
+    health.Rebind(nullptr);
+    server.reset();
+    while (!signals.stop_requested()) {
+      if (OpenFiles() + 64 < OpenFilesLimit()) {
+        const int previous_port = port;
+        server = BuildServer(bound_address, flags, security, service, &port);
+        if (server && port == previous_port) break;
+        server.reset();
+        port = previous_port;
+      }
+      spdlog::warn("restarting the server on {}: not possible yet ({} of {} open files); retrying",
+                   bound_address, OpenFiles(), OpenFilesLimit());
+      signals.WaitForStop(std::chrono::seconds(1));
+    }
+    if (!server) break;  // stopping
+    health.Rebind(server->GetHealthCheckService());
+    spdlog::warn("server restarted on {} (restart {})", bound_address, ++restarts);
+  }
+}
+
+// Drains within --drain-timeout: health NOT_SERVING, sessions closed after their frames in
+// flight, then the calls still open cancelled and the workers stopped.
+void Drain(const Flags& flags, LocalizationService& service, Health& health, grpc::Server* server) {
+  const auto deadline = std::chrono::steady_clock::now() +
+                        std::chrono::microseconds(static_cast<long long>(flags.GetDouble("drain-timeout") * 1e6));
+  health.SetDraining();
+  service.StartDrain();
+  const bool drained = service.sessions().WaitDrained(
+      deadline - std::chrono::milliseconds(static_cast<long long>(flags.GetDouble("drain-timeout") * 200)));
+  spdlog::info("sessions {}; shutting down", drained ? "drained" : "not all drained in time");
+  if (server)
+    server->Shutdown(std::chrono::system_clock::now() +
+                     std::chrono::duration_cast<std::chrono::system_clock::duration>(
+                         deadline - std::chrono::steady_clock::now()));
+  service.StopWorkers();
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  rigloc::LogToStderr();  // before the signal thread, which logs (it replaces the default logger)
+  SignalWatcher signals;  // before any other thread exists, so that every thread blocks them
+  using namespace rigloc;
+  Flags flags = ServerFlags();
   return RunReportingInputErrors("rigloc-server", [&]() -> int {
     if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
       std::cout << flags.Help();
       return 0;
     }
-    const std::string level = flags.GetString("log-level");
-    RIGLOC_CHECK_INPUT(level == "trace" || level == "debug" || level == "info" || level == "warn" ||
-                           level == "error",
-                       "flag --log-level: '", level, "' is not trace, debug, info, warn or error");
-    spdlog::set_level(spdlog::level::from_str(level));
-    SetLogFormat(LogFormatFromName(flags.GetString("log-format")));
-    RIGLOC_CHECK_INPUT(flags.GetInt("threads") >= 1 && flags.GetInt("threads") <= 256,
-                       "flag --threads must be within 1..256, got ", flags.GetInt("threads"));
-    RIGLOC_CHECK_INPUT(flags.GetInt("max-queued-requests") >= 1,
-                       "flag --max-queued-requests must be >= 1");
-    RIGLOC_CHECK_INPUT(flags.GetDouble("keepalive") >= 0 && flags.GetDouble("keepalive") <= 86400,
-                       "flag --keepalive must be within 0..86400 s, got ", flags.GetDouble("keepalive"));
-    RIGLOC_CHECK_INPUT(flags.GetDouble("max-connection-idle") >= 1 &&
-                           flags.GetDouble("max-connection-idle") <= 86400,
-                       "flag --max-connection-idle must be within 1..86400 s, got ",
-                       flags.GetDouble("max-connection-idle"));
-    RIGLOC_CHECK_INPUT(flags.GetInt("max-inflight-mb") >= flags.GetInt("max-message-mb"),
-                       "flag --max-inflight-mb (", flags.GetInt("max-inflight-mb"),
-                       ") must be at least --max-message-mb (", flags.GetInt("max-message-mb"), ")");
-    CheckListenAddress(flags.GetString("listen"), "listen");
-    if (!flags.GetString("metrics-listen").empty())
-      CheckListenAddress(flags.GetString("metrics-listen"), "metrics-listen");
-    RIGLOC_CHECK_INPUT(flags.GetDouble("drain-timeout") > 0 && flags.GetDouble("drain-timeout") <= 3600,
-                       "flag --drain-timeout must be within (0, 3600] s, got ",
-                       flags.GetDouble("drain-timeout"));
-    RIGLOC_CHECK_INPUT(flags.GetInt("max-features-per-camera") >= 1,
-                       "flag --max-features-per-camera must be >= 1");
-    RIGLOC_CHECK_INPUT(flags.GetInt("max-message-mb") >= 1 && flags.GetInt("max-message-mb") <= 1024,
-                       "flag --max-message-mb must be within 1..1024");
-
-    ServiceOptions options;
-    options.max_features_per_camera = static_cast<size_t>(flags.GetInt("max-features-per-camera"));
-    ApplyLocalizerFlags(flags, &options.localizer);
-    options.localizer.mode = ModeFromName(flags.GetString("mode"));
-    options.localizer.word_threads = static_cast<int>(flags.GetInt("word-threads"));
-    options.localizer.parallel = flags.GetBool("pose-thread");
-    std::string error;
-    RIGLOC_CHECK_INPUT(options.localizer.IsValid(&error), "localizer options: ", error);
-    RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions") >= 1, "flag --max-sessions must be >= 1");
-    options.sessions.idle_timeout_s = flags.GetDouble("session-idle-timeout");
-    options.sessions.threads = static_cast<int>(flags.GetInt("session-threads"));
-    options.sessions.max_sessions = static_cast<size_t>(flags.GetInt("max-sessions"));
-    RIGLOC_CHECK_INPUT(flags.GetInt("max-sessions-per-peer") >= 1,
-                       "flag --max-sessions-per-peer must be >= 1");
-    options.sessions.max_sessions_per_peer = static_cast<size_t>(flags.GetInt("max-sessions-per-peer"));
-    options.sessions.detached_timeout_s = flags.GetDouble("session-detached-timeout");
-    options.sessions.localization_budget_s = flags.GetDouble("localization-budget");
-    options.sessions.fusion.max_vio_speed_mps = flags.GetDouble("max-vio-speed");
-    options.sessions.fusion.max_vio_turn_rate_deg_s = flags.GetDouble("max-vio-turn-rate");
-    options.threads = static_cast<int>(flags.GetInt("threads"));
-    options.max_queued_requests = static_cast<size_t>(flags.GetInt("max-queued-requests"));
-    options.max_inflight_bytes = static_cast<size_t>(flags.GetInt("max-inflight-mb")) << 20;
-    EnsureFileDescriptors(options.sessions.max_sessions);
-    RIGLOC_CHECK_INPUT(flags.GetInt("session-worker-nice") >= 0 && flags.GetInt("session-worker-nice") <= 19,
-                       "flag --session-worker-nice must be within 0-19, got ", flags.GetInt("session-worker-nice"));
-    options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
-    options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
-    RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
-
-    // Transport security and credentials, checked before the (long) map load.
-    const bool tls = !flags.GetString("tls-cert").empty() || !flags.GetString("tls-key").empty();
-    RIGLOC_CHECK_INPUT(tls || flags.GetBool("insecure"),
-                       "TLS is required: give --tls-cert and --tls-key, or --insecure to serve "
-                       "plaintext (e.g. on loopback)");
-    RIGLOC_CHECK_INPUT(!(tls && flags.GetBool("insecure")), "--insecure and --tls-cert/--tls-key exclude each other");
-    RIGLOC_CHECK_INPUT(!tls || (!flags.GetString("tls-cert").empty() && !flags.GetString("tls-key").empty()),
-                       "TLS needs both --tls-cert and --tls-key");
-    RIGLOC_CHECK_INPUT(flags.GetString("tls-client-ca").empty() || tls, "--tls-client-ca needs --tls-cert and --tls-key");
-    std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
-    if (tls) {
-      grpc::SslServerCredentialsOptions ssl;
-      const std::string certificate = ReadFileBytes(flags.GetString("tls-cert"));
-      ssl.pem_key_cert_pairs.push_back({ReadFileBytes(flags.GetString("tls-key")), certificate});
-      if (!flags.GetString("tls-client-ca").empty()) {
-        ssl.pem_root_certs = ReadFileBytes(flags.GetString("tls-client-ca"));
-        ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
-      }
-      credentials = grpc::SslServerCredentials(ssl);
-    }
-    std::shared_ptr<Authenticator> authenticator;
-    if (!flags.GetString("tokens").empty() || !flags.GetString("tls-client-ca").empty()) {
-      authenticator = std::make_shared<Authenticator>(flags.GetString("tokens"),
-                                                      !flags.GetString("tls-client-ca").empty());
-      options.authenticator = authenticator;
-    }
+    ServiceOptions options = OptionsFromFlags(flags);
+    const Security security = SecurityFromFlags(flags);
+    options.authenticator = security.authenticator;
 
     Timer timer;
     std::shared_ptr<const ServedMap> map = ServedMap::Load(flags.GetString("map"), options.localizer, 1);
@@ -399,7 +526,7 @@ int main(int argc, char** argv) {
     service.WarmUpWorkers();
     // SIGHUP: the credentials, then the map if its file changed (loaded on the reload thread;
     // the old map serves until the swap).
-    signals.SetHangupHandler([authenticator, &service] {
+    signals.SetHangupHandler([authenticator = security.authenticator, &service] {
       if (authenticator) {
         if (const auto error = authenticator->Reload())
           spdlog::error("SIGHUP: credentials not reloaded, the old ones stay: {}", *error);
@@ -418,23 +545,8 @@ int main(int argc, char** argv) {
       SignalWatcher& signals;
       ~HangupReset() { signals.SetHangupHandler(nullptr); }
     } reset_hangup{signals};
-
-    std::unique_ptr<prometheus::Exposer> exposer;  // destroyed before `service`: no scrape outlives it
-    if (!flags.GetString("metrics-listen").empty()) {
-      try {
-        exposer = std::make_unique<prometheus::Exposer>(flags.GetString("metrics-listen"), 2);
-      } catch (const std::exception& error) {
-        ThrowInputError("cannot serve metrics on --metrics-listen ", flags.GetString("metrics-listen"),
-                        " (address in use or invalid): ", error.what());
-      }
-      service.metrics().Expose(*exposer);
-      const std::vector<int> ports = exposer->GetListeningPorts();
-      RIGLOC_CHECK_INPUT(!ports.empty(), "cannot serve metrics on --metrics-listen ",
-                         flags.GetString("metrics-listen"));
-      spdlog::info("metrics at http://{}/metrics (port {})", flags.GetString("metrics-listen"), ports.front());
-      if (!flags.GetString("metrics-port-file").empty())
-        WriteFileAtomically(flags.GetString("metrics-port-file"), std::to_string(ports.front()) + "\n");
-    }
+    // Destroyed before `service`: no scrape outlives it.
+    const std::unique_ptr<prometheus::Exposer> exposer = ServeMetrics(flags, service);
 
     grpc::EnableDefaultHealthCheckService(true);
     // gRPC's built-in health service encodes its messages itself and registers no descriptors,
@@ -443,26 +555,7 @@ int main(int argc, char** argv) {
     RIGLOC_ASSERT(grpc::health::v1::HealthCheckRequest::descriptor() != nullptr);
     grpc::reflection::InitProtoReflectionServerBuilderPlugin();
     int port = 0;
-    // Builds and starts the gRPC server on `address` (again after its listener died).
-    auto build_server = [&](const std::string& address) {
-    grpc::ServerBuilder builder;
-    builder.AddListeningPort(address, credentials, &port);
-    builder.RegisterService(&service);
-    builder.SetMaxReceiveMessageSize(static_cast<int>(flags.GetInt("max-message-mb") << 20));
-    // Connection hygiene: a second server on the same port fails instead of sharing it; quiet
-    // connections are pinged (dead peers found), connections without calls are closed.
-    builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
-    if (flags.GetDouble("keepalive") > 0) {
-      builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
-                                 static_cast<int>(flags.GetDouble("keepalive") * 1000));
-      builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 20000);
-    }
-    builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000);
-    builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS,
-                               static_cast<int>(flags.GetDouble("max-connection-idle") * 1000));
-    return builder.BuildAndStart();
-    };
-    std::unique_ptr<grpc::Server> server = build_server(flags.GetString("listen"));
+    std::unique_ptr<grpc::Server> server = BuildServer(flags.GetString("listen"), flags, security, service, &port);
     RIGLOC_CHECK_INPUT(server != nullptr && port != 0, "cannot listen on ",
                        flags.GetString("listen"), " (address in use or invalid)");
     const std::string bound_address =
@@ -477,58 +570,14 @@ int main(int argc, char** argv) {
     } reset_stall_callback{service.sessions()};
     health.SetSaturated(false);
     spdlog::info("rigloc-server listening on {} (port {}, {})", flags.GetString("listen"), port,
-                 tls ? (flags.GetString("tls-client-ca").empty() ? "TLS" : "mutual TLS")
-                     : "plaintext");
-    if (!tls) spdlog::warn("serving plaintext (--insecure): no TLS, anyone on the network can read and send");
+                 security.tls ? (flags.GetString("tls-client-ca").empty() ? "TLS" : "mutual TLS")
+                              : "plaintext");
+    if (!security.tls) spdlog::warn("serving plaintext (--insecure): no TLS, anyone on the network can read and send");
     if (!flags.GetString("port-file").empty())
       WriteFileAtomically(flags.GetString("port-file"), std::to_string(port) + "\n");
 
-    // The main loop: readiness follows saturation; a listener not accepting for 2 s (open files
-    // exhausted) is replaced by restarting the server once there is room again: its
-    // connections close (sessions detach and stay resumable), and clients reconnect.
-    uint64_t restarts = 0;
-    int not_accepting = 0;
-    while (!signals.WaitForStop(std::chrono::milliseconds(200))) {
-      health.SetSaturated(service.Saturated());
-      const Listener listener = CheckListener(port);
-      not_accepting = listener == Listener::kAccepting ? 0 : not_accepting + 1;
-      if (not_accepting < 10) continue;
-      not_accepting = 0;
-      spdlog::error("the gRPC listener on port {} is {} ({} of {} open files in use): "
-                    "restarting the server; clients reconnect",
-                    port, ListenerName(listener), OpenFiles(), OpenFilesLimit());
-      server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
-      health.Rebind(nullptr);
-      server.reset();
-      while (!signals.stop_requested()) {
-        if (OpenFiles() + 64 < OpenFilesLimit()) {
-          const int previous_port = port;
-          server = build_server(bound_address);
-          if (server && port == previous_port) break;
-          server.reset();
-          port = previous_port;
-        }
-        spdlog::warn("restarting the server on {}: not possible yet ({} of {} open files); retrying",
-                     bound_address, OpenFiles(), OpenFilesLimit());
-        signals.WaitForStop(std::chrono::seconds(1));
-      }
-      if (!server) break;  // stopping
-      health.Rebind(server->GetHealthCheckService());
-      spdlog::warn("server restarted on {} (restart {})", bound_address, ++restarts);
-    }
-    const auto deadline = std::chrono::steady_clock::now() +
-                          std::chrono::microseconds(static_cast<long long>(
-                              flags.GetDouble("drain-timeout") * 1e6));
-    health.SetDraining();
-    service.StartDrain();
-    const bool drained = service.sessions().WaitDrained(deadline - std::chrono::milliseconds(
-        static_cast<long long>(flags.GetDouble("drain-timeout") * 200)));
-    spdlog::info("sessions {}; shutting down", drained ? "drained" : "not all drained in time");
-    if (server)
-      server->Shutdown(std::chrono::system_clock::now() +
-                       std::chrono::duration_cast<std::chrono::system_clock::duration>(
-                           deadline - std::chrono::steady_clock::now()));
-    service.StopWorkers();
+    ServeUntilStopped(signals, flags, security, service, health, bound_address, port, &server);
+    Drain(flags, service, health, server.get());
     spdlog::info("stopped");
     return 0;
   });
