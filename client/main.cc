@@ -453,6 +453,71 @@ int LoadUnary(const Flags& flags, const std::vector<size_t>& counts) {
 // Load test: for each vehicle count, that many vehicles replay the traversal as sessions at
 // once, each over its own connection, their starts spread over one frame interval; one table
 // row per count (client-side latencies include the client's own share of the machine).
+// One load row: `count` vehicles' sessions at once, each on its own connection, staggered over
+// a frame interval.
+std::vector<ReplayReport> RunVehicles(size_t count, const QueryTraversal& traversal, ReplayOptions base,
+                                      double frame_interval, const std::string& server,
+                                      const ChannelSecurity& security, const std::string& run_id) {
+  Progress progress("load: " + std::to_string(count) + " vehicles", count * base.max_frames);
+  std::mutex progress_mutex;
+  size_t frames_sent_total = 0;
+  std::vector<ReplayReport> reports(count);
+  std::vector<std::thread> vehicles;
+  for (size_t v = 0; v < count; ++v)
+    vehicles.emplace_back([&, v] {
+      ReplayOptions options = base;
+      options.vehicle = "load-" + run_id + "-" + std::to_string(count) + "-" + std::to_string(v);
+      options.start_delay_s = frame_interval / base.speed * v / count;
+      options.on_frame_sent = [&](size_t) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        progress.Update(++frames_sent_total);
+      };
+      auto stub = v1::Localization::NewStub(MakeChannel(server, security, /*own_connection=*/true));
+      reports[v] = ReplaySession(*stub, traversal, options);
+    });
+  for (auto& vehicle : vehicles) vehicle.join();
+  progress.Done();
+  return reports;
+}
+
+// A load row's figures over its vehicles' reports (failed sessions counted and listed).
+struct LoadRow {
+  size_t failed = 0, frames = 0, results = 0, dropped = 0, localized = 0, fused = 0, vio = 0;
+  std::vector<double> loc_ms, frame_ms, vio_ms, solve_ms, ates;
+  double server_vio_p99 = 0;
+};
+LoadRow SummarizeLoad(const std::vector<ReplayReport>& reports, const std::vector<StampedPose>& truth,
+                      size_t count, std::vector<std::string>* failures) {
+  LoadRow row;
+  for (const ReplayReport& report : reports) {
+    if (!report.status.ok() || !report.opened) {
+      ++row.failed;
+      if (failures->size() < 5)
+        failures->push_back(std::to_string(count) + " vehicles: " +
+                            (report.status.ok() ? "session not opened" : report.status.error_message()));
+      continue;
+    }
+    row.frames += report.frames_sent;
+    row.results += report.frame_stats.size();
+    row.dropped += report.closed.stats().frames_dropped();
+    for (const FrameStats& stats : report.frame_stats) {
+      row.localized += stats.status == "LOCALIZATION_STATUS_LOCALIZED";
+      row.loc_ms.push_back(stats.runtime_ms);
+    }
+    row.frame_ms.insert(row.frame_ms.end(), report.frame_latency_ms.begin(), report.frame_latency_ms.end());
+    row.vio_ms.insert(row.vio_ms.end(), report.vio_latency_ms.begin(), report.vio_latency_ms.end());
+    row.fused += report.fused.size() + report.gps_poses;
+    row.vio += report.vio_sent;
+    if (report.has_closed) {
+      row.solve_ms.push_back(report.closed.stats().window_solve_ms_median());
+      row.server_vio_p99 = std::max(row.server_vio_p99, report.closed.stats().vio_update_ms_p99());
+    }
+    if (!truth.empty() && !report.fused.empty())
+      row.ates.push_back(EvaluateTrajectory("fused", truth, report.fused).ate_rmse_m);
+  }
+  return row;
+}
+
 int Load(const Flags& flags) {
   if (!flags.GetString("unary").empty())
     return LoadUnary(flags, ParseVehicleCounts(flags.GetString("unary")));
@@ -492,60 +557,16 @@ int Load(const Flags& flags) {
                                                        {"VIO round trip p99", {}}, {"VIO server p99 (worst session)", {}}}};
   ChartPanel drops{"frames dropped [%]", false, 0, 100, {{"dropped of sent", {}}}};
   for (size_t count : counts) {
-    Progress progress("load: " + std::to_string(count) + " vehicles", count * num_frames);
-    std::mutex progress_mutex;
-    size_t frames_sent_total = 0;
-    std::vector<ReplayReport> reports(count);
-    std::vector<std::thread> vehicles;
-    for (size_t v = 0; v < count; ++v)
-      vehicles.emplace_back([&, v] {
-        ReplayOptions options;
-        options.vehicle = "load-" + run_id + "-" + std::to_string(count) + "-" + std::to_string(v);
-        options.speed = speed;
-        options.max_frames = num_frames;
-        options.mode = mode;
-        options.linger_s = flags.GetDouble("linger");
-        options.slack_s = flags.GetDouble("timeout");
-        options.start_delay_s = frame_interval / speed * v / count;
-        options.on_frame_sent = [&](size_t) {
-          std::lock_guard<std::mutex> lock(progress_mutex);
-          progress.Update(++frames_sent_total);
-        };
-        auto stub = v1::Localization::NewStub(MakeChannel(server, security, /*own_connection=*/true));
-        reports[v] = ReplaySession(*stub, traversal, options);
-      });
-    for (auto& vehicle : vehicles) vehicle.join();
-    progress.Done();
-
-    size_t failed = 0, frames = 0, results = 0, dropped = 0, localized = 0, fused = 0, vio = 0;
-    std::vector<double> loc_ms, frame_ms, vio_ms, solve_ms, ates;
-    double server_vio_p99 = 0;
-    for (const ReplayReport& report : reports) {
-      if (!report.status.ok() || !report.opened) {
-        ++failed;
-        if (failures.size() < 5)
-          failures.push_back(std::to_string(count) + " vehicles: " +
-                             (report.status.ok() ? "session not opened" : report.status.error_message()));
-        continue;
-      }
-      frames += report.frames_sent;
-      results += report.frame_stats.size();
-      dropped += report.closed.stats().frames_dropped();
-      for (const FrameStats& stats : report.frame_stats) {
-        localized += stats.status == "LOCALIZATION_STATUS_LOCALIZED";
-        loc_ms.push_back(stats.runtime_ms);
-      }
-      frame_ms.insert(frame_ms.end(), report.frame_latency_ms.begin(), report.frame_latency_ms.end());
-      vio_ms.insert(vio_ms.end(), report.vio_latency_ms.begin(), report.vio_latency_ms.end());
-      fused += report.fused.size() + report.gps_poses;
-      vio += report.vio_sent;
-      if (report.has_closed) {
-        solve_ms.push_back(report.closed.stats().window_solve_ms_median());
-        server_vio_p99 = std::max(server_vio_p99, report.closed.stats().vio_update_ms_p99());
-      }
-      if (!truth.empty() && !report.fused.empty())
-        ates.push_back(EvaluateTrajectory("fused", truth, report.fused).ate_rmse_m);
-    }
+    ReplayOptions base;
+    base.speed = speed;
+    base.max_frames = num_frames;
+    base.mode = mode;
+    base.linger_s = flags.GetDouble("linger");
+    base.slack_s = flags.GetDouble("timeout");
+    const LoadRow row = SummarizeLoad(RunVehicles(count, traversal, base, frame_interval, server, security, run_id),
+                                      truth, count, &failures);
+    const auto& [failed, frames, results, dropped, localized, fused, vio, loc_ms, frame_ms, vio_ms, solve_ms,
+                 ates, server_vio_p99] = row;
     auto pct = [](const std::vector<double>& values, double q) {
       return values.empty() ? std::nan("") : Percentile(values, q);
     };

@@ -119,27 +119,62 @@ std::map<std::string, std::shared_ptr<Session>>::iterator SessionRegistry::Oldes
   return oldest;
 }
 
+namespace {
+
+// An OpenSession request, converted and checked field by field before any session is touched.
+struct OpenRequest {
+  std::optional<RigCalibration> rig;
+  std::string rig_bytes;  // the rig as sent, to compare with a held session's
+  LocalizationMode mode = LocalizationMode::kRig;
+  bool return_inliers = true;
+  std::optional<double> ratio;
+};
+OpenRequest ParseOpen(const v1::OpenSession& request, LocalizationMode default_mode) {
+  OpenRequest open;
+  CheckVehicleId(request.vehicle_id(), "open.vehicle_id");
+  if (request.has_rig()) {
+    open.rig = FromProto(request.rig(), "open.rig");
+    request.rig().SerializeToString(&open.rig_bytes);
+  }
+  open.mode = ModeFromProto(request.options().mode(), default_mode, "open.options.mode");
+  open.return_inliers = !request.options().has_return_inliers() || request.options().return_inliers();
+  open.ratio = RatioFromProto(request.options(), "open.options.ratio");
+  return open;
+}
+
+}  // namespace
+
+std::optional<std::string> SessionRegistry::AdmitLocked(const std::string& peer,
+                                                        std::vector<std::shared_ptr<Session>>* evicted) {
+  // Detached sessions give up their slots before a new vehicle is refused; the victims are
+  // chosen first and evicted only if the open then succeeds.
+  size_t of_peer = 0;
+  for (const auto& [other_id, other] : sessions_) of_peer += other->peer() == peer;
+  size_t total = sessions_.size();
+  while (of_peer >= options_.max_sessions_per_peer || total >= options_.max_sessions) {
+    const bool peer_full = of_peer >= options_.max_sessions_per_peer;
+    auto victim = OldestDetached(peer_full ? peer : std::string(), *evicted);
+    if (victim == sessions_.end())
+      return peer_full ? "client " + peer + " holds its maximum of " +
+                             std::to_string(options_.max_sessions_per_peer) +
+                             " sessions (--max-sessions-per-peer); close one or retry after the idle timeout"
+                       : "the server holds its maximum of " + std::to_string(options_.max_sessions) +
+                             " sessions; retry later or on another replica";
+    if (victim->second->peer() == peer) --of_peer;
+    --total;
+    evicted->push_back(victim->second);
+  }
+  return std::nullopt;
+}
+
 SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request,
                                                   const std::string& peer, StreamId stream,
                                                   std::shared_ptr<ResponseSink> sink) {
   OpenResult result;
   const std::string& id = request.vehicle_id();
-  // Everything about the request is checked before any session is touched.
-  std::optional<RigCalibration> rig;
-  const LocalizationMode default_mode = maps_.Current()->localizer().options().mode;
-  LocalizationMode mode = default_mode;
-  bool return_inliers = true;
-  std::optional<double> ratio;
-  std::string rig_bytes;
+  OpenRequest open;
   try {
-    CheckVehicleId(id, "open.vehicle_id");
-    if (request.has_rig()) {
-      rig = FromProto(request.rig(), "open.rig");
-      request.rig().SerializeToString(&rig_bytes);
-    }
-    mode = ModeFromProto(request.options().mode(), default_mode, "open.options.mode");
-    return_inliers = !request.options().has_return_inliers() || request.options().return_inliers();
-    ratio = RatioFromProto(request.options(), "open.options.ratio");
+    open = ParseOpen(request, maps_.Current()->localizer().options().mode);
   } catch (const InputError& error) {
     return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
   }
@@ -147,13 +182,15 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
   std::vector<std::shared_ptr<Session>> evicted;
   {
     std::unique_lock<std::mutex> lock(mutex_);
-    if (draining_) {
+    // A refusal: the lock is released first (Refuse logs and counts).
+    auto refuse = [&](int code, const std::string& message) {
       lock.unlock();
-      return Refuse(result, grpc::StatusCode::UNAVAILABLE,
+      return Refuse(result, code, message, peer);
+    };
+    if (draining_)
+      return refuse(grpc::StatusCode::UNAVAILABLE,
                     "the server is draining (shutting down); reconnect, to another replica if "
-                    "there is one, and open the session again",
-                    peer);
-    }
+                    "there is one, and open the session again");
     auto it = sessions_.find(id);
     if (it != sessions_.end() && it->second->closed()) {  // ended, not yet forgotten
       sessions_.erase(it);
@@ -161,51 +198,22 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
     }
     if (it != sessions_.end()) {
       session = it->second;
-      if (rig && rig_bytes != session->rig_bytes()) {
-        lock.unlock();
-        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
+      if (open.rig && open.rig_bytes != session->rig_bytes())
+        return refuse(grpc::StatusCode::INVALID_ARGUMENT,
                       "open.rig differs from the rig of vehicle '" + id +
                           "''s open session; close that session first or leave open.rig empty "
-                          "to resume it",
-                      peer);
-      }
+                          "to resume it");
       result.resumed = true;
     } else {
-      if (!rig) {
-        lock.unlock();
-        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT,
-                      "open.rig is missing (required for a new session)", peer);
-      }
-      // Admission: detached sessions give up their slots before a new vehicle is refused; the
-      // victims are chosen first and evicted only if the open then succeeds.
-      size_t of_peer = 0;
-      for (const auto& [other_id, other] : sessions_) of_peer += other->peer() == peer;
-      size_t total = sessions_.size();
-      while (of_peer >= options_.max_sessions_per_peer || total >= options_.max_sessions) {
-        const bool peer_full = of_peer >= options_.max_sessions_per_peer;
-        auto victim = OldestDetached(peer_full ? peer : std::string(), evicted);
-        if (victim == sessions_.end()) {
-          lock.unlock();
-          return Refuse(result, grpc::StatusCode::RESOURCE_EXHAUSTED,
-                        peer_full ? "client " + peer + " holds its maximum of " +
-                                        std::to_string(options_.max_sessions_per_peer) +
-                                        " sessions (--max-sessions-per-peer); close one or retry "
-                                        "after the idle timeout"
-                                  : "the server holds its maximum of " +
-                                        std::to_string(options_.max_sessions) +
-                                        " sessions; retry later or on another replica",
-                        peer);
-        }
-        if (victim->second->peer() == peer) --of_peer;
-        --total;
-        evicted.push_back(victim->second);
-      }
+      if (!open.rig)
+        return refuse(grpc::StatusCode::INVALID_ARGUMENT, "open.rig is missing (required for a new session)");
+      if (const std::optional<std::string> full = AdmitLocked(peer, &evicted))
+        return refuse(grpc::StatusCode::RESOURCE_EXHAUSTED, *full);
       try {
-        session = std::make_shared<Session>(id, peer, std::move(*rig), rig_bytes, mode,
-                                            return_inliers, ratio, context_);
+        session = std::make_shared<Session>(id, peer, std::move(*open.rig), open.rig_bytes, open.mode,
+                                            open.return_inliers, open.ratio, context_);
       } catch (const InputError& error) {
-        lock.unlock();
-        return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
+        return refuse(grpc::StatusCode::INVALID_ARGUMENT, error.what());
       }
       for (const auto& victim : evicted) sessions_.erase(victim->vehicle_id());
       evicted_ += evicted.size();
@@ -213,11 +221,8 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
     }
     // Under the registry's lock, so that neither the reaper nor another open ends the session
     // between its admission and its attachment.
-    if (!session->Attach(stream, std::move(sink), result.resumed)) {
-      lock.unlock();
-      return Refuse(result, grpc::StatusCode::UNAVAILABLE, "the session ended while opening; open it again",
-                    peer);
-    }
+    if (!session->Attach(stream, std::move(sink), result.resumed))
+      return refuse(grpc::StatusCode::UNAVAILABLE, "the session ended while opening; open it again");
     ++(result.resumed ? resumed_ : opened_);
   }
   for (const auto& victim : evicted) {

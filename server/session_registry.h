@@ -92,6 +92,10 @@ class SessionRegistry {
   // under mutex_.
   std::map<std::string, std::shared_ptr<Session>>::iterator OldestDetached(
       const std::string& peer, const std::vector<std::shared_ptr<Session>>& excluded);
+  // Admission of a new session of `peer`, under mutex_: the detached sessions to evict (oldest
+  // first) so that it fits the limits, into *evicted; the refusal's message when it cannot fit.
+  std::optional<std::string> AdmitLocked(const std::string& peer,
+                                         std::vector<std::shared_ptr<Session>>* evicted);
   void Reap();
 
   const MapStore& maps_;

@@ -182,7 +182,9 @@ void AddPriors(ceres::Problem* problem, const std::optional<MarginalPrior>& prio
 // Jacobian at its current values over the estimated `blocks` (which include the wanted ones).
 // The rays' information is scaled by their measured residuals (as a localization's covariance
 // is, core/pose/pose_uncertainty.h): ray_sigma_px is the solve's robust weight, not a measured
-// noise. `ray_blocks`: the rays' residual blocks; `nodes`: the nodes they belong to.
+// noise. `ray_blocks`: the rays' residual blocks; `nodes`: the nodes they belong to. Over 80
+// lines: one sequence (per-block Jacobians, the residual scale, the information matrix, its
+// Schur complement onto the wanted blocks, the tangent conversion) on shared matrices.
 std::optional<StateCovariance> MarginalCovariance(ceres::Problem* problem,
                                                   const std::vector<double*>& blocks,
                                                   const std::vector<ceres::ResidualBlockId>& ray_blocks,
@@ -346,6 +348,8 @@ Rigid3d SlidingWindow::CorrectVio(const Rigid3d& start_from_end, double dt) cons
   return CorrectedVio(start_from_end, dt, vio_scale_, yaw_rate_bias_);
 }
 
+// Over 80 lines: the oldest node's linearization (its rays, its VIO link and the old prior) and
+// the Schur complement onto what stays, on shared matrices in one pass.
 void SlidingWindow::MarginalizeOldest() {
   RIGLOC_ASSERT(nodes_.size() >= 2);
   const WindowNode& oldest = nodes_[0];
@@ -440,6 +444,9 @@ void SlidingWindow::MarginalizeOldest() {
   prior_ = prior;
 }
 
+// Over 80 lines: the window's Ceres problem built in one place (parameter blocks and their
+// manifolds, VIO links, ray blocks per node, the marginal prior, the priors on scale and bias),
+// solved, and the covariance asked of the same problem; the blocks' pointers tie the steps.
 WindowSolveSummary SlidingWindow::Optimize() {
   WindowSolveSummary summary;
   if (nodes_.empty()) return summary;

@@ -144,6 +144,72 @@ double AngularThreshold(const RigCalibration& rig, const std::vector<uint32_t>& 
 }
 
 
+// The refined pose's inliers into the result: matches, their points and angular errors, the
+// count per camera.
+void RecordInliers(const Map& map, const std::vector<Match2D3D>& matches,
+                   const std::vector<RigCorrespondence>& correspondences,
+                   const std::vector<Rigid3d>& cams_from_rig, const Rigid3d& rig_from_world,
+                   const std::vector<char>& mask, LocalizationResult* result) {
+  for (size_t i = 0; i < matches.size(); ++i) {
+    if (!mask[i]) continue;
+    InlierMatch inlier;
+    inlier.camera = matches[i].camera;
+    inlier.keypoint = matches[i].feature;
+    inlier.point_id = map.point_ids[matches[i].point];
+    inlier.point_in_world = correspondences[i].point_in_world;
+    inlier.angular_error = AngularError(cams_from_rig[correspondences[i].camera], rig_from_world,
+                                        correspondences[i]);
+    result->inliers.push_back(inlier);
+    ++result->inliers_per_camera[inlier.camera];
+  }
+}
+
+// The acceptance rule on the result's inliers: LOCALIZED or REJECTED with the reason.
+void Accept(const AcceptanceOptions& acceptance, size_t num_matches, size_t num_cameras,
+            LocalizationResult* result) {
+  auto& stats = result->stats;
+  stats.num_inliers = result->inliers.size();
+  stats.inlier_ratio = num_matches == 0 ? 0 : static_cast<double>(stats.num_inliers) / num_matches;
+  for (size_t count : result->inliers_per_camera)
+    stats.cameras_with_inliers += count >= acceptance.min_inliers_per_camera;
+  const std::string failed =
+      acceptance.Check(stats.num_inliers, num_matches, stats.cameras_with_inliers, num_cameras);
+  result->status = failed.empty() ? LocalizationStatus::kLocalized : LocalizationStatus::kRejected;
+  if (!failed.empty())
+    result->reason = failed;
+  else if (result->reason.empty())
+    result->reason = "accepted";
+}
+
+// The calibration consistency check's verdict: each camera alone against the accepted pose.
+struct CameraVerdict {
+  std::vector<char> suspect;  // per rig camera
+  size_t judged_consistent = 0;
+  std::string why;  // the suspects, for the reason
+};
+CameraVerdict JudgeCameras(const std::vector<CameraCheck>& checks, const std::vector<uint32_t>& cameras,
+                           size_t num_rig_cameras, LocalizationResult* result) {
+  CameraVerdict verdict;
+  verdict.suspect.assign(num_rig_cameras, 0);
+  std::ostringstream why;
+  for (CameraCheck check : checks) {
+    check.camera = cameras[check.camera];
+    if (check.judged && !check.consistent) {
+      verdict.suspect[check.camera] = 1;
+      result->calibration_suspects.push_back(check.camera);
+      why << (result->calibration_suspects.size() > 1 ? "; " : "") << "camera " << check.camera
+          << ": the other cameras' pose explains " << check.others_inliers << " of the "
+          << check.own_inliers << " matches its own pose explains (" << check.position_offset_m
+          << " m, " << check.rotation_offset_rad * 180 / M_PI
+          << " deg from the rig pose; one pose for both: F = " << check.joint_f << ")";
+    }
+    verdict.judged_consistent += check.judged && check.consistent;
+    result->camera_checks.push_back(check);
+  }
+  verdict.why = why.str();
+  return verdict;
+}
+
 }  // namespace
 
 LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFrame& prepared,
@@ -174,6 +240,8 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
   }
   const std::vector<RigCorrespondence> correspondences =
       ToCorrespondences(map_, prepared, matches, camera_slot);
+  // Refinement on the inliers, rounds of refine and recount; then the pose under the
+  // calibration's uncertainty (the inliers stay those of the rigid calibration), its covariance.
   Timer timer;
   Rigid3d rig_from_world = initial_rig_from_world;
   std::vector<char> mask;
@@ -183,7 +251,6 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
         RefineRigPose(cams_from_rig, correspondences, mask, rig_from_world, max_angular_error);
     CountInliers(cams_from_rig, correspondences, rig_from_world, max_angular_error, &mask);
   }
-  // The inliers stay those of the rigid calibration; only the pose accounts for its errors.
   if (options_.calibration_uncertainty.enabled())
     rig_from_world = RefineRigPoseWithCalibrationUncertainty(
         cams_from_rig, correspondences, mask, rig_from_world, max_angular_error,
@@ -191,61 +258,23 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
   result.uncertainty = EstimatePoseUncertainty(cams_from_rig, correspondences, mask, rig_from_world);
   stats.time_refine_ms = timer.ElapsedMs();
   result.rig_from_world = rig_from_world;
-  for (size_t i = 0; i < matches.size(); ++i) {
-    if (!mask[i]) continue;
-    InlierMatch inlier;
-    inlier.camera = matches[i].camera;
-    inlier.keypoint = matches[i].feature;
-    inlier.point_id = map_.point_ids[matches[i].point];
-    inlier.point_in_world = correspondences[i].point_in_world;
-    inlier.angular_error = AngularError(cams_from_rig[correspondences[i].camera], rig_from_world,
-                                        correspondences[i]);
-    result.inliers.push_back(inlier);
-    ++result.inliers_per_camera[inlier.camera];
-  }
-  stats.num_inliers = result.inliers.size();
-  stats.inlier_ratio = matches.empty() ? 0 : static_cast<double>(stats.num_inliers) / matches.size();
-  for (size_t count : result.inliers_per_camera)
-    stats.cameras_with_inliers += count >= options_.acceptance.min_inliers_per_camera;
-  const std::string failed = options_.acceptance.Check(stats.num_inliers, matches.size(),
-                                                       stats.cameras_with_inliers, cameras.size());
-  result.status = failed.empty() ? LocalizationStatus::kLocalized : LocalizationStatus::kRejected;
-  if (!failed.empty())
-    result.reason = failed;
-  else if (result.reason.empty())
-    result.reason = "accepted";
+  RecordInliers(map_, matches, correspondences, cams_from_rig, rig_from_world, mask, &result);
+  Accept(options_.acceptance, matches.size(), cameras.size(), &result);
   if (!result.success() || !options_.camera_check.enabled || cameras.size() < 2) return result;
 
-  // Calibration consistency: each camera alone against the accepted rig pose.
-  const std::vector<CameraCheck> checks =
+  const CameraVerdict verdict = JudgeCameras(
       CheckCameras(cams_from_rig, correspondences, rig_from_world, max_angular_error,
-                   options_.camera_check, options_.ransac);
-  std::vector<char> suspect(rig.cameras.size(), 0);
-  size_t judged_consistent = 0;
-  std::ostringstream why;
-  for (CameraCheck check : checks) {
-    check.camera = cameras[check.camera];
-    if (check.judged && !check.consistent) {
-      suspect[check.camera] = 1;
-      result.calibration_suspects.push_back(check.camera);
-      why << (result.calibration_suspects.size() > 1 ? "; " : "") << "camera " << check.camera
-          << ": the other cameras' pose explains " << check.others_inliers << " of the "
-          << check.own_inliers << " matches its own pose explains (" << check.position_offset_m
-          << " m, " << check.rotation_offset_rad * 180 / M_PI
-          << " deg from the rig pose; one pose for both: F = " << check.joint_f << ")";
-    }
-    judged_consistent += check.judged && check.consistent;
-    result.camera_checks.push_back(check);
-  }
+                   options_.camera_check, options_.ransac),
+      cameras, rig.cameras.size(), &result);
   if (result.calibration_suspects.empty()) return result;
-  if (judged_consistent >= 2 && judged_consistent > result.calibration_suspects.size()) {
+  if (verdict.judged_consistent >= 2 && verdict.judged_consistent > result.calibration_suspects.size()) {
     // A consistent majority: the pose again, on the other cameras' matches only.
     std::vector<Match2D3D> kept;
     for (const Match2D3D& match : matches)
-      if (!suspect[match.camera]) kept.push_back(match);
+      if (!verdict.suspect[match.camera]) kept.push_back(match);
     std::vector<uint32_t> kept_cameras;
     for (uint32_t c : cameras)
-      if (!suspect[c]) kept_cameras.push_back(c);
+      if (!verdict.suspect[c]) kept_cameras.push_back(c);
     LocalizationResult again = Finish(rig, prepared, kept, kept_cameras, true, rig_from_world,
                                       max_angular_error, input);
     again.camera_checks = result.camera_checks;
@@ -253,14 +282,14 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
                                       result.calibration_suspects.begin(),
                                       result.calibration_suspects.end());
     again.reason = (again.success() ? "accepted without the calibration suspects (" : "rejected: without the calibration suspects (") +
-                   why.str() + "): " + again.reason;
+                   verdict.why + "): " + again.reason;
     if (!again.success()) again.status = LocalizationStatus::kRejected;
     again.stats.time_refine_ms += stats.time_refine_ms;
     return again;
   }
   result.status = LocalizationStatus::kRejected;
   result.reason = "the cameras disagree on the pose, no consistent majority (calibration suspect: " +
-                  why.str() + ")";
+                  verdict.why + ")";
   return result;
 }
 

@@ -108,7 +108,18 @@ std::string SerializeMap(const Map& map) {
   return out.data();
 }
 
-Map DeserializeMap(const std::string& bytes, const std::string& what) {
+namespace {
+
+// A section's bytes (a view into the file's).
+struct SectionBytes {
+  const char* data;
+  size_t size;
+};
+
+// The header: magic, version, and the section table, every section's bounds and checksum
+// checked.
+std::map<std::string, SectionBytes> ReadSectionTable(const std::string& bytes, const std::string& what,
+                                                     uint32_t* version_out) {
   ByteReader header(bytes.data(), bytes.size(), what);
   RIGLOC_CHECK_INPUT(bytes.size() >= kHeaderSize, what, ": ", bytes.size(),
                      " bytes are too short for a rigloc map (truncated?)");
@@ -116,13 +127,13 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   header.GetBytes(magic, 4);
   RIGLOC_CHECK_INPUT(std::memcmp(magic, kMagic, 4) == 0, what,
                      ": not a rigloc map file (magic is not RGLM)");
-  const auto version = header.Get<uint32_t>();
+  const auto version = *version_out = header.Get<uint32_t>();
   RIGLOC_CHECK_INPUT(version == 1 || version == kMapFileVersion, what, ": map version ", version,
                      " is not supported (this build reads versions 1 to ", kMapFileVersion, ")");
   const auto num_sections = header.Get<uint32_t>();
   RIGLOC_CHECK_INPUT(num_sections < 1024, what, ": section count ", num_sections,
                      " is implausible (corrupted header)");
-  std::map<std::string, std::pair<const char*, size_t>> sections;
+  std::map<std::string, SectionBytes> sections;
   for (uint32_t s = 0; s < num_sections; ++s) {
     char tag_bytes[4];
     header.GetBytes(tag_bytes, 4);
@@ -135,14 +146,75 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
                        ") runs past the end of the file (truncated)");
     RIGLOC_CHECK_INPUT(ChecksumMatches(Crc32(0, bytes.data() + offset, size), crc), what, ": section ", tag,
                        " fails its checksum (corrupted)");
-    sections[tag] = {bytes.data() + offset, size};
+    sections[tag] = {bytes.data() + offset, static_cast<size_t>(size)};
   }
+  return sections;
+}
+
+std::vector<MapImage> ReadImages(ByteReader& r) {
+  std::vector<MapImage> images;
+  const auto count = r.Get<uint64_t>();
+  // An image takes at least 68 bytes (id, name length, pose): a bound before the allocation.
+  RIGLOC_CHECK_INPUT(count <= r.remaining() / 68, r.what(), ": implausible image count ", count);
+  images.resize(count);
+  for (auto& image : images) {
+    image.colmap_image_id = r.Get<uint32_t>();
+    image.name = r.GetString();
+    double v[7];
+    for (double& x : v) x = r.Get<double>();
+    const Eigen::Quaterniond rotation(v[0], v[1], v[2], v[3]);
+    RIGLOC_CHECK_INPUT(rotation.norm() > 1e-9 && rotation.coeffs().allFinite(), r.what(),
+                       ": image '", image.name, "' has an invalid rotation");
+    image.cam_from_world = Rigid3d(rotation, Eigen::Vector3d(v[4], v[5], v[6]));
+  }
+  return images;
+}
+
+Vocabulary ReadVocabulary(ByteReader& r, uint32_t version) {
+  const auto rows = r.Get<uint64_t>();
+  const auto cols = r.Get<uint64_t>();
+  const auto checks = r.Get<int32_t>();
+  const auto branching = r.Get<int32_t>();
+  WordAssignment assignment = WordAssignment::kFlann;
+  int32_t coarse_candidates = 3;
+  if (version >= 2) {
+    const auto method = r.Get<int32_t>();
+    RIGLOC_CHECK_INPUT(method >= 0 && method <= 2, r.what(), ": word assignment method ", method,
+                       " is unknown");
+    assignment = static_cast<WordAssignment>(method);
+    coarse_candidates = r.Get<int32_t>();
+    RIGLOC_CHECK_INPUT(coarse_candidates >= 1 && coarse_candidates <= 1024, r.what(),
+                       ": coarse_candidates ", coarse_candidates, " is out of range");
+  }
+  RIGLOC_CHECK_INPUT(cols == kDescriptorDim && rows >= 2 && rows <= r.remaining() / (cols * 4), r.what(),
+                     ": vocabulary of ", rows, " x ", cols, " does not fit or is not 128-D");
+  RIGLOC_CHECK_INPUT(checks >= 1 && branching >= 2, r.what(), ": invalid FLANN parameters");
+  RowMatrixXf centroids(rows, cols);
+  r.GetBytes(centroids.data(), rows * cols * sizeof(float));
+  RIGLOC_CHECK_INPUT(centroids.allFinite(), r.what(), ": vocabulary is not finite");
+  return Vocabulary(std::move(centroids), checks, branching, assignment, coarse_candidates);
+}
+
+ProductQuantizer ReadQuantizer(ByteReader& r) {
+  const auto dim = r.Get<int32_t>();
+  const auto num_subspaces = r.Get<int32_t>();
+  RIGLOC_CHECK_INPUT(dim == kDescriptorDim && num_subspaces > 0 && num_subspaces <= kDescriptorDim &&
+                         dim % num_subspaces == 0,
+                     r.what(), ": invalid product quantizer (dim ", dim, ", ", num_subspaces,
+                     " sub-spaces)");
+  return ProductQuantizer(dim, num_subspaces, r.GetVector<float>());
+}
+
+}  // namespace
+
+Map DeserializeMap(const std::string& bytes, const std::string& what) {
+  uint32_t version = 0;
+  const std::map<std::string, SectionBytes> sections = ReadSectionTable(bytes, what, &version);
   auto section = [&](const char* tag) {
     const auto it = sections.find(tag);
     RIGLOC_CHECK_INPUT(it != sections.end(), what, ": section ", tag, " is missing");
-    return ByteReader(it->second.first, it->second.second, what + " section " + tag);
+    return ByteReader(it->second.data, it->second.size, what + " section " + tag);
   };
-
   Map map;
   {
     auto r = section(kMeta);
@@ -155,20 +227,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   }
   {
     auto r = section(kImgs);
-    const auto count = r.Get<uint64_t>();
-    // An image takes at least 68 bytes (id, name length, pose): a bound before the allocation.
-    RIGLOC_CHECK_INPUT(count <= r.remaining() / 68, r.what(), ": implausible image count ", count);
-    map.images.resize(count);
-    for (auto& image : map.images) {
-      image.colmap_image_id = r.Get<uint32_t>();
-      image.name = r.GetString();
-      double v[7];
-      for (double& x : v) x = r.Get<double>();
-      const Eigen::Quaterniond rotation(v[0], v[1], v[2], v[3]);
-      RIGLOC_CHECK_INPUT(rotation.norm() > 1e-9 && rotation.coeffs().allFinite(), r.what(),
-                         ": image '", image.name, "' has an invalid rotation");
-      image.cam_from_world = Rigid3d(rotation, Eigen::Vector3d(v[4], v[5], v[6]));
-    }
+    map.images = ReadImages(r);
   }
   {
     auto r = section(kPnts);
@@ -187,39 +246,11 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   }
   {
     auto r = section(kWord);
-    const auto rows = r.Get<uint64_t>();
-    const auto cols = r.Get<uint64_t>();
-    const auto checks = r.Get<int32_t>();
-    const auto branching = r.Get<int32_t>();
-    WordAssignment assignment = WordAssignment::kFlann;
-    int32_t coarse_candidates = 3;
-    if (version >= 2) {
-      const auto method = r.Get<int32_t>();
-      RIGLOC_CHECK_INPUT(method >= 0 && method <= 2, r.what(), ": word assignment method ", method,
-                         " is unknown");
-      assignment = static_cast<WordAssignment>(method);
-      coarse_candidates = r.Get<int32_t>();
-      RIGLOC_CHECK_INPUT(coarse_candidates >= 1 && coarse_candidates <= 1024, r.what(),
-                         ": coarse_candidates ", coarse_candidates, " is out of range");
-    }
-    RIGLOC_CHECK_INPUT(cols == kDescriptorDim && rows >= 2 && rows <= r.remaining() / (cols * 4), r.what(),
-                       ": vocabulary of ", rows, " x ", cols, " does not fit or is not 128-D");
-    RIGLOC_CHECK_INPUT(checks >= 1 && branching >= 2, r.what(), ": invalid FLANN parameters");
-    RowMatrixXf centroids(rows, cols);
-    r.GetBytes(centroids.data(), rows * cols * sizeof(float));
-    RIGLOC_CHECK_INPUT(centroids.allFinite(), r.what(), ": vocabulary is not finite");
-    map.vocabulary =
-        Vocabulary(std::move(centroids), checks, branching, assignment, coarse_candidates);
+    map.vocabulary = ReadVocabulary(r, version);
   }
   {
     auto r = section(kPqcb);
-    const auto dim = r.Get<int32_t>();
-    const auto num_subspaces = r.Get<int32_t>();
-    RIGLOC_CHECK_INPUT(dim == kDescriptorDim && num_subspaces > 0 && num_subspaces <= kDescriptorDim &&
-                           dim % num_subspaces == 0,
-                       r.what(), ": invalid product quantizer (dim ", dim, ", ", num_subspaces,
-                       " sub-spaces)");
-    map.pq = ProductQuantizer(dim, num_subspaces, r.GetVector<float>());
+    map.pq = ReadQuantizer(r);
   }
   {
     auto r = section(kInvf);

@@ -28,6 +28,9 @@ struct State {
 
 }  // namespace
 
+// Over 80 lines: one Levenberg-Marquardt loop over the pose and every camera's correction, whose
+// normal equations (the pose block, the corrections' blocks and their Schur complement), damping
+// and step acceptance share their matrices; split, each part would take most of them as arguments.
 Rigid3d RefineRigPoseWithCalibrationUncertainty(
     const std::vector<Rigid3d>& cams_from_rig, const std::vector<RigCorrespondence>& correspondences,
     const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world, double loss_scale,

@@ -190,6 +190,8 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
   return result;
 }
 
+// Over 80 lines: one Levenberg-Marquardt loop (robust weights, the 6x6 normal equations from the
+// analytic Jacobian, damping, step acceptance) sharing its accumulators.
 Rigid3d RefineRigPose(const std::vector<Rigid3d>& cams_from_rig,
                       const std::vector<RigCorrespondence>& correspondences,
                       const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world,

@@ -305,6 +305,9 @@ std::optional<Eigen::Vector3d> TriangulateTrack(const SimWorld& world,
   return x;
 }
 
+// Over 80 lines: the mapping traversal's frames, their observations and tracks, and the COLMAP
+// model in one pass whose random draws are keyed by frame and camera; kept whole so that the
+// simulated worlds (and every figure measured on them) stay bit-identical.
 void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& grid,
                      const std::vector<std::array<uint8_t, kDescriptorDim>>& centers) {
   const auto& options = world->options;
