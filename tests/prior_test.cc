@@ -66,6 +66,43 @@ TEST(PriorFilterTest, FastTestAgreesWithTheAnalyticCone) {
   }
 }
 
+// A rig whose frame is not level (here pitched by 90 degrees: its x axis points up) keeps its true
+// matches under a prior with the whole orientation (a session's prediction); a level prior at
+// the same heading points the cones elsewhere.
+TEST(PriorFilterTest, WholeOrientationPriorFitsARigThatIsNotLevel) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[0];
+  const PointGrid2D grid(small.map.points_in_world, 25);
+  const Eigen::Quaterniond rig_from_pitched(Eigen::AngleAxisd(-M_PI / 2, Eigen::Vector3d::UnitY()));
+  const Rigid3d world_from_rig = query.ground_truth[0].world_from_rig * Rigid3d(rig_from_pitched, Eigen::Vector3d::Zero());
+  RigCalibration rig = query.traversal.rig;
+  for (RigCamera& camera : rig.cameras)
+    camera.cam_from_rig = camera.cam_from_rig * Rigid3d(rig_from_pitched, Eigen::Vector3d::Zero());
+  PosePrior prior;
+  prior.position_in_world = world_from_rig.translation;
+  prior.heading = YawOf(world_from_rig.rotation);
+  prior.heading_uncertainty = 2 * kDeg;
+  prior.position_uncertainty = 2;
+  const PriorFilter level(small.map, grid, rig, prior, PriorFilterOptions());
+  prior.rotation = world_from_rig.rotation;
+  const PriorFilter whole(small.map, grid, rig, prior, PriorFilterOptions());
+  // The true rays of the points in front of camera 0, within 60 m.
+  const Rigid3d cam_from_world = rig.cameras[0].cam_from_rig * world_from_rig.Inverse();
+  size_t seen = 0, kept_whole = 0, kept_level = 0;
+  for (uint32_t p = 0; p < small.map.num_points(); ++p) {
+    const Eigen::Vector3d in_cam = cam_from_world * small.map.points_in_world[p];
+    if (in_cam.z() < 1 || in_cam.norm() > 60) continue;
+    ++seen;
+    kept_whole += whole.Allows(0, in_cam.normalized(), p);
+    kept_level += level.Allows(0, in_cam.normalized(), p);
+  }
+  ASSERT_GT(seen, 50u);
+  EXPECT_EQ(kept_whole, seen);
+  EXPECT_LT(kept_level, seen / 10);
+  prior.rotation = Eigen::Quaterniond(2, 0, 0, 0);
+  test::ExpectInputError([&] { prior.Check("prior"); }, {"prior.rotation is not a unit quaternion"});
+}
+
 TEST(GeodeticTest, EnuRoundTripAndScale) {
   const Geodetic origin{1.2995 * kDeg, 103.7872 * kDeg, 15};
   for (const Eigen::Vector3d& enu : {Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(1000, -250, 3),

@@ -179,10 +179,9 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
   // the held-out images of one camera as a one-camera rig, a second apart, with the true motions
   // as VIO, replayed at twice real time (as fast as possible, the server would drop frames still
   // arriving while one is localized); every localization within 2 deg / 0.25 m, and fused
-  // poses come back. Not every frame localizes: once tracking, the session's predicted prior is
-  // a level pose (position and heading about world z, as a vehicle's GPS prior is), and this
-  // scene's world is not z-up nor its one-camera rig x-forward, so those priors are wrong and
-  // frames under them are rejected (docs/STATUS.md).
+  // poses come back. Once tracking, the frames are matched under the session's predicted prior,
+  // whose orientation is the predicted pose's (this scene's world is not z-up nor its
+  // one-camera rig x-forward: a level prior at the predicted heading rejected frames 3 and 4).
   {
     const std::string folder = work + "/session_images";
     RigCalibration rig = VirtualRig(model, {queries.front()});
@@ -214,7 +213,7 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
     EXPECT_EQ(code, 0) << output;
     EXPECT_NE(output.find(std::to_string(truth.size()) + " rig frames from"), std::string::npos) << output;
     const std::vector<StampedPose> localized = ReadTumFile(folder + "/out/localization.tum");
-    EXPECT_GE(localized.size(), 2u) << output;  // at least those before the predicted priors
+    EXPECT_EQ(localized.size(), truth.size()) << output;
     for (const StampedPose& pose : localized) {
       const Rigid3d& expected = truth.at(static_cast<size_t>(std::lround(pose.timestamp)) - 1).world_from_rig;
       EXPECT_LT((pose.world_from_rig.translation - expected.translation).norm(), 0.25) << pose.timestamp;

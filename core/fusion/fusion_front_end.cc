@@ -462,6 +462,9 @@ std::optional<PosePrior> FusionFrontEnd::PriorFor(double timestamp, bool* predic
     PosePrior prior;
     prior.position_in_world = world_from_rig.translation;
     prior.heading = YawOf(world_from_rig.rotation);
+    // The whole predicted orientation: a rig that is not level (or a map that is not z-up)
+    // gets the prior's cone around its true rays.
+    prior.rotation = world_from_rig.rotation.normalized();
     prior.position_uncertainty = options_.prior_position_m + options_.prior_position_per_metre * metres;
     prior.heading_uncertainty = (options_.prior_heading_deg + options_.prior_heading_per_second_deg * seconds) * kDeg;
     if (covariance && covariance->allFinite()) {
@@ -471,7 +474,9 @@ std::optional<PosePrior> FusionFrontEnd::PriorFor(double timestamp, bool* predic
       const Eigen::Matrix3d rotation = Q * covariance->topLeftCorner<3, 3>() * Q.transpose();
       const double sigma_p = std::sqrt(std::max(
           Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(position).eigenvalues().maxCoeff(), 0.0));
-      const double sigma_h = std::sqrt(std::max(rotation(2, 2), 0.0));
+      // The rotation's largest standard deviation, about any axis (the orientation is whole).
+      const double sigma_h = std::sqrt(std::max(
+          Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(rotation).eigenvalues().maxCoeff(), 0.0));
       prior.position_uncertainty = std::max(options_.prior_position_m, options_.prior_sigmas * sigma_p);
       prior.heading_uncertainty =
           std::max(options_.prior_heading_deg * kDeg, options_.prior_sigmas * sigma_h);

@@ -41,9 +41,10 @@ struct PoseFusionOptions {
   double gate_chi_square = 20.06;
   // Consecutive gated localizations that agree with each other and restart the window.
   int restart_after = 3;
-  // VIO-predicted prior: d = max(prior_position_m, prior_sigmas * sigma_p) and
-  // theta = max(prior_heading_deg, prior_sigmas * sigma_heading), sigma_p the largest position
-  // sigma and sigma_heading the heading sigma of the propagated covariance. Without a
+  // VIO-predicted prior, the predicted pose's whole orientation (PosePrior::rotation):
+  // d = max(prior_position_m, prior_sigmas * sigma_p) and theta = max(prior_heading_deg,
+  // prior_sigmas * sigma_r), sigma_p the largest position sigma and sigma_r the largest rotation
+  // sigma (about any axis) of the propagated covariance. Without a
   // covariance: d = prior_position_m + prior_position_per_metre * distance since the newest node,
   // theta = prior_heading_deg + prior_heading_per_second_deg * time since. Capped at the API's
   // bounds (d <= 10 km, theta <= 180 deg).

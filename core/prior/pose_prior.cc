@@ -14,6 +14,8 @@ void PosePrior::Check(const std::string& what) const {
   RIGLOC_CHECK_INPUT(position_in_world.cwiseAbs().maxCoeff() <= 1e7, what, ".position_in_world (",
                      position_in_world.transpose(), ") is beyond 10,000 km of the map origin");
   RIGLOC_CHECK_INPUT(std::isfinite(heading), what, ".heading is not finite");
+  RIGLOC_CHECK_INPUT(!rotation || (rotation->coeffs().allFinite() && std::abs(rotation->norm() - 1) < 1e-6),
+                     what, ".rotation is not a unit quaternion");
   RIGLOC_CHECK_INPUT(std::isfinite(position_uncertainty) && position_uncertainty >= 0 &&
                          position_uncertainty <= 10000,
                      what, ".position_uncertainty_m = ", position_uncertainty,
@@ -120,7 +122,8 @@ PriorFilter::PriorFilter(const Map& map, const PointGrid2D& grid, const RigCalib
   grid.Query(prior.position_in_world, options.max_range + prior.position_uncertainty, &candidates);
   for (uint32_t p : candidates) in_range_[p] = 1;
   num_candidates_ = candidates.size();
-  const Rigid3d world_from_rig(YawRotation(prior.heading), prior.position_in_world);
+  const Rigid3d world_from_rig(prior.rotation ? *prior.rotation : YawRotation(prior.heading),
+                               prior.position_in_world);
   for (const auto& camera : rig.cameras) {
     const Rigid3d world_from_cam = world_from_rig * camera.cam_from_rig.Inverse();
     centers_.push_back(world_from_cam.translation);

@@ -5,13 +5,15 @@
 // alpha' = alpha + 2 theta; position uncertainty d is a sphere of radius d around X that must
 // intersect the cone:
 //   |X - c| <= d,  or  angle(r, X - c) <= alpha' + asin(d / |X - c|).
-// The prior fixes position and heading; the rig is assumed level (rig z along world z), as for
-// a GPS/INS prior on a road vehicle. Points farther than max_range + d from the prior position
+// A prior fixes position and heading with the rig assumed level (rig z along world z), as a
+// GPS/INS prior on a road vehicle does; or position and the whole orientation (a session's
+// prediction from its fused state), theta then bounding the rotation error about any axis. Points farther than max_range + d from the prior position
 // are never candidates; they are found with a grid over the map (cheap on large maps).
 #pragma once
 
 #include <cstdint>
 #include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -23,6 +25,9 @@ namespace rigloc {
 struct PosePrior {
   Eigen::Vector3d position_in_world = Eigen::Vector3d::Zero();  // rig origin
   double heading = 0;                  // yaw of the rig's x axis about world z, radians
+  // world_from_rig's rotation when the whole orientation is known (unit; `heading` is then its
+  // yaw); unset: the rig is level at `heading`.
+  std::optional<Eigen::Quaterniond> rotation;
   double position_uncertainty = 50;    // d, metres
   double heading_uncertainty = 10 * M_PI / 180;  // theta, radians
 
