@@ -113,6 +113,17 @@ PosePrior PriorFromProto(const v1::PosePrior& p, const std::optional<Geodetic>& 
         *origin);
   }
   parsed.heading = p.heading_deg() * M_PI / 180;
+  if (p.has_world_from_rig_rotation()) {
+    RIGLOC_CHECK_INPUT(p.heading_deg() == 0, field,
+                       ": set either heading_deg or world_from_rig_rotation, not both");
+    const auto& q = p.world_from_rig_rotation();
+    const Eigen::Quaterniond rotation(q.w(), q.x(), q.y(), q.z());
+    RIGLOC_CHECK_INPUT(rotation.coeffs().allFinite() && std::abs(rotation.norm() - 1) < 1e-3, field,
+                       ".world_from_rig_rotation must be a finite unit quaternion (norm ",
+                       rotation.norm(), ")");
+    parsed.rotation = rotation.normalized();
+    parsed.heading = YawOf(*parsed.rotation);
+  }
   if (p.has_position_uncertainty_m()) parsed.position_uncertainty = p.position_uncertainty_m();
   if (p.has_heading_uncertainty_deg())
     parsed.heading_uncertainty = p.heading_uncertainty_deg() * M_PI / 180;

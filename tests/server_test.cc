@@ -294,6 +294,15 @@ TEST_F(ServerTest, MalformedRequestsGetInvalidArgumentAndServerStaysUp) {
   v1::LocalizeResponse response;
 
   request = GoodRequest();
+  request.mutable_prior()->mutable_world_from_rig_rotation()->set_w(2);
+  ExpectInvalid(request, "prior.world_from_rig_rotation must be a finite unit quaternion (norm 2)");
+
+  request = GoodRequest();
+  request.mutable_prior()->set_heading_deg(30);
+  request.mutable_prior()->mutable_world_from_rig_rotation()->set_w(1);
+  ExpectInvalid(request, "set either heading_deg or world_from_rig_rotation");
+
+  request = GoodRequest();
   request.mutable_prior()->mutable_geodetic()->set_latitude_deg(95);
   ExpectInvalid(request, "prior.geodetic: latitude");
 
@@ -334,6 +343,54 @@ TEST_F(ServerTest, GeodeticPriorIsConvertedThroughTheMapOrigin) {
       EXPECT_NE(response.status(), v1::LOCALIZATION_STATUS_LOCALIZED) << response.reason();
       EXPECT_EQ(response.stats().prior_candidates(), 0u);
     }
+  }
+}
+
+// A rig whose frame is pitched by 90 degrees (its x axis up; the cameras as before): a prior with
+// its whole orientation (world_from_rig_rotation) keeps every camera's true matches. A level prior
+// at the same heading is 90 degrees off about the side cameras' axis: the front and rear
+// cameras' cones point elsewhere (left and right still match).
+TEST_F(ServerTest, WholeOrientationPriorFitsARigThatIsNotLevel) {
+  const auto& small = test::GetSmallWorld();
+  const Rigid3d pitched(Eigen::Quaterniond(Eigen::AngleAxisd(-M_PI / 2, Eigen::Vector3d::UnitY())),
+                        Eigen::Vector3d::Zero());
+  const Rigid3d truth = small.world.queries[0].ground_truth[1].world_from_rig * pitched;
+  RigCalibration rig = small.world.queries[0].traversal.rig;
+  for (RigCamera& camera : rig.cameras) camera.cam_from_rig = camera.cam_from_rig * pitched;
+  v1::LocalizeResponse responses[2];  // whole orientation, level
+  for (int level = 0; level < 2; ++level) {
+    v1::LocalizeRequest request = GoodRequest(1);
+    request.clear_rig();
+    ToProto(rig, request.mutable_rig());
+    auto* prior = request.mutable_prior();
+    prior->mutable_position_in_world()->set_x(truth.translation.x() + 3);
+    prior->mutable_position_in_world()->set_y(truth.translation.y());
+    prior->mutable_position_in_world()->set_z(truth.translation.z());
+    prior->set_position_uncertainty_m(10);
+    prior->set_heading_uncertainty_deg(3);
+    if (level) {
+      prior->set_heading_deg(YawOf(truth.rotation) * 180 / M_PI);
+    } else {
+      const Eigen::Quaterniond& q = truth.rotation;
+      prior->mutable_world_from_rig_rotation()->set_w(q.w());
+      prior->mutable_world_from_rig_rotation()->set_x(q.x());
+      prior->mutable_world_from_rig_rotation()->set_y(q.y());
+      prior->mutable_world_from_rig_rotation()->set_z(q.z());
+    }
+    ASSERT_TRUE(Call(request, &responses[level]).ok());
+  }
+  const v1::LocalizeResponse& whole = responses[0];
+  ASSERT_EQ(whole.status(), v1::LOCALIZATION_STATUS_LOCALIZED) << whole.reason();
+  const Rigid3d estimate = FromProto(whole.world_from_rig(), "response");
+  EXPECT_LT((estimate.translation - truth.translation).norm(), 0.25);
+  EXPECT_LT(RotationAngle(estimate.rotation, truth.rotation), 2 * M_PI / 180);
+  const auto& with_whole = whole.stats().inliers_per_camera();
+  const auto& with_level = responses[1].stats().inliers_per_camera();
+  ASSERT_EQ(with_whole.size(), 4);
+  ASSERT_EQ(with_level.size(), 4);
+  for (int camera : {0, 2}) {  // front, rear
+    EXPECT_GE(with_whole[camera], 20u) << camera;
+    EXPECT_LT(with_level[camera], with_whole[camera] / 5) << camera;
   }
 }
 
