@@ -62,6 +62,9 @@ class ServerTest : public ::testing::Test {
     std::ifstream(port_file) >> port_;
     address_ = "127.0.0.1:" + std::to_string(port_);
   }
+  // A server that did not start fails every test (an assertion in SetUpTestSuite alone would
+  // only mark them skipped).
+  void SetUp() override { ASSERT_GT(port_, 0) << "the server did not start (see SetUpTestSuite)"; }
   static void TearDownTestSuite() {
     if (pid_ > 0) {
       kill(pid_, SIGTERM);
@@ -362,6 +365,8 @@ TEST_F(ServerTest, WholeOrientationPriorFitsARigThatIsNotLevel) {
     v1::LocalizeRequest request = GoodRequest(1);
     request.clear_rig();
     ToProto(rig, request.mutable_rig());
+    // Every feature matched (no early acceptance), so each camera's inliers show its cones.
+    request.mutable_options()->set_mode(v1::LOCALIZATION_MODE_EXHAUSTIVE);
     auto* prior = request.mutable_prior();
     prior->mutable_position_in_world()->set_x(truth.translation.x() + 3);
     prior->mutable_position_in_world()->set_y(truth.translation.y());

@@ -1,6 +1,8 @@
 // Data-parallel loops over an index range, on oneTBB: ParallelFor for long offline work (one
 // contiguous chunk per thread), PooledParallelFor for short work done per request (e.g. a frame's
-// word assignment). Both run on TBB's worker threads, started once per process.
+// word assignment). Both run on TBB's worker threads, started once per process; in a
+// ThreadSanitizer build on threads of each call instead (TSan cannot check Debian's uninstrumented
+// libtbb; parallel.cc).
 #pragma once
 
 #include <cstddef>
