@@ -166,6 +166,16 @@ v1::LocalizationMode ModeFlag(const std::string& mode) {
   ThrowInputError("flag --mode: '", mode, "' is not a known mode");
 }
 
+// The SIFT flags of the commands that start from images (AddSiftFlags), checked.
+SiftOptions SiftFromFlags(const Flags& flags) {
+  SiftOptions sift;
+  sift.max_features = static_cast<int>(flags.GetInt("max-features"));
+  sift.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
+  std::string error;
+  RIGLOC_CHECK_INPUT(sift.IsValid(&error), "flags --max-features / --max-image-size: ", error);
+  return sift;
+}
+
 // One rig frame from camera images: SIFT extracted here with OpenCV, normalized as the map's
 // features are (core/features/sift.h), sent as one Localize call. Prints the status, the pose
 // as a TUM line (t tx ty tz qx qy qz qw, world_from_rig) and the inliers per camera.
@@ -180,11 +190,7 @@ int LocalizeImages(const Flags& flags) {
   RIGLOC_CHECK_INPUT(paths.size() == rig.cameras.size(), "flag --images: ", paths.size(),
                      " images for a rig of ", rig.cameras.size(), " cameras (",
                      flags.GetString("rig"), "); give one per camera, in the rig's order");
-  SiftOptions sift;
-  sift.max_features = static_cast<int>(flags.GetInt("max-features"));
-  sift.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
-  std::string error;
-  RIGLOC_CHECK_INPUT(sift.IsValid(&error), "flags --max-features / --max-image-size: ", error);
+  const SiftOptions sift = SiftFromFlags(flags);
   std::vector<double> extraction;
   const RigFrame frame = ExtractRigFrame({flags.GetDouble("timestamp"), paths}, rig, sift, &extraction);
   const double extraction_ms = std::accumulate(extraction.begin(), extraction.end(), 0.0);
@@ -276,11 +282,7 @@ QueryTraversal TraversalFromImages(const Flags& flags) {
   traversal.rig = ReadRigCalibration(flags.GetString("rig"));
   traversal.vio = ReadVioMotions(flags.GetString("vio"));
   if (!flags.GetString("gps-file").empty()) traversal.gps = ReadGpsPriors(flags.GetString("gps-file"));
-  SiftOptions sift;
-  sift.max_features = static_cast<int>(flags.GetInt("max-features"));
-  sift.max_image_size = static_cast<int>(flags.GetInt("max-image-size"));
-  std::string error;
-  RIGLOC_CHECK_INPUT(sift.IsValid(&error), "flags --max-features / --max-image-size: ", error);
+  const SiftOptions sift = SiftFromFlags(flags);
   const ImageFolder folder = ListImageFolder(flags.GetString("images"), traversal.rig);
   size_t limit = folder.frames.size();
   if (flags.GetInt("max-frames") > 0) limit = std::min<size_t>(limit, flags.GetInt("max-frames"));
@@ -617,6 +619,12 @@ Flags CommandFlags(const std::string& usage) {
   return flags;
 }
 
+void AddSiftFlags(Flags& flags) {
+  flags.AddInt("max-features", SiftOptions().max_features, "SIFT: most features per image");
+  flags.AddInt("max-image-size", SiftOptions().max_image_size,
+               "SIFT: larger images are downscaled to this many pixels on their longer side");
+}
+
 void AddReplayFlags(Flags& flags) {
   flags.AddRequired("query", "query traversal folder (rig.txt, frames.bin, ...)");
   flags.AddRequired("out-poses", "TUM file for the estimated world_from_rig poses");
@@ -631,9 +639,7 @@ void AddLocalizeFlags(Flags& flags) {
   flags.AddRequired("rig", "rig calibration file (docs/FORMATS.md), the cameras in the images' order");
   flags.AddRequired("images", "comma-separated image files, one per rig camera");
   flags.AddDouble("timestamp", 0, "the frame's timestamp, seconds");
-  flags.AddInt("max-features", SiftOptions().max_features, "SIFT: most features per image");
-  flags.AddInt("max-image-size", SiftOptions().max_image_size,
-               "SIFT: larger images are downscaled to this many pixels on their longer side");
+  AddSiftFlags(flags);
   flags.AddString("mode", "", "rig, exhaustive, active-search-gc, active-search-mono (default: server's)");
 }
 
@@ -645,9 +651,7 @@ void AddSessionFlags(Flags& flags) {
   flags.AddString("rig", "", "with --images: the rig calibration file (camera names = subfolders)");
   flags.AddString("vio", "", "with --images: the VIO motions (vio.txt format)");
   flags.AddString("gps-file", "", "with --images: GPS fixes (gps.txt format; default none)");
-  flags.AddInt("max-features", SiftOptions().max_features, "with --images: SIFT, most features per image");
-  flags.AddInt("max-image-size", SiftOptions().max_image_size,
-               "with --images: SIFT, larger images are downscaled to this many pixels on their longer side");
+  AddSiftFlags(flags);  // with --images
   flags.AddRequired("out-dir", "folder for fused.tum, localization.tum (each with its _covariance.txt), frames.csv");
   flags.AddString("vehicle", "vehicle-1", "vehicle id of the session");
   flags.AddDouble("speed", 10, "replay speed, times real time (0 = as fast as possible)");
