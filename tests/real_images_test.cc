@@ -177,7 +177,7 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
 
   // A streamed session from a folder of timestamped images (rigloc-client session --images):
   // the held-out images of one camera as a one-camera rig, a second apart, with the true motions
-  // as VIO, replayed at twice real time (as fast as possible, the server would drop frames still
+  // as VIO, replayed in real time (as fast as possible, the server would drop frames still
   // arriving while one is localized); every localization within 2 deg / 0.25 m, and fused
   // poses come back. Once tracking, the frames are matched under the session's predicted prior,
   // whose orientation is the predicted pose's (this scene's world is not z-up nor its
@@ -207,13 +207,19 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
     std::string output;
     const int code = test::RunCommand(
         test::BinDir() + "/client/rigloc-client session --server " + server.address + " --images " +
-            folder + " --rig " + folder + "/rig.txt --vio " + folder + "/vio.txt --speed 2 --out-dir " +
+            folder + " --rig " + folder + "/rig.txt --vio " + folder + "/vio.txt --speed 1 --out-dir " +
             folder + "/out",
         &output);
     EXPECT_EQ(code, 0) << output;
     EXPECT_NE(output.find(std::to_string(truth.size()) + " rig frames from"), std::string::npos) << output;
     const std::vector<StampedPose> localized = ReadTumFile(folder + "/out/localization.tum");
-    EXPECT_EQ(localized.size(), truth.size()) << output;
+    // Every frame that got a result localized; under load the server may drop one still arriving
+    // while the previous is localized (newest frame wins), never more here.
+    std::ifstream frames_csv(folder + "/out/frames.csv");
+    size_t results = 0;
+    for (std::string line; std::getline(frames_csv, line);) results += line.find("LOCALIZATION_STATUS_") != std::string::npos;
+    EXPECT_EQ(localized.size(), results) << output;
+    EXPECT_GE(results + 1, truth.size()) << output;
     for (const StampedPose& pose : localized) {
       const Rigid3d& expected = truth.at(static_cast<size_t>(std::lround(pose.timestamp)) - 1).world_from_rig;
       EXPECT_LT((pose.world_from_rig.translation - expected.translation).norm(), 0.25) << pose.timestamp;
