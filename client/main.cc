@@ -182,6 +182,7 @@ SiftOptions SiftFromFlags(const Flags& flags) {
 int LocalizeImages(const Flags& flags) {
   // Errors are ours, one line each: OpenCV's own warnings (an undecodable file) would add one.
   cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_ERROR);
+  const SiftOptions sift = SiftFromFlags(flags);  // the flags before any file
   const RigCalibration rig = ReadRigCalibration(flags.GetString("rig"));
   const std::vector<std::string> paths = SplitCommas(flags.GetString("images"));
   for (const std::string& path : paths)
@@ -190,7 +191,6 @@ int LocalizeImages(const Flags& flags) {
   RIGLOC_CHECK_INPUT(paths.size() == rig.cameras.size(), "flag --images: ", paths.size(),
                      " images for a rig of ", rig.cameras.size(), " cameras (",
                      flags.GetString("rig"), "); give one per camera, in the rig's order");
-  const SiftOptions sift = SiftFromFlags(flags);
   std::vector<double> extraction;
   const RigFrame frame = ExtractRigFrame({flags.GetDouble("timestamp"), paths}, rig, sift, &extraction);
   const double extraction_ms = std::accumulate(extraction.begin(), extraction.end(), 0.0);
@@ -278,11 +278,11 @@ QueryTraversal TraversalFromImages(const Flags& flags) {
   cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_ERROR);
   RIGLOC_CHECK_INPUT(!flags.GetString("rig").empty() && !flags.GetString("vio").empty(),
                      "flag --images needs --rig (the calibration) and --vio (the motions)");
+  const SiftOptions sift = SiftFromFlags(flags);  // the flags before any file
   QueryTraversal traversal;
   traversal.rig = ReadRigCalibration(flags.GetString("rig"));
   traversal.vio = ReadVioMotions(flags.GetString("vio"));
   if (!flags.GetString("gps-file").empty()) traversal.gps = ReadGpsPriors(flags.GetString("gps-file"));
-  const SiftOptions sift = SiftFromFlags(flags);
   const ImageFolder folder = ListImageFolder(flags.GetString("images"), traversal.rig);
   size_t limit = folder.frames.size();
   if (flags.GetInt("max-frames") > 0) limit = std::min<size_t>(limit, flags.GetInt("max-frames"));

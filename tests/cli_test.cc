@@ -134,6 +134,13 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"server/rigloc-server --map x --word-threads 0", 2, "word_threads = 0"});
   ExpectCli({"server/rigloc-server --map x --pose-thread maybe", 2, "flag --pose-thread: 'maybe' is not true or false"});
   ExpectCli({"client/rigloc-client session --query q --out-dir o --speed -1", 2, "--speed"});
+  ExpectCli({"client/rigloc-client session --out-dir o", 2, "give one of --query (a query traversal) and --images"});
+  ExpectCli({"client/rigloc-client session --query q --images i --out-dir o", 2, "give one of --query"});
+  ExpectCli({"client/rigloc-client session --images i --out-dir o", 2, "flag --images needs --rig (the calibration) and --vio"});
+  ExpectCli({"client/rigloc-client session --images i --rig r --vio v --out-dir o --max-features 0", 2,
+             "flags --max-features / --max-image-size"});
+  ExpectCli({"client/rigloc-client localize --rig r --images a.jpg --max-image-size 10", 2,
+             "flags --max-features / --max-image-size"});
   ExpectCli({"client/rigloc-client session --query q --out-dir o --linger 100", 2, "--linger"});
   ExpectCli({"client/rigloc-client session --query /nonexistent --out-dir o", 2,
              "/nonexistent: not a query folder"});
