@@ -17,6 +17,7 @@
 #include <sstream>
 #include <thread>
 
+#include "core/util/allocator.h"
 #include "bench/json_rows.h"
 #include "bench/workloads.h"
 #include "core/eval/calibration.h"
@@ -407,6 +408,7 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::KeepFreedMemoryForReuse();  // before any thread starts (core/util/allocator.h)
   rigloc::LogToStderr();
   return rigloc::RunReportingInputErrors("rigloc-fusion-bench", [&] { return rigloc::Run(argc, argv); });
 }

@@ -15,6 +15,7 @@
 #include <map>
 #include <sstream>
 
+#include "core/util/allocator.h"
 #include "bench/json_rows.h"
 #include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
@@ -50,7 +51,28 @@ struct Errors {
   size_t rig_not_worse = 0;
   // Pose uncertainty (issue 22): true errors within the stated 68 % bounds, and the NEES.
   std::vector<CalibrationSample> calibration;
+  // Where the time goes (issue 20), per localized query: the stages of LocalizationStats.
+  std::vector<double> rays_ms, words_ms, matching_ms, ransac_ms, refine_ms, check_ms;
+  std::vector<double> features, matches, iterations;
+  size_t retries = 0;  // exhaustive retries after a failed guided verification
 };
+
+void AddStages(Errors* errors, const LocalizationStats& stats) {
+  errors->rays_ms.push_back(stats.time_rays_ms);
+  errors->words_ms.push_back(stats.time_words_ms);
+  errors->matching_ms.push_back(stats.time_matching_ms);
+  errors->ransac_ms.push_back(stats.time_ransac_ms);
+  errors->refine_ms.push_back(stats.time_refine_ms);
+  errors->check_ms.push_back(stats.time_check_ms);
+  errors->features.push_back(static_cast<double>(stats.num_features));
+  errors->matches.push_back(static_cast<double>(stats.num_matches));
+  errors->iterations.push_back(stats.ransac_iterations);
+  errors->retries += stats.exhaustive_retry;
+}
+
+double MedianOf(const std::vector<double>& values) {
+  return values.empty() ? NAN : Percentile(values, 0.5);
+}
 
 void Add(Errors* errors, const Rigid3d& world_from_estimate, const Rigid3d& world_from_truth,
          double time_ms) {
@@ -173,6 +195,7 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
                                                   LocalizationStats::PoseRefinement::kPlainVerificationFailed;
       if (result.success()) {
         Add(&errors, result.world_from_rig(), world_from_rig, result.stats.time_total_ms);
+        AddStages(&errors, result.stats);
         errors.min_camera_inliers.push_back(static_cast<double>(
             *std::min_element(result.inliers_per_camera.begin(), result.inliers_per_camera.end())));
         if (result.uncertainty.valid)
@@ -281,6 +304,9 @@ int Run(int argc, char** argv) {
   flags.AddBool("opencv", true,
                 "also localize the queries with features from OpenCV's SIFT (rigloc-client "
                 "localize --images) instead of COLMAP's extractor (the opencv rows)");
+  flags.AddBool("keep-freed-memory", true,
+                "fix malloc's thresholds so freed frame buffers are reused (core/util/allocator.h); "
+                "false: glibc's defaults, for an A/B");
   flags.AddBool("perturb", false,
                 "also localize every 2- and 3-image rig with its last camera's calibration made "
                 "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");
@@ -288,6 +314,9 @@ int Run(int argc, char** argv) {
     std::cout << flags.Help();
     return 0;
   }
+  // Before COLMAP or any localizer thread runs.
+  if (flags.GetBool("keep-freed-memory") && !KeepFreedMemoryForReuse())
+    spdlog::warn("could not set malloc's thresholds; glibc's defaults stay");
   ColmapCliOptions colmap;
   MapBuilderOptions builder;
   builder.num_words = static_cast<int>(flags.GetInt("words"));
@@ -354,6 +383,34 @@ int Run(int argc, char** argv) {
               "not_worse: rig queries with a ratio <= 1\n");
   std::printf("+g: with guided refinement; position errors in 3D; rigloc time: start of matching to the pose; COLMAP time: "
               "matching to every map image + image_registrator, per query; extraction excluded\n");
+  std::printf("\nstages (issue 20), medians over LOCALIZED queries, ms: rays, word assignment, "
+              "matching, RANSAC, refinement (guided included), calibration check; features of the "
+              "query, matches, RANSAC iterations, exhaustive retries\n%-14s %-19s %8s %7s %7s %7s "
+              "%7s %7s %8s %7s %7s %7s %7s\n",
+              "scene", "method", "ms/query", "rays", "words", "match", "ransac", "refine", "check",
+              "feats", "matches", "iters", "retry");
+  for (const Errors& e : all) {
+    if (e.words_ms.empty()) continue;
+    json.Row("stages");
+    json.Add("scene", e.scene);
+    json.Add("method", e.method);
+    json.Add("ms_per_query", MedianOf(e.time_ms));
+    json.Add("rays_ms", MedianOf(e.rays_ms));
+    json.Add("words_ms", MedianOf(e.words_ms));
+    json.Add("match_ms", MedianOf(e.matching_ms));
+    json.Add("ransac_ms", MedianOf(e.ransac_ms));
+    json.Add("refine_ms", MedianOf(e.refine_ms));
+    json.Add("check_ms", MedianOf(e.check_ms));
+    json.Add("feats", MedianOf(e.features));
+    json.Add("matches", MedianOf(e.matches));
+    json.Add("iters", MedianOf(e.iterations));
+    json.Add("retry", e.retries);
+    std::printf("%-14s %-19s %8.1f %7.2f %7.2f %7.2f %7.2f %7.2f %8.2f %7.0f %7.0f %7.0f %7zu\n",
+                e.scene.c_str(), e.method.c_str(), MedianOf(e.time_ms), MedianOf(e.rays_ms),
+                MedianOf(e.words_ms), MedianOf(e.matching_ms), MedianOf(e.ransac_ms),
+                MedianOf(e.refine_ms), MedianOf(e.check_ms), MedianOf(e.features),
+                MedianOf(e.matches), MedianOf(e.iterations), e.retries);
+  }
   std::printf("\npose uncertainty (issue 22), LOCALIZED queries: share of true errors within the "
               "stated 68 %% bounds (the scenes' x-y plane and z axis; calibrated: 60-76 %%), NEES "
               "(calibrated: mean 6)\n");

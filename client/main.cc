@@ -23,6 +23,7 @@
 #include <cstdio>
 #include <iostream>
 
+#include "core/util/allocator.h"
 #include "core/eval/evaluation.h"
 #include <opencv2/core/utils/logger.hpp>
 
@@ -703,6 +704,7 @@ int RunCommand(const std::string& usage, void (*add_flags)(Flags&), int (*run)(c
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::KeepFreedMemoryForReuse();  // before any thread starts (core/util/allocator.h)
   rigloc::LogToStderr();
   using namespace rigloc;
   struct Command {

@@ -25,6 +25,7 @@
 #include <mutex>
 #include <thread>
 
+#include "core/util/allocator.h"
 #include "core/io/binary_io.h"
 #include "core/map/map_file.h"
 #include "core/util/error.h"
@@ -499,6 +500,7 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
 }  // namespace
 
 int main(int argc, char** argv) {
+  rigloc::KeepFreedMemoryForReuse();  // before any thread starts (core/util/allocator.h)
   rigloc::LogToStderr();  // before the signal thread, which logs (it replaces the default logger)
   SignalWatcher signals;  // before any other thread exists, so that every thread blocks them
   using namespace rigloc;

@@ -1,6 +1,9 @@
 // PooledParallelFor: every index exactly once, exceptions reach the caller, concurrent callers
 // (as a server's workers are) neither lose work nor wait on each other forever.
+#include <sys/resource.h>
+
 #include <atomic>
+#include <cstdlib>
 #include <chrono>
 #include <mutex>
 #include <stdexcept>
@@ -14,6 +17,7 @@
 #include <algorithm>
 #include <sstream>
 
+#include "core/util/allocator.h"
 #include "core/util/error.h"
 #include "core/util/executor.h"
 #include "core/util/logging.h"
@@ -22,6 +26,31 @@
 
 namespace rigloc {
 namespace {
+
+long MinorPageFaults() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return usage.ru_minflt;
+}
+
+// A frame's buffers, freed and allocated again at the same size, come back without faulting
+// in their pages again (core/util/allocator.h; with glibc's defaults a 12 MB block is
+// unmapped or trimmed when freed: ~3000 faults here).
+TEST(AllocatorTest, FreedFrameBuffersAreReusedWithoutPageFaults) {
+  ASSERT_TRUE(KeepFreedMemoryForReuse());
+  constexpr size_t kBytes = 12 << 20;
+  const auto touch = [](size_t bytes) {
+    volatile char* block = static_cast<volatile char*>(std::malloc(bytes));
+    for (size_t i = 0; i < bytes; i += 4096) block[i] = 1;
+    return block;
+  };
+  std::free(const_cast<char*>(touch(kBytes)));
+  const long before = MinorPageFaults();
+  volatile char* again = touch(kBytes);
+  const long faults = MinorPageFaults() - before;
+  std::free(const_cast<char*>(again));
+  EXPECT_LT(faults, 300) << "a 12 MB block allocated again faulted in " << faults << " pages";
+}
 
 TEST(PooledParallelForTest, CoversEveryIndexOnce) {
   for (size_t n : {1, 2, 7, 1000}) {

@@ -262,10 +262,12 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
   Accept(options_.acceptance, matches.size(), cameras.size(), &result);
   if (!result.success() || !options_.camera_check.enabled || cameras.size() < 2) return result;
 
+  const Timer check_timer;
   const CameraVerdict verdict = JudgeCameras(
       CheckCameras(cams_from_rig, correspondences, rig_from_world, max_angular_error,
                    options_.camera_check, options_.ransac),
       cameras, rig.cameras.size(), &result);
+  result.stats.time_check_ms = check_timer.ElapsedMs();
   if (result.calibration_suspects.empty()) return result;
   if (verdict.judged_consistent >= 2 && verdict.judged_consistent > result.calibration_suspects.size()) {
     // A consistent majority: the pose again, on the other cameras' matches only.
@@ -285,6 +287,7 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
                    verdict.why + "): " + again.reason;
     if (!again.success()) again.status = LocalizationStatus::kRejected;
     again.stats.time_refine_ms += stats.time_refine_ms;
+    again.stats.time_check_ms += result.stats.time_check_ms;
     return again;
   }
   result.status = LocalizationStatus::kRejected;
@@ -433,6 +436,7 @@ LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const 
         LocalizationResult retry =
             LocalizePrepared(rig, prepared, LocalizationMode::kExhaustive, prior, cancelled, total, call);
         retry.reason = "exhaustive retry (" + result.reason + "): " + retry.reason;
+        retry.stats.exhaustive_retry = true;
         return retry;
       }
       // Decided on every feature: the plain pose stands, without the guided refinement.

@@ -121,6 +121,10 @@ struct LocalizationStats {
   double time_matching_ms = 0;
   double time_ransac_ms = 0;
   double time_refine_ms = 0;  // including the guided refinement
+  double time_check_ms = 0;   // the calibration consistency check (camera_check.h)
+  // The rig mode's early pose failed the guided verification and the frame was decided again
+  // in exhaustive mode (its matching and RANSAC times are then the retry's).
+  bool exhaustive_retry = false;
   // From the start of matching (rays, words, matching) to a pose or a failure: the paper's
   // runtime (feature extraction excluded).
   double time_total_ms = 0;
