@@ -15,6 +15,7 @@
 #include <random>
 #include <sstream>
 
+#include "core/util/allocator.h"
 #include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/localizer/localizer.h"
@@ -62,6 +63,8 @@ void AddJson(const std::vector<Row>& rows, JsonRows* json) {
     const char* classes[] = {"within_2deg_0.25m_pct", "within_5deg_0.5m_pct", "within_10deg_5m_pct",
                              "within_15deg_10m_pct", "within_20deg_20m_pct"};
     for (int k = 0; k < 5; ++k) json->Add(classes[k], s.class_percentages[k]);
+    json->Add("med_rot_deg", s.num_estimates ? s.median_rotation_error_deg : NAN);
+    json->Add("med_pos_m", s.num_estimates ? s.median_position_error_m : NAN);
     json->Add("med_ms", Median(r.latency_ms));
     json->Add("mean_ms", Mean(r.latency_ms));
     json->Add("p90_ms", Percentile(r.latency_ms, 0.9));
@@ -244,6 +247,7 @@ int Run(int argc, char** argv) {
                 "rig mode: local optimization of the best RANSAC hypothesis (beyond the paper)");
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
+  flags.AddString("conditions", "", "comma-separated conditions to run (default: all of each workload's)");
   flags.AddString("per-frame", "", "also write one CSV line per (mode, frame) to this file");
   flags.AddString("json", "", "also write every printed row to this file as JSON (docs/BENCHMARKS.md)");
   flags.AddDouble("calibration-error-m", 0,
@@ -273,6 +277,15 @@ int Run(int argc, char** argv) {
     while (std::getline(stream, name, ',')) modes.push_back(ModeFromName(name));
   }
   RIGLOC_CHECK_INPUT(!modes.empty(), "flag --modes is empty");
+  std::vector<std::string> only_conditions;
+  {
+    std::stringstream stream(flags.GetString("conditions"));
+    std::string name;
+    while (std::getline(stream, name, ',')) {
+      ConditionByName(name);  // an unknown name is an error before any world is built
+      only_conditions.push_back(name);
+    }
+  }
   // Every flag is checked before any world is built.
   LocalizerOptions base;
   base.parallel = flags.GetBool("parallel");
@@ -308,6 +321,9 @@ int Run(int argc, char** argv) {
     spdlog::info("{}: map {} points, {} entries; index built in {:.0f} ms", name, map.num_points(),
                  map.num_entries(), index_timer.ElapsedMs());
     for (const auto& condition : workload.sim.conditions) {
+      if (!only_conditions.empty() &&
+          std::find(only_conditions.begin(), only_conditions.end(), condition) == only_conditions.end())
+        continue;
       const std::string query_dir = dir + "/world/queries/" + condition;
       const QueryTraversal traversal = ReadQueryTraversal(query_dir);
       const auto ground_truth = ReadTumFile(query_dir + "/groundtruth.txt");
@@ -444,6 +460,7 @@ int Run(int argc, char** argv) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::KeepFreedMemoryForReuse();  // before any thread starts (core/util/allocator.h)
   rigloc::LogToStderr();
   return rigloc::RunReportingInputErrors("rigloc-bench", [&] { return rigloc::Run(argc, argv); });
 }

@@ -21,7 +21,13 @@ std::string Stamp(const Workload& w) {
       << w.map.num_words << ' ' << w.map.max_descriptors_per_point << ' ' << w.sim.map_points
       << ' ' << w.sim.map_segment_length << ' ' << w.sim.query_frame_spacing << ' '
       << w.sim.camera_model << ' ' << w.sim.camera_trigger_offset_s;
-  for (const auto& c : w.sim.conditions) out << ' ' << c;
+  // Each condition by its parameters, so that changing one rebuilds the cached world.
+  for (const auto& name : w.sim.conditions) {
+    const ConditionOptions c = ConditionByName(name);
+    out << ' ' << c.name << ':' << c.descriptor_noise << ',' << c.view_noise << ','
+        << c.detect_probability << ',' << c.clutter_ratio << ',' << c.keypoint_noise_px << ','
+        << c.lane_offset << ',' << c.appearance_gain_sigma << ',' << c.exposure_delay_sigma_s;
+  }
   return out.str();
 }
 
@@ -49,7 +55,9 @@ Workload MakeWorkload(const std::string& name) {
     workload.sim.map_frame_spacing = 2.0;
     workload.sim.map_detect_probability = 0.5;
     workload.sim.max_features_per_camera = 4000;
-    workload.sim.conditions = {"overcast"};
+    // night (issue 20): the hard condition, calibrated so that active-search-gc lands near the
+    // paper's RobotCar day figures (docs/SIMULATION.md).
+    workload.sim.conditions = {"overcast", "night"};
     workload.map.num_words = 8192;
     workload.map.max_descriptors_per_point = 8;
   } else if (name == "carrig" || name == "carrig-unsynced") {

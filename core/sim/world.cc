@@ -113,10 +113,39 @@ struct CameraFeatures {
   std::vector<int64_t> point_of_feature;  // -1 for clutter
 };
 
+// The condition's appearance change (ConditionOptions::appearance_gain_sigma): one gain per
+// descriptor dimension, the same for every feature of the condition.
+using AppearanceGains = std::array<double, kDescriptorDim>;
+
+AppearanceGains MakeAppearanceGains(const ConditionOptions& condition, uint64_t seed) {
+  AppearanceGains gains;
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> normal(0, 1);
+  for (double& gain : gains) gain = std::exp(condition.appearance_gain_sigma * normal(rng));
+  return gains;
+}
+
+std::array<uint8_t, kDescriptorDim> ChangeAppearance(const std::array<uint8_t, kDescriptorDim>& descriptor,
+                                                     const AppearanceGains& gains) {
+  double before = 0, after = 0;
+  std::array<double, kDescriptorDim> scaled;
+  for (int k = 0; k < kDescriptorDim; ++k) {
+    scaled[k] = descriptor[k] * gains[k];
+    before += static_cast<double>(descriptor[k]) * descriptor[k];
+    after += scaled[k] * scaled[k];
+  }
+  const double scale = after > 0 ? std::sqrt(before / after) : 1.0;
+  std::array<uint8_t, kDescriptorDim> out;
+  for (int k = 0; k < kDescriptorDim; ++k)
+    out[k] = static_cast<uint8_t>(std::clamp(scaled[k] * scale, 0.0, 255.0) + 0.5);
+  return out;
+}
+
 CameraFeatures DetectFeatures(const SimWorld& world, const std::vector<Observation>& visible,
                               const ConditionOptions& condition, double detect_probability,
                               const std::vector<std::array<uint8_t, kDescriptorDim>>& centers,
-                              const Camera& camera, std::mt19937_64& rng) {
+                              const Camera& camera, std::mt19937_64& rng,
+                              const AppearanceGains* gains = nullptr) {
   std::uniform_real_distribution<double> uniform(0, 1);
   std::normal_distribution<double> pixel_noise(0, condition.keypoint_noise_px);
   CameraFeatures out;
@@ -137,14 +166,20 @@ CameraFeatures DetectFeatures(const SimWorld& world, const std::vector<Observati
     Eigen::Vector2d pixel = obs.pixel + Eigen::Vector2d(pixel_noise(rng), pixel_noise(rng));
     if (!camera.IsInImage(pixel)) continue;
     const double sigma = condition.descriptor_noise + condition.view_noise * obs.view_angle;
-    add(pixel, Perturb(point.descriptor, sigma, rng), obs.point);
+    add(pixel,
+        Perturb(gains ? ChangeAppearance(point.descriptor, *gains) : point.descriptor, sigma, rng),
+        obs.point);
     ++detected;
   }
   const size_t clutter = static_cast<size_t>(condition.clutter_ratio * detected + 0.5);
   std::uniform_int_distribution<size_t> pick_center(0, centers.size() - 1);
   for (size_t i = 0; i < clutter; ++i) {
     const Eigen::Vector2d pixel(uniform(rng) * camera.width, uniform(rng) * camera.height);
-    add(pixel, Perturb(centers[pick_center(rng)], world.options.point_descriptor_spread, rng), -1);
+    const auto& center = centers[pick_center(rng)];
+    add(pixel,
+        Perturb(gains ? ChangeAppearance(center, *gains) : center,
+                world.options.point_descriptor_spread, rng),
+        -1);
   }
   // Keep at most max_features_per_camera, chosen at random.
   const size_t n = out.point_of_feature.size();
@@ -440,6 +475,7 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
   std::vector<int> frame_steps;
   for (int k = 0; k <= num_steps; k += steps_per_frame) frame_steps.push_back(k);
   set.traversal.frames.resize(frame_steps.size());
+  const AppearanceGains gains = MakeAppearanceGains(condition, Mix(options.seed, 7000 + condition_index));
   set.ground_truth.resize(frame_steps.size());
   set.traversal.gps.resize(frame_steps.size());
   ParallelFor(frame_steps.size(), options.num_threads, [&](size_t begin, size_t end) {
@@ -449,16 +485,21 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
       set.ground_truth[i] = {t, world_from_rig};
       RigFrame& frame = set.traversal.frames[i];
       frame.timestamp = t;
+      double exposure_delay = 0;
+      if (condition.exposure_delay_sigma_s > 0) {
+        std::mt19937_64 exposure_rng(Mix(options.seed, 8000 + condition_index, i));
+        exposure_delay = std::abs(condition.exposure_delay_sigma_s *
+                                  std::normal_distribution<double>(0, 1)(exposure_rng));
+      }
       for (size_t c = 0; c < world.rig.cameras.size(); ++c) {
         std::mt19937_64 frame_rng(Mix(options.seed, 100000 * (condition_index + 1) + i, c));
-        const Rigid3d world_from_rig_at_exposure =
-            options.camera_trigger_offset_s == 0
-                ? world_from_rig
-                : pose_at(t + static_cast<double>(c) * options.camera_trigger_offset_s);
+        const double exposure = exposure_delay + static_cast<double>(c) * options.camera_trigger_offset_s;
+        const Rigid3d world_from_rig_at_exposure = exposure == 0 ? world_from_rig : pose_at(t + exposure);
         const auto visible = VisiblePoints(world, grid, world_from_rig_at_exposure, c);
         frame.cameras.push_back(DetectFeatures(world, visible, condition,
                                                condition.detect_probability, centers,
-                                               world.rig.cameras[c].camera, frame_rng)
+                                               world.rig.cameras[c].camera, frame_rng,
+                                               condition.appearance_gain_sigma > 0 ? &gains : nullptr)
                                     .features);
       }
       // GPS as in the paper's experiments: offset ~N(0, sigma) in a uniform direction.
@@ -505,10 +546,25 @@ ConditionOptions OvercastCondition() {
   return condition;
 }
 
+ConditionOptions NightCondition() {
+  ConditionOptions condition;
+  condition.name = "night";
+  condition.descriptor_noise = 10;
+  condition.view_noise = 12;
+  condition.detect_probability = 0.4;
+  condition.clutter_ratio = 1.2;
+  condition.keypoint_noise_px = 2.0;
+  condition.appearance_gain_sigma = 0.09;
+  condition.exposure_delay_sigma_s = 0.042;
+  condition.lane_offset = 1.5;
+  return condition;
+}
+
 ConditionOptions ConditionByName(const std::string& name) {
   if (name == "sunny") return SunnyCondition();
   if (name == "overcast") return OvercastCondition();
-  ThrowInputError("condition '", name, "' is unknown (sunny, overcast)");
+  if (name == "night") return NightCondition();
+  ThrowInputError("condition '", name, "' is unknown (sunny, overcast, night)");
 }
 
 void SimOptions::Check() const {

@@ -28,10 +28,22 @@ struct ConditionOptions {
   double keypoint_noise_px = 0.7;
   int max_features_per_camera = 600;
   double lane_offset = 1.5;       // metres left of the centre line (mapping drives at -1.5)
+  // Appearance change between the map and this condition (night lighting): every descriptor
+  // of the condition, of map points and clutter alike, has its components multiplied by one
+  // per-dimension gain exp(N(0, sigma)) drawn once for the condition, and is scaled back to its
+  // L2 norm. 0: no change. Unlike per-observation noise, it moves all descriptors the same
+  // way, so words change and distances to the map grow for every candidate alike.
+  double appearance_gain_sigma = 0;
+  // Long exposures (night): a frame's features are where the rig was in the middle of its
+  // exposure, |N(0, sigma)| seconds after the frame's timestamp (drawn per frame, the same for
+  // all its cameras), while the ground truth is at the timestamp. 0: instantaneous exposures.
+  double exposure_delay_sigma_s = 0;
 };
 
 ConditionOptions SunnyCondition();
 ConditionOptions OvercastCondition();
+// Fewer and noisier features, much clutter, an appearance change (docs/SIMULATION.md).
+ConditionOptions NightCondition();
 // Throws InputError for an unknown name.
 ConditionOptions ConditionByName(const std::string& name);
 

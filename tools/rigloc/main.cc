@@ -15,6 +15,7 @@
 #include <iostream>
 #include <sstream>
 
+#include "core/util/allocator.h"
 #include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/plot.h"
@@ -59,7 +60,7 @@ int Sim(const std::vector<std::string>& args) {
   flags.AddDouble("facade-density", defaults.facade_density, "points per m^2 of facade");
   flags.AddInt("features-per-camera", defaults.max_features_per_camera, "maximum query features per camera");
   flags.AddDouble("query-spacing", defaults.query_frame_spacing, "metres between query frames");
-  flags.AddString("conditions", "sunny,overcast", "comma-separated query conditions");
+  flags.AddString("conditions", "sunny,overcast", "comma-separated query conditions (sunny, overcast, night)");
   flags.AddBool("text-model", false, "write the COLMAP model as text instead of binary");
   flags.AddInt("threads", defaults.num_threads, "worker threads");
   if (!flags.Parse(args)) {
@@ -612,6 +613,7 @@ int TokenNew(const std::vector<std::string>& args) {
 }  // namespace rigloc
 
 int main(int argc, char** argv) {
+  rigloc::KeepFreedMemoryForReuse();  // before any thread starts (core/util/allocator.h)
   rigloc::LogToStderr();
   using namespace rigloc;
   CommandSet commands("rigloc", "rigloc COMMAND [flags]   (rigloc COMMAND --help for the flags of a command)");
