@@ -42,7 +42,8 @@ Workload MakeWorkload(const std::string& name) {
   } else if (name == "onenorth-dense") {
     // The demo world's loop and rig with four times the mapped structure, so that a camera
     // sees about the ~600 features the Active Search issue names (the demo world's cap).
-    workload.sim.conditions = {"sunny", "overcast"};
+    // dusk (issue 20): its hard condition, calibrated like robotcar's night.
+    workload.sim.conditions = {"sunny", "overcast", "dusk"};
     workload.sim.facade_density = 2.4;
     workload.sim.ground_density = 0.6;
     workload.map.num_words = 2048;

@@ -560,11 +560,26 @@ ConditionOptions NightCondition() {
   return condition;
 }
 
+ConditionOptions DuskCondition() {
+  ConditionOptions condition;
+  condition.name = "dusk";
+  condition.descriptor_noise = 6;
+  condition.view_noise = 9;
+  condition.detect_probability = 0.66;
+  condition.clutter_ratio = 0.55;
+  condition.keypoint_noise_px = 1.5;
+  condition.appearance_gain_sigma = 0.055;
+  condition.exposure_delay_sigma_s = 0.036;
+  condition.lane_offset = 1.5;
+  return condition;
+}
+
 ConditionOptions ConditionByName(const std::string& name) {
   if (name == "sunny") return SunnyCondition();
   if (name == "overcast") return OvercastCondition();
   if (name == "night") return NightCondition();
-  ThrowInputError("condition '", name, "' is unknown (sunny, overcast, night)");
+  if (name == "dusk") return DuskCondition();
+  ThrowInputError("condition '", name, "' is unknown (sunny, overcast, night, dusk)");
 }
 
 void SimOptions::Check() const {

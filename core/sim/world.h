@@ -44,6 +44,8 @@ ConditionOptions SunnyCondition();
 ConditionOptions OvercastCondition();
 // Fewer and noisier features, much clutter, an appearance change (docs/SIMULATION.md).
 ConditionOptions NightCondition();
+// The dense One North loop's hard condition: night's kinds of change, milder (docs/SIMULATION.md).
+ConditionOptions DuskCondition();
 // Throws InputError for an unknown name.
 ConditionOptions ConditionByName(const std::string& name);
 
