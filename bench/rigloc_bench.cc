@@ -307,7 +307,7 @@ int Run(int argc, char** argv) {
                        flags.GetString("per-frame"), "'");
     per_frame << "workload,condition,mode,frame,status,total_ms,rays_ms,words_ms,matching_ms,"
                  "ransac_ms,refine_ms,features_matched,matches,back_matches,inliers,"
-                 "ransac_iterations,comparisons\n";
+                 "ransac_iterations,comparisons,prior_ms,check_ms,exhaustive_retry\n";
   }
   std::vector<Row> rows;
   std::vector<RigVsCameras> rig_vs_cameras;
@@ -388,7 +388,8 @@ int Run(int argc, char** argv) {
                       << ',' << s.time_ransac_ms << ',' << s.time_refine_ms << ','
                       << s.features_matched << ',' << s.num_matches << ',' << s.back_matches
                       << ',' << s.num_inliers << ',' << s.ransac_iterations << ','
-                      << s.descriptor_comparisons << '\n';
+                      << s.descriptor_comparisons << ',' << s.time_prior_ms << ','
+                      << s.time_check_ms << ',' << s.exhaustive_retry << '\n';
         }
         progress.Update(f + 1);
       }

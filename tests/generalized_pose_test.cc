@@ -149,6 +149,30 @@ INSTANTIATE_TEST_SUITE_P(Rigs, RigRansacTest,
                                   "pct_outliers";
                          });
 
+// A starting pose (the camera check's: the pose the rig implies, refined): with noisy rays it
+// has more inliers than minimal samples reach, so the adaptive stop comes sooner; a wrong one
+// leaves the search exactly as it was.
+TEST(RigRansacTest, AStartingPoseShortensTheSearchOnlyWhenItIsGood) {
+  std::mt19937_64 rng(test::TestSeed());
+  const Problem problem = MakeProblem(1, 200, 0.6, 0.0015, rng);
+  RansacOptions options;
+  options.max_angular_error = 0.005;
+  const RansacResult plain = EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences, options);
+  ASSERT_TRUE(plain.success);
+  const RansacResult seeded = EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences,
+                                                    options, &problem.rig_from_world);
+  ASSERT_TRUE(seeded.success);
+  EXPECT_GE(seeded.num_inliers, plain.num_inliers);
+  EXPECT_LT(seeded.iterations, plain.iterations);
+  // Measured: 82 samples for 95 inliers, 77 for the starting pose's 97.
+  const Rigid3d wrong(problem.rig_from_world.rotation,
+                      problem.rig_from_world.translation + Eigen::Vector3d(30, 0, 0));
+  const RansacResult misled = EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences,
+                                                    options, &wrong);
+  EXPECT_EQ(misled.num_inliers, plain.num_inliers);
+  EXPECT_EQ(misled.iterations, plain.iterations);
+}
+
 TEST(RigRansacTest, FailsGracefullyOnTooFewCorrespondences) {
   std::mt19937_64 rng(test::TestSeed());
   const Problem problem = MakeProblem(2, 2, 0.0, 0.0, rng);

@@ -106,7 +106,13 @@ std::vector<CameraCheck> CheckCameras(const std::vector<Rigid3d>& cams_from_rig,
     const Rigid3d rig_implied = cams_from_rig[slot] * rig_from_world;  // cam_from_world
     check.rig_inliers = CountInliers(identity, own, rig_implied, max_angular_error, nullptr);
     if (own.size() < options.min_matches) continue;
-    const RansacResult alone = EstimateRigPoseRansac(identity, own, ransac);
+    // The camera's own pose, its RANSAC started from the pose the rig implies: the adaptive
+    // stop starts from that pose's inlier ratio instead of running until a sample finds one
+    // as good (the check was 6-24 ms of a 14-30 ms onenorth-dense dusk frame, the own RANSACs
+    // running to thousands of samples on outlier-heavy matches). A camera the rig's pose does
+    // not explain searches as long as before. A cap on the samples was faster still and not
+    // kept: it weakens the check where a camera's inlier ratio is low (docs/BENCHMARKS.md).
+    const RansacResult alone = EstimateRigPoseRansac(identity, own, ransac, &rig_implied);
     if (!alone.success || alone.num_inliers < options.min_own_inliers) continue;
     const Rigid3d cam_from_world =
         RefineRigPose(identity, own, alone.inlier_mask, alone.rig_from_world, max_angular_error);

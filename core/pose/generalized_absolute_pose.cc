@@ -142,13 +142,34 @@ std::vector<Rigid3d> SolveMinimal(const std::vector<Rigid3d>& cams_from_rig,
 
 RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
                                    const std::vector<RigCorrespondence>& correspondences,
-                                   const RansacOptions& options) {
+                                   const RansacOptions& options, const Rigid3d* initial) {
   RansacResult result;
   const size_t n = correspondences.size();
   if (n < 3) return result;
   std::mt19937_64 rng(options.seed);
   std::uniform_int_distribution<size_t> pick(0, n - 1);
   int max_iterations = options.max_iterations;
+  // A pose with more inliers than the best: kept, and the adaptive stop recomputed (iterations
+  // needed to draw one all-inlier sample with `confidence`).
+  const auto adopt = [&](const Rigid3d& candidate, size_t inliers) {
+    result.num_inliers = inliers;
+    result.rig_from_world = candidate;
+    result.success = true;
+    const double ratio = static_cast<double>(inliers) / n;
+    const double p_good = ratio * ratio * ratio;
+    if (p_good >= 1.0) {
+      max_iterations = options.min_iterations;
+    } else if (p_good > 0) {
+      const double needed = std::log(1 - options.confidence) / std::log(1 - p_good);
+      max_iterations = std::clamp(static_cast<int>(std::ceil(needed)), options.min_iterations,
+                                  options.max_iterations);
+    }
+  };
+  if (initial) {
+    const size_t inliers = CountInliersPerCamera(cams_from_rig, correspondences, *initial,
+                                                 options.max_angular_error, nullptr, nullptr);
+    if (inliers >= 3) adopt(*initial, inliers);
+  }
   for (int iteration = 0; iteration < max_iterations; ++iteration) {
     ++result.iterations;
     size_t indices[3];
@@ -167,21 +188,7 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
       const size_t inliers =
           CountInliersPerCamera(cams_from_rig, correspondences, candidate,
                                 options.max_angular_error, nullptr, nullptr, result.num_inliers + 1);
-      if (inliers > result.num_inliers) {
-        result.num_inliers = inliers;
-        result.rig_from_world = candidate;
-        result.success = true;
-        // Adaptive stop: iterations needed to draw one all-inlier sample with `confidence`.
-        const double ratio = static_cast<double>(inliers) / n;
-        const double p_good = ratio * ratio * ratio;
-        if (p_good >= 1.0) {
-          max_iterations = options.min_iterations;
-        } else if (p_good > 0) {
-          const double needed = std::log(1 - options.confidence) / std::log(1 - p_good);
-          max_iterations = std::clamp(static_cast<int>(std::ceil(needed)), options.min_iterations,
-                                      options.max_iterations);
-        }
-      }
+      if (inliers > result.num_inliers) adopt(candidate, inliers);
     }
   }
   if (result.success)

@@ -80,9 +80,12 @@ std::vector<Rigid3d> SolveCentralP3P(const Rigid3d& cam_from_rig,
 std::vector<Rigid3d> SolveMinimal(const std::vector<Rigid3d>& cams_from_rig,
                                   const RigCorrespondence* const sample[3], bool central);
 
+// `initial`, when given, is scored first as if a sample had produced it: the adaptive stop then
+// starts from its inlier ratio (a good guess ends the search after few samples; a bad one
+// changes nothing), and it is returned if no sample beats it.
 RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
                                    const std::vector<RigCorrespondence>& correspondences,
-                                   const RansacOptions& options);
+                                   const RansacOptions& options, const Rigid3d* initial = nullptr);
 
 // Minimizes sum rho(|| normalize(cam_from_rig * rig_from_world * X) - f ||^2) over the inliers,
 // rho = Cauchy with scale `loss_scale` (radians, ~ chord length).
