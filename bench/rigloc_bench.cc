@@ -283,6 +283,15 @@ int Run(int argc, char** argv) {
     std::string name;
     while (std::getline(stream, name, ',')) {
       ConditionByName(name);  // an unknown name is an error before any world is built
+      bool run_somewhere = false;
+      std::string known;
+      for (const auto& workload : workloads)
+        for (const auto& condition : MakeWorkload(workload).sim.conditions) {
+          run_somewhere |= condition == name;
+          known += (known.empty() ? "" : ", ") + workload + " " + condition;
+        }
+      RIGLOC_CHECK_INPUT(run_somewhere, "flag --conditions: no selected workload has condition '",
+                         name, "' (", known, ")");
       only_conditions.push_back(name);
     }
   }

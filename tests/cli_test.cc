@@ -105,6 +105,10 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"bench/rigloc-bench --per-frame /nonexistent/dir/frames.csv", 2,
              "--per-frame: cannot write '/nonexistent/dir/frames.csv'"});
   ExpectCli({"bench/rigloc-bench --local-optimization maybe", 2, "local-optimization"});
+  ExpectCli({"bench/rigloc-bench --conditions dusk2", 2, "condition 'dusk2' is unknown"});
+  ExpectCli({"bench/rigloc-bench --workload robotcar --conditions sunny", 2,
+             "no selected workload has condition 'sunny' (robotcar overcast, robotcar night)"});
+  ExpectCli({"bench/rigloc-real-bench --keep-freed-memory maybe", 2, "keep-freed-memory"});
   ExpectCli({"client/rigloc-client teleport", 2, "unknown command 'teleport'"});
   ExpectCli({"client/rigloc-client health --timeout -1", 2, "--timeout"});
   ExpectCli({"client/rigloc-client replay --query /nonexistent --out-poses a --out-stats b", 2,
