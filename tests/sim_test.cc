@@ -118,7 +118,7 @@ TEST(SimTest, NightIsHarderAndLeavesTheOtherConditionsAlone) {
   EXPECT_GT(LogRatioSpread(dark, sunny), 1.5 * LogRatioSpread(overcast, sunny));
   // Same frames and ground truth as the day conditions (the delay is in the features only).
   EXPECT_EQ(night.queries[2].ground_truth.size(), night.queries[0].ground_truth.size());
-  test::ExpectInputError([] { ConditionByName("dusk"); }, {"condition 'dusk'", "night"});
+  test::ExpectInputError([] { ConditionByName("dawn"); }, {"condition 'dawn'", "night", "dusk"});
 }
 
 }  // namespace
