@@ -625,9 +625,11 @@ TEST(FusionUncertainty, OneNodeWindowHasTheLocalizationsCovariance) {
   for (const RayObservation& o : observations) correspondences.push_back({o.camera, o.ray_in_cam, o.point_in_world});
   std::vector<Rigid3d> cams_from_rig;
   for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+  // The window's normal equations are the classical covariance's (without the localization's
+  // widening for errors shared by neighbouring inliers).
   const PoseUncertainty localization = EstimatePoseUncertainty(
       cams_from_rig, correspondences, std::vector<char>(correspondences.size(), 1),
-      window.newest().rig_from_world);
+      window.newest().rig_from_world, CovarianceModel::kClassical);
   ASSERT_TRUE(localization.valid);
   const Matrix6d from_window = window.newest_covariance()->topLeftCorner<6, 6>();
   for (int i = 0; i < 6; ++i)

@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <map>
 #include <random>
 
 #include <Eigen/Eigenvalues>
@@ -315,7 +316,9 @@ TEST(PoseUncertaintyTest, CalibratedOnRandomRigsAndShapedByTheGeometry) {
   // One camera seeing a narrow cone of distant points: uncertain along its viewing direction.
   const Problem one = MakeProblem(1, 200, 0, 1e-3, rng);
   const std::vector<char> all(one.correspondences.size(), 1);
-  const PoseUncertainty u = EstimatePoseUncertainty(one.cams_from_rig, one.correspondences, all, one.rig_from_world);
+  // (The classical covariance: its shape is the geometry's; the widening adds noise's.)
+  const PoseUncertainty u = EstimatePoseUncertainty(one.cams_from_rig, one.correspondences, all,
+                                                    one.rig_from_world, CovarianceModel::kClassical);
   ASSERT_TRUE(u.valid);
   const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> position(u.covariance.bottomRightCorner<3, 3>());
   const Eigen::Vector3d weakest = position.eigenvectors().col(2);  // largest eigenvalue
@@ -327,6 +330,97 @@ TEST(PoseUncertaintyTest, CalibratedOnRandomRigsAndShapedByTheGeometry) {
   EXPECT_FALSE(EstimatePoseUncertainty(one.cams_from_rig, one.correspondences, three, one.rig_from_world).valid);
   // A circular Gaussian's 68 % radius: 1.5096 sigma.
   EXPECT_NEAR(Radius2D(Eigen::Matrix2d::Identity() * 4.0, 0.68), 2 * 1.5096, 1e-3);
+}
+
+// The inliers' spread understates the errors' (the threshold cut the tail off): the variance is
+// recovered from a truncated Gaussian sample, left alone without a threshold, and capped when the
+// kept residuals fill the disc evenly.
+TEST(PoseUncertaintyTest, TruncatedResidualVarianceUndoesTheInlierThreshold) {
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> n(0, 1.0);
+  for (const double threshold : {1.5, 2.0, 3.0}) {
+    double sum = 0;
+    size_t kept = 0;
+    for (int i = 0; i < 200000; ++i) {
+      const double x = n(rng), y = n(rng);
+      if (x * x + y * y >= threshold * threshold) continue;
+      sum += x * x + y * y;
+      ++kept;
+    }
+    EXPECT_LT(sum / kept / 2, 0.97) << threshold;  // what the inliers alone say, for 1
+    EXPECT_NEAR(TruncatedResidualVariance(sum / kept, threshold), 1.0, 0.03) << threshold;
+  }
+  EXPECT_DOUBLE_EQ(TruncatedResidualVariance(3.0, 0), 1.5);
+  // Uniform in the disc of radius 1: mean squared norm 1/2, no Gaussian to see.
+  EXPECT_DOUBLE_EQ(TruncatedResidualVariance(0.5, 1.0), 4 * 0.25);
+}
+
+// Errors shared by neighbouring rays (each camera's rays bent by a smooth field, as a small
+// calibration error or a map region's common offset does, on top of independent noise): the
+// classical covariance, which assumes independent errors, is overconfident; the widened one is
+// close to calibrated, and never smaller than the classical one.
+TEST(PoseUncertaintyTest, WidenedWhereNeighbouringErrorsAreShared) {
+  std::mt19937_64 rng(29);
+  std::normal_distribution<double> coefficient(0, 2e-3);
+  double nees_classical = 0, nees_widened = 0;
+  size_t within_classical = 0, within_widened = 0, trials = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    Problem problem = MakeProblem(3, 150, 0, 0.5e-3, rng);
+    // Per camera: a field linear and bilinear in the ray's image coordinates (not aligned with
+    // the estimator's cells).
+    std::vector<Eigen::Matrix<double, 2, 3>> field(3);
+    for (auto& f : field)
+      for (int k = 0; k < 6; ++k) f(k / 3, k % 3) = coefficient(rng);
+    for (RigCorrespondence& c : problem.correspondences) {
+      const double x = c.ray_in_cam.x() / c.ray_in_cam.z(), y = c.ray_in_cam.y() / c.ray_in_cam.z();
+      const Eigen::Vector2d bend = field[c.camera] * Eigen::Vector3d(x, y, x * y);
+      c.ray_in_cam = (c.ray_in_cam + Eigen::Vector3d(bend.x(), bend.y(), 0)).normalized();
+    }
+    const std::vector<char> all(problem.correspondences.size(), 1);
+    const Rigid3d refined = RefineRigPose(problem.cams_from_rig, problem.correspondences, all,
+                                          problem.rig_from_world, 1.0);
+    const PoseUncertainty classical = EstimatePoseUncertainty(
+        problem.cams_from_rig, problem.correspondences, all, refined, CovarianceModel::kClassical);
+    const PoseUncertainty widened =
+        EstimatePoseUncertainty(problem.cams_from_rig, problem.correspondences, all, refined);
+    ASSERT_TRUE(classical.valid && widened.valid) << trial;
+    // Never more confident: widened - classical is positive semidefinite.
+    using Solver6 = Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>>;
+    EXPECT_GT(Solver6(widened.covariance - classical.covariance).eigenvalues().minCoeff(),
+              -1e-9 * classical.covariance.norm());
+    EXPECT_LT((widened.covariance - widened.covariance.transpose()).norm(), 1e-12 * widened.covariance.norm());
+    const Rigid3d estimate = refined.Inverse(), truth = problem.rig_from_world.Inverse();
+    const auto error = PoseErrorInRig(estimate, truth);
+    nees_classical += NormalizedSquaredError(classical, error);
+    nees_widened += NormalizedSquaredError(widened, error);
+    const double horizontal = (estimate.translation - truth.translation).head<2>().norm();
+    within_classical += horizontal <= classical.horizontal_m;
+    within_widened += horizontal <= widened.horizontal_m;
+    ++trials;
+  }
+  std::printf("shared errors, 300 random rigs: classical NEES mean %.2f, %.1f %% within the "
+              "horizontal radius; widened NEES mean %.2f, %.1f %%\n", nees_classical / trials,
+              100.0 * within_classical / trials, nees_widened / trials, 100.0 * within_widened / trials);
+  EXPECT_GT(nees_classical / trials, 10.0);
+  EXPECT_LT(nees_widened / trials, 9.0);
+  EXPECT_LT(100.0 * within_classical / trials, 55.0);
+  EXPECT_GT(100.0 * within_widened / trials, 60.0);
+
+  // The cells: equal counts per camera, every inlier in one, the others in none.
+  const Problem problem = MakeProblem(2, 100, 0, 1e-3, rng);
+  std::vector<char> mask(problem.correspondences.size(), 1);
+  mask[0] = 0;
+  const std::vector<int> cluster = ClusterByImageRegion(problem.correspondences, mask);
+  std::map<int, int> counts;
+  for (size_t i = 0; i < cluster.size(); ++i) {
+    EXPECT_EQ(cluster[i] < 0, !mask[i]) << i;
+    if (cluster[i] >= 0) ++counts[cluster[i]];
+  }
+  EXPECT_EQ(counts.size(), 2u * kClusterCellsPerAxis * kClusterCellsPerAxis);
+  for (const auto& [id, count] : counts) {
+    EXPECT_GE(count, 2) << id;
+    EXPECT_LE(count, 4) << id;
+  }
 }
 
 // A weakly constrained pose: one camera seeing a 3 m x 2 m planar patch 40 m away (a narrow

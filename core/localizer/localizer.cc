@@ -255,7 +255,8 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
     rig_from_world = RefineRigPoseWithCalibrationUncertainty(
         cams_from_rig, correspondences, mask, rig_from_world, max_angular_error,
         options_.calibration_uncertainty);
-  result.uncertainty = EstimatePoseUncertainty(cams_from_rig, correspondences, mask, rig_from_world);
+  result.uncertainty = EstimatePoseUncertainty(cams_from_rig, correspondences, mask, rig_from_world,
+                                               CovarianceModel::kClusterWidened, max_angular_error);
   stats.time_refine_ms = timer.ElapsedMs();
   result.rig_from_world = rig_from_world;
   RecordInliers(map_, matches, correspondences, cams_from_rig, rig_from_world, mask, &result);

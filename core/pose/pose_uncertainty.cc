@@ -2,7 +2,9 @@
 
 #include <Eigen/Eigenvalues>
 #include <array>
+#include <algorithm>
 #include <cmath>
+#include <map>
 
 #include "core/pose/ray_jacobian.h"
 
@@ -41,10 +43,64 @@ double Radius2D(const Eigen::Matrix2d& covariance, double probability) {
   return 0.5 * (low + high);
 }
 
+std::vector<int> ClusterByImageRegion(const std::vector<RigCorrespondence>& correspondences,
+                                      const std::vector<char>& inlier_mask) {
+  std::vector<int> cluster(correspondences.size(), -1);
+  std::map<uint32_t, std::vector<size_t>> by_camera;
+  for (size_t i = 0; i < correspondences.size(); ++i)
+    if (inlier_mask[i]) by_camera[correspondences[i].camera].push_back(i);
+  // The ray's angles about the camera's y and x axes (fisheye rays beyond 90 deg included).
+  auto across = [&](size_t i) {
+    const Eigen::Vector3d& f = correspondences[i].ray_in_cam;
+    return std::atan2(f.x(), f.z());
+  };
+  auto down = [&](size_t i) {
+    const Eigen::Vector3d& f = correspondences[i].ray_in_cam;
+    return std::atan2(f.y(), f.z());
+  };
+  constexpr size_t kCells = kClusterCellsPerAxis;
+  int next = 0;
+  for (auto& [camera, own] : by_camera) {
+    std::sort(own.begin(), own.end(), [&](size_t a, size_t b) { return across(a) < across(b); });
+    for (size_t column = 0; column < kCells; ++column) {
+      const size_t begin = own.size() * column / kCells, end = own.size() * (column + 1) / kCells;
+      std::sort(own.begin() + begin, own.begin() + end, [&](size_t a, size_t b) { return down(a) < down(b); });
+      for (size_t row = 0; row < kCells; ++row) {
+        const size_t first = begin + (end - begin) * row / kCells, last = begin + (end - begin) * (row + 1) / kCells;
+        if (last <= first) continue;
+        for (size_t k = first; k < last; ++k) cluster[own[k]] = next;
+        ++next;
+      }
+    }
+  }
+  return cluster;
+}
+
+double TruncatedResidualVariance(double mean_squared_norm, double threshold) {
+  const double plain = mean_squared_norm / 2;
+  if (!(threshold > 0) || !(mean_squared_norm > 0)) return plain;
+  const double a2 = threshold * threshold;
+  // The kept mean squared norm for variance s2; increasing in s2, a2 / 2 in the limit.
+  auto kept = [&](double s2) {
+    const double q = a2 / (2 * s2);
+    const double e = std::exp(-q);
+    return 2 * s2 * (1 - (q > 1e-8 ? q * e / (1 - e) : 1 - q / 2));
+  };
+  const double cap = 4 * plain;
+  if (kept(cap) <= mean_squared_norm) return cap;
+  double low = plain, high = cap;  // kept(s2) <= 2 s2, so s2 >= plain
+  for (int i = 0; i < 60 && high - low > 1e-12 * high; ++i) {
+    const double mid = 0.5 * (low + high);
+    (kept(mid) < mean_squared_norm ? low : high) = mid;
+  }
+  return 0.5 * (low + high);
+}
+
 PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_rig,
                                         const std::vector<RigCorrespondence>& correspondences,
                                         const std::vector<char>& inlier_mask,
-                                        const Rigid3d& rig_from_world) {
+                                        const Rigid3d& rig_from_world, CovarianceModel model,
+                                        double inlier_threshold) {
   PoseUncertainty out;
   using Matrix6 = Eigen::Matrix<double, 6, 6>;
   // The refinement's parameters: rig_from_world' = (Exp(w) R, t + dt); J of the ray residual
@@ -54,6 +110,8 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   Matrix6 H = Matrix6::Zero();
   double squared = 0;
   size_t n = 0;
+  std::vector<size_t> used;  // the inliers with a residual, and their J^T r
+  std::vector<Eigen::Matrix<double, 6, 1>> scores;
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     const RigCorrespondence& c = correspondences[i];
@@ -64,17 +122,62 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
       continue;
     H += J.transpose() * J;
     squared += r.squaredNorm();
+    used.push_back(i);
+    scores.push_back(J.transpose() * r);
     ++n;
   }
   if (n < 4) return out;
-  // Two error components per ray (the residual lies in the tangent plane), 6 parameters.
-  const double variance = std::max(squared / (2.0 * n - 6), 1e-16);
+  // Two error components per ray (the residual lies in the tangent plane), 6 parameters; the
+  // inliers are those within the threshold, a truncated sample whose spread understates the
+  // errors' (by 1.46x in variance at a threshold of 2 sigma).
+  const double untruncated = squared / (2.0 * n - 6);
+  const double variance = std::max(
+      inlier_threshold > 0 ? untruncated / (squared / (2.0 * n)) *
+                                 TruncatedResidualVariance(squared / n, inlier_threshold)
+                           : untruncated,
+      1e-16);
   const Eigen::LDLT<Matrix6> ldlt(H);
   if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff()))
     return out;
   // (White's heteroscedasticity-robust sandwich H^-1 (sum J^T r r^T J) H^-1 instead was tried
   // on 2026-12-17: no better on the synthetic world, twice the NEES on the Strecha scenes.)
-  const Matrix6 covariance_wt = variance * ldlt.solve(Matrix6::Identity());
+  Matrix6 covariance_wt = variance * ldlt.solve(Matrix6::Identity());
+  // Errors shared by neighbouring inliers (the map's points near one another come from the same
+  // map images and share their pose errors; a calibration error moves one region of an image as a
+  // whole) do not shrink as 1/n. The cluster-robust covariance (Liang and Zeger 1986) sees them:
+  // inliers grouped by where they lie in their camera, H^-1 (sum_g s_g s_g^T) H^-1 with s_g the
+  // cluster's sum of J^T r. The result is never more confident than the classical one: in the
+  // classical covariance's whitened frame, eigenvalues of the robust one below 1 are raised to 1.
+  const Matrix6 inverse_H = ldlt.solve(Matrix6::Identity());
+  const std::vector<int> cluster = model == CovarianceModel::kClusterWidened
+                                       ? ClusterByImageRegion(correspondences, inlier_mask)
+                                       : std::vector<int>();
+  const int clusters = cluster.empty() ? 0 : *std::max_element(cluster.begin(), cluster.end()) + 1;
+  if (clusters > 6 && n > 12) {
+    std::vector<Eigen::Matrix<double, 6, 1>> score(clusters, Eigen::Matrix<double, 6, 1>::Zero());
+    for (size_t k = 0; k < used.size(); ++k) score[cluster[used[k]]] += scores[k];
+    Matrix6 meat = Matrix6::Zero();
+    for (const auto& s : score) meat += s * s.transpose();
+    // The small-sample factor of the cluster-robust estimator (as Stata's).
+    const double G = clusters;
+    const double factor = G / (G - 1) * (n - 1.0) / (n - 6.0);
+    const Matrix6 robust_unsymmetric = factor * inverse_H * meat * inverse_H;
+    const Matrix6 robust = 0.5 * (robust_unsymmetric + robust_unsymmetric.transpose());
+    const Eigen::LLT<Matrix6> classical(covariance_wt);
+    if (classical.info() == Eigen::Success) {
+      const Matrix6 L = classical.matrixL();
+      const Matrix6 whitened_unsymmetric =
+          L.triangularView<Eigen::Lower>().solve(L.triangularView<Eigen::Lower>().solve(robust).transpose());
+      const Matrix6 whitened = 0.5 * (whitened_unsymmetric + whitened_unsymmetric.transpose());
+      const Eigen::SelfAdjointEigenSolver<Matrix6> solver(whitened);
+      if (solver.info() == Eigen::Success && solver.eigenvalues().allFinite()) {
+        const Eigen::Matrix<double, 6, 1> raised = solver.eigenvalues().cwiseMax(1.0);
+        const Matrix6 widened = L * solver.eigenvectors() * raised.asDiagonal() *
+                                solver.eigenvectors().transpose() * L.transpose();
+        covariance_wt = 0.5 * (widened + widened.transpose());
+      }
+    }
+  }
   const Matrix6 N = RightPerturbationFromRigFromWorldTangent(rig_from_world);
   const Matrix6 unsymmetric = N * covariance_wt * N.transpose();
   const Matrix6 covariance = 0.5 * (unsymmetric + unsymmetric.transpose());  // no aliasing

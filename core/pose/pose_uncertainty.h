@@ -43,11 +43,32 @@ Matrix6d RightPerturbationFromRigFromWorldTangent(const Rigid3d& rig_from_world)
 // A = [[R^T, 0], [-R^T [t]x, R^T]], (R, t) = start_from_end.
 Matrix6d RightPerturbationTransport(const Rigid3d& start_from_end);
 
-// From the masked correspondences (the inliers) at `rig_from_world` (the refined pose).
+// From the masked correspondences (the inliers) at `rig_from_world` (the refined pose): the
+// classical covariance (H^-1 scaled by the residuals' variance) widened where the
+// cluster-robust one, with the inliers clustered by ClusterByImageRegion, is larger
+// (docs/ARCHITECTURE.md, "Pose uncertainty"; measured in docs/BENCHMARKS.md).
+// kClassical: that classical covariance alone (errors independent across inliers).
+enum class CovarianceModel { kClusterWidened, kClassical };
 PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_rig,
                                         const std::vector<RigCorrespondence>& correspondences,
                                         const std::vector<char>& inlier_mask,
-                                        const Rigid3d& rig_from_world);
+                                        const Rigid3d& rig_from_world,
+                                        CovarianceModel model = CovarianceModel::kClusterWidened,
+                                        double inlier_threshold = 0);
+
+// The per-component variance of 2-D Gaussian residuals from the mean squared norm of those
+// kept within `threshold` (a truncated sample: the inliers of an angular threshold), solving
+// E[|r|^2 | |r| < a] = 2 s^2 (1 - q e^-q / (1 - e^-q)), q = a^2 / (2 s^2), for s^2. Without a
+// threshold (0), or when the kept residuals fill the disc nearly evenly (no Gaussian seen),
+// capped at 4x the untruncated estimate mean_squared_norm / 2.
+double TruncatedResidualVariance(double mean_squared_norm, double threshold);
+
+// The inliers (mask set) of each camera in kClusterCellsPerAxis^2 cells of equal count: columns
+// by the ray's horizontal angle, then rows by its vertical angle within each column. Cluster
+// ids 0..G-1, -1 for the masked-out correspondences.
+constexpr int kClusterCellsPerAxis = 4;
+std::vector<int> ClusterByImageRegion(const std::vector<RigCorrespondence>& correspondences,
+                                      const std::vector<char>& inlier_mask);
 
 // The error of an estimate against the truth in the covariance's terms: [dtheta; dp] with
 // truth = estimate * (Exp(dtheta), dp); and its normalized squared error (chi-square, 6 dof,
