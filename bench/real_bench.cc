@@ -51,6 +51,11 @@ struct Errors {
   size_t rig_not_worse = 0;
   // Pose uncertainty (issue 22): true errors within the stated 68 % bounds, and the NEES.
   std::vector<CalibrationSample> calibration;
+  // The same, against a ground truth as accurate as the scene's own images show it to be: the
+  // reference's error (the map images' known poses against a free bundle adjustment,
+  // core/mapping/pose_agreement.h) added to the stated covariance.
+  std::vector<CalibrationSample> calibration_with_reference;
+  PoseAgreement reference;
   // Where the time goes (issue 20), per localized query: the stages of LocalizationStats.
   std::vector<double> rays_ms, words_ms, matching_ms, ransac_ms, refine_ms, check_ms;
   std::vector<double> features, matches, iterations;
@@ -140,6 +145,13 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
   spdlog::info("{}: mapping {} images, {} queries", scene, map_model.images.size(), queries.size());
   const KnownPoseMapping mapping = MapWithKnownPoses(colmap, map_model, image_dir, work + "/map");
   const Map map = BuildMap(mapping.sparse_dir, mapping.database_path, builder);
+  const PoseAgreement reference = MeasurePoseAgreement(colmap, mapping.sparse_dir, map_model, work + "/map");
+  spdlog::info("{}: the ground truth against a free bundle adjustment of the map images: {:.2f} mm, "
+               "{:.4f} deg per axis", scene, 1e3 * reference.sigma_position_m,
+               reference.sigma_rotation_rad * 180 / M_PI);
+  Matrix6d reference_covariance = Matrix6d::Zero();
+  reference_covariance.topLeftCorner<3, 3>().diagonal().setConstant(std::pow(reference.sigma_rotation_rad, 2));
+  reference_covariance.bottomRightCorner<3, 3>().diagonal().setConstant(std::pow(reference.sigma_position_m, 2));
   LocalizerOptions guided_options;
   guided_options.guided_refinement = true;
   const Localizer plain(map, LocalizerOptions());
@@ -175,6 +187,7 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
     Errors errors;
     errors.scene = scene;
     errors.rig_size = rig_size;
+    errors.reference = reference;
     errors.method = std::string(opencv ? "opencv " : "rigloc ") +
                     (rig_size == 1 ? "single" : "rig of " + std::to_string(rig_size)) +
                     (localizer == &guided ? " +g" : "");
@@ -198,8 +211,14 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
         AddStages(&errors, result.stats);
         errors.min_camera_inliers.push_back(static_cast<double>(
             *std::min_element(result.inliers_per_camera.begin(), result.inliers_per_camera.end())));
-        if (result.uncertainty.valid)
+        if (result.uncertainty.valid) {
           errors.calibration.push_back(SampleCalibration(result.uncertainty, result.world_from_rig(), world_from_rig));
+          // Isotropic, so the same in the rig frame as in any other.
+          const PoseUncertainty widened = UncertaintyFromCovariance(
+              result.uncertainty.covariance + reference_covariance, result.world_from_rig());
+          errors.calibration_with_reference.push_back(
+              SampleCalibration(widened, result.world_from_rig(), world_from_rig));
+        }
         const double error = errors.position_m.back();
         const std::string key = opencv ? "opencv " : "";
         if (rig_size == 1) single_error[localizer][key + names[0]] = error;
@@ -417,9 +436,38 @@ int Run(int argc, char** argv) {
   for (const Errors& e : all) {
     if (e.calibration.empty()) continue;
     const CalibrationSummary c = SummarizeCalibration(e.calibration);
-    std::printf("  %-14s %-19s %3zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f\n",
+    const CalibrationSummary r = SummarizeCalibration(e.calibration_with_reference);
+    json.Row("pose_uncertainty");
+    json.Add("scene", e.scene);
+    json.Add("method", e.method);
+    json.Add("queries", c.poses);
+    json.Add("within_horizontal68_pct", c.within_horizontal_pct);
+    json.Add("within_heading68_pct", c.within_heading_pct);
+    json.Add("nees_mean", c.nees_mean);
+    json.Add("reference_sigma_m", e.reference.sigma_position_m);
+    json.Add("reference_sigma_deg", e.reference.sigma_rotation_rad * 180 / M_PI);
+    json.Add("with_reference_within_horizontal68_pct", r.within_horizontal_pct);
+    json.Add("with_reference_within_heading68_pct", r.within_heading_pct);
+    json.Add("with_reference_nees_mean", r.nees_mean);
+    std::printf("  %-14s %-19s %3zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f"
+                "   | with the reference's error: %5.1f %%  %5.1f %%  NEES mean %6.2f median %6.2f\n",
                 e.scene.c_str(), e.method.c_str(), c.poses, c.within_horizontal_pct,
-                c.within_heading_pct, c.nees_mean, c.nees_median);
+                c.within_heading_pct, c.nees_mean, c.nees_median, r.within_horizontal_pct,
+                r.within_heading_pct, r.nees_mean, r.nees_median);
+  }
+  std::printf("the reference's error: the ground truth of the map images against a bundle adjustment "
+              "free to move them (after a similarity; per axis), added to the stated covariance\n");
+  {
+    std::string last;
+    for (const Errors& e : all) {
+      if (e.scene == last || e.reference.images == 0) continue;
+      last = e.scene;
+      std::printf("  %-14s %2zu images  position %.2f mm per axis (median %.2f, max %.2f mm 3D), "
+                  "rotation %.4f deg per axis, scale %.5f\n",
+                  e.scene.c_str(), e.reference.images, 1e3 * e.reference.sigma_position_m,
+                  1e3 * e.reference.median_position_m, 1e3 * e.reference.max_position_m,
+                  e.reference.sigma_rotation_rad * 180 / M_PI, e.reference.scale);
+    }
   }
   if (!opencv_ms.empty())
     std::printf("opencv: query features from OpenCV's SIFT, %zu images, extraction %.0f ms per "

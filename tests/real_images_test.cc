@@ -55,6 +55,16 @@ TEST(RealImagesTest, FountainMappedWithKnownPosesLocalizesHeldOutImagesAndRigs) 
     ASSERT_TRUE(sparse.images.count(image.image_id)) << image.name;
     EXPECT_EQ(sparse.images.at(image.image_id).name, image.name);
   }
+  // The ground truth against a free bundle adjustment of the map images (issue 22): millimetres,
+  // not zero (the images see the reference's own error), not centimetres.
+  const PoseAgreement agreement = MeasurePoseAgreement(colmap, mapping.sparse_dir, map_model, work + "/map");
+  std::printf("fountain ground truth against the images: %.2f mm, %.4f deg per axis\n",
+              1e3 * agreement.sigma_position_m, agreement.sigma_rotation_rad * 180 / M_PI);
+  EXPECT_EQ(agreement.images, map_model.images.size());
+  EXPECT_GT(agreement.sigma_position_m, 1e-5);
+  EXPECT_LT(agreement.sigma_position_m, 0.01);
+  EXPECT_LT(agreement.sigma_rotation_rad, 0.2 * M_PI / 180);
+  EXPECT_NEAR(agreement.scale, 1.0, 0.01);
   MapBuilderOptions builder;
   builder.num_words = 512;
   const Map map = BuildMap(mapping.sparse_dir, mapping.database_path, builder);

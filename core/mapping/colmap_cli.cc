@@ -286,6 +286,23 @@ KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const Colmap
   return result;
 }
 
+PoseAgreement MeasurePoseAgreement(const ColmapCliOptions& options, const std::string& sparse_dir,
+                                   const ColmapModel& known, const std::string& work_dir,
+                                   double* seconds) {
+  const std::string free_dir = work_dir + "/free";
+  fs::remove_all(free_dir);
+  fs::create_directories(free_dir);
+  spdlog::info("bundle adjustment with the poses free (how well the known poses agree with the images)");
+  const double spent = RunColmap(
+      options, "bundle_adjuster",
+      {"--input_path", sparse_dir, "--output_path", free_dir, "--BundleAdjustment.refine_extrinsics", "1",
+       "--BundleAdjustment.refine_focal_length", "0", "--BundleAdjustment.refine_principal_point", "0",
+       "--BundleAdjustment.refine_extra_params", "0", "--BundleAdjustment.max_num_iterations", "200"},
+      work_dir + "/free_adjustment.log");
+  if (seconds) *seconds = spent;
+  return ComparePoses(known, ReadColmapModel(free_dir), "known poses against " + free_dir);
+}
+
 std::vector<RigFrame> FramesFromDatabase(
     const std::string& database_path,
     const std::vector<std::pair<double, std::vector<std::string>>>& frames,

@@ -13,6 +13,7 @@
 
 #include "core/io/colmap_model.h"
 #include "core/io/query_format.h"
+#include "core/mapping/pose_agreement.h"
 
 namespace rigloc {
 
@@ -67,6 +68,13 @@ struct KnownPoseMapping {
 // images in `image_dir`, in `work_dir`: database.db, known/, triangulated/, sparse/.
 KnownPoseMapping MapWithKnownPoses(const ColmapCliOptions& options, const ColmapModel& model,
                                    const std::string& image_dir, const std::string& work_dir);
+
+// How well the known poses agree with the images (core/mapping/pose_agreement.h): a bundle
+// adjustment of `sparse_dir` (MapWithKnownPoses' model) with the poses free and the intrinsics
+// held, into work_dir/free/, compared with `known`. Seconds of the adjustment in `seconds`.
+PoseAgreement MeasurePoseAgreement(const ColmapCliOptions& options, const std::string& sparse_dir,
+                                   const ColmapModel& known, const std::string& work_dir,
+                                   double* seconds = nullptr);
 
 // Rig frames from a COLMAP database, read in one pass: frame k has timestamp frames[k].first and
 // for rig camera c the features of image frames[k].second[c]. Throws InputError naming a missing

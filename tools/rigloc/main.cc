@@ -248,6 +248,17 @@ int MapColmap(const std::vector<std::string>& args) {
               "triangulation and BA %.1f s); model in %s\n",
               mapping.num_points, model.images.size(), mapping.seconds_features,
               mapping.seconds_matching, mapping.seconds_triangulation, mapping.sparse_dir.c_str());
+  if (model.images.size() >= 4) {
+    // How well the given poses agree with the images: a floor under every localization's error
+    // against them (core/mapping/pose_agreement.h).
+    double seconds = 0;
+    const PoseAgreement agreement =
+        MeasurePoseAgreement(colmap, mapping.sparse_dir, model, flags.GetString("work"), &seconds);
+    std::printf("known poses against a bundle adjustment free to move them (%.1f s): %.2f mm and "
+                "%.4f deg per axis (median centre %.2f mm, max %.2f mm)\n",
+                seconds, 1e3 * agreement.sigma_position_m, agreement.sigma_rotation_rad * 180 / M_PI,
+                1e3 * agreement.median_position_m, 1e3 * agreement.max_position_m);
+  }
   WriteMapAndReport(BuildMap(mapping.sparse_dir, mapping.database_path, builder),
                     flags.GetString("out"));
   return 0;
