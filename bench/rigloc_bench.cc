@@ -43,6 +43,9 @@ struct Row {
   // Pose uncertainty (issue 22), per LOCALIZED frame with a valid covariance: whether the true
   // error is within the stated 68 % horizontal radius / heading bound, and the NEES.
   std::vector<CalibrationSample> calibration;
+  // The same against where the rig was when the features were taken (conditions with long
+  // exposures: their features are later than the frame's timestamp; groundtruth_at_exposure.txt).
+  std::vector<CalibrationSample> calibration_at_exposure;
 };
 
 double Median(const std::vector<double>& v) { return Percentile(v, 0.5); }
@@ -339,6 +342,12 @@ int Run(int argc, char** argv) {
       size_t n = traversal.frames.size();
       if (flags.GetInt("frames") > 0) n = std::min<size_t>(n, flags.GetInt("frames"));
       const std::vector<StampedPose> truth(ground_truth.begin(), ground_truth.begin() + n);
+      std::vector<StampedPose> truth_at_exposure;
+      if (std::filesystem::exists(query_dir + "/groundtruth_at_exposure.txt")) {
+        truth_at_exposure = ReadTumFile(query_dir + "/groundtruth_at_exposure.txt");
+        RIGLOC_CHECK_INPUT(truth_at_exposure.size() >= n, query_dir,
+                           "/groundtruth_at_exposure.txt: fewer poses than frames");
+      }
       if (flags.GetBool("rig-vs-cameras")) {
         RunRigVsCameras(name, condition, map, index, base, traversal, truth,
                         flags.GetDouble("calibration-error-m"),
@@ -377,8 +386,13 @@ int Run(int argc, char** argv) {
             row.localized_latency_ms.push_back(s.time_total_ms);
             estimates[m].push_back({traversal.frames[f].timestamp, result.world_from_rig()});
             if (result.uncertainty.valid)
+            {
               row.calibration.push_back(
                   SampleCalibration(result.uncertainty, result.world_from_rig(), truth[f].world_from_rig));
+              if (!truth_at_exposure.empty())
+                row.calibration_at_exposure.push_back(SampleCalibration(
+                    result.uncertainty, result.world_from_rig(), truth_at_exposure[f].world_from_rig));
+            }
           }
           row.rays_ms.push_back(s.time_rays_ms);
           row.words_ms.push_back(s.time_words_ms);
@@ -432,6 +446,19 @@ int Run(int argc, char** argv) {
                 r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
                 calibration.within_horizontal_pct, calibration.within_heading_pct,
                 calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median);
+  }
+  bool any_exposure = false;
+  for (const auto& r : rows) {
+    if (r.calibration_at_exposure.empty()) continue;
+    if (!any_exposure)
+      std::printf("the same against where the rig was when the features were taken (long exposures):\n");
+    any_exposure = true;
+    const CalibrationSummary calibration = SummarizeCalibration(r.calibration_at_exposure);
+    std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
+                "median %6.2f  at exposure\n",
+                r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
+                calibration.within_horizontal_pct, calibration.within_heading_pct,
+                calibration.nees_mean, calibration.nees_median);
   }
   // Ratios against the baselines measured in the same run (medians).
   std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets; of the medians "

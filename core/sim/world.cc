@@ -477,6 +477,7 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
   set.traversal.frames.resize(frame_steps.size());
   const AppearanceGains gains = MakeAppearanceGains(condition, Mix(options.seed, 7000 + condition_index));
   set.ground_truth.resize(frame_steps.size());
+  if (condition.exposure_delay_sigma_s > 0) set.ground_truth_at_exposure.resize(frame_steps.size());
   set.traversal.gps.resize(frame_steps.size());
   ParallelFor(frame_steps.size(), options.num_threads, [&](size_t begin, size_t end) {
     for (size_t i = begin; i < end; ++i) {
@@ -490,6 +491,7 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
         std::mt19937_64 exposure_rng(Mix(options.seed, 8000 + condition_index, i));
         exposure_delay = std::abs(condition.exposure_delay_sigma_s *
                                   std::normal_distribution<double>(0, 1)(exposure_rng));
+        set.ground_truth_at_exposure[i] = {t, pose_at(t + exposure_delay)};
       }
       for (size_t c = 0; c < world.rig.cameras.size(); ++c) {
         std::mt19937_64 frame_rng(Mix(options.seed, 100000 * (condition_index + 1) + i, c));
@@ -771,6 +773,8 @@ void WriteWorld(const SimWorld& world, const std::string& folder, bool text_mode
                    query.traversal.frames);
     WriteTumFile((query_folder / "groundtruth.txt").string(), query.ground_truth);
     WriteTumFile((query_folder / "groundtruth_vio.txt").string(), query.ground_truth_vio);
+    if (!query.ground_truth_at_exposure.empty())
+      WriteTumFile((query_folder / "groundtruth_at_exposure.txt").string(), query.ground_truth_at_exposure);
     WriteGpsPriors((query_folder / "gps.txt").string(), query.traversal.gps);
     WriteVioMotions((query_folder / "vio.txt").string(), query.traversal.vio);
   }

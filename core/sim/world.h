@@ -123,6 +123,9 @@ struct QuerySet {
   QueryTraversal traversal;
   std::vector<StampedPose> ground_truth;      // at frame timestamps
   std::vector<StampedPose> ground_truth_vio;  // at every VIO timestamp (camera rate)
+  // With long exposures: stamped with each frame's timestamp, the pose where its first camera's
+  // features were taken (the timestamp plus that frame's exposure delay); empty otherwise.
+  std::vector<StampedPose> ground_truth_at_exposure;
 };
 
 struct SimWorld {
