@@ -1,9 +1,12 @@
 #include "core/io/binary_io.h"
 
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
+#include <cstring>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
@@ -11,12 +14,30 @@
 namespace rigloc {
 
 std::string ReadFileBytes(const std::string& path) {
-  std::ifstream file(path, std::ios::binary);
-  RIGLOC_CHECK_INPUT(file.good(), path, ": cannot open (", std::strerror(errno), ")");
-  std::ostringstream buffer;
-  buffer << file.rdbuf();
-  RIGLOC_CHECK_INPUT(!file.bad(), path, ": read error");
-  return buffer.str();
+  // One read into a buffer of the file's size (a map of 80 MB: 0.65 s through an ostringstream,
+  // which grows and copies); pipes and other files of unknown size grow the buffer.
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  RIGLOC_CHECK_INPUT(fd >= 0, path, ": cannot open (", std::strerror(errno), ")");
+  struct stat status {};
+  std::string bytes;
+  if (::fstat(fd, &status) == 0 && S_ISREG(status.st_mode) && status.st_size > 0)
+    bytes.resize(static_cast<size_t>(status.st_size) + 1);  // + 1: the end is seen in one read more
+  size_t filled = 0;
+  while (true) {
+    if (filled == bytes.size()) bytes.resize(std::max<size_t>(1 << 16, 2 * bytes.size()));
+    const ssize_t n = ::read(fd, bytes.data() + filled, bytes.size() - filled);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) {
+      const int error = errno;
+      ::close(fd);
+      ThrowInputError(path, ": read error (", std::strerror(error), ")");
+    }
+    if (n == 0) break;
+    filled += static_cast<size_t>(n);
+  }
+  ::close(fd);
+  bytes.resize(filled);
+  return bytes;
 }
 
 void WriteFileAtomically(const std::string& path, const std::string& bytes) {
