@@ -516,10 +516,14 @@ int main(int argc, char** argv) {
 
     Timer timer;
     std::shared_ptr<const ServedMap> map = ServedMap::Load(flags.GetString("map"), options.localizer, 1);
-    spdlog::info("loaded map {} (id {}): {} points, {} words, {} entries, index built and warmed "
-                 "up ({:.0f} ms), in {:.0f} ms",
+    spdlog::info("loaded map {} (id {}): {} points, {} words, {} entries, index built ({}) and "
+                 "warmed up ({:.0f} ms), in {:.0f} ms",
                  flags.GetString("map"), map->id(), map->map().num_points(), map->map().num_words(),
-                 map->map().num_entries(), map->warmup_ms(), timer.ElapsedMs());
+                 map->map().num_entries(),
+                 map->localizer().index()->neighbors_from_map
+                     ? "co-visible neighbours stored in the map"
+                     : "co-visible neighbours searched: the map stores none for this count",
+                 map->warmup_ms(), timer.ElapsedMs());
     if (signals.stop_requested()) {
       spdlog::info("stopped during the map load; exiting without serving");
       return 0;

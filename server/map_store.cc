@@ -9,6 +9,7 @@
 
 #include "core/io/binary_io.h"
 #include "core/map/map_file.h"
+#include "core/map/map_index.h"
 #include "server/credentials.h"  // Sha256Hex
 #include "core/util/error.h"
 #include "core/util/timer.h"
@@ -33,15 +34,24 @@ std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& path,
   // Read once (a pipe works too), hashed and parsed from the same bytes.
   std::string bytes = ReadFileBytes(path);
   const std::string id = Sha256Hex(bytes).substr(0, 16);
-  auto map = std::make_shared<const Map>(DeserializeMap(bytes, path));
+  Map map = DeserializeMap(bytes, path);
   std::string().swap(bytes);
-  return std::make_shared<const ServedMap>(std::move(map), options, path, id, stamp, generation);
+  // The index first, from the neighbour lists the file stores (if it stores them for this
+  // count); then the map drops them: the index holds the same lists (issue 18, fast start).
+  auto index = std::make_shared<const MapIndex>(BuildMapIndex(map, options.num_neighbors, 2));
+  StoreNeighbors(MapIndex(), &map);
+  map.stored_neighbor_offsets.shrink_to_fit();
+  map.stored_neighbors.shrink_to_fit();
+  map.stored_neighbor_ranks.shrink_to_fit();
+  return std::make_shared<const ServedMap>(std::make_shared<const Map>(std::move(map)), options, path,
+                                           id, stamp, generation, std::move(index));
 }
 
 ServedMap::ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& options,
-                     std::string path, std::string id, FileStamp stamp, uint64_t generation)
+                     std::string path, std::string id, FileStamp stamp, uint64_t generation,
+                     std::shared_ptr<const MapIndex> index)
     : map_(std::move(map)),
-      localizer_(*map_, options),
+      localizer_(*map_, options, std::move(index)),
       geodetic_origin_(MapGeodeticOrigin(*map_)),
       frame_(geodetic_origin_ ? FormatGeodeticOrigin(*geodetic_origin_) : "none"),
       id_(std::move(id)),

@@ -40,8 +40,11 @@ class ServedMap {
                                                const LocalizerOptions& options,
                                                uint64_t generation);
   // A map already in memory (tests, benches); `id` names it.
+  // `index`: the map's index built beforehand (Load: from the neighbour lists the file stores,
+  // which the map then drops); null: built here.
   ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& options, std::string path,
-            std::string id, FileStamp stamp, uint64_t generation);
+            std::string id, FileStamp stamp, uint64_t generation,
+            std::shared_ptr<const MapIndex> index = nullptr);
 
   const Map& map() const { return *map_; }
   const Localizer& localizer() const { return localizer_; }

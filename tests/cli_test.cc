@@ -77,6 +77,8 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
              2, "mode 'fast' is unknown"});
   ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --assignment lsh", 2,
              "flag --assignment: 'lsh'"});
+  ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --stored-neighbors -5", 2,
+             "flag --stored-neighbors: -5 is out of range"});
   ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --rig-layout octopus", 2, "rig_layout = octopus"});
   {
     // A path the file system refuses (a file where a folder must go): one line, exit 2.

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <functional>
 
 #include "core/io/binary_io.h"
 #include "core/map/map_builder.h"
@@ -45,7 +46,9 @@ TEST(MapBuilderTest, BuildsConsistentMapFromSyntheticReconstruction) {
 // The grid search is an accelerator: it must give exactly the enumeration's neighbour lists,
 // for a neighbour count most points reach inside their cells and for one few do (fallbacks).
 TEST(MapIndexTest, GridNeighboursEqualEnumeratedOnes) {
-  const Map& map = test::GetSmallWorld().map;
+  // A copy without the lists the map stores: searched.
+  Map map = DeserializeMap(SerializeMap(test::GetSmallWorld().map), "copy");
+  StoreNeighbors(MapIndex(), &map);
   for (int num_neighbors : {20, 200}) {
     const MapIndex grid = BuildMapIndex(map, num_neighbors, 2, NeighborSearch::kGrid);
     const MapIndex enumerated = BuildMapIndex(map, num_neighbors, 2, NeighborSearch::kEnumerate);
@@ -60,6 +63,63 @@ TEST(MapIndexTest, GridNeighboursEqualEnumeratedOnes) {
       for (uint32_t i = grid.neighbor_offsets[p]; i < grid.neighbor_offsets[p + 1]; ++i)
         EXPECT_TRUE(Covisible(map, static_cast<uint32_t>(p), grid.neighbors[i]));
   }
+}
+
+// A map stores its co-visible neighbour lists (issue 18, fast start): the index from them is the
+// searched one, through the file too; another neighbour count is searched; lists that are not the
+// map's (unsorted, out of range, too long, for other points) are refused naming the section.
+TEST(MapIndexTest, StoredNeighboursGiveTheSearchedIndex) {
+  const auto& small = test::GetSmallWorld();
+  const Map& map = small.map;
+  ASSERT_EQ(map.stored_num_neighbors, 200);  // BuildMap stores them by default
+  Map bare = DeserializeMap(SerializeMap(map), "copy");
+  StoreNeighbors(MapIndex(), &bare);
+  EXPECT_EQ(bare.stored_num_neighbors, 0);
+  EXPECT_TRUE(bare.stored_neighbors.empty());
+  const MapIndex searched = BuildMapIndex(bare, 200, 2);
+  const MapIndex stored = BuildMapIndex(map, 200, 2);
+  EXPECT_FALSE(searched.neighbors_from_map);
+  EXPECT_TRUE(stored.neighbors_from_map);
+  EXPECT_EQ(stored.neighbor_offsets, searched.neighbor_offsets);
+  EXPECT_EQ(stored.neighbors, searched.neighbors);
+  EXPECT_EQ(stored.point_entries, searched.point_entries);
+  EXPECT_FALSE(BuildMapIndex(map, 20, 2).neighbors_from_map);
+  EXPECT_EQ(map.stored_neighbor_ranks.size(), map.stored_neighbors.size());
+  // Without the ranks (more than 256 per point), the lists are sorted at load: the same index.
+  Map unranked = DeserializeMap(SerializeMap(map), "copy");
+  unranked.stored_neighbor_ranks.clear();
+  const MapIndex sorted = BuildMapIndex(DeserializeMap(SerializeMap(unranked), "unranked"), 200, 2);
+  EXPECT_TRUE(sorted.neighbors_from_map);
+  EXPECT_EQ(sorted.neighbors, searched.neighbors);
+  const Map read = ReadMapFile(small.map_path);
+  EXPECT_EQ(read.stored_num_neighbors, 200);
+  EXPECT_EQ(read.stored_neighbor_offsets, map.stored_neighbor_offsets);
+  EXPECT_EQ(read.stored_neighbors, map.stored_neighbors);
+  EXPECT_EQ(BuildMapIndex(read, 200, 2).neighbors, searched.neighbors);
+  // A map without the section reads as before.
+  EXPECT_EQ(DeserializeMap(SerializeMap(bare), "bare").stored_num_neighbors, 0);
+
+  auto refused = [&](const std::function<void(Map*)>& spoil, const std::string& expected) {
+    Map spoilt = DeserializeMap(SerializeMap(map), "copy");
+    spoil(&spoilt);
+    ExpectInputError([&] { DeserializeMap(SerializeMap(spoilt), "spoilt.rlm"); }, {expected});
+  };
+  const uint32_t n = static_cast<uint32_t>(map.num_points());
+  refused([&](Map* m) { m->stored_neighbors[0] = n; }, "section NBRS: point 0 names neighbour");
+  Map unsorted = DeserializeMap(SerializeMap(map), "copy");
+  std::swap(unsorted.stored_neighbors[0], unsorted.stored_neighbors[1]);
+  ExpectInputError([&] { unsorted.CheckConsistency("unsorted.rlm"); },
+                   {"unsorted.rlm: stored neighbours of point 0 are not ascending"});
+  refused([&](Map* m) { m->stored_num_neighbors = 3; }, "point 0 has");
+  refused([&](Map* m) { m->stored_num_neighbors = 0x7FFFFFFF; }, "neighbours per point is out of range");
+  refused([&](Map* m) { m->stored_neighbor_ranks[1] = m->stored_neighbor_ranks[0]; },
+          "stored neighbour ranks of point 0 are not a permutation");
+  refused([&](Map* m) { m->stored_num_neighbors = 300; }, "ranks need at most 256");
+  // Lists for other points than the map's: refused by the consistency check.
+  Map short_lists = DeserializeMap(SerializeMap(map), "copy");
+  short_lists.stored_neighbor_offsets.resize(n);
+  ExpectInputError([&] { short_lists.CheckConsistency("short.rlm"); },
+                   {"short.rlm: stored neighbours: " + std::to_string(n) + " offsets for " + std::to_string(n) + " points"});
 }
 
 TEST(MapFileTest, RoundTripPreservesEverything) {

@@ -53,6 +53,41 @@ void Map::CheckConsistency(const std::string& what) const {
                      entry_points.size(), " entries");
   for (uint32_t point : entry_points)
     RIGLOC_CHECK_INPUT(point < n, what, ": inverted file names point ", point, " of ", n);
+  if (stored_num_neighbors > 0 || !stored_neighbor_offsets.empty() || !stored_neighbors.empty()) {
+    RIGLOC_CHECK_INPUT(stored_num_neighbors > 0 && stored_neighbor_offsets.size() == n + 1, what,
+                       ": stored neighbours: ", stored_neighbor_offsets.size(), " offsets for ", n,
+                       " points, ", stored_num_neighbors, " per point");
+    RIGLOC_CHECK_INPUT(stored_neighbor_offsets.front() == 0 &&
+                           stored_neighbor_offsets.back() == stored_neighbors.size() &&
+                           std::is_sorted(stored_neighbor_offsets.begin(), stored_neighbor_offsets.end()),
+                       what, ": stored neighbour offsets are not monotonic");
+    RIGLOC_CHECK_INPUT(stored_neighbor_ranks.empty() ||
+                           (stored_neighbor_ranks.size() == stored_neighbors.size() && stored_num_neighbors <= 256),
+                       what, ": ", stored_neighbor_ranks.size(), " stored neighbour ranks for ",
+                       stored_neighbors.size(), " neighbours (ranks need at most 256 per point)");
+    for (size_t p = 0; p < n; ++p) {
+      const uint32_t begin = stored_neighbor_offsets[p], end = stored_neighbor_offsets[p + 1];
+      RIGLOC_CHECK_INPUT(end - begin <= static_cast<uint32_t>(stored_num_neighbors), what,
+                         ": point ", p, " has ", end - begin, " stored neighbours, more than ",
+                         stored_num_neighbors);
+      for (uint32_t k = begin; k < end; ++k) {
+        RIGLOC_CHECK_INPUT(stored_neighbors[k] < n && stored_neighbors[k] != p &&
+                               (k == begin || stored_neighbors[k - 1] < stored_neighbors[k]),
+                           what, ": stored neighbours of point ", p,
+                           " are not ascending distinct other points of the map");
+      }
+      if (!stored_neighbor_ranks.empty()) {
+        // A permutation of 0 .. count - 1.
+        uint64_t seen[4] = {0, 0, 0, 0};
+        for (uint32_t k = begin; k < end; ++k) {
+          const uint8_t rank = stored_neighbor_ranks[k];
+          RIGLOC_CHECK_INPUT(rank < end - begin && !(seen[rank / 64] >> (rank % 64) & 1), what,
+                             ": stored neighbour ranks of point ", p, " are not a permutation");
+          seen[rank / 64] |= uint64_t{1} << (rank % 64);
+        }
+      }
+    }
+  }
   try {
     MapGeodeticOrigin(*this);
   } catch (const InputError& error) {
@@ -107,6 +142,9 @@ MapStats ComputeMapStats(const Map& map) {
   stats.bytes["points"] = map.points_in_world.size() * sizeof(Eigen::Vector3d) +
                           map.point_ids.size() * sizeof(uint64_t);
   stats.bytes["covisibility"] = (map.point_image_offsets.size() + map.point_images.size()) * 4;
+  if (map.stored_num_neighbors > 0)
+    stats.bytes["stored_neighbors"] = (map.stored_neighbor_offsets.size() + map.stored_neighbors.size()) * 4 +
+                                      map.stored_neighbor_ranks.size();
   size_t image_bytes = 0;
   for (const auto& image : map.images) image_bytes += sizeof(MapImage) + image.name.size();
   stats.bytes["images"] = image_bytes;

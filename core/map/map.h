@@ -41,6 +41,16 @@ struct Map {
   std::vector<uint32_t> entry_points;  // point index per entry
   std::vector<uint8_t> entry_codes;    // pq.code_size() bytes per entry
   std::map<std::string, std::string> metadata;
+  // Optional (file section NBRS; issue 18, fast start): BuildMapIndex's co-visible neighbour
+  // lists for stored_num_neighbors, each list in ascending point order (the index restores the
+  // nearest-first order from the points), so that a load need not search them again. Empty
+  // (0, no offsets) when not stored.
+  int stored_num_neighbors = 0;
+  std::vector<uint32_t> stored_neighbor_offsets;  // CSR over points
+  std::vector<uint32_t> stored_neighbors;
+  // Parallel to stored_neighbors (stored_num_neighbors <= 256 only): each neighbour's place in
+  // its list's nearest-first order, so that a load needs no sort. Empty: sorted at load.
+  std::vector<uint8_t> stored_neighbor_ranks;
 
   size_t num_points() const { return points_in_world.size(); }
   size_t num_words() const { return vocabulary.num_words(); }

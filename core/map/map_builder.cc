@@ -12,6 +12,8 @@
 #include <unordered_map>
 
 #include "core/io/colmap_database.h"
+#include "core/map/map_index.h"
+#include "core/util/timer.h"
 #include "core/io/colmap_model.h"
 #include "core/util/error.h"
 #include "core/util/parallel.h"
@@ -44,6 +46,7 @@ bool MapBuilderOptions::IsValid(std::string* error) const {
   if (coarse_candidates < 1) return fail("coarse_candidates", coarse_candidates, ">= 1");
   if (flann_branching < 2) return fail("flann_branching", flann_branching, ">= 2");
   if (num_threads < 1) return fail("num_threads", num_threads, ">= 1");
+  if (stored_neighbors < 0) return fail("stored_neighbors", stored_neighbors, ">= 0");
   if (max_training_descriptors < static_cast<size_t>(std::max(num_words, 16)))
     return fail("max_training_descriptors", static_cast<long long>(max_training_descriptors),
                 ">= num_words");
@@ -308,6 +311,13 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
 
   BuildInvertedFile(entries, residuals, options.num_threads, &map);
   RecordBuild(model_folder, database_path, num_words, options, &map);
+  if (options.stored_neighbors > 0) {
+    // Stage 8: the co-visible neighbours, stored so that loading the map does not search them.
+    const Timer timer;
+    StoreNeighbors(BuildMapIndex(map, options.stored_neighbors, options.num_threads), &map);
+    spdlog::info("stored {} co-visible neighbours per point ({} in all) in {:.1f} s",
+                 options.stored_neighbors, map.stored_neighbors.size(), timer.ElapsedMs() / 1000);
+  }
   map.CheckConsistency("built map");
   return map;
 }

@@ -41,6 +41,9 @@ struct MapBuilderOptions {
   int num_threads = 2;
   // Geodetic origin of the model's frame (ENU there), stored in the map for WGS84 priors.
   std::optional<Geodetic> geodetic_origin;
+  // Co-visible neighbours per point stored in the map (Map::stored_neighbors; the localizer's
+  // default num_neighbors), so that a server loading it does not search them; 0: not stored.
+  int stored_neighbors = 200;
 
   bool IsValid(std::string* error) const;
 };

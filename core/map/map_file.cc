@@ -21,6 +21,16 @@ constexpr const char* kCovi = "COVI";  // point -> images CSR
 constexpr const char* kWord = "WORD";  // vocabulary centroids and FLANN parameters
 constexpr const char* kPqcb = "PQCB";  // PQ codebooks
 constexpr const char* kInvf = "INVF";  // inverted file
+constexpr const char* kNbrs = "NBRS";  // optional: stored co-visible neighbour lists
+
+// LEB128 varints for the neighbour lists (ascending ids: small gaps, mostly 1-2 bytes).
+void PutVarint(ByteWriter& w, uint64_t value) {
+  while (value >= 0x80) {
+    w.Put<uint8_t>(static_cast<uint8_t>(value | 0x80));
+    value >>= 7;
+  }
+  w.Put<uint8_t>(static_cast<uint8_t>(value));
+}
 
 struct Section {
   std::string tag;
@@ -90,6 +100,25 @@ std::string SerializeMap(const Map& map) {
     w.PutVector(map.entry_points);
     w.PutVector(map.entry_codes);
     sections.push_back({kInvf, w.data()});
+  }
+  if (map.stored_num_neighbors > 0) {
+    // int32 per-point count, uint64 points, uint64 neighbours in all, uint8 ranks present;
+    // then per point: varint count, varint first id, varint gaps minus one, and (ranks present)
+    // a rank byte per neighbour.
+    ByteWriter w;
+    const bool ranks = !map.stored_neighbor_ranks.empty();
+    w.Put<int32_t>(map.stored_num_neighbors);
+    w.Put<uint64_t>(map.num_points());
+    w.Put<uint64_t>(map.stored_neighbors.size());
+    w.Put<uint8_t>(ranks ? 1 : 0);
+    for (size_t p = 0; p < map.num_points(); ++p) {
+      const uint32_t begin = map.stored_neighbor_offsets[p], end = map.stored_neighbor_offsets[p + 1];
+      PutVarint(w, end - begin);
+      for (uint32_t k = begin; k < end; ++k)
+        PutVarint(w, k == begin ? map.stored_neighbors[k] : map.stored_neighbors[k] - map.stored_neighbors[k - 1] - 1);
+      if (ranks) w.PutBytes(map.stored_neighbor_ranks.data() + begin, end - begin);
+    }
+    sections.push_back({kNbrs, w.data()});
   }
 
   ByteWriter out;
@@ -257,6 +286,66 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
     map.word_offsets = r.GetVector<uint32_t>();
     map.entry_points = r.GetVector<uint32_t>();
     map.entry_codes = r.GetVector<uint8_t>();
+  }
+  if (const auto it = sections.find(kNbrs); it != sections.end()) {
+    ByteReader r(it->second.data, it->second.size, what + " section " + kNbrs);
+    const auto per_point = r.Get<int32_t>();
+    const auto points = r.Get<uint64_t>();
+    const auto total = r.Get<uint64_t>();
+    const auto ranks = r.Get<uint8_t>();
+    RIGLOC_CHECK_INPUT(per_point > 0 && per_point <= 100000, r.what(), ": ", per_point,
+                       " neighbours per point is out of range (1 to 100000)");
+    RIGLOC_CHECK_INPUT(points == map.num_points(), r.what(), ": lists for ", points,
+                       " points, the map has ", map.num_points());
+    // Each neighbour takes at least a byte (and a rank byte): a bound before the reservation.
+    RIGLOC_CHECK_INPUT(total <= r.remaining() / (ranks ? 2 : 1), r.what(), ": ", total,
+                       " neighbours do not fit in the section");
+    RIGLOC_CHECK_INPUT(ranks <= 1 && (!ranks || per_point <= 256), r.what(),
+                       ": rank bytes flag ", int{ranks}, " for ", per_point,
+                       " neighbours per point (ranks need at most 256)");
+    map.stored_num_neighbors = per_point;
+    map.stored_neighbor_offsets.assign(1, 0);
+    map.stored_neighbor_offsets.reserve(points + 1);
+    map.stored_neighbors.reserve(total);
+    if (ranks) map.stored_neighbor_ranks.reserve(total);
+    // The lists straight from the bytes (30 M neighbours for 150k points: a ByteReader call per
+    // byte took 0.4 s).
+    const auto* at = reinterpret_cast<const uint8_t*>(it->second.data) + r.offset();
+    const auto* const end = reinterpret_cast<const uint8_t*>(it->second.data) + it->second.size;
+    auto varint = [&](uint64_t p) {
+      uint64_t value = 0;
+      for (int shift = 0; shift < 64; shift += 7) {
+        RIGLOC_CHECK_INPUT(at < end, r.what(), ": the list of point ", p, " runs past the end (truncated)");
+        const uint8_t byte = *at++;
+        value |= static_cast<uint64_t>(byte & 0x7F) << shift;
+        if (!(byte & 0x80)) return value;
+      }
+      ThrowInputError(r.what(), ": a varint of point ", p, "'s list runs past 64 bits (corrupted)");
+    };
+    for (uint64_t p = 0; p < points; ++p) {
+      const uint64_t count = varint(p);
+      RIGLOC_CHECK_INPUT(count <= static_cast<uint64_t>(per_point) &&
+                             map.stored_neighbors.size() + count <= total,
+                         r.what(), ": point ", p, " has ", count, " neighbours (at most ", per_point,
+                         ", ", total, " in all)");
+      uint64_t id = 0;
+      for (uint64_t k = 0; k < count; ++k) {
+        const uint64_t step = varint(p);
+        id = k == 0 ? step : id + step + 1;
+        RIGLOC_CHECK_INPUT(id < points, r.what(), ": point ", p, " names neighbour ", id, " of ", points);
+        map.stored_neighbors.push_back(static_cast<uint32_t>(id));
+      }
+      if (ranks) {
+        RIGLOC_CHECK_INPUT(static_cast<uint64_t>(end - at) >= count, r.what(), ": the ranks of point ", p,
+                           " run past the end (truncated)");
+        map.stored_neighbor_ranks.insert(map.stored_neighbor_ranks.end(), at, at + count);
+        at += count;
+      }
+      map.stored_neighbor_offsets.push_back(static_cast<uint32_t>(map.stored_neighbors.size()));
+    }
+    RIGLOC_CHECK_INPUT(at == end && map.stored_neighbors.size() == total, r.what(), ": ",
+                       map.stored_neighbors.size(), " neighbours of the ", total, " stated, ",
+                       end - at, " bytes after the last list");
   }
   map.CheckConsistency(what);
   return map;

@@ -194,7 +194,36 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, Neigh
   IndexEntries(map, &index);
   const size_t num_points = map.num_points();
   std::vector<std::vector<uint32_t>> neighbors(num_points);
-  if (num_neighbors > 0) {
+  if (num_neighbors > 0 && map.stored_num_neighbors == num_neighbors &&
+      map.stored_neighbor_offsets.size() == num_points + 1) {
+    // The stored lists, nearest first by (squared distance, id) as the search orders them.
+    index.neighbors_from_map = true;
+    if (!map.stored_neighbor_ranks.empty()) {
+      // Each neighbour to its place: the index's CSR directly.
+      index.neighbor_offsets = map.stored_neighbor_offsets;
+      index.neighbors.resize(map.stored_neighbors.size());
+      ParallelFor(num_points, num_threads, [&](size_t begin, size_t end) {
+        for (size_t p = begin; p < end; ++p) {
+          const uint32_t first = map.stored_neighbor_offsets[p], last = map.stored_neighbor_offsets[p + 1];
+          for (uint32_t k = first; k < last; ++k)
+            index.neighbors[first + map.stored_neighbor_ranks[k]] = map.stored_neighbors[k];
+        }
+      });
+      return index;
+    }
+    ParallelFor(num_points, num_threads, [&](size_t begin, size_t end) {
+      std::vector<Candidate> candidates;
+      for (size_t p = begin; p < end; ++p) {
+        candidates.clear();
+        for (uint32_t k = map.stored_neighbor_offsets[p]; k < map.stored_neighbor_offsets[p + 1]; ++k)
+          candidates.emplace_back(SquaredDistance(map, static_cast<uint32_t>(p), map.stored_neighbors[k]),
+                                  map.stored_neighbors[k]);
+        std::sort(candidates.begin(), candidates.end());
+        neighbors[p].reserve(candidates.size());
+        for (const Candidate& c : candidates) neighbors[p].push_back(c.second);
+      }
+    });
+  } else if (num_neighbors > 0) {
     // Nearest co-visible neighbours per point, by (squared distance, id): from the grid where
     // the point's cells hold enough, else by enumerating all its co-visible points.
     const size_t wanted = static_cast<size_t>(num_neighbors);
@@ -219,6 +248,30 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, Neigh
   index.neighbors.reserve(index.neighbor_offsets.back());
   for (const auto& list : neighbors) index.neighbors.insert(index.neighbors.end(), list.begin(), list.end());
   return index;
+}
+
+void StoreNeighbors(const MapIndex& index, Map* map) {
+  map->stored_num_neighbors = 0;
+  map->stored_neighbor_offsets.clear();
+  map->stored_neighbors.clear();
+  map->stored_neighbor_ranks.clear();
+  if (index.num_neighbors <= 0) return;
+  map->stored_num_neighbors = index.num_neighbors;
+  map->stored_neighbor_offsets = index.neighbor_offsets;
+  map->stored_neighbors.resize(index.neighbors.size());
+  const bool ranked = index.num_neighbors <= 256;
+  if (ranked) map->stored_neighbor_ranks.resize(index.neighbors.size());
+  std::vector<std::pair<uint32_t, uint32_t>> by_id;  // (id, place nearest first)
+  for (size_t p = 0; p + 1 < index.neighbor_offsets.size(); ++p) {
+    const uint32_t first = index.neighbor_offsets[p], last = index.neighbor_offsets[p + 1];
+    by_id.clear();
+    for (uint32_t k = first; k < last; ++k) by_id.emplace_back(index.neighbors[k], k - first);
+    std::sort(by_id.begin(), by_id.end());
+    for (uint32_t k = first; k < last; ++k) {
+      map->stored_neighbors[k] = by_id[k - first].first;
+      if (ranked) map->stored_neighbor_ranks[k] = static_cast<uint8_t>(by_id[k - first].second);
+    }
+  }
 }
 
 }  // namespace rigloc

@@ -18,6 +18,7 @@ struct MapIndex {
   std::vector<uint32_t> neighbor_offsets;     // CSR over points
   std::vector<uint32_t> neighbors;            // nearest co-visible points, nearest first
   int num_neighbors = 0;
+  bool neighbors_from_map = false;  // the map's stored lists (Map::stored_neighbors) were used
 
   size_t MemoryBytes() const;
 };
@@ -30,8 +31,13 @@ struct MapIndex {
 //    point is enumerated.
 enum class NeighborSearch { kGrid, kEnumerate };
 
+// When the map stores lists for num_neighbors (Map::stored_num_neighbors), they are used (in
+// nearest-first order again) instead of a search: the same index.
 MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads,
                        NeighborSearch search = NeighborSearch::kGrid);
+
+// The index's neighbour lists into the map (Map::stored_neighbors), for WriteMapFile.
+void StoreNeighbors(const MapIndex& index, Map* map);
 
 // Whether two points were seen together in a mapping image (sorted image lists).
 bool Covisible(const Map& map, uint32_t point_a, uint32_t point_b);

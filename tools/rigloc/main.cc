@@ -109,6 +109,9 @@ void AddBuilderFlags(Flags* flags) {
   flags->AddInt("flann-checks", defaults.flann_checks, "flann: leaves checked per word assignment");
   flags->AddInt("seed", static_cast<long long>(defaults.seed), "random seed");
   flags->AddInt("threads", defaults.num_threads, "worker threads");
+  flags->AddInt("stored-neighbors", defaults.stored_neighbors,
+                "co-visible neighbours per point stored in the map so that loading it does not "
+                "search them (the localizer uses 200; 0: not stored)");
   flags->AddString("geo-origin", "",
                    "LAT,LON,ALT (degrees, metres): geodetic origin of the model frame (ENU), or a "
                    "file holding 'LAT LON ALT' (rigloc sim writes map/geo_origin.txt)");
@@ -145,6 +148,10 @@ MapBuilderOptions BuilderOptionsFromFlags(const Flags& flags) {
                                                    : WordAssignment::kTwoLevelInt16;
   options.seed = static_cast<uint64_t>(flags.GetInt("seed"));
   options.num_threads = static_cast<int>(flags.GetInt("threads"));
+  RIGLOC_CHECK_INPUT(flags.GetInt("stored-neighbors") >= 0 && flags.GetInt("stored-neighbors") <= 100000,
+                     "flag --stored-neighbors: ", flags.GetInt("stored-neighbors"),
+                     " is out of range (0 to 100000)");
+  options.stored_neighbors = static_cast<int>(flags.GetInt("stored-neighbors"));
   return options;
 }
 
