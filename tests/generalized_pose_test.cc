@@ -351,6 +351,19 @@ TEST(PoseUncertaintyTest, TruncatedResidualVarianceUndoesTheInlierThreshold) {
     EXPECT_NEAR(TruncatedResidualVariance(sum / kept, threshold), 1.0, 0.03) << threshold;
   }
   EXPECT_DOUBLE_EQ(TruncatedResidualVariance(3.0, 0), 1.5);
+  // The Cauchy M-estimate's variance against least squares': about 1 for residuals far inside
+  // its scale; above 1 for Gaussian noise at half the scale; below 1 with a heavy tail.
+  std::vector<double> small, gaussian, tailed;
+  for (int i = 0; i < 20000; ++i) {
+    const double x = n(rng), y = n(rng);
+    small.push_back(0.01 * (x * x + y * y));
+    gaussian.push_back(x * x + y * y);
+    tailed.push_back((i % 10 == 0 ? 25.0 : 1.0) * (x * x + y * y));
+  }
+  EXPECT_NEAR(CauchyVarianceFactor(small, 10.0), 1.0, 0.01);
+  EXPECT_GT(CauchyVarianceFactor(gaussian, 2.0), 1.05);
+  EXPECT_LT(CauchyVarianceFactor(tailed, 2.0), 1.0);
+  EXPECT_DOUBLE_EQ(CauchyVarianceFactor({}, 2.0), 1.0);
   // Uniform in the disc of radius 1: mean squared norm 1/2, no Gaussian to see.
   EXPECT_DOUBLE_EQ(TruncatedResidualVariance(0.5, 1.0), 4 * 0.25);
 }

@@ -76,6 +76,23 @@ std::vector<int> ClusterByImageRegion(const std::vector<RigCorrespondence>& corr
   return cluster;
 }
 
+double CauchyVarianceFactor(const std::vector<double>& squared_norms, double scale) {
+  // Huber's sandwich for psi(r) = w(s) r, w = 1 / (1 + s / a^2), s = |r|^2, 2-D residuals:
+  // per component E[psi^2] = E[w^2 s] / 2 and E[dpsi/dr] = E[w + s dw/ds] = E[w^2]; against
+  // least squares' E[s] / 2.
+  const double a2 = scale * scale;
+  double w2s = 0, s = 0, w2 = 0;
+  for (const double value : squared_norms) {
+    const double w = 1 / (1 + value / a2);
+    w2s += w * w * value;
+    s += value;
+    w2 += w * w;
+  }
+  if (!(s > 0) || !(w2 > 0) || !(a2 > 0)) return 1;
+  const double mean_w2 = w2 / static_cast<double>(squared_norms.size());
+  return (w2s / s) / (mean_w2 * mean_w2);
+}
+
 double TruncatedResidualVariance(double mean_squared_norm, double threshold) {
   const double plain = mean_squared_norm / 2;
   if (!(threshold > 0) || !(mean_squared_norm > 0)) return plain;
@@ -112,6 +129,7 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   size_t n = 0;
   std::vector<size_t> used;  // the inliers with a residual, and their J^T r
   std::vector<Eigen::Matrix<double, 6, 1>> scores;
+  std::vector<double> squared_norms;
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     const RigCorrespondence& c = correspondences[i];
@@ -122,6 +140,7 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
       continue;
     H += J.transpose() * J;
     squared += r.squaredNorm();
+    squared_norms.push_back(r.squaredNorm());
     used.push_back(i);
     scores.push_back(J.transpose() * r);
     ++n;
@@ -129,8 +148,10 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   if (n < 4) return out;
   // Two error components per ray (the residual lies in the tangent plane), 6 parameters; the
   // inliers are those within the threshold, a truncated sample whose spread understates the
-  // errors' (by 1.46x in variance at a threshold of 2 sigma).
-  const double untruncated = squared / (2.0 * n - 6);
+  // errors' (by 1.46x in variance at a threshold of 2 sigma); and the pose is the Cauchy
+  // M-estimate of RefineRigPose (its scale the threshold), not the least-squares one.
+  const double untruncated = (inlier_threshold > 0 ? CauchyVarianceFactor(squared_norms, inlier_threshold) : 1) *
+                             squared / (2.0 * n - 6);
   const double variance = std::max(
       inlier_threshold > 0 ? untruncated / (squared / (2.0 * n)) *
                                  TruncatedResidualVariance(squared / n, inlier_threshold)

@@ -63,6 +63,12 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
 // capped at 4x the untruncated estimate mean_squared_norm / 2.
 double TruncatedResidualVariance(double mean_squared_norm, double threshold);
 
+// The variance of the Cauchy M-estimate (loss scale `scale`, as RefineRigPose) over that of
+// least squares on the same 2-D residuals (their squared norms): above 1 where the loss
+// down-weights residuals the noise explains, below 1 where it down-weights a heavy tail that
+// would have inflated the least-squares estimate. 1 without residuals.
+double CauchyVarianceFactor(const std::vector<double>& squared_norms, double scale);
+
 // The inliers (mask set) of each camera in kClusterCellsPerAxis^2 cells of equal count: columns
 // by the ray's horizontal angle, then rows by its vertical angle within each column. Cluster
 // ids 0..G-1, -1 for the masked-out correspondences.
