@@ -294,6 +294,16 @@ namespace {
 
 // rigloc eval measures position in 3D unless asked for the ground plane, and says which: an
 // estimate 3 m above the truth and 0.1 m beside it is 3.002 m off in 3D, 0.1 m on the ground.
+// rigloc map info reports the bytes per map point (issue 18): each file section, and the index a
+// server builds from the stored neighbour lists.
+TEST(CliTest, MapInfoReportsBytesPerPoint) {
+  const auto& small = test::GetSmallWorld();
+  ExpectCli({"tools/rigloc/rigloc map info --map " + small.map_path, 0, "file          NBRS "});
+  ExpectCli({"tools/rigloc/rigloc map info --map " + small.map_path, 0, " per point)"});
+  ExpectCli({"tools/rigloc/rigloc map info --map " + small.map_path, 0,
+             "co-visible neighbours from the file)"});
+}
+
 TEST(CliTest, EvalSaysHowItMeasuresPosition) {
   const std::string dir = test::MakeTempDir("cli-eval");
   std::ofstream(dir + "/gt.txt") << "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n";

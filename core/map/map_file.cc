@@ -1,5 +1,6 @@
 #include "core/map/map_file.h"
 
+#include <algorithm>
 #include <cstring>
 
 #include "core/io/binary_io.h"
@@ -235,6 +236,17 @@ ProductQuantizer ReadQuantizer(ByteReader& r) {
 }
 
 }  // namespace
+
+std::vector<std::pair<std::string, uint64_t>> MapFileSections(const std::string& bytes, const std::string& what) {
+  uint32_t version = 0;
+  const std::map<std::string, SectionBytes> sections = ReadSectionTable(bytes, what, &version);
+  std::vector<std::pair<std::string, uint64_t>> out;
+  for (const auto& [tag, section] : sections) out.push_back({tag, section.size});
+  std::sort(out.begin(), out.end(), [&](const auto& a, const auto& b) {
+    return sections.at(a.first).data < sections.at(b.first).data;
+  });
+  return out;
+}
 
 Map DeserializeMap(const std::string& bytes, const std::string& what) {
   uint32_t version = 0;

@@ -4,7 +4,10 @@
 // and name the file and section in their errors.
 #pragma once
 
+#include <cstdint>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "core/map/map.h"
 
@@ -14,6 +17,10 @@ namespace rigloc {
 constexpr uint32_t kMapFileVersion = 2;
 
 std::string SerializeMap(const Map& map);
+
+// The sections of a map file's bytes, in file order: (tag, size in bytes). Throws InputError as
+// DeserializeMap does for a bad header or section table.
+std::vector<std::pair<std::string, uint64_t>> MapFileSections(const std::string& bytes, const std::string& what);
 Map DeserializeMap(const std::string& bytes, const std::string& what);
 
 void WriteMapFile(const std::string& path, const Map& map);

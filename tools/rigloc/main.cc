@@ -22,6 +22,8 @@
 #include "core/eval/trajectory.h"
 #include "core/mapping/colmap_cli.h"
 #include "core/localizer/localizer.h"
+#include "core/io/binary_io.h"
+#include "core/map/map_index.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
 #include "core/sim/world.h"
@@ -359,9 +361,22 @@ int MapInfo(const std::vector<std::string>& args) {
     std::cout << flags.Help();
     return 0;
   }
-  const Map map = ReadMapFile(flags.GetString("map"));
-  std::printf("map %s (format v%u)\n%s", flags.GetString("map").c_str(), kMapFileVersion,
+  const std::string path = flags.GetString("map");
+  const std::string bytes = ReadFileBytes(path);
+  const Map map = DeserializeMap(bytes, path);
+  std::printf("map %s (format v%u)\n%s", path.c_str(), kMapFileVersion,
               FormatMapStats(ComputeMapStats(map), map).c_str());
+  // Bytes per map point (issue 18): in the file per section, and what a server holds after the
+  // load (the map without the stored lists, plus the index built from them).
+  const double points = std::max<size_t>(1, map.num_points());
+  for (const auto& [tag, size] : MapFileSections(bytes, path))
+    std::printf("file          %s %llu bytes (%.1f per point)\n", tag.c_str(),
+                static_cast<unsigned long long>(size), size / points);
+  std::printf("file          total %zu bytes (%.1f per point)\n", bytes.size(), bytes.size() / points);
+  const MapIndex index = BuildMapIndex(map, LocalizerOptions().num_neighbors, 2);
+  std::printf("served        index %zu bytes (%.1f per point; co-visible neighbours %s)\n",
+              index.MemoryBytes(), index.MemoryBytes() / points,
+              index.neighbors_from_map ? "from the file" : "searched");
   return 0;
 }
 
