@@ -328,6 +328,20 @@ TEST(PoseUncertaintyTest, CalibratedOnRandomRigsAndShapedByTheGeometry) {
   std::vector<char> three(one.correspondences.size(), 0);
   three[0] = three[1] = three[2] = 1;
   EXPECT_FALSE(EstimatePoseUncertainty(one.cams_from_rig, one.correspondences, three, one.rig_from_world).valid);
+  // The Cauchy M-estimate's covariance (a threshold given: the refinement's loss scale) is the
+  // least-squares one when the residuals are far inside the scale, and valid when they are not.
+  const PoseUncertainty least_squares = EstimatePoseUncertainty(few.cams_from_rig, few.correspondences,
+      std::vector<char>(few.correspondences.size(), 1), few.rig_from_world);
+  const PoseUncertainty wide_loss = EstimatePoseUncertainty(few.cams_from_rig, few.correspondences,
+      std::vector<char>(few.correspondences.size(), 1), few.rig_from_world,
+      CovarianceModel::kClusterWidened, 1.0);
+  const PoseUncertainty tight_loss = EstimatePoseUncertainty(few.cams_from_rig, few.correspondences,
+      std::vector<char>(few.correspondences.size(), 1), few.rig_from_world,
+      CovarianceModel::kClusterWidened, 3e-3);
+  ASSERT_TRUE(least_squares.valid && wide_loss.valid && tight_loss.valid);
+  EXPECT_LT((wide_loss.covariance - least_squares.covariance).norm(), 1e-3 * least_squares.covariance.norm());
+  using Solver6 = Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>>;
+  EXPECT_GT(Solver6(tight_loss.covariance).eigenvalues().minCoeff(), 0);
   // A circular Gaussian's 68 % radius: 1.5096 sigma.
   EXPECT_NEAR(Radius2D(Eigen::Matrix2d::Identity() * 4.0, 0.68), 2 * 1.5096, 1e-3);
 }

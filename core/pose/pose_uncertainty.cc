@@ -127,9 +127,10 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   Matrix6 H = Matrix6::Zero();
   double squared = 0;
   size_t n = 0;
-  std::vector<size_t> used;  // the inliers with a residual, and their J^T r
+  std::vector<size_t> used;  // the inliers with a residual, and their scores
   std::vector<Eigen::Matrix<double, 6, 1>> scores;
   std::vector<double> squared_norms;
+  Matrix6 bread_m = Matrix6::Zero();
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     const RigCorrespondence& c = correspondences[i];
@@ -142,7 +143,17 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
     squared += r.squaredNorm();
     squared_norms.push_back(r.squaredNorm());
     used.push_back(i);
-    scores.push_back(J.transpose() * r);
+    if (inlier_threshold > 0) {
+      // The Cauchy M-estimate's own score w J^T r and its derivative (the bread), for the
+      // cluster-robust sandwich below: w + 2 w' s >= 0 within the threshold.
+      const double a2 = inlier_threshold * inlier_threshold, s2 = r.squaredNorm();
+      const double w = 1 / (1 + s2 / a2), dw = -1 / (a2 * (1 + s2 / a2) * (1 + s2 / a2));
+      scores.push_back(w * J.transpose() * r);
+      bread_m += J.transpose() * (w * Eigen::Matrix3d::Identity() + 2 * dw * r * r.transpose()) * J;
+    } else {
+      scores.push_back(J.transpose() * r);
+      bread_m += J.transpose() * J;
+    }
     ++n;
   }
   if (n < 4) return out;
@@ -166,10 +177,9 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   // Errors shared by neighbouring inliers (the map's points near one another come from the same
   // map images and share their pose errors; a calibration error moves one region of an image as a
   // whole) do not shrink as 1/n. The cluster-robust covariance (Liang and Zeger 1986) sees them:
-  // inliers grouped by where they lie in their camera, H^-1 (sum_g s_g s_g^T) H^-1 with s_g the
-  // cluster's sum of J^T r. The result is never more confident than the classical one: in the
+  // inliers grouped by where they lie in their camera, B^-1 (sum_g s_g s_g^T) B^-1 with s_g the
+  // cluster's sum of the scores w J^T r and B the scores' derivative (H for least squares). The result is never more confident than the classical one: in the
   // classical covariance's whitened frame, eigenvalues of the robust one below 1 are raised to 1.
-  const Matrix6 inverse_H = ldlt.solve(Matrix6::Identity());
   const std::vector<int> cluster = model == CovarianceModel::kClusterWidened
                                        ? ClusterByImageRegion(correspondences, inlier_mask)
                                        : std::vector<int>();
@@ -182,7 +192,8 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
     // The small-sample factor of the cluster-robust estimator (as Stata's).
     const double G = clusters;
     const double factor = G / (G - 1) * (n - 1.0) / (n - 6.0);
-    const Matrix6 robust_unsymmetric = factor * inverse_H * meat * inverse_H;
+    const Matrix6 inverse_B = bread_m.ldlt().solve(Matrix6::Identity());
+    const Matrix6 robust_unsymmetric = factor * inverse_B * meat * inverse_B;
     const Matrix6 robust = 0.5 * (robust_unsymmetric + robust_unsymmetric.transpose());
     const Eigen::LLT<Matrix6> classical(covariance_wt);
     if (classical.info() == Eigen::Success) {
