@@ -233,12 +233,16 @@ int MapColmap(const std::vector<std::string>& args) {
   Flags flags(
       "rigloc map colmap --model DIR --images DIR --work DIR --out FILE [--image-list FILE] [flags]\n"
       "Maps images with known poses with COLMAP 3.8 (SIFT, matching of nearby images,\n"
-      "point_triangulator, bundle adjustment with the poses held) and builds the map.");
+      "point_triangulator, bundle adjustment with the poses held) and builds the map; then\n"
+      "reports how well the known poses agree with the images (--pose-agreement).");
   flags.AddRequired("model", "COLMAP model with the known poses (cam_from_world); points are ignored");
   flags.AddRequired("images", "folder of the model's images");
   flags.AddRequired("work", "folder for COLMAP's database, logs and models");
   flags.AddRequired("out", "map file to write (.rlm)");
   flags.AddString("image-list", "", "map only these images (names, one per line)");
+  flags.AddBool("pose-agreement", true,
+                "after the map, a bundle adjustment with the poses free, to report how well the "
+                "known poses agree with the images (a full adjustment: false skips it on large maps)");
   AddBuilderFlags(&flags);
   AddColmapFlags(&flags);
   if (!flags.Parse(args)) {
@@ -257,16 +261,22 @@ int MapColmap(const std::vector<std::string>& args) {
               "triangulation and BA %.1f s); model in %s\n",
               mapping.num_points, model.images.size(), mapping.seconds_features,
               mapping.seconds_matching, mapping.seconds_triangulation, mapping.sparse_dir.c_str());
-  if (model.images.size() >= 4) {
+  if (flags.GetBool("pose-agreement") && model.images.size() >= 4) {
     // How well the given poses agree with the images: a floor under every localization's error
     // against them (core/mapping/pose_agreement.h).
-    double seconds = 0;
-    const PoseAgreement agreement =
-        MeasurePoseAgreement(colmap, mapping.sparse_dir, model, flags.GetString("work"), &seconds);
-    std::printf("known poses against a bundle adjustment free to move them (%.1f s): %.2f mm and "
-                "%.4f deg per axis (median centre %.2f mm, max %.2f mm)\n",
-                seconds, 1e3 * agreement.sigma_position_m, agreement.sigma_rotation_rad * 180 / M_PI,
-                1e3 * agreement.median_position_m, 1e3 * agreement.max_position_m);
+    // A report, not a condition of the map: when it cannot be measured (COLMAP fails, the
+    // centres lie on a line), the map is still built and the reason is printed.
+    try {
+      double seconds = 0;
+      const PoseAgreement agreement =
+          MeasurePoseAgreement(colmap, mapping.sparse_dir, model, flags.GetString("work"), &seconds);
+      std::printf("known poses against a bundle adjustment free to move them (%.1f s): %.2f mm and "
+                  "%.4f deg per axis (median centre %.2f mm, max %.2f mm)\n",
+                  seconds, 1e3 * agreement.sigma_position_m, agreement.sigma_rotation_rad * 180 / M_PI,
+                  1e3 * agreement.median_position_m, 1e3 * agreement.max_position_m);
+    } catch (const InputError& error) {
+      std::printf("known poses' agreement with the images not measured: %s\n", error.what());
+    }
   }
   WriteMapAndReport(BuildMap(mapping.sparse_dir, mapping.database_path, builder),
                     flags.GetString("out"));
