@@ -327,9 +327,9 @@ int Run(int argc, char** argv) {
     const Workload workload = MakeWorkload(name);
     const std::string dir = flags.GetString("work-dir") + "/" + name;
     Prepare(workload, dir);
-    const Map map = ReadMapFile(dir + "/map.rlm");
+    Map map = ReadMapFile(dir + "/map.rlm");
     Timer index_timer;
-    auto index = std::make_shared<const MapIndex>(BuildMapIndex(map, base.num_neighbors, 2));
+    const auto index = BuildIndexReleasingStoredNeighbors(&map, base.num_neighbors, 2);
     spdlog::info("{}: map {} points, {} entries; index built in {:.0f} ms", name, map.num_points(),
                  map.num_entries(), index_timer.ElapsedMs());
     for (const auto& condition : workload.sim.conditions) {

@@ -38,11 +38,7 @@ std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& path,
   std::string().swap(bytes);
   // The index first, from the neighbour lists the file stores (if it stores them for this
   // count); then the map drops them: the index holds the same lists (issue 18, fast start).
-  auto index = std::make_shared<const MapIndex>(BuildMapIndex(map, options.num_neighbors, 2));
-  StoreNeighbors(MapIndex(), &map);
-  map.stored_neighbor_offsets.shrink_to_fit();
-  map.stored_neighbors.shrink_to_fit();
-  map.stored_neighbor_ranks.shrink_to_fit();
+  auto index = BuildIndexReleasingStoredNeighbors(&map, options.num_neighbors, 2);
   return std::make_shared<const ServedMap>(std::make_shared<const Map>(std::move(map)), options, path,
                                            id, stamp, generation, std::move(index));
 }

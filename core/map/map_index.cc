@@ -250,6 +250,16 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads, Neigh
   return index;
 }
 
+std::shared_ptr<const MapIndex> BuildIndexReleasingStoredNeighbors(Map* map, int num_neighbors,
+                                                                   int num_threads) {
+  auto index = std::make_shared<const MapIndex>(BuildMapIndex(*map, num_neighbors, num_threads));
+  map->stored_num_neighbors = 0;
+  std::vector<uint32_t>().swap(map->stored_neighbor_offsets);
+  std::vector<uint32_t>().swap(map->stored_neighbors);
+  std::vector<uint8_t>().swap(map->stored_neighbor_ranks);
+  return index;
+}
+
 void StoreNeighbors(const MapIndex& index, Map* map) {
   map->stored_num_neighbors = 0;
   map->stored_neighbor_offsets.clear();

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "core/map/map.h"
@@ -38,6 +39,11 @@ MapIndex BuildMapIndex(const Map& map, int num_neighbors, int num_threads,
 
 // The index's neighbour lists into the map (Map::stored_neighbors), for WriteMapFile.
 void StoreNeighbors(const MapIndex& index, Map* map);
+
+// BuildMapIndex, then the map's stored lists released (the index holds them): what a program
+// that loads a map to localize does, so that the lists are held once.
+std::shared_ptr<const MapIndex> BuildIndexReleasingStoredNeighbors(Map* map, int num_neighbors,
+                                                                   int num_threads);
 
 // Whether two points were seen together in a mapping image (sorted image lists).
 bool Covisible(const Map& map, uint32_t point_a, uint32_t point_b);

@@ -418,7 +418,7 @@ int Localize(const std::vector<std::string>& args) {
     return 0;
   }
   const LocalizationMode mode = ModeFromName(flags.GetString("mode"));
-  const Map map = ReadMapFile(flags.GetString("map"));
+  Map map = ReadMapFile(flags.GetString("map"));
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   LocalizerOptions options;
   ApplyLocalizerFlags(flags, &options);
@@ -434,7 +434,8 @@ int Localize(const std::vector<std::string>& args) {
     RIGLOC_CHECK_INPUT(priors.size() == traversal.frames.size(), flags.GetString("prior"), ": has ",
                        priors.size(), " priors for ", traversal.frames.size(), " frames");
   }
-  const Localizer localizer(map, options);
+  const Localizer localizer(map, options,
+                            BuildIndexReleasingStoredNeighbors(&map, options.num_neighbors, 2));
   const bool warm = flags.GetBool("warm-up");
   if (warm) localizer.WarmUp();
   std::vector<StampedPose> poses;
