@@ -161,13 +161,12 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   // inliers are those within the threshold, a truncated sample whose spread understates the
   // errors' (by 1.46x in variance at a threshold of 2 sigma); and the pose is the Cauchy
   // M-estimate of RefineRigPose (its scale the threshold), not the least-squares one.
-  const double untruncated = (inlier_threshold > 0 ? CauchyVarianceFactor(squared_norms, inlier_threshold) : 1) *
-                             squared / (2.0 * n - 6);
-  const double variance = std::max(
-      inlier_threshold > 0 ? untruncated / (squared / (2.0 * n)) *
+  const double degrees_of_freedom = 2.0 * n / (2.0 * n - 6);
+  const double per_component =
+      inlier_threshold > 0 ? CauchyVarianceFactor(squared_norms, inlier_threshold) *
                                  TruncatedResidualVariance(squared / n, inlier_threshold)
-                           : untruncated,
-      1e-16);
+                           : squared / (2.0 * n);
+  const double variance = std::max(degrees_of_freedom * per_component, 1e-16);
   const Eigen::LDLT<Matrix6> ldlt(H);
   if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff()))
     return out;
