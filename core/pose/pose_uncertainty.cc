@@ -130,7 +130,7 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
   std::vector<size_t> used;  // the inliers with a residual, and their scores
   std::vector<Eigen::Matrix<double, 6, 1>> scores;
   std::vector<double> squared_norms;
-  Matrix6 bread_m = Matrix6::Zero();
+  Matrix6 bread_m = Matrix6::Zero();  // the M-estimate's (with a threshold; else H)
   for (size_t i = 0; i < correspondences.size(); ++i) {
     if (!inlier_mask[i]) continue;
     const RigCorrespondence& c = correspondences[i];
@@ -152,7 +152,6 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
       bread_m += J.transpose() * (w * Eigen::Matrix3d::Identity() + 2 * dw * r * r.transpose()) * J;
     } else {
       scores.push_back(J.transpose() * r);
-      bread_m += J.transpose() * J;
     }
     ++n;
   }
@@ -191,7 +190,8 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
     // The small-sample factor of the cluster-robust estimator (as Stata's).
     const double G = clusters;
     const double factor = G / (G - 1) * (n - 1.0) / (n - 6.0);
-    const Matrix6 inverse_B = bread_m.ldlt().solve(Matrix6::Identity());
+    const Matrix6 inverse_B =
+        inlier_threshold > 0 ? Matrix6(bread_m.ldlt().solve(Matrix6::Identity())) : ldlt.solve(Matrix6::Identity());
     const Matrix6 robust_unsymmetric = factor * inverse_B * meat * inverse_B;
     const Matrix6 robust = 0.5 * (robust_unsymmetric + robust_unsymmetric.transpose());
     const Eigen::LLT<Matrix6> classical(covariance_wt);
