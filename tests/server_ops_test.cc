@@ -19,6 +19,7 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <mutex>
 #include <thread>
 
 #include "core/map/map_file.h"
@@ -418,8 +419,11 @@ TEST(ServerOpsTest, ReadinessIsOffWhileSaturated) {
   EXPECT_TRUE(serving());
   std::atomic<bool> stop{false};
   std::atomic<int> refused{0}, other{0};
+  std::mutex first_other_mutex;
+  std::string first_other;  // the first unexpected answer, for the failure message
   std::vector<std::thread> clients;
   Cleanup join_clients{-1, &stop, &clients};
+  const auto started = Clock::now();
   for (int k = 0; k < 12; ++k)
     clients.emplace_back([&] {
       auto stub = Stub(server.address);
@@ -431,8 +435,12 @@ TEST(ServerOpsTest, ReadinessIsOffWhileSaturated) {
         if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED &&
             status.error_message().find("retry") != std::string::npos)
           ++refused;
-        else if (!status.ok())
-          ++other;
+        else if (!status.ok() && other++ == 0) {
+          std::lock_guard<std::mutex> lock(first_other_mutex);
+          first_other = "code " + std::to_string(status.error_code()) + " (" + status.error_message() +
+                        ") " + std::to_string(std::chrono::duration<double>(Clock::now() - started).count()) +
+                        " s after the clients started";
+        }
       }
     });
   bool seen_not_serving = false;
@@ -441,10 +449,12 @@ TEST(ServerOpsTest, ReadinessIsOffWhileSaturated) {
     seen_not_serving = !serving();
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
+  const double not_serving_s = std::chrono::duration<double>(Clock::now() - started).count();
   stop = true;
   for (auto& client : clients) client.join();
   EXPECT_GT(refused.load(), 0);
-  EXPECT_EQ(other.load(), 0);
+  EXPECT_EQ(other.load(), 0) << "the first: " << first_other << "; NOT_SERVING seen after " << not_serving_s
+                             << " s\nthe server's log:\n" << ReadAll(server.log);
   EXPECT_TRUE(seen_not_serving) << "health stayed SERVING while calls were refused";
   bool serving_again = false;
   for (int i = 0; i < 100 && !serving_again; ++i) {
