@@ -1,10 +1,13 @@
 // The synthetic world's car-rig options (docs/SIMULATION.md): six cameras, a mapped segment,
-// triangulated map points, unsynchronized exposures; and their bad values.
+// triangulated map points, unsynchronized exposures; the city (a street grid, its route and its
+// buildings' occlusion); and their bad values.
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <cmath>
 
+#include "core/sim/city.h"
+#include "core/sim/road.h"
 #include "core/sim/world.h"
 #include "tests/test_support.h"
 
@@ -119,6 +122,104 @@ TEST(SimTest, NightIsHarderAndLeavesTheOtherConditionsAlone) {
   // Same frames and ground truth as the day conditions (the delay is in the features only).
   EXPECT_EQ(night.queries[2].ground_truth.size(), night.queries[0].ground_truth.size());
   test::ExpectInputError([] { ConditionByName("dawn"); }, {"condition 'dawn'", "night", "dusk"});
+}
+
+// The route drives every street (each stretch's quarter points lie on it), closes without a
+// U-turn, and its length is the streets plus the serpentines' connecting legs.
+TEST(CityTest, TheRouteDrivesEveryStreet) {
+  const CityGrid city(4, 2, 100, 11);
+  EXPECT_DOUBLE_EQ(city.street_length(), 100 * (3 * 4 + 5 * 2));
+  const auto streets = city.Streets();
+  EXPECT_EQ(streets.size(), 3u * 4 + 5u * 2);
+  const auto corners = city.Route();
+  const RoadLoop road = RoadLoop::Through(corners, 9);
+  // Each serpentine joins its streets with one block per row (column) turned into; every corner
+  // is a right angle whose arc of radius 9 m cuts (2 - pi / 2) r.
+  EXPECT_EQ(corners.size(), 14u);
+  EXPECT_NEAR(road.length(), city.street_length() + 100 * (2 + 4) - 14 * (2 - M_PI / 2) * 9, 0.5);
+  std::vector<Eigen::Vector2d> samples;
+  for (double s = 0; s < road.length(); s += 0.5) samples.push_back(road.Position(s));
+  for (const auto& street : streets)
+    for (double f : {0.25, 0.5, 0.75}) {
+      const Eigen::Vector2d point = street.from + f * (street.to - street.from);
+      double nearest = 1e9;
+      for (const auto& sample : samples) nearest = std::min(nearest, (sample - point).norm());
+      EXPECT_LT(nearest, 0.5) << "street " << street.from.transpose() << " -> " << street.to.transpose();
+    }
+  // Turns are rounded: the heading never jumps by more than a few degrees per metre.
+  for (double s = 0; s < road.length(); s += 1) {
+    const double turn = std::remainder(road.Heading(s + 1) - road.Heading(s), 2 * M_PI);
+    EXPECT_LT(std::abs(turn), 0.2) << "at " << s << " m";
+  }
+}
+
+// A line through a block is hidden; one along a street, or to a facade point, is not.
+TEST(CityTest, BuildingsOccludeOnlyWhatIsBehindThem) {
+  const CityGrid city(2, 2, 100, 11);  // intersections at -100, 0, 100
+  EXPECT_TRUE(city.Occluded({-50, -100}, {-50, 0}));   // across the south-west block
+  EXPECT_FALSE(city.Occluded({-90, 0}, {90, 0}));      // along the middle street
+  EXPECT_FALSE(city.Occluded({-50, 1.5}, {-40, 11}));  // a facade point of the street's north side
+  EXPECT_TRUE(city.Occluded({-50, 1.5}, {-40, 30}));   // behind that facade
+  EXPECT_TRUE(city.Occluded({-30, -1.5}, {5, 40}));    // diagonally across the block corner
+  EXPECT_FALSE(city.Occluded({-5, -1.5}, {5, 40}));    // up the cross street
+}
+
+TEST(CityTest, BadCitiesAreNamed) {
+  test::ExpectInputError([] { CityGrid(3, 2, 100, 11); }, {"3 x 2 blocks", "even"});
+  test::ExpectInputError([] { CityGrid(0, 2, 100, 11); }, {"within 2..200"});
+  test::ExpectInputError([] { CityGrid(2, 2, 20, 11); }, {"block size 20", "no room"});
+  test::ExpectInputError([] { RoadLoop::Through({{0, 0}, {10, 0}, {0, 0}}, 5); }, {"repeats"});
+  test::ExpectInputError([] { RoadLoop::Through({{0, 0}, {10, 0}, {5, 0}}, 5); }, {"U-turn"});
+  SimOptions options;
+  options.city_blocks_x = 2;
+  options.city_blocks_y = 5;
+  test::ExpectInputError([&] { options.Check(); }, {"2 x 5 blocks"});
+  options.city_blocks_y = 2;
+  options.map_segment_length = 10;
+  test::ExpectInputError([&] { options.Check(); }, {"map_segment_length", "city"});
+  options.map_segment_length = 0;
+  options.query_length = -1;
+  test::ExpectInputError([&] { options.Check(); }, {"query_length"});
+}
+
+// A small city: points line every street (none inside a block), mapping covers them, and the
+// query traversals start anywhere on the route and drive query_length metres.
+TEST(CityTest, ASmallCityWorld) {
+  SimOptions options;
+  options.city_blocks_x = 2;
+  options.city_blocks_y = 2;
+  options.city_block_size = 80;
+  options.facade_density = 0.3;
+  options.query_length = 200;
+  options.conditions = {"sunny"};
+  const SimWorld world = SimulateWorld(options);
+  ASSERT_TRUE(world.city.has_value());
+  ASSERT_GT(world.points.size(), 1000u);
+  for (const SimPoint& point : world.points) {
+    // Within a street's width of a grid line (x or y a multiple of 80, the grid's lines).
+    const double dx = std::abs(std::remainder(point.position.x(), 80.0));
+    const double dy = std::abs(std::remainder(point.position.y(), 80.0));
+    ASSERT_LT(std::min(dx, dy), options.facade_offset + 1.5) << point.position.transpose();
+    ASSERT_LT(std::max(std::abs(point.position.x()), std::abs(point.position.y())), 80 + 12.5);
+  }
+  EXPECT_GT(world.model.points3D.size(), world.points.size() * 8 / 10);
+  ASSERT_EQ(world.queries.size(), 1u);
+  const auto& truth = world.queries[0].ground_truth;
+  ASSERT_GE(truth.size(), 19u);
+  double driven = 0;
+  for (size_t i = 1; i < truth.size(); ++i)
+    driven += (truth[i].world_from_rig.translation - truth[i - 1].world_from_rig.translation).norm();
+  EXPECT_NEAR(driven, 200, 25);
+  // A camera's map points are never behind a building.
+  for (const auto& [id, image] : world.model.images) {
+    const Eigen::Vector3d centre = image.cam_from_world.Inverse().translation;
+    for (const auto& point2D : image.points2D)
+      if (point2D.point3D_id != kInvalidPoint3DId)
+        ASSERT_FALSE(world.city->Occluded(centre.head<2>(),
+                                          world.model.points3D.at(point2D.point3D_id).xyz.head<2>()))
+            << image.name;
+    if (id > 40) break;
+  }
 }
 
 }  // namespace

@@ -1,1 +1,1 @@
-rigloc_library(sim SOURCES road.cc world.cc DEPS rigloc::io)
+rigloc_library(sim SOURCES city.cc road.cc world.cc DEPS rigloc::io)

@@ -25,6 +25,56 @@ RoadLoop::RoadLoop(double length, double corner_radius) : length_(length) {
     }
   }
   dense.push_back(dense.front());
+  Resample(dense, length);
+}
+
+RoadLoop RoadLoop::Through(const std::vector<Eigen::Vector2d>& corners, double turn_radius) {
+  RIGLOC_CHECK_INPUT(corners.size() >= 3, "a road loop needs at least 3 corners, got ", corners.size());
+  RIGLOC_CHECK_INPUT(turn_radius >= 0, "turn radius ", turn_radius, " m is negative");
+  const size_t n = corners.size();
+  std::vector<Eigen::Vector2d> dense;
+  for (size_t i = 0; i < n; ++i) {
+    const Eigen::Vector2d& previous = corners[(i + n - 1) % n];
+    const Eigen::Vector2d& corner = corners[i];
+    const Eigen::Vector2d& next = corners[(i + 1) % n];
+    const double in_length = (corner - previous).norm(), out_length = (next - corner).norm();
+    RIGLOC_CHECK_INPUT(in_length > 1e-6 && out_length > 1e-6, "road corner ", i, " (", corner.x(),
+                       ", ", corner.y(), ") repeats its neighbour");
+    const Eigen::Vector2d in = (corner - previous) / in_length, out = (next - corner) / out_length;
+    const double cross = in.x() * out.y() - in.y() * out.x();
+    const double turn = std::atan2(cross, in.dot(out));  // signed, left positive
+    RIGLOC_CHECK_INPUT(std::abs(turn) < M_PI - 1e-3, "road corner ", i, " (", corner.x(), ", ",
+                       corner.y(), ") is a U-turn");
+    // The arc tangent to both legs, set back from the corner by r tan(|turn| / 2), at most half of
+    // either leg.
+    const double half = std::abs(turn) / 2;
+    const double radius =
+        std::tan(half) > 1e-9 ? std::min(turn_radius, 0.5 * std::min(in_length, out_length) / std::tan(half)) : 0;
+    const double setback = radius * std::tan(half);
+    if (radius <= 0 || std::abs(turn) < 1e-6) {
+      dense.push_back(corner);
+      continue;
+    }
+    const Eigen::Vector2d start = corner - setback * in;
+    const Eigen::Vector2d left_of_in(-in.y(), in.x());
+    const Eigen::Vector2d centre = start + (turn > 0 ? radius : -radius) * left_of_in;
+    const double start_angle = std::atan2(start.y() - centre.y(), start.x() - centre.x());
+    const int steps = std::max(2, static_cast<int>(std::ceil(std::abs(turn) * radius / 0.25)));
+    for (int k = 0; k <= steps; ++k) {
+      const double angle = start_angle + turn * k / steps;
+      dense.push_back(centre + radius * Eigen::Vector2d(std::cos(angle), std::sin(angle)));
+    }
+  }
+  dense.push_back(dense.front());
+  double total = 0;
+  for (size_t i = 1; i < dense.size(); ++i) total += (dense[i] - dense[i - 1]).norm();
+  RoadLoop road;
+  road.Resample(dense, total);
+  return road;
+}
+
+void RoadLoop::Resample(const std::vector<Eigen::Vector2d>& dense, double length) {
+  length_ = length;
   // Resample at uniform arc length.
   std::vector<double> cumulative(1, 0.0);
   for (size_t i = 1; i < dense.size(); ++i)

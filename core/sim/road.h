@@ -1,5 +1,6 @@
-// A closed road loop: a rounded rectangle parameterized by arc length s (metres), counter-clockwise
-// in the world xy plane (x east, y north, z up).
+// A closed road loop parameterized by arc length s (metres) in the world xy plane (x east, y north,
+// z up): a rounded rectangle driven counter-clockwise, or any closed path of straight legs with
+// rounded turns (a route through a city's streets).
 #pragma once
 
 #include <Eigen/Core>
@@ -11,6 +12,10 @@ class RoadLoop {
  public:
   // `length` is the perimeter; corners have radius `corner_radius`.
   RoadLoop(double length, double corner_radius);
+  // The closed path through `corners` (in driving order, the last joined to the first), each
+  // turn rounded with radius `turn_radius` (less where the legs are too short). Throws InputError
+  // for fewer than 3 corners, a repeated corner or a U-turn.
+  static RoadLoop Through(const std::vector<Eigen::Vector2d>& corners, double turn_radius);
 
   double length() const { return length_; }
   // Centre-line point at arc length s (wrapped into [0, length)).
@@ -24,9 +29,13 @@ class RoadLoop {
   double Heading(double s) const;  // yaw of the tangent, radians
 
  private:
+  RoadLoop() = default;
+  // Resamples the closed polyline `dense` (first point repeated last) every ~0.25 m, scaled so
+  // that it is `length` long.
+  void Resample(const std::vector<Eigen::Vector2d>& dense, double length);
   double Wrap(double s) const;
-  double length_;
-  double step_;
+  double length_ = 0;
+  double step_ = 0;
   std::vector<Eigen::Vector2d> samples_;  // centre line every step_ metres
 };
 

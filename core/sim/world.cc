@@ -23,6 +23,7 @@ namespace {
 
 constexpr double kRigHeight = 1.6;
 constexpr double kMapLane = -1.5;
+constexpr double kCityTurnRadius = 9;  // metres, a car turning at an intersection
 
 uint64_t Mix(uint64_t seed, uint64_t a, uint64_t b = 0) {
   uint64_t x = seed ^ (a * 0x9E3779B97F4A7C15ull) ^ (b * 0xC2B2AE3D27D4EB4Full);
@@ -102,6 +103,7 @@ std::vector<Observation> VisiblePoints(const SimWorld& world, const PointGrid& g
     if (cos_view < cos_max_view) return;
     const auto pixel = rig_camera.camera.ImgFromCam(cam_from_world * point.position);
     if (!pixel || !rig_camera.camera.IsInImage(*pixel)) return;
+    if (world.city && world.city->Occluded(camera_in_world.head<2>(), point.position.head<2>())) return;
     observations.push_back({i, *pixel, std::acos(std::min(1.0, cos_view)), distance});
   });
   return observations;
@@ -222,11 +224,75 @@ std::vector<std::array<uint8_t, kDescriptorDim>> MakeAppearanceCenters(const Sim
   return centers;
 }
 
+// A straight street from `from` towards `direction` (unit), parameterized by arc length as
+// RoadLoop is.
+struct StraightStreet {
+  Eigen::Vector2d from, direction;
+  Eigen::Vector2d Position(double u) const { return from + u * direction; }
+  Eigen::Vector2d LeftNormal(double) const { return {-direction.y(), direction.x()}; }
+};
+
+// Where along a street (arc length) its buildings, poles and ground texture are.
+struct StreetExtent {
+  double facades_begin, facades_end;
+  double poles_begin, poles_end;
+  double ground_begin, ground_end;
+};
+
+// Points of one street: per side (left, then right) its facades (buildings of random length and
+// height with gaps between them) and the poles along its kerb, then the texture of its surface.
+template <typename Street, typename AddPoint>
+void GenerateStreetPoints(const SimOptions& options, const Street& road, const StreetExtent& extent,
+                          AddPoint&& add_point, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> uniform(0, 1);
+  std::normal_distribution<double> normal(0, 1);
+  for (int side : {+1, -1}) {
+    double s = extent.facades_begin;
+    while (s < extent.facades_end) {
+      const double building = 8 + 27 * uniform(rng);
+      const double height = 6 + 16 * uniform(rng);
+      const double end = std::min(extent.facades_end, s + building);
+      const double area = (end - s) * height;
+      std::poisson_distribution<int> count(options.facade_density * area);
+      const int n = count(rng);
+      for (int i = 0; i < n; ++i) {
+        const double u = s + (end - s) * uniform(rng);
+        const double lateral = side * (options.facade_offset + 0.2 * normal(rng));
+        const Eigen::Vector2d xy = road.Position(u) + lateral * road.LeftNormal(u);
+        const Eigen::Vector2d inward = -side * road.LeftNormal(u);
+        add_point({xy.x(), xy.y(), 0.3 + (height - 0.3) * uniform(rng)},
+                  {inward.x(), inward.y(), 0});
+      }
+      s = end + 6 * uniform(rng);
+    }
+    for (double u = extent.poles_begin + options.pole_spacing * uniform(rng); u < extent.poles_end;
+         u += options.pole_spacing) {
+      const Eigen::Vector2d base =
+          road.Position(u) + side * (options.road_half_width + 0.5) * road.LeftNormal(u);
+      const Eigen::Vector2d inward = -side * road.LeftNormal(u);
+      for (int i = 0; i < 10; ++i)
+        add_point({base.x(), base.y(), 0.5 + 5.5 * uniform(rng)}, {inward.x(), inward.y(), 0});
+    }
+  }
+  const double ground_length = extent.ground_end - extent.ground_begin;
+  std::poisson_distribution<int> ground_count(options.ground_density * ground_length * 2 *
+                                              options.road_half_width);
+  const int n_ground = ground_count(rng);
+  for (int i = 0; i < n_ground; ++i) {
+    const double u = extent.ground_begin + ground_length * uniform(rng);
+    const double lateral = options.road_half_width * (2 * uniform(rng) - 1);
+    const Eigen::Vector2d xy = road.Position(u) + lateral * road.LeftNormal(u);
+    add_point({xy.x(), xy.y(), 0.0}, Eigen::Vector3d::UnitZ());
+  }
+}
+
+// The world's points: along the loop, or along every street of the city (a street's buildings
+// end where the cross street's begin; north-south streets leave the intersections' ground to the
+// east-west ones).
 void GeneratePoints(SimWorld* world, const RoadLoop& road,
                     const std::vector<std::array<uint8_t, kDescriptorDim>>& centers, std::mt19937_64& rng) {
   const auto& options = world->options;
   std::uniform_real_distribution<double> uniform(0, 1);
-  std::normal_distribution<double> normal(0, 1);
   // Zipf-distributed appearance clusters make vocabulary lists unbalanced, as with real SIFT.
   std::vector<double> weights(centers.size());
   for (size_t c = 0; c < centers.size(); ++c)
@@ -245,46 +311,25 @@ void GeneratePoints(SimWorld* world, const RoadLoop& road,
     }
     world->points.push_back(point);
   };
-  const double length = road.length();
-  for (int side : {+1, -1}) {
-    // Facades: buildings of random length and height with gaps between them.
-    double s = 0;
-    while (s < length) {
-      const double building = 8 + 27 * uniform(rng);
-      const double height = 6 + 16 * uniform(rng);
-      const double end = std::min(length, s + building);
-      const double area = (end - s) * height;
-      std::poisson_distribution<int> count(options.facade_density * area);
-      const int n = count(rng);
-      for (int i = 0; i < n; ++i) {
-        const double u = s + (end - s) * uniform(rng);
-        const double lateral = side * (options.facade_offset + 0.2 * normal(rng));
-        const Eigen::Vector2d xy = road.Position(u) + lateral * road.LeftNormal(u);
-        const Eigen::Vector2d inward = -side * road.LeftNormal(u);
-        add_point({xy.x(), xy.y(), 0.3 + (height - 0.3) * uniform(rng)},
-                  {inward.x(), inward.y(), 0});
-      }
-      s = end + 6 * uniform(rng);
-    }
-    // Poles along the kerb.
-    for (double u = options.pole_spacing * uniform(rng); u < length; u += options.pole_spacing) {
-      const Eigen::Vector2d base =
-          road.Position(u) + side * (options.road_half_width + 0.5) * road.LeftNormal(u);
-      const Eigen::Vector2d inward = -side * road.LeftNormal(u);
-      for (int i = 0; i < 10; ++i)
-        add_point({base.x(), base.y(), 0.5 + 5.5 * uniform(rng)}, {inward.x(), inward.y(), 0});
-    }
+  if (!world->city) {
+    const double length = road.length();
+    GenerateStreetPoints(options, road, {0, length, 0, length, 0, length}, add_point, rng);
+    return;
   }
-  // Ground texture on the road surface.
-  std::poisson_distribution<int> ground_count(options.ground_density * length * 2 *
-                                              options.road_half_width);
-  const int n_ground = ground_count(rng);
-  for (int i = 0; i < n_ground; ++i) {
-    const double u = length * uniform(rng);
-    const double lateral = options.road_half_width * (2 * uniform(rng) - 1);
-    const Eigen::Vector2d xy = road.Position(u) + lateral * road.LeftNormal(u);
-    add_point({xy.x(), xy.y(), 0.0}, Eigen::Vector3d::UnitZ());
+  const auto streets = world->city->Streets();
+  Progress progress("generating city points", streets.size());
+  for (size_t k = 0; k < streets.size(); ++k) {
+    const CityGrid::Street& street = streets[k];
+    const double length = (street.to - street.from).norm();
+    const double kerb = options.road_half_width + 0.5;
+    const double ground_inset = street.north_south ? options.road_half_width : 0;
+    GenerateStreetPoints(options, StraightStreet{street.from, (street.to - street.from) / length},
+                         {options.facade_offset, length - options.facade_offset, kerb, length - kerb,
+                          ground_inset, length - ground_inset},
+                         add_point, rng);
+    progress.Update(k + 1);
   }
+  progress.Done();
 }
 
 // A track triangulated from its images' noisy keypoints with the known poses: the midpoint
@@ -450,7 +495,7 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
   std::normal_distribution<double> normal(0, 1);
   std::uniform_real_distribution<double> uniform(0, 1);
   double s0 = road.length() * uniform(rng);
-  double duration = road.length() / options.speed;
+  double duration = (options.query_length > 0 ? options.query_length : road.length()) / options.speed;
   if (options.map_segment_length > 0) {
     // Along the mapped segment only, from its start.
     s0 = 0;
@@ -619,6 +664,13 @@ void SimOptions::Check() const {
           camera_trigger_offset_s, "|camera_trigger_offset_s| <= 0.1 s");
   require(map_segment_length >= 0 && map_segment_length <= loop_length, "map_segment_length",
           map_segment_length, "0 <= map_segment_length <= loop_length");
+  require(query_length >= 0 && query_length <= 1e6, "query_length", query_length,
+          "0 <= query_length <= 1e6 (metres; 0: the whole loop or route)");
+  if (city_blocks_x != 0 || city_blocks_y != 0) {
+    CityGrid(city_blocks_x, city_blocks_y, city_block_size, facade_offset);  // throws if invalid
+    require(map_segment_length == 0, "map_segment_length", map_segment_length,
+            "0 in a city (the mapping traversal drives the whole route)");
+  }
 }
 
 RigCalibration MakeRig(const SimOptions& options) {
@@ -703,11 +755,20 @@ SimWorld SimulateWorld(const SimOptions& options) {
   SimWorld world;
   world.options = options;
   world.rig = MakeRig(options);
-  const RoadLoop road(options.loop_length, options.corner_radius);
+  if (options.city_blocks_x > 0)
+    world.city.emplace(options.city_blocks_x, options.city_blocks_y, options.city_block_size,
+                       options.facade_offset);
+  const RoadLoop road = world.city ? RoadLoop::Through(world.city->Route(), kCityTurnRadius)
+                                   : RoadLoop(options.loop_length, options.corner_radius);
   std::mt19937_64 rng(options.seed);
   const auto centers = MakeAppearanceCenters(options, rng);
   GeneratePoints(&world, road, centers, rng);
-  spdlog::info("world: {:.0f} m loop, {} points", road.length(), world.points.size());
+  if (world.city)
+    spdlog::info("world: a city of {} x {} blocks of {:.0f} m, {:.1f} km of streets, a {:.1f} km route, {} points",
+                 options.city_blocks_x, options.city_blocks_y, options.city_block_size,
+                 world.city->street_length() / 1000, road.length() / 1000, world.points.size());
+  else
+    spdlog::info("world: {:.0f} m loop, {} points", road.length(), world.points.size());
   const PointGrid grid(world.points, 20.0);
   GenerateMapping(&world, road, grid, centers);
   spdlog::info("mapping: {} images, {} triangulated points", world.model.images.size(),

@@ -7,6 +7,7 @@
 
 #include <array>
 #include <cstdint>
+#include <optional>
 #include <random>
 #include <string>
 #include <vector>
@@ -15,6 +16,7 @@
 #include "core/io/colmap_model.h"
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
+#include "core/sim/city.h"
 #include "core/types/features.h"
 
 namespace rigloc {
@@ -85,6 +87,14 @@ struct SimOptions {
   // rig frames 10 m apart (map_segment_length 10, map_frame_spacing 10) as a car rig's map
   // "from two earlier timestamps".
   double map_segment_length = 0;
+  // A city instead of a loop (docs/SIMULATION.md, "City"): city_blocks_x x city_blocks_y blocks
+  // (even counts; 0 x 0: the loop of loop_length) of city_block_size metres, buildings along
+  // every street, the mapping traversal and each query traversal on a route covering all streets.
+  int city_blocks_x = 0;
+  int city_blocks_y = 0;
+  double city_block_size = 150;
+  // Metres each query traversal drives from its random start on the loop or route (0: all of it).
+  double query_length = 0;
   // Unsynchronized cameras: in query frames, camera c exposes at the frame's timestamp plus
   // c x camera_trigger_offset_s (the rig moves meanwhile). 0: synchronized.
   double camera_trigger_offset_s = 0;
@@ -130,6 +140,7 @@ struct QuerySet {
 
 struct SimWorld {
   SimOptions options;
+  std::optional<CityGrid> city;  // with city_blocks_x > 0
   RigCalibration rig;
   std::vector<SimPoint> points;
   ColmapModel model;

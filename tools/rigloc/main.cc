@@ -53,6 +53,12 @@ int Sim(const std::vector<std::string>& args) {
   flags.AddRequired("out", "output folder");
   flags.AddInt("seed", static_cast<long long>(defaults.seed), "random seed");
   flags.AddDouble("length", defaults.loop_length, "road loop length, metres");
+  flags.AddString("city", "",
+                  "NXxNY: a city of NX x NY blocks (even counts) instead of the loop, e.g. 8x8 "
+                  "(docs/SIMULATION.md, \"City\")");
+  flags.AddDouble("block-size", defaults.city_block_size, "city block size, metres (street to street)");
+  flags.AddDouble("query-length", defaults.query_length,
+                  "metres each query traversal drives from its random start (0: the whole loop or route)");
   flags.AddString("camera-model", defaults.camera_model, "PINHOLE or OPENCV_FISHEYE");
   flags.AddDouble("focal", defaults.focal_length, "focal length, pixels");
   flags.AddString("rig-layout", defaults.rig_layout, "front-left-rear-right, left-rear-right or car6");
@@ -82,6 +88,16 @@ int Sim(const std::vector<std::string>& args) {
   options.query_frame_spacing = flags.GetDouble("query-spacing");
   options.conditions = SplitComma(flags.GetString("conditions"));
   options.num_threads = static_cast<int>(flags.GetInt("threads"));
+  options.city_block_size = flags.GetDouble("block-size");
+  options.query_length = flags.GetDouble("query-length");
+  if (const std::string city = flags.GetString("city"); !city.empty()) {
+    int nx = 0, ny = 0;
+    char end = 0;
+    RIGLOC_CHECK_INPUT(std::sscanf(city.c_str(), "%dx%d%c", &nx, &ny, &end) == 2,
+                       "flag --city '", city, "' is not NXxNY (e.g. 8x8)");
+    options.city_blocks_x = nx;
+    options.city_blocks_y = ny;
+  }
   RIGLOC_CHECK_INPUT(!options.conditions.empty(), "flag --conditions is empty");
   RIGLOC_CHECK_INPUT(flags.GetInt("features-per-camera") >= 1,
                      "flag --features-per-camera must be >= 1");
