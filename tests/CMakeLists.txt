@@ -62,6 +62,7 @@ rigloc_test(batch_pipeline_test DEPS rigloc::localizer)
 rigloc_test(localizer_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(active_search_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(prior_test WORLD DEPS rigloc::localizer rigloc::eval)
+rigloc_test(tiles_test DEPS rigloc::localizer rigloc::sim)
 rigloc_test(fusion_test DEPS rigloc::fusion rigloc::eval)
 rigloc_test(session_test WORLD DEPS rigloc::service)
 # Server processes of a test's own (tests/server_process.h).

@@ -5,16 +5,21 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdio>
+#include <filesystem>
 #include <map>
 #include <tuple>
 #include <numeric>
 #include <random>
 #include <unordered_map>
 
+#include "core/io/binary_io.h"
 #include "core/io/colmap_database.h"
+#include "core/map/map_file.h"
 #include "core/map/map_index.h"
 #include "core/util/timer.h"
 #include "core/io/colmap_model.h"
+#include "core/util/crc32.h"
 #include "core/util/error.h"
 #include "core/util/parallel.h"
 #include "core/util/progress.h"
@@ -271,6 +276,13 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
   const ColmapModel model = ReadColmapModel(model_folder);
   spdlog::info("read COLMAP model {}: {} images, {} points", model_folder, model.images.size(),
                model.points3D.size());
+  return BuildMapFromModel(model, model_folder, database_path, options);
+}
+
+Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
+                      const std::string& database_path, const MapBuilderOptions& options) {
+  std::string error;
+  RIGLOC_CHECK_INPUT(options.IsValid(&error), "map build options: ", error);
   RIGLOC_CHECK_INPUT(!model.points3D.empty(), model_folder,
                      ": the model has no 3D points (triangulate first)");
   Map map;
@@ -320,6 +332,57 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
   }
   map.CheckConsistency("built map");
   return map;
+}
+
+TileIndex BuildTiledMap(const std::string& model_folder, const std::string& database_path,
+                        const MapBuilderOptions& options, double tile_size, double margin,
+                        const std::string& out_dir) {
+  std::string error;
+  RIGLOC_CHECK_INPUT(options.IsValid(&error), "map build options: ", error);
+  TileIndex index;
+  index.tile_size = tile_size;
+  index.margin = margin;
+  index.geodetic_origin = options.geodetic_origin;
+  index.Check("map build --tile-size/--tile-margin");
+  std::vector<std::pair<TileId, ColmapModel>> tiles;
+  {
+    const ColmapModel model = ReadColmapModel(model_folder);
+    spdlog::info("read COLMAP model {}: {} images, {} points", model_folder, model.images.size(),
+                 model.points3D.size());
+    RIGLOC_CHECK_INPUT(!model.points3D.empty(), model_folder, ": the model has no 3D points (triangulate first)");
+    size_t uncovered = 0;
+    tiles = CutIntoTiles(model, tile_size, margin, kMinTilePoints, &uncovered);
+    if (uncovered > 0)
+      spdlog::warn("{} of {} points are in no tile (their squares hold fewer than {} points and are "
+                   "beyond the other tiles' margins)", uncovered, model.points3D.size(), kMinTilePoints);
+  }
+  std::filesystem::create_directories(out_dir);
+  for (size_t k = 0; k < tiles.size(); ++k) {
+    auto& [id, tile_model] = tiles[k];
+    spdlog::info("tile {} ({} of {}): {} points, {} images", id.Name(), k + 1, tiles.size(),
+                 tile_model.points3D.size(), tile_model.images.size());
+    const Timer timer;
+    Map map = BuildMapFromModel(tile_model, model_folder + " (tile " + id.Name() + ")", database_path, options);
+    map.metadata["tile.id"] = id.Name();
+    char square[160];
+    std::snprintf(square, sizeof(square), "%.17g %.17g %.17g %.17g", index.SquareMin(id).x(),
+                  index.SquareMin(id).y(), tile_size, margin);
+    map.metadata["tile.square"] = square;  // min x, min y, size, margin
+    const std::string bytes = SerializeMap(map);
+    TileEntry entry;
+    entry.id = id;
+    entry.file = "tile_" + id.Name() + ".rlm";
+    entry.num_points = map.num_points();
+    entry.bytes = bytes.size();
+    entry.crc32 = Crc32(0, bytes.data(), bytes.size());
+    WriteFileAtomically((std::filesystem::path(out_dir) / entry.file).string(), bytes);
+    index.tiles.push_back(entry);
+    tile_model = ColmapModel();  // this tile's share of the model is no longer needed
+    spdlog::info("tile {} written: {} points, {:.1f} MB, {:.1f} s", id.Name(), entry.num_points,
+                 entry.bytes / 1e6, timer.ElapsedMs() / 1000);
+  }
+  WriteTileIndex((std::filesystem::path(out_dir) / kTileIndexName).string(), index);
+  return index;
 }
 
 }  // namespace rigloc

@@ -9,7 +9,9 @@
 #include <optional>
 #include <string>
 
+#include "core/io/colmap_model.h"
 #include "core/map/map.h"
+#include "core/map/tiles.h"
 
 namespace rigloc {
 
@@ -52,5 +54,16 @@ struct MapBuilderOptions {
 // descriptors that are not 128-D, or too little data to train.
 Map BuildMap(const std::string& model_folder, const std::string& database_path,
              const MapBuilderOptions& options);
+// The same from a model in memory (`model_folder` names it in errors and the map's metadata).
+Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
+                      const std::string& database_path, const MapBuilderOptions& options);
+
+// A tiled map (docs/FORMATS.md, "Tile directory"): the model cut into tiles (CutIntoTiles), each
+// built as its own map (its own vocabulary, sized to it) into out_dir/tile_<id>.rlm, tile by
+// tile so that only one tile's features are held at a time, then out_dir/tiles.txt. Returns the
+// index written. Throws InputError as BuildMap does, and for a size or margin out of range.
+TileIndex BuildTiledMap(const std::string& model_folder, const std::string& database_path,
+                        const MapBuilderOptions& options, double tile_size, double margin,
+                        const std::string& out_dir);
 
 }  // namespace rigloc

@@ -22,6 +22,7 @@
 #include "core/eval/trajectory.h"
 #include "core/mapping/colmap_cli.h"
 #include "core/localizer/localizer.h"
+#include "core/localizer/tiled_localizer.h"
 #include "core/io/binary_io.h"
 #include "core/map/map_index.h"
 #include "core/map/map_builder.h"
@@ -182,16 +183,38 @@ void WriteMapAndReport(const Map& map, const std::string& path) {
 int MapBuild(const std::vector<std::string>& args) {
   Flags flags(
       "rigloc map build --model DIR --database FILE --out FILE [flags]\n"
-      "Builds a localization map from a COLMAP sparse model and its feature database.");
+      "Builds a localization map from a COLMAP sparse model and its feature database; with "
+      "--tile-size, a directory of tiles (docs/FORMATS.md, \"Tile directory\").");
   flags.AddRequired("model", "COLMAP sparse model folder (cameras/images/points3D .bin or .txt)");
   flags.AddRequired("database", "COLMAP database.db with keypoints and descriptors");
-  flags.AddRequired("out", "map file to write (.rlm)");
+  flags.AddRequired("out", "map file to write (.rlm); with --tile-size, the tile directory");
+  flags.AddDouble("tile-size", 0, "metres: cut the map into square tiles of this size (0: one map file)");
+  flags.AddDouble("tile-margin", 60,
+                  "with --tile-size: metres a tile's points reach beyond its square (at least the "
+                  "distance a camera sees, so that a rig in the square needs no other tile)");
   AddBuilderFlags(&flags);
   if (!flags.Parse(args)) {
     std::cout << flags.Help();
     return 0;
   }
   const MapBuilderOptions options = BuilderOptionsFromFlags(flags);
+  if (flags.GetDouble("tile-size") != 0) {
+    const TileIndex index = BuildTiledMap(flags.GetString("model"), flags.GetString("database"), options,
+                                          flags.GetDouble("tile-size"), flags.GetDouble("tile-margin"),
+                                          flags.GetString("out"));
+    uint64_t points = 0, bytes = 0;
+    for (const TileEntry& tile : index.tiles) {
+      std::printf("tile %-12s %10llu points %12llu bytes  %s\n", tile.id.Name().c_str(),
+                  static_cast<unsigned long long>(tile.num_points), static_cast<unsigned long long>(tile.bytes),
+                  tile.file.c_str());
+      points += tile.num_points;
+      bytes += tile.bytes;
+    }
+    std::printf("%zu tiles of %.0f m (margin %.0f m) in %s: %llu points (margins counted per tile), %.1f MB\n",
+                index.tiles.size(), index.tile_size, index.margin, flags.GetString("out").c_str(),
+                static_cast<unsigned long long>(points), bytes / 1e6);
+    return 0;
+  }
   WriteMapAndReport(BuildMap(flags.GetString("model"), flags.GetString("database"), options),
                     flags.GetString("out"));
   return 0;
@@ -408,10 +431,13 @@ int MapInfo(const std::vector<std::string>& args) {
 
 int Localize(const std::vector<std::string>& args) {
   Flags flags(
-      "rigloc localize --map FILE --query DIR --out-poses FILE --out-stats FILE\n"
+      "rigloc localize --map FILE|--maps DIR --query DIR --out-poses FILE --out-stats FILE\n"
       "Localizes every frame of a query traversal in-process (the server's code path without "
       "gRPC).");
-  flags.AddRequired("map", "map file (.rlm)");
+  flags.AddString("map", "", "map file (.rlm)");
+  flags.AddString("maps", "",
+                  "tile directory (rigloc map build --tile-size): each frame is matched against the "
+                  "tiles its prior selects (--prior), or all tiles without one");
   flags.AddRequired("query", "query traversal folder");
   flags.AddRequired("out-poses", "TUM output of world_from_rig");
   flags.AddRequired("out-stats", "CSV output of per-frame statistics");
@@ -434,7 +460,10 @@ int Localize(const std::vector<std::string>& args) {
     return 0;
   }
   const LocalizationMode mode = ModeFromName(flags.GetString("mode"));
-  Map map = ReadMapFile(flags.GetString("map"));
+  RIGLOC_CHECK_INPUT(flags.GetString("map").empty() != flags.GetString("maps").empty(),
+                     "give one of --map FILE and --maps DIR");
+  Map map;
+  if (!flags.GetString("map").empty()) map = ReadMapFile(flags.GetString("map"));
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
   LocalizerOptions options;
   ApplyLocalizerFlags(flags, &options);
@@ -450,10 +479,16 @@ int Localize(const std::vector<std::string>& args) {
     RIGLOC_CHECK_INPUT(priors.size() == traversal.frames.size(), flags.GetString("prior"), ": has ",
                        priors.size(), " priors for ", traversal.frames.size(), " frames");
   }
-  const Localizer localizer(map, options,
-                            BuildIndexReleasingStoredNeighbors(&map, options.num_neighbors, 2));
+  std::unique_ptr<Localizer> localizer;
+  std::unique_ptr<TiledLocalizer> tiles;
+  if (!flags.GetString("maps").empty())
+    tiles = std::make_unique<TiledLocalizer>(flags.GetString("maps"), options, 2);
+  else
+    localizer = std::make_unique<Localizer>(map, options,
+                                            BuildIndexReleasingStoredNeighbors(&map, options.num_neighbors, 2));
   const bool warm = flags.GetBool("warm-up");
-  if (warm) localizer.WarmUp();
+  if (warm) tiles ? tiles->WarmUp() : localizer->WarmUp();
+  size_t tiles_searched = 0;
   std::vector<StampedPose> poses;
   std::vector<StampedCovariance> covariances;
   std::vector<FrameStats> stats;
@@ -466,8 +501,14 @@ int Localize(const std::vector<std::string>& args) {
       prior->position_in_world = priors[i].position_in_world;
       prior->heading = priors[i].heading;
     }
-    const LocalizationResult result =
-        localizer.Localize(traversal.rig, frame, mode, prior ? &*prior : nullptr);
+    LocalizationResult result;
+    if (tiles) {
+      TiledResult tiled = tiles->Localize(traversal.rig, frame, mode, prior ? &*prior : nullptr);
+      tiles_searched += tiled.searched.size();
+      result = std::move(tiled.result);
+    } else {
+      result = localizer->Localize(traversal.rig, frame, mode, prior ? &*prior : nullptr);
+    }
     if (!result.success() && flags.GetBool("verbose"))
       std::fprintf(stderr, "frame t=%.3f: %s: %s\n", frame.timestamp,
                    StatusName(result.status).c_str(), result.reason.c_str());
@@ -488,6 +529,10 @@ int Localize(const std::vector<std::string>& args) {
   if (!flags.GetString("out-covariance").empty())
     WriteCovarianceFile(flags.GetString("out-covariance"), covariances);
   std::printf("localized %zu of %zu frames\n", poses.size(), traversal.frames.size());
+  if (tiles)
+    std::printf("tiles searched per frame: %.2f of %zu (%s)\n",
+                static_cast<double>(tiles_searched) / std::max<size_t>(1, traversal.frames.size()),
+                tiles->num_tiles(), priors.empty() ? "no prior: all tiles" : "selected by the prior");
   return 0;
 }
 

@@ -1,0 +1,100 @@
+#include "core/localizer/tiled_localizer.h"
+
+#include <spdlog/spdlog.h>
+
+#include <filesystem>
+
+#include "core/io/binary_io.h"
+#include "core/map/map_file.h"
+#include "core/map/map_index.h"
+#include "core/util/crc32.h"
+#include "core/util/error.h"
+#include "core/util/timer.h"
+
+namespace rigloc {
+
+TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads) {
+  const std::string index_path = (std::filesystem::path(dir) / kTileIndexName).string();
+  index_ = ReadTileIndex(index_path);
+  const std::string frame = index_.geodetic_origin ? FormatGeodeticOrigin(*index_.geodetic_origin) : "none";
+  const Timer timer;
+  for (const TileEntry& entry : index_.tiles) {
+    const std::string path = (std::filesystem::path(dir) / entry.file).string();
+    RIGLOC_CHECK_INPUT(std::filesystem::exists(path), path, ": tile ", entry.id.Name(), " listed in ",
+                       index_path, " is missing");
+    const std::string bytes = ReadFileBytes(path);
+    RIGLOC_CHECK_INPUT(bytes.size() == entry.bytes, path, ": tile ", entry.id.Name(), " has ", bytes.size(),
+                       " bytes, the index says ", entry.bytes, " (truncated, or not the file the index was written with)");
+    RIGLOC_CHECK_INPUT(Crc32(0, bytes.data(), bytes.size()) == entry.crc32, path, ": tile ", entry.id.Name(),
+                       " does not have the index's CRC-32 (changed since the index was written)");
+    Tile tile;
+    tile.map = std::make_unique<Map>(DeserializeMap(bytes, path));
+    const auto id = tile.map->metadata.find("tile.id");
+    RIGLOC_CHECK_INPUT(id != tile.map->metadata.end() && id->second == entry.id.Name(), path,
+                       ": the map is ", id == tile.map->metadata.end() ? "not a tile" : "tile " + id->second,
+                       ", the index lists it as tile ", entry.id.Name());
+    const std::optional<Geodetic> origin = MapGeodeticOrigin(*tile.map);
+    const std::string tile_frame = origin ? FormatGeodeticOrigin(*origin) : "none";
+    RIGLOC_CHECK_INPUT(tile_frame == frame, path, ": tile ", entry.id.Name(), " is in another frame (geodetic origin ",
+                       tile_frame, ", the index's: ", frame, "): a tile of another city");
+    tile.localizer = std::make_unique<Localizer>(
+        *tile.map, options, BuildIndexReleasingStoredNeighbors(tile.map.get(), options.num_neighbors, threads));
+    tiles_.push_back(std::move(tile));
+  }
+  spdlog::info("tiled map {}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, loaded in {:.0f} ms", dir,
+               tiles_.size(), index_.tile_size, index_.margin, num_points(), timer.ElapsedMs());
+}
+
+size_t TiledLocalizer::num_points() const {
+  size_t n = 0;
+  for (const Tile& tile : tiles_) n += tile.map->num_points();
+  return n;
+}
+
+void TiledLocalizer::WarmUp() const {
+  for (const Tile& tile : tiles_) tile.localizer->WarmUp();
+}
+
+TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
+                                     const PosePrior* prior, const std::function<bool()>* cancelled) const {
+  TiledResult out;
+  std::vector<size_t> candidates;
+  if (prior) {
+    out.by_prior = true;
+    candidates = index_.TilesNear(prior->position_in_world.head<2>(), prior->position_uncertainty);
+    if (candidates.empty()) {
+      out.result.status = LocalizationStatus::kNoPose;
+      char reason[200];
+      std::snprintf(reason, sizeof(reason), "the prior (%.1f, %.1f) +- %.1f m is outside every tile of the map",
+                    prior->position_in_world.x(), prior->position_in_world.y(), prior->position_uncertainty);
+      out.result.reason = reason;
+      return out;
+    }
+  } else {
+    for (size_t i = 0; i < tiles_.size(); ++i) candidates.push_back(i);
+  }
+  double total_ms = 0;
+  size_t comparisons = 0;
+  for (size_t i : candidates) {
+    out.searched.push_back(index_.tiles[i].id);
+    LocalizationResult result = tiles_[i].localizer->Localize(rig, frame, mode, prior, cancelled);
+    total_ms += result.stats.time_total_ms;
+    comparisons += result.stats.descriptor_comparisons;
+    const bool better = out.tile < 0 ? true
+                                     : result.success() && (!out.result.success() ||
+                                                            result.inliers.size() > out.result.inliers.size());
+    if (better) {
+      out.result = std::move(result);
+      out.tile = static_cast<int>(i);
+    }
+    if (out.result.success() && out.tile == static_cast<int>(i) &&
+        index_.TileAt(out.result.world_from_rig().translation.head<2>()) == index_.tiles[i].id)
+      break;  // the pose is in this tile's square: its points are all a rig there sees
+  }
+  if (!out.result.success()) out.tile = -1;
+  out.result.stats.time_total_ms = total_ms;
+  out.result.stats.descriptor_comparisons = comparisons;
+  return out;
+}
+
+}  // namespace rigloc

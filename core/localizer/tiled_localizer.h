@@ -1,0 +1,56 @@
+// Localization against a tiled map (issue 18; docs/FORMATS.md, "Tile directory"): every tile
+// held with its own localizer; a frame is matched against the tiles its prior selects, or all of
+// them without a prior.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/localizer/localizer.h"
+#include "core/map/map.h"
+#include "core/map/tiles.h"
+
+namespace rigloc {
+
+struct TiledResult {
+  LocalizationResult result;  // the best tile's; stats.time_total_ms and comparisons summed
+  std::vector<TileId> searched;  // in the order tried
+  bool by_prior = false;         // false: all tiles were candidates
+  int tile = -1;                 // index of the tile whose pose was kept (-1: none)
+};
+
+class TiledLocalizer {
+ public:
+  // Reads dir/tiles.txt and every tile it lists, with `threads` for their indices. Throws
+  // InputError naming the tile file when one is missing, truncated or changed (its size or
+  // CRC-32 differs from the index's), is not a map, is another tile (its tile.id), or is in
+  // another frame (its geodetic origin differs from the index's: another city).
+  TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads);
+
+  // Candidates: with a prior, the tiles whose square is within the prior's position bound of its
+  // position, nearest first; without, every tile (nearest to the last tile that localized first
+  // is the caller's business: order is the index's). They are tried in order until a pose lies
+  // in the square of the tile that gave it (that tile's points reach `margin` beyond it, so no
+  // other tile sees more); otherwise the pose with the most inliers is kept. With a prior
+  // outside every tile: no pose, the reason says so. Thread-safe.
+  TiledResult Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
+                       const PosePrior* prior = nullptr,
+                       const std::function<bool()>* cancelled = nullptr) const;
+
+  const TileIndex& index() const { return index_; }
+  size_t num_tiles() const { return tiles_.size(); }
+  const Map& tile_map(size_t i) const { return *tiles_[i].map; }
+  size_t num_points() const;  // summed over tiles (points in margins counted per tile)
+  void WarmUp() const;
+
+ private:
+  struct Tile {
+    std::unique_ptr<Map> map;
+    std::unique_ptr<Localizer> localizer;
+  };
+  TileIndex index_;
+  std::vector<Tile> tiles_;  // parallel to index_.tiles
+};
+
+}  // namespace rigloc
