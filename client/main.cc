@@ -107,8 +107,11 @@ int MapInfo(const Flags& flags) {
   const grpc::Status status = stub->GetMapInfo(&context, v1::GetMapInfoRequest(), &info);
   if (!status.ok()) FailRpc("GetMapInfo", status);
   std::cout << "map          " << info.map_path() << " (format v" << info.map_file_version()
-            << ", id " << info.map_id() << ", generation " << info.generation() << ")\n"
-            << "points       " << info.num_points() << "\n"
+            << ", id " << info.map_id() << ", generation " << info.generation() << ")\n";
+  if (info.num_tiles() > 1)
+    std::cout << "tiles        " << info.num_tiles() << " of " << info.tile_size_m() << " m (margin "
+              << info.tile_margin_m() << " m; the counts below are summed over them)\n";
+  std::cout << "points       " << info.num_points() << "\n"
             << "images       " << info.num_images() << "\n"
             << "words        " << info.num_words() << " (" << info.empty_words() << " empty)\n"
             << "entries      " << info.num_entries() << "\n"

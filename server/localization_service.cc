@@ -291,21 +291,22 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
     return;
   }
   const RigFrame& frame = input.frame;
-  LocalizationResult result;
+  ServedResult served_result;
   {
     std::ostringstream what;
     what << "Localize from " << context->peer() << " t=" << frame.timestamp;
     const Watchdog::Scope scope(&sessions_->watchdog(), what.str());
     const std::function<bool()> cancelled = [context] { return context->IsCancelled(); };
-    result = served->localizer().Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
-                                          &cancelled, input.ratio);
+    served_result = served->Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
+                                     &cancelled, input.ratio);
   }
+  const LocalizationResult& result = served_result.result;
   if (context->IsCancelled()) {
     Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::CANCELLED, result.reason));
     return;
   }
   v1::LocalizeResponse out;
-  ToProto(result, frame.timestamp, input.return_inliers, &out);
+  ToProto(served_result, frame.timestamp, input.return_inliers, &out);
   WriteResponse(out, response);
   if (result.status == LocalizationStatus::kLocalized) ++localize_localized_;
   metrics_->ObserveLocalization("unary", result);
@@ -395,7 +396,7 @@ grpc::Status LocalizationService::StartReload(const v1::ReloadMapRequest& reques
   const std::string path = name.empty() ? current->path() : (served_path.parent_path() / name).string();
   if (skip_unchanged && name.empty()) {
     try {
-      if (StampOfFile(path) == current->stamp()) {
+      if (StampOfMap(path) == current->stamp()) {
         spdlog::info("map reload: {} is unchanged since it was loaded; not reloaded",
                      served_path.filename().string());
         v1::ReloadMapResponse out;
@@ -485,7 +486,7 @@ void LocalizationService::Reload(const std::string& path, bool force, ReloadDone
   out.set_load_s(load_s);
   spdlog::info("map reloaded: {} (id {}, generation {}, {} points) replaces id {} (generation {}) "
                "after a {:.1f} s load{}",
-               file, next->id(), next->generation(), next->map().num_points(), previous->id(),
+               file, next->id(), next->generation(), next->info().num_points(), previous->id(),
                previous->generation(), load_s,
                frame_changed ? "; frame changed, sessions ended: " + std::to_string(out.sessions_ended()) : "");
   done(grpc::Status::OK, out);

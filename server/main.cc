@@ -239,7 +239,10 @@ Flags ServerFlags() {
   Flags flags(
       "rigloc-server --map FILE (--tls-cert FILE --tls-key FILE | --insecure) [--listen ADDR]\n"
       "Serves rigloc.v1.Localization over gRPC for the map in FILE (built by 'rigloc map build').");
-  flags.AddRequired("map", "map file (.rlm) to load");
+  flags.AddString("map", "", "map file (.rlm) to load (or --maps)");
+  flags.AddString("maps", "",
+                  "tile directory to serve (rigloc map build --tile-size; docs/FORMATS.md): a frame is "
+                  "matched against the tiles its prior reaches");
   flags.AddString("listen", "127.0.0.1:50051", "address to listen on, host:port");
   flags.AddString("tls-cert", "", "TLS: the server's certificate chain (PEM)");
   flags.AddString("tls-key", "", "TLS: the server's private key (PEM)");
@@ -515,12 +518,17 @@ int main(int argc, char** argv) {
     options.authenticator = security.authenticator;
 
     Timer timer;
-    std::shared_ptr<const ServedMap> map = ServedMap::Load(flags.GetString("map"), options.localizer, 1);
-    spdlog::info("loaded map {} (id {}): {} points, {} words, {} entries, index built ({}) and "
+    RIGLOC_CHECK_INPUT(flags.GetString("map").empty() != flags.GetString("maps").empty(),
+                       "give one of --map FILE and --maps DIR");
+    const std::string map_path = flags.GetString("map").empty() ? flags.GetString("maps") : flags.GetString("map");
+    RIGLOC_CHECK_INPUT(flags.GetString("maps").empty() || std::filesystem::is_directory(map_path),
+                       "flag --maps ", map_path, ": not a directory (a tile directory, docs/FORMATS.md)");
+    std::shared_ptr<const ServedMap> map = ServedMap::Load(map_path, options.localizer, 1);
+    spdlog::info("loaded map {} (id {}): {} tile{}, {} points, {} words, {} entries, index built ({}) and "
                  "warmed up ({:.0f} ms), in {:.0f} ms",
-                 flags.GetString("map"), map->id(), map->map().num_points(), map->map().num_words(),
-                 map->map().num_entries(),
-                 map->localizer().index()->neighbors_from_map
+                 map_path, map->id(), map->info().num_tiles(), map->info().num_tiles() == 1 ? "" : "s",
+                 map->info().num_points(), map->info().num_words(), map->info().num_entries(),
+                 map->neighbors_from_file()
                      ? "co-visible neighbours stored in the map"
                      : "co-visible neighbours searched: the map stores none for this count",
                  map->warmup_ms(), timer.ElapsedMs());

@@ -13,6 +13,7 @@
 #include "server/credentials.h"  // Sha256Hex
 #include "core/util/error.h"
 #include "core/util/timer.h"
+#include "proto/service_convert.h"
 
 namespace rigloc {
 
@@ -26,9 +27,26 @@ FileStamp StampOfFile(const std::string& path) {
   return stamp;
 }
 
-std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& path,
+FileStamp StampOfMap(const std::string& path) {
+  return StampOfFile(std::filesystem::is_directory(path)
+                         ? (std::filesystem::path(path) / kTileIndexName).string()
+                         : path);
+}
+
+std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& given_path,
                                                  const LocalizerOptions& options,
                                                  uint64_t generation) {
+  std::string path = given_path;
+  if (std::filesystem::is_directory(path)) {
+    while (path.size() > 1 && path.back() == '/') path.pop_back();  // "tiles/" is "tiles"
+    const std::string index_path = (std::filesystem::path(path) / kTileIndexName).string();
+    RIGLOC_CHECK_INPUT(std::filesystem::exists(index_path), path, ": a directory without ", kTileIndexName,
+                       " is not a tiled map (docs/FORMATS.md, \"Tile directory\")");
+    const FileStamp stamp = StampOfFile(index_path);
+    const std::string id = Sha256Hex(ReadFileBytes(index_path)).substr(0, 16);
+    return std::make_shared<const ServedMap>(std::make_unique<TiledLocalizer>(path, options, 2), path, id,
+                                             stamp, generation);
+  }
   // The stamp before the read: a file replaced during the read is seen as changed next time.
   const FileStamp stamp = StampOfFile(path);
   // Read once (a pipe works too), hashed and parsed from the same bytes.
@@ -47,7 +65,7 @@ ServedMap::ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& opt
                      std::string path, std::string id, FileStamp stamp, uint64_t generation,
                      std::shared_ptr<const MapIndex> index)
     : map_(std::move(map)),
-      localizer_(*map_, options, std::move(index)),
+      localizer_(std::make_unique<Localizer>(*map_, options, std::move(index))),
       geodetic_origin_(MapGeodeticOrigin(*map_)),
       frame_(geodetic_origin_ ? FormatGeodeticOrigin(*geodetic_origin_) : "none"),
       id_(std::move(id)),
@@ -70,6 +88,77 @@ ServedMap::ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& opt
   for (const auto& [key, value] : map_->metadata)
     (*info_.mutable_metadata())[key] =
         key.rfind("source.", 0) == 0 ? std::filesystem::path(value).filename().string() : value;
+  info_.set_num_tiles(1);
+  DescribeAndWarmUp();
+}
+
+ServedMap::ServedMap(std::unique_ptr<TiledLocalizer> tiles, std::string path, std::string id, FileStamp stamp,
+                     uint64_t generation)
+    : tiles_(std::move(tiles)),
+      geodetic_origin_(tiles_->index().geodetic_origin),
+      frame_(geodetic_origin_ ? FormatGeodeticOrigin(*geodetic_origin_) : "none"),
+      id_(std::move(id)),
+      path_(std::move(path)),
+      stamp_(stamp),
+      generation_(generation) {
+  uint64_t points = 0, images = 0, words = 0, entries = 0, empty = 0;
+  for (size_t i = 0; i < tiles_->num_tiles(); ++i) {
+    const MapStats stats = ComputeMapStats(tiles_->tile_map(i));
+    points += stats.num_points;
+    images += stats.num_images;
+    words += stats.num_words;
+    entries += stats.num_entries;
+    empty += stats.empty_words;
+    info_.set_list_size_max(std::max<uint64_t>(info_.list_size_max(), stats.list_size_max));
+    info_.set_list_size_median(std::max<uint64_t>(info_.list_size_median(), stats.list_size_median));
+    info_.set_list_size_p99(std::max<uint64_t>(info_.list_size_p99(), stats.list_size_p99));
+    for (const auto& [part, bytes] : stats.bytes) (*info_.mutable_bytes())[part] += bytes;
+  }
+  info_.set_num_points(points);  // points in margins counted per tile
+  info_.set_num_images(images);
+  info_.set_num_words(words);
+  info_.set_num_entries(entries);
+  info_.set_empty_words(empty);
+  info_.set_list_size_mean(words > empty ? static_cast<double>(entries) / (words - empty) : 0);
+  if (geodetic_origin_) (*info_.mutable_metadata())["geo.origin"] = frame_;
+  info_.set_num_tiles(static_cast<uint32_t>(tiles_->num_tiles()));
+  info_.set_tile_size_m(tiles_->index().tile_size);
+  info_.set_tile_margin_m(tiles_->index().margin);
+  DescribeAndWarmUp();
+}
+
+bool ServedMap::neighbors_from_file() const {
+  if (!tiled()) return localizer_->index()->neighbors_from_map;
+  for (size_t i = 0; i < tiles_->num_tiles(); ++i)
+    if (!tiles_->tile_localizer(i).index()->neighbors_from_map) return false;
+  return true;
+}
+
+ServedResult ServedMap::Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
+                                 const PosePrior* prior, const std::function<bool()>* cancelled,
+                                 std::optional<double> ratio_2d3d, int tile_hint) const {
+  ServedResult out;
+  if (!tiled()) {
+    out.result = localizer_->Localize(rig, frame, mode, prior, cancelled, ratio_2d3d);
+    return out;
+  }
+  TiledResult tiled = tiles_->Localize(rig, frame, mode, prior, cancelled, ratio_2d3d, tile_hint);
+  out.result = std::move(tiled.result);
+  for (const TileId& id : tiled.searched) out.tiles_searched.push_back(id.Name());
+  out.tile_index = tiled.tile;
+  if (tiled.tile >= 0) out.tile = tiles_->index().tiles[tiled.tile].id.Name();
+  out.tiles_by_prior = tiled.by_prior;
+  return out;
+}
+
+void ToProto(const ServedResult& served, double timestamp, bool return_inliers, v1::LocalizeResponse* out) {
+  ToProto(served.result, timestamp, return_inliers, out);
+  for (const std::string& tile : served.tiles_searched) out->add_tiles_searched(tile);
+  out->set_tiles_by_prior(served.tiles_by_prior);
+  out->set_tile(served.tile);
+}
+
+void ServedMap::DescribeAndWarmUp() {
   info_.set_map_file_version(kMapFileVersion);
   // The file's name only: a client learns nothing of the server's file system.
   info_.set_map_path(std::filesystem::path(path_).filename().string());
@@ -80,7 +169,7 @@ ServedMap::ServedMap(std::shared_ptr<const Map> map, const LocalizerOptions& opt
   warmup_ms_ = timer.ElapsedMs();
 }
 
-void ServedMap::WarmUp() const { localizer_.WarmUp(); }
+void ServedMap::WarmUp() const { tiled() ? tiles_->WarmUp() : localizer_->WarmUp(); }
 
 MapStore::MapStore(std::shared_ptr<const ServedMap> initial) : current_(std::move(initial)) {
   RIGLOC_ASSERT(current_ != nullptr);

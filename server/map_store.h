@@ -9,13 +9,16 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "core/geometry/geodetic.h"
 #include "core/localizer/localizer.h"
+#include "core/localizer/tiled_localizer.h"
 #include "core/map/map.h"
 #include "rigloc/v1/rigloc.pb.h"
 
@@ -31,11 +34,27 @@ struct FileStamp {
 };
 // Throws InputError naming `path` when it cannot be read.
 FileStamp StampOfFile(const std::string& path);
+// A map file's stamp, or a tile directory's (that of its tiles.txt).
+FileStamp StampOfMap(const std::string& path);
+
+// A localization on a served map: for a tiled map, the tiles matched against and the one whose
+// pose was kept.
+struct ServedResult {
+  LocalizationResult result;
+  std::vector<std::string> tiles_searched;  // tile names, in the order tried; empty: one map
+  std::string tile;                          // the kept pose's tile; empty: none, or one map
+  int tile_index = -1;                       // its index (a session's hint for the next frame)
+  bool tiles_by_prior = false;               // false: every tile was a candidate
+};
+
+// The result as a response (proto/service_convert.h), with the tiles searched.
+void ToProto(const ServedResult& served, double timestamp, bool return_inliers, v1::LocalizeResponse* out);
 
 class ServedMap {
  public:
-  // Reads a map file (throws InputError naming the file and what is wrong with it) and builds
-  // its localizer.
+  // Reads a map file, or a tile directory (docs/FORMATS.md, "Tile directory"; its id and stamp
+  // are those of its tiles.txt, which names every tile's size and checksum), and builds its
+  // localizer(s). Throws InputError naming the file and what is wrong with it.
   static std::shared_ptr<const ServedMap> Load(const std::string& path,
                                                const LocalizerOptions& options,
                                                uint64_t generation);
@@ -46,8 +65,19 @@ class ServedMap {
             std::string id, FileStamp stamp, uint64_t generation,
             std::shared_ptr<const MapIndex> index = nullptr);
 
-  const Map& map() const { return *map_; }
-  const Localizer& localizer() const { return localizer_; }
+  // A tiled map (TiledLocalizer): the tiles' points, images, words and entries summed.
+  ServedMap(std::unique_ptr<TiledLocalizer> tiles, std::string path, std::string id, FileStamp stamp,
+            uint64_t generation);
+
+  bool tiled() const { return tiles_ != nullptr; }
+  const LocalizerOptions& options() const { return tiled() ? tiles_->options() : localizer_->options(); }
+  // Whether the co-visible neighbours came from the file (every tile's, for a tiled map).
+  bool neighbors_from_file() const;
+  // Localizer::Localize, or TiledLocalizer::Localize with `tile_hint` for a frame without prior.
+  // Thread-safe.
+  ServedResult Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
+                        const PosePrior* prior, const std::function<bool()>* cancelled,
+                        std::optional<double> ratio_2d3d, int tile_hint = -1) const;
   const std::optional<Geodetic>& geodetic_origin() const { return geodetic_origin_; }
   // What a reload compares: the geodetic origin ("none" for a map in a local frame).
   const std::string& frame() const { return frame_; }
@@ -65,8 +95,10 @@ class ServedMap {
   double warmup_ms() const { return warmup_ms_; }  // the construction's warm-up
 
  private:
-  std::shared_ptr<const Map> map_;
-  Localizer localizer_;  // refers to *map_
+  void DescribeAndWarmUp();
+  std::shared_ptr<const Map> map_;        // one map; null when tiled
+  std::unique_ptr<Localizer> localizer_;  // refers to *map_
+  std::unique_ptr<TiledLocalizer> tiles_;  // a tiled map
   std::optional<Geodetic> geodetic_origin_;
   std::string frame_, id_, path_;
   FileStamp stamp_;

@@ -304,13 +304,19 @@ void Session::LocalizeNext() {
   // session instead (its priors and window are in the old frame).
   const std::shared_ptr<const ServedMap> served = context_.maps->Current();
   if (EndIfMapChanged(*served)) return;
-  LocalizationResult result;
+  ServedResult served_result;
+  LocalizationResult& result = served_result.result;
   try {
     std::ostringstream what;
     what << "session '" << vehicle_id_ << "' frame t=" << frame.timestamp;
     const Watchdog::Scope scope(context_.watchdog, what.str());
     const std::function<bool()> cancelled = [this] { return ended_.load(); };
-    result = served->localizer().Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled, ratio_);
+    served_result = served->Localize(rig_, frame, mode_, prior ? &*prior : nullptr, &cancelled, ratio_,
+                                     last_tile_map_ == served->id() ? last_tile_ : -1);
+    if (served_result.tile_index >= 0) {
+      last_tile_ = served_result.tile_index;
+      last_tile_map_ = served->id();
+    }
     if (context_.metrics && !ended_) context_.metrics->ObserveLocalization("session", result);
   } catch (const std::exception& error) {  // not expected: the frame was validated
     std::lock_guard<std::mutex> lock(mutex_);
@@ -346,7 +352,7 @@ void Session::LocalizeNext() {
   stats_.set_frames_localized(stats_.frames_localized() + 1);
   v1::SessionResponse response;
   v1::FrameResult* out = response.mutable_frame();
-  ToProto(result, frame.timestamp, return_inliers_, out->mutable_localization());
+  ToProto(served_result, frame.timestamp, return_inliers_, out->mutable_localization());
   out->set_prior(!prior ? v1::PRIOR_SOURCE_NONE
                         : predicted ? v1::PRIOR_SOURCE_PREDICTED : v1::PRIOR_SOURCE_GPS);
   if (decision) {

@@ -159,6 +159,10 @@ class Session : public std::enable_shared_from_this<Session> {
   const std::shared_ptr<Strand> strand_;
 
   WindowBackEnd back_;  // the strand's
+  // The strand's: on a tiled map, the tile the last pose came from and that map's id; a frame
+  // without prior tries that tile and its neighbours first.
+  int last_tile_ = -1;
+  std::string last_tile_map_;
 
   mutable std::mutex mutex_;  // guards everything below
   FusionFrontEnd front_;

@@ -174,7 +174,7 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
   const std::string& id = request.vehicle_id();
   OpenRequest open;
   try {
-    open = ParseOpen(request, maps_.Current()->localizer().options().mode);
+    open = ParseOpen(request, maps_.Current()->options().mode);
   } catch (const InputError& error) {
     return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
   }

@@ -22,7 +22,9 @@
 #include <mutex>
 #include <thread>
 
+#include "core/map/map_builder.h"
 #include "core/map/map_file.h"
+#include "core/map/tiles.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
@@ -258,6 +260,86 @@ TEST(ServerOpsTest, ReloadMapSwapsUnderLoadWithoutAFailedCall) {
   EXPECT_TRUE(closed);
   stream->Finish();
   StopServer(server);
+}
+
+// A tile directory (issue 18) served: the map info counts its tiles, a request with a prior is
+// matched against the tiles it reaches and says which, one without a prior against all of them;
+// --maps that is no tile directory, or one with a tile missing, stops the start with the reason.
+TEST(ServerOpsTest, ATiledMapIsServedAndNamesTheTilesSearched) {
+  const std::string dir = test::MakeTempDir("server_tiles");
+  MapBuilderOptions builder;
+  builder.num_words = 256;
+  builder.kmeans_iterations = 8;
+  builder.max_training_descriptors = 30000;
+  const TileIndex index = BuildTiledMap(test::GetSmallWorld().folder + "/map/sparse",
+                                        test::GetSmallWorld().folder + "/map/database.db", builder, 50, 50,
+                                        dir + "/tiles");
+  ASSERT_GE(index.tiles.size(), 2u);
+  {
+    OwnServer server = StartOwnServer({"--log-level", "info"}, "127.0.0.1:0", dir + "/tiles");
+    ASSERT_GT(server.port, 0) << ReadAll(server.log);
+    Cleanup cleanup{server.pid};
+    const v1::MapInfo info = MapInfoOf(server.address);
+    EXPECT_EQ(info.num_tiles(), index.tiles.size());
+    EXPECT_EQ(info.tile_size_m(), 50);
+    EXPECT_EQ(info.map_path(), "tiles");
+    size_t localized = 0, with_prior = 0;
+    for (size_t i = 0; i < 5; ++i) {
+      v1::LocalizeRequest request = GoodRequest(i);
+      const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+      for (bool prior : {true, false}) {
+        if (prior) {
+          auto* gps = request.mutable_prior();
+          gps->mutable_position_in_world()->set_x(traversal.gps[i].position_in_world.x());
+          gps->mutable_position_in_world()->set_y(traversal.gps[i].position_in_world.y());
+          gps->mutable_position_in_world()->set_z(traversal.gps[i].position_in_world.z());
+          gps->set_heading_deg(traversal.gps[i].heading * 180 / M_PI);
+        } else {
+          request.clear_prior();
+        }
+        grpc::ClientContext context;
+        context.set_deadline(In(30));
+        v1::LocalizeResponse response;
+        ASSERT_TRUE(Stub(server.address)->Localize(&context, request, &response).ok());
+        EXPECT_EQ(response.tiles_by_prior(), prior);
+        ASSERT_FALSE(response.tiles_searched().empty());
+        if (response.status() == v1::LOCALIZATION_STATUS_LOCALIZED) {
+          ++localized;
+          with_prior += prior;
+          EXPECT_FALSE(response.tile().empty());
+          EXPECT_NE(std::find(response.tiles_searched().begin(), response.tiles_searched().end(), response.tile()),
+                    response.tiles_searched().end());
+        }
+      }
+    }
+    EXPECT_GE(with_prior, 4u);
+    EXPECT_GE(localized, 8u);
+    // A session drives across the tiles' borders (its GPS and predicted priors select them).
+    std::string output;
+    ASSERT_EQ(test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + server.address +
+                                   " --vehicle car-1 --query " + test::GetSmallWorld().folder +
+                                   "/queries/sunny --max-frames 16 --speed 4 --out-dir " + dir + "/session",
+                               &output),
+              0)
+        << output;
+    std::ifstream localizations(dir + "/session/localization.tum");
+    size_t lines = 0;
+    for (std::string line; std::getline(localizations, line);) lines += !line.empty() && line[0] != '#';
+    EXPECT_GE(lines, 15u) << output;
+    StopServer(server);
+  }
+  std::string output;
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " +
+                                 test::GetSmallWorld().map_path, &output), 0);
+  EXPECT_NE(output.find("not a directory"), std::string::npos) << output;
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir,
+                             &output), 0);
+  EXPECT_NE(output.find("without tiles.txt"), std::string::npos) << output;
+  fs::remove(dir + "/tiles/" + index.tiles[0].file);
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir +
+                                 "/tiles", &output), 0);
+  EXPECT_NE(output.find(index.tiles[0].file + ": tile " + index.tiles[0].id.Name()), std::string::npos) << output;
+  EXPECT_NE(output.find("is missing"), std::string::npos) << output;
 }
 
 // SIGHUP reloads the map file when it changed on disk (replaced atomically, as a deploy does),

@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <filesystem>
+#include <limits>
 
 #include "core/io/binary_io.h"
 #include "core/map/map_file.h"
@@ -13,7 +14,8 @@
 
 namespace rigloc {
 
-TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads) {
+TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads)
+    : options_(options) {
   const std::string index_path = (std::filesystem::path(dir) / kTileIndexName).string();
   index_ = ReadTileIndex(index_path);
   const std::string frame = index_.geodetic_origin ? FormatGeodeticOrigin(*index_.geodetic_origin) : "none";
@@ -56,12 +58,15 @@ void TiledLocalizer::WarmUp() const {
 }
 
 TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
-                                     const PosePrior* prior, const std::function<bool()>* cancelled) const {
+                                     const PosePrior* prior, const std::function<bool()>* cancelled,
+                                     std::optional<double> ratio_2d3d, int hint) const {
   TiledResult out;
   std::vector<size_t> candidates;
   if (prior) {
     out.by_prior = true;
-    candidates = index_.TilesNear(prior->position_in_world.head<2>(), prior->position_uncertainty);
+    // A tile serves rigs in its square grown by the margin (its points reach that far), so a
+    // rig in a square too sparse to be a tile of its own is served by its neighbours.
+    candidates = index_.TilesNear(prior->position_in_world.head<2>(), prior->position_uncertainty + index_.margin);
     if (candidates.empty()) {
       out.result.status = LocalizationStatus::kNoPose;
       char reason[200];
@@ -70,6 +75,10 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
       out.result.reason = reason;
       return out;
     }
+  } else if (hint >= 0 && static_cast<size_t>(hint) < tiles_.size()) {
+    const Eigen::Vector2d centre =
+        index_.SquareMin(index_.tiles[hint].id) + Eigen::Vector2d::Constant(index_.tile_size / 2);
+    candidates = index_.TilesNear(centre, std::numeric_limits<double>::infinity());
   } else {
     for (size_t i = 0; i < tiles_.size(); ++i) candidates.push_back(i);
   }
@@ -77,7 +86,7 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
   size_t comparisons = 0;
   for (size_t i : candidates) {
     out.searched.push_back(index_.tiles[i].id);
-    LocalizationResult result = tiles_[i].localizer->Localize(rig, frame, mode, prior, cancelled);
+    LocalizationResult result = tiles_[i].localizer->Localize(rig, frame, mode, prior, cancelled, ratio_2d3d);
     total_ms += result.stats.time_total_ms;
     comparisons += result.stats.descriptor_comparisons;
     const bool better = out.tile < 0 ? true
@@ -87,6 +96,7 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
       out.result = std::move(result);
       out.tile = static_cast<int>(i);
     }
+    if (cancelled && (*cancelled)()) break;
     if (out.result.success() && out.tile == static_cast<int>(i) &&
         index_.TileAt(out.result.world_from_rig().translation.head<2>()) == index_.tiles[i].id)
       break;  // the pose is in this tile's square: its points are all a rig there sees

@@ -3,7 +3,9 @@
 // them without a prior.
 #pragma once
 
+#include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -28,19 +30,23 @@ class TiledLocalizer {
   // another frame (its geodetic origin differs from the index's: another city).
   TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads);
 
-  // Candidates: with a prior, the tiles whose square is within the prior's position bound of its
-  // position, nearest first; without, every tile (nearest to the last tile that localized first
-  // is the caller's business: order is the index's). They are tried in order until a pose lies
-  // in the square of the tile that gave it (that tile's points reach `margin` beyond it, so no
-  // other tile sees more); otherwise the pose with the most inliers is kept. With a prior
-  // outside every tile: no pose, the reason says so. Thread-safe.
+  // Candidates: with a prior, the tiles whose square grown by the margin is within the prior's
+  // position bound of its position, nearest first; without, every tile: nearest first to tile `hint` (an index into
+  // index().tiles, e.g. the tile a session localized in last) when given, else in index order.
+  // They are tried in order until a pose lies in the square of the tile that gave it (that
+  // tile's points reach `margin` beyond it, so no other tile sees more); otherwise the pose with
+  // the most inliers is kept. With a prior outside every tile: no pose, the reason says so.
+  // `cancelled` and `ratio_2d3d` as Localizer::Localize takes them. Thread-safe.
   TiledResult Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
                        const PosePrior* prior = nullptr,
-                       const std::function<bool()>* cancelled = nullptr) const;
+                       const std::function<bool()>* cancelled = nullptr,
+                       std::optional<double> ratio_2d3d = std::nullopt, int hint = -1) const;
+  const LocalizerOptions& options() const { return options_; }
 
   const TileIndex& index() const { return index_; }
   size_t num_tiles() const { return tiles_.size(); }
   const Map& tile_map(size_t i) const { return *tiles_[i].map; }
+  const Localizer& tile_localizer(size_t i) const { return *tiles_[i].localizer; }
   size_t num_points() const;  // summed over tiles (points in margins counted per tile)
   void WarmUp() const;
 
@@ -49,6 +55,7 @@ class TiledLocalizer {
     std::unique_ptr<Map> map;
     std::unique_ptr<Localizer> localizer;
   };
+  LocalizerOptions options_;
   TileIndex index_;
   std::vector<Tile> tiles_;  // parallel to index_.tiles
 };
