@@ -513,13 +513,14 @@ int main(int argc, char** argv) {
       std::cout << flags.Help();
       return 0;
     }
+    RIGLOC_CHECK_INPUT(flags.GetString("map").empty() != flags.GetString("maps").empty(),
+                       flags.GetString("map").empty() ? "flag --map (a map file) or --maps (a tile directory) is required"
+                                                      : "flags --map and --maps exclude each other");
     ServiceOptions options = OptionsFromFlags(flags);
     const Security security = SecurityFromFlags(flags);
     options.authenticator = security.authenticator;
 
     Timer timer;
-    RIGLOC_CHECK_INPUT(flags.GetString("map").empty() != flags.GetString("maps").empty(),
-                       "give one of --map FILE and --maps DIR");
     const std::string map_path = flags.GetString("map").empty() ? flags.GetString("maps") : flags.GetString("map");
     RIGLOC_CHECK_INPUT(flags.GetString("maps").empty() || std::filesystem::is_directory(map_path),
                        "flag --maps ", map_path, ": not a directory (a tile directory, docs/FORMATS.md)");

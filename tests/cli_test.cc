@@ -53,7 +53,18 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc map build --model /nonexistent --database /nonexistent.db --out /tmp/m.rlm",
              2, "/nonexistent"});
   ExpectCli({"tools/rigloc/rigloc map info", 2, "flag --map is required"});
-  ExpectCli({"server/rigloc-server", 2, "flag --map is required"});
+  ExpectCli({"server/rigloc-server", 2, "flag --map (a map file) or --maps (a tile directory) is required"});
+  ExpectCli({"server/rigloc-server --map a.rlm --maps tiles --insecure", 2, "flags --map and --maps exclude each other"});
+  ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --city 3x3", 2, "3 x 3 blocks", });
+  ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --city big", 2, "flag --city 'big' is not NXxNY"});
+  ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --city 2x2 --block-size 10", 2, "block size 10"});
+  ExpectCli({"tools/rigloc/rigloc sim --out /tmp/x --query-length -3", 2, "query_length"});
+  ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --tile-size -5", 2, "tile size -5"});
+  ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --tile-size 100 --tile-margin 500", 2,
+             "tile margin 500"});
+  ExpectCli({"tools/rigloc/rigloc localize --query y --out-poses a --out-stats b", 2, "give one of --map FILE and --maps DIR"});
+  ExpectCli({"tools/rigloc/rigloc localize --maps /nonexistent --query y --out-poses a --out-stats b", 2,
+             "/nonexistent"});
   ExpectCli({"server/rigloc-server --map /nonexistent.rlm --insecure", 2, "/nonexistent.rlm: cannot open"});
   ExpectCli({"server/rigloc-server --map x", 2, "TLS is required: give --tls-cert and --tls-key, or --insecure"});
   ExpectCli({"server/rigloc-server --map x --insecure --tls-cert c --tls-key k", 2, "exclude each other"});

@@ -462,6 +462,10 @@ int Localize(const std::vector<std::string>& args) {
   const LocalizationMode mode = ModeFromName(flags.GetString("mode"));
   RIGLOC_CHECK_INPUT(flags.GetString("map").empty() != flags.GetString("maps").empty(),
                      "give one of --map FILE and --maps DIR");
+  RIGLOC_CHECK_INPUT(flags.GetString("maps").empty() ||
+                         std::filesystem::exists(std::filesystem::path(flags.GetString("maps")) / kTileIndexName),
+                     "flag --maps ", flags.GetString("maps"), ": no ", kTileIndexName,
+                     " there, not a tile directory (docs/FORMATS.md, \"Tile directory\")");
   Map map;
   if (!flags.GetString("map").empty()) map = ReadMapFile(flags.GetString("map"));
   const QueryTraversal traversal = ReadQueryTraversal(flags.GetString("query"));
