@@ -10,7 +10,7 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 seconds="${1:-60}"
 [[ "$seconds" =~ ^[0-9]+$ ]] || { echo "fuzz: SECONDS must be a whole number, got '$seconds'" >&2; exit 2; }
 shift || true
-all=(fuzz_map_file fuzz_request fuzz_session fuzz_colmap_model fuzz_query_files)
+all=(fuzz_map_file fuzz_request fuzz_session fuzz_colmap_model fuzz_query_files fuzz_tile_index)
 targets=("${@:-${all[@]}}")
 for target in "${targets[@]}"; do
   [[ " ${all[*]} " == *" $target "* ]] || { echo "fuzz: unknown target '$target' (${all[*]})" >&2; exit 2; }

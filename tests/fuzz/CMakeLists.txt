@@ -10,7 +10,8 @@ set(RIGLOC_FUZZ_TARGETS
     "fuzz_request=rigloc::service"
     "fuzz_colmap_model=rigloc::io"
     "fuzz_query_files=rigloc::io"
-    "fuzz_session=rigloc::service")
+    "fuzz_session=rigloc::service"
+    "fuzz_tile_index=rigloc::map")
 foreach(entry ${RIGLOC_FUZZ_TARGETS})
   string(REPLACE "=" ";" parts ${entry})
   list(GET parts 0 name)
