@@ -19,3 +19,7 @@ target_link_libraries(rigloc-kernels PRIVATE rigloc::sim rigloc::localizer riglo
 # Real images (Strecha scenes) through COLMAP, with COLMAP's own registration side by side.
 add_executable(rigloc-real-bench real_bench.cc)
 target_link_libraries(rigloc-real-bench PRIVATE rigloc::mapping rigloc::localizer rigloc::eval rigloc::features)
+
+# City scale (issue 18): cities of growing size as tile directories, one row per city.
+add_executable(rigloc-scale-bench scale_bench.cc)
+target_link_libraries(rigloc-scale-bench PRIVATE rigloc::localizer rigloc::eval)

@@ -39,8 +39,12 @@ TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& o
     const std::string tile_frame = origin ? FormatGeodeticOrigin(*origin) : "none";
     RIGLOC_CHECK_INPUT(tile_frame == frame, path, ": tile ", entry.id.Name(), " is in another frame (geodetic origin ",
                        tile_frame, ", the index's: ", frame, "): a tile of another city");
-    tile.localizer = std::make_unique<Localizer>(
-        *tile.map, options, BuildIndexReleasingStoredNeighbors(tile.map.get(), options.num_neighbors, threads));
+    auto map_index = BuildIndexReleasingStoredNeighbors(tile.map.get(), options.num_neighbors, threads);
+    tile.localizer = std::make_unique<Localizer>(*tile.map, options, map_index);
+    LocalizerOptions scout = options;
+    scout.ransac.max_iterations = std::min(scout.ransac.max_iterations, kScoutIterations);
+    scout.ransac.min_iterations = std::min(scout.ransac.min_iterations, scout.ransac.max_iterations);
+    tile.scout = std::make_unique<Localizer>(*tile.map, scout, map_index);
     tiles_.push_back(std::move(tile));
   }
   spdlog::info("tiled map {}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, loaded in {:.0f} ms", dir,
@@ -84,23 +88,44 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
   }
   double total_ms = 0;
   size_t comparisons = 0;
-  for (size_t i : candidates) {
-    out.searched.push_back(index_.tiles[i].id);
-    LocalizationResult result = tiles_[i].localizer->Localize(rig, frame, mode, prior, cancelled, ratio_2d3d);
-    total_ms += result.stats.time_total_ms;
-    comparisons += result.stats.descriptor_comparisons;
-    const bool better = out.tile < 0 ? true
-                                     : result.success() && (!out.result.success() ||
-                                                            result.inliers.size() > out.result.inliers.size());
-    if (better) {
-      out.result = std::move(result);
-      out.tile = static_cast<int>(i);
+  // One pass over `order` with the full or the scout localizers; true once a pose lies in the
+  // square of the tile that gave it (its points are all a rig there sees: no other tile needed).
+  std::vector<size_t> scout_inliers(tiles_.size(), 0);
+  auto pass = [&](const std::vector<size_t>& order, bool scouting) {
+    for (size_t i : order) {
+      if (!scouting || candidates.size() > 1) out.searched.push_back(index_.tiles[i].id);
+      const Localizer& localizer = scouting ? *tiles_[i].scout : *tiles_[i].localizer;
+      LocalizationResult result = localizer.Localize(rig, frame, mode, prior, cancelled, ratio_2d3d);
+      total_ms += result.stats.time_total_ms;
+      comparisons += result.stats.descriptor_comparisons;
+      scout_inliers[i] = result.stats.num_inliers;
+      const bool better = out.tile < 0 ? true
+                                       : result.success() && (!out.result.success() ||
+                                                              result.inliers.size() > out.result.inliers.size());
+      if (better) {
+        out.result = std::move(result);
+        out.tile = static_cast<int>(i);
+      }
+      if (cancelled && (*cancelled)()) return true;
+      if (out.result.success() && out.tile == static_cast<int>(i) &&
+          index_.TileAt(out.result.world_from_rig().translation.head<2>()) == index_.tiles[i].id)
+        return true;
     }
-    if (cancelled && (*cancelled)()) break;
-    if (out.result.success() && out.tile == static_cast<int>(i) &&
-        index_.TileAt(out.result.world_from_rig().translation.head<2>()) == index_.tiles[i].id)
-      break;  // the pose is in this tile's square: its points are all a rig there sees
+    return false;
+  };
+  // Several candidates: first each with the scout's RANSAC budget (a wrong tile's outliers cost
+  // the whole budget, the right tile's pose is found within it), then, if none gave a pose in
+  // its own square, with the full budget, most scout inliers first.
+  bool done = false;
+  if (candidates.size() > 1) {
+    done = pass(candidates, true);
+    if (!done && !out.result.success()) {
+      std::stable_sort(candidates.begin(), candidates.end(),
+                       [&](size_t a, size_t b) { return scout_inliers[a] > scout_inliers[b]; });
+      out.tile = -1;
+    }
   }
+  if (!done && !out.result.success()) pass(candidates, false);
   if (!out.result.success()) out.tile = -1;
   out.result.stats.time_total_ms = total_ms;
   out.result.stats.descriptor_comparisons = comparisons;

@@ -22,6 +22,10 @@ struct TiledResult {
   int tile = -1;                 // index of the tile whose pose was kept (-1: none)
 };
 
+// The RANSAC budget of a first pass over several candidate tiles: 99 % to draw one all-inlier
+// 3-point sample at a 20 % inlier ratio (the acceptance rule's), log(0.01) / log(1 - 0.2^3).
+constexpr int kScoutIterations = 600;
+
 class TiledLocalizer {
  public:
   // Reads dir/tiles.txt and every tile it lists, with `threads` for their indices. Throws
@@ -35,7 +39,9 @@ class TiledLocalizer {
   // index().tiles, e.g. the tile a session localized in last) when given, else in index order.
   // They are tried in order until a pose lies in the square of the tile that gave it (that
   // tile's points reach `margin` beyond it, so no other tile sees more); otherwise the pose with
-  // the most inliers is kept. With a prior outside every tile: no pose, the reason says so.
+  // the most inliers is kept. With several candidates, a first pass gives each the RANSAC budget
+  // kScoutIterations and a second, only if the first found no pose, the full budget, most
+  // first-pass inliers first. With a prior outside every tile: no pose, the reason says so.
   // `cancelled` and `ratio_2d3d` as Localizer::Localize takes them. Thread-safe.
   TiledResult Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
                        const PosePrior* prior = nullptr,
@@ -54,6 +60,7 @@ class TiledLocalizer {
   struct Tile {
     std::unique_ptr<Map> map;
     std::unique_ptr<Localizer> localizer;
+    std::unique_ptr<Localizer> scout;  // the same with kScoutIterations (shares the index)
   };
   LocalizerOptions options_;
   TileIndex index_;
