@@ -326,6 +326,12 @@ TEST(ServerOpsTest, ATiledMapIsServedAndNamesTheTilesSearched) {
     size_t lines = 0;
     for (std::string line; std::getline(localizations, line);) lines += !line.empty() && line[0] != '#';
     EXPECT_GE(lines, 15u) << output;
+    // A reload of the directory (operators replace tiles.txt last) swaps in the tiles again.
+    v1::ReloadMapResponse reloaded;
+    const grpc::Status status = Reload(server.address, "", false, &reloaded);
+    ASSERT_TRUE(status.ok()) << status.error_message();
+    EXPECT_EQ(reloaded.map().num_tiles(), index.tiles.size());
+    EXPECT_EQ(reloaded.map().generation(), 2u);
     StopServer(server);
   }
   std::string output;
