@@ -5,11 +5,7 @@
 // load time and memory, latency and localized share with and without the prior, comparisons.
 // The simulation and the build run as child processes (build/tools/rigloc/rigloc) so that their
 // peak memory is their own.
-#include <fcntl.h>
-#include <spawn.h>
 #include <spdlog/spdlog.h>
-#include <sys/resource.h>
-#include <sys/wait.h>
 
 #include <cstdio>
 #include <cstring>
@@ -28,11 +24,10 @@
 #include "core/util/error.h"
 #include "core/util/flags.h"
 #include "core/util/logging.h"
+#include "core/util/process.h"
 #include "core/util/progress.h"
 #include "core/util/statistics.h"
 #include "core/util/timer.h"
-
-extern char** environ;
 
 namespace rigloc {
 namespace {
@@ -43,26 +38,12 @@ struct ChildRun {
   double peak_rss_mb = 0;
 };
 
-// Runs argv (stdout and stderr to `log`); throws InputError naming the command if it fails.
+// Runs argv (its output to `log`); throws InputError naming the command if it fails.
 ChildRun RunChild(const std::vector<std::string>& argv, const std::string& log) {
-  std::vector<char*> args;
-  for (const std::string& arg : argv) args.push_back(const_cast<char*>(arg.c_str()));
-  args.push_back(nullptr);
-  posix_spawn_file_actions_t actions;
-  posix_spawn_file_actions_init(&actions);
-  posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_adddup2(&actions, 1, 2);
-  pid_t pid = 0;
-  const Timer timer;
-  const int spawned = posix_spawn(&pid, args[0], &actions, nullptr, args.data(), environ);
-  posix_spawn_file_actions_destroy(&actions);
-  RIGLOC_CHECK_INPUT(spawned == 0, argv[0], ": cannot start (", std::strerror(spawned), ")");
-  int status = 0;
-  rusage usage{};
-  RIGLOC_CHECK_INPUT(wait4(pid, &status, 0, &usage) == pid, argv[0], ": wait failed");
-  RIGLOC_CHECK_INPUT(WIFEXITED(status) && WEXITSTATUS(status) == 0, argv[0], " ", argv.size() > 1 ? argv[1] : "",
-                     " failed (see ", log, ")");
-  return {timer.ElapsedMs() / 1000, usage.ru_maxrss / 1024.0};
+  const ProcessResult result = RunProcess(argv, log);
+  RIGLOC_CHECK_INPUT(result.ok(), argv[0], " ", argv.size() > 1 ? argv[1] : "", " failed (exit ", result.exit_code,
+                     "; see ", log, "):", LastLines(log, 3));
+  return {result.seconds, result.peak_rss_mb};
 }
 
 double ResidentMb() {

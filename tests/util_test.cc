@@ -22,7 +22,9 @@
 #include "core/util/executor.h"
 #include "core/util/logging.h"
 #include "core/util/parallel.h"
+#include "core/util/process.h"
 #include "core/util/strings.h"
+#include "tests/test_support.h"
 
 namespace rigloc {
 namespace {
@@ -195,6 +197,31 @@ TEST(JsonLogTest, OneEscapedObjectPerLineWithTheVehicle) {
   EXPECT_EQ(text.front(), '{');
   EXPECT_THROW(LogFormatFromName("xml"), InputError);
   EXPECT_EQ(JsonEscape(std::string("\x01\t", 2)), "\\u0001\\t");
+}
+
+// A child's output goes to its log, its exit code and peak memory come back, the environment
+// given replaces the same variable; a program that does not exist, or an entry that is not
+// NAME=value, is an InputError.
+TEST(ProcessTest, RunsAChildIntoItsLog) {
+  const std::string dir = test::MakeTempDir("process");
+  setenv("RIGLOC_PROCESS_TEST", "outer", 1);
+  int waits = 0;
+  const ProcessResult result =
+      RunProcess({"sh", "-c", "echo out; echo err >&2; echo $RIGLOC_PROCESS_TEST; sleep 0.3; exit 3"}, dir + "/log",
+                 {"RIGLOC_PROCESS_TEST=inner"}, [&](double) { ++waits; });
+  EXPECT_EQ(result.exit_code, 3);
+  EXPECT_FALSE(result.ok());
+  EXPECT_GT(result.peak_rss_mb, 0);
+  EXPECT_GE(result.seconds, 0.3);
+  EXPECT_GE(waits, 2);
+  EXPECT_EQ(LastLines(dir + "/log", 3), "\n  out\n  err\n  inner");
+  EXPECT_EQ(LastLines(dir + "/log", 1), "\n  inner");
+  EXPECT_TRUE(RunProcess({"true"}, dir + "/log").ok());
+  EXPECT_EQ(LastLines(dir + "/none", 2), "");
+  test::ExpectInputError([&] { RunProcess({"/nonexistent/program"}, dir + "/log"); },
+                         {"cannot run '/nonexistent/program'"});
+  test::ExpectInputError([&] { RunProcess({"true"}, dir + "/log", {"NOEQUALS"}); }, {"'NOEQUALS' is not NAME=value"});
+  test::ExpectInputError([&] { RunProcess({}, dir + "/log"); }, {"no program"});
 }
 
 }  // namespace

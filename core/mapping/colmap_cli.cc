@@ -18,25 +18,12 @@
 
 #include "core/io/colmap_database.h"
 #include "core/util/error.h"
+#include "core/util/process.h"
 #include "core/util/timer.h"
-
-extern char** environ;
 
 namespace rigloc {
 namespace fs = std::filesystem;
 namespace {
-
-std::string LastLines(const std::string& path, size_t count) {
-  std::ifstream file(path);
-  std::vector<std::string> lines;
-  std::string line;
-  while (std::getline(file, line))
-    if (!line.empty()) lines.push_back(line);
-  std::string out;
-  for (size_t k = lines.size() > count ? lines.size() - count : 0; k < lines.size(); ++k)
-    out += "\n  " + lines[k];
-  return out;
-}
 
 std::string CameraParams(const Camera& camera) {
   std::ostringstream out;
@@ -66,53 +53,29 @@ bool ColmapCliOptions::IsValid(std::string* error) const {
 
 double RunColmap(const ColmapCliOptions& options, const std::string& command,
                  const std::vector<std::string>& args, const std::string& log_path) {
-  std::vector<std::string> argv_storage = {options.executable, command};
-  argv_storage.insert(argv_storage.end(), args.begin(), args.end());
+  std::vector<std::string> argv = {options.executable, command};
+  argv.insert(argv.end(), args.begin(), args.end());
   // COLMAP's glog would otherwise write log files into /tmp on every run: keep them in our log.
-  if (command != "help") argv_storage.insert(argv_storage.end(), {"--log_to_stderr", "1"});
-  std::vector<char*> argv;
-  for (auto& arg : argv_storage) argv.push_back(arg.data());
-  argv.push_back(nullptr);
-  posix_spawn_file_actions_t actions;
-  posix_spawn_file_actions_init(&actions);
-  posix_spawn_file_actions_addopen(&actions, 1, log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  posix_spawn_file_actions_adddup2(&actions, 1, 2);
-  // COLMAP's CLI links Qt; without a display it must not try to open one.
-  std::vector<std::string> env_storage;
-  for (char** e = environ; *e; ++e)
-    if (std::string(*e).rfind("QT_QPA_PLATFORM=", 0) != 0) env_storage.push_back(*e);
-  env_storage.push_back("QT_QPA_PLATFORM=offscreen");
-  std::vector<char*> envp;
-  for (auto& entry : env_storage) envp.push_back(entry.data());
-  envp.push_back(nullptr);
-  pid_t pid = 0;
-  const Timer timer;
-  const int spawned =
-      posix_spawnp(&pid, options.executable.c_str(), &actions, nullptr, argv.data(), envp.data());
-  posix_spawn_file_actions_destroy(&actions);
-  RIGLOC_CHECK_INPUT(spawned == 0, "cannot run '", options.executable,
-                     "' (is COLMAP installed? Debian package 'colmap'): ", std::strerror(spawned));
-  int status = 0;
+  if (command != "help") argv.insert(argv.end(), {"--log_to_stderr", "1"});
   double last_report = 0;
-  while (true) {
-    const pid_t done = waitpid(pid, &status, WNOHANG);
-    if (done == pid) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    const double elapsed = timer.ElapsedMs() / 1000;
-    if (elapsed - last_report >= 5) {
+  ProcessResult result;
+  try {
+    // COLMAP's CLI links Qt; without a display it must not try to open one.
+    result = RunProcess(argv, log_path, {"QT_QPA_PLATFORM=offscreen"}, [&](double elapsed) {
+      if (elapsed - last_report < 5) return;
       last_report = elapsed;
       std::string last = LastLines(log_path, 1);
       if (!last.empty()) last = last.substr(std::min(last.size(), last.find_first_not_of("\n ")));
       if (last.size() > 100) last = last.substr(0, 100) + "...";
       spdlog::info("colmap {}: {:.0f} s{}", command, elapsed, last.empty() ? "" : ", log: " + last);
-    }
+    });
+  } catch (const InputError& error) {
+    ThrowInputError(error.what(), " (is COLMAP installed? Debian package 'colmap')");
   }
-  const double seconds = timer.ElapsedMs() / 1000;
-  RIGLOC_CHECK_INPUT(WIFEXITED(status) && WEXITSTATUS(status) == 0, "colmap ", command,
-                     " failed (exit ", WIFEXITED(status) ? WEXITSTATUS(status) : -1, "); log ",
-                     log_path, ":", LastLines(log_path, 8));
-  spdlog::info("colmap {}: done in {:.1f} s", command, seconds);
-  return seconds;
+  RIGLOC_CHECK_INPUT(result.ok(), "colmap ", command, " failed (exit ", result.exit_code, "); log ", log_path,
+                     ":", LastLines(log_path, 8));
+  spdlog::info("colmap {}: done in {:.1f} s", command, result.seconds);
+  return result.seconds;
 }
 
 double ExtractFeatures(const ColmapCliOptions& options, const std::string& database_path,
