@@ -389,7 +389,8 @@ std::optional<Eigen::Vector3d> TriangulateTrack(const SimWorld& world,
 // model in one pass whose random draws are keyed by frame and camera; kept whole so that the
 // simulated worlds (and every figure measured on them) stay bit-identical.
 void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& grid,
-                     const std::vector<std::array<uint8_t, kDescriptorDim>>& centers) {
+                     const std::vector<std::array<uint8_t, kDescriptorDim>>& centers,
+                     const MappingSink& sink) {
   const auto& options = world->options;
   const double mapped = options.map_segment_length > 0 ? options.map_segment_length : road.length();
   const int num_frames = options.map_segment_length > 0
@@ -406,23 +407,42 @@ void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& gri
 
   std::vector<CameraFeatures> images(num_frames * num_cameras);
   std::vector<Rigid3d> world_from_rigs(num_frames);
+  auto image_name = [&](int f, size_t c) {
+    char name[64];
+    std::snprintf(name, sizeof(name), "%s/%06d.png", world->rig.cameras[c].name.c_str(), f);
+    return std::string(name);
+  };
   Progress progress("simulating mapping traversal", num_frames);
   std::atomic<int> done{0};
-  ParallelFor(num_frames, options.num_threads, [&](size_t begin, size_t end) {
-    for (size_t f = begin; f < end; ++f) {
-      const double s = f * options.map_frame_spacing;
-      world_from_rigs[f] = WorldFromRigAt(road, s, kMapLane, 0, kRigHeight);
-      for (size_t c = 0; c < num_cameras; ++c) {
-        std::mt19937_64 rng(Mix(options.seed, 1000 + f, c));
-        const auto visible = VisiblePoints(*world, grid, world_from_rigs[f], c);
-        images[f * num_cameras + c] =
-            DetectFeatures(*world, visible, mapping, options.map_detect_probability, centers,
-                           world->rig.cameras[c].camera, rng);
+  // In chunks of frames: with a sink, each chunk's descriptors go to it and are dropped, so that
+  // only keypoints are held for the model (every random draw is keyed by frame and camera).
+  constexpr int kChunkFrames = 512;
+  for (int chunk = 0; chunk < num_frames; chunk += kChunkFrames) {
+    const int chunk_end = std::min(num_frames, chunk + kChunkFrames);
+    ParallelFor(chunk_end - chunk, options.num_threads, [&](size_t begin, size_t end) {
+      for (size_t f = chunk + begin; f < chunk + end; ++f) {
+        const double s = f * options.map_frame_spacing;
+        world_from_rigs[f] = WorldFromRigAt(road, s, kMapLane, 0, kRigHeight);
+        for (size_t c = 0; c < num_cameras; ++c) {
+          std::mt19937_64 rng(Mix(options.seed, 1000 + f, c));
+          const auto visible = VisiblePoints(*world, grid, world_from_rigs[f], c);
+          images[f * num_cameras + c] =
+              DetectFeatures(*world, visible, mapping, options.map_detect_probability, centers,
+                             world->rig.cameras[c].camera, rng);
+        }
+        ++done;
+        if (begin == 0) progress.Update(done.load());
       }
-      ++done;
-      if (begin == 0) progress.Update(done.load());
+    });
+    if (!sink) continue;
+    // In reverse within the chunk, so that database ids differ from model ids (as in real
+    // COLMAP projects; the map builder matches images by name).
+    for (size_t i = chunk_end * num_cameras; i-- > static_cast<size_t>(chunk) * num_cameras;) {
+      FeatureSet& features = images[i].features;
+      sink(image_name(static_cast<int>(i / num_cameras), i % num_cameras), i % num_cameras, features);
+      std::vector<uint8_t>().swap(features.descriptors);
     }
-  });
+  }
   progress.Done();
 
   // COLMAP model: one camera per rig camera, one image per (frame, camera), points seen >= 2x.
@@ -466,9 +486,7 @@ void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& gri
       ColmapImage image;
       image.image_id = static_cast<uint32_t>(f * num_cameras + c + 1);
       image.camera_id = static_cast<uint32_t>(c + 1);
-      char name[64];
-      std::snprintf(name, sizeof(name), "%s/%06d.png", world->rig.cameras[c].name.c_str(), f);
-      image.name = name;
+      image.name = image_name(f, c);
       image.cam_from_world = world->rig.cameras[c].cam_from_rig * world_from_rigs[f].Inverse();
       for (size_t i = 0; i < camera_features.point_of_feature.size(); ++i) {
         const int64_t point = camera_features.point_of_feature[i];
@@ -478,7 +496,10 @@ void GenerateMapping(SimWorld* world, const RoadLoop& road, const PointGrid& gri
         point2D.point3D_id = point >= 0 ? point3D_id[point] : kInvalidPoint3DId;
         image.points2D.push_back(point2D);
       }
-      world->database_images.emplace_back(image.name, std::move(camera_features.features));
+      if (sink)
+        std::vector<float>().swap(camera_features.features.keypoints);  // in points2D now
+      else
+        world->database_images.emplace_back(image.name, std::move(camera_features.features));
       model.images[image.image_id] = std::move(image);
     }
   }
@@ -750,7 +771,7 @@ std::vector<VioMotion> SimulateVio(const std::vector<StampedPose>& ground_truth,
   return vio;
 }
 
-SimWorld SimulateWorld(const SimOptions& options) {
+SimWorld SimulateWorld(const SimOptions& options, const MappingSink& sink) {
   options.Check();
   SimWorld world;
   world.options = options;
@@ -770,7 +791,7 @@ SimWorld SimulateWorld(const SimOptions& options) {
   else
     spdlog::info("world: {:.0f} m loop, {} points", road.length(), world.points.size());
   const PointGrid grid(world.points, 20.0);
-  GenerateMapping(&world, road, grid, centers);
+  GenerateMapping(&world, road, grid, centers, sink);
   spdlog::info("mapping: {} images, {} triangulated points", world.model.images.size(),
                world.model.points3D.size());
   for (size_t c = 0; c < options.conditions.size(); ++c) {
@@ -789,7 +810,7 @@ SimWorld SimulateWorld(const SimOptions& options) {
   return world;
 }
 
-void WriteWorld(const SimWorld& world, const std::string& folder, bool text_model) {
+void WriteWorld(const SimWorld& world, const std::string& folder, bool text_model, bool write_database) {
   namespace fs = std::filesystem;
   const fs::path map_folder = fs::path(folder) / "map";
   fs::create_directories(map_folder / "sparse");
@@ -797,7 +818,7 @@ void WriteWorld(const SimWorld& world, const std::string& folder, bool text_mode
     WriteColmapModelText(world.model, (map_folder / "sparse").string());
   else
     WriteColmapModelBinary(world.model, (map_folder / "sparse").string());
-  {
+  if (write_database) {
     const std::string path = (map_folder / "database.db").string();
     ColmapDatabase database = ColmapDatabase::Create(path);
     database.BeginTransaction();

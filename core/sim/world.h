@@ -7,6 +7,7 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <optional>
 #include <random>
 #include <string>
@@ -148,7 +149,14 @@ struct SimWorld {
   std::vector<QuerySet> queries;
 };
 
-SimWorld SimulateWorld(const SimOptions& options);
+// Receives each mapping image's name, rig camera and features as they are simulated (on the
+// calling thread, in chunks of frames, each chunk's images in reverse order). With a sink the
+// world keeps no database_images and the images' descriptors are dropped after the call.
+using MappingSink = std::function<void(const std::string& name, size_t camera_index, const FeatureSet& features)>;
+
+// `sink`: where the mapping images' features go (e.g. straight into a database, so that a city's
+// features are never all held); none: into SimWorld::database_images.
+SimWorld SimulateWorld(const SimOptions& options, const MappingSink& sink = nullptr);
 
 // The VIO error model of SimulateWorld, on its own: for each pair of consecutive ground-truth
 // poses (world_from_rig, camera rate) a relative motion with white translation and rotation
@@ -158,7 +166,8 @@ SimWorld SimulateWorld(const SimOptions& options);
 std::vector<VioMotion> SimulateVio(const std::vector<StampedPose>& ground_truth,
                                    const SimOptions& options, std::mt19937_64& rng);
 
-// Writes <folder>/map/{sparse/,database.db} and <folder>/queries/<condition>/...
-void WriteWorld(const SimWorld& world, const std::string& folder, bool text_model);
+// Writes <folder>/map/{sparse/,database.db} and <folder>/queries/<condition>/... The database
+// from world.database_images unless write_database is false (a sink wrote it).
+void WriteWorld(const SimWorld& world, const std::string& folder, bool text_model, bool write_database = true);
 
 }  // namespace rigloc

@@ -24,6 +24,7 @@
 #include "core/localizer/localizer.h"
 #include "core/localizer/tiled_localizer.h"
 #include "core/io/binary_io.h"
+#include "core/io/colmap_database.h"
 #include "core/map/map_index.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
@@ -105,9 +106,19 @@ int Sim(const std::vector<std::string>& args) {
   options.max_features_per_camera = static_cast<int>(flags.GetInt("features-per-camera"));
   options.Check();
   // Fail before the simulation, not after it, if the output folder cannot be made.
-  std::filesystem::create_directories(flags.GetString("out"));
-  const SimWorld world = SimulateWorld(options);
-  WriteWorld(world, flags.GetString("out"), flags.GetBool("text-model"));
+  const std::string map_folder = flags.GetString("out") + "/map";
+  std::filesystem::create_directories(map_folder);
+  // The mapping images' features go straight into the database as they are simulated, so that a
+  // city's are never all held (rigloc-scale-bench measures the peak).
+  ColmapDatabase database = ColmapDatabase::Create(map_folder + "/database.db");
+  std::vector<uint32_t> camera_ids;
+  for (const RigCamera& camera : MakeRig(options).cameras) camera_ids.push_back(database.WriteCamera(camera.camera));
+  database.BeginTransaction();
+  const SimWorld world = SimulateWorld(options, [&](const std::string& name, size_t camera, const FeatureSet& features) {
+    database.WriteFeatures(database.WriteImage(name, camera_ids[camera]), features);
+  });
+  database.Commit();
+  WriteWorld(world, flags.GetString("out"), flags.GetBool("text-model"), /*write_database=*/false);
   std::printf("world written to %s: %zu points, %zu mapping images, %zu map points\n",
               flags.GetString("out").c_str(), world.points.size(), world.model.images.size(),
               world.model.points3D.size());
