@@ -372,11 +372,7 @@ int Run(int argc, char** argv) {
         for (size_t m = 0; m < runs; ++m) {
           const bool with_prior = m >= modes.size();
           const size_t mode_index = m % modes.size();
-          PosePrior prior;
-          if (with_prior) {
-            prior.position_in_world = traversal.gps[f].position_in_world;
-            prior.heading = traversal.gps[f].heading;
-          }
+          const PosePrior prior = PriorFromGps(traversal.gps[f]);
           const LocalizationResult result = localizers[mode_index].Localize(
               traversal.rig, traversal.frames[f], modes[mode_index], with_prior ? &prior : nullptr);
           Row& row = condition_rows[m];

@@ -173,9 +173,7 @@ int Run(int argc, char** argv) {
     for (int with_prior = 1; with_prior >= 0; --with_prior) {
       Pass& pass = passes[with_prior];
       for (size_t f = 0; f < frames; ++f) {
-        PosePrior prior;
-        prior.position_in_world = traversal.gps[f].position_in_world;
-        prior.heading = traversal.gps[f].heading;
+        const PosePrior prior = PriorFromGps(traversal.gps[f]);
         const TiledResult result =
             tiles.Localize(traversal.rig, traversal.frames[f], LocalizationMode::kRig, with_prior ? &prior : nullptr);
         pass.ms.push_back(result.result.stats.time_total_ms);

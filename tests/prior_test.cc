@@ -293,10 +293,7 @@ TEST(PriorTest, OvercastWithPriorLocalizesAtLeastAsManyFramesWithFewerComparison
   size_t comparisons_without = 0, comparisons_with = 0;
   for (size_t f = 0; f < query.traversal.frames.size(); ++f) {
     const auto& frame = query.traversal.frames[f];
-    const GpsPrior& gps = query.traversal.gps[f];
-    PosePrior prior;
-    prior.position_in_world = gps.position_in_world;
-    prior.heading = gps.heading;
+    const PosePrior prior = PriorFromGps(query.traversal.gps[f]);
     for (auto mode : {LocalizationMode::kExhaustive}) {
       const LocalizationResult a = localizer.Localize(query.traversal.rig, frame, mode);
       const LocalizationResult b = localizer.Localize(query.traversal.rig, frame, mode, &prior);

@@ -174,10 +174,7 @@ TEST(TilesTest, ATraversalAcrossTileBordersLocalizesAsWellAsUntiled) {
   std::set<std::string> tiles_used;
   for (size_t i = 0; i < query.traversal.frames.size(); ++i) {
     const RigFrame& frame = query.traversal.frames[i];
-    const GpsPrior& gps = query.traversal.gps[i];
-    PosePrior prior;
-    prior.position_in_world = gps.position_in_world;
-    prior.heading = gps.heading;
+    const PosePrior prior = PriorFromGps(query.traversal.gps[i]);
     const TiledResult tiled = tiles.Localize(query.traversal.rig, frame, LocalizationMode::kRig, &prior);
     const LocalizationResult plain = untiled.Localize(query.traversal.rig, frame, LocalizationMode::kRig, &prior);
     const Eigen::Vector3d truth = query.ground_truth[i].world_from_rig.translation;

@@ -93,7 +93,7 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
   std::vector<size_t> scout_inliers(tiles_.size(), 0);
   auto pass = [&](const std::vector<size_t>& order, bool scouting) {
     for (size_t i : order) {
-      if (!scouting || candidates.size() > 1) out.searched.push_back(index_.tiles[i].id);
+      out.searched.push_back(index_.tiles[i].id);
       const Localizer& localizer = scouting ? *tiles_[i].scout : *tiles_[i].localizer;
       LocalizationResult result = localizer.Localize(rig, frame, mode, prior, cancelled, ratio_2d3d);
       total_ms += result.stats.time_total_ms;

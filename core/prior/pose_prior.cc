@@ -165,4 +165,11 @@ bool PriorFilter::Allows(uint32_t camera, const Eigen::Vector3d& ray_in_cam, uin
                      map_.points_in_world[point], alpha_, position_uncertainty_);
 }
 
+PosePrior PriorFromGps(const GpsPrior& gps, PosePrior bounds) {
+  bounds.position_in_world = gps.position_in_world;
+  bounds.heading = gps.heading;
+  bounds.rotation.reset();
+  return bounds;
+}
+
 }  // namespace rigloc

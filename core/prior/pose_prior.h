@@ -19,6 +19,7 @@
 
 #include "core/geometry/rig.h"
 #include "core/map/map.h"
+#include "core/types/frame.h"
 
 namespace rigloc {
 
@@ -34,6 +35,10 @@ struct PosePrior {
   // Throws InputError naming the field (`what`) for non-finite or negative values.
   void Check(const std::string& what) const;
 };
+
+// The prior of a GPS fix: `bounds` (its position and heading uncertainties, d and theta) at the
+// fix's position and heading. The fix's own sigmas are not used: callers choose the bounds.
+PosePrior PriorFromGps(const GpsPrior& gps, PosePrior bounds = PosePrior());
 
 // Analytic cone test (see the header comment). `ray` must be unit length.
 bool InPriorCone(const Eigen::Vector3d& apex, const Eigen::Vector3d& ray,

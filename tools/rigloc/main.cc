@@ -511,11 +511,7 @@ int Localize(const std::vector<std::string>& args) {
   for (size_t i = 0; i < traversal.frames.size(); ++i) {
     const auto& frame = traversal.frames[i];
     std::optional<PosePrior> prior;
-    if (!priors.empty()) {
-      prior = prior_bounds;
-      prior->position_in_world = priors[i].position_in_world;
-      prior->heading = priors[i].heading;
-    }
+    if (!priors.empty()) prior = PriorFromGps(priors[i], prior_bounds);
     LocalizationResult result;
     if (tiles) {
       TiledResult tiled = tiles->Localize(traversal.rig, frame, mode, prior ? &*prior : nullptr);
