@@ -16,7 +16,7 @@ FROM debian:12-slim
 RUN apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
       libgrpc++1.51 libprotobuf32 libopencv-core406 libopencv-imgproc406 libopencv-imgcodecs406 libopencv-features2d406 \
       libceres3 libopengv1 libflann1.9 libspdlog1.10 libsqlite3-0 \
-      libprometheus-cpp-core1.0 libprometheus-cpp-pull1.0 libgeographiclib23 libtbb12 libcairo2 \
+      libprometheus-cpp-core1.0 libprometheus-cpp-pull1.0 libgeographiclib23 libtbb12 libcairo2 libhiredis0.14 \
  && rm -rf /var/lib/apt/lists/* \
  && useradd --system --uid 10001 rigloc
 COPY --from=build /src/build/server/rigloc-server /src/build/client/rigloc-client \

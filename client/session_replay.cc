@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <cstdio>
 #include <map>
 #include <mutex>
@@ -77,6 +78,12 @@ class Replayer {
           report_.opened = true;
           opened_here = true;
           report_.resumed = response.opened().resumed();
+          if (response.opened().resumed()) report_.resumed_from = response.opened().resumed_from();
+          if (!response.opened().note().empty())
+            std::fprintf(stderr, "rigloc-client: %s: %s\n", options_.vehicle.c_str(),
+                         response.opened().note().c_str());
+          opened_vio_until_ = response.opened().resumed() ? response.opened().vio_until() : -1;
+          opened_cv_.notify_all();
           break;
         case v1::SessionResponse::kFused:
           OnFused(response.fused(), now);
@@ -103,13 +110,16 @@ class Replayer {
           break;
       }
     }
+    std::lock_guard<std::mutex> lock(mutex_);
+    ++streams_ended_;
+    opened_cv_.notify_all();
   }
 
   // Opens the session, then sends from where the replay stands, at `speed` from `start`. True
   // when the replay is done (everything sent, the last answers waited for, closed unless it
   // detaches); false when the stream broke, the server asked for a reconnect or it stopped.
   bool Send(SessionStream& stream, Clock::time_point start, bool reconnecting,
-            const std::atomic<bool>& reconnect_asked) {
+            const std::atomic<bool>& reconnect_asked, const std::atomic<bool>& opened_here) {
     v1::SessionRequest request;
     auto* open = request.mutable_open();
     open->set_vehicle_id(options_.vehicle);
@@ -118,6 +128,7 @@ class Replayer {
     if (!(options_.resume && !reconnecting)) ToProto(traversal_.rig, open->mutable_rig());
     open->mutable_options()->set_mode(options_.mode);
     bool ok = stream.Write(request);
+    if (ok && reconnecting) ResendVioAfterOpen(opened_here);
     for (; ok && !stopped() && !reconnect_asked && next_vio_ < traversal_.vio.size(); ++next_vio_) {
       const VioMotion& motion = traversal_.vio[next_vio_];
       if (motion.timestamp_curr > t_end_ + 1.0) break;  // a second of VIO beyond the last frame
@@ -146,6 +157,24 @@ class Replayer {
   }
 
  private:
+  // After a reconnect: waits for SessionOpened (up to 5 s), and when the session resumed with
+  // less VIO than was sent (from the store, written at its last localization), goes back to
+  // the first motion after its vio_until, so that the session's VIO has no gap.
+  void ResendVioAfterOpen(const std::atomic<bool>& opened_here) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    const size_t ended = streams_ended_;
+    opened_cv_.wait_for(lock, std::chrono::seconds(5),
+                        [&] { return opened_here.load() || streams_ended_ != ended; });
+    if (!opened_here || opened_vio_until_ < 0) return;
+    size_t first = next_vio_;
+    while (first > 0 && traversal_.vio[first - 1].timestamp_curr > opened_vio_until_ + 1e-9) --first;
+    // Only motions that continue the session's VIO (a fresh session's starts where it stands).
+    if (first < next_vio_ && (opened_vio_until_ > 0 || first == 0)) {
+      report_.vio_resent += next_vio_ - first;
+      next_vio_ = first;
+    }
+  }
+
   // The GPS fixes up to the motion's time, the motion, then the frames up to it. False when the
   // stream broke.
   bool SendUpTo(SessionStream& stream, const VioMotion& motion) {
@@ -244,7 +273,10 @@ class Replayer {
   const double t0_, t_end_;
   // Where the replay stands (the writing thread's); it goes on from here after a reconnect.
   size_t next_vio_ = 0, next_frame_ = 0, next_gps_ = 0;
-  std::mutex mutex_;  // guards report_ and the send times, shared with the reader thread
+  std::mutex mutex_;  // guards report_, the send times and opened_vio_until_ (with the reader)
+  std::condition_variable opened_cv_;
+  double opened_vio_until_ = -1;  // of the last SessionOpened; -1: not resumed
+  size_t streams_ended_ = 0;      // the reader's streams that ended
   ReplayReport report_;
   std::map<double, Clock::time_point> vio_sent_, frame_sent_;
 };
@@ -270,7 +302,7 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
     auto stream = stub.Session(&context);
     std::atomic<bool> reconnect_asked{false}, opened_here{false};
     std::thread reader([&] { replayer.Read(*stream, reconnect_asked, opened_here); });
-    const bool replay_done = replayer.Send(*stream, start, reconnecting, reconnect_asked);
+    const bool replay_done = replayer.Send(*stream, start, reconnecting, reconnect_asked, opened_here);
     stream->WritesDone();
     reader.join();
     report.status = stream->Finish();

@@ -79,6 +79,8 @@ struct ReplayReport {
   std::map<std::string, size_t> decisions;  // fusion decision name -> count
   size_t deferred_decisions = 0;  // decisions on frames that were ahead of the VIO
   size_t reconnects = 0;
+  std::string resumed_from;  // of the last resumed open: "memory" or "store"
+  size_t vio_resent = 0;     // VIO motions sent again after a resume (SessionOpened.vio_until)
   bool has_closed = false;
   v1::SessionClosed closed;
   double wall_s = 0;

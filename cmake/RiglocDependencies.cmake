@@ -11,6 +11,7 @@ find_package(gRPC REQUIRED)
 find_package(SQLite3 REQUIRED)
 find_package(ZLIB REQUIRED)  # CRC-32 of map file sections (core/util/crc32.h)
 find_package(OpenSSL REQUIRED)  # token hashes and random tokens (server/credentials.h)
+find_package(Hiredis 0.14 REQUIRED)  # the session store's Redis client (server/session_store.h); defines HIREDIS_LIBRARIES (its version file needs a version asked for)
 # WGS84 <-> ECEF <-> local ENU (core/geometry/geodetic.h); Debian ships its find module here.
 list(APPEND CMAKE_MODULE_PATH /usr/share/cmake/geographiclib)
 find_package(GeographicLib REQUIRED)

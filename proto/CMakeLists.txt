@@ -3,7 +3,7 @@ set(RIGLOC_PROTO_OUT ${CMAKE_CURRENT_BINARY_DIR}/gen)
 file(MAKE_DIRECTORY ${RIGLOC_PROTO_OUT})
 set(RIGLOC_PROTO_SRCS)
 set(RIGLOC_REFLECTION_SRCS)
-foreach(proto rigloc/v1/rigloc grpc/health/v1/health grpc/reflection/v1alpha/reflection)
+foreach(proto rigloc/v1/rigloc rigloc/v1/session_snapshot grpc/health/v1/health grpc/reflection/v1alpha/reflection)
   set(outputs ${RIGLOC_PROTO_OUT}/${proto}.pb.cc ${RIGLOC_PROTO_OUT}/${proto}.pb.h
               ${RIGLOC_PROTO_OUT}/${proto}.grpc.pb.cc ${RIGLOC_PROTO_OUT}/${proto}.grpc.pb.h)
   add_custom_command(

@@ -11,10 +11,10 @@ PACKAGES=(
   zlib1g-dev libeigen3-dev libopencv-dev libceres-dev libopengv-dev libflann-dev libspdlog-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libsqlite3-dev sqlite3 libgtest-dev libgmock-dev libbenchmark-dev libssl-dev openssl
-  prometheus-cpp-dev libgeographiclib-dev libcli11-dev libtbb-dev libcairo2-dev
+  prometheus-cpp-dev libgeographiclib-dev libcli11-dev libtbb-dev libcairo2-dev libhiredis-dev
 )
 case "${1:-}" in
-  "") PACKAGES+=(colmap prometheus) ;;  # prometheus: the metrics test scrapes with it
+  "") PACKAGES+=(colmap prometheus redis-server) ;;  # prometheus: the metrics test scrapes with it; redis-server: the session store tests
   --no-colmap) ;;
   *) echo "install_deps: unknown option '$1' (expected nothing or --no-colmap)" >&2; exit 2 ;;
 esac

@@ -49,7 +49,8 @@ LocalizationService::LocalizationService(std::shared_ptr<const ServedMap> map, S
       auth_log_(std::chrono::seconds(5)) {
   options_.sessions.max_features_per_camera = options_.max_features_per_camera;
   metrics_ = std::make_unique<ServerMetrics>([this] { return CollectStats(); });
-  sessions_ = std::make_unique<SessionRegistry>(maps_, options_.sessions, metrics_.get());
+  store_ = options_.store;
+  sessions_ = std::make_unique<SessionRegistry>(maps_, options_.sessions, metrics_.get(), store_.get());
 }
 
 namespace {
@@ -358,6 +359,7 @@ v1::ServerStats LocalizationService::CollectStats() const {
     }
   }
   sessions_->AddServerStats(&stats);
+  if (store_) store_->AddStats(stats.mutable_session_store());
   return stats;
 }
 

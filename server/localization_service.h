@@ -45,6 +45,8 @@ struct ServiceOptions {
   size_t max_inflight_bytes = size_t{512} << 20;
   // Who may call what (server/credentials.h); null: every call is let in.
   std::shared_ptr<const Authenticator> authenticator;
+  // Sessions' snapshots and leases in Redis (server/session_store.h); null: in memory only.
+  std::shared_ptr<SessionStore> store;
 };
 
 using LocalizationServiceBase = v1::Localization::WithRawCallbackMethod_GetMapInfo<
@@ -88,6 +90,7 @@ class LocalizationService final : public LocalizationServiceBase {
 
   SessionRegistry& sessions() { return *sessions_; }
   ServerMetrics& metrics() { return *metrics_; }
+  SessionStore* store() const { return store_.get(); }
   // Localizes a synthetic frame once on every worker (ServedMap::WarmUp), so that the first
   // requests do not pay for cold threads; the server calls it before it reports SERVING.
   void WarmUpWorkers();
@@ -120,6 +123,7 @@ class LocalizationService final : public LocalizationServiceBase {
   ServiceOptions options_;
   MapStore maps_;
   std::unique_ptr<ServerMetrics> metrics_;
+  std::shared_ptr<SessionStore> store_;  // outlives sessions_ (it flushes their last snapshots)
   std::unique_ptr<SessionRegistry> sessions_;
   WorkerPool unary_pool_;
 

@@ -7,6 +7,7 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <unistd.h>
 #include <prometheus/exposer.h>
 #include <pthread.h>
 #include <sys/resource.h>
@@ -188,10 +189,20 @@ class Health {
     std::lock_guard<std::mutex> lock(mutex_);
     service_ = service;
     if (service_) service_->SetServingStatus(serving_);
+    if (service_ && store_set_) service_->SetServingStatus("rigloc.v1.SessionStore", store_up_);
   }
   void SetStalled(bool stalled) { Update([&] { stalled_ = stalled; }); }
   void SetSaturated(bool saturated) { Update([&] { saturated_ = saturated; }); }
   void SetDraining() { Update([&] { draining_ = true; }); }
+  // The session store's own status, as the service "rigloc.v1.SessionStore" (the server's
+  // overall status does not depend on it: sessions go on in memory while it is away).
+  void SetStoreUp(bool up) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (store_set_ && store_up_ == up) return;
+    store_up_ = up;
+    store_set_ = true;
+    if (service_) service_->SetServingStatus("rigloc.v1.SessionStore", up);
+  }
 
  private:
   template <typename Change>
@@ -209,6 +220,7 @@ class Health {
   grpc::HealthCheckServiceInterface* service_;
   std::mutex mutex_;  // guards the flags; held while the status is set
   bool stalled_ = false, draining_ = false, saturated_ = false, serving_ = false, set_ = false;
+  bool store_up_ = false, store_set_ = false;
 };
 
 // Every session holds a connection: the open-files limit must cover them with headroom (after
@@ -296,6 +308,13 @@ Flags ServerFlags() {
                "nice value of the localization workers, 0-19 (> 0: VIO answers go first, "
                "workers starve under competing load)");
   flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
+  flags.AddString("session-store", "",
+                  "redis://HOST:PORT: keep sessions' snapshots and ownership leases in Redis, so "
+                  "that a vehicle resumes on any replica (default: sessions in memory only)");
+  flags.AddString("replica-id", "",
+                  "this server's name in the session store's leases (default: host name and pid)");
+  flags.AddDouble("session-store-timeout", 0.25,
+                  "seconds for a Redis connect or command before the store counts as degraded");
   return flags;
 }
 
@@ -360,6 +379,22 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
   options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
   options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
   RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
+  if (!flags.GetString("session-store").empty()) {
+    SessionStoreOptions store;
+    store.address = flags.GetString("session-store");
+    store.replica_id = flags.GetString("replica-id");
+    if (store.replica_id.empty()) {
+      char host[256] = {0};
+      gethostname(host, sizeof(host) - 1);
+      store.replica_id = std::string(host) + "-" + std::to_string(getpid());
+    }
+    store.ttl_s = options.sessions.idle_timeout_s;
+    store.timeout_s = flags.GetDouble("session-store-timeout");
+    store.Check();
+    options.store = std::make_shared<SessionStore>(store);
+  } else {
+    RIGLOC_CHECK_INPUT(flags.GetString("replica-id").empty(), "flag --replica-id needs --session-store");
+  }
 
   return options;
 }
@@ -455,6 +490,7 @@ void ServeUntilStopped(SignalWatcher& signals, const Flags& flags, const Securit
   int not_accepting = 0;
   while (!signals.WaitForStop(std::chrono::milliseconds(200))) {
     health.SetSaturated(service.Saturated());
+    if (service.store()) health.SetStoreUp(service.store()->up());
     const Listener listener = CheckListener(port);
     not_accepting = listener == Listener::kAccepting ? 0 : not_accepting + 1;
     if (not_accepting < 10) continue;
@@ -584,6 +620,11 @@ int main(int argc, char** argv) {
       ~StallCallbackReset() { sessions.SetStallCallback(nullptr); }
     } reset_stall_callback{service.sessions()};
     health.SetSaturated(false);
+    if (service.store()) {
+      health.SetStoreUp(service.store()->up());
+      spdlog::info("session store {} (replica '{}'): {}", service.store()->options().address,
+                   service.store()->options().replica_id, service.store()->up() ? "up" : "degraded, retrying");
+    }
     spdlog::info("rigloc-server listening on {} (port {}, {})", flags.GetString("listen"), port,
                  security.tls ? (flags.GetString("tls-client-ca").empty() ? "TLS" : "mutual TLS")
                               : "plaintext");

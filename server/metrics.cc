@@ -113,7 +113,8 @@ class ServerMetrics::StatsCollectable : public prometheus::Collectable {
         {"opened", s.sessions_opened()},   {"resumed", s.sessions_resumed()},
         {"closed", s.sessions_closed()},   {"expired", s.sessions_expired()},
         {"refused", s.sessions_refused()}, {"evicted", s.sessions_evicted()},
-        {"drained", s.sessions_drained()}, {"map_changed", s.sessions_map_changed()}};
+        {"drained", s.sessions_drained()}, {"map_changed", s.sessions_map_changed()},
+        {"moved", s.sessions_moved()}};
     for (const auto& [event, value] : events)
       b.Add("rigloc_session_events_total", "Session opens and ends, by kind.", counter,
             static_cast<double>(value), {{"event", event}});
@@ -142,6 +143,30 @@ class ServerMetrics::StatsCollectable : public prometheus::Collectable {
             counter, static_cast<double>(value), {{"kind", kind}});
     b.Add("rigloc_session_responses_dropped_total", "Fused poses dropped because a client did not read.",
           counter, static_cast<double>(t.responses_dropped()));
+    if (s.session_store().configured()) {
+      const v1::SessionStoreStats& st = s.session_store();
+      b.Add("rigloc_session_store_up", "1 while the session store (Redis) answers; 0: degraded, sessions in memory only.",
+            gauge, st.up() ? 1 : 0);
+      const std::pair<const char*, uint64_t> writes[] = {
+          {"written", st.writes()}, {"failed", st.writes_failed()}, {"refused", st.writes_refused()},
+          {"released", st.releases()}};
+      for (const auto& [result, value] : writes)
+        b.Add("rigloc_session_store_writes_total",
+              "Session snapshots written, failed (Redis away; retried), refused (another replica owns "
+              "the vehicle), and released (deleted).",
+              counter, static_cast<double>(value), {{"result", result}});
+      b.Add("rigloc_session_store_written_bytes_total", "Bytes of session snapshots written.", counter,
+            static_cast<double>(st.write_bytes()));
+      b.Add("rigloc_session_store_queued", "Session snapshots waiting for the writer.", gauge,
+            static_cast<double>(st.queued()));
+      const std::pair<const char*, uint64_t> opens[] = {
+          {"looked_up", st.loads()}, {"found", st.loads_found()}, {"resumed", st.resumed()},
+          {"refused", st.snapshots_refused()}};
+      for (const auto& [outcome, value] : opens)
+        b.Add("rigloc_session_store_opens_total",
+              "Opens that looked for a stored session, found one, resumed from it, or refused it.", counter,
+              static_cast<double>(value), {{"outcome", outcome}});
+    }
     return b.Take();
   }
 

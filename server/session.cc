@@ -103,7 +103,7 @@ void Session::SendError(const std::string& message) {
   Send(std::move(response));
 }
 
-bool Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed) {
+bool Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, const AttachInfo& info) {
   std::shared_ptr<ResponseSink> previous;
   {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -119,7 +119,10 @@ bool Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool r
     last_activity_ = Clock::now();
     v1::SessionResponse opened;
     opened.mutable_opened()->set_vehicle_id(vehicle_id_);
-    opened.mutable_opened()->set_resumed(resumed);
+    opened.mutable_opened()->set_resumed(info.resumed);
+    opened.mutable_opened()->set_resumed_from(info.resumed_from);
+    opened.mutable_opened()->set_note(info.note);
+    opened.mutable_opened()->set_vio_until(front_.latest_vio_time());
     opened.mutable_opened()->set_idle_timeout_s(context_.options->idle_timeout_s);
     *opened.mutable_opened()->mutable_stats() = StatsLocked();
     Send(std::move(opened));
@@ -133,6 +136,50 @@ bool Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool r
     previous->End();
   }
   return true;
+}
+
+void Session::Restore(const SessionSnapshot& snapshot) {
+  RIGLOC_ASSERT(snapshot.rig_bytes == rig_bytes_ && snapshot.map_frame == map_frame_);
+  WindowBackEnd back(rig_, context_.options->fusion.window);
+  back.Restore(snapshot.back);
+  FusionFrontEnd front(rig_, context_.options->fusion, back.snapshot());
+  front.Restore(snapshot.front, back.snapshot());
+  // Both checked: take them.
+  back_ = std::move(back);
+  std::lock_guard<std::mutex> lock(mutex_);
+  front_ = std::move(front);
+  stats_ = snapshot.stats;
+  last_tile_ = snapshot.last_tile;
+  last_tile_map_ = snapshot.last_tile_map;
+  snapshot_sequence_ = snapshot.sequence;
+}
+
+SessionSnapshot Session::Snapshot() {
+  SessionSnapshot snapshot;
+  snapshot.vehicle_id = vehicle_id_;
+  snapshot.rig_bytes = rig_bytes_;
+  snapshot.mode = mode_;
+  snapshot.return_inliers = return_inliers_;
+  snapshot.ratio = ratio_;
+  snapshot.map_frame = map_frame_;
+  snapshot.last_tile = last_tile_;
+  snapshot.last_tile_map = last_tile_map_;
+  snapshot.back = back_.State();  // the strand's: no lock
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    snapshot.front = front_.State();
+    snapshot.stats = stats_;
+  }
+  snapshot.sequence = ++snapshot_sequence_;
+  snapshot.written_unix_s =
+      std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+  return snapshot;
+}
+
+void Session::SaveSnapshot() {
+  const uint64_t generation = lease_generation_.load();
+  if (!context_.store || generation == 0 || ended_) return;
+  context_.store->Save(vehicle_id_, generation, EncodeSessionSnapshot(Snapshot()));
 }
 
 bool Session::OwnedBy(StreamId stream) {
@@ -347,18 +394,27 @@ void Session::LocalizeNext() {
   }
   if (decision) Apply(&*decision);
 
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (closed_) return;
+    stats_.set_frames_localized(stats_.frames_localized() + 1);
+    if (decision) {
+      stats_.set_localizations_succeeded(stats_.localizations_succeeded() + 1);
+      CountDecision(decision->update);
+    }
+  }
+  // Every decision changed the fusion's state: queued for the store (written by its thread).
+  if (decision) SaveSnapshot();
+
   std::lock_guard<std::mutex> lock(mutex_);
   if (closed_) return;
-  stats_.set_frames_localized(stats_.frames_localized() + 1);
   v1::SessionResponse response;
   v1::FrameResult* out = response.mutable_frame();
   ToProto(served_result, frame.timestamp, return_inliers_, out->mutable_localization());
   out->set_prior(!prior ? v1::PRIOR_SOURCE_NONE
                         : predicted ? v1::PRIOR_SOURCE_PREDICTED : v1::PRIOR_SOURCE_GPS);
   if (decision) {
-    stats_.set_localizations_succeeded(stats_.localizations_succeeded() + 1);
     const FusionUpdate& update = decision->update;
-    CountDecision(update);
     out->set_fusion(ToProto(update.decision));
     out->set_position_deviation_m(update.position_deviation_m);
     out->set_rotation_deviation_deg(update.rotation_deviation_deg);
@@ -393,11 +449,16 @@ void Session::DecideReleased() {
     decision = front_.Decide(std::move(*localization));
   }
   Apply(&*decision);
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (closed_) return;
+    CountDecision(decision->update);
+    stats_.set_deferred_released(stats_.deferred_released() + 1);
+  }
+  SaveSnapshot();
   std::lock_guard<std::mutex> lock(mutex_);
   if (closed_) return;
   const FusionUpdate& update = decision->update;
-  CountDecision(update);
-  stats_.set_deferred_released(stats_.deferred_released() + 1);
   v1::SessionResponse response;
   v1::DeferredDecision* out = response.mutable_deferred();
   out->set_timestamp(update.timestamp);
@@ -428,6 +489,7 @@ bool Session::Close(StreamId stream) {
   if (sink_) stats_.set_responses_dropped(stats_.responses_dropped() + sink_->dropped());
   sink_.reset();  // the stream ends itself after CloseSession
   owner_ = 0;
+  if (context_.store && lease_generation_ != 0) context_.store->Release(vehicle_id_, lease_generation_);
   return true;
 }
 
@@ -445,6 +507,11 @@ void Session::EndLocked(v1::CloseCode code, const std::string& reason) {
   closed_ = true;
   ended_ = true;
   mailbox_.reset();
+  // The stored state goes with the session, except when it is to be resumed elsewhere
+  // (draining) or belongs to another replica now (moved).
+  if (context_.store && lease_generation_ != 0 && code != v1::CLOSE_CODE_DRAINING &&
+      code != v1::CLOSE_CODE_MOVED)
+    context_.store->Release(vehicle_id_, lease_generation_);
   if (!sink_) return;
   v1::SessionResponse closed;
   closed.mutable_closed()->set_reason(reason);
@@ -466,6 +533,8 @@ void Session::End(v1::CloseCode code, const std::string& reason) {
 void Session::EndAfterPendingWork(v1::CloseCode code, const std::string& reason,
                                   std::function<void(const v1::SessionStats&)> on_ended) {
   auto end = [self = shared_from_this(), code, reason, on_ended = std::move(on_ended)] {
+    // A drained session is resumed elsewhere from its latest state, VIO included.
+    if (code == v1::CLOSE_CODE_DRAINING) self->SaveSnapshot();
     v1::SessionStats stats;
     bool ended = false;
     {

@@ -34,6 +34,8 @@
 #include "rigloc/v1/rigloc.pb.h"
 #include "server/map_store.h"
 #include "server/metrics.h"
+#include "server/session_snapshot.h"
+#include "server/session_store.h"
 #include "server/watchdog.h"
 
 namespace rigloc {
@@ -81,6 +83,14 @@ struct SessionContext {
   WorkerPool* pool = nullptr;
   Watchdog* watchdog = nullptr;
   ServerMetrics* metrics = nullptr;  // null: not measured (tests)
+  SessionStore* store = nullptr;     // null: sessions live in memory only
+};
+
+// How an open found the session (SessionOpened's fields).
+struct AttachInfo {
+  bool resumed = false;
+  std::string resumed_from;  // "memory" or "store"
+  std::string note;
 };
 
 class Session : public std::enable_shared_from_this<Session> {
@@ -93,7 +103,16 @@ class Session : public std::enable_shared_from_this<Session> {
   // Gives the session to `stream` and sends SessionOpened on `sink`. The stream that owned it
   // before, if any, gets SessionClosed (TAKEN_OVER) and its stream ends. False (nothing sent)
   // when the session has ended meanwhile.
-  bool Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, bool resumed);
+  bool Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, const AttachInfo& info);
+  // Takes the state of a stored snapshot (before the first Attach; the snapshot's rig, mode and
+  // map frame must be this session's). Throws InputError when it does not fit the rig; the
+  // session is then as constructed.
+  void Restore(const SessionSnapshot& snapshot);
+  // The session's state as a snapshot (on the strand, or before the session is shared).
+  SessionSnapshot Snapshot();
+  // The session store's fencing generation of the vehicle's lease (0: none).
+  uint64_t lease_generation() const { return lease_generation_.load(); }
+  void set_lease_generation(uint64_t generation) { lease_generation_ = generation; }
   // A frame, VIO motion or GPS fix from `stream`. Bad input is answered with SessionError on the
   // session's sink; nothing throws. False when `stream` does not own the session (refused).
   bool Handle(StreamId stream, const v1::SessionRequest& request);
@@ -141,6 +160,8 @@ class Session : public std::enable_shared_from_this<Session> {
   bool OwnedBy(StreamId stream);  // under mutex_; counts a refusal
   // Strand: decides the held localization if the VIO has reached it (before any newer one).
   void DecideReleased();
+  // Strand: writes the session's snapshot to the store (if any, and leased).
+  void SaveSnapshot();
   // Strand: Post, resetting `posted` when the pool no longer runs tasks.
   void PostToStrand(bool* posted, std::function<void()> task);
 
@@ -157,6 +178,8 @@ class Session : public std::enable_shared_from_this<Session> {
   // before anything is localized or converted on the new map.
   const std::string map_frame_;
   const std::shared_ptr<Strand> strand_;
+  std::atomic<uint64_t> lease_generation_{0};
+  uint64_t snapshot_sequence_ = 0;  // the strand's
 
   WindowBackEnd back_;  // the strand's
   // The strand's: on a tiled map, the tile the last pose came from and that map's id; a frame

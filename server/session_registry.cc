@@ -57,7 +57,7 @@ std::string PeerAddress(const std::string& peer) {
 }
 
 SessionRegistry::SessionRegistry(const MapStore& maps, SessionOptions options,
-                                 ServerMetrics* metrics)
+                                 ServerMetrics* metrics, SessionStore* store)
     : maps_(maps),
       options_([&] {
         std::string error;
@@ -66,12 +66,18 @@ SessionRegistry::SessionRegistry(const MapStore& maps, SessionOptions options,
       }()),
       pool_("session worker", options_.threads, /*max_queued=*/1 << 20,
             LowerPriority(options_.worker_nice)),
-      context_{&maps_, &options_, &pool_, &watchdog_, metrics},
+      context_{&maps_, &options_, &pool_, &watchdog_, metrics, store},
       refusal_log_(std::chrono::seconds(5)) {
+  if (store)
+    store->SetLeaseLostCallback([this](const std::string& id, uint64_t generation, const std::string& owner) {
+      OnLeaseLost(id, generation, owner);
+    });
   reaper_ = std::thread([this] { Reap(); });
 }
 
 SessionRegistry::~SessionRegistry() {
+  // Waits for a callback in progress; none comes after.
+  if (context_.store) context_.store->SetLeaseLostCallback(nullptr);
   {
     std::lock_guard<std::mutex> lock(reaper_mutex_);
     stop_ = true;
@@ -167,6 +173,72 @@ std::optional<std::string> SessionRegistry::AdmitLocked(const std::string& peer,
   return std::nullopt;
 }
 
+// What the session store holds for a vehicle at its open: the new lease and the stored
+// snapshot, if it can be resumed (else a note saying why not).
+struct SessionRegistry::StoredSession {
+  std::optional<uint64_t> generation;
+  std::optional<SessionSnapshot> snapshot;
+  std::string note;
+};
+
+SessionRegistry::StoredSession SessionRegistry::LookUpStore(const std::string& id, const std::string& rig_bytes) {
+  StoredSession stored;
+  SessionStore* store = context_.store;
+  if (!store) return stored;
+  std::string error;
+  stored.generation = store->Acquire(id, &error);
+  if (!stored.generation) {
+    stored.note = "the session store is unreachable (" + error + "); the session is kept in this server's memory only";
+    return stored;
+  }
+  // The session this server holds is current when nobody took the lease since it did.
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = sessions_.find(id);
+    if (it != sessions_.end() && !it->second->closed() && it->second->lease_generation() + 1 == *stored.generation)
+      return stored;
+  }
+  const std::optional<std::string> bytes = store->Load(id, &error);
+  if (!bytes) {
+    if (!error.empty()) stored.note = "the session store could not be read (" + error + "); the session starts fresh";
+    return stored;
+  }
+  try {
+    SessionSnapshot snapshot = DecodeSessionSnapshot(*bytes);
+    RIGLOC_CHECK_INPUT(snapshot.vehicle_id == id, "session snapshot: of vehicle '", snapshot.vehicle_id,
+                       "', not '", id, "'");
+    RIGLOC_CHECK_INPUT(snapshot.map_frame == maps_.Current()->frame(),
+                       "session snapshot: written on a map in another frame (", snapshot.map_frame, ")");
+    RIGLOC_CHECK_INPUT(rig_bytes.empty() || rig_bytes == snapshot.rig_bytes,
+                       "session snapshot: open.rig differs from the stored session's rig");
+    stored.snapshot = std::move(snapshot);
+  } catch (const InputError& refused) {
+    store->CountRefusedSnapshot();
+    stored.note = std::string("the stored session was not resumed: ") + refused.what() + "; the session starts fresh";
+    const LogFields fields(id);
+    spdlog::warn("session '{}': {}", EscapeForLog(id), EscapeForLog(stored.note));
+  }
+  return stored;
+}
+
+void SessionRegistry::OnLeaseLost(const std::string& id, uint64_t generation, const std::string& owner) {
+  std::shared_ptr<Session> session;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = sessions_.find(id);
+    if (it == sessions_.end() || it->second->lease_generation() != generation) return;
+    session = it->second;
+    sessions_.erase(it);
+    ++moved_;
+  }
+  CountEnded(session->Stats(), nullptr);
+  const std::string reason = "vehicle '" + id + "' was taken over on another replica (lease " + owner +
+                             "); this server's session ended";
+  session->End(v1::CLOSE_CODE_MOVED, reason);
+  const LogFields fields(id);
+  spdlog::info("session '{}': {}", EscapeForLog(id), EscapeForLog(reason));
+}
+
 SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request,
                                                   const std::string& peer, StreamId stream,
                                                   std::shared_ptr<ResponseSink> sink) {
@@ -178,8 +250,17 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
   } catch (const InputError& error) {
     return Refuse(result, grpc::StatusCode::INVALID_ARGUMENT, error.what(), peer);
   }
+  if (draining_)  // checked again under the lock; this one spares the store a lease
+    return Refuse(result, grpc::StatusCode::UNAVAILABLE,
+                  "the server is draining (shutting down); reconnect, to another replica if "
+                  "there is one, and open the session again", peer);
+  // The store's round trips (lease, snapshot) happen before the registry's lock is taken.
+  StoredSession stored = LookUpStore(id, open.rig_bytes);
+  AttachInfo info;
+  info.note = stored.note;
   std::shared_ptr<Session> session;
   std::vector<std::shared_ptr<Session>> evicted;
+  std::shared_ptr<Session> stale;
   {
     std::unique_lock<std::mutex> lock(mutex_);
     // A refusal: the lock is released first (Refuse logs and counts).
@@ -196,6 +277,13 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
       sessions_.erase(it);
       it = sessions_.end();
     }
+    // Held here, but another replica took the vehicle since: the store's state is newer.
+    if (it != sessions_.end() && stored.generation &&
+        it->second->lease_generation() + 1 != *stored.generation) {
+      stale = it->second;
+      sessions_.erase(it);
+      it = sessions_.end();
+    }
     if (it != sessions_.end()) {
       session = it->second;
       if (open.rig && open.rig_bytes != session->rig_bytes())
@@ -203,27 +291,72 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
                       "open.rig differs from the rig of vehicle '" + id +
                           "''s open session; close that session first or leave open.rig empty "
                           "to resume it");
-      result.resumed = true;
+      info.resumed = true;
+      info.resumed_from = "memory";
     } else {
-      if (!open.rig)
-        return refuse(grpc::StatusCode::INVALID_ARGUMENT, "open.rig is missing (required for a new session)");
+      std::optional<RigCalibration> rig = std::move(open.rig);
+      std::string rig_bytes = open.rig_bytes;
+      LocalizationMode mode = open.mode;
+      bool return_inliers = open.return_inliers;
+      std::optional<double> ratio = open.ratio;
+      if (stored.snapshot) {  // the stored session's own settings, as an in-memory resume keeps
+        v1::RigCalibration stored_rig;
+        try {
+          RIGLOC_CHECK_INPUT(stored_rig.ParseFromString(stored.snapshot->rig_bytes),
+                             "session snapshot: its rig does not parse");
+          rig = FromProto(stored_rig, "session snapshot: rig");
+          rig_bytes = stored.snapshot->rig_bytes;
+          mode = stored.snapshot->mode;
+          return_inliers = stored.snapshot->return_inliers;
+          ratio = stored.snapshot->ratio;
+        } catch (const InputError& error) {
+          info.note = std::string("the stored session was not resumed: ") + error.what();
+          stored.snapshot.reset();
+          if (!open.rig) rig.reset();
+        }
+      }
+      if (!rig)
+        return refuse(grpc::StatusCode::INVALID_ARGUMENT,
+                      "open.rig is missing (required for a new session)" +
+                          (info.note.empty() ? std::string() : " (" + info.note + ")"));
       if (const std::optional<std::string> full = AdmitLocked(peer, &evicted))
         return refuse(grpc::StatusCode::RESOURCE_EXHAUSTED, *full);
       try {
-        session = std::make_shared<Session>(id, peer, std::move(*open.rig), open.rig_bytes, open.mode,
-                                            open.return_inliers, open.ratio, context_);
+        session = std::make_shared<Session>(id, peer, std::move(*rig), rig_bytes, mode, return_inliers, ratio,
+                                            context_);
       } catch (const InputError& error) {
         return refuse(grpc::StatusCode::INVALID_ARGUMENT, error.what());
+      }
+      if (stored.snapshot) {
+        try {
+          session->Restore(*stored.snapshot);
+          info.resumed = true;
+          info.resumed_from = "store";
+          context_.store->CountResumed();
+        } catch (const InputError& error) {
+          context_.store->CountRefusedSnapshot();
+          info.note = std::string("the stored session was not resumed: ") + error.what() + "; the session starts fresh";
+          if (!open.rig)
+            return refuse(grpc::StatusCode::INVALID_ARGUMENT,
+                          "open.rig is missing (required for a new session) (" + info.note + ")");
+          session = std::make_shared<Session>(id, peer, std::move(*open.rig), open.rig_bytes, open.mode,
+                                              open.return_inliers, open.ratio, context_);
+        }
       }
       for (const auto& victim : evicted) sessions_.erase(victim->vehicle_id());
       evicted_ += evicted.size();
       sessions_[id] = session;
     }
+    if (stored.generation) session->set_lease_generation(*stored.generation);
     // Under the registry's lock, so that neither the reaper nor another open ends the session
     // between its admission and its attachment.
-    if (!session->Attach(stream, std::move(sink), result.resumed))
+    if (!session->Attach(stream, std::move(sink), info))
       return refuse(grpc::StatusCode::UNAVAILABLE, "the session ended while opening; open it again");
-    ++(result.resumed ? resumed_ : opened_);
+    ++(info.resumed ? resumed_ : opened_);
+  }
+  if (stale) {
+    CountEnded(stale->Stats(), nullptr);
+    stale->End(v1::CLOSE_CODE_MOVED, "vehicle '" + id + "' was taken over on another replica since; resumed from the store");
   }
   for (const auto& victim : evicted) {
     CountEnded(victim->Stats(), nullptr);
@@ -233,8 +366,10 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
                  EscapeForLog(id));
   }
   const LogFields fields(id);
-  spdlog::info("session '{}' {} from {}", EscapeForLog(id), result.resumed ? "resumed" : "opened",
-               EscapeForLog(peer));
+  spdlog::info("session '{}' {} from {}{}", EscapeForLog(id),
+               info.resumed ? "resumed (" + info.resumed_from + ")" : std::string("opened"), EscapeForLog(peer),
+               info.note.empty() ? std::string() : " (" + EscapeForLog(info.note) + ")");
+  result.resumed = info.resumed;
   result.session = std::move(session);
   return result;
 }
@@ -384,6 +519,7 @@ void SessionRegistry::AddServerStats(v1::ServerStats* out) const {
   out->set_sessions_evicted(evicted_);
   out->set_sessions_drained(drained_);
   out->set_sessions_map_changed(map_changed_);
+  out->set_sessions_moved(moved_);
   out->set_draining(draining_);
   out->set_localizations_overdue(overdue_);
   *out->mutable_session_totals() = totals;

@@ -34,7 +34,10 @@ class SessionRegistry {
  public:
   // Throws InputError for invalid options. `maps` (and `metrics`, which may be null) must
   // outlive the registry.
-  SessionRegistry(const MapStore& maps, SessionOptions options, ServerMetrics* metrics = nullptr);
+  // `store` (may be null: sessions in memory only) must outlive the registry; the registry
+  // takes its lease-lost callback.
+  SessionRegistry(const MapStore& maps, SessionOptions options, ServerMetrics* metrics = nullptr,
+                  SessionStore* store = nullptr);
   // Ends every session (their streams end), then stops the pool and the reaper.
   ~SessionRegistry();
 
@@ -80,6 +83,7 @@ class SessionRegistry {
   void WaitIdle() const { pool_.WaitIdle(); }
   Watchdog& watchdog() { return watchdog_; }
   ServerMetrics* metrics() const { return context_.metrics; }
+  SessionStore* store() const { return context_.store; }
   WorkerPool& pool() { return pool_; }
 
   // The session fields of ServerStats (sessions_* and session_totals).
@@ -97,6 +101,11 @@ class SessionRegistry {
   std::optional<std::string> AdmitLocked(const std::string& peer,
                                          std::vector<std::shared_ptr<Session>>* evicted);
   void Reap();
+  struct StoredSession;
+  // The vehicle's lease and stored snapshot (no registry lock held while Redis answers).
+  StoredSession LookUpStore(const std::string& id, const std::string& rig_bytes);
+  // The store refused a write of `id` under `generation`: the session (if still that one) ends.
+  void OnLeaseLost(const std::string& id, uint64_t generation, const std::string& owner);
 
   const MapStore& maps_;
   const SessionOptions options_;
@@ -109,7 +118,7 @@ class SessionRegistry {
   mutable std::mutex mutex_;  // guards sessions_, the counters, ended_, stalled_
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t opened_ = 0, resumed_ = 0, closed_ = 0, expired_ = 0, refused_ = 0, evicted_ = 0,
-           drained_ = 0, map_changed_ = 0;
+           drained_ = 0, map_changed_ = 0, moved_ = 0;
   uint64_t overdue_ = 0;
   v1::SessionStats ended_;  // the counters of ended sessions, summed
   bool stalled_ = false;

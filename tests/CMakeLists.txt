@@ -63,8 +63,16 @@ rigloc_test(localizer_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(active_search_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(prior_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(tiles_test DEPS rigloc::localizer rigloc::sim)
-rigloc_test(fusion_test DEPS rigloc::fusion rigloc::eval)
-rigloc_test(session_test WORLD DEPS rigloc::service)
+# Constructed rigs (tests/test_rigs.h).
+add_library(rigloc_test_rigs test_rigs.cc)
+target_include_directories(rigloc_test_rigs PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rigloc_test_rigs PUBLIC rigloc::geometry)
+rigloc_test(fusion_test DEPS rigloc::fusion rigloc::eval rigloc_test_rigs)
+# A redis-server of a test's own (tests/redis_process.h), for the session store's tests.
+add_library(rigloc_redis_process redis_process.cc)
+target_link_libraries(rigloc_redis_process PUBLIC rigloc_test_support GTest::gtest ${HIREDIS_LIBRARIES})
+rigloc_test(session_test WORLD DEPS rigloc::service rigloc_redis_process)
+rigloc_test(session_store_test DEPS rigloc::service rigloc_redis_process rigloc_test_rigs)
 # Server processes of a test's own (tests/server_process.h).
 add_library(rigloc_server_process server_process.cc)
 target_link_libraries(rigloc_server_process PUBLIC rigloc_test_world)

@@ -15,6 +15,7 @@
 #include "server/credentials.h"
 #include "server/session_registry.h"
 #include "server/session_stream.h"
+#include "tests/redis_process.h"
 #include "tests/test_support.h"
 #include "tests/test_world.h"
 
@@ -560,6 +561,164 @@ TEST_F(SessionTest, DrainFinishesFramesThenClosesWithReconnect) {
   EXPECT_EQ(stats.sessions_drained(), 1u);
   EXPECT_EQ(stats.session_totals().frames_localized(), 1u);
   EXPECT_FALSE(opened.session->Handle(opened.stream, Vio(10)));
+}
+
+// ---- Sessions in the session store (a real redis-server) ------------------------------------
+
+SessionStoreOptions StoreOf(const test::RedisProcess& redis, const std::string& replica) {
+  SessionStoreOptions options;
+  options.address = redis.address();
+  options.replica_id = replica;
+  options.retry_s = 0.1;
+  return options;
+}
+
+std::vector<std::pair<double, Rigid3d>> FusedPoses(RecordingSink& sink) {
+  std::vector<std::pair<double, Rigid3d>> poses;
+  for (const auto& response : sink.Of(v1::SessionResponse::kFused))
+    if (response.fused().source() == v1::POSE_SOURCE_FUSED)
+      poses.emplace_back(response.fused().timestamp(), FromProto(response.fused().world_from_rig(), "fused"));
+  return poses;
+}
+
+// A vehicle drives on replica A, then reconnects to replica B (as after A's crash, through a
+// proxy): B resumes it from the store, the client resends the VIO after vio_until, and the fused
+// pose goes on from A's state, exactly as a replica that never lost the vehicle (a reference
+// without a store, fed the same) computes it. A, which still held the vehicle, ends its session
+// when its next write is refused.
+TEST_F(SessionTest, AVehicleResumesOnAnotherReplicaFromTheStore) {
+  test::RedisProcess redis;
+  ASSERT_TRUE(redis.running());
+  SessionStore store_a(StoreOf(redis, "replica-a")), store_b(StoreOf(redis, "replica-b"));
+  SessionRegistry a(*maps_, SessionOptions(), nullptr, &store_a);
+  SessionRegistry b(*maps_, SessionOptions(), nullptr, &store_b);
+  SessionRegistry reference(*maps_, SessionOptions());
+  auto sink_a = std::make_shared<RecordingSink>(), sink_r = std::make_shared<RecordingSink>();
+  const auto on_a = Open(a, OpenRequest("car-9"), sink_a);
+  const auto on_r = Open(reference, OpenRequest("car-9"), sink_r);
+  ASSERT_TRUE(on_a.session && on_r.session);
+  EXPECT_EQ(sink_a->Of(v1::SessionResponse::kOpened)[0].opened().resumed_from(), "");
+  size_t vio_a = 0, frame_a = 0, vio_r = 0, frame_r = 0;
+  Stream(a, on_a, &vio_a, &frame_a, 6.0, true);
+  Stream(reference, on_r, &vio_r, &frame_r, 6.0, true);
+  ASSERT_TRUE(store_a.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  const v1::SessionStats stats_a = on_a.session->Stats();
+  ASSERT_GT(stats_a.fusion_accepted(), 2u);
+  // A and the reference agree bit for bit (the localizer is deterministic per frame).
+  const auto fused_a = FusedPoses(*sink_a), fused_r = FusedPoses(*sink_r);
+  ASSERT_EQ(fused_a.size(), fused_r.size());
+  ASSERT_FALSE(fused_a.empty());
+  EXPECT_TRUE(fused_a.back().second.translation == fused_r.back().second.translation);
+
+  // The vehicle reconnects to B without its rig.
+  auto sink_b = std::make_shared<RecordingSink>();
+  v1::OpenSession resume;
+  resume.set_vehicle_id("car-9");
+  const auto on_b = Open(b, resume, sink_b);
+  ASSERT_TRUE(on_b.session) << on_b.error;
+  EXPECT_TRUE(on_b.resumed);
+  const v1::SessionOpened opened = sink_b->Of(v1::SessionResponse::kOpened).at(0).opened();
+  EXPECT_TRUE(opened.resumed());
+  EXPECT_EQ(opened.resumed_from(), "store");
+  EXPECT_TRUE(opened.note().empty()) << opened.note();
+  EXPECT_EQ(opened.stats().fusion_accepted(), stats_a.fusion_accepted());
+  EXPECT_EQ(opened.stats().frames_received(), stats_a.frames_received());
+  // Its VIO ends at the last snapshot (the last localization), at or before what A received.
+  ASSERT_GT(opened.vio_until(), 0);
+  EXPECT_LE(opened.vio_until(), Traversal().vio[vio_a - 1].timestamp_curr + 1e-9);
+  size_t vio_b = 0;
+  while (Traversal().vio[vio_b].timestamp_curr <= opened.vio_until() + 1e-9) ++vio_b;
+  EXPECT_LE(vio_b, vio_a);
+  // The client resends the VIO after vio_until, then goes on; the reference gets the same.
+  size_t frame_b = frame_a;
+  Stream(b, on_b, &vio_b, &frame_b, 12.0, true);
+  Stream(reference, on_r, &vio_r, &frame_r, 12.0, true);
+  const auto fused_b = FusedPoses(*sink_b), fused_r2 = FusedPoses(*sink_r);
+  ASSERT_FALSE(fused_b.empty());
+  EXPECT_EQ(sink_b->Of(v1::SessionResponse::kFused).front().fused().source(), v1::POSE_SOURCE_FUSED);
+  size_t compared = 0;
+  for (const auto& [t, pose] : fused_b) {
+    auto it = std::find_if(fused_r2.begin(), fused_r2.end(), [t = t](const auto& p) { return p.first == t; });
+    if (it == fused_r2.end() || t <= fused_a.back().first) continue;  // resent: the reference has it once
+    EXPECT_TRUE(pose.translation == it->second.translation && pose.rotation.coeffs() == it->second.rotation.coeffs())
+        << "t=" << t << ": " << (pose.translation - it->second.translation).norm() << " m apart";
+    ++compared;
+  }
+  EXPECT_GT(compared, 50u);
+  EXPECT_GT(on_b.session->Stats().fusion_accepted(), stats_a.fusion_accepted() + 2);
+
+  // A's session is stale: its next write is refused and it ends, saying where the vehicle went.
+  Stream(a, on_a, &vio_a, &frame_a, 8.0, true);
+  ASSERT_TRUE(store_a.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  const auto closed = sink_a->Of(v1::SessionResponse::kClosed);
+  ASSERT_EQ(closed.size(), 1u);
+  EXPECT_EQ(closed[0].closed().code(), v1::CLOSE_CODE_MOVED);
+  EXPECT_NE(closed[0].closed().reason().find("replica-b"), std::string::npos) << closed[0].closed().reason();
+  v1::ServerStats stats;
+  a.AddServerStats(&stats);
+  EXPECT_EQ(stats.sessions_moved(), 1u);
+  v1::SessionStoreStats store_stats;
+  store_a.AddStats(&store_stats);
+  EXPECT_GE(store_stats.writes_refused(), 1u);
+  // B's close deletes the stored session: a later open starts fresh.
+  ASSERT_TRUE(b.Close(on_b.session, on_b.stream));
+  ASSERT_TRUE(store_b.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  std::string error;
+  EXPECT_FALSE(store_b.Load("car-9", &error));
+}
+
+// A stored snapshot that is corrupted, from another format version or another map frame is
+// refused: the session starts fresh and SessionOpened says why; without a rig the open is
+// refused naming the reason. With Redis away, sessions open in memory and say so.
+TEST_F(SessionTest, ABadStoredSessionStartsFreshAndSaysWhy) {
+  test::RedisProcess redis;
+  ASSERT_TRUE(redis.running());
+  SessionStore store(StoreOf(redis, "replica-a"));
+  SessionRegistry registry(*maps_, SessionOptions(), nullptr, &store);
+  std::string error;
+  const auto generation = store.Acquire("car-3", &error);
+  ASSERT_TRUE(generation) << error;
+  store.Save("car-3", *generation, std::string("RLSS\x01\0\0\0\0\0\0\0garbage that fails its CRC", 38));
+  ASSERT_TRUE(store.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  v1::OpenSession resume;
+  resume.set_vehicle_id("car-3");
+  const auto without_rig = Open(registry, resume, std::make_shared<RecordingSink>());
+  EXPECT_FALSE(without_rig.session);
+  EXPECT_EQ(without_rig.error_code, grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(without_rig.error.find("open.rig is missing"), std::string::npos) << without_rig.error;
+  EXPECT_NE(without_rig.error.find("CRC-32 mismatch"), std::string::npos) << without_rig.error;
+  auto sink = std::make_shared<RecordingSink>();
+  const auto fresh = Open(registry, OpenRequest("car-3"), sink);
+  ASSERT_TRUE(fresh.session) << fresh.error;
+  EXPECT_FALSE(fresh.resumed);
+  const v1::SessionOpened opened = sink->Of(v1::SessionResponse::kOpened).at(0).opened();
+  EXPECT_NE(opened.note().find("not resumed"), std::string::npos) << opened.note();
+  EXPECT_NE(opened.note().find("starts fresh"), std::string::npos) << opened.note();
+  v1::SessionStoreStats stats;
+  store.AddStats(&stats);
+  EXPECT_EQ(stats.snapshots_refused(), 2u);
+
+  // A snapshot written on a map in another frame.
+  SessionSnapshot snapshot = fresh.session->Snapshot();
+  snapshot.map_frame = "another frame";
+  snapshot.vehicle_id = "car-4";
+  const auto generation2 = store.Acquire("car-4", &error);
+  store.Save("car-4", *generation2, EncodeSessionSnapshot(snapshot));
+  ASSERT_TRUE(store.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  auto sink4 = std::make_shared<RecordingSink>();
+  ASSERT_TRUE(Open(registry, OpenRequest("car-4"), sink4).session);
+  EXPECT_NE(sink4->Of(v1::SessionResponse::kOpened).at(0).opened().note().find("another frame"), std::string::npos);
+
+  // Redis away: the open is in memory, says so, and the session works.
+  redis.Kill();
+  auto sink5 = std::make_shared<RecordingSink>();
+  const auto in_memory = Open(registry, OpenRequest("car-5"), sink5);
+  ASSERT_TRUE(in_memory.session) << in_memory.error;
+  EXPECT_NE(sink5->Of(v1::SessionResponse::kOpened).at(0).opened().note().find("unreachable"), std::string::npos);
+  size_t next_vio = 0, next_frame = 0;
+  Stream(registry, in_memory, &next_vio, &next_frame, 3.0, true);
+  EXPECT_GT(in_memory.session->Stats().fusion_accepted(), 0u);
+  EXPECT_FALSE(store.up());
 }
 
 // The watchdog turns health off while a localization runs past its budget, and on again after.

@@ -198,6 +198,66 @@ StateCovariance FusionFrontEnd::GpsCovariance() const {
   return covariance;
 }
 
+FrontEndState FusionFrontEnd::State() const {
+  FrontEndState state;
+  state.vio = vio_.motions();
+  state.candidate = candidate_;
+  state.gated = gated_;
+  state.deferred = deferred_;
+  state.gps = gps_;
+  state.gps_sigmas = gps_sigmas_;
+  state.current = current_;
+  state.current_covariance = current_covariance_;
+  state.predicted_prior_failures = predicted_prior_failures_;
+  return state;
+}
+
+void FusionFrontEnd::Restore(FrontEndState state, std::shared_ptr<const WindowSnapshot> snapshot) {
+  RIGLOC_ASSERT(snapshot != nullptr);
+  auto check = [&](const Localization& localization, const std::string& what) {
+    RIGLOC_CHECK_INPUT(std::isfinite(localization.timestamp) && IsFiniteTransform(localization.rig_from_world),
+                       what, ": non-finite timestamp or pose");
+    RIGLOC_CHECK_INPUT(!localization.covariance || localization.covariance->allFinite(), what,
+                       ": non-finite covariance");
+    for (const RayObservation& observation : localization.observations)
+      RIGLOC_CHECK_INPUT(observation.camera < num_cameras_ && observation.ray_in_cam.allFinite() &&
+                             observation.point_in_world.allFinite(),
+                         what, ": an observation through camera ", observation.camera, " of a rig of ",
+                         num_cameras_, " or a non-finite ray or point");
+  };
+  if (state.candidate) check(*state.candidate, "front end: the candidate");
+  for (const Localization& gated : state.gated) check(gated, "front end: a gated localization");
+  if (state.deferred) check(*state.deferred, "front end: the deferred localization");
+  if (state.gps) {
+    RIGLOC_CHECK_INPUT(std::isfinite(state.gps->first), "front end: the GPS fix's timestamp is not finite");
+    state.gps->second.Check("front end: the GPS fix");
+  }
+  RIGLOC_CHECK_INPUT(std::isfinite(state.gps_sigmas.position_m) && state.gps_sigmas.position_m >= 0 &&
+                         std::isfinite(state.gps_sigmas.heading_rad) && state.gps_sigmas.heading_rad >= 0,
+                     "front end: the GPS sigmas are not finite and >= 0");
+  RIGLOC_CHECK_INPUT(std::isfinite(state.current.timestamp) && IsFiniteTransform(state.current.world_from_rig) &&
+                         std::isfinite(state.current.seconds_since_node) &&
+                         std::isfinite(state.current.metres_since_node),
+                     "front end: the current pose is not finite");
+  RIGLOC_CHECK_INPUT(!state.current_covariance || state.current_covariance->allFinite(),
+                     "front end: the current covariance is not finite");
+  RIGLOC_CHECK_INPUT(state.predicted_prior_failures >= 0, "front end: predicted_prior_failures = ",
+                     state.predicted_prior_failures, " < 0");
+  VioBuffer vio;
+  vio.Restore(state.vio, "front end: VIO");
+  vio_ = std::move(vio);
+  snapshot_ = std::move(snapshot);
+  candidate_ = std::move(state.candidate);
+  gated_ = std::move(state.gated);
+  deferred_ = std::move(state.deferred);
+  gps_ = std::move(state.gps);
+  gps_sigmas_ = state.gps_sigmas;
+  current_ = state.current;
+  current_covariance_ = state.current_covariance;
+  predicted_prior_failures_ = state.predicted_prior_failures;
+  UpdateCurrentUncertainty();
+}
+
 void FusionFrontEnd::TrimVio() {
   // Keep the VIO needed to link the next localization to the newest node (or candidates).
   double keep_from = vio_.latest_time() - options_.vio_history;

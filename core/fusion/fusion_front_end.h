@@ -14,6 +14,7 @@
 // that is never held during a localization or a solve).
 #pragma once
 
+#include <deque>
 #include <memory>
 #include <optional>
 #include <string>
@@ -136,6 +137,20 @@ StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rig
                                          double scale, double dt, double sigma_translation,
                                          double sigma_rotation);
 
+// Everything a FusionFrontEnd holds besides its options (a session snapshot's): the VIO it
+// keeps, the localizations it holds, the GPS fix, the camera-rate pose and its covariance.
+struct FrontEndState {
+  std::deque<VioMotion> vio;
+  std::optional<Localization> candidate;
+  std::vector<Localization> gated;
+  std::optional<Localization> deferred;
+  std::optional<std::pair<double, PosePrior>> gps;  // timestamp, fix
+  GpsSigmas gps_sigmas;
+  FusedPose current;  // its uncertainty is recomputed on restore (a function of the rest)
+  std::optional<StateCovariance> current_covariance;
+  int predicted_prior_failures = 0;
+};
+
 class FusionFrontEnd {
  public:
   // Throws InputError for invalid options or rig. `snapshot`: the back end's initial one.
@@ -175,7 +190,15 @@ class FusionFrontEnd {
   // fix (its own bounds), else none. `predicted` tells which.
   std::optional<PosePrior> PriorFor(double timestamp, bool* predicted = nullptr) const;
 
+  // The state, and its restoration next to the back end's restored `snapshot`: the same front
+  // end, bit for bit. Restore throws InputError naming what does not fit (a camera index outside
+  // the rig, a non-finite value, VIO out of order) and then leaves the front end as it was.
+  FrontEndState State() const;
+  void Restore(FrontEndState state, std::shared_ptr<const WindowSnapshot> snapshot);
+
   bool tracking() const { return snapshot_->tracking; }
+  // The end of the latest VIO motion held (0: none).
+  double latest_vio_time() const { return vio_.latest_time(); }
   const WindowSnapshot& snapshot() const { return *snapshot_; }
   const PoseFusionOptions& options() const { return options_; }
 

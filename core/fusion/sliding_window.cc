@@ -336,6 +336,42 @@ void SlidingWindow::Clear() {
   prior_.reset();
 }
 
+SlidingWindowState SlidingWindow::State() const {
+  return SlidingWindowState{nodes_, vio_scale_, yaw_rate_bias_, prior_, newest_covariance_};
+}
+
+void SlidingWindow::Restore(SlidingWindowState state) {
+  RIGLOC_CHECK_INPUT(state.nodes.size() <= static_cast<size_t>(options_.window_size), "window: ",
+                     state.nodes.size(), " nodes, more than window_size = ", options_.window_size);
+  RIGLOC_CHECK_INPUT(std::isfinite(state.vio_scale) && state.vio_scale > 0 && std::isfinite(state.yaw_rate_bias),
+                     "window: VIO scale ", state.vio_scale, " or yaw-rate bias ", state.yaw_rate_bias,
+                     " is not finite (or the scale not positive)");
+  for (size_t k = 0; k < state.nodes.size(); ++k) {
+    const WindowNode& node = state.nodes[k];
+    RIGLOC_CHECK_INPUT(std::isfinite(node.timestamp) && IsFiniteTransform(node.rig_from_world) &&
+                           IsFiniteTransform(node.motion_from_previous.start_from_end),
+                       "window: node ", k, " has a non-finite timestamp or pose");
+    RIGLOC_CHECK_INPUT(k == 0 || node.timestamp > state.nodes[k - 1].timestamp, "window: node ", k,
+                       " (t=", node.timestamp, ") is not after the node before it");
+    for (const RayObservation& observation : node.observations)
+      RIGLOC_CHECK_INPUT(observation.camera < cams_from_rig_.size() && observation.ray_in_cam.allFinite() &&
+                             observation.point_in_world.allFinite(),
+                         "window: node ", k, " has an observation through camera ", observation.camera,
+                         " of a rig of ", cams_from_rig_.size(), " or a non-finite ray or point");
+  }
+  if (state.prior)
+    RIGLOC_CHECK_INPUT(state.prior->sqrt_information.allFinite() && state.prior->offset.allFinite() &&
+                           state.prior->translation_lin.allFinite() && state.prior->rotation_lin.coeffs().allFinite(),
+                       "window: the marginal prior is not finite");
+  if (state.newest_covariance)
+    RIGLOC_CHECK_INPUT(state.newest_covariance->allFinite(), "window: the newest covariance is not finite");
+  nodes_ = std::move(state.nodes);
+  vio_scale_ = state.vio_scale;
+  yaw_rate_bias_ = state.yaw_rate_bias;
+  prior_ = std::move(state.prior);
+  newest_covariance_ = std::move(state.newest_covariance);
+}
+
 Rigid3d CorrectedVio(const Rigid3d& start_from_end, double dt, double scale, double yaw_rate_bias) {
   Eigen::Quaterniond rotation;
   Eigen::Vector3d translation;

@@ -118,6 +118,15 @@ struct WindowSolveSummary {
   double final_cost = 0;
 };
 
+// Everything a SlidingWindow holds besides its options and rig (a session snapshot's).
+struct SlidingWindowState {
+  std::deque<WindowNode> nodes;
+  double vio_scale = 1;
+  double yaw_rate_bias = 0;
+  std::optional<MarginalPrior> prior;
+  std::optional<StateCovariance> newest_covariance;
+};
+
 class SlidingWindow {
  public:
   // Throws InputError for invalid options or rig.
@@ -130,6 +139,11 @@ class SlidingWindow {
                const IntegratedMotion& motion_from_previous);
   WindowSolveSummary Optimize();
   void Clear();
+  // The window's state, and its restoration (the same window, bit for bit). Restore throws
+  // InputError for a state that does not fit (more nodes than window_size, a camera index
+  // outside the rig, a non-finite value).
+  SlidingWindowState State() const;
+  void Restore(SlidingWindowState state);
 
   bool empty() const { return nodes_.empty(); }
   size_t size() const { return nodes_.size(); }

@@ -12,7 +12,7 @@ Rigid3d FractionOfMotion(const Rigid3d& prev_from_curr, double f) {
                  f * prev_from_curr.translation);
 }
 
-void VioBuffer::Add(const VioMotion& motion, const std::string& what) {
+void VioBuffer::Check(const VioMotion& motion, const std::string& what) const {
   RIGLOC_CHECK_INPUT(std::isfinite(motion.timestamp_prev) && std::isfinite(motion.timestamp_curr),
                      what, ": timestamps must be finite");
   RIGLOC_CHECK_INPUT(motion.timestamp_curr > motion.timestamp_prev, what, ": timestamp_curr = ",
@@ -29,9 +29,21 @@ void VioBuffer::Add(const VioMotion& motion, const std::string& what) {
                        motion.timestamp_prev, " is before the end of the previous motion (",
                        latest, "); VIO motions must arrive in time order");
   }
+}
+
+void VioBuffer::Add(const VioMotion& motion, const std::string& what) {
+  Check(motion, what);
   VioMotion stored = motion;
   stored.prev_rig_from_curr_rig.rotation.normalize();
   motions_.push_back(stored);
+}
+
+void VioBuffer::Restore(const std::deque<VioMotion>& motions, const std::string& what) {
+  motions_.clear();
+  for (const VioMotion& motion : motions) {
+    Check(motion, what);
+    motions_.push_back(motion);  // as held (already normalized), so the state is bit for bit
+  }
 }
 
 std::optional<IntegratedMotion> VioBuffer::Integrate(double t0, double t1, double tolerance) const {

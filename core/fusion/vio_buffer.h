@@ -41,8 +41,13 @@ class VioBuffer {
   bool empty() const { return motions_.empty(); }
   double latest_time() const { return motions_.empty() ? 0 : motions_.back().timestamp_curr; }
   size_t size() const { return motions_.size(); }
+  // The motions held, oldest first (a session snapshot's), and their restoration. Restore
+  // re-checks each motion as Add does (throws InputError naming `what`).
+  const std::deque<VioMotion>& motions() const { return motions_; }
+  void Restore(const std::deque<VioMotion>& motions, const std::string& what);
 
  private:
+  void Check(const VioMotion& motion, const std::string& what) const;
   std::deque<VioMotion> motions_;
 };
 

@@ -1,5 +1,7 @@
 #include "core/fusion/window_back_end.h"
 
+#include "core/util/error.h"
+
 namespace rigloc {
 
 Rigid3d WindowSnapshot::CorrectVio(const Rigid3d& start_from_end, double dt) const {
@@ -37,6 +39,15 @@ WindowSolveSummary WindowBackEnd::Optimize() {
   const WindowSolveSummary summary = window_.Optimize();
   if (summary.usable) Publish();
   return summary;
+}
+
+void WindowBackEnd::Restore(BackEndState state) {
+  if (state.newest_localization_covariance)
+    RIGLOC_CHECK_INPUT(state.newest_localization_covariance->allFinite(),
+                       "window: the newest localization's covariance is not finite");
+  window_.Restore(std::move(state.window));
+  newest_localization_covariance_ = state.newest_localization_covariance;
+  Publish();
 }
 
 void WindowBackEnd::Publish() {

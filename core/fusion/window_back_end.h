@@ -56,6 +56,12 @@ struct WindowCommand {
   bool needs_solve() const { return kind == Kind::kAppend || kind == Kind::kRestart; }
 };
 
+// Everything a WindowBackEnd holds (a session snapshot's).
+struct BackEndState {
+  SlidingWindowState window;
+  std::optional<Matrix6d> newest_localization_covariance;
+};
+
 class WindowBackEnd {
  public:
   // Throws InputError for invalid options or rig.
@@ -65,6 +71,11 @@ class WindowBackEnd {
   void Apply(WindowCommand command);
   // Optimizes the window; publishes the snapshot when the solution is usable.
   WindowSolveSummary Optimize();
+
+  // The state, and its restoration, which publishes the snapshot the state had. Restore throws
+  // InputError (SlidingWindow::Restore) and then leaves the back end as it was.
+  BackEndState State() const { return BackEndState{window_.State(), newest_localization_covariance_}; }
+  void Restore(BackEndState state);
 
   std::shared_ptr<const WindowSnapshot> snapshot() const { return snapshot_; }
   const SlidingWindow& window() const { return window_; }
