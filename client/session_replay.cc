@@ -198,7 +198,8 @@ class Replayer {
       ++report_.vio_sent;
     }
     ok = ok && stream.Write(request);
-    while (next_frame_ < num_frames_ && traversal_.frames[next_frame_].timestamp <= motion.timestamp_curr + 1e-9) {
+    while (ok && next_frame_ < num_frames_ &&
+           traversal_.frames[next_frame_].timestamp <= motion.timestamp_curr + 1e-9) {
       request.Clear();
       ToProto(traversal_.frames[next_frame_], request.mutable_frame());
       size_t sent;
@@ -297,6 +298,8 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   auto lost_at = Clock::now();
   while (true) {
     grpc::ClientContext context;
+    // A proxy keeps a vehicle's stream on one replica by hashing this (deploy/haproxy.cfg).
+    context.AddMetadata("x-vehicle-id", options.vehicle);
     context.set_deadline(std::chrono::system_clock::now() +
                          std::chrono::duration_cast<std::chrono::system_clock::duration>(call_end - Clock::now()));
     auto stream = stub.Session(&context);
@@ -313,8 +316,12 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
         !reconnecting && !opened_here && !report.opened &&
         report.status.error_code() == grpc::StatusCode::UNAVAILABLE &&
         report.status.error_message().find("reconnect") != std::string::npos;
-    if ((opened_here && (reconnect_asked || report.status.error_code() == grpc::StatusCode::UNAVAILABLE)) ||
-        first_open_refused) {
+    // A stream that broke: the server went away (UNAVAILABLE), or a proxy in front reset the
+    // stream of a replica that died (UNKNOWN "No status received", INTERNAL RST_STREAM).
+    const grpc::StatusCode code = report.status.error_code();
+    const bool lost = code == grpc::StatusCode::UNAVAILABLE || code == grpc::StatusCode::UNKNOWN ||
+                      code == grpc::StatusCode::INTERNAL;
+    if ((opened_here && (reconnect_asked || lost)) || first_open_refused) {
       // The server asked for a reconnect (draining) or went away mid-replay.
       if (report.reconnects >= options.max_reconnects) break;
       ++report.reconnects;

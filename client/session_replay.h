@@ -53,9 +53,11 @@ struct ReplayOptions {
   // instead of hanging the client.
   double slack_s = 30;
   bool verbose = false;            // every frame result on stderr
-  // A server that closes an open session with `reconnect` (draining) or becomes UNAVAILABLE is
-  // reconnected to (the same address; behind a proxy, another replica), retrying for up to
-  // reconnect_timeout_s, and the replay goes on from where it was; at most max_reconnects times.
+  // A server that closes an open session with `reconnect` (draining), becomes UNAVAILABLE, or
+  // whose stream a proxy resets (UNKNOWN, INTERNAL: the replica behind it died) is reconnected
+  // to (the same address; behind a proxy, another replica), retrying for up to
+  // reconnect_timeout_s, and the replay goes on from where it was, the VIO from the session's
+  // SessionOpened.vio_until; at most max_reconnects times.
   size_t max_reconnects = 5;
   double reconnect_timeout_s = 30;
   std::function<void(size_t)> on_frame_sent;  // called with the frames sent so far

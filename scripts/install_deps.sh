@@ -14,7 +14,9 @@ PACKAGES=(
   prometheus-cpp-dev libgeographiclib-dev libcli11-dev libtbb-dev libcairo2-dev libhiredis-dev
 )
 case "${1:-}" in
-  "") PACKAGES+=(colmap prometheus redis-server) ;;  # prometheus: the metrics test scrapes with it; redis-server: the session store tests
+  # prometheus: the metrics test scrapes with it; redis-server and haproxy: the session store
+  # and proxy tests.
+  "") PACKAGES+=(colmap prometheus redis-server haproxy) ;;
   --no-colmap) ;;
   *) echo "install_deps: unknown option '$1' (expected nothing or --no-colmap)" >&2; exit 2 ;;
 esac

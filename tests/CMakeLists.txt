@@ -81,7 +81,7 @@ add_dependencies(real_images_test rigloc rigloc-server rigloc-client)
 rigloc_test(server_test WORLD DEPS rigloc::api rigloc::eval rigloc::credentials rigloc_reflection_proto
             rigloc_server_process)
 add_dependencies(server_test rigloc-server rigloc-client)
-rigloc_test(server_ops_test WORLD DEPS rigloc::api rigloc::map rigloc_server_process)
+rigloc_test(server_ops_test WORLD DEPS rigloc::api rigloc::map rigloc_server_process rigloc_redis_process)
 add_dependencies(server_ops_test rigloc-server rigloc-client)
 rigloc_test(cli_test WORLD DEPS rigloc::eval)
 add_dependencies(cli_test rigloc rigloc-server rigloc-client)

@@ -28,6 +28,8 @@
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
+#include "core/io/tum.h"
+#include "tests/redis_process.h"
 #include "tests/server_process.h"
 #include "tests/test_support.h"
 #include "tests/test_world.h"
@@ -591,6 +593,114 @@ TEST(ServerOpsTest, AcceptsAgainAfterOpenFilesRanOut) {
   EXPECT_TRUE(accepting) << ReadAll(server.log);
   EXPECT_NE(ReadAll(server.log).find("restarting the server"), std::string::npos) << ReadAll(server.log);
   StopServer(server);
+}
+
+// HAProxy (deploy/haproxy.cfg) in front of two replicas sharing a redis-server: a vehicle's
+// stream lands on one replica by its x-vehicle-id; that replica is killed (SIGKILL) in the middle
+// of the drive; the proxy's gRPC health check takes it out, the client reconnects through the
+// proxy and the other replica resumes the session from the store: no error, no
+// re-initialization (one CANDIDATE, the first frame's), and the fused poses after the kill as
+// accurate as before.
+TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
+  const std::string dir = test::MakeTempDir("proxy");
+  test::RedisProcess redis;
+  ASSERT_TRUE(redis.running());
+  OwnServer replicas[2];
+  for (int i = 0; i < 2; ++i)
+    replicas[i] = StartOwnServer({"--session-store", redis.address(), "--replica-id", "replica-" + std::to_string(i),
+                                  "--log-level", "info"});
+  Cleanup cleanup_0{replicas[0].pid}, cleanup_1{replicas[1].pid};
+  // The deployment's proxy configuration with the two replicas appended.
+  const int proxy_port = FreePort();
+  {
+    std::ofstream config(dir + "/haproxy.cfg");
+    config << ReadAll(std::string(RIGLOC_SOURCE_DIR) + "/deploy/haproxy.cfg");
+    for (int i = 0; i < 2; ++i)
+      config << "  server replica-" << i << " " << replicas[i].address << " proto h2 check inter 250ms fall 1 rise 2\n";
+  }
+  std::string output;
+  ASSERT_EQ(test::RunCommand("RIGLOC_PROXY_LISTEN=127.0.0.1:" + std::to_string(proxy_port) + " haproxy -c -f " + dir +
+                                 "/haproxy.cfg",
+                             &output),
+            0)
+      << "is Debian's haproxy installed? (scripts/install_deps.sh) " << output;
+  const pid_t proxy = fork();
+  if (proxy == 0) {
+    setenv("RIGLOC_PROXY_LISTEN", ("127.0.0.1:" + std::to_string(proxy_port)).c_str(), 1);
+    const int log = open((dir + "/haproxy.log").c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    dup2(log, 1);
+    dup2(log, 2);
+    execlp("haproxy", "haproxy", "-db", "-f", (dir + "/haproxy.cfg").c_str(), nullptr);
+    _exit(127);
+  }
+  Cleanup cleanup_proxy{proxy};
+  const std::string proxy_address = "127.0.0.1:" + std::to_string(proxy_port);
+  // Both replicas in: the proxy answers health (its checks have passed twice).
+  const auto up_deadline = Clock::now() + std::chrono::seconds(20);
+  while (test::RunCommand(test::BinDir() + "/client/rigloc-client health --timeout 2 --server " + proxy_address, &output) != 0 &&
+         Clock::now() < up_deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_LT(Clock::now(), up_deadline) << output << ReadAll(dir + "/haproxy.log");
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+
+  const double slowdown = test::Slowdown();
+  std::string client_output;
+  int client_code = -1;
+  std::thread client([&] {
+    client_code = test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + proxy_address +
+                                       " --vehicle car-7 --query " + test::GetSmallWorld().folder +
+                                       "/queries/sunny --max-frames 14 --speed " + std::to_string(1.0 / slowdown) +
+                                       " --out-dir " + dir + "/session",
+                                   &client_output);
+  });
+  // The replica that holds the vehicle, once it has localized a few frames.
+  int holder = -1;
+  const auto hold_deadline = Clock::now() + std::chrono::seconds(60);
+  while (holder < 0 && Clock::now() < hold_deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+    for (int i = 0; i < 2; ++i) {
+      grpc::ClientContext context;
+      context.set_deadline(In(5));
+      v1::ServerStats stats;
+      if (Stub(replicas[i].address)->GetServerStats(&context, v1::GetServerStatsRequest(), &stats).ok() &&
+          stats.session_totals().fusion_accepted() >= 4)
+        holder = i;
+    }
+  }
+  ASSERT_GE(holder, 0) << ReadAll(replicas[0].log) << ReadAll(replicas[1].log);
+  kill(replicas[holder].pid, SIGKILL);
+  WaitForExit(replicas[holder].pid, 10);
+  client.join();
+  const OwnServer& other = replicas[1 - holder];
+  ASSERT_EQ(client_code, 0) << client_output << ReadAll(dir + "/haproxy.log");
+  EXPECT_NE(client_output.find("(resumed)"), std::string::npos) << client_output;
+  EXPECT_NE(client_output.find(", 0 errors, 1 reconnects"), std::string::npos) << client_output;
+  EXPECT_NE(client_output.find("CANDIDATE 1\n"), std::string::npos) << client_output;  // not re-initialized
+  EXPECT_NE(ReadAll(other.log).find("session 'car-7' resumed (store)"), std::string::npos) << ReadAll(other.log);
+  // The fused poses before and after the kill, against the ground truth at the VIO timestamps.
+  const auto& truth = test::GetSmallWorld().world.queries[0].ground_truth_vio;
+  const std::vector<StampedPose> fused = ReadTumFile(dir + "/session/fused.tum");
+  ASSERT_GT(fused.size(), 100u);
+  // The kill: the largest gap between consecutive fused poses (the reconnect).
+  size_t gap = 1;
+  for (size_t k = 1; k < fused.size(); ++k)
+    if (fused[k].timestamp - fused[k - 1].timestamp > fused[gap].timestamp - fused[gap - 1].timestamp) gap = k;
+  double before = 0, after = 0;
+  size_t matched = 0;
+  for (size_t k = 0; k < fused.size(); ++k) {
+    auto it = std::lower_bound(truth.begin(), truth.end(), fused[k].timestamp - 1e-6,
+                               [](const StampedPose& p, double t) { return p.timestamp < t; });
+    if (it == truth.end() || std::abs(it->timestamp - fused[k].timestamp) > 1e-6) continue;
+    ++matched;
+    const double error = (it->world_from_rig.translation - fused[k].world_from_rig.translation).norm();
+    (k < gap ? before : after) = std::max(k < gap ? before : after, error);
+  }
+  EXPECT_GT(matched, fused.size() / 2);
+  std::printf("fused position error: max %.3f m before the kill, %.3f m after the resume\n", before, after);
+  EXPECT_LT(after, std::max(0.5, 2 * before));
+  kill(proxy, SIGTERM);
+  WaitForExit(proxy, 10);
+  StopServer(other);
 }
 
 }  // namespace
