@@ -486,6 +486,17 @@ std::vector<ReplayReport> RunVehicles(size_t count, const QueryTraversal& traver
   return reports;
 }
 
+// The server's GetServerStats (needs an operator credential when the server checks them);
+// nullopt when refused or unreachable.
+std::optional<v1::ServerStats> ServerStatsOf(const std::string& server, const ChannelSecurity& security) {
+  auto stub = v1::Localization::NewStub(MakeChannel(server, security));
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  v1::ServerStats stats;
+  if (!stub->GetServerStats(&context, v1::GetServerStatsRequest(), &stats).ok()) return std::nullopt;
+  return stats;
+}
+
 // A load row's figures over its vehicles' reports (failed sessions counted and listed).
 struct LoadRow {
   size_t failed = 0, frames = 0, results = 0, dropped = 0, localized = 0, fused = 0, vio = 0;
@@ -569,8 +580,10 @@ int Load(const Flags& flags) {
     base.mode = mode;
     base.linger_s = flags.GetDouble("linger");
     base.slack_s = flags.GetDouble("timeout");
+    const std::optional<v1::ServerStats> stats_before = ServerStatsOf(server, security);
     const LoadRow row = SummarizeLoad(RunVehicles(count, traversal, base, frame_interval, server, security, run_id),
                                       truth, count, &failures);
+    const std::optional<v1::ServerStats> stats_after = ServerStatsOf(server, security);
     const auto& [failed, frames, results, dropped, localized, fused, vio, loc_ms, frame_ms, vio_ms, solve_ms,
                  ates, server_vio_p99] = row;
     auto pct = [](const std::vector<double>& values, double q) {
@@ -582,6 +595,20 @@ int Load(const Flags& flags) {
                 pct(frame_ms, 0.5), pct(frame_ms, 0.99), pct(vio_ms, 0.5), pct(vio_ms, 0.99),
                 server_vio_p99, pct(solve_ms, 0.5), vio ? 100.0 * fused / vio : 0.0,
                 pct(ates, 0.5), ates.empty() ? std::nan("") : *std::max_element(ates.begin(), ates.end()));
+    if (stats_before && stats_after && stats_after->session_store().configured()) {
+      // The session store's cost in this row: the server's counters before and after it.
+      const v1::SessionStoreStats& a = stats_before->session_store();
+      const v1::SessionStoreStats& b = stats_after->session_store();
+      const double writes = static_cast<double>(b.writes() - a.writes());
+      std::printf("%8s session store: %.0f snapshots written (%.2f per frame result), %.0f bytes each, "
+                  "write round trip p50 %.3f / p99 %.3f ms, strand encode p50 %.3f / p99 %.3f ms, "
+                  "%llu failed, %llu refused\n",
+                  "", writes, results ? writes / results : 0.0,
+                  writes > 0 ? (b.write_bytes() - a.write_bytes()) / writes : 0.0, b.write_ms_median(),
+                  b.write_ms_p99(), b.encode_ms_median(), b.encode_ms_p99(),
+                  static_cast<unsigned long long>(b.writes_failed() - a.writes_failed()),
+                  static_cast<unsigned long long>(b.writes_refused() - a.writes_refused()));
+    }
     std::fflush(stdout);
     const double x = static_cast<double>(count);
     latency.series[0].points.push_back({x, pct(frame_ms, 0.5)});

@@ -152,6 +152,7 @@ void Session::Restore(const SessionSnapshot& snapshot) {
   last_tile_ = snapshot.last_tile;
   last_tile_map_ = snapshot.last_tile_map;
   snapshot_sequence_ = snapshot.sequence;
+  stored_nodes_ = std::set<std::string>(snapshot.node_ids.begin(), snapshot.node_ids.end());
 }
 
 SessionSnapshot Session::Snapshot() {
@@ -179,7 +180,20 @@ SessionSnapshot Session::Snapshot() {
 void Session::SaveSnapshot() {
   const uint64_t generation = lease_generation_.load();
   if (!context_.store || generation == 0 || ended_) return;
-  context_.store->Save(vehicle_id_, generation, EncodeSessionSnapshot(Snapshot()));
+  const Timer timer;
+  EncodedSnapshot encoded = EncodeSessionSnapshot(Snapshot());
+  // Each node's observations are written once (the store refreshes their TTL with every
+  // snapshot that names them), unless the store lost some.
+  if (context_.store->TakeResendAll(vehicle_id_)) stored_nodes_.clear();
+  std::vector<std::pair<std::string, std::string>> new_nodes;
+  std::vector<std::string> ids;
+  for (auto& [id, blob] : encoded.nodes) {
+    ids.push_back(id);
+    if (!stored_nodes_.count(id)) new_nodes.emplace_back(id, std::move(blob));
+  }
+  stored_nodes_ = std::set<std::string>(ids.begin(), ids.end());
+  context_.store->CountEncode(timer.ElapsedMs());
+  context_.store->Save(vehicle_id_, generation, std::move(encoded.bytes), std::move(new_nodes), std::move(ids));
 }
 
 bool Session::OwnedBy(StreamId stream) {

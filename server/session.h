@@ -24,6 +24,7 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -180,6 +181,7 @@ class Session : public std::enable_shared_from_this<Session> {
   const std::shared_ptr<Strand> strand_;
   std::atomic<uint64_t> lease_generation_{0};
   uint64_t snapshot_sequence_ = 0;  // the strand's
+  std::set<std::string> stored_nodes_;  // the strand's: node blobs handed to the store
 
   WindowBackEnd back_;  // the strand's
   // The strand's: on a tiled map, the tile the last pose came from and that map's id; a frame

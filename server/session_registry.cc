@@ -204,7 +204,10 @@ SessionRegistry::StoredSession SessionRegistry::LookUpStore(const std::string& i
     return stored;
   }
   try {
-    SessionSnapshot snapshot = DecodeSessionSnapshot(*bytes);
+    const std::vector<std::string> ids = SnapshotNodeIds(*bytes);
+    const auto nodes = store->LoadNodes(id, ids, &error);
+    RIGLOC_CHECK_INPUT(nodes.has_value(), "session snapshot: ", error);
+    SessionSnapshot snapshot = DecodeSessionSnapshot(*bytes, *nodes);
     RIGLOC_CHECK_INPUT(snapshot.vehicle_id == id, "session snapshot: of vehicle '", snapshot.vehicle_id,
                        "', not '", id, "'");
     RIGLOC_CHECK_INPUT(snapshot.map_frame == maps_.Current()->frame(),

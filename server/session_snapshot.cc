@@ -1,5 +1,7 @@
 #include "server/session_snapshot.h"
 
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 
 #include "core/util/crc32.h"
@@ -201,12 +203,23 @@ FrontEndState GetFront(const pb::FrontEnd& in) {
   return front;
 }
 
-void PutBack(const BackEndState& back, pb::BackEnd* out) {
+void PutBack(const BackEndState& back, pb::BackEnd* out,
+             std::vector<std::pair<std::string, std::string>>* blobs) {
   for (const WindowNode& node : back.window.nodes) {
     pb::WindowNode* n = out->add_nodes();
     n->set_timestamp(node.timestamp);
     PutPose(node.rig_from_world, n->mutable_rig_from_world());
-    PutObservations(node.observations, n->mutable_observations());
+    pb::Observations observations;
+    PutObservations(node.observations, &observations);
+    std::string blob;
+    observations.SerializeToString(&blob);
+    uint64_t bits;
+    std::memcpy(&bits, &node.timestamp, sizeof(bits));
+    char id[40];
+    std::snprintf(id, sizeof(id), "%016llx-%08x", static_cast<unsigned long long>(bits),
+                  Crc32(0, blob.data(), blob.size()));
+    n->set_observations_id(id);
+    blobs->emplace_back(id, std::move(blob));
     PutIntegrated(node.motion_from_previous, n->mutable_motion_from_previous());
     n->set_fixed(node.fixed);
   }
@@ -227,14 +240,26 @@ void PutBack(const BackEndState& back, pb::BackEnd* out) {
   PutOptional(back.newest_localization_covariance, out->mutable_newest_localization_covariance());
 }
 
-BackEndState GetBack(const pb::BackEnd& in) {
+BackEndState GetBack(const pb::BackEnd& in, const std::map<std::string, std::string>& blobs) {
   BackEndState back;
   for (int k = 0; k < in.nodes_size(); ++k) {
     const pb::WindowNode& n = in.nodes(k);
     WindowNode node;
     node.timestamp = n.timestamp();
     node.rig_from_world = GetPose(n.rig_from_world(), "back.nodes.rig_from_world");
-    node.observations = GetObservations(n.observations(), "back.nodes.observations");
+    const auto blob = blobs.find(n.observations_id());
+    RIGLOC_CHECK_INPUT(blob != blobs.end(), "session snapshot: the observations of window node ", k, " (",
+                       n.observations_id(), ") are missing (expired or lost from the store)");
+    const size_t dash = n.observations_id().find('-');
+    RIGLOC_CHECK_INPUT(dash != std::string::npos &&
+                           std::strtoul(n.observations_id().c_str() + dash + 1, nullptr, 16) ==
+                               Crc32(0, blob->second.data(), blob->second.size()),
+                       "session snapshot: the observations of window node ", k, " (", n.observations_id(),
+                       ") do not match their CRC-32 (corrupted)");
+    pb::Observations observations;
+    RIGLOC_CHECK_INPUT(observations.ParseFromString(blob->second), "session snapshot: the observations of window node ",
+                       k, " do not parse");
+    node.observations = GetObservations(observations, "back.nodes.observations");
     node.motion_from_previous = GetIntegrated(n.motion_from_previous(), "back.nodes.motion_from_previous");
     node.fixed = n.fixed();
     back.window.nodes.push_back(std::move(node));
@@ -273,7 +298,8 @@ uint32_t GetU32(const char* in) {
 
 }  // namespace
 
-std::string EncodeSessionSnapshot(const SessionSnapshot& snapshot) {
+EncodedSnapshot EncodeSessionSnapshot(const SessionSnapshot& snapshot) {
+  EncodedSnapshot encoded;
   pb::SessionSnapshot message;
   message.set_vehicle_id(snapshot.vehicle_id);
   message.set_rig(snapshot.rig_bytes);
@@ -285,7 +311,7 @@ std::string EncodeSessionSnapshot(const SessionSnapshot& snapshot) {
   message.set_last_tile_map(snapshot.last_tile_map);
   *message.mutable_stats() = snapshot.stats;
   PutFront(snapshot.front, message.mutable_front());
-  PutBack(snapshot.back, message.mutable_back());
+  PutBack(snapshot.back, message.mutable_back(), &encoded.nodes);
   message.set_sequence(snapshot.sequence);
   message.set_written_unix_s(snapshot.written_unix_s);
   std::string payload;
@@ -294,10 +320,13 @@ std::string EncodeSessionSnapshot(const SessionSnapshot& snapshot) {
   std::memcpy(bytes.data(), kMagic, 4);
   PutU32(kSessionSnapshotVersion, bytes.data() + 4);
   PutU32(Crc32(0, payload.data(), payload.size()), bytes.data() + 8);
-  return bytes + payload;
+  encoded.bytes = bytes + payload;
+  return encoded;
 }
 
-SessionSnapshot DecodeSessionSnapshot(const std::string& bytes) {
+namespace {
+
+pb::SessionSnapshot ParseSnapshot(const std::string& bytes) {
   RIGLOC_CHECK_INPUT(bytes.size() >= kHeaderSize, "session snapshot: ", bytes.size(),
                      " bytes, shorter than its ", kHeaderSize, "-byte header");
   RIGLOC_CHECK_INPUT(std::memcmp(bytes.data(), kMagic, 4) == 0,
@@ -311,6 +340,20 @@ SessionSnapshot DecodeSessionSnapshot(const std::string& bytes) {
   pb::SessionSnapshot message;
   RIGLOC_CHECK_INPUT(message.ParseFromArray(bytes.data() + kHeaderSize, static_cast<int>(bytes.size() - kHeaderSize)),
                      "session snapshot: the payload does not parse");
+  return message;
+}
+
+}  // namespace
+
+std::vector<std::string> SnapshotNodeIds(const std::string& bytes) {
+  const pb::SessionSnapshot message = ParseSnapshot(bytes);
+  std::vector<std::string> ids;
+  for (const pb::WindowNode& node : message.back().nodes()) ids.push_back(node.observations_id());
+  return ids;
+}
+
+SessionSnapshot DecodeSessionSnapshot(const std::string& bytes, const std::map<std::string, std::string>& node_blobs) {
+  const pb::SessionSnapshot message = ParseSnapshot(bytes);
   SessionSnapshot snapshot;
   snapshot.vehicle_id = message.vehicle_id();
   snapshot.rig_bytes = message.rig();
@@ -325,7 +368,8 @@ SessionSnapshot DecodeSessionSnapshot(const std::string& bytes) {
   snapshot.last_tile_map = message.last_tile_map();
   snapshot.stats = message.stats();
   snapshot.front = GetFront(message.front());
-  snapshot.back = GetBack(message.back());
+  snapshot.back = GetBack(message.back(), node_blobs);
+  for (const pb::WindowNode& node : message.back().nodes()) snapshot.node_ids.push_back(node.observations_id());
   snapshot.sequence = message.sequence();
   snapshot.written_unix_s = message.written_unix_s();
   return snapshot;

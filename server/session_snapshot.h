@@ -6,8 +6,11 @@
 #pragma once
 
 #include <cstdint>
+#include <map>
 #include <optional>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "core/fusion/fusion_front_end.h"
 #include "core/fusion/window_back_end.h"
@@ -30,14 +33,26 @@ struct SessionSnapshot {
   BackEndState back;
   uint64_t sequence = 0;
   double written_unix_s = 0;
+  std::vector<std::string> node_ids;  // Decode: the ids of the nodes' observation blobs
 };
 
 constexpr uint32_t kSessionSnapshotVersion = 1;
 
-std::string EncodeSessionSnapshot(const SessionSnapshot& snapshot);
+// A snapshot as stored: the state without the window nodes' observations, and each node's
+// observations as a blob of its own (they never change while the node is in the window, so a
+// session writes each once; docs/FORMATS.md, "Session snapshot").
+struct EncodedSnapshot {
+  std::string bytes;
+  std::vector<std::pair<std::string, std::string>> nodes;  // id, blob; every node, oldest first
+};
+EncodedSnapshot EncodeSessionSnapshot(const SessionSnapshot& snapshot);
+// The node ids a stored snapshot names (to fetch their blobs). Throws InputError as Decode.
+std::vector<std::string> SnapshotNodeIds(const std::string& bytes);
 // Throws InputError naming what is wrong: too short, not a snapshot (magic), another format
-// version, a CRC mismatch (corrupted), an unparsable payload, or a field of the wrong size.
-// (Whether the state fits a rig is checked when a session is restored from it.)
-SessionSnapshot DecodeSessionSnapshot(const std::string& bytes);
+// version, a CRC mismatch (corrupted), an unparsable payload, a field of the wrong size, a node
+// whose blob is missing or corrupted. (Whether the state fits a rig is checked when a session
+// is restored from it.)
+SessionSnapshot DecodeSessionSnapshot(const std::string& bytes,
+                                      const std::map<std::string, std::string>& node_blobs);
 
 }  // namespace rigloc

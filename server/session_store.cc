@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "core/util/error.h"
+#include "core/util/statistics.h"
 #include "core/util/strings.h"
 
 namespace rigloc {
@@ -30,9 +31,11 @@ redis.call('PEXPIRE', KEYS[1], 86400000)
 redis.call('SET', KEYS[2], string.format('%.0f', generation) .. ' ' .. ARGV[1], 'PX', ARGV[2])
 return generation)";
 
-// KEYS: gen, lease, snap. ARGV: generation, replica, ttl ms, bytes. 1 when written; else who
-// owns the vehicle now (the lease's value). A missing counter (Redis lost its data) is taken
-// back by the first writer.
+// KEYS: gen, lease, snap, then the N new node keys, then the node keys named before. ARGV:
+// generation, replica, ttl ms, snapshot bytes, N, the N node blobs. 1 when written (2: some
+// node named before was missing: Redis lost it, the next snapshot resends all); else who owns
+// the vehicle now (the lease's value). A missing counter (Redis lost its data) is taken back by
+// the first writer.
 constexpr const char* kSave = R"(
 local current = redis.call('GET', KEYS[1])
 if not current then
@@ -40,9 +43,16 @@ if not current then
   current = ARGV[1]
 end
 if tonumber(current) ~= tonumber(ARGV[1]) then return redis.call('GET', KEYS[2]) or ('generation ' .. current) end
+local n = tonumber(ARGV[5])
+for i = 1, n do redis.call('SET', KEYS[3 + i], ARGV[5 + i], 'PX', ARGV[3]) end
+local missing = 0
+for i = 4 + n, #KEYS do
+  if redis.call('PEXPIRE', KEYS[i], ARGV[3]) == 0 then missing = missing + 1 end
+end
 redis.call('SET', KEYS[3], ARGV[4], 'PX', ARGV[3])
 redis.call('SET', KEYS[2], ARGV[1] .. ' ' .. ARGV[2], 'PX', ARGV[3])
 redis.call('PEXPIRE', KEYS[1], 86400000)
+if missing > 0 then return 2 end
 return 1)";
 
 // KEYS: gen, lease, snap. ARGV: generation. 1 when released (or nothing to release); else who
@@ -75,6 +85,12 @@ Reply Command(redisContext* context, const std::vector<std::string>& arguments) 
   }
   return Reply(static_cast<redisReply*>(
       redisCommandArgv(context, static_cast<int>(argv.size()), argv.data(), lengths.data())));
+}
+
+// Appends to a window of the last 10000 values (halved when full).
+void KeepRecent(std::vector<double>* values, double value) {
+  if (values->size() >= 10000) values->erase(values->begin(), values->begin() + 5000);
+  values->push_back(value);
 }
 
 std::string Milliseconds(double seconds) { return std::to_string(static_cast<long long>(std::ceil(seconds * 1000))); }
@@ -220,14 +236,53 @@ std::optional<std::string> SessionStore::Load(const std::string& vehicle, std::s
   return std::string(reply->str, reply->len);
 }
 
-void SessionStore::Save(const std::string& vehicle, uint64_t generation, std::string bytes) {
+void SessionStore::Save(const std::string& vehicle, uint64_t generation, std::string bytes,
+                        std::vector<std::pair<std::string, std::string>> new_nodes,
+                        std::vector<std::string> node_ids) {
   {
     std::lock_guard<std::mutex> lock(mutex_);
     auto [it, inserted] = queue_.try_emplace(vehicle);
     if (inserted) order_.push_back(vehicle);
-    it->second = Pending{generation, std::move(bytes), false};
+    Pending& pending = it->second;
+    // An unwritten older snapshot's new nodes are still to be written, if this one names them.
+    std::map<std::string, std::string> nodes;
+    const std::set<std::string> named(node_ids.begin(), node_ids.end());
+    if (!pending.release)
+      for (auto& [id, blob] : pending.new_nodes)
+        if (named.count(id)) nodes.emplace(id, std::move(blob));
+    for (auto& [id, blob] : new_nodes) nodes[id] = std::move(blob);
+    pending = Pending{generation, std::move(bytes), false, std::move(nodes), std::move(node_ids)};
   }
   wake_.notify_one();
+}
+
+bool SessionStore::TakeResendAll(const std::string& vehicle) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return resend_all_.erase(vehicle) > 0;
+}
+
+std::optional<std::map<std::string, std::string>> SessionStore::LoadNodes(const std::string& vehicle,
+                                                                         const std::vector<std::string>& ids,
+                                                                         std::string* error) {
+  std::map<std::string, std::string> blobs;
+  if (ids.empty()) return blobs;
+  std::lock_guard<std::mutex> lock(read_mutex_);
+  if (!Connect(&reader_, error)) return std::nullopt;
+  std::vector<std::string> command = {"MGET"};
+  for (const std::string& id : ids) command.push_back(Key("obs", vehicle) + ":" + id);
+  Reply reply = Command(reader_.context, command);
+  if (!ReaderAnswered(reply.get(), reply && reply->type == REDIS_REPLY_ARRAY && reply->elements == ids.size(),
+                      "reading the window's observations", error))
+    return std::nullopt;
+  for (size_t k = 0; k < ids.size(); ++k) {
+    const redisReply* element = reply->element[k];
+    if (element->type != REDIS_REPLY_STRING) {
+      *error = "the observations of window node " + ids[k] + " are missing from the store (expired or lost)";
+      return std::nullopt;
+    }
+    blobs.emplace(ids[k], std::string(element->str, element->len));
+  }
+  return blobs;
 }
 
 void SessionStore::Release(const std::string& vehicle, uint64_t generation) {
@@ -254,12 +309,23 @@ bool SessionStore::WriteOne(const std::string& vehicle, const Pending& pending) 
   std::string error;
   if (!Connect(&writer_, &error)) return false;
   const auto start = Clock::now();
+  std::vector<std::string> save = {"EVAL", kSave, "", Key("gen", vehicle), Key("lease", vehicle), Key("snap", vehicle)};
+  if (!pending.release) {
+    const std::string nodes = Key("obs", vehicle) + ":";
+    for (const auto& [id, blob] : pending.new_nodes) save.push_back(nodes + id);
+    for (const std::string& id : pending.node_ids)
+      if (!pending.new_nodes.count(id)) save.push_back(nodes + id);
+    save[2] = std::to_string(save.size() - 3);
+    for (const std::string& value : {std::to_string(pending.generation), options_.replica_id,
+                                     Milliseconds(options_.ttl_s), pending.bytes,
+                                     std::to_string(pending.new_nodes.size())})
+      save.push_back(value);
+    for (const auto& [id, blob] : pending.new_nodes) save.push_back(blob);
+  }
   Reply reply = pending.release
                     ? Command(writer_.context, {"EVAL", kRelease, "3", Key("gen", vehicle), Key("lease", vehicle),
                                                 Key("snap", vehicle), std::to_string(pending.generation)})
-                    : Command(writer_.context, {"EVAL", kSave, "3", Key("gen", vehicle), Key("lease", vehicle),
-                                                Key("snap", vehicle), std::to_string(pending.generation),
-                                                options_.replica_id, Milliseconds(options_.ttl_s), pending.bytes});
+                    : Command(writer_.context, save);
   if (!reply) {
     error = "Redis at " + host_ + ":" + std::to_string(port_) + ": writing failed: " + writer_.context->errstr;
     Disconnect(&writer_);
@@ -267,13 +333,21 @@ bool SessionStore::WriteOne(const std::string& vehicle, const Pending& pending) 
     return false;
   }
   MarkUp(true, "");
-  if (reply->type == REDIS_REPLY_INTEGER && reply->integer == 1) {
+  if (reply->type == REDIS_REPLY_INTEGER && (reply->integer == 1 || reply->integer == 2)) {
     if (pending.release) {
       ++releases_;
     } else {
       ++writes_;
-      write_bytes_ += pending.bytes.size();
+      size_t bytes = pending.bytes.size();
+      for (const auto& [id, blob] : pending.new_nodes) bytes += blob.size();
+      write_bytes_ += bytes;
+      if (reply->integer == 2) {
+        std::lock_guard<std::mutex> lock(mutex_);
+        resend_all_.insert(vehicle);
+      }
       last_write_ms_ = std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+      std::lock_guard<std::mutex> lock(mutex_);
+      KeepRecent(&write_ms_, last_write_ms_);
     }
     return true;
   }
@@ -338,6 +412,11 @@ void SessionStore::Write() {
   }
 }
 
+void SessionStore::CountEncode(double ms) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  KeepRecent(&encode_ms_, ms);
+}
+
 void SessionStore::AddStats(v1::SessionStoreStats* out) const {
   out->set_configured(true);
   out->set_up(up_);
@@ -354,6 +433,14 @@ void SessionStore::AddStats(v1::SessionStoreStats* out) const {
   out->set_replica_id(options_.replica_id);
   std::lock_guard<std::mutex> lock(mutex_);
   out->set_queued(queue_.size());
+  if (!write_ms_.empty()) {
+    out->set_write_ms_median(Percentile(write_ms_, 0.5));
+    out->set_write_ms_p99(Percentile(write_ms_, 0.99));
+  }
+  if (!encode_ms_.empty()) {
+    out->set_encode_ms_median(Percentile(encode_ms_, 0.5));
+    out->set_encode_ms_p99(Percentile(encode_ms_, 0.99));
+  }
   out->set_state_s(std::chrono::duration<double>(Clock::now() - state_changed_).count());
 }
 

@@ -5,7 +5,9 @@
 // Keys, for vehicle V under the prefix (default "rigloc:"):
 //   gen:V    the fencing generation, INCR'd by every Acquire (kept a day after the last one);
 //   lease:V  "GENERATION REPLICA" with the TTL (who owns V, for people and logs);
-//   snap:V   the latest snapshot, with the TTL (the idle timeout).
+//   snap:V   the latest snapshot, with the TTL (the idle timeout);
+//   obs:V:ID the observations of one window node of it (written once, TTL refreshed by every
+//            snapshot that names it; a released session's expire with the TTL).
 // Acquire takes the lease over unconditionally (the vehicle decides where it is connected, as
 // an in-process take-over does); a write or release under any generation but gen:V's is refused
 // inside Redis (a Lua script, atomic), so a replica that lost a vehicle can never overwrite the
@@ -31,7 +33,9 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <set>
 #include <thread>
+#include <vector>
 
 #include "rigloc/v1/rigloc.pb.h"
 
@@ -67,8 +71,19 @@ class SessionStore {
   // The vehicle's stored snapshot. nullopt when there is none (*error empty) or Redis is away
   // (*error says so).
   std::optional<std::string> Load(const std::string& vehicle, std::string* error);
-  // Queues the vehicle's snapshot, written under `generation`. Never waits for Redis.
-  void Save(const std::string& vehicle, uint64_t generation, std::string bytes);
+  // The blobs of the vehicle's window nodes `ids`; nullopt (and *error) when one is missing or
+  // Redis is away.
+  std::optional<std::map<std::string, std::string>> LoadNodes(const std::string& vehicle,
+                                                              const std::vector<std::string>& ids,
+                                                              std::string* error);
+  // Queues the vehicle's snapshot, written under `generation`, with the node blobs not yet
+  // written (`new_nodes`) and the ids of all nodes it names. Never waits for Redis.
+  void Save(const std::string& vehicle, uint64_t generation, std::string bytes,
+            std::vector<std::pair<std::string, std::string>> new_nodes = {},
+            std::vector<std::string> node_ids = {});
+  // Whether a write of the vehicle found node blobs it named missing (Redis lost them): the next
+  // snapshot must carry all its nodes. Clears the flag.
+  bool TakeResendAll(const std::string& vehicle);
   // Queues the deletion of the vehicle's snapshot and lease (if `generation` still owns them).
   void Release(const std::string& vehicle, uint64_t generation);
   // Waits until the queue is written or `deadline`; true when it was.
@@ -86,6 +101,8 @@ class SessionStore {
   // Counts an open that resumed from the store, and a stored snapshot that was refused.
   void CountResumed() { ++resumed_; }
   void CountRefusedSnapshot() { ++snapshots_refused_; }
+  // A session's strand took `ms` to encode a snapshot.
+  void CountEncode(double ms);
 
  private:
   struct Connection {
@@ -105,6 +122,8 @@ class SessionStore {
     uint64_t generation = 0;
     std::string bytes;  // empty: a release
     bool release = false;
+    std::map<std::string, std::string> new_nodes;  // merged from replaced entries
+    std::vector<std::string> node_ids;
   };
   // One write or release on the writer's connection. False when Redis is away (retry later).
   bool WriteOne(const std::string& vehicle, const Pending& pending);
@@ -121,12 +140,14 @@ class SessionStore {
   // Guards on_lease_lost_ and is held while it runs (so that resetting it waits for a call).
   std::mutex callback_mutex_;
   LeaseLost on_lease_lost_;
-  mutable std::mutex mutex_;  // guards queue_, order_, in_flight_, stop_, state_changed_
+  mutable std::mutex mutex_;  // guards queue_, order_, in_flight_, stop_, state_changed_, write_ms_, encode_ms_
   std::condition_variable wake_, written_;
   std::map<std::string, Pending> queue_;
   std::deque<std::string> order_;  // vehicles in queue_, oldest first
   bool in_flight_ = false;
   bool stop_ = false;
+  std::vector<double> write_ms_, encode_ms_;  // the last 10000 of each
+  std::set<std::string> resend_all_;          // vehicles whose next snapshot needs all nodes
   std::chrono::steady_clock::time_point state_changed_ = std::chrono::steady_clock::now();
   Connection writer_;  // the writer thread's
 

@@ -117,6 +117,20 @@ struct Fusion {
   FusionFrontEnd front;
 };
 
+// A stored snapshot's bytes with its node blobs, and the blobs by id.
+std::string Flat(const EncodedSnapshot& encoded) {
+  std::string out = encoded.bytes;
+  for (const auto& [id, blob] : encoded.nodes) out += id + blob;
+  return out;
+}
+std::map<std::string, std::string> Blobs(const EncodedSnapshot& encoded) {
+  return std::map<std::string, std::string>(encoded.nodes.begin(), encoded.nodes.end());
+}
+SessionSnapshot RoundTrip(const SessionSnapshot& snapshot) {
+  const EncodedSnapshot encoded = EncodeSessionSnapshot(snapshot);
+  return DecodeSessionSnapshot(encoded.bytes, Blobs(encoded));
+}
+
 bool SameBits(const Rigid3d& a, const Rigid3d& b) {
   return std::memcmp(a.rotation.coeffs().data(), b.rotation.coeffs().data(), 4 * sizeof(double)) == 0 &&
          std::memcmp(a.translation.data(), b.translation.data(), 3 * sizeof(double)) == 0;
@@ -174,15 +188,17 @@ TEST(SessionSnapshotTest, ARestoredFusionContinuesBitForBit) {
       ASSERT_TRUE(original.front.tracking());
       ASSERT_EQ(original.back.window().size(), 6u);
       ASSERT_TRUE(original.back.window().marginal_prior().has_value());
-      bytes = EncodeSessionSnapshot(original.Snapshot("car-7"));
-      const SessionSnapshot decoded = DecodeSessionSnapshot(bytes);
+      const EncodedSnapshot encoded = EncodeSessionSnapshot(original.Snapshot("car-7"));
+      bytes = Flat(encoded);
+      EXPECT_EQ(encoded.nodes.size(), 6u);
+      const SessionSnapshot decoded = DecodeSessionSnapshot(encoded.bytes, Blobs(encoded));
       EXPECT_EQ(decoded.vehicle_id, "car-7");
       EXPECT_EQ(decoded.stats.frames_received(), 17u);
       restored.emplace(rig, options);
       restored->back.Restore(decoded.back);
       restored->front.Restore(decoded.front, restored->back.snapshot());
       // The restored state encodes to the same bytes.
-      EXPECT_TRUE(EncodeSessionSnapshot(restored->Snapshot("car-7")) == bytes) << "the restored state differs";
+      EXPECT_TRUE(Flat(EncodeSessionSnapshot(restored->Snapshot("car-7"))) == bytes) << "the restored state differs";
       restored_updates = updates;
     }
   }
@@ -190,9 +206,11 @@ TEST(SessionSnapshotTest, ARestoredFusionContinuesBitForBit) {
   EXPECT_GT(accepted_after, 20u);
   EXPECT_GT(deferred_after, 3u);
   EXPECT_GT(gated_after, 0u);
-  EXPECT_TRUE(EncodeSessionSnapshot(original.Snapshot("car-7")) == EncodeSessionSnapshot(restored->Snapshot("car-7")))
+  EXPECT_TRUE(Flat(EncodeSessionSnapshot(original.Snapshot("car-7"))) == Flat(EncodeSessionSnapshot(restored->Snapshot("car-7"))))
       << "the states differ at the end";
-  std::printf("snapshot of a 6-node window with 60 rays per node: %zu bytes\n", bytes.size());
+  const EncodedSnapshot last = EncodeSessionSnapshot(original.Snapshot("car-7"));
+  std::printf("snapshot of a 6-node window with 60 rays per node: %zu bytes, and %zu bytes per node's rays\n",
+              last.bytes.size(), last.nodes.back().second.size());
 }
 
 TEST(SessionSnapshotTest, BadSnapshotsAreRefusedByName) {
@@ -200,32 +218,43 @@ TEST(SessionSnapshotTest, BadSnapshotsAreRefusedByName) {
   const Inputs inputs = MakeInputs(rig, test::TestSeed());
   Fusion fusion(rig, PoseFusionOptions());
   std::vector<FusionUpdate> updates;
-  for (size_t k = 0; k < 200; ++k) {
+  for (size_t k = 0; k < 205; ++k) {  // VIO beyond the newest node
     fusion.AddVio(inputs.vio[k], &updates);
     if (inputs.localizations.count(k)) fusion.Run(inputs.localizations.at(k), &updates);
   }
-  const std::string bytes = EncodeSessionSnapshot(fusion.Snapshot("car-1"));
-  ExpectInputError([&] { DecodeSessionSnapshot(bytes.substr(0, 7)); }, {"shorter than its 12-byte header"});
-  ExpectInputError([&] { DecodeSessionSnapshot("GIF89a" + bytes.substr(6)); }, {"not a rigloc session snapshot"});
+  const EncodedSnapshot encoded = EncodeSessionSnapshot(fusion.Snapshot("car-1"));
+  const std::string& bytes = encoded.bytes;
+  const auto blobs = Blobs(encoded);
+  ExpectInputError([&] { DecodeSessionSnapshot(bytes.substr(0, 7), blobs); }, {"shorter than its 12-byte header"});
+  ExpectInputError([&] { DecodeSessionSnapshot("GIF89a" + bytes.substr(6), blobs); }, {"not a rigloc session snapshot"});
   std::string foreign = bytes;
   foreign[4] = 2;
-  ExpectInputError([&] { DecodeSessionSnapshot(foreign); }, {"format version 2", "reads version 1"});
+  ExpectInputError([&] { DecodeSessionSnapshot(foreign, blobs); }, {"format version 2", "reads version 1"});
   std::string corrupted = bytes;
   corrupted[bytes.size() / 2] ^= 0x10;
-  ExpectInputError([&] { DecodeSessionSnapshot(corrupted); }, {"CRC-32 mismatch", "corrupted"});
-  ExpectInputError([&] { DecodeSessionSnapshot(bytes.substr(0, bytes.size() - 9)); }, {"CRC-32 mismatch"});
+  ExpectInputError([&] { DecodeSessionSnapshot(corrupted, blobs); }, {"CRC-32 mismatch", "corrupted"});
+  ExpectInputError([&] { DecodeSessionSnapshot(bytes.substr(0, bytes.size() - 9), blobs); }, {"CRC-32 mismatch"});
+  // A node's observations missing (expired) or corrupted.
+  ASSERT_GE(encoded.nodes.size(), 2u);
+  auto without = blobs;
+  without.erase(encoded.nodes[1].first);
+  ExpectInputError([&] { DecodeSessionSnapshot(bytes, without); }, {"window node 1", "missing"});
+  auto damaged = blobs;
+  damaged[encoded.nodes[0].first][3] ^= 1;
+  ExpectInputError([&] { DecodeSessionSnapshot(bytes, damaged); }, {"window node 0", "CRC-32", "corrupted"});
+  EXPECT_EQ(SnapshotNodeIds(bytes).size(), encoded.nodes.size());
 
   // A well-formed snapshot whose state does not fit: a camera the rig lacks, a VIO out of order.
-  SessionSnapshot snapshot = DecodeSessionSnapshot(bytes);
+  SessionSnapshot snapshot = DecodeSessionSnapshot(bytes, blobs);
   ASSERT_FALSE(snapshot.back.window.nodes.empty());
   snapshot.back.window.nodes.back().observations[0].camera = 5;
   {
     WindowBackEnd back(rig, SlidingWindowOptions());
-    ExpectInputError([&] { back.Restore(DecodeSessionSnapshot(EncodeSessionSnapshot(snapshot)).back); },
+    ExpectInputError([&] { back.Restore(RoundTrip(snapshot).back); },
                      {"camera 5 of a rig of 2"});
     EXPECT_FALSE(back.snapshot()->tracking);  // left as it was
   }
-  snapshot = DecodeSessionSnapshot(bytes);
+  snapshot = DecodeSessionSnapshot(bytes, blobs);
   ASSERT_GE(snapshot.front.vio.size(), 2u);
   std::swap(snapshot.front.vio.front(), snapshot.front.vio.back());
   {
@@ -233,7 +262,7 @@ TEST(SessionSnapshotTest, BadSnapshotsAreRefusedByName) {
     ExpectInputError([&] { front.Restore(snapshot.front, fusion.back.snapshot()); },
                      {"front end: VIO", "time order"});
   }
-  snapshot = DecodeSessionSnapshot(bytes);
+  snapshot = DecodeSessionSnapshot(bytes, blobs);
   snapshot.front.current.world_from_rig.translation.x() = std::nan("");
   {
     FusionFrontEnd front(rig, PoseFusionOptions(), fusion.back.snapshot());
@@ -368,6 +397,35 @@ TEST(SessionStoreTest, RedisGoingAwayDegradesAndItsReturnRecovers) {
   const auto regained = store.Acquire("car-1", &error);
   ASSERT_TRUE(regained) << error;
   EXPECT_GT(*regained, *generation);
+}
+
+// Node blobs are written once and named by later snapshots; a snapshot naming one the store
+// lost (Redis restarted empty) is written, and the session is told to resend all its nodes.
+TEST(SessionStoreTest, NodeObservationsAreWrittenOnceAndResentWhenLost) {
+  spdlog::default_logger_raw();
+  test::RedisProcess redis;
+  ASSERT_TRUE(redis.running());
+  SessionStore store(StoreOptions(redis, "replica-a"));
+  std::string error;
+  const auto generation = store.Acquire("car-1", &error);
+  ASSERT_TRUE(generation) << error;
+  store.Save("car-1", *generation, "snapshot 1", {{"n1", "rays 1"}}, {"n1"});
+  store.Save("car-1", *generation, "snapshot 2", {{"n2", "rays 2"}}, {"n1", "n2"});  // replaces 1 unwritten
+  ASSERT_TRUE(store.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  const auto nodes = store.LoadNodes("car-1", {"n1", "n2"}, &error);
+  ASSERT_TRUE(nodes) << error;
+  EXPECT_EQ(nodes->at("n1"), "rays 1");
+  EXPECT_EQ(nodes->at("n2"), "rays 2");
+  EXPECT_FALSE(store.TakeResendAll("car-1"));
+  EXPECT_FALSE(store.LoadNodes("car-1", {"n1", "n9"}, &error));
+  EXPECT_NE(error.find("n9 are missing"), std::string::npos) << error;
+  // Redis loses everything; the next snapshot names n1 and n2 without carrying them.
+  redis.Kill();
+  ASSERT_TRUE(redis.Start());
+  store.Save("car-1", *generation, "snapshot 3", {{"n3", "rays 3"}}, {"n1", "n2", "n3"});
+  ASSERT_TRUE(store.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  EXPECT_TRUE(store.TakeResendAll("car-1"));
+  EXPECT_FALSE(store.TakeResendAll("car-1"));
 }
 
 }  // namespace

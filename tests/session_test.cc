@@ -703,7 +703,10 @@ TEST_F(SessionTest, ABadStoredSessionStartsFreshAndSaysWhy) {
   snapshot.map_frame = "another frame";
   snapshot.vehicle_id = "car-4";
   const auto generation2 = store.Acquire("car-4", &error);
-  store.Save("car-4", *generation2, EncodeSessionSnapshot(snapshot));
+  EncodedSnapshot encoded = EncodeSessionSnapshot(snapshot);
+  std::vector<std::string> ids;
+  for (const auto& [node, blob] : encoded.nodes) ids.push_back(node);
+  store.Save("car-4", *generation2, encoded.bytes, encoded.nodes, ids);
   ASSERT_TRUE(store.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(5)));
   auto sink4 = std::make_shared<RecordingSink>();
   ASSERT_TRUE(Open(registry, OpenRequest("car-4"), sink4).session);

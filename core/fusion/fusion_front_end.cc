@@ -200,7 +200,19 @@ StateCovariance FusionFrontEnd::GpsCovariance() const {
 
 FrontEndState FusionFrontEnd::State() const {
   FrontEndState state;
-  state.vio = vio_.motions();
+  // Only the VIO that anything to come can integrate: from the newest node, the held
+  // localizations and the GPS fix on (every Integrate starts at one of those; a localization
+  // before the newest node is stale), and always the latest motion. Older motions only wait to
+  // be trimmed, so the restored front end's answers are the same bit for bit.
+  double from = vio_.latest_time();
+  if (tracking()) from = std::min(from, snapshot_->newest_timestamp);
+  if (candidate_) from = std::min(from, candidate_->timestamp);
+  if (!gated_.empty()) from = std::min(from, gated_.front().timestamp);
+  if (deferred_) from = std::min(from, deferred_->timestamp);
+  // The fix is integrated from while not tracking (also after the window clears), up to its age.
+  if (gps_ && vio_.latest_time() - gps_->first <= options_.max_gps_age) from = std::min(from, gps_->first);
+  for (const VioMotion& motion : vio_.motions())
+    if (motion.timestamp_curr > from - 1e-6 || &motion == &vio_.motions().back()) state.vio.push_back(motion);
   state.candidate = candidate_;
   state.gated = gated_;
   state.deferred = deferred_;

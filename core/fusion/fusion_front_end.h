@@ -140,7 +140,7 @@ StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rig
 // Everything a FusionFrontEnd holds besides its options (a session snapshot's): the VIO it
 // keeps, the localizations it holds, the GPS fix, the camera-rate pose and its covariance.
 struct FrontEndState {
-  std::deque<VioMotion> vio;
+  std::deque<VioMotion> vio;  // State(): only from the oldest instant still integrated on
   std::optional<Localization> candidate;
   std::vector<Localization> gated;
   std::optional<Localization> deferred;
