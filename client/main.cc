@@ -502,6 +502,10 @@ struct LoadRow {
   size_t failed = 0, frames = 0, results = 0, dropped = 0, localized = 0, fused = 0, vio = 0;
   std::vector<double> loc_ms, frame_ms, vio_ms, solve_ms, ates;
   double server_vio_p99 = 0;
+  // Failover (vehicles whose stream was lost and reopened): reconnects, errors, resume times,
+  // fused ATE before and after the first loss.
+  size_t reconnects = 0, reconnected = 0, errors = 0, resumed_from_store = 0;
+  std::vector<double> resume_s, ate_before, ate_after;
 };
 LoadRow SummarizeLoad(const std::vector<ReplayReport>& reports, const std::vector<StampedPose>& truth,
                       size_t count, std::vector<std::string>* failures) {
@@ -531,6 +535,20 @@ LoadRow SummarizeLoad(const std::vector<ReplayReport>& reports, const std::vecto
     }
     if (!truth.empty() && !report.fused.empty())
       row.ates.push_back(EvaluateTrajectory("fused", truth, report.fused).ate_rmse_m);
+    row.errors += report.errors;
+    row.reconnects += report.reconnects;
+    if (report.reconnects > 0) {
+      ++row.reconnected;
+      row.resumed_from_store += report.resumed_from == "store";
+      row.resume_s.insert(row.resume_s.end(), report.resume_s.begin(), report.resume_s.end());
+      std::vector<StampedPose> before, after;
+      for (const StampedPose& pose : report.fused)
+        (pose.timestamp <= report.first_loss_t ? before : after).push_back(pose);
+      if (!truth.empty() && before.size() > 10 && after.size() > 10) {
+        row.ate_before.push_back(EvaluateTrajectory("before", truth, before).ate_rmse_m);
+        row.ate_after.push_back(EvaluateTrajectory("after", truth, after).ate_rmse_m);
+      }
+    }
   }
   return row;
 }
@@ -585,7 +603,8 @@ int Load(const Flags& flags) {
                                       truth, count, &failures);
     const std::optional<v1::ServerStats> stats_after = ServerStatsOf(server, security);
     const auto& [failed, frames, results, dropped, localized, fused, vio, loc_ms, frame_ms, vio_ms, solve_ms,
-                 ates, server_vio_p99] = row;
+                 ates, server_vio_p99, reconnects, reconnected, errors, resumed_from_store, resume_s, ate_before,
+                 ate_after] = row;
     auto pct = [](const std::vector<double>& values, double q) {
       return values.empty() ? std::nan("") : Percentile(values, q);
     };
@@ -595,6 +614,15 @@ int Load(const Flags& flags) {
                 pct(frame_ms, 0.5), pct(frame_ms, 0.99), pct(vio_ms, 0.5), pct(vio_ms, 0.99),
                 server_vio_p99, pct(solve_ms, 0.5), vio ? 100.0 * fused / vio : 0.0,
                 pct(ates, 0.5), ates.empty() ? std::nan("") : *std::max_element(ates.begin(), ates.end()));
+    if (reconnects > 0 || errors > 0) {
+      // One line a script can check (deploy/test.sh): the failover of this row.
+      std::printf("%8s failover: %zu vehicles reconnected (%zu reconnects, %zu resumed from the store), "
+                  "%zu session errors, resume p50 %.3f / max %.3f s, %zu frames without a result, "
+                  "fused ATE of reconnected vehicles before %.3f / after %.3f m (median)\n",
+                  "", reconnected, reconnects, resumed_from_store, errors, pct(resume_s, 0.5),
+                  resume_s.empty() ? std::nan("") : *std::max_element(resume_s.begin(), resume_s.end()),
+                  frames - results, pct(ate_before, 0.5), pct(ate_after, 0.5));
+    }
     if (stats_before && stats_after && stats_after->session_store().configured()) {
       // The session store's cost in this row: the server's counters before and after it.
       const v1::SessionStoreStats& a = stats_before->session_store();

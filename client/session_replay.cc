@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <thread>
 
 #include "proto/convert.h"
@@ -165,6 +166,7 @@ class Replayer {
     const size_t ended = streams_ended_;
     opened_cv_.wait_for(lock, std::chrono::seconds(5),
                         [&] { return opened_here.load() || streams_ended_ != ended; });
+    if (opened_here && lost_at_) report_.resume_s.push_back(Seconds(Clock::now() - *lost_at_));
     if (!opened_here || opened_vio_until_ < 0) return;
     size_t first = next_vio_;
     while (first > 0 && traversal_.vio[first - 1].timestamp_curr > opened_vio_until_ + 1e-9) --first;
@@ -278,6 +280,12 @@ class Replayer {
   std::condition_variable opened_cv_;
   double opened_vio_until_ = -1;  // of the last SessionOpened; -1: not resumed
   size_t streams_ended_ = 0;      // the reader's streams that ended
+ public:
+  // When the stream was lost (set by ReplaySession before a reconnect; read by Send).
+  std::optional<Clock::time_point> lost_at_;
+  double LastVioTime() const { return next_vio_ > 0 ? traversal_.vio[next_vio_ - 1].timestamp_curr : -1; }
+
+ private:
   ReplayReport report_;
   std::map<double, Clock::time_point> vio_sent_, frame_sent_;
 };
@@ -327,6 +335,8 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
       ++report.reconnects;
       reconnecting = true;
       lost_at = Clock::now();
+      replayer.lost_at_ = lost_at;
+      if (report.first_loss_t < 0) report.first_loss_t = replayer.LastVioTime();
       std::fprintf(stderr, "rigloc-client: %s: %s; reconnecting (%zu)\n", options.vehicle.c_str(),
                    reconnect_asked ? report.closed.reason().c_str() : report.status.error_message().c_str(),
                    report.reconnects);

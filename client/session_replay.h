@@ -83,6 +83,9 @@ struct ReplayReport {
   size_t reconnects = 0;
   std::string resumed_from;  // of the last resumed open: "memory" or "store"
   size_t vio_resent = 0;     // VIO motions sent again after a resume (SessionOpened.vio_until)
+  // Per reconnect that opened again: wall seconds from the stream's loss to SessionOpened.
+  std::vector<double> resume_s;
+  double first_loss_t = -1;  // traversal time of the last VIO motion sent before the first loss
   bool has_closed = false;
   v1::SessionClosed closed;
   double wall_s = 0;

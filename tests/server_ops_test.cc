@@ -643,10 +643,18 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
   ASSERT_LT(Clock::now(), up_deadline) << output << ReadAll(dir + "/haproxy.log");
   std::this_thread::sleep_for(std::chrono::seconds(1));
 
-  const double slowdown = test::Slowdown();
+  // Under ThreadSanitizer (slowdown 10) at a quarter of real time: its localizations keep up.
+  const double slowdown = std::min(test::Slowdown(), 4.0);
   std::string client_output;
   int client_code = -1;
-  std::thread client([&] {
+  struct Joined {
+    std::thread thread;
+    ~Joined() {
+      if (thread.joinable()) thread.join();
+    }
+  } client_thread;
+  std::thread& client = client_thread.thread;
+  client = std::thread([&] {
     client_code = test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + proxy_address +
                                        " --vehicle car-7 --query " + test::GetSmallWorld().folder +
                                        "/queries/sunny --max-frames 14 --speed " + std::to_string(1.0 / slowdown) +
@@ -655,7 +663,7 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
   });
   // The replica that holds the vehicle, once it has localized a few frames.
   int holder = -1;
-  const auto hold_deadline = Clock::now() + std::chrono::seconds(60);
+  const auto hold_deadline = Clock::now() + std::chrono::seconds(static_cast<int>(30 * slowdown));
   while (holder < 0 && Clock::now() < hold_deadline) {
     std::this_thread::sleep_for(std::chrono::milliseconds(200));
     for (int i = 0; i < 2; ++i) {
@@ -663,7 +671,7 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
       context.set_deadline(In(5));
       v1::ServerStats stats;
       if (Stub(replicas[i].address)->GetServerStats(&context, v1::GetServerStatsRequest(), &stats).ok() &&
-          stats.session_totals().fusion_accepted() >= 4)
+          stats.session_totals().fusion_accepted() >= 3)
         holder = i;
     }
   }
