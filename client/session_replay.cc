@@ -324,11 +324,12 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
         !reconnecting && !opened_here && !report.opened &&
         report.status.error_code() == grpc::StatusCode::UNAVAILABLE &&
         report.status.error_message().find("reconnect") != std::string::npos;
-    // A stream that broke: the server went away (UNAVAILABLE), or a proxy in front reset the
-    // stream of a replica that died (UNKNOWN "No status received", INTERNAL RST_STREAM).
+    // A stream that broke: the server went away (UNAVAILABLE), a proxy in front reset the stream
+    // of a replica that died (UNKNOWN "No status received", INTERNAL), or a draining replica's
+    // shutdown cancelled it (CANCELLED: RST_STREAM CANCEL; this client never cancels its own).
     const grpc::StatusCode code = report.status.error_code();
     const bool lost = code == grpc::StatusCode::UNAVAILABLE || code == grpc::StatusCode::UNKNOWN ||
-                      code == grpc::StatusCode::INTERNAL;
+                      code == grpc::StatusCode::INTERNAL || code == grpc::StatusCode::CANCELLED;
     if ((opened_here && (reconnect_asked || lost)) || first_open_refused) {
       // The server asked for a reconnect (draining) or went away mid-replay.
       if (report.reconnects >= options.max_reconnects) break;

@@ -54,7 +54,8 @@ struct ReplayOptions {
   double slack_s = 30;
   bool verbose = false;            // every frame result on stderr
   // A server that closes an open session with `reconnect` (draining), becomes UNAVAILABLE, or
-  // whose stream a proxy resets (UNKNOWN, INTERNAL: the replica behind it died) is reconnected
+  // whose stream a proxy resets (UNKNOWN, INTERNAL: the replica behind it died; CANCELLED: its
+  // shutdown cancelled the stream) is reconnected
   // to (the same address; behind a proxy, another replica), retrying for up to
   // reconnect_timeout_s, and the replay goes on from where it was, the VIO from the session's
   // SessionOpened.vio_until; at most max_reconnects times.

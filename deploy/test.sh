@@ -161,6 +161,7 @@ for i in $(seq 0 $((replicas - 1))); do
   [ "$live" -gt "$most" ] && { most=$live; victim=$i; }
 done
 kill -9 "${replica_pid[$victim]}"
+wait "${replica_pid[$victim]}" 2>/dev/null || true
 echo "   killed replica-$victim"
 wait "$fleet_pid" || true
 report kill
