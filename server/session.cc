@@ -139,7 +139,10 @@ bool Session::Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, const 
 }
 
 void Session::Restore(const SessionSnapshot& snapshot) {
-  RIGLOC_ASSERT(snapshot.rig_bytes == rig_bytes_ && snapshot.map_frame == map_frame_);
+  RIGLOC_CHECK_INPUT(snapshot.rig_bytes == rig_bytes_, "session snapshot: of another rig than the session's");
+  // The served map may have changed frame (a forced reload) since the snapshot was checked.
+  RIGLOC_CHECK_INPUT(snapshot.map_frame == map_frame_, "session snapshot: written on a map in another frame (",
+                     snapshot.map_frame, ")");
   WindowBackEnd back(rig_, context_.options->fusion.window);
   back.Restore(snapshot.back);
   FusionFrontEnd front(rig_, context_.options->fusion, back.snapshot());

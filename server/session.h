@@ -105,9 +105,9 @@ class Session : public std::enable_shared_from_this<Session> {
   // before, if any, gets SessionClosed (TAKEN_OVER) and its stream ends. False (nothing sent)
   // when the session has ended meanwhile.
   bool Attach(StreamId stream, std::shared_ptr<ResponseSink> sink, const AttachInfo& info);
-  // Takes the state of a stored snapshot (before the first Attach; the snapshot's rig, mode and
-  // map frame must be this session's). Throws InputError when it does not fit the rig; the
-  // session is then as constructed.
+  // Takes the state of a stored snapshot (before the first Attach). Throws InputError when its
+  // rig or map frame is not this session's or its state does not fit the rig; the session is
+  // then as constructed.
   void Restore(const SessionSnapshot& snapshot);
   // The session's state as a snapshot (on the strand, or before the session is shared).
   SessionSnapshot Snapshot();
