@@ -313,6 +313,8 @@ Flags ServerFlags() {
                   "that a vehicle resumes on any replica (default: sessions in memory only)");
   flags.AddString("replica-id", "",
                   "this server's name in the session store's leases (default: host name and pid)");
+  flags.AddString("session-store-password-file", "",
+                  "a file whose first line is the session store's Redis password (AUTH; requirepass)");
   flags.AddDouble("session-store-timeout", 0.25,
                   "seconds for a Redis connect or command before the store counts as degraded");
   return flags;
@@ -390,10 +392,21 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
     }
     store.ttl_s = options.sessions.idle_timeout_s;
     store.timeout_s = flags.GetDouble("session-store-timeout");
+    if (!flags.GetString("session-store-password-file").empty()) {
+      const std::string path = flags.GetString("session-store-password-file");
+      std::ifstream file(path);
+      RIGLOC_CHECK_INPUT(file.good(), "flag --session-store-password-file ", path, ": cannot be read");
+      std::getline(file, store.password);
+      if (!store.password.empty() && store.password.back() == '\r') store.password.pop_back();
+      RIGLOC_CHECK_INPUT(!store.password.empty(), "flag --session-store-password-file ", path,
+                         ": its first line (the password) is empty");
+    }
     store.Check();
     options.store = std::make_shared<SessionStore>(store);
   } else {
     RIGLOC_CHECK_INPUT(flags.GetString("replica-id").empty(), "flag --replica-id needs --session-store");
+    RIGLOC_CHECK_INPUT(flags.GetString("session-store-password-file").empty(),
+                       "flag --session-store-password-file needs --session-store");
   }
 
   return options;

@@ -93,6 +93,13 @@ void KeepRecent(std::vector<double>* values, double value) {
   values->push_back(value);
 }
 
+// An error reply that makes every command fail: the store is as good as away.
+bool RefusesEveryCommand(const redisReply* reply) {
+  if (!reply || reply->type != REDIS_REPLY_ERROR) return false;
+  const std::string text(reply->str, reply->len);
+  return text.rfind("NOAUTH", 0) == 0 || text.rfind("WRONGPASS", 0) == 0 || text.rfind("NOPERM", 0) == 0;
+}
+
 std::string Milliseconds(double seconds) { return std::to_string(static_cast<long long>(std::ceil(seconds * 1000))); }
 
 }  // namespace
@@ -173,7 +180,8 @@ bool SessionStore::Connect(Connection* connection, std::string* error) {
   const auto now = Clock::now();
   if (connection->last_attempt != Clock::time_point{} &&
       now - connection->last_attempt < std::chrono::duration<double>(options_.retry_s)) {
-    *error = "Redis at " + host_ + ":" + std::to_string(port_) + " is unreachable (retrying)";
+    *error = "Redis at " + host_ + ":" + std::to_string(port_) + " is unreachable (retrying; last: " +
+             connection->last_error + ")";
     return false;
   }
   connection->last_attempt = now;
@@ -182,10 +190,22 @@ bool SessionStore::Connect(Connection* connection, std::string* error) {
     *error = "cannot connect to Redis at " + host_ + ":" + std::to_string(port_) + ": " +
              (context ? context->errstr : "out of memory");
     if (context) redisFree(context);
+    connection->last_error = *error;
     MarkUp(false, *error);
     return false;
   }
   redisSetTimeout(context, ToTimeval(options_.timeout_s));
+  if (!options_.password.empty()) {  // Redis's requirepass (AUTH before any command)
+    Reply reply = Command(context, {"AUTH", options_.password});
+    if (!reply || reply->type != REDIS_REPLY_STATUS) {
+      *error = "Redis at " + host_ + ":" + std::to_string(port_) + ": AUTH failed: " +
+               (reply ? (reply->type == REDIS_REPLY_ERROR ? reply->str : "unexpected reply") : context->errstr);
+      redisFree(context);
+      connection->last_error = *error;
+      MarkUp(false, *error);
+      return false;
+    }
+  }
   connection->context = context;
   MarkUp(true, "");
   return true;
@@ -207,6 +227,8 @@ bool SessionStore::ReaderAnswered(const void* reply_pointer, bool expected, cons
   ++errors_;
   if (!reply) {  // the connection is unusable
     Disconnect(&reader_);
+    MarkUp(false, *error);
+  } else if (RefusesEveryCommand(reply)) {
     MarkUp(false, *error);
   }
   return false;
@@ -332,7 +354,7 @@ bool SessionStore::WriteOne(const std::string& vehicle, const Pending& pending) 
     MarkUp(false, error);
     return false;
   }
-  MarkUp(true, "");
+  if (!RefusesEveryCommand(reply.get())) MarkUp(true, "");
   if (reply->type == REDIS_REPLY_INTEGER && (reply->integer == 1 || reply->integer == 2)) {
     if (pending.release) {
       ++releases_;
@@ -359,6 +381,7 @@ bool SessionStore::WriteOne(const std::string& vehicle, const Pending& pending) 
     return true;
   }
   ++errors_;
+  if (RefusesEveryCommand(reply.get())) MarkUp(false, std::string("Redis refuses the store's commands: ") + reply->str);
   spdlog::error("session store: unexpected answer to a {} of '{}': {}", pending.release ? "release" : "write",
                 EscapeForLog(vehicle), reply->type == REDIS_REPLY_ERROR ? EscapeForLog(reply->str) : "?");
   return true;  // not retried: the same script would fail again
@@ -374,7 +397,9 @@ void SessionStore::Ping() {
     MarkUp(false, error);
     return;
   }
-  MarkUp(true, "");
+  if (reply->type == REDIS_REPLY_STATUS) MarkUp(true, "");
+  else MarkUp(false, "Redis at " + host_ + ":" + std::to_string(port_) + ": PING answered " +
+                         (reply->type == REDIS_REPLY_ERROR ? reply->str : "unexpectedly"));
 }
 
 void SessionStore::Write() {

@@ -50,6 +50,9 @@ struct SessionStoreOptions {
   double timeout_s = 0.25; // connect and command timeout
   double retry_s = 0.5;    // reconnect attempts at most this often while Redis is away
   std::string key_prefix = "rigloc:";
+  // Sent with AUTH on every connection when not empty (Redis's requirepass). The connection
+  // itself is plaintext (Debian's hiredis 0.14 has no TLS): Redis belongs on a trusted network.
+  std::string password;
 
   // Throws InputError naming the bad field.
   void Check() const;
@@ -108,6 +111,7 @@ class SessionStore {
   struct Connection {
     redisContext* context = nullptr;
     std::chrono::steady_clock::time_point last_attempt{};
+    std::string last_error;  // of the last failed attempt
   };
   // Connects `connection` if needed (at most every retry_s); false when Redis is away.
   bool Connect(Connection* connection, std::string* error);

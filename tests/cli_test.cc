@@ -78,6 +78,14 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc token new --file /tmp/x.tokens --vehicles car-1 --role admin", 2, "role 'admin' is not vehicle or operator"});
   ExpectCli({"tools/rigloc/rigloc token new --file /tmp/x.tokens --vehicles 'car 1'", 2, "is not a vehicle id"});
   ExpectCli({"server/rigloc-server --map x --threads 0", 2, "--threads"});
+  ExpectCli({"server/rigloc-server --map x --insecure --session-store redis://host", 2, "expected redis://HOST:PORT"});
+  ExpectCli({"server/rigloc-server --map x --insecure --session-store redis://h:99999", 2, "outside 1..65535"});
+  ExpectCli({"server/rigloc-server --map x --insecure --replica-id r1", 2, "--replica-id needs --session-store"});
+  ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --replica-id 'a b'", 2, "--replica-id 'a b'"});
+  ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --session-store-password-file /nonexistent",
+             2, "/nonexistent: cannot be read"});
+  ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --session-store-timeout 0", 2,
+             "--session-store-timeout"});
   ExpectCli({"server/rigloc-server --map x --insecure --metrics-listen 127.0.0.1:99999", 2,
              "flag --metrics-listen: port '99999' is not within 0..65535"});
   ExpectCli({"server/rigloc-server --map x --insecure --metrics-listen nohost", 2,

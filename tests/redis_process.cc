@@ -32,10 +32,14 @@ int FreePort() {
   return port;
 }
 
-bool Answers(int port) {
+bool Answers(int port, const std::string& password) {
   timeval timeout{0, 200000};
   redisContext* context = redisConnectWithTimeout("127.0.0.1", port, timeout);
   bool ok = false;
+  if (context && !context->err && !password.empty()) {
+    auto* reply = static_cast<redisReply*>(redisCommand(context, "AUTH %s", password.c_str()));
+    if (reply) freeReplyObject(reply);
+  }
   if (context && !context->err) {
     auto* reply = static_cast<redisReply*>(redisCommand(context, "PING"));
     ok = reply && reply->type == REDIS_REPLY_STATUS;
@@ -47,7 +51,7 @@ bool Answers(int port) {
 
 }  // namespace
 
-RedisProcess::RedisProcess() {
+RedisProcess::RedisProcess(std::string password) : password_(std::move(password)) {
   port_ = FreePort();
   log_ = MakeTempDir("redis") + "/redis.log";
   if (!Start())
@@ -62,6 +66,10 @@ bool RedisProcess::Start() {
   const std::string port = std::to_string(port_);
   std::vector<std::string> arguments = {"redis-server", "--port", port, "--bind", "127.0.0.1",
                                         "--save", "", "--appendonly", "no", "--logfile", log_};
+  if (!password_.empty()) {
+    arguments.push_back("--requirepass");
+    arguments.push_back(password_);
+  }
   pid_ = fork();
   if (pid_ == 0) {
     std::vector<char*> argv;
@@ -72,7 +80,7 @@ bool RedisProcess::Start() {
   }
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
   while (std::chrono::steady_clock::now() < deadline) {
-    if (Answers(port_)) return true;
+    if (Answers(port_, password_)) return true;
     int status = 0;
     if (waitpid(pid_, &status, WNOHANG) == pid_) {  // exited (not installed, port taken)
       pid_ = -1;

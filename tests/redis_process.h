@@ -11,7 +11,8 @@ namespace rigloc::test {
 
 class RedisProcess {
  public:
-  RedisProcess();  // starts it (ADD_FAILURE when it cannot)
+  // Starts it (ADD_FAILURE when it cannot); with `password`, it requires it (requirepass).
+  explicit RedisProcess(std::string password = "");
   ~RedisProcess();
   RedisProcess(const RedisProcess&) = delete;
   RedisProcess& operator=(const RedisProcess&) = delete;
@@ -28,6 +29,7 @@ class RedisProcess {
   pid_t pid_ = -1;
   int port_ = 0;
   std::string log_;
+  std::string password_;
 };
 
 }  // namespace rigloc::test

@@ -399,6 +399,38 @@ TEST(SessionStoreTest, RedisGoingAwayDegradesAndItsReturnRecovers) {
   EXPECT_GT(*regained, *generation);
 }
 
+// A Redis that requires a password (requirepass): the right one works; a wrong or missing one
+// leaves the store degraded with Redis's reason.
+TEST(SessionStoreTest, ARedisWithAPasswordNeedsIt) {
+  spdlog::default_logger_raw();
+  test::RedisProcess redis("s3cret pass");
+  ASSERT_TRUE(redis.running());
+  SessionStoreOptions options = StoreOptions(redis, "replica-a");
+  options.password = "s3cret pass";
+  {
+    SessionStore store(options);
+    std::string error;
+    EXPECT_TRUE(store.Acquire("car-1", &error)) << error;
+    EXPECT_TRUE(store.up());
+  }
+  options.password = "wrong";
+  {
+    SessionStore store(options);
+    std::string error;
+    EXPECT_FALSE(store.Acquire("car-1", &error));
+    EXPECT_NE(error.find("AUTH failed"), std::string::npos) << error;
+    EXPECT_FALSE(store.up());
+  }
+  options.password.clear();
+  {
+    SessionStore store(options);
+    std::string error;
+    EXPECT_FALSE(store.Acquire("car-1", &error));
+    EXPECT_NE(error.find("NOAUTH"), std::string::npos) << error;
+    EXPECT_FALSE(store.up());
+  }
+}
+
 // Node blobs are written once and named by later snapshots; a snapshot naming one the store
 // lost (Redis restarted empty) is written, and the session is told to resend all its nodes.
 TEST(SessionStoreTest, NodeObservationsAreWrittenOnceAndResentWhenLost) {
