@@ -191,7 +191,7 @@ write_proxy_config $((replicas + 1))
 old_proxy=$proxy_pid
 start_proxy -sf "$old_proxy"  # soft reload: the old process keeps its streams to their end
 sleep 2
-newcomers=$((vehicles / 3 > 0 ? vehicles / 3 : 1))
+newcomers=$((vehicles / 3 > 20 ? vehicles / 3 : 20))  # >= 20: all missing the new quarter of the hash is 0.3 %
 "$client" load --server "$proxy" --query "$query" --vehicles "$newcomers" --speed 1 --max-frames 20 --linger 2 \
   > "$out/add-new.txt" 2> "$out/add-new.log" &
 new_pid=$!
