@@ -14,3 +14,7 @@ target_link_libraries(rigloc_service PUBLIC rigloc::api_service rigloc::localize
 
 add_executable(rigloc-server main.cc)
 target_link_libraries(rigloc-server PRIVATE rigloc::service gRPC::grpc++_reflection)
+
+# The health probe of containers and orchestrators: gRPC and the health proto only.
+add_executable(rigloc-health health_probe.cc)
+target_link_libraries(rigloc-health PRIVATE rigloc::util rigloc::proto)

@@ -188,8 +188,13 @@ class Health {
   void Rebind(grpc::HealthCheckServiceInterface* service) {
     std::lock_guard<std::mutex> lock(mutex_);
     service_ = service;
-    if (service_) service_->SetServingStatus(serving_);
-    if (service_ && store_set_) service_->SetServingStatus("rigloc.v1.SessionStore", store_up_);
+    Publish(service_);
+  }
+  // The plaintext --health-listen server's service, which mirrors every status (null: none).
+  void SetProbe(grpc::HealthCheckServiceInterface* probe) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    probe_ = probe;
+    Publish(probe_);
   }
   void SetStalled(bool stalled) { Update([&] { stalled_ = stalled; }); }
   void SetSaturated(bool saturated) { Update([&] { saturated_ = saturated; }); }
@@ -201,24 +206,33 @@ class Health {
     if (store_set_ && store_up_ == up) return;
     store_up_ = up;
     store_set_ = true;
-    if (service_) service_->SetServingStatus("rigloc.v1.SessionStore", up);
+    for (auto* service : {service_, probe_})
+      if (service) service->SetServingStatus("rigloc.v1.SessionStore", up);
   }
 
  private:
+  void Publish(grpc::HealthCheckServiceInterface* service) {
+    if (!service) return;
+    if (set_) service->SetServingStatus(serving_);
+    if (store_set_) service->SetServingStatus("rigloc.v1.SessionStore", store_up_);
+  }
   template <typename Change>
   void Update(Change change) {
     std::lock_guard<std::mutex> lock(mutex_);
     const bool before = serving_;
     change();
     serving_ = !stalled_ && !draining_ && !saturated_;
-    if (service_ && (serving_ != before || !set_)) service_->SetServingStatus(serving_);
+    if (serving_ != before || !set_)
+      for (auto* service : {service_, probe_})
+        if (service) service->SetServingStatus(serving_);
     if (set_ && serving_ != before && !draining_)
       spdlog::warn("health {}{}", serving_ ? "SERVING again" : "NOT_SERVING: ",
                    serving_ ? "" : (stalled_ ? "a localization is overdue" : "Localize calls are refused for lack of room"));
     set_ = true;
   }
   grpc::HealthCheckServiceInterface* service_;
-  std::mutex mutex_;  // guards the flags; held while the status is set
+  grpc::HealthCheckServiceInterface* probe_ = nullptr;
+  std::mutex mutex_;  // guards the flags and the services; held while the status is set
   bool stalled_ = false, draining_ = false, saturated_ = false, serving_ = false, set_ = false;
   bool store_up_ = false, store_set_ = false;
 };
@@ -284,6 +298,13 @@ Flags ServerFlags() {
                   "serve Prometheus metrics over HTTP at http://ADDR/metrics, host:port (off when "
                   "empty; plaintext: bind it to an internal address)");
   flags.AddString("metrics-port-file", "", "write the metrics port here once serving (for host:0)");
+  flags.AddString("health-listen", "",
+                  "also serve grpc.health.v1 alone, plaintext and without credentials, on host:port "
+                  "(for container and orchestrator probes, which speak neither TLS nor tokens)");
+  flags.AddString("health-file", "",
+                  "write, once serving, the host:port where a local probe asks for health "
+                  "(rigloc-health reads it; removed at exit). The --health-listen address, else "
+                  "--listen's when plaintext");
   flags.AddDouble("session-idle-timeout", 30, "seconds without a message before a session expires");
   flags.AddInt("session-threads", 2, "localization workers shared by all sessions");
   flags.AddInt("max-sessions", 1000, "sessions held at once");
@@ -345,6 +366,14 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
   CheckListenAddress(flags.GetString("listen"), "listen");
   if (!flags.GetString("metrics-listen").empty())
     CheckListenAddress(flags.GetString("metrics-listen"), "metrics-listen");
+  if (!flags.GetString("health-listen").empty())
+    CheckListenAddress(flags.GetString("health-listen"), "health-listen");
+  if (!flags.GetString("health-file").empty()) {
+    const std::filesystem::path parent =
+        std::filesystem::absolute(flags.GetString("health-file")).parent_path();
+    RIGLOC_CHECK_INPUT(std::filesystem::is_directory(parent), "flag --health-file ",
+                       flags.GetString("health-file"), ": its folder ", parent.string(), " does not exist");
+  }
   RIGLOC_CHECK_INPUT(flags.GetDouble("drain-timeout") > 0 && flags.GetDouble("drain-timeout") <= 3600,
                      "flag --drain-timeout must be within (0, 3600] s, got ",
                      flags.GetDouble("drain-timeout"));
@@ -549,6 +578,29 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
   service.StopWorkers();
 }
 
+// Where a probe on this host reaches `address` (host:port as bound): a wildcard host becomes
+// the loopback address.
+std::string LocalAddress(const std::string& address, int port) {
+  std::string host = address.substr(0, address.rfind(':'));
+  if (host.empty() || host == "0.0.0.0" || host == "[::]" || host == "::") host = "127.0.0.1";
+  return host + ":" + std::to_string(port);
+}
+
+// --health-listen: grpc.health.v1 alone, plaintext, no credentials (null when off).
+std::unique_ptr<grpc::Server> ServeHealthOnly(const Flags& flags, int* port) {
+  if (flags.GetString("health-listen").empty()) return nullptr;
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(flags.GetString("health-listen"), grpc::InsecureServerCredentials(), port);
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONNECTION_IDLE_MS, 60000);
+  builder.SetMaxReceiveMessageSize(4096);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  RIGLOC_CHECK_INPUT(server != nullptr && *port != 0 && server->GetHealthCheckService() != nullptr,
+                     "cannot serve health on --health-listen ", flags.GetString("health-listen"),
+                     " (address in use or invalid)");
+  return server;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -568,6 +620,18 @@ int main(int argc, char** argv) {
     ServiceOptions options = OptionsFromFlags(flags);
     const Security security = SecurityFromFlags(flags);
     options.authenticator = security.authenticator;
+    RIGLOC_CHECK_INPUT(flags.GetString("health-file").empty() || !security.tls ||
+                           !flags.GetString("health-listen").empty(),
+                       "flag --health-file needs --health-listen when the server speaks TLS (a probe "
+                       "asks plaintext)");
+    // A file left by an earlier run must not point a probe at a server that is not up yet.
+    struct HealthFileRemover {
+      std::string path;
+      ~HealthFileRemover() {
+        if (!path.empty()) std::filesystem::remove(path);
+      }
+    } health_file{flags.GetString("health-file")};
+    if (!health_file.path.empty()) std::filesystem::remove(health_file.path);
 
     Timer timer;
     const std::string map_path = flags.GetString("map").empty() ? flags.GetString("maps") : flags.GetString("map");
@@ -644,6 +708,22 @@ int main(int argc, char** argv) {
     if (!security.tls) spdlog::warn("serving plaintext (--insecure): no TLS, anyone on the network can read and send");
     if (!flags.GetString("port-file").empty())
       WriteFileAtomically(flags.GetString("port-file"), std::to_string(port) + "\n");
+    int health_port = 0;
+    const std::unique_ptr<grpc::Server> health_server = ServeHealthOnly(flags, &health_port);
+    // Cleared (waiting for a status change in progress) before the health server goes.
+    struct ProbeReset {
+      Health& health;
+      ~ProbeReset() { health.SetProbe(nullptr); }
+    } reset_probe{health};
+    if (health_server) {
+      health.SetProbe(health_server->GetHealthCheckService());
+      spdlog::info("health alone (plaintext, no credentials) on {} (port {})", flags.GetString("health-listen"),
+                   health_port);
+    }
+    if (!health_file.path.empty())
+      WriteFileAtomically(health_file.path,
+                          (health_server ? LocalAddress(flags.GetString("health-listen"), health_port)
+                                         : LocalAddress(flags.GetString("listen"), port)) + "\n");
 
     ServeUntilStopped(signals, flags, security, service, health, bound_address, port, &server);
     Drain(flags, service, health, server.get());
