@@ -7,7 +7,8 @@
 #                                      $RIGLOC_DEBIAN_MIRROR, default deb.debian.org), cleaned as
 #                                      Debian's own images are, when they are not present
 #   deploy/podman.sh build [TAG]       the Dockerfile from a clean clone of HEAD: the server image
-#                                      TAG (default rigloc:dev) and the tools image (rigloc-tools:dev)
+#                                      TAG (default rigloc:dev) and the tools image (rigloc-tools:dev);
+#                                      deploy/Containerfile.infra: rigloc-proxy:dev, rigloc-redis:dev
 #   deploy/podman.sh smoke MAP QUERY [TAG]
 #                                      runs the server image as deployed: TLS with a certificate
 #                                      made here (openssl), tokens made with `rigloc token new`,
@@ -29,8 +30,13 @@ read -r -a podman <<< "${RIGLOC_PODMAN:-podman}"
 read -r -a run_flags <<< "${RIGLOC_RUN_FLAGS:-}"
 
 usage() { sed -n '2,24p' "$0" >&2; exit 2; }
-# The tools image that goes with a server image: rigloc:dev -> rigloc-tools:dev.
-tools_tag_of() { local name="${1%:*}" version="${1##*:}"; [ "$name" != "$1" ] || version=latest; echo "${name}-tools:${version}"; }
+# The images that go with a server image: rigloc:dev -> rigloc-tools:dev (PART tools), etc.
+companion_tag() {  # server tag, part
+  local name="${1%:*}" version="${1##*:}"
+  [ "$name" != "$1" ] || version=latest
+  echo "${name}-$2:${version}"
+}
+tools_tag_of() { companion_tag "$1" tools; }
 
 case "${1:-}" in
   base)
@@ -93,8 +99,11 @@ SLIM
     build=("${podman[@]}" build --format docker --isolation chroot --network host)
     time "${build[@]}" --target tools -t "$tools_tag" "$src"
     time "${build[@]}" --target server -t "$tag" "$src"
-    "${podman[@]}" images --filter "reference=${tag%%:*}" --filter "reference=${tools_tag%%:*}"
-    echo "healthcheck of $tag: $("${podman[@]}" inspect "$tag" --format '{{json .Config.Healthcheck}}')"
+    for part in proxy redis; do
+      "${build[@]}" -f "$src/deploy/Containerfile.infra" --target "$part" -t "$(companion_tag "$tag" "$part")" "$src"
+    done
+    "${podman[@]}" images --filter "reference=${tag%%:*}*"
+    echo "healthcheck of $tag: $("${podman[@]}" image inspect "$tag" --format '{{json .HealthCheck}}')"
     echo "user of $tag: $("${podman[@]}" inspect "$tag" --format '{{.Config.User}}')"
     ;;
   smoke)

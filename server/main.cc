@@ -618,12 +618,12 @@ int main(int argc, char** argv) {
                        flags.GetString("map").empty() ? "flag --map (a map file) or --maps (a tile directory) is required"
                                                       : "flags --map and --maps exclude each other");
     ServiceOptions options = OptionsFromFlags(flags);
-    const Security security = SecurityFromFlags(flags);
-    options.authenticator = security.authenticator;
-    RIGLOC_CHECK_INPUT(flags.GetString("health-file").empty() || !security.tls ||
-                           !flags.GetString("health-listen").empty(),
+    RIGLOC_CHECK_INPUT(flags.GetString("health-file").empty() || !flags.GetString("health-listen").empty() ||
+                           (flags.GetString("tls-cert").empty() && flags.GetString("tls-key").empty()),
                        "flag --health-file needs --health-listen when the server speaks TLS (a probe "
                        "asks plaintext)");
+    const Security security = SecurityFromFlags(flags);
+    options.authenticator = security.authenticator;
     // A file left by an earlier run must not point a probe at a server that is not up yet.
     struct HealthFileRemover {
       std::string path;

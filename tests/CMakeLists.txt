@@ -82,11 +82,21 @@ rigloc_test(server_test WORLD DEPS rigloc::api rigloc::eval rigloc::credentials 
             rigloc_server_process)
 add_dependencies(server_test rigloc-server rigloc-client)
 rigloc_test(server_ops_test WORLD DEPS rigloc::api rigloc::map rigloc_server_process rigloc_redis_process)
-add_dependencies(server_ops_test rigloc-server rigloc-client)
+add_dependencies(server_ops_test rigloc-server rigloc-client rigloc-health)
 rigloc_test(cli_test WORLD DEPS rigloc::eval)
-add_dependencies(cli_test rigloc rigloc-server rigloc-client)
+add_dependencies(cli_test rigloc rigloc-server rigloc-client rigloc-health)
 if(TARGET rigloc-bench)
   add_dependencies(cli_test rigloc-bench)
+endif()
+
+# The Kubernetes manifests checked offline against the images and the proxy's configuration
+# (deploy/kube.sh check: the rules, with self-checks on broken copies; haproxy -c as Kubernetes
+# sets the proxy's environment), and deploy/kube.sh secrets making what they take from Secrets.
+find_program(RIGLOC_PYTHON3 python3)
+if(RIGLOC_PYTHON3)
+  add_test(NAME deploy_manifests COMMAND ${PROJECT_SOURCE_DIR}/deploy/kube.sh check)
+  add_test(NAME deploy_secrets COMMAND ${CMAKE_COMMAND} -E env RIGLOC_BUILD_DIR=${PROJECT_BINARY_DIR}
+           ${PROJECT_SOURCE_DIR}/tests/deploy_secrets_test.sh ${PROJECT_SOURCE_DIR})
 endif()
 
 add_subdirectory(fuzz)

@@ -90,6 +90,17 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
              "flag --metrics-listen: port '99999' is not within 0..65535"});
   ExpectCli({"server/rigloc-server --map x --insecure --metrics-listen nohost", 2,
              "flag --metrics-listen: 'nohost' is not host:port"});
+  ExpectCli({"server/rigloc-server --map x --insecure --health-listen nohost", 2,
+             "flag --health-listen: 'nohost' is not host:port"});
+  ExpectCli({"server/rigloc-server --map x --insecure --health-file /nonexistent/dir/health", 2,
+             "flag --health-file /nonexistent/dir/health: its folder /nonexistent/dir does not exist"});
+  ExpectCli({"server/rigloc-server --map x --tls-cert c --tls-key k --health-file /tmp/health", 2,
+             "flag --health-file needs --health-listen when the server speaks TLS"});
+  ExpectCli({"server/rigloc-health --bogus", 2, "unknown flag --bogus"});
+  ExpectCli({"server/rigloc-health --address 127.0.0.1:1 --timeout 0", 2, "flag --timeout: 0 is not positive"});
+  ExpectCli({"server/rigloc-health --file ''", 2, "give --address, or --file"});
+  ExpectCli({"server/rigloc-health --file /nonexistent/health", 1, "no health address in /nonexistent/health"});
+  ExpectCli({"server/rigloc-health --address 127.0.0.1:1 --timeout 1", 1, "127.0.0.1:1: no answer"});
   ExpectCli({"server/rigloc-server --map x --log-level loud", 2, "--log-level"});
   ExpectCli({"server/rigloc-server --map x --mode fast", 2, "mode 'fast' is unknown"});
   ExpectCli({"tools/rigloc/rigloc localize --map x --query y --out-poses a --out-stats b --mode fast",

@@ -379,6 +379,57 @@ TEST(ServerOpsTest, SighupReloadsAChangedMapFile) {
   StopServer(server);
 }
 
+// --health-listen serves grpc.health.v1 alone, in plaintext, mirroring the server's statuses;
+// --health-file tells rigloc-health (the image's HEALTHCHECK, the manifest's liveness probe)
+// where to ask: written once serving (a stale file from an earlier run is replaced), removed at
+// exit. The session store is unreachable here, so its own status is NOT_SERVING on both ports.
+TEST(ServerOpsTest, TheHealthPortServesProbesTheServersStatus) {
+  const std::string dir = test::MakeTempDir("health_port");
+  const std::string file = dir + "/health";
+  { std::ofstream(file) << "127.0.0.1:1\n"; }
+  OwnServer server = StartOwnServer({"--health-listen", "127.0.0.1:0", "--health-file", file, "--session-store",
+                                     "redis://127.0.0.1:" + std::to_string(FreePort()),
+                                     "--session-store-timeout", "0.1", "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  Cleanup cleanup{server.pid};
+  std::string address;
+  for (int i = 0; i < 100; ++i) {
+    address = ReadAll(file);
+    if (!address.empty() && address != "127.0.0.1:1\n") break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_NE(address, "127.0.0.1:1\n") << "the stale health file stayed\n" << ReadAll(server.log);
+  address.pop_back();  // the newline
+  EXPECT_NE(address, server.address);
+  const std::string probe = "RIGLOC_HEALTH_FILE=" + file + " " + test::BinDir() + "/server/rigloc-health";
+  std::string output;
+  EXPECT_EQ(test::RunCommand(probe, &output), 0) << output;
+  EXPECT_EQ(output, address + ": SERVING\n");
+  EXPECT_EQ(test::RunCommand(probe + " --service rigloc.v1.SessionStore", &output), 1) << output;
+  EXPECT_EQ(output, address + ": NOT_SERVING\n");
+  EXPECT_EQ(test::RunCommand(probe + " --service rigloc.v1.SessionStore --any-status", &output), 0) << output;
+  EXPECT_EQ(test::RunCommand(probe + " --service rigloc.v1.Localization", &output), 1) << output;
+  EXPECT_NE(output.find("no answer"), std::string::npos) << output;
+  // The same statuses on the main port; nothing but health on the probe port.
+  auto main_health = grpc::health::v1::Health::NewStub(
+      grpc::CreateChannel(server.address, grpc::InsecureChannelCredentials()));
+  grpc::ClientContext context;
+  context.set_deadline(In(5));
+  grpc::health::v1::HealthCheckRequest request;
+  request.set_service("rigloc.v1.SessionStore");
+  grpc::health::v1::HealthCheckResponse response;
+  ASSERT_TRUE(main_health->Check(&context, request, &response).ok());
+  EXPECT_EQ(response.status(), grpc::health::v1::HealthCheckResponse::NOT_SERVING);
+  grpc::ClientContext info_context;
+  info_context.set_deadline(In(5));
+  v1::MapInfo info;
+  EXPECT_EQ(Stub(address)->GetMapInfo(&info_context, v1::GetMapInfoRequest(), &info).error_code(),
+            grpc::StatusCode::UNIMPLEMENTED);
+  StopServer(server);
+  EXPECT_FALSE(fs::exists(file)) << "the health file outlived the server";
+  EXPECT_EQ(test::RunCommand(probe, &output), 1) << output;
+}
+
 // A Prometheus server (Debian's) scrapes --metrics-listen every second; its query API shows the
 // counters and histograms following the traffic sent.
 TEST(ServerOpsTest, PrometheusScrapesTheMetrics) {

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# deploy/kube.sh secrets: the Secrets the manifests take, made for real and checked: the
+# certificate verifies against the CA for rigloc.fleet.example, the tokens file holds the operator
+# and vehicle tokens handed out (rigloc token new's format), secrets.yaml has the three Secrets
+# with the keys deploy/kubernetes.yaml mounts, and the files are private.
+set -euo pipefail
+root="$1"
+out="$(mktemp -d)"
+trap 'rm -rf "$out"' EXIT
+fail() { echo "deploy_secrets_test: $*" >&2; exit 1; }
+"$root/deploy/kube.sh" secrets "$out/s" > "$out/log" || { cat "$out/log"; fail "kube.sh secrets failed"; }
+s="$out/s"
+openssl verify -CAfile "$s/ca.crt" "$s/tls.crt" > /dev/null || fail "tls.crt does not verify against ca.crt"
+openssl x509 -in "$s/tls.crt" -noout -ext subjectAltName | grep -q "DNS:rigloc.fleet.example" ||
+  fail "tls.crt is not for rigloc.fleet.example"
+[ "$(openssl pkey -in "$s/tls.key" -pubout | sha256sum)" = "$(openssl x509 -in "$s/tls.crt" -noout -pubkey | sha256sum)" ] ||
+  fail "tls.key is not tls.crt's key"
+[ "$(wc -l < "$s/tokens")" -eq 2 ] || fail "the tokens file has $(wc -l < "$s/tokens") lines, expected 2"
+grep -q "operator" "$s/tokens" && grep -q "car-1" "$s/tokens" || fail "the tokens file lacks the operator or car-1"
+[ -s "$s/operator.token" ] && [ -s "$s/vehicle.token" ] || fail "a token to hand out is empty"
+! grep -qF "$(cat "$s/vehicle.token")" "$s/tokens" || fail "the tokens file holds a token in clear (not a hash)"
+[ "$(stat -c %a "$s/tls.key")" = 600 ] || fail "tls.key is not private ($(stat -c %a "$s/tls.key"))"
+python3 - "$s/secrets.yaml" "$s" <<'PY' || fail "secrets.yaml is wrong"
+import base64, sys, yaml
+docs = {d["metadata"]["name"]: d for d in yaml.safe_load_all(open(sys.argv[1])) if d}
+want = {"rigloc-tls": {"tls.crt", "tls.key", "ca.crt"}, "rigloc-tokens": {"tokens"}, "rigloc-redis": {"password"}}
+assert set(docs) == set(want), set(docs)
+for name, keys in want.items():
+    assert docs[name]["kind"] == "Secret" and docs[name]["metadata"]["namespace"] == "rigloc", name
+    assert set(docs[name]["data"]) == keys, (name, docs[name]["data"].keys())
+files = {"tls.crt": "tls.crt", "tls.key": "tls.key", "ca.crt": "ca.crt", "tokens": "tokens", "password": "redis-password"}
+for name, doc in docs.items():
+    for key, value in doc["data"].items():
+        assert base64.b64decode(value) == open(sys.argv[2] + "/" + files[key], "rb").read(), (name, key)
+PY
+# Bad input: no folder given.
+if "$root/deploy/kube.sh" secrets > /dev/null 2>&1; then fail "kube.sh secrets without a folder succeeded"; fi
+echo "deploy_secrets_test: the Secrets are made and consistent"
