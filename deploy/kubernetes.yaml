@@ -11,9 +11,12 @@
 # localhost/rigloc-redis:dev): push them to the cluster's registry and change `image:` (or use
 # kustomize's `images:`).
 #
-# Made beforehand, never committed: the Secrets rigloc-tls (tls.crt, tls.key, ca.crt: the name
-# rigloc.fleet.example for the fleet and for the proxy's connections to the replicas),
-# rigloc-tokens (tokens: lines of `rigloc token new`) and rigloc-redis (password). `deploy/kube.sh
+# Made beforehand, never committed: the Secrets rigloc-tls (tls.crt, tls.key, ca.crt, and
+# proxy.pem = tls.crt + tls.key for HAProxy: the name rigloc.fleet.example for the fleet and for
+# the proxy's connections to the replicas),
+# rigloc-tokens (tokens: lines of `rigloc token new`) and rigloc-redis (password for rigloc,
+# redis.conf with `requirepass` for Redis). Secret volumes say `optional: false` explicitly:
+# podman 4.3's kube play crashes on a secret volume without it. `deploy/kube.sh
 # secrets DIR` makes all three (openssl, rigloc token new) as a YAML file to apply, plus the
 # vehicle and operator tokens to hand out. The map: the PersistentVolumeClaim rigloc-maps
 # (ReadOnlyMany) holds map.rlm; put a new file beside it and call ReloadMap with an operator
@@ -83,13 +86,12 @@ spec:
           args: ["--map", "/maps/map.rlm", "--threads", "4",
                  "--tls-cert", "/etc/rigloc/tls/tls.crt", "--tls-key", "/etc/rigloc/tls/tls.key",
                  "--tokens", "/etc/rigloc/tokens/tokens",
-                 "--session-store", "redis://rigloc-redis:6379", "--replica-id", "$(POD_NAME)",
+                 "--session-store", "redis://rigloc-redis:6379",
                  "--session-store-password-file", "/etc/rigloc/redis/password",
                  "--metrics-listen", "0.0.0.0:9464",
                  "--drain-timeout", "20", "--log-format", "json"]
-          env:
-            - name: POD_NAME
-              valueFrom: {fieldRef: {fieldPath: metadata.name}}
+          # The replica's name in the store's leases: the default, host name and pid, is the
+          # pod's name (podman kube play does not expand $(VAR) in args; Kubernetes does).
           ports:
             - {name: grpc, containerPort: 50051}
             - {name: health, containerPort: 50052}
@@ -137,11 +139,12 @@ spec:
         - name: maps
           persistentVolumeClaim: {claimName: rigloc-maps, readOnly: true}
         - name: tls
-          secret: {secretName: rigloc-tls, defaultMode: 0440}
+          secret: {secretName: rigloc-tls, defaultMode: 0440, optional: false}
         - name: tokens
-          secret: {secretName: rigloc-tokens, defaultMode: 0440}
+          secret: {secretName: rigloc-tokens, defaultMode: 0440, optional: false}
         - name: redis
-          secret: {secretName: rigloc-redis, defaultMode: 0440, items: [{key: password, path: password}]}
+          secret: {secretName: rigloc-redis, defaultMode: 0440, optional: false,
+                   items: [{key: password, path: password}]}
         - name: tmp
           emptyDir: {medium: Memory, sizeLimit: 1Mi}
 ---
@@ -204,7 +207,7 @@ spec:
           args: ["-db", "-f", "/etc/haproxy/haproxy.cfg"]
           env:
             - {name: RIGLOC_PROXY_LISTEN, value: "0.0.0.0:50051"}
-            - {name: RIGLOC_PROXY_CERT, value: /etc/rigloc/tls/tls.pem}
+            - {name: RIGLOC_PROXY_CERT, value: /etc/rigloc/tls/proxy.pem}
             - {name: RIGLOC_PROXY_MONITOR, value: "0.0.0.0:8404"}
             - {name: RIGLOC_REPLICAS_DNS, value: rigloc-server-pods.rigloc.svc.cluster.local}
             - {name: RIGLOC_REPLICA_CA, value: /etc/rigloc/tls/ca.crt}
@@ -236,19 +239,13 @@ spec:
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: config, mountPath: /etc/haproxy, readOnly: true}
-            # The certificate with its key beside it (tls.pem, tls.pem.key) as HAProxy loads it.
+            # proxy.pem: the certificate chain and its key in one file, as HAProxy loads it.
             - {name: tls, mountPath: /etc/rigloc/tls, readOnly: true}
       volumes:
         - name: config
           configMap: {name: rigloc-proxy}
         - name: tls
-          secret:
-            secretName: rigloc-tls
-            defaultMode: 0440
-            items:
-              - {key: tls.crt, path: tls.pem}
-              - {key: tls.key, path: tls.pem.key}
-              - {key: ca.crt, path: ca.crt}
+          secret: {secretName: rigloc-tls, defaultMode: 0440, optional: false}
 ---
 apiVersion: policy/v1
 kind: PodDisruptionBudget
@@ -296,13 +293,12 @@ spec:
       containers:
         - name: redis
           image: localhost/rigloc-redis:dev
-          # Sessions only: nothing to persist (a lost snapshot starts that vehicle fresh).
-          args: ["--port", "6379", "--bind", "0.0.0.0", "--protected-mode", "no", "--dir", "/data", "--save", "",
-                 "--appendonly", "no", "--requirepass", "$(REDIS_PASSWORD)",
+          # Sessions only: nothing to persist (a lost snapshot starts that vehicle fresh). The
+          # password comes in a config file from the Secret (not in args or env, which `ps`
+          # and the pod spec show).
+          args: ["/etc/rigloc/redis/redis.conf", "--port", "6379", "--bind", "0.0.0.0", "--protected-mode", "no",
+                 "--dir", "/data", "--save", "", "--appendonly", "no",
                  "--maxmemory", "900mb", "--maxmemory-policy", "volatile-ttl"]
-          env:
-            - name: REDIS_PASSWORD
-              valueFrom: {secretKeyRef: {name: rigloc-redis, key: password}}
           ports:
             - {name: redis, containerPort: 6379}
           startupProbe:
@@ -324,9 +320,13 @@ spec:
             capabilities: {drop: [ALL]}
           volumeMounts:
             - {name: data, mountPath: /data}
+            - {name: config, mountPath: /etc/rigloc/redis, readOnly: true}
       volumes:
         - name: data
           emptyDir: {}
+        - name: config
+          secret: {secretName: rigloc-redis, defaultMode: 0440, optional: false,
+                   items: [{key: redis.conf, path: redis.conf}]}
 ---
 apiVersion: v1
 kind: Service

@@ -13,24 +13,29 @@
 # after <= before + 0.05 m in the kill phase, sessions opened on the added replica. The last
 # line is a one-line summary.
 #
-# The replicas run as processes of the host's build here (real Redis, real HAProxy, real
-# processes killed); the container images are deploy/podman.sh's (not used by this script yet).
+# The replicas run as processes of the host's build, or with --containers as containers of the
+# server image (deploy/podman.sh build; RIGLOC_IMAGE, default rigloc:dev) on the host network,
+# killed with `podman kill --signal KILL` and drained with `podman stop`. Either way HAProxy
+# checks each replica's plaintext health port (--health-listen), as on Kubernetes.
 #
-# Usage: deploy/test.sh [--vehicles 60] [--replicas 3] [--frames 60]
-# Needs: a build (scripts/build.sh; RIGLOC_BUILD_DIR to use another), Debian's redis-server and
-# haproxy (scripts/install_deps.sh installs both), and the demo's world and map (out/demo, made
-# here with rigloc sim and rigloc map build when missing). Output: out/deploy/ (RIGLOC_DEPLOY_OUT).
+# Usage: deploy/test.sh [--vehicles 60] [--replicas 3] [--frames 60] [--containers]
+# Needs: a build (scripts/build.sh; RIGLOC_BUILD_DIR to use another) for the fleet's clients,
+# Debian's redis-server and haproxy (scripts/install_deps.sh installs both), podman with the
+# image for --containers, and the demo's world and map (out/demo, made here with rigloc sim and
+# rigloc map build when missing). Output: out/deploy/ (RIGLOC_DEPLOY_OUT). RIGLOC_PODMAN and
+# RIGLOC_RUN_FLAGS as for deploy/podman.sh.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bin="${RIGLOC_BUILD_DIR:-$root/build}"
 out="${RIGLOC_DEPLOY_OUT:-$root/out/deploy}"
-vehicles=60 replicas=3 frames=60
+vehicles=60 replicas=3 frames=60 containers=false
 while [ $# -gt 0 ]; do
   case "$1" in
+    --containers) containers=true; shift ;;
     --vehicles) vehicles="$2"; shift 2 ;;
     --replicas) replicas="$2"; shift 2 ;;
     --frames) frames="$2"; shift 2 ;;
-    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
     *) echo "deploy/test.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -41,6 +46,14 @@ done
 for tool in redis-server haproxy; do
   command -v "$tool" >/dev/null || { echo "deploy/test.sh: $tool is missing (scripts/install_deps.sh installs it)" >&2; exit 1; }
 done
+read -r -a podman <<< "${RIGLOC_PODMAN:-podman}"
+read -r -a run_flags <<< "${RIGLOC_RUN_FLAGS:-}"
+image="${RIGLOC_IMAGE:-rigloc:dev}"
+if $containers; then
+  command -v "${podman[0]}" >/dev/null || { echo "deploy/test.sh: --containers needs podman" >&2; exit 1; }
+  "${podman[@]}" image exists "$image" ||
+    { echo "deploy/test.sh: no image $image: run deploy/podman.sh build (or set RIGLOC_IMAGE)" >&2; exit 1; }
+fi
 for program in server/rigloc-server client/rigloc-client tools/rigloc/rigloc; do
   [ -x "$bin/$program" ] || { echo "deploy/test.sh: $bin/$program is missing: run scripts/build.sh (or set RIGLOC_BUILD_DIR)" >&2; exit 1; }
 done
@@ -58,21 +71,41 @@ rm -rf "$out" && mkdir -p "$out"
 
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 pids=()
-cleanup() { for pid in "${pids[@]}"; do kill -9 "$pid" 2>/dev/null || true; done; wait 2>/dev/null || true; }
+container_prefix="rigloc-deploy-$$"
+cleanup() {
+  for pid in "${pids[@]}"; do kill -9 "$pid" 2>/dev/null || true; done
+  if $containers; then
+    for name in $("${podman[@]}" ps -a --format '{{.Names}}' | grep "^$container_prefix-" || true); do
+      "${podman[@]}" logs "$name" >> "$out/${name#"$container_prefix-"}.log" 2>&1 || true
+      "${podman[@]}" rm -f "$name" > /dev/null 2>&1 || true
+    done
+  fi
+  wait 2>/dev/null || true
+}
 trap cleanup EXIT
 
 redis_port=$(free_port)
 redis-server --port "$redis_port" --bind 127.0.0.1 --save "" --appendonly no --logfile "$out/redis.log" &
 pids+=($!)
 
-declare -a replica_port replica_pid
+declare -a replica_port replica_health replica_pid
 start_replica() {  # index
   local i=$1
   [ -n "${replica_port[$i]:-}" ] || replica_port[$i]=$(free_port)
+  [ -n "${replica_health[$i]:-}" ] || replica_health[$i]=$(free_port)
+  local flags=(--insecure --listen "127.0.0.1:${replica_port[$i]}" --health-listen "127.0.0.1:${replica_health[$i]}"
+               --session-store "redis://127.0.0.1:$redis_port" --replica-id "replica-$i")
+  if $containers; then
+    local name="$container_prefix-replica-$i"
+    "${podman[@]}" rm -f "$name" > /dev/null 2>&1 || true
+    "${podman[@]}" run -d --name "$name" --network host "${run_flags[@]}" -v "$demo:/maps:ro" "$image" \
+      --map /maps/map.rlm "${flags[@]}" > /dev/null
+    wait_serving "127.0.0.1:${replica_port[$i]}" 30 && return 0
+    "${podman[@]}" logs "$name" 2>&1 | tail -20
+    echo "replica-$i (container $name) did not start" >&2; return 1
+  fi
   rm -f "$out/replica-$i.port"
-  "$server" --insecure --map "$demo/map.rlm" --listen "127.0.0.1:${replica_port[$i]}" \
-    --session-store "redis://127.0.0.1:$redis_port" --replica-id "replica-$i" --port-file "$out/replica-$i.port" \
-    >> "$out/replica-$i.log" 2>&1 &
+  "$server" --map "$demo/map.rlm" "${flags[@]}" --port-file "$out/replica-$i.port" >> "$out/replica-$i.log" 2>&1 &
   replica_pid[$i]=$!
   pids+=($!)
   for _ in $(seq 1 300); do
@@ -82,11 +115,35 @@ start_replica() {  # index
   done
   echo "replica-$i did not start" >&2; return 1
 }
+kill_replica() {  # index: SIGKILL, and wait for its end
+  local i=$1
+  if $containers; then
+    "${podman[@]}" kill --signal KILL "$container_prefix-replica-$i" > /dev/null
+    "${podman[@]}" wait "$container_prefix-replica-$i" > /dev/null || true
+    "${podman[@]}" logs "$container_prefix-replica-$i" >> "$out/replica-$i.log" 2>&1 || true
+  else
+    kill -9 "${replica_pid[$i]}"
+    wait "${replica_pid[$i]}" 2>/dev/null || true
+  fi
+}
+stop_replica() {  # index: SIGTERM (drain); fails when it exits non-zero
+  local i=$1
+  if $containers; then
+    local name="$container_prefix-replica-$i" code
+    "${podman[@]}" stop -t 30 "$name" > /dev/null
+    "${podman[@]}" logs "$name" >> "$out/replica-$i.log" 2>&1 || true
+    code=$("${podman[@]}" inspect "$name" --format '{{.State.ExitCode}}')
+    [ "$code" = 0 ]
+  else
+    kill -TERM "${replica_pid[$i]}"
+    wait "${replica_pid[$i]}"
+  fi
+}
 proxy_port=$(free_port)
 write_proxy_config() {  # number of replicas in it
   cp "$root/deploy/haproxy.cfg" "$out/haproxy.cfg"
   for i in $(seq 0 $(($1 - 1))); do
-    echo "  server replica-$i 127.0.0.1:${replica_port[$i]} proto h2 check inter 250ms fall 1 rise 2" >> "$out/haproxy.cfg"
+    echo "  server replica-$i 127.0.0.1:${replica_port[$i]} proto h2 check port ${replica_health[$i]} inter 250ms fall 1 rise 2" >> "$out/haproxy.cfg"
   done
 }
 start_proxy() {  # extra haproxy arguments (a soft reload: -sf PID)
@@ -108,7 +165,7 @@ wait_serving() {  # address, seconds
   return 1
 }
 
-echo "== redis-server on $redis_port, $replicas replicas, HAProxy on $proxy_port (logs: $out)"
+echo "== redis-server on $redis_port, $replicas replicas ($($containers && echo "containers of $image" || echo processes)), HAProxy on $proxy_port (logs: $out)"
 for i in $(seq 0 $((replicas - 1))); do start_replica "$i"; done
 write_proxy_config "$replicas"
 start_proxy
@@ -160,8 +217,7 @@ for i in $(seq 0 $((replicas - 1))); do
   echo "   replica-$i holds $live sessions"
   [ "$live" -gt "$most" ] && { most=$live; victim=$i; }
 done
-kill -9 "${replica_pid[$victim]}"
-wait "${replica_pid[$victim]}" 2>/dev/null || true
+kill_replica "$victim"
 echo "   killed replica-$victim"
 wait "$fleet_pid" || true
 report kill
@@ -172,8 +228,7 @@ echo "== phase rolling: every replica in turn drained (SIGTERM) and started agai
 fleet rolling "$vehicles"
 sleep 8
 for i in $(seq 0 $((replicas - 1))); do
-  kill -TERM "${replica_pid[$i]}"
-  wait "${replica_pid[$i]}" || { echo "replica-$i exited non-zero" >&2; failures+=("rolling: replica-$i exit code"); }
+  stop_replica "$i" || { echo "replica-$i exited non-zero" >&2; failures+=("rolling: replica-$i exit code"); }
   start_replica "$i"
   wait_serving "127.0.0.1:${replica_port[$i]}" 20
   sleep 3
@@ -207,5 +262,5 @@ new_failed=$(awk '$2 ~ /^[0-9]+$/ && $3 == "|" {print $2; exit}' "$out/add-new.t
 
 status=PASS
 [ ${#failures[@]} -eq 0 ] || { status=FAIL; printf 'rule failed: %s\n' "${failures[@]}"; }
-echo "deploy/test.sh $status: $kill_summary; $rolling_summary; $add_summary; added replica took $opened/$newcomers new"
+echo "deploy/test.sh $status ($($containers && echo containers || echo processes)): $kill_summary; $rolling_summary; $add_summary; added replica took $opened/$newcomers new"
 [ "$status" = PASS ]

@@ -128,6 +128,10 @@ void SessionStoreOptions::Check() const {
   RIGLOC_CHECK_INPUT(!replica_id.empty() && replica_id.size() <= 128 &&
                          replica_id.find_first_of(" \t\r\n") == std::string::npos,
                      "--replica-id '", replica_id, "': 1 to 128 characters without spaces");
+  RIGLOC_CHECK_INPUT(replica_id.find("$(") == std::string::npos && replica_id.find("${") == std::string::npos,
+                     "--replica-id '", replica_id,
+                     "' is a variable nobody expanded (leave the flag out: the default is the host name, "
+                     "which is the pod's name on Kubernetes)");
   RIGLOC_CHECK_INPUT(ttl_s > 0 && std::isfinite(ttl_s), "session store: ttl_s = ", ttl_s, " must be > 0");
   RIGLOC_CHECK_INPUT(timeout_s > 0 && timeout_s <= 10, "--session-store-timeout = ", timeout_s,
                      " s: expected 0 < timeout <= 10");

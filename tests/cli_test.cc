@@ -82,6 +82,8 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"server/rigloc-server --map x --insecure --session-store redis://h:99999", 2, "outside 1..65535"});
   ExpectCli({"server/rigloc-server --map x --insecure --replica-id r1", 2, "--replica-id needs --session-store"});
   ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --replica-id 'a b'", 2, "--replica-id 'a b'"});
+  ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --replica-id '$(POD_NAME)'", 2,
+             "is a variable nobody expanded"});
   ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --session-store-password-file /nonexistent",
              2, "/nonexistent: cannot be read"});
   ExpectCli({"server/rigloc-server --map x --insecure --session-store h:6379 --session-store-timeout 0", 2,

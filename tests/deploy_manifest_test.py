@@ -18,25 +18,12 @@ import re
 import sys
 from pathlib import Path
 
-import yaml
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "deploy"))
+from kube_render import render  # noqa: E402 (deploy/kube_render.py: kustomize's rendering)
 
 # What deploy/kube.sh secrets makes: name -> keys.
-SECRETS = {"rigloc-tls": {"tls.crt", "tls.key", "ca.crt"}, "rigloc-tokens": {"tokens"},
-           "rigloc-redis": {"password"}}
-
-
-def load(root):
-    docs = [d for d in yaml.safe_load_all((root / "deploy/kubernetes.yaml").read_text()) if d]
-    kustomization = yaml.safe_load((root / "deploy/kustomization.yaml").read_text())
-    for generator in kustomization.get("configMapGenerator", []):
-        data = {}
-        for entry in generator["files"]:
-            key, _, path = entry.partition("=")
-            data[key if path else Path(key).name] = (root / "deploy" / (path or key)).read_text()
-        docs.append({"apiVersion": "v1", "kind": "ConfigMap",
-                     "metadata": {"name": generator["name"], "namespace": kustomization.get("namespace")},
-                     "data": data})
-    return docs
+SECRETS = {"rigloc-tls": {"tls.crt", "tls.key", "ca.crt", "proxy.pem"}, "rigloc-tokens": {"tokens"},
+           "rigloc-redis": {"password", "redis.conf"}}
 
 
 def image_facts(root):
@@ -262,7 +249,7 @@ def mutations():
 
 def main():
     root = Path(sys.argv[1] if len(sys.argv) > 1 else ".").resolve()
-    docs, image = load(root), image_facts(root)
+    docs, image = render(root), image_facts(root)
     haproxy_cfg = (root / "deploy/haproxy.cfg").read_text()
     problems = check(docs, image, haproxy_cfg)
     for problem in problems:

@@ -17,18 +17,19 @@ openssl x509 -in "$s/tls.crt" -noout -ext subjectAltName | grep -q "DNS:rigloc.f
   fail "tls.key is not tls.crt's key"
 [ "$(wc -l < "$s/tokens")" -eq 2 ] || fail "the tokens file has $(wc -l < "$s/tokens") lines, expected 2"
 grep -q "operator" "$s/tokens" && grep -q "car-1" "$s/tokens" || fail "the tokens file lacks the operator or car-1"
+cmp -s "$s/proxy.pem" <(cat "$s/tls.crt" "$s/tls.key") || fail "proxy.pem is not tls.crt and tls.key"
 [ -s "$s/operator.token" ] && [ -s "$s/vehicle.token" ] || fail "a token to hand out is empty"
 ! grep -qF "$(cat "$s/vehicle.token")" "$s/tokens" || fail "the tokens file holds a token in clear (not a hash)"
 [ "$(stat -c %a "$s/tls.key")" = 600 ] || fail "tls.key is not private ($(stat -c %a "$s/tls.key"))"
 python3 - "$s/secrets.yaml" "$s" <<'PY' || fail "secrets.yaml is wrong"
 import base64, sys, yaml
 docs = {d["metadata"]["name"]: d for d in yaml.safe_load_all(open(sys.argv[1])) if d}
-want = {"rigloc-tls": {"tls.crt", "tls.key", "ca.crt"}, "rigloc-tokens": {"tokens"}, "rigloc-redis": {"password"}}
+want = {"rigloc-tls": {"tls.crt", "tls.key", "ca.crt", "proxy.pem"}, "rigloc-tokens": {"tokens"}, "rigloc-redis": {"password", "redis.conf"}}
 assert set(docs) == set(want), set(docs)
 for name, keys in want.items():
     assert docs[name]["kind"] == "Secret" and docs[name]["metadata"]["namespace"] == "rigloc", name
     assert set(docs[name]["data"]) == keys, (name, docs[name]["data"].keys())
-files = {"tls.crt": "tls.crt", "tls.key": "tls.key", "ca.crt": "ca.crt", "tokens": "tokens", "password": "redis-password"}
+files = {"proxy.pem": "proxy.pem", "tls.crt": "tls.crt", "tls.key": "tls.key", "ca.crt": "ca.crt", "tokens": "tokens", "password": "redis-password", "redis.conf": "redis.conf"}
 for name, doc in docs.items():
     for key, value in doc["data"].items():
         assert base64.b64decode(value) == open(sys.argv[2] + "/" + files[key], "rb").read(), (name, key)
