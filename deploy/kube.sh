@@ -165,6 +165,9 @@ case "${1:-}" in
         --out-poses "$out/poses.tum" --out-stats "$out/stats.csv" 2>&1 | tail -1
       tool rigloc-client session "${tls[@]}" --token-file "$out/vehicle.token" --query "$query" \
         --vehicle car-1 --speed 10 --out-dir "$out/session" 2>&1 | tail -2
+      echo "kube.sh play: the session's fused poses against the ground truth:"
+      tool rigloc eval fusion --groundtruth "$query/groundtruth_vio.txt" --fused "$out/session/fused.tum" \
+        --localization "$out/session/localization.tum" 2>&1 | head -3
       # Each replica's own counters, asked at its pod address with the operator token.
       for pod in $(pods_of rigloc-server); do
         ip=$(podman inspect "$(podman pod inspect "$pod" --format '{{.InfraContainerID}}')" \

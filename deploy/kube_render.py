@@ -10,6 +10,9 @@ deploy/haproxy.cfg, deploy/kustomization.yaml), without kubectl; with --podman, 
     selects its names as network aliases (NAME and NAME.NAMESPACE.svc.cluster.local), which
     podman's DNS (aardvark) answers as a cluster's DNS would;
   - grpc probes become exec probes running rigloc-health (podman 4.3 ignores grpc probes);
+  - emptyDir volumes are dropped, and the root of a container that mounted one is writable
+    instead: podman 4.3 makes an emptyDir a named volume that every pod of a Deployment shares,
+    so the replicas would share /tmp, where each keeps its --health-file;
   - Secrets are not played: podman 4.3 writes a `data` value into a secret volume as it stands
     (still base64-encoded) and ignores stringData, while its kube play refuses values that are
     not base64. --podman-secrets FILE DIR writes each Secret of FILE (deploy/kube.sh secrets'
@@ -66,10 +69,18 @@ def for_podman(docs, port, replicas):
                 container["ports"] = published
                 if not published:
                     container.pop("ports")
+                pod = spec["template"]["spec"]
+                empty = {v["name"] for v in pod.get("volumes", []) if "emptyDir" in v}
+                mounts = container.get("volumeMounts", [])
+                if any(m["name"] in empty for m in mounts):
+                    container["volumeMounts"] = [m for m in mounts if m["name"] not in empty]
+                    container.setdefault("securityContext", {})["readOnlyRootFilesystem"] = False
                 for probe in ("startupProbe", "readinessProbe", "livenessProbe"):
                     if "grpc" in container.get(probe, {}):
                         container[probe].pop("grpc")
                         container[probe]["exec"] = {"command": ["rigloc-health"]}
+            pod = spec["template"]["spec"]
+            pod["volumes"] = [v for v in pod.get("volumes", []) if "emptyDir" not in v]
         out.append(doc)
     return out
 

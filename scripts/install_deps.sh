@@ -15,8 +15,8 @@ PACKAGES=(
 )
 case "${1:-}" in
   # prometheus: the metrics test scrapes with it; redis-server and haproxy: the session store
-  # and proxy tests.
-  "") PACKAGES+=(colmap prometheus redis-server haproxy) ;;
+  # and proxy tests; python3-yaml: the Kubernetes manifests' check (deploy/kube.sh check).
+  "") PACKAGES+=(colmap prometheus redis-server haproxy python3 python3-yaml) ;;
   --no-colmap) ;;
   *) echo "install_deps: unknown option '$1' (expected nothing or --no-colmap)" >&2; exit 2 ;;
 esac

@@ -563,7 +563,11 @@ void ServeUntilStopped(SignalWatcher& signals, const Flags& flags, const Securit
 
 // Drains within --drain-timeout: health NOT_SERVING, sessions closed after their frames in
 // flight, then the calls still open cancelled and the workers stopped.
-void Drain(const Flags& flags, LocalizationService& service, Health& health, grpc::Server* server) {
+// `health_server` (--health-listen) answers NOT_SERVING until the main server is down, then goes
+// within 0.5 s (an idle probe connection held it for 10 s in its destructor's unbounded
+// shutdown).
+void Drain(const Flags& flags, LocalizationService& service, Health& health, grpc::Server* server,
+           grpc::Server* health_server) {
   const auto deadline = std::chrono::steady_clock::now() +
                         std::chrono::microseconds(static_cast<long long>(flags.GetDouble("drain-timeout") * 1e6));
   health.SetDraining();
@@ -575,6 +579,7 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
     server->Shutdown(std::chrono::system_clock::now() +
                      std::chrono::duration_cast<std::chrono::system_clock::duration>(
                          deadline - std::chrono::steady_clock::now()));
+  if (health_server) health_server->Shutdown(std::chrono::system_clock::now() + std::chrono::milliseconds(500));
   service.StopWorkers();
 }
 
@@ -726,7 +731,7 @@ int main(int argc, char** argv) {
                                          : LocalAddress(flags.GetString("listen"), port)) + "\n");
 
     ServeUntilStopped(signals, flags, security, service, health, bound_address, port, &server);
-    Drain(flags, service, health, server.get());
+    Drain(flags, service, health, server.get(), health_server.get());
     spdlog::info("stopped");
     return 0;
   });

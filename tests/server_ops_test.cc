@@ -425,7 +425,12 @@ TEST(ServerOpsTest, TheHealthPortServesProbesTheServersStatus) {
   v1::MapInfo info;
   EXPECT_EQ(Stub(address)->GetMapInfo(&info_context, v1::GetMapInfoRequest(), &info).error_code(),
             grpc::StatusCode::UNIMPLEMENTED);
-  StopServer(server);
+  double stop_s = 0;
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 30, &stop_s), 0) << ReadAll(server.log);
+  // The drain waits up to --drain-timeout for the test's open connection to the main port; the
+  // health port, which a probe's idle connection held for 10 s, does not add to it.
+  EXPECT_LT(stop_s, 8.5) << ReadAll(server.log);
   EXPECT_FALSE(fs::exists(file)) << "the health file outlived the server";
   EXPECT_EQ(test::RunCommand(probe, &output), 1) << output;
 }
