@@ -316,6 +316,8 @@ int Session(const Flags& flags) {
                      "flag --reconnects must be within 0..1000, got ", flags.GetInt("reconnects"));
   RIGLOC_CHECK_INPUT(flags.GetString("query").empty() != flags.GetString("images").empty(),
                      "give one of --query (a query traversal) and --images (camera images)");
+  RIGLOC_CHECK_INPUT(flags.GetString("region").find_first_of(" \t\r\n") == std::string::npos,
+                     "flag --region '", flags.GetString("region"), "': no spaces");
   const QueryTraversal traversal = flags.GetString("images").empty()
                                        ? ReadQueryTraversal(flags.GetString("query"))
                                        : TraversalFromImages(flags);
@@ -337,6 +339,7 @@ int Session(const Flags& flags) {
   options.verbose = flags.GetBool("verbose");
   options.slack_s = flags.GetDouble("timeout");
   options.max_reconnects = static_cast<size_t>(flags.GetInt("reconnects"));
+  options.region = flags.GetString("region");
   const size_t num_frames = FramesToReplay(traversal, options.max_frames);
   Progress progress("session " + options.vehicle + " " + flags.GetString("query"), num_frames);
   options.on_frame_sent = [&](size_t sent) { progress.Update(sent); };
@@ -362,6 +365,11 @@ int Session(const Flags& flags) {
               options.vehicle.c_str(), report.resumed ? "resumed" : "new", report.frames_sent,
               report.vio_sent, report.frame_stats.size(), report.fused.size(), report.gps_poses,
               report.errors, report.reconnects);
+  if (!report.regions.empty()) {
+    std::printf("regions: sent on to");
+    for (const std::string& region : report.regions) std::printf(" %s", region.c_str());
+    std::printf(" (CLOSE_CODE_REGION, resumed there)\n");
+  }
   std::printf("fusion:");
   for (const auto& [name, count] : report.decisions) std::printf(" %s %zu", name.c_str() + 16, count);
   std::printf("\n");
@@ -721,6 +729,9 @@ void AddSessionFlags(Flags& flags) {
   flags.AddInt("reconnects", 5,
                "reconnect at most this often when the server drains or goes away, going on "
                "where the replay was (0: never)");
+  flags.AddString("region", "",
+                  "open in this region (x-rigloc-region metadata for a proxy; default none); a server "
+                  "that serves another region sends the session on to the right one");
   flags.AddInt("detach-after-frames", 0, "end the stream without closing after N frames (0 = close at the end)");
   flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
   flags.AddBool("verbose", false, "print every frame result");

@@ -304,10 +304,13 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
   const auto start = Clock::now();
   bool reconnecting = false;  // the session was lost; reconnect attempts until the timeout
   auto lost_at = Clock::now();
+  std::string region = options.region;
   while (true) {
     grpc::ClientContext context;
-    // A proxy keeps a vehicle's stream on one replica by hashing this (deploy/haproxy.cfg).
+    // A proxy keeps a vehicle's stream on one replica by hashing this (deploy/haproxy.cfg), in
+    // the region's replicas when one is named.
     context.AddMetadata("x-vehicle-id", options.vehicle);
+    if (!region.empty()) context.AddMetadata("x-rigloc-region", region);
     context.set_deadline(std::chrono::system_clock::now() +
                          std::chrono::duration_cast<std::chrono::system_clock::duration>(call_end - Clock::now()));
     auto stream = stub.Session(&context);
@@ -341,6 +344,12 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
       std::fprintf(stderr, "rigloc-client: %s: %s; reconnecting (%zu)\n", options.vehicle.c_str(),
                    reconnect_asked ? report.closed.reason().c_str() : report.status.error_message().c_str(),
                    report.reconnects);
+      if (reconnect_asked && report.closed.code() == v1::CLOSE_CODE_REGION && !report.closed.region().empty()) {
+        region = report.closed.region();  // reopened there right away (it is up: no failure)
+        report.regions.push_back(region);
+        report.has_closed = false;
+        continue;
+      }
       report.has_closed = false;
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
       continue;

@@ -61,6 +61,10 @@ struct ReplayOptions {
   // SessionOpened.vio_until; at most max_reconnects times.
   size_t max_reconnects = 5;
   double reconnect_timeout_s = 30;
+  // The region to open in (x-rigloc-region metadata, which a proxy routes by; docs/FORMATS.md,
+  // "Regions"); empty: none (the proxy's default). A session closed with CLOSE_CODE_REGION is
+  // reopened in the region it names.
+  std::string region;
   std::function<void(size_t)> on_frame_sent;  // called with the frames sent so far
 };
 
@@ -82,6 +86,7 @@ struct ReplayReport {
   std::map<std::string, size_t> decisions;  // fusion decision name -> count
   size_t deferred_decisions = 0;  // decisions on frames that were ahead of the VIO
   size_t reconnects = 0;
+  std::vector<std::string> regions;  // the regions it was sent to (CLOSE_CODE_REGION), in order
   std::string resumed_from;  // of the last resumed open: "memory" or "store"
   size_t vio_resent = 0;     // VIO motions sent again after a resume (SessionOpened.vio_until)
   // Per reconnect that opened again: wall seconds from the stream's loss to SessionOpened.

@@ -47,6 +47,8 @@ struct ServiceOptions {
   std::shared_ptr<const Authenticator> authenticator;
   // Sessions' snapshots and leases in Redis (server/session_store.h); null: in memory only.
   std::shared_ptr<SessionStore> store;
+  // The region of the tile directory served (--region; not enabled: all of it); a reload keeps it.
+  Region region;
 };
 
 using LocalizationServiceBase = v1::Localization::WithRawCallbackMethod_GetMapInfo<

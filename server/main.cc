@@ -298,6 +298,10 @@ Flags ServerFlags() {
                   "serve Prometheus metrics over HTTP at http://ADDR/metrics, host:port (off when "
                   "empty; plaintext: bind it to an internal address)");
   flags.AddString("metrics-port-file", "", "write the metrics port here once serving (for host:0)");
+  flags.AddString("region", "",
+                  "with --maps: serve only this region's tiles, rX_Y (docs/FORMATS.md, \"Regions\"); a "
+                  "session that drives out of it is told which region to reconnect to");
+  flags.AddInt("region-tiles", 0, "with --region: the regions' side in tiles");
   flags.AddString("health-listen", "",
                   "also serve grpc.health.v1 alone, plaintext and without credentials, on host:port "
                   "(for container and orchestrator probes, which speak neither TLS nor tokens)");
@@ -368,6 +372,10 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
     CheckListenAddress(flags.GetString("metrics-listen"), "metrics-listen");
   if (!flags.GetString("health-listen").empty())
     CheckListenAddress(flags.GetString("health-listen"), "health-listen");
+  RIGLOC_CHECK_INPUT(flags.GetString("region").empty() == (flags.GetInt("region-tiles") == 0),
+                     flags.GetString("region").empty() ? "flag --region-tiles needs --region"
+                                                       : "flag --region needs --region-tiles (the regions' side in tiles)");
+
   if (!flags.GetString("health-file").empty()) {
     const std::filesystem::path parent =
         std::filesystem::absolute(flags.GetString("health-file")).parent_path();
@@ -383,6 +391,9 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
                      "flag --max-message-mb must be within 1..1024");
 
   ServiceOptions options;
+  if (!flags.GetString("region").empty())
+    options.region = Region::Parse(flags.GetString("region"), static_cast<int>(flags.GetInt("region-tiles")),
+                                   "flag --region");
   options.max_features_per_camera = static_cast<size_t>(flags.GetInt("max-features-per-camera"));
   ApplyLocalizerFlags(flags, &options.localizer);
   options.localizer.mode = ModeFromName(flags.GetString("mode"));
@@ -642,7 +653,7 @@ int main(int argc, char** argv) {
     const std::string map_path = flags.GetString("map").empty() ? flags.GetString("maps") : flags.GetString("map");
     RIGLOC_CHECK_INPUT(flags.GetString("maps").empty() || std::filesystem::is_directory(map_path),
                        "flag --maps ", map_path, ": not a directory (a tile directory, docs/FORMATS.md)");
-    std::shared_ptr<const ServedMap> map = ServedMap::Load(map_path, options.localizer, 1);
+    std::shared_ptr<const ServedMap> map = ServedMap::Load(map_path, options.localizer, 1, options.region);
     spdlog::info("loaded map {} (id {}): {} tile{}, {} points, {} words, {} entries, index built ({}) and "
                  "warmed up ({:.0f} ms), in {:.0f} ms",
                  map_path, map->id(), map->info().num_tiles(), map->info().num_tiles() == 1 ? "" : "s",

@@ -35,8 +35,10 @@ FileStamp StampOfMap(const std::string& path) {
 
 std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& given_path,
                                                  const LocalizerOptions& options,
-                                                 uint64_t generation) {
+                                                 uint64_t generation, const Region& region) {
   std::string path = given_path;
+  RIGLOC_CHECK_INPUT(!region.enabled() || std::filesystem::is_directory(path), path,
+                     ": a region (--region) is a part of a tile directory; this is a map file");
   if (std::filesystem::is_directory(path)) {
     while (path.size() > 1 && path.back() == '/') path.pop_back();  // "tiles/" is "tiles"
     const std::string index_path = (std::filesystem::path(path) / kTileIndexName).string();
@@ -44,7 +46,7 @@ std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& given_path,
                        " is not a tiled map (docs/FORMATS.md, \"Tile directory\")");
     const FileStamp stamp = StampOfFile(index_path);
     const std::string id = Sha256Hex(ReadFileBytes(index_path)).substr(0, 16);
-    return std::make_shared<const ServedMap>(std::make_unique<TiledLocalizer>(path, options, 2), path, id,
+    return std::make_shared<const ServedMap>(std::make_unique<TiledLocalizer>(path, options, 2, region), path, id,
                                              stamp, generation);
   }
   // The stamp before the read: a file replaced during the read is seen as changed next time.
@@ -124,6 +126,10 @@ ServedMap::ServedMap(std::unique_ptr<TiledLocalizer> tiles, std::string path, st
   info_.set_num_tiles(static_cast<uint32_t>(tiles_->num_tiles()));
   info_.set_tile_size_m(tiles_->index().tile_size);
   info_.set_tile_margin_m(tiles_->index().margin);
+  if (tiles_->region().enabled()) {
+    info_.set_region(tiles_->region().Name());
+    info_.set_region_tiles(static_cast<uint32_t>(tiles_->region().tiles));
+  }
   DescribeAndWarmUp();
 }
 

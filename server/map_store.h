@@ -55,9 +55,10 @@ class ServedMap {
   // Reads a map file, or a tile directory (docs/FORMATS.md, "Tile directory"; its id and stamp
   // are those of its tiles.txt, which names every tile's size and checksum), and builds its
   // localizer(s). Throws InputError naming the file and what is wrong with it.
+  // With a `region` (a tile directory only), the tiles it holds.
   static std::shared_ptr<const ServedMap> Load(const std::string& path,
                                                const LocalizerOptions& options,
-                                               uint64_t generation);
+                                               uint64_t generation, const Region& region = {});
   // A map already in memory (tests, benches); `id` names it.
   // `index`: the map's index built beforehand (Load: from the neighbour lists the file stores,
   // which the map then drops); null: built here.
@@ -70,6 +71,15 @@ class ServedMap {
             uint64_t generation);
 
   bool tiled() const { return tiles_ != nullptr; }
+  // The region served (not enabled: the whole map), and the tile size its square is made of.
+  Region region() const { return tiled() ? tiles_->region() : Region(); }
+  double tile_size() const { return tiled() ? tiles_->index().tile_size : 0; }
+  double tile_margin() const { return tiled() ? tiles_->index().margin : 0; }
+  // The region a vehicle at `xy` belongs in (RegionFor over the directory's tiles, with half the
+  // tiles' margin as hysteresis); region() when not served by region.
+  Region RegionFor(const Eigen::Vector2d& xy) const {
+    return tiled() ? rigloc::RegionFor(tiles_->city(), tiles_->region(), xy, 0.5 * tiles_->index().margin) : Region();
+  }
   const LocalizerOptions& options() const { return tiled() ? tiles_->options() : localizer_->options(); }
   // Whether the co-visible neighbours came from the file (every tile's, for a tiled map).
   bool neighbors_from_file() const;

@@ -114,7 +114,7 @@ class ServerMetrics::StatsCollectable : public prometheus::Collectable {
         {"closed", s.sessions_closed()},   {"expired", s.sessions_expired()},
         {"refused", s.sessions_refused()}, {"evicted", s.sessions_evicted()},
         {"drained", s.sessions_drained()}, {"map_changed", s.sessions_map_changed()},
-        {"moved", s.sessions_moved()}};
+        {"moved", s.sessions_moved()},     {"region_left", s.sessions_region_left()}};
     for (const auto& [event, value] : events)
       b.Add("rigloc_session_events_total", "Session opens and ends, by kind.", counter,
             static_cast<double>(value), {{"event", event}});

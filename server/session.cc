@@ -5,7 +5,9 @@
 #include <cmath>
 #include <sstream>
 
+#include "core/util/logging.h"
 #include "core/util/statistics.h"
+#include "core/util/strings.h"
 #include "core/util/timer.h"
 #include "proto/convert.h"
 #include "proto/service_convert.h"
@@ -293,6 +295,29 @@ bool Session::HandleVio(StreamId stream, const v1::VioMotion& motion, Clock::tim
   return true;
 }
 
+bool Session::LeaveIfOutsideRegion(const ServedMap& served, const Eigen::Vector3d& position) {
+  const Region region = served.region();
+  if (!region.enabled() || !position.allFinite()) return false;
+  const Region next = served.RegionFor(position.head<2>());
+  if (next == region) return false;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (closed_ || leaving_region_) return true;
+    leaving_region_ = true;
+  }
+  char where[64];
+  std::snprintf(where, sizeof(where), "(%.1f, %.1f)", position.x(), position.y());
+  const std::string reason = "the vehicle is at " + std::string(where) + ", nearer the tiles of region " +
+                             next.Name() + " than those of region " + region.Name() +
+                             ", which this server serves: reconnect to region " + next.Name();
+  {
+    const LogFields fields(vehicle_id_);
+    spdlog::info("session '{}': {}", EscapeForLog(vehicle_id_), reason);
+  }
+  EndAfterPendingWork(v1::CLOSE_CODE_REGION, reason, context_.on_region_left, next.Name());
+  return true;
+}
+
 bool Session::EndIfMapChanged(const ServedMap& served) {
   if (served.frame() == map_frame_) return false;
   std::lock_guard<std::mutex> lock(mutex_);
@@ -316,7 +341,7 @@ bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
   } catch (const InputError& input_error) {
     error = input_error.what();
   }
-  std::lock_guard<std::mutex> lock(mutex_);
+  std::unique_lock<std::mutex> lock(mutex_);
   if (!OwnedBy(stream)) return false;
   last_activity_ = Clock::now();
   if (!prior) {
@@ -328,7 +353,12 @@ bool Session::HandleGps(StreamId stream, const v1::GpsFix& fix) {
     stats_.set_gps_fixes(stats_.gps_fixes() + 1);
   } catch (const InputError& input_error) {
     SendError(input_error.what());
+    return true;
   }
+  // Before tracking, the fix is where the vehicle is: one in another region is sent there.
+  const bool tracking = front_.Current().source == PoseSource::kFused;
+  lock.unlock();
+  if (!tracking) LeaveIfOutsideRegion(*served, prior->position_in_world);
   return true;
 }
 
@@ -422,6 +452,14 @@ void Session::LocalizeNext() {
   }
   // Every decision changed the fusion's state: queued for the store (written by its thread).
   if (decision) SaveSnapshot();
+  if (decision && served->region().enabled()) {
+    std::optional<Eigen::Vector3d> fused;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (front_.Current().source == PoseSource::kFused) fused = front_.Current().world_from_rig.translation;
+    }
+    if (fused) LeaveIfOutsideRegion(*served, *fused);
+  }
 
   std::lock_guard<std::mutex> lock(mutex_);
   if (closed_) return;
@@ -519,7 +557,7 @@ void Session::Detach(StreamId stream) {
   detached_at_ = last_activity_ = Clock::now();
 }
 
-void Session::EndLocked(v1::CloseCode code, const std::string& reason) {
+void Session::EndLocked(v1::CloseCode code, const std::string& reason, const std::string& region) {
   if (closed_) return;
   closed_ = true;
   ended_ = true;
@@ -527,13 +565,15 @@ void Session::EndLocked(v1::CloseCode code, const std::string& reason) {
   // The stored state goes with the session, except when it is to be resumed elsewhere
   // (draining) or belongs to another replica now (moved).
   if (context_.store && lease_generation_ != 0 && code != v1::CLOSE_CODE_DRAINING &&
-      code != v1::CLOSE_CODE_MOVED)
+      code != v1::CLOSE_CODE_MOVED && code != v1::CLOSE_CODE_REGION)
     context_.store->Release(vehicle_id_, lease_generation_);
   if (!sink_) return;
   v1::SessionResponse closed;
   closed.mutable_closed()->set_reason(reason);
   closed.mutable_closed()->set_code(code);
-  closed.mutable_closed()->set_reconnect(code == v1::CLOSE_CODE_DRAINING || code == v1::CLOSE_CODE_MAP_CHANGED);
+  closed.mutable_closed()->set_reconnect(code == v1::CLOSE_CODE_DRAINING || code == v1::CLOSE_CODE_MAP_CHANGED ||
+                                         code == v1::CLOSE_CODE_REGION);
+  if (!region.empty()) closed.mutable_closed()->set_region(region);
   *closed.mutable_closed()->mutable_stats() = StatsLocked();
   sink_->Send(std::move(closed));
   sink_->End();
@@ -548,17 +588,19 @@ void Session::End(v1::CloseCode code, const std::string& reason) {
 }
 
 void Session::EndAfterPendingWork(v1::CloseCode code, const std::string& reason,
-                                  std::function<void(const v1::SessionStats&)> on_ended) {
-  auto end = [self = shared_from_this(), code, reason, on_ended = std::move(on_ended)] {
-    // A drained session is resumed elsewhere from its latest state, VIO included.
-    if (code == v1::CLOSE_CODE_DRAINING) self->SaveSnapshot();
+                                  std::function<void(const v1::SessionStats&)> on_ended,
+                                  const std::string& region) {
+  auto end = [self = shared_from_this(), code, reason, on_ended = std::move(on_ended), region] {
+    // A drained session (or one leaving the region) is resumed elsewhere from its latest
+    // state, VIO included.
+    if (code == v1::CLOSE_CODE_DRAINING || code == v1::CLOSE_CODE_REGION) self->SaveSnapshot();
     v1::SessionStats stats;
     bool ended = false;
     {
       std::lock_guard<std::mutex> lock(self->mutex_);
       ended = !self->closed_;
       if (ended) stats = self->StatsLocked();
-      self->EndLocked(code, reason);
+      self->EndLocked(code, reason, region);
     }
     if (ended && on_ended) on_ended(stats);
   };

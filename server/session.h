@@ -85,6 +85,8 @@ struct SessionContext {
   Watchdog* watchdog = nullptr;
   ServerMetrics* metrics = nullptr;  // null: not measured (tests)
   SessionStore* store = nullptr;     // null: sessions live in memory only
+  // Called with its stats when a session ends because its vehicle left the served region.
+  std::function<void(const v1::SessionStats&)> on_region_left;
 };
 
 // How an open found the session (SessionOpened's fields).
@@ -127,7 +129,8 @@ class Session : public std::enable_shared_from_this<Session> {
   // Ends the session after the work already on its strand (draining: frames in flight finish);
   // `on_ended` then receives its final statistics.
   void EndAfterPendingWork(v1::CloseCode code, const std::string& reason,
-                           std::function<void(const v1::SessionStats&)> on_ended);
+                           std::function<void(const v1::SessionStats&)> on_ended,
+                           const std::string& region = "");
 
   const std::string& vehicle_id() const { return vehicle_id_; }
   const std::string& peer() const { return peer_; }
@@ -150,7 +153,13 @@ class Session : public std::enable_shared_from_this<Session> {
   // Ends the session (CLOSE_CODE_MAP_CHANGED) when `served` is in another frame than the map it
   // was opened on; takes mutex_.
   bool EndIfMapChanged(const ServedMap& served);
-  void EndLocked(v1::CloseCode code, const std::string& reason);  // under mutex_
+  // under mutex_; `region`: CLOSE_CODE_REGION's region to reconnect to
+  void EndLocked(v1::CloseCode code, const std::string& reason, const std::string& region = "");
+  // --region: when `position` is nearer another region's tiles than the served region's, by more
+  // than half the tiles' margin (ServedMap::RegionFor), ends the session after its pending work
+  // with CLOSE_CODE_REGION naming that region, its state written to the store first. Returns
+  // whether the session is leaving. Not under mutex_.
+  bool LeaveIfOutsideRegion(const ServedMap& served, const Eigen::Vector3d& position);
   v1::SessionStats StatsLocked() const;            // under mutex_
   // Each acts only if `stream` still owns the open session (checked under the same lock).
   bool HandleFrame(StreamId stream, const v1::RigFrame& frame);
@@ -194,6 +203,7 @@ class Session : public std::enable_shared_from_this<Session> {
   std::shared_ptr<ResponseSink> sink_;
   StreamId owner_ = 0;
   bool closed_ = false;
+  bool leaving_region_ = false;  // LeaveIfOutsideRegion posted the end
   std::atomic<bool> ended_{false};  // closed_, readable without the lock (cancels a localization)
   std::optional<RigFrame> mailbox_;
   bool localize_posted_ = false;  // a LocalizeNext is on the strand and has not taken the mailbox

@@ -66,7 +66,8 @@ SessionRegistry::SessionRegistry(const MapStore& maps, SessionOptions options,
       }()),
       pool_("session worker", options_.threads, /*max_queued=*/1 << 20,
             LowerPriority(options_.worker_nice)),
-      context_{&maps_, &options_, &pool_, &watchdog_, metrics, store},
+      context_{&maps_, &options_, &pool_, &watchdog_, metrics, store,
+               [this](const v1::SessionStats& stats) { CountEnded(stats, &region_left_); }},
       refusal_log_(std::chrono::seconds(5)) {
   if (store)
     store->SetLeaseLostCallback([this](const std::string& id, uint64_t generation, const std::string& owner) {
@@ -523,6 +524,7 @@ void SessionRegistry::AddServerStats(v1::ServerStats* out) const {
   out->set_sessions_drained(drained_);
   out->set_sessions_map_changed(map_changed_);
   out->set_sessions_moved(moved_);
+  out->set_sessions_region_left(region_left_);
   out->set_draining(draining_);
   out->set_localizations_overdue(overdue_);
   *out->mutable_session_totals() = totals;

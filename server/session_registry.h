@@ -118,7 +118,7 @@ class SessionRegistry {
   mutable std::mutex mutex_;  // guards sessions_, the counters, ended_, stalled_
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t opened_ = 0, resumed_ = 0, closed_ = 0, expired_ = 0, refused_ = 0, evicted_ = 0,
-           drained_ = 0, map_changed_ = 0, moved_ = 0;
+           drained_ = 0, map_changed_ = 0, moved_ = 0, region_left_ = 0;
   uint64_t overdue_ = 0;
   v1::SessionStats ended_;  // the counters of ended sessions, summed
   bool stalled_ = false;

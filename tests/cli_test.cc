@@ -98,6 +98,15 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
              "flag --health-file /nonexistent/dir/health: its folder /nonexistent/dir does not exist"});
   ExpectCli({"server/rigloc-server --map x --tls-cert c --tls-key k --health-file /tmp/health", 2,
              "flag --health-file needs --health-listen when the server speaks TLS"});
+  ExpectCli({"server/rigloc-server --map x --insecure --region r0_0", 2, "flag --region needs --region-tiles"});
+  ExpectCli({"server/rigloc-server --map x --insecure --region-tiles 2", 2, "flag --region-tiles needs --region"});
+  ExpectCli({"server/rigloc-server --map x --insecure --region r0_0 --region-tiles 2", 2,
+             "x: a region (--region) is a part of a tile directory; this is a map file"});
+  ExpectCli({"server/rigloc-server --maps d --insecure --region north --region-tiles 2", 2,
+             "flag --region: 'north' is not a region name rX_Y"});
+  ExpectCli({"server/rigloc-server --maps d --insecure --region r0_0 --region-tiles 5000", 2,
+             "5000 tiles per region side is outside 1..1000"});
+  ExpectCli({"client/rigloc-client session --query q --out-dir o --region 'r0 0'", 2, "flag --region 'r0 0': no spaces"});
   ExpectCli({"server/rigloc-health --bogus", 2, "unknown flag --bogus"});
   ExpectCli({"server/rigloc-health --address 127.0.0.1:1 --timeout 0", 2, "flag --timeout: 0 is not positive"});
   ExpectCli({"server/rigloc-health --file ''", 2, "give --address, or --file"});

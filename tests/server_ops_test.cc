@@ -19,6 +19,7 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <map>
 #include <mutex>
 #include <thread>
 
@@ -264,18 +265,73 @@ TEST(ServerOpsTest, ReloadMapSwapsUnderLoadWithoutAFailedCall) {
   StopServer(server);
 }
 
+// The small world's map cut into tiles of 50 m with 50 m margins (two tiles), in `out`.
+TileIndex BuildSmallTiledMap(const std::string& out) {
+  MapBuilderOptions builder;
+  builder.num_words = 256;
+  builder.kmeans_iterations = 8;
+  builder.max_training_descriptors = 30000;
+  return BuildTiledMap(test::GetSmallWorld().folder + "/map/sparse", test::GetSmallWorld().folder + "/map/database.db",
+                       builder, 50, 50, out);
+}
+
+// The deployment's proxy configuration (deploy/haproxy.cfg), its default backend holding
+// `servers` (name, address) and, per region, a backend region_<name> (a copy of `backend rigloc`)
+// holding that region's.
+std::string ProxyConfig(const std::vector<std::pair<std::string, std::string>>& servers,
+                        const std::map<std::string, std::vector<std::pair<std::string, std::string>>>& regions = {}) {
+  const std::string base = ReadAll(std::string(RIGLOC_SOURCE_DIR) + "/deploy/haproxy.cfg");
+  const std::string header = "\nbackend rigloc\n";  // not default_backend's line
+  const size_t start = base.find(header);
+  const size_t end = base.find(".if defined(RIGLOC_REPLICAS_DNS)", start);
+  EXPECT_NE(start, std::string::npos);
+  EXPECT_NE(end, std::string::npos);
+  const std::string body = base.substr(start + header.size(), end - start - header.size());
+  auto server_lines = [](const std::vector<std::pair<std::string, std::string>>& list) {
+    std::string lines;
+    for (const auto& [name, address] : list)
+      lines += "  server " + name + " " + address + " proto h2 check inter 250ms fall 1 rise 2\n";
+    return lines;
+  };
+  std::string config = base + server_lines(servers);
+  for (const auto& [region, list] : regions) config += "\nbackend region_" + region + "\n" + body + server_lines(list);
+  return config;
+}
+
+// HAProxy with `config` on a free port; its pid and address (empty when it did not come up).
+std::pair<pid_t, std::string> StartProxy(const std::string& dir, const std::string& config) {
+  const int port = FreePort();
+  { std::ofstream(dir + "/haproxy.cfg") << config; }
+  std::string output;
+  if (test::RunCommand("RIGLOC_PROXY_LISTEN=127.0.0.1:" + std::to_string(port) + " haproxy -c -f " + dir +
+                           "/haproxy.cfg", &output) != 0) {
+    ADD_FAILURE() << "is Debian's haproxy installed? (scripts/install_deps.sh) " << output;
+    return {-1, ""};
+  }
+  const pid_t proxy = fork();
+  if (proxy == 0) {
+    setenv("RIGLOC_PROXY_LISTEN", ("127.0.0.1:" + std::to_string(port)).c_str(), 1);
+    const int log = open((dir + "/haproxy.log").c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    dup2(log, 1);
+    dup2(log, 2);
+    execlp("haproxy", "haproxy", "-db", "-f", (dir + "/haproxy.cfg").c_str(), nullptr);
+    _exit(127);
+  }
+  const std::string address = "127.0.0.1:" + std::to_string(port);
+  const auto deadline = Clock::now() + std::chrono::seconds(20);
+  while (test::RunCommand(test::BinDir() + "/client/rigloc-client health --timeout 2 --server " + address, &output) != 0)
+    if (Clock::now() > deadline) return {proxy, ""};
+    else std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  std::this_thread::sleep_for(std::chrono::seconds(1));  // every server's check passed twice
+  return {proxy, address};
+}
+
 // A tile directory (issue 18) served: the map info counts its tiles, a request with a prior is
 // matched against the tiles it reaches and says which, one without a prior against all of them;
 // --maps that is no tile directory, or one with a tile missing, stops the start with the reason.
 TEST(ServerOpsTest, ATiledMapIsServedAndNamesTheTilesSearched) {
   const std::string dir = test::MakeTempDir("server_tiles");
-  MapBuilderOptions builder;
-  builder.num_words = 256;
-  builder.kmeans_iterations = 8;
-  builder.max_training_descriptors = 30000;
-  const TileIndex index = BuildTiledMap(test::GetSmallWorld().folder + "/map/sparse",
-                                        test::GetSmallWorld().folder + "/map/database.db", builder, 50, 50,
-                                        dir + "/tiles");
+  const TileIndex index = BuildSmallTiledMap(dir + "/tiles");
   ASSERT_GE(index.tiles.size(), 2u);
   {
     OwnServer server = StartOwnServer({"--log-level", "info"}, "127.0.0.1:0", dir + "/tiles");
@@ -666,38 +722,11 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
     replicas[i] = StartOwnServer({"--session-store", redis.address(), "--replica-id", "replica-" + std::to_string(i),
                                   "--log-level", "info"});
   Cleanup cleanup_0{replicas[0].pid}, cleanup_1{replicas[1].pid};
-  // The deployment's proxy configuration with the two replicas appended.
-  const int proxy_port = FreePort();
-  {
-    std::ofstream config(dir + "/haproxy.cfg");
-    config << ReadAll(std::string(RIGLOC_SOURCE_DIR) + "/deploy/haproxy.cfg");
-    for (int i = 0; i < 2; ++i)
-      config << "  server replica-" << i << " " << replicas[i].address << " proto h2 check inter 250ms fall 1 rise 2\n";
-  }
-  std::string output;
-  ASSERT_EQ(test::RunCommand("RIGLOC_PROXY_LISTEN=127.0.0.1:" + std::to_string(proxy_port) + " haproxy -c -f " + dir +
-                                 "/haproxy.cfg",
-                             &output),
-            0)
-      << "is Debian's haproxy installed? (scripts/install_deps.sh) " << output;
-  const pid_t proxy = fork();
-  if (proxy == 0) {
-    setenv("RIGLOC_PROXY_LISTEN", ("127.0.0.1:" + std::to_string(proxy_port)).c_str(), 1);
-    const int log = open((dir + "/haproxy.log").c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    dup2(log, 1);
-    dup2(log, 2);
-    execlp("haproxy", "haproxy", "-db", "-f", (dir + "/haproxy.cfg").c_str(), nullptr);
-    _exit(127);
-  }
+  // The deployment's proxy configuration with the two replicas in its default backend.
+  const auto [proxy, proxy_address] =
+      StartProxy(dir, ProxyConfig({{"replica-0", replicas[0].address}, {"replica-1", replicas[1].address}}));
   Cleanup cleanup_proxy{proxy};
-  const std::string proxy_address = "127.0.0.1:" + std::to_string(proxy_port);
-  // Both replicas in: the proxy answers health (its checks have passed twice).
-  const auto up_deadline = Clock::now() + std::chrono::seconds(20);
-  while (test::RunCommand(test::BinDir() + "/client/rigloc-client health --timeout 2 --server " + proxy_address, &output) != 0 &&
-         Clock::now() < up_deadline)
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  ASSERT_LT(Clock::now(), up_deadline) << output << ReadAll(dir + "/haproxy.log");
-  std::this_thread::sleep_for(std::chrono::seconds(1));
+  ASSERT_FALSE(proxy_address.empty()) << ReadAll(dir + "/haproxy.log");
 
   // Under ThreadSanitizer (slowdown 10) at a quarter of real time: its localizations keep up.
   const double slowdown = std::min(test::Slowdown(), 4.0);
@@ -765,6 +794,111 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
   kill(proxy, SIGTERM);
   WaitForExit(proxy, 10);
   StopServer(other);
+}
+
+
+// Regions (issue 19): the tiled small world served by one replica per region (one tile each),
+// behind HAProxy routing by x-rigloc-region, with a shared session store. A vehicle that opens
+// without a region lands anywhere and is sent on to its own; one that drives out of a region is
+// sent on to the next (CLOSE_CODE_REGION) and resumes there from the store: every frame gets a
+// result, the fused poses continue (no re-initialization), and each replica localizes only in
+// its own tiles. A region that holds no tile, a map file with --region, and a bad name are
+// refused at start.
+TEST(ServerOpsTest, AVehicleIsSentOnToTheNextRegionAndResumesThere) {
+  const std::string dir = test::MakeTempDir("regions");
+  const TileIndex index = BuildSmallTiledMap(dir + "/tiles");
+  // The regions the traversal's frames pass through (RegionFor: the nearest tile's, with 25 m
+  // of hysteresis), starting from the region of the tile nearest to the first frame.
+  const auto& query = test::GetSmallWorld().world.queries[0];
+  const size_t frames = std::min<size_t>(query.ground_truth.size(), 40);
+  std::vector<std::string> visits;
+  Region current = RegionFor(index, Region{1, 1000, 1000},
+                             query.ground_truth[0].world_from_rig.translation.head<2>(), 0);
+  visits.push_back(current.Name());
+  for (size_t i = 1; i < frames; ++i) {
+    const Region next = RegionFor(index, current, query.ground_truth[i].world_from_rig.translation.head<2>(), 25);
+    if (!(next == current)) visits.push_back(next.Name());
+    current = next;
+  }
+  std::printf("%zu tiles; the first %zu frames pass through regions", index.tiles.size(), frames);
+  for (const auto& name : visits) std::printf(" %s", name.c_str());
+  std::printf("\n");
+  ASSERT_GE(visits.size(), 2u) << "the traversal should leave its first region";
+
+  test::RedisProcess redis;
+  ASSERT_TRUE(redis.running());
+  std::map<std::string, OwnServer> replicas;
+  std::vector<std::unique_ptr<Cleanup>> cleanups;
+  std::vector<std::pair<std::string, std::string>> all;
+  std::map<std::string, std::vector<std::pair<std::string, std::string>>> by_region;
+  for (const TileEntry& tile : index.tiles) {
+    const std::string name = Region{1, tile.id.x, tile.id.y}.Name();
+    OwnServer server = StartOwnServer({"--region", name, "--region-tiles", "1", "--session-store", redis.address(),
+                                       "--replica-id", "replica-" + name, "--log-level", "info"},
+                                      "127.0.0.1:0", dir + "/tiles");
+    ASSERT_GT(server.port, 0) << ReadAll(server.log);
+    cleanups.push_back(std::make_unique<Cleanup>());  // (a temporary Cleanup would kill it at once)
+    cleanups.back()->pid = server.pid;
+    const v1::MapInfo info = MapInfoOf(server.address);
+    EXPECT_EQ(info.region(), name);
+    EXPECT_EQ(info.region_tiles(), 1u);
+    EXPECT_EQ(info.num_tiles(), 1u);
+    all.emplace_back("replica-" + name, server.address);
+    by_region[name].emplace_back("replica-" + name, server.address);
+    replicas[name] = server;
+  }
+  const auto [proxy, proxy_address] = StartProxy(dir, ProxyConfig(all, by_region));
+  Cleanup cleanup_proxy{proxy};
+  ASSERT_FALSE(proxy_address.empty()) << ReadAll(dir + "/haproxy.log");
+
+  const double slowdown = std::min(test::Slowdown(), 4.0);
+  std::string output;
+  const int code = test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + proxy_address +
+                                        " --vehicle car-9 --query " + test::GetSmallWorld().folder +
+                                        "/queries/sunny --max-frames " + std::to_string(frames) + " --speed " +
+                                        std::to_string(2.0 / slowdown) + " --reconnects 20 --out-dir " + dir +
+                                        "/session",
+                                    &output);
+  ASSERT_EQ(code, 0) << output << ReadAll(dir + "/haproxy.log");
+  EXPECT_NE(output.find(", 0 errors,"), std::string::npos) << output;
+  EXPECT_NE(output.find("regions: sent on to"), std::string::npos) << output;
+  EXPECT_NE(output.find(" " + visits.back() + " (CLOSE_CODE_REGION"), std::string::npos) << output;
+  EXPECT_NE(output.find("CANDIDATE 1\n"), std::string::npos) << output;  // initialized once
+  size_t left = 0, resumed = 0;
+  for (const auto& [name, server] : replicas) {
+    const std::string log = ReadAll(server.log);
+    for (size_t at = 0; (at = log.find("reconnect to region", at)) != std::string::npos; ++at) ++left;
+    for (size_t at = 0; (at = log.find("session 'car-9' resumed (store)", at)) != std::string::npos; ++at) ++resumed;
+  }
+  EXPECT_GE(left, visits.size() - 1);
+  EXPECT_GE(resumed, visits.size() - 1);
+  // Every frame has a result, and the fused poses stay on the ground truth across the handovers.
+  const std::vector<StampedPose> localized = ReadTumFile(dir + "/session/localization.tum");
+  EXPECT_GE(localized.size() + frames / 10, frames) << output;
+  const auto& truth = query.ground_truth_vio;
+  const std::vector<StampedPose> fused = ReadTumFile(dir + "/session/fused.tum");
+  double worst = 0;
+  size_t matched = 0;
+  for (const StampedPose& pose : fused) {
+    auto it = std::lower_bound(truth.begin(), truth.end(), pose.timestamp - 1e-6,
+                               [](const StampedPose& p, double t) { return p.timestamp < t; });
+    if (it == truth.end() || std::abs(it->timestamp - pose.timestamp) > 1e-6) continue;
+    ++matched;
+    worst = std::max(worst, (it->world_from_rig.translation - pose.world_from_rig.translation).norm());
+  }
+  EXPECT_GT(matched, fused.size() / 2);
+  EXPECT_LT(worst, 1.0);
+  std::printf("%zu region handovers, %zu resumed from the store; fused error max %.3f m over %zu poses\n", left,
+              resumed, worst, matched);
+  kill(proxy, SIGTERM);
+  WaitForExit(proxy, 10);
+  for (auto& [name, server] : replicas) StopServer(server);
+
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir +
+                                 "/tiles --region r90_90 --region-tiles 1", &output), 0);
+  EXPECT_NE(output.find("region r90_90 (1 x 1 tiles of 50 m) holds none of its"), std::string::npos) << output;
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " +
+                                 test::GetSmallWorld().map_path + " --region r0_0 --region-tiles 1", &output), 0);
 }
 
 }  // namespace

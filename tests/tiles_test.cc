@@ -45,6 +45,50 @@ TEST(TilesTest, APriorAtACornerSelectsTheFourTilesThere) {
   EXPECT_EQ(index.TileAt({-0.1, 99.9}), (TileId{-1, 0}));
 }
 
+// Regions of 2 x 2 tiles of 100 m: a position's region on constructed cases (a corner of four
+// regions, negative coordinates), the tiles each holds, the distance outside, bad names.
+TEST(TilesTest, RegionsAreBlocksOfTilesNamedByPosition) {
+  EXPECT_EQ(Region::At({10, 10}, 100, 2).Name(), "r0_0");
+  EXPECT_EQ(Region::At({199.9, 0}, 100, 2).Name(), "r0_0");
+  EXPECT_EQ(Region::At({200, 0}, 100, 2).Name(), "r1_0");
+  EXPECT_EQ(Region::At({-0.1, -0.1}, 100, 2).Name(), "r-1_-1");
+  EXPECT_EQ(Region::At({-200, 399}, 100, 2).Name(), "r-1_1");
+  const Region r = Region::Parse("r-1_0", 2, "--region");
+  EXPECT_TRUE(r.Holds({-1, 0}));
+  EXPECT_TRUE(r.Holds({-2, 1}));
+  EXPECT_FALSE(r.Holds({-3, 0}));
+  EXPECT_FALSE(r.Holds({0, 0}));
+  EXPECT_FALSE(r.Holds({-1, 2}));
+  EXPECT_TRUE(Region().Holds({7, -9}));  // no region: every tile
+  EXPECT_DOUBLE_EQ(r.DistanceOutside({-100, 100}, 100), 0);
+  EXPECT_DOUBLE_EQ(r.DistanceOutside({30, 100}, 100), 30);
+  EXPECT_DOUBLE_EQ(r.DistanceOutside({-230, -40}, 100), 50);  // (30, 40) beyond the corner
+  for (const char* bad : {"r0", "x0_y0", "r0_0x", "r 0_0", "r00_1", "", "r+1_0"}) {
+    try {
+      Region::Parse(bad, 2, "--region");
+      ADD_FAILURE() << "'" << bad << "' was taken";
+    } catch (const InputError& error) {
+      EXPECT_NE(std::string(error.what()).find("is not a region name"), std::string::npos) << error.what();
+    }
+  }
+  EXPECT_THROW(Region::Parse("r0_0", 0, "--region-tiles"), InputError);
+
+  // Where a vehicle belongs: tiles (0, 0) and (2, 0) of 100 m in regions of one tile, no tile
+  // (1, 0) between them (too few points): the nearest tile's region, with 20 m of hysteresis.
+  TileIndex city;
+  city.tile_size = 100;
+  city.tiles = {{{0, 0}}, {{2, 0}}};
+  const Region west{1, 0, 0}, east{1, 2, 0};
+  EXPECT_EQ(RegionFor(city, west, {50, 50}, 20).Name(), "r0_0");    // in its own tile
+  EXPECT_EQ(RegionFor(city, west, {140, 50}, 20).Name(), "r0_0");   // 40 m out, 60 m from the east's
+  EXPECT_EQ(RegionFor(city, west, {155, 50}, 20).Name(), "r0_0");   // 55 / 45 m: within the hysteresis
+  EXPECT_EQ(RegionFor(city, west, {170, 50}, 20).Name(), "r2_0");   // 70 / 30 m
+  EXPECT_EQ(RegionFor(city, east, {145, 50}, 20).Name(), "r2_0");   // 45 / 55 m: back only past the hysteresis
+  EXPECT_EQ(RegionFor(city, east, {115, 50}, 20).Name(), "r0_0");
+  EXPECT_EQ(RegionFor(city, Region{1, 9, 9}, {-500, 0}, 20).Name(), "r0_0");  // a region without tiles
+  EXPECT_FALSE(RegionFor(city, Region(), {170, 50}, 20).enabled());         // no regions: none
+}
+
 TEST(TilesTest, TheIndexRoundTripsAndBadRecordsAreNamed) {
   const std::string dir = test::MakeTempDir("tiles_index");
   TileIndex index = FourTiles();

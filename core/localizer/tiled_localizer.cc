@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <limits>
 
@@ -14,10 +15,20 @@
 
 namespace rigloc {
 
-TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads)
-    : options_(options) {
+TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads,
+                               const Region& region)
+    : options_(options), region_(region) {
   const std::string index_path = (std::filesystem::path(dir) / kTileIndexName).string();
   index_ = ReadTileIndex(index_path);
+  city_ = index_;
+  if (region.enabled()) {
+    const size_t all = index_.tiles.size();
+    index_.tiles.erase(std::remove_if(index_.tiles.begin(), index_.tiles.end(),
+                                      [&](const TileEntry& entry) { return !region.Holds(entry.id); }),
+                       index_.tiles.end());
+    RIGLOC_CHECK_INPUT(!index_.tiles.empty(), index_path, ": region ", region.Name(), " (", region.tiles, " x ",
+                       region.tiles, " tiles of ", index_.tile_size, " m) holds none of its ", all, " tiles");
+  }
   const std::string frame = index_.geodetic_origin ? FormatGeodeticOrigin(*index_.geodetic_origin) : "none";
   const Timer timer;
   for (const TileEntry& entry : index_.tiles) {
@@ -47,8 +58,9 @@ TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& o
     tile.scout = std::make_unique<Localizer>(*tile.map, scout, map_index);
     tiles_.push_back(std::move(tile));
   }
-  spdlog::info("tiled map {}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, loaded in {:.0f} ms", dir,
-               tiles_.size(), index_.tile_size, index_.margin, num_points(), timer.ElapsedMs());
+  spdlog::info("tiled map {}{}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, loaded in {:.0f} ms", dir,
+               region.enabled() ? ", region " + region.Name() : "", tiles_.size(), index_.tile_size, index_.margin,
+               num_points(), timer.ElapsedMs());
 }
 
 size_t TiledLocalizer::num_points() const {

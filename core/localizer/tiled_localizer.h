@@ -31,8 +31,10 @@ class TiledLocalizer {
   // Reads dir/tiles.txt and every tile it lists, with `threads` for their indices. Throws
   // InputError naming the tile file when one is missing, truncated or changed (its size or
   // CRC-32 differs from the index's), is not a map, is another tile (its tile.id), or is in
-  // another frame (its geodetic origin differs from the index's: another city).
-  TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads);
+  // another frame (its geodetic origin differs from the index's: another city). With a
+  // `region`, only the tiles it holds are read and served (index() lists those); a region that
+  // holds none of the directory's tiles is an InputError.
+  TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads, const Region& region = {});
 
   // Candidates: with a prior, the tiles whose square grown by the margin is within the prior's
   // position bound of its position, nearest first; without, every tile: nearest first to tile `hint` (an index into
@@ -50,6 +52,9 @@ class TiledLocalizer {
   const LocalizerOptions& options() const { return options_; }
 
   const TileIndex& index() const { return index_; }
+  const Region& region() const { return region_; }
+  // Every tile of the directory, also those of other regions (RegionFor's `all`).
+  const TileIndex& city() const { return city_; }
   size_t num_tiles() const { return tiles_.size(); }
   const Map& tile_map(size_t i) const { return *tiles_[i].map; }
   const Localizer& tile_localizer(size_t i) const { return *tiles_[i].localizer; }
@@ -63,6 +68,8 @@ class TiledLocalizer {
     std::unique_ptr<Localizer> scout;  // the same with kScoutIterations (shares the index)
   };
   LocalizerOptions options_;
+  Region region_;
+  TileIndex city_;
   TileIndex index_;
   std::vector<Tile> tiles_;  // parallel to index_.tiles
 };

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <set>
 #include <sstream>
@@ -25,6 +26,64 @@ void CheckSizes(double tile_size, double margin, const std::string& what) {
 }  // namespace
 
 std::string TileId::Name() const { return "x" + std::to_string(x) + "_y" + std::to_string(y); }
+
+namespace {
+int FloorDiv(int a, int b) { return a / b - ((a % b != 0) && ((a < 0) != (b < 0))); }
+}  // namespace
+
+std::string Region::Name() const { return "r" + std::to_string(x) + "_" + std::to_string(y); }
+
+bool Region::Holds(const TileId& id) const {
+  return !enabled() || (FloorDiv(id.x, tiles) == x && FloorDiv(id.y, tiles) == y);
+}
+
+Region Region::At(const Eigen::Vector2d& xy, double tile_size, int tiles) {
+  const double side = tile_size * tiles;
+  return {tiles, static_cast<int>(std::floor(xy.x() / side)), static_cast<int>(std::floor(xy.y() / side))};
+}
+
+double Region::DistanceOutside(const Eigen::Vector2d& xy, double tile_size) const {
+  if (!enabled()) return 0;
+  const double side = tile_size * tiles;
+  const Eigen::Vector2d low(x * side, y * side);
+  const Eigen::Vector2d outside = (low - xy).cwiseMax(xy - (low + Eigen::Vector2d::Constant(side))).cwiseMax(0.0);
+  return outside.norm();
+}
+
+Region RegionFor(const TileIndex& all, const Region& current, const Eigen::Vector2d& xy, double hysteresis) {
+  if (!current.enabled()) return current;
+  auto distance = [&](const TileId& id) {
+    const Eigen::Vector2d low = all.SquareMin(id);
+    return (low - xy).cwiseMax(xy - (low + Eigen::Vector2d::Constant(all.tile_size))).cwiseMax(0.0).norm();
+  };
+  double own = std::numeric_limits<double>::infinity(), other = own;
+  TileId nearest;
+  for (const TileEntry& tile : all.tiles) {
+    const double d = distance(tile.id);
+    if (current.Holds(tile.id)) {
+      own = std::min(own, d);
+    } else if (d < other) {
+      other = d;
+      nearest = tile.id;
+    }
+  }
+  if (!(other + hysteresis < own)) return current;
+  Region next = current;
+  next.x = FloorDiv(nearest.x, current.tiles);
+  next.y = FloorDiv(nearest.y, current.tiles);
+  return next;
+}
+
+Region Region::Parse(const std::string& name, int tiles, const std::string& what) {
+  RIGLOC_CHECK_INPUT(tiles >= 1 && tiles <= 1000, what, ": ", tiles, " tiles per region side is outside 1..1000");
+  Region region;
+  region.tiles = tiles;
+  int consumed = 0;
+  RIGLOC_CHECK_INPUT(std::sscanf(name.c_str(), "r%d_%d%n", &region.x, &region.y, &consumed) == 2 &&
+                         consumed == static_cast<int>(name.size()) && region.Name() == name,
+                     what, ": '", name, "' is not a region name rX_Y (e.g. r0_0, r-1_2)");
+  return region;
+}
 
 TileId TileIndex::TileAt(const Eigen::Vector2d& xy) const {
   return {static_cast<int>(std::floor(xy.x() / tile_size)), static_cast<int>(std::floor(xy.y() / tile_size))};

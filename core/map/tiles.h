@@ -47,6 +47,35 @@ struct TileIndex {
   void Check(const std::string& what) const;
 };
 
+// A region (issue 19; docs/FORMATS.md, "Regions"): when one replica cannot hold the city, the
+// tiles are grouped in square blocks of `tiles` x `tiles` and a replica serves one block. Region
+// (X, Y) holds the tiles (x, y) with floor(x / tiles) = X and floor(y / tiles) = Y, i.e. the
+// square [X s, (X + 1) s) x [Y s, (Y + 1) s) with s = tiles x tile size; its name is "rX_Y"
+// (e.g. "r-1_0"). A client derives it from its position alone, given the tile size and `tiles`
+// (MapInfo's tile_size_m and region_tiles).
+struct Region {
+  int tiles = 0;  // tiles per side; 0: no region (the whole city)
+  int x = 0, y = 0;
+  bool enabled() const { return tiles > 0; }
+  std::string Name() const;
+  bool Holds(const TileId& id) const;
+  bool operator==(const Region& other) const { return tiles == other.tiles && x == other.x && y == other.y; }
+  // The region whose square holds `xy`.
+  static Region At(const Eigen::Vector2d& xy, double tile_size, int tiles);
+  // How far `xy` lies outside this region's square, metres (0 inside).
+  double DistanceOutside(const Eigen::Vector2d& xy, double tile_size) const;
+  // "rX_Y" for blocks of `tiles`; throws InputError naming `what` for another name or a count
+  // outside 1..1000.
+  static Region Parse(const std::string& name, int tiles, const std::string& what);
+};
+
+// The region a vehicle at `xy` belongs in, given every tile of the city (`all`) and the region
+// it is in now: the region of the tile whose square is nearest to `xy`, when that square is
+// nearer, by more than `hysteresis` metres, than the nearest square of `current`'s tiles; else
+// `current`. (Squares with too few points are no tiles: a vehicle there is served by the
+// margins of its neighbours, whichever region they are in.)
+Region RegionFor(const TileIndex& all, const Region& current, const Eigen::Vector2d& xy, double hysteresis);
+
 constexpr const char* kTileIndexName = "tiles.txt";
 
 // Text, one record per line (docs/FORMATS.md). Write: atomically. Read: throws InputError naming
