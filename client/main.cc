@@ -34,6 +34,7 @@
 #include "core/io/tum.h"
 #include "core/util/error.h"
 #include "core/util/commands.h"
+#include "core/map/tiles.h"
 #include "core/util/flags.h"
 #include "core/util/progress.h"
 #include "core/util/statistics.h"
@@ -111,6 +112,9 @@ int MapInfo(const Flags& flags) {
   if (info.num_tiles() > 1)
     std::cout << "tiles        " << info.num_tiles() << " of " << info.tile_size_m() << " m (margin "
               << info.tile_margin_m() << " m; the counts below are summed over them)\n";
+  if (!info.region().empty())
+    std::cout << "region       " << info.region() << " (regions of " << info.region_tiles() << " x "
+              << info.region_tiles() << " tiles)\n";
   std::cout << "points       " << info.num_points() << "\n"
             << "images       " << info.num_images() << "\n"
             << "words        " << info.num_words() << " (" << info.empty_words() << " empty)\n"
@@ -340,6 +344,23 @@ int Session(const Flags& flags) {
   options.slack_s = flags.GetDouble("timeout");
   options.max_reconnects = static_cast<size_t>(flags.GetInt("reconnects"));
   options.region = flags.GetString("region");
+  if (options.region == "auto") {
+    // The region of the first GPS fix, by the regions of the server reached (any replica: a call
+    // without a region goes to the proxy's default backend).
+    options.region.clear();
+    auto info_stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
+    grpc::ClientContext context;
+    context.set_deadline(Deadline(flags.GetDouble("timeout")));
+    v1::MapInfo info;
+    const grpc::Status status = info_stub->GetMapInfo(&context, v1::GetMapInfoRequest(), &info);
+    if (!status.ok()) FailRpc("GetMapInfo (for --region auto)", status);
+    if (info.region_tiles() > 0 && !traversal.gps.empty())
+      options.region = Region::At(traversal.gps.front().position_in_world.head<2>(), info.tile_size_m(),
+                                  static_cast<int>(info.region_tiles())).Name();
+    std::fprintf(stderr, "region: %s\n",
+                 options.region.empty() ? "none (the server serves no region, or no GPS fix)"
+                                        : (options.region + " (of the first GPS fix)").c_str());
+  }
   const size_t num_frames = FramesToReplay(traversal, options.max_frames);
   Progress progress("session " + options.vehicle + " " + flags.GetString("query"), num_frames);
   options.on_frame_sent = [&](size_t sent) { progress.Update(sent); };
@@ -730,8 +751,9 @@ void AddSessionFlags(Flags& flags) {
                "reconnect at most this often when the server drains or goes away, going on "
                "where the replay was (0: never)");
   flags.AddString("region", "",
-                  "open in this region (x-rigloc-region metadata for a proxy; default none); a server "
-                  "that serves another region sends the session on to the right one");
+                  "open in this region (x-rigloc-region metadata for a proxy; default none), or 'auto': "
+                  "the region of the first GPS fix (by GetMapInfo's regions); a server that serves "
+                  "another region sends the session on to the right one");
   flags.AddInt("detach-after-frames", 0, "end the stream without closing after N frames (0 = close at the end)");
   flags.AddDouble("linger", 0.5, "seconds to wait for the last results before closing");
   flags.AddBool("verbose", false, "print every frame result");

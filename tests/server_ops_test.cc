@@ -798,8 +798,9 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
 
 
 // Regions (issue 19): the tiled small world served by one replica per region (one tile each),
-// behind HAProxy routing by x-rigloc-region, with a shared session store. A vehicle that opens
-// without a region lands anywhere and is sent on to its own; one that drives out of a region is
+// behind HAProxy routing by x-rigloc-region, with a shared session store. A vehicle opens in the
+// region of its first GPS fix (--region auto; a square without tiles has no backend, and the
+// replica reached sends it on to its own); one that drives out of a region is
 // sent on to the next (CLOSE_CODE_REGION) and resumes there from the store: every frame gets a
 // result, the fused poses continue (no re-initialization), and each replica localizes only in
 // its own tiles. A region that holds no tile, a map file with --region, and a bad name are
@@ -856,12 +857,16 @@ TEST(ServerOpsTest, AVehicleIsSentOnToTheNextRegionAndResumesThere) {
   const int code = test::RunCommand(test::BinDir() + "/client/rigloc-client session --server " + proxy_address +
                                         " --vehicle car-9 --query " + test::GetSmallWorld().folder +
                                         "/queries/sunny --max-frames " + std::to_string(frames) + " --speed " +
-                                        std::to_string(2.0 / slowdown) + " --reconnects 20 --out-dir " + dir +
-                                        "/session",
+                                        std::to_string(2.0 / slowdown) + " --reconnects 20 --region auto --out-dir " +
+                                        dir + "/session",
                                     &output);
   ASSERT_EQ(code, 0) << output << ReadAll(dir + "/haproxy.log");
   EXPECT_NE(output.find(", 0 errors,"), std::string::npos) << output;
   EXPECT_NE(output.find("regions: sent on to"), std::string::npos) << output;
+  // --region auto: the first GPS fix's region, by the regions GetMapInfo names.
+  const Eigen::Vector2d first_fix = query.traversal.gps.front().position_in_world.head<2>();
+  EXPECT_NE(output.find("region: " + Region::At(first_fix, 50, 1).Name() + " (of the first GPS fix)"),
+            std::string::npos) << output;
   EXPECT_NE(output.find(" " + visits.back() + " (CLOSE_CODE_REGION"), std::string::npos) << output;
   EXPECT_NE(output.find("CANDIDATE 1\n"), std::string::npos) << output;  // initialized once
   size_t left = 0, resumed = 0;
