@@ -345,9 +345,13 @@ ReplayReport ReplaySession(v1::Localization::Stub& stub, const QueryTraversal& t
                    reconnect_asked ? report.closed.reason().c_str() : report.status.error_message().c_str(),
                    report.reconnects);
       if (reconnect_asked && report.closed.code() == v1::CLOSE_CODE_REGION && !report.closed.region().empty()) {
-        region = report.closed.region();  // reopened there right away (it is up: no failure)
+        // Reopened there at once, unless the same region was named last time too (the proxy has
+        // no backend for it and sent the call to a replica of another region): then after a pause.
+        const bool again = !report.regions.empty() && report.regions.back() == report.closed.region();
+        region = report.closed.region();
         report.regions.push_back(region);
         report.has_closed = false;
+        if (again) std::this_thread::sleep_for(std::chrono::milliseconds(500));
         continue;
       }
       report.has_closed = false;

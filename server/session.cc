@@ -592,8 +592,13 @@ void Session::EndAfterPendingWork(v1::CloseCode code, const std::string& reason,
                                   const std::string& region) {
   auto end = [self = shared_from_this(), code, reason, on_ended = std::move(on_ended), region] {
     // A drained session (or one leaving the region) is resumed elsewhere from its latest
-    // state, VIO included.
-    if (code == v1::CLOSE_CODE_DRAINING || code == v1::CLOSE_CODE_REGION) self->SaveSnapshot();
+    // state, VIO included: written before the client is told to reconnect (at most 0.5 s on
+    // this strand), or the next replica would load the one before.
+    if (code == v1::CLOSE_CODE_DRAINING || code == v1::CLOSE_CODE_REGION) {
+      self->SaveSnapshot();
+      if (self->context_.store)
+        self->context_.store->FlushVehicle(self->vehicle_id_, Clock::now() + std::chrono::milliseconds(500));
+    }
     v1::SessionStats stats;
     bool ended = false;
     {

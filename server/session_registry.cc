@@ -231,6 +231,9 @@ void SessionRegistry::OnLeaseLost(const std::string& id, uint64_t generation, co
     std::lock_guard<std::mutex> lock(mutex_);
     auto it = sessions_.find(id);
     if (it == sessions_.end() || it->second->lease_generation() != generation) return;
+    // Ended already (a drain or a region handover whose last write came after the next
+    // replica's open): counted when it ended; the reaper forgets it.
+    if (it->second->closed()) return;
     session = it->second;
     sessions_.erase(it);
     ++moved_;

@@ -3,6 +3,7 @@
 #include <hiredis/hiredis.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cmath>
 #include <sstream>
 
@@ -326,6 +327,19 @@ bool SessionStore::Flush(Clock::time_point deadline) {
   return written_.wait_until(lock, deadline, [this] { return queue_.empty() && !in_flight_; });
 }
 
+bool SessionStore::FlushVehicle(const std::string& vehicle, Clock::time_point deadline) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  const auto queued = std::find(order_.begin(), order_.end(), vehicle);
+  if (queued != order_.end() && queued != order_.begin()) {  // next, ahead of the other vehicles
+    order_.erase(queued);
+    order_.push_front(vehicle);
+    wake_.notify_one();
+  }
+  return written_.wait_until(lock, deadline, [&] {
+    return queue_.find(vehicle) == queue_.end() && !(in_flight_ && in_flight_vehicle_ == vehicle);
+  });
+}
+
 void SessionStore::SetLeaseLostCallback(LeaseLost callback) {
   std::lock_guard<std::mutex> lock(callback_mutex_);
   on_lease_lost_ = std::move(callback);
@@ -423,6 +437,7 @@ void SessionStore::Write() {
     Pending pending = std::move(it->second);
     queue_.erase(it);
     in_flight_ = true;
+    in_flight_vehicle_ = vehicle;
     lock.unlock();
     const bool done = WriteOne(vehicle, pending);
     lock.lock();
@@ -437,7 +452,7 @@ void SessionStore::Write() {
       wake_.wait_for(lock, std::chrono::duration<double>(options_.retry_s), [this] { return stop_; });
       if (stop_) return;
     }
-    if (queue_.empty()) written_.notify_all();
+    written_.notify_all();  // Flush (all written) and FlushVehicle (this one) wait for it
   }
 }
 

@@ -91,6 +91,10 @@ class SessionStore {
   void Release(const std::string& vehicle, uint64_t generation);
   // Waits until the queue is written or `deadline`; true when it was.
   bool Flush(std::chrono::steady_clock::time_point deadline);
+  // Waits until the vehicle's queued write (if any) is written, or `deadline`, writing it next;
+  // true when it was. A session handed to another replica (drain, region) calls it before it
+  // tells the client, so that the next replica loads the latest snapshot.
+  bool FlushVehicle(const std::string& vehicle, std::chrono::steady_clock::time_point deadline);
 
   // Called on the writer thread when a write or release of `vehicle` under `generation` was
   // refused: another replica (`owner`, "GENERATION REPLICA") took the vehicle over.
@@ -149,6 +153,7 @@ class SessionStore {
   std::map<std::string, Pending> queue_;
   std::deque<std::string> order_;  // vehicles in queue_, oldest first
   bool in_flight_ = false;
+  std::string in_flight_vehicle_;  // whose write is in flight
   bool stop_ = false;
   std::vector<double> write_ms_, encode_ms_;  // the last 10000 of each
   std::set<std::string> resend_all_;          // vehicles whose next snapshot needs all nodes

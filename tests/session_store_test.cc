@@ -357,6 +357,43 @@ TEST(SessionStoreTest, TwoReplicasRaceForAVehicleAndExactlyOneOwnsIt) {
   EXPECT_TRUE(error.empty()) << error;
 }
 
+// A session handed to another replica (drain, region) waits for its own last write: it goes
+// ahead of a deep queue of other vehicles' snapshots, so the next replica loads it; with Redis
+// away the wait ends at its deadline.
+TEST(SessionStoreTest, AHandedOverVehicleIsWrittenFirst) {
+  spdlog::default_logger_raw();
+  test::RedisProcess redis;
+  ASSERT_TRUE(redis.running());
+  SessionStore store(StoreOptions(redis, "replica-a")), next(StoreOptions(redis, "replica-b"));
+  std::string error;
+  const std::string big(200000, 's');  // a deep queue: 300 vehicles' 200 KB snapshots
+  std::vector<uint64_t> generations;
+  for (int i = 0; i < 300; ++i) {
+    const auto generation = store.Acquire("car-" + std::to_string(i), &error);
+    ASSERT_TRUE(generation) << error;
+    generations.push_back(*generation);
+  }
+  const auto handed = store.Acquire("car-handed", &error);
+  ASSERT_TRUE(handed) << error;
+  for (int i = 0; i < 300; ++i) store.Save("car-" + std::to_string(i), generations[i], big);
+  store.Save("car-handed", *handed, "the last state");
+  ASSERT_TRUE(store.FlushVehicle("car-handed", std::chrono::steady_clock::now() + std::chrono::seconds(5)));
+  v1::SessionStoreStats stats;
+  store.AddStats(&stats);
+  EXPECT_GT(stats.queued(), 0u) << "the queue was written before the handed-over vehicle";
+  const auto loaded = next.Load("car-handed", &error);
+  ASSERT_TRUE(loaded) << error;
+  EXPECT_EQ(*loaded, "the last state");
+  ASSERT_TRUE(store.Flush(std::chrono::steady_clock::now() + std::chrono::seconds(30)));
+  // Nothing queued for a vehicle: at once.
+  EXPECT_TRUE(store.FlushVehicle("car-none", std::chrono::steady_clock::now()));
+  redis.Kill();
+  store.Save("car-handed", *handed, "later");
+  const auto start = std::chrono::steady_clock::now();
+  EXPECT_FALSE(store.FlushVehicle("car-handed", start + std::chrono::milliseconds(300)));
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 2.0);
+}
+
 TEST(SessionStoreTest, RedisGoingAwayDegradesAndItsReturnRecovers) {
   spdlog::default_logger_raw();
   test::RedisProcess redis;
