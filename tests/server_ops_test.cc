@@ -723,8 +723,11 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
                                   "--log-level", "info"});
   Cleanup cleanup_0{replicas[0].pid}, cleanup_1{replicas[1].pid};
   // The deployment's proxy configuration with the two replicas in its default backend.
-  const auto [proxy, proxy_address] =
+  // (Plain variables: clang 14 lets no lambda capture a structured binding.)
+  const auto started_proxy =
       StartProxy(dir, ProxyConfig({{"replica-0", replicas[0].address}, {"replica-1", replicas[1].address}}));
+  const pid_t proxy = started_proxy.first;
+  const std::string proxy_address = started_proxy.second;
   Cleanup cleanup_proxy{proxy};
   ASSERT_FALSE(proxy_address.empty()) << ReadAll(dir + "/haproxy.log");
 
@@ -848,7 +851,9 @@ TEST(ServerOpsTest, AVehicleIsSentOnToTheNextRegionAndResumesThere) {
     by_region[name].emplace_back("replica-" + name, server.address);
     replicas[name] = server;
   }
-  const auto [proxy, proxy_address] = StartProxy(dir, ProxyConfig(all, by_region));
+  const auto started_proxy = StartProxy(dir, ProxyConfig(all, by_region));
+  const pid_t proxy = started_proxy.first;
+  const std::string proxy_address = started_proxy.second;
   Cleanup cleanup_proxy{proxy};
   ASSERT_FALSE(proxy_address.empty()) << ReadAll(dir + "/haproxy.log");
 
