@@ -33,7 +33,7 @@
 # containers.conf (CONTAINERS_CONF) with default_ulimits and runtime = "runc" (docs/ARCHITECTURE.md).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-usage() { sed -n '2,34p' "$0" >&2; exit 2; }
+usage() { sed -n '2,33p' "$0" >&2; exit 2; }
 network=rigloc-play
 
 tool() {  # program (rigloc or rigloc-client), its arguments (files under $out)

@@ -23,13 +23,13 @@
 # RIGLOC_PODMAN (default "podman") and RIGLOC_RUN_FLAGS (extra `podman run` flags) adapt it to
 # restricted hosts; e.g. where containers may not raise rlimits and cgroups are v1:
 #   RIGLOC_PODMAN="podman --cgroup-manager cgroupfs" \
-#   RIGLOC_RUN_FLAGS="--runtime runc --ulimit nofile=4096:4096 --ulimit nproc=4096:4096" deploy/podman.sh smoke ...
+#   RIGLOC_RUN_FLAGS="--runtime runc --ulimit nofile=16384:16384 --ulimit nproc=4096:4096" deploy/podman.sh smoke ...
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 read -r -a podman <<< "${RIGLOC_PODMAN:-podman}"
 read -r -a run_flags <<< "${RIGLOC_RUN_FLAGS:-}"
 
-usage() { sed -n '2,24p' "$0" >&2; exit 2; }
+usage() { sed -n '2,26p' "$0" >&2; exit 2; }
 # The images that go with a server image: rigloc:dev -> rigloc-tools:dev (PART tools), etc.
 companion_tag() {  # server tag, part
   local name="${1%:*}" version="${1##*:}"

@@ -2,7 +2,8 @@
 # deploy/kube.sh secrets: the Secrets the manifests take, made for real and checked: the
 # certificate verifies against the CA for rigloc.fleet.example, the tokens file holds the operator
 # and vehicle tokens handed out (rigloc token new's format), secrets.yaml has the three Secrets
-# with the keys deploy/kubernetes.yaml mounts, and the files are private.
+# with the keys deploy/kubernetes.yaml mounts, and the files are private. Then deploy/kube.sh
+# play's and deploy/kube_render.py's refusals of bad input, and the podman rendering's changes.
 set -euo pipefail
 root="$1"
 out="$(mktemp -d)"
@@ -34,6 +35,36 @@ for name, doc in docs.items():
     for key, value in doc["data"].items():
         assert base64.b64decode(value) == open(sys.argv[2] + "/" + files[key], "rb").read(), (name, key)
 PY
-# Bad input: no folder given.
+# Bad input: no folder given; play with a map that is no file; the renderer's bad arguments.
 if "$root/deploy/kube.sh" secrets > /dev/null 2>&1; then fail "kube.sh secrets without a folder succeeded"; fi
-echo "deploy_secrets_test: the Secrets are made and consistent"
+expect_error() {  # expected phrase, command...
+  local phrase=$1 output
+  shift
+  if output=$("$@" 2>&1); then fail "'$*' succeeded"; fi
+  grep -qF -- "$phrase" <<< "$output" || fail "'$*' did not say '$phrase': $output"
+}
+expect_error "is not a file" "$root/deploy/kube.sh" play "$out/s" "$out/no-such-map.rlm"
+expect_error "unknown option '--bogus'" "$root/deploy/kube.sh" play "$out/s" "$s/tokens" --bogus 1
+expect_error "--port 0 is not within 1..65535" python3 "$root/deploy/kube_render.py" "$root" --podman --port 0
+expect_error "--replicas 0 must be at least 1" python3 "$root/deploy/kube_render.py" "$root" --replicas 0
+printf 'apiVersion: v1\nkind: ConfigMap\nmetadata: {name: x}\n' > "$out/not-secrets.yaml"
+expect_error "a ConfigMap is not a Secret" python3 "$root/deploy/kube_render.py" "$root" --podman-secrets "$out/not-secrets.yaml" "$out"
+# The podman rendering: no containerPort but the proxy's, no Service, no emptyDir, exec probes.
+python3 "$root/deploy/kube_render.py" "$root" --podman --port 50091 --replicas 2 > "$out/play.yaml"
+python3 - "$out/play.yaml" <<'PY' || fail "the podman rendering is wrong"
+import sys, yaml
+docs = [d for d in yaml.safe_load_all(open(sys.argv[1])) if d]
+kinds = {d["kind"] for d in docs}
+assert not kinds & {"Service", "Namespace", "PodDisruptionBudget"}, kinds
+deps = {d["metadata"]["name"]: d for d in docs if d["kind"] == "Deployment"}
+assert deps["rigloc-server"]["spec"]["replicas"] == 2 and deps["rigloc-proxy"]["spec"]["replicas"] == 1
+for name, dep in deps.items():
+    pod = dep["spec"]["template"]["spec"]
+    assert not any("emptyDir" in v for v in pod.get("volumes", [])), name
+    for c in pod["containers"]:
+        ports = c.get("ports", [])
+        assert ports == ([] if name != "rigloc-proxy" else [{"name": "grpc", "containerPort": 50051, "hostPort": 50091}]), (name, ports)
+        for probe in ("startupProbe", "readinessProbe", "livenessProbe"):
+            assert "grpc" not in c.get(probe, {}), (name, probe)
+PY
+echo "deploy_secrets_test: the Secrets are made and consistent; bad input is refused by name; the podman rendering holds"
