@@ -563,7 +563,7 @@ void Session::EndLocked(v1::CloseCode code, const std::string& reason, const std
   ended_ = true;
   mailbox_.reset();
   // The stored state goes with the session, except when it is to be resumed elsewhere
-  // (draining) or belongs to another replica now (moved).
+  // (draining, another region) or belongs to another replica now (moved).
   if (context_.store && lease_generation_ != 0 && code != v1::CLOSE_CODE_DRAINING &&
       code != v1::CLOSE_CODE_MOVED && code != v1::CLOSE_CODE_REGION)
     context_.store->Release(vehicle_id_, lease_generation_);
