@@ -100,13 +100,19 @@ int Health(const Flags& flags) {
   return serving ? 0 : 1;
 }
 
-int MapInfo(const Flags& flags) {
+// GetMapInfo of --server (fails the command, naming `what`, when the call fails).
+v1::MapInfo FetchMapInfo(const Flags& flags, const std::string& what) {
   auto stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
   grpc::ClientContext context;
   context.set_deadline(Deadline(flags.GetDouble("timeout")));
   v1::MapInfo info;
   const grpc::Status status = stub->GetMapInfo(&context, v1::GetMapInfoRequest(), &info);
-  if (!status.ok()) FailRpc("GetMapInfo", status);
+  if (!status.ok()) FailRpc(what, status);
+  return info;
+}
+
+int MapInfo(const Flags& flags) {
+  const v1::MapInfo info = FetchMapInfo(flags, "GetMapInfo");
   std::cout << "map          " << info.map_path() << " (format v" << info.map_file_version()
             << ", id " << info.map_id() << ", generation " << info.generation() << ")\n";
   if (info.num_tiles() > 1)
@@ -348,12 +354,7 @@ int Session(const Flags& flags) {
     // The region of the first GPS fix, by the regions of the server reached (any replica: a call
     // without a region goes to the proxy's default backend).
     options.region.clear();
-    auto info_stub = v1::Localization::NewStub(MakeChannel(flags.GetString("server"), SecurityFromFlags(flags)));
-    grpc::ClientContext context;
-    context.set_deadline(Deadline(flags.GetDouble("timeout")));
-    v1::MapInfo info;
-    const grpc::Status status = info_stub->GetMapInfo(&context, v1::GetMapInfoRequest(), &info);
-    if (!status.ok()) FailRpc("GetMapInfo (for --region auto)", status);
+    const v1::MapInfo info = FetchMapInfo(flags, "GetMapInfo (for --region auto)");
     if (info.region_tiles() > 0 && !traversal.gps.empty())
       options.region = Region::At(traversal.gps.front().position_in_world.head<2>(), info.tile_size_m(),
                                   static_cast<int>(info.region_tiles())).Name();

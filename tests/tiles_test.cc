@@ -46,7 +46,7 @@ TEST(TilesTest, APriorAtACornerSelectsTheFourTilesThere) {
 }
 
 // Regions of 2 x 2 tiles of 100 m: a position's region on constructed cases (a corner of four
-// regions, negative coordinates), the tiles each holds, the distance outside, bad names.
+// regions, negative coordinates), the tiles each holds, bad names.
 TEST(TilesTest, RegionsAreBlocksOfTilesNamedByPosition) {
   EXPECT_EQ(Region::At({10, 10}, 100, 2).Name(), "r0_0");
   EXPECT_EQ(Region::At({199.9, 0}, 100, 2).Name(), "r0_0");
@@ -60,9 +60,6 @@ TEST(TilesTest, RegionsAreBlocksOfTilesNamedByPosition) {
   EXPECT_FALSE(r.Holds({0, 0}));
   EXPECT_FALSE(r.Holds({-1, 2}));
   EXPECT_TRUE(Region().Holds({7, -9}));  // no region: every tile
-  EXPECT_DOUBLE_EQ(r.DistanceOutside({-100, 100}, 100), 0);
-  EXPECT_DOUBLE_EQ(r.DistanceOutside({30, 100}, 100), 30);
-  EXPECT_DOUBLE_EQ(r.DistanceOutside({-230, -40}, 100), 50);  // (30, 40) beyond the corner
   for (const char* bad : {"r0", "x0_y0", "r0_0x", "r 0_0", "r00_1", "", "r+1_0"}) {
     try {
       Region::Parse(bad, 2, "--region");
@@ -77,7 +74,9 @@ TEST(TilesTest, RegionsAreBlocksOfTilesNamedByPosition) {
   // (1, 0) between them (too few points): the nearest tile's region, with 20 m of hysteresis.
   TileIndex city;
   city.tile_size = 100;
-  city.tiles = {{{0, 0}}, {{2, 0}}};
+  city.tiles.resize(2);
+  city.tiles[0].id = {0, 0};
+  city.tiles[1].id = {2, 0};
   const Region west{1, 0, 0}, east{1, 2, 0};
   EXPECT_EQ(RegionFor(city, west, {50, 50}, 20).Name(), "r0_0");    // in its own tile
   EXPECT_EQ(RegionFor(city, west, {140, 50}, 20).Name(), "r0_0");   // 40 m out, 60 m from the east's

@@ -42,14 +42,6 @@ Region Region::At(const Eigen::Vector2d& xy, double tile_size, int tiles) {
   return {tiles, static_cast<int>(std::floor(xy.x() / side)), static_cast<int>(std::floor(xy.y() / side))};
 }
 
-double Region::DistanceOutside(const Eigen::Vector2d& xy, double tile_size) const {
-  if (!enabled()) return 0;
-  const double side = tile_size * tiles;
-  const Eigen::Vector2d low(x * side, y * side);
-  const Eigen::Vector2d outside = (low - xy).cwiseMax(xy - (low + Eigen::Vector2d::Constant(side))).cwiseMax(0.0);
-  return outside.norm();
-}
-
 Region RegionFor(const TileIndex& all, const Region& current, const Eigen::Vector2d& xy, double hysteresis) {
   if (!current.enabled()) return current;
   auto distance = [&](const TileId& id) {

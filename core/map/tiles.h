@@ -62,8 +62,6 @@ struct Region {
   bool operator==(const Region& other) const { return tiles == other.tiles && x == other.x && y == other.y; }
   // The region whose square holds `xy`.
   static Region At(const Eigen::Vector2d& xy, double tile_size, int tiles);
-  // How far `xy` lies outside this region's square, metres (0 inside).
-  double DistanceOutside(const Eigen::Vector2d& xy, double tile_size) const;
   // "rX_Y" for blocks of `tiles`; throws InputError naming `what` for another name or a count
   // outside 1..1000.
   static Region Parse(const std::string& name, int tiles, const std::string& what);
