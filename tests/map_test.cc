@@ -241,6 +241,51 @@ TEST(MapFileTest, TruncatedAndCorruptedFilesGiveClearErrors) {
   ExpectInputError([&] { ReadMapFile(path); }, {"PNTS", "4611686018427387905 points do not fit"});
 }
 
+// The head of a map file (what a tiled map checks at start without reading its tiles), and
+// vocabularies shared by content.
+TEST(MapFileTest, MetadataFromTheHeadAndSharedVocabularies) {
+  const auto& small = test::GetSmallWorld();
+  const std::string bytes = ReadFileBytes(small.map_path);
+  const Map map = ReadMapFile(small.map_path);
+  EXPECT_EQ(ReadMapFileMetadata(small.map_path), map.metadata);
+  const std::string dir = test::MakeTempDir("badhead");
+  const std::string path = dir + "/bad.rlm";
+  for (size_t length : {size_t(0), size_t(3), size_t(11), size_t(40), bytes.size() / 2}) {
+    WriteFileAtomically(path, bytes.substr(0, length));
+    ExpectInputError([&] { ReadMapFileMetadata(path); }, {"bad.rlm"});
+  }
+  WriteFileAtomically(path, bytes.substr(0, bytes.size() / 2));
+  ExpectInputError([&] { ReadMapFileMetadata(path); }, {"bad.rlm", "truncated"});
+  uint32_t sections = 0;
+  std::memcpy(&sections, &bytes[8], 4);
+  std::string corrupted = bytes;
+  corrupted[12 + 24 * sections + 4] ^= 0x20;  // in META, the first section
+  WriteFileAtomically(path, corrupted);
+  ExpectInputError([&] { ReadMapFileMetadata(path); }, {"bad.rlm", "META", "checksum"});
+  std::string wrong_magic = bytes;
+  wrong_magic[0] = 'X';
+  WriteFileAtomically(path, wrong_magic);
+  ExpectInputError([&] { ReadMapFileMetadata(path); }, {"not a rigloc map file"});
+  ExpectInputError([&] { ReadMapFileMetadata(dir + "/missing.rlm"); }, {"missing.rlm", "cannot open"});
+
+  VocabularyCache cache;
+  const Map first = DeserializeMap(bytes, "first", &cache);
+  const Map second = DeserializeMap(bytes, "second", &cache);
+  EXPECT_EQ(cache.size(), 1u);
+  EXPECT_TRUE(first.vocabulary.SharesWith(second.vocabulary));
+  EXPECT_FALSE(first.vocabulary.SharesWith(map.vocabulary));  // read without the cache
+  // Other centroids are another vocabulary.
+  Map other = map;
+  RowMatrixXf centroids = map.vocabulary.centroids();
+  centroids(0, 0) = centroids(0, 0) > 100 ? 0 : 255;
+  other.vocabulary = Vocabulary(centroids, map.vocabulary.flann_checks(), map.vocabulary.flann_branching(),
+                                map.vocabulary.assignment(), map.vocabulary.coarse_candidates());
+  const Map third = DeserializeMap(SerializeMap(other), "third", &cache);
+  EXPECT_EQ(cache.size(), 2u);
+  EXPECT_FALSE(third.vocabulary.SharesWith(first.vocabulary));
+  EXPECT_EQ(third.vocabulary.num_words(), first.vocabulary.num_words());
+}
+
 TEST(MapFileTest, WriteIsAtomic) {
   const auto& small = test::GetSmallWorld();
   const std::string dir = test::MakeTempDir("atomic");

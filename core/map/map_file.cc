@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <fstream>
 
 #include "core/io/binary_io.h"
 #include "core/util/crc32.h"
@@ -146,39 +147,73 @@ struct SectionBytes {
   size_t size;
 };
 
-// The header: magic, version, and the section table, every section's bounds and checksum
-// checked.
-std::map<std::string, SectionBytes> ReadSectionTable(const std::string& bytes, const std::string& what,
-                                                     uint32_t* version_out) {
-  ByteReader header(bytes.data(), bytes.size(), what);
-  RIGLOC_CHECK_INPUT(bytes.size() >= kHeaderSize, what, ": ", bytes.size(),
+struct TableEntry {
+  std::string tag;
+  uint64_t offset = 0, size = 0;
+  uint32_t crc = 0;
+};
+
+// The number of sections from the header (magic, version, count) in `head`, which holds at least
+// the file's first bytes up to kHeaderSize when the file has them; the file is `file_size` bytes.
+uint32_t ReadHeader(const char* head, uint64_t file_size, const std::string& what, uint32_t* version_out) {
+  RIGLOC_CHECK_INPUT(file_size >= kHeaderSize, what, ": ", file_size,
                      " bytes are too short for a rigloc map (truncated?)");
+  ByteReader header(head, kHeaderSize, what);
   char magic[4];
   header.GetBytes(magic, 4);
-  RIGLOC_CHECK_INPUT(std::memcmp(magic, kMagic, 4) == 0, what,
-                     ": not a rigloc map file (magic is not RGLM)");
+  RIGLOC_CHECK_INPUT(std::memcmp(magic, kMagic, 4) == 0, what, ": not a rigloc map file (magic is not RGLM)");
   const auto version = *version_out = header.Get<uint32_t>();
   RIGLOC_CHECK_INPUT(version == 1 || version == kMapFileVersion, what, ": map version ", version,
                      " is not supported (this build reads versions 1 to ", kMapFileVersion, ")");
   const auto num_sections = header.Get<uint32_t>();
-  RIGLOC_CHECK_INPUT(num_sections < 1024, what, ": section count ", num_sections,
-                     " is implausible (corrupted header)");
-  std::map<std::string, SectionBytes> sections;
-  for (uint32_t s = 0; s < num_sections; ++s) {
+  RIGLOC_CHECK_INPUT(num_sections < 1024 && kHeaderSize + kTableEntrySize * num_sections <= file_size, what,
+                     ": section count ", num_sections, " is implausible (corrupted header, or truncated)");
+  return num_sections;
+}
+
+// The section table (`table`: the bytes after the header), every section within the file.
+std::vector<TableEntry> ReadTable(const char* table, uint32_t num_sections, uint64_t file_size,
+                                  const std::string& what) {
+  ByteReader reader(table, kTableEntrySize * num_sections, what);
+  std::vector<TableEntry> entries(num_sections);
+  for (TableEntry& entry : entries) {
     char tag_bytes[4];
-    header.GetBytes(tag_bytes, 4);
-    const std::string tag(tag_bytes, 4);
-    const auto offset = header.Get<uint64_t>();
-    const auto size = header.Get<uint64_t>();
-    const auto crc = header.Get<uint32_t>();
-    RIGLOC_CHECK_INPUT(offset <= bytes.size() && size <= bytes.size() - offset, what,
-                       ": section ", tag, " (", size, " bytes at ", offset,
+    reader.GetBytes(tag_bytes, 4);
+    entry.tag.assign(tag_bytes, 4);
+    entry.offset = reader.Get<uint64_t>();
+    entry.size = reader.Get<uint64_t>();
+    entry.crc = reader.Get<uint32_t>();
+    RIGLOC_CHECK_INPUT(entry.offset <= file_size && entry.size <= file_size - entry.offset, what, ": section ",
+                       entry.tag, " (", entry.size, " bytes at ", entry.offset,
                        ") runs past the end of the file (truncated)");
-    RIGLOC_CHECK_INPUT(ChecksumMatches(Crc32(0, bytes.data() + offset, size), crc), what, ": section ", tag,
-                       " fails its checksum (corrupted)");
-    sections[tag] = {bytes.data() + offset, static_cast<size_t>(size)};
+  }
+  return entries;
+}
+
+// The header: magic, version, and the section table, every section's bounds and checksum
+// checked.
+std::map<std::string, SectionBytes> ReadSectionTable(const std::string& bytes, const std::string& what,
+                                                     uint32_t* version_out) {
+  const std::string head = bytes.substr(0, kHeaderSize);
+  const uint32_t num_sections = ReadHeader(head.data(), bytes.size(), what, version_out);
+  std::map<std::string, SectionBytes> sections;
+  for (const TableEntry& entry : ReadTable(bytes.data() + kHeaderSize, num_sections, bytes.size(), what)) {
+    RIGLOC_CHECK_INPUT(ChecksumMatches(Crc32(0, bytes.data() + entry.offset, entry.size), entry.crc), what,
+                       ": section ", entry.tag, " fails its checksum (corrupted)");
+    sections[entry.tag] = {bytes.data() + entry.offset, static_cast<size_t>(entry.size)};
   }
   return sections;
+}
+
+std::map<std::string, std::string> ReadMetadata(ByteReader& r) {
+  std::map<std::string, std::string> metadata;
+  const auto count = r.Get<uint64_t>();
+  RIGLOC_CHECK_INPUT(count <= r.remaining(), r.what(), ": implausible entry count ", count);
+  for (uint64_t i = 0; i < count; ++i) {
+    std::string key = r.GetString();
+    metadata[key] = r.GetString();
+  }
+  return metadata;
 }
 
 std::vector<MapImage> ReadImages(ByteReader& r) {
@@ -200,7 +235,7 @@ std::vector<MapImage> ReadImages(ByteReader& r) {
   return images;
 }
 
-Vocabulary ReadVocabulary(ByteReader& r, uint32_t version) {
+Vocabulary ReadVocabulary(ByteReader& r, uint32_t version, VocabularyCache* cache) {
   const auto rows = r.Get<uint64_t>();
   const auto cols = r.Get<uint64_t>();
   const auto checks = r.Get<int32_t>();
@@ -222,6 +257,7 @@ Vocabulary ReadVocabulary(ByteReader& r, uint32_t version) {
   RowMatrixXf centroids(rows, cols);
   r.GetBytes(centroids.data(), rows * cols * sizeof(float));
   RIGLOC_CHECK_INPUT(centroids.allFinite(), r.what(), ": vocabulary is not finite");
+  if (cache) return cache->Get(std::move(centroids), checks, branching, assignment, coarse_candidates);
   return Vocabulary(std::move(centroids), checks, branching, assignment, coarse_candidates);
 }
 
@@ -248,7 +284,60 @@ std::vector<std::pair<std::string, uint64_t>> MapFileSections(const std::string&
   return out;
 }
 
-Map DeserializeMap(const std::string& bytes, const std::string& what) {
+Vocabulary VocabularyCache::Get(RowMatrixXf centroids, int flann_checks, int flann_branching,
+                                WordAssignment assignment, int coarse_candidates) {
+  const std::lock_guard<std::mutex> lock(mutex_);
+  for (const Vocabulary& known : vocabularies_) {
+    const RowMatrixXf& c = known.centroids();
+    if (known.flann_checks() == flann_checks && known.flann_branching() == flann_branching &&
+        known.assignment() == assignment && known.coarse_candidates() == coarse_candidates &&
+        c.rows() == centroids.rows() && c.cols() == centroids.cols() &&
+        std::memcmp(c.data(), centroids.data(), sizeof(float) * c.size()) == 0)
+      return known;
+  }
+  vocabularies_.push_back(Vocabulary(std::move(centroids), flann_checks, flann_branching, assignment, coarse_candidates));
+  return vocabularies_.back();
+}
+
+size_t VocabularyCache::size() const {
+  const std::lock_guard<std::mutex> lock(mutex_);
+  return vocabularies_.size();
+}
+
+std::map<std::string, std::string> ReadMapFileMetadata(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  RIGLOC_CHECK_INPUT(in.good(), path, ": cannot open");
+  in.seekg(0, std::ios::end);
+  const auto file_size = static_cast<uint64_t>(in.tellg());
+  in.seekg(0);
+  auto read = [&](uint64_t offset, uint64_t size) {
+    std::string bytes(size, '\0');
+    in.seekg(static_cast<std::streamoff>(offset));
+    in.read(bytes.data(), static_cast<std::streamsize>(size));
+    RIGLOC_CHECK_INPUT(in.good(), path, ": cannot read ", size, " bytes at ", offset);
+    return bytes;
+  };
+  std::string head = read(0, std::min<uint64_t>(file_size, kHeaderSize));
+  head.resize(kHeaderSize, '\0');
+  uint32_t version = 0;
+  const uint32_t num_sections = ReadHeader(head.data(), file_size, path, &version);
+  const std::string table = read(kHeaderSize, kTableEntrySize * num_sections);
+  std::map<std::string, std::string> metadata;
+  bool found = false;
+  for (const TableEntry& entry : ReadTable(table.data(), num_sections, file_size, path)) {
+    if (entry.tag != kMeta) continue;
+    const std::string bytes = read(entry.offset, entry.size);
+    RIGLOC_CHECK_INPUT(ChecksumMatches(Crc32(0, bytes.data(), bytes.size()), entry.crc), path, ": section ",
+                       entry.tag, " fails its checksum (corrupted)");
+    ByteReader r(bytes.data(), bytes.size(), path + " section " + kMeta);
+    metadata = ReadMetadata(r);
+    found = true;
+  }
+  RIGLOC_CHECK_INPUT(found, path, ": section ", kMeta, " is missing");
+  return metadata;
+}
+
+Map DeserializeMap(const std::string& bytes, const std::string& what, VocabularyCache* cache) {
   uint32_t version = 0;
   const std::map<std::string, SectionBytes> sections = ReadSectionTable(bytes, what, &version);
   auto section = [&](const char* tag) {
@@ -259,12 +348,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   Map map;
   {
     auto r = section(kMeta);
-    const auto count = r.Get<uint64_t>();
-    RIGLOC_CHECK_INPUT(count <= r.remaining(), r.what(), ": implausible entry count ", count);
-    for (uint64_t i = 0; i < count; ++i) {
-      std::string key = r.GetString();
-      map.metadata[key] = r.GetString();
-    }
+    map.metadata = ReadMetadata(r);
   }
   {
     auto r = section(kImgs);
@@ -287,7 +371,7 @@ Map DeserializeMap(const std::string& bytes, const std::string& what) {
   }
   {
     auto r = section(kWord);
-    map.vocabulary = ReadVocabulary(r, version);
+    map.vocabulary = ReadVocabulary(r, version, cache);
   }
   {
     auto r = section(kPqcb);

@@ -76,62 +76,65 @@ void RoundAndPackRows(const RowMatrixXf& rows, std::vector<int16_t>* packed,
 
 }  // namespace
 
-Vocabulary::Vocabulary() = default;
-Vocabulary::Vocabulary(Vocabulary&&) noexcept = default;
-Vocabulary& Vocabulary::operator=(Vocabulary&&) noexcept = default;
+Vocabulary::Vocabulary() : centroids_(std::make_shared<RowMatrixXf>()) {}
+Vocabulary::Vocabulary(const Vocabulary&) = default;
+Vocabulary& Vocabulary::operator=(const Vocabulary&) = default;
 Vocabulary::~Vocabulary() = default;
 
 Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branching,
                        WordAssignment assignment, int coarse_candidates)
-    : centroids_(std::move(centroids)),
+    : centroids_(std::make_shared<RowMatrixXf>(std::move(centroids))),
       flann_checks_(flann_checks),
       flann_branching_(flann_branching),
       assignment_(assignment),
-      coarse_candidates_(coarse_candidates),
-      index_(std::make_unique<Index>()) {
-  RIGLOC_ASSERT(centroids_.rows() >= 2);
+      coarse_candidates_(coarse_candidates) {
+  // Built here, then shared read-only by every copy (the tiles of a city share one vocabulary).
+  const auto index = std::make_shared<Index>();
+  const RowMatrixXf& centroids_ref = *centroids_;
+  RIGLOC_ASSERT(centroids_ref.rows() >= 2);
   if (assignment_ == WordAssignment::kTwoLevel || assignment_ == WordAssignment::kTwoLevelInt16) {
     const int num_cells = std::max(
-        2, std::min<int>(static_cast<int>(std::lround(2 * std::sqrt(centroids_.rows()))),
-                         static_cast<int>(centroids_.rows()) / 2));
+        2, std::min<int>(static_cast<int>(std::lround(2 * std::sqrt(centroids_ref.rows()))),
+                         static_cast<int>(centroids_ref.rows()) / 2));
     KMeansOptions kmeans;
     kmeans.num_clusters = num_cells;
     kmeans.max_iterations = 20;
     kmeans.seed = 4242;
     kmeans.num_threads = 1;
-    const RowMatrixXf centres = TrainKMeans(centroids_, kmeans);
-    std::vector<int> cell_of_word(centroids_.rows());
-    AssignNearestExact(centroids_, centres, 1, cell_of_word.data());
+    const RowMatrixXf centres = TrainKMeans(centroids_ref, kmeans);
+    std::vector<int> cell_of_word(centroids_ref.rows());
+    AssignNearestExact(centroids_ref, centres, 1, cell_of_word.data());
     // Cells without words stay (a query whose nearest cells include one searches fewer words):
     // maps built before store words chosen this way, and the server must choose the same.
-    index_->cell_words.assign(centres.rows(), {});
-    for (Eigen::Index w = 0; w < centroids_.rows(); ++w)
-      index_->cell_words[cell_of_word[w]].push_back(static_cast<int>(w));
-    index_->coarse = centres;
-    index_->coarse_norms = index_->coarse.rowwise().squaredNorm();
-    for (const auto& words : index_->cell_words)
-      index_->max_cell_words = std::max(index_->max_cell_words, words.size());
-    index_->cell_centroids.resize(num_cells);
-    index_->cell_norms.resize(num_cells);
+    index->cell_words.assign(centres.rows(), {});
+    for (Eigen::Index w = 0; w < centroids_ref.rows(); ++w)
+      index->cell_words[cell_of_word[w]].push_back(static_cast<int>(w));
+    index->coarse = centres;
+    index->coarse_norms = index->coarse.rowwise().squaredNorm();
+    for (const auto& words : index->cell_words)
+      index->max_cell_words = std::max(index->max_cell_words, words.size());
+    index->cell_centroids.resize(num_cells);
+    index->cell_norms.resize(num_cells);
     for (int c = 0; c < num_cells; ++c) {
-      const auto& words = index_->cell_words[c];
-      index_->cell_centroids[c].resize(words.size(), centroids_.cols());
+      const auto& words = index->cell_words[c];
+      index->cell_centroids[c].resize(words.size(), centroids_ref.cols());
       for (size_t i = 0; i < words.size(); ++i)
-        index_->cell_centroids[c].row(i) = centroids_.row(words[i]);
-      index_->cell_norms[c] = index_->cell_centroids[c].rowwise().squaredNorm();
+        index->cell_centroids[c].row(i) = centroids_ref.row(words[i]);
+      index->cell_norms[c] = index->cell_centroids[c].rowwise().squaredNorm();
     }
     if (assignment_ == WordAssignment::kTwoLevelInt16) {
-      RIGLOC_ASSERT(centroids_.cols() == kDescriptorDim);
-      RIGLOC_CHECK_INPUT(centroids_.minCoeff() >= 0 && centroids_.maxCoeff() <= 255,
+      RIGLOC_ASSERT(centroids_ref.cols() == kDescriptorDim);
+      RIGLOC_CHECK_INPUT(centroids_ref.minCoeff() >= 0 && centroids_ref.maxCoeff() <= 255,
                          "vocabulary: two-level16 assignment needs centroid components within "
-                         "[0, 255] (SIFT's range); they span [", centroids_.minCoeff(), ", ",
-                         centroids_.maxCoeff(), "]");
-      RoundAndPackRows(index_->coarse, &index_->coarse_packed, &index_->coarse_norms_i32);
-      index_->cell_packed.resize(num_cells);
-      index_->cell_norms_i32.resize(num_cells);
+                         "[0, 255] (SIFT's range); they span [", centroids_ref.minCoeff(), ", ",
+                         centroids_ref.maxCoeff(), "]");
+      RoundAndPackRows(index->coarse, &index->coarse_packed, &index->coarse_norms_i32);
+      index->cell_packed.resize(num_cells);
+      index->cell_norms_i32.resize(num_cells);
       for (int c = 0; c < num_cells; ++c)
-        RoundAndPackRows(index_->cell_centroids[c], &index_->cell_packed[c], &index_->cell_norms_i32[c]);
+        RoundAndPackRows(index->cell_centroids[c], &index->cell_packed[c], &index->cell_norms_i32[c]);
     }
+    index_ = index;
     return;
   }
   // FLANN picks k-means centres with rand(): seed it so the tree is reproducible. Index
@@ -139,10 +142,11 @@ Vocabulary::Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branch
   static std::mutex seed_mutex;
   std::lock_guard<std::mutex> lock(seed_mutex);
   flann::seed_random(12345);
-  flann::Matrix<float> dataset(centroids_.data(), centroids_.rows(), centroids_.cols());
-  index_->flann = std::make_unique<flann::Index<flann::L2<float>>>(
+  flann::Matrix<float> dataset(centroids_->data(), centroids_ref.rows(), centroids_ref.cols());
+  index->flann = std::make_unique<flann::Index<flann::L2<float>>>(
       dataset, flann::KMeansIndexParams(flann_branching_, 11, flann::FLANN_CENTERS_KMEANSPP));
-  index_->flann->buildIndex();
+  index->flann->buildIndex();
+  index_ = index;
 }
 
 Vocabulary Vocabulary::Train(const RowMatrixXf& descriptors, const VocabularyOptions& options) {
@@ -161,7 +165,7 @@ Vocabulary Vocabulary::Train(const RowMatrixXf& descriptors, const VocabularyOpt
 void Vocabulary::AssignTwoLevel(const float* descriptors, size_t n, int* words) const {
   const int num_cells = static_cast<int>(index_->coarse.rows());
   const int candidates = std::min(coarse_candidates_, num_cells);
-  std::vector<float> dots(std::max<size_t>(num_cells, centroids_.rows()));
+  std::vector<float> dots(std::max<size_t>(num_cells, centroids_->rows()));
   std::vector<std::pair<float, int>> cells(num_cells);
   for (size_t i = 0; i < n; ++i) {
     const float* query = descriptors + kDescriptorDim * i;
@@ -280,7 +284,7 @@ void Vocabulary::Assign(const float* descriptors, size_t n, int* words) const {
     return;
   }
   std::vector<float> distances(n);
-  flann::Matrix<float> query(const_cast<float*>(descriptors), n, centroids_.cols());
+  flann::Matrix<float> query(const_cast<float*>(descriptors), n, centroids_->cols());
   flann::Matrix<int> indices(words, n, 1);
   flann::Matrix<float> distance_matrix(distances.data(), n, 1);
   flann::SearchParams params(flann_checks_);

@@ -44,12 +44,16 @@ class Vocabulary {
   Vocabulary();
   Vocabulary(RowMatrixXf centroids, int flann_checks, int flann_branching,
              WordAssignment assignment = WordAssignment::kFlann, int coarse_candidates = 3);
-  Vocabulary(Vocabulary&&) noexcept;
-  Vocabulary& operator=(Vocabulary&&) noexcept;
+  // Copies share the centroids and the assignment index (both read-only once built); a move is
+  // a copy, so that no vocabulary is ever left without centroids.
+  Vocabulary(const Vocabulary&);
+  Vocabulary& operator=(const Vocabulary&);
   ~Vocabulary();
 
-  size_t num_words() const { return static_cast<size_t>(centroids_.rows()); }
-  const RowMatrixXf& centroids() const { return centroids_; }
+  size_t num_words() const { return static_cast<size_t>(centroids_->rows()); }
+  const RowMatrixXf& centroids() const { return *centroids_; }
+  // True when `other` is a copy of this one (shares its centroids).
+  bool SharesWith(const Vocabulary& other) const { return centroids_ == other.centroids_; }
   int flann_checks() const { return flann_checks_; }
   int flann_branching() const { return flann_branching_; }
   WordAssignment assignment() const { return assignment_; }
@@ -63,12 +67,12 @@ class Vocabulary {
   struct Index;
   void AssignTwoLevel(const float* descriptors, size_t n, int* words) const;
   void AssignTwoLevelInt16(const float* descriptors, size_t n, int* words) const;
-  RowMatrixXf centroids_;
+  std::shared_ptr<RowMatrixXf> centroids_;  // never null; not changed once constructed
   int flann_checks_ = 32;
   int flann_branching_ = 16;
   WordAssignment assignment_ = WordAssignment::kFlann;
   int coarse_candidates_ = 3;
-  std::unique_ptr<Index> index_;
+  std::shared_ptr<const Index> index_;
 };
 
 }  // namespace rigloc
