@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <limits>
 #include <random>
 
 #include "core/pq/product_quantizer.h"
@@ -38,6 +39,36 @@ TEST(ProductQuantizerTest, DecodeIsCloserThanAnotherVector) {
     spread += (data.row(i) - data.row(i + 500)).norm();
   }
   EXPECT_LT(error, 0.5 * spread) << "mean reconstruction error " << error / 500;
+}
+
+// Encode (over the transposed codebooks) picks, in every sub-space, the centroid a plain
+// per-centroid search picks: the nearest, the first among equals.
+TEST(ProductQuantizerTest, EncodeIsTheNearestCentroidPerSubspace) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RowMatrixXf data = ClusteredData(3000, rng);
+  for (int subspaces : {8, 16, 32}) {
+    const ProductQuantizer pq = ProductQuantizer::Train(data, subspaces, 7, 2);
+    const int d = pq.sub_dim();
+    std::vector<uint8_t> code(subspaces);
+    for (int i = 0; i < 300; ++i) {
+      const float* x = data.row(i).data();
+      pq.Encode(x, code.data());
+      for (int m = 0; m < subspaces; ++m) {
+        int best = 0;
+        float best_distance = std::numeric_limits<float>::max();
+        for (int k = 0; k < ProductQuantizer::kNumCentroids; ++k) {
+          const float* c = pq.codebooks().data() + (static_cast<size_t>(m) * ProductQuantizer::kNumCentroids + k) * d;
+          float distance = 0;
+          for (int j = 0; j < d; ++j) distance += (x[m * d + j] - c[j]) * (x[m * d + j] - c[j]);
+          if (distance < best_distance) {
+            best_distance = distance;
+            best = k;
+          }
+        }
+        ASSERT_EQ(code[m], best) << "row " << i << ", sub-space " << m << " of " << subspaces;
+      }
+    }
+  }
 }
 
 TEST(ProductQuantizerTest, AsymmetricDistanceEqualsDistanceToDecoded) {

@@ -53,22 +53,29 @@ ProductQuantizer ProductQuantizer::Train(const RowMatrixXf& vectors, int num_sub
 }
 
 void ProductQuantizer::Encode(const float* vector, uint8_t* code) const {
+  // Over the transposed codebooks: the 256 distances of a sub-space accumulate side by side (the
+  // compiler vectorizes the inner loop), each summed over the sub-space's dimensions in order as
+  // a per-centroid loop would sum it.
   const int d = sub_dim();
+  alignas(64) float distances[kNumCentroids];
   for (int m = 0; m < num_subspaces_; ++m) {
-    float best = std::numeric_limits<float>::max();
-    int best_k = 0;
+    const float* x = vector + m * d;
+    const float* t = transposed_.data() + static_cast<size_t>(m) * d * kNumCentroids;
     for (int k = 0; k < kNumCentroids; ++k) {
-      const float* c = Centroid(m, k);
-      float distance = 0;
-      for (int i = 0; i < d; ++i) {
-        const float diff = vector[m * d + i] - c[i];
-        distance += diff * diff;
-      }
-      if (distance < best) {
-        best = distance;
-        best_k = k;
+      const float diff = x[0] - t[k];
+      distances[k] = diff * diff;
+    }
+    for (int i = 1; i < d; ++i) {
+      const float xi = x[i];
+      const float* row = t + static_cast<size_t>(i) * kNumCentroids;
+      for (int k = 0; k < kNumCentroids; ++k) {
+        const float diff = xi - row[k];
+        distances[k] += diff * diff;
       }
     }
+    int best_k = 0;
+    for (int k = 1; k < kNumCentroids; ++k)
+      if (distances[k] < distances[best_k]) best_k = k;
     code[m] = static_cast<uint8_t>(best_k);
   }
 }
