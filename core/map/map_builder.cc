@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
 #include <cstdio>
@@ -267,6 +268,66 @@ void RecordBuild(const std::string& model_folder, const std::string& database_pa
   if (options.geodetic_origin) metadata["geo.origin"] = FormatGeodeticOrigin(*options.geodetic_origin);
 }
 
+// A tiled build's one vocabulary and quantizer (issue 18): trained on track descriptors from
+// images drawn at random over the whole model (so from every part of the city), at most
+// ceil(limit / images) from each image, the images' features read from the database. The number
+// of images drawn is limit / 40 (40 descriptors from each), at least 1000, at most all of them.
+SharedCodebooks TrainSharedCodebooks(const ColmapModel& model, const std::string& database_path, int num_words,
+                                     const MapBuilderOptions& options, size_t* trained_on) {
+  std::mt19937_64 rng(options.seed);
+  std::vector<const ColmapImage*> images;
+  for (const auto& [id, image] : model.images) images.push_back(&image);
+  std::shuffle(images.begin(), images.end(), rng);
+  const size_t limit = options.max_training_descriptors;
+  const size_t drawn = std::min(images.size(), std::max<size_t>(1000, limit / 40));
+  const size_t per_image = (limit + drawn - 1) / drawn;
+  images.resize(drawn);
+  const ColmapDatabase database = ColmapDatabase::OpenReadOnly(database_path);
+  std::unordered_map<std::string, uint32_t> database_ids;
+  for (const auto& image : database.ReadImages()) database_ids[image.name] = image.image_id;
+  std::vector<std::array<uint8_t, kDescriptorDim>> rows;
+  Progress progress("reading the shared vocabulary's descriptors", images.size());
+  for (size_t i = 0; i < images.size() && rows.size() < limit; ++i) {
+    const ColmapImage& image = *images[i];
+    std::vector<uint32_t> tracked;
+    for (size_t k = 0; k < image.points2D.size(); ++k)
+      if (image.points2D[k].point3D_id != kInvalidPoint3DId) tracked.push_back(static_cast<uint32_t>(k));
+    if (tracked.empty()) continue;
+    const auto it = database_ids.find(image.name);
+    RIGLOC_CHECK_INPUT(it != database_ids.end(), database_path, ": image '", image.name,
+                       "' of the model is not in the database");
+    const FeatureSet features = database.ReadFeatures(it->second);
+    RIGLOC_CHECK_INPUT(features.size() >= image.points2D.size(), database_path, ": image '", image.name,
+                       "' has ", features.size(), " keypoints but the model lists ", image.points2D.size());
+    std::shuffle(tracked.begin(), tracked.end(), rng);
+    tracked.resize(std::min(tracked.size(), per_image));
+    for (uint32_t k : tracked) {
+      rows.emplace_back();
+      std::copy_n(features.descriptors.data() + k * size_t{kDescriptorDim}, kDescriptorDim, rows.back().data());
+    }
+    progress.Update(i + 1);
+  }
+  progress.Done();
+  RIGLOC_CHECK_INPUT(rows.size() >= static_cast<size_t>(num_words), database_path, ": ", rows.size(),
+                     " track descriptors are too few for a vocabulary of ", num_words, " words (use fewer words)");
+  RowMatrixXf training(rows.size(), kDescriptorDim);
+  for (size_t r = 0; r < rows.size(); ++r)
+    for (int k = 0; k < kDescriptorDim; ++k) training(r, k) = rows[r][k];
+  *trained_on = rows.size();
+  std::mt19937_64 order(options.seed);  // SampleRows keeps every row, in an order of its own
+  SharedCodebooks shared{TrainMapVocabulary(training, num_words, options, order), ProductQuantizer()};
+  // The quantizer on the residuals of the same descriptors to their words (a map's entries are
+  // means of up to max_descriptors_per_point descriptors; these are single ones).
+  const std::vector<int> words = AssignWords(shared.vocabulary, training, options.num_threads);
+  for (Eigen::Index r = 0; r < training.rows(); ++r) training.row(r) -= shared.vocabulary.centroids().row(words[r]);
+  RIGLOC_CHECK_INPUT(std::min<size_t>(training.rows(), options.max_pq_training) >= ProductQuantizer::kNumCentroids,
+                     database_path, ": only ", training.rows(), " track descriptors, too few to train the product quantizer");
+  const RowMatrixXf pq_training = SampleRows(training, options.max_pq_training, order);
+  spdlog::info("training product quantizer: {} sub-spaces on {} residuals", options.pq_subspaces, pq_training.rows());
+  shared.pq = ProductQuantizer::Train(pq_training, options.pq_subspaces, options.seed, options.num_threads);
+  return shared;
+}
+
 }  // namespace
 
 Map BuildMap(const std::string& model_folder, const std::string& database_path,
@@ -280,7 +341,9 @@ Map BuildMap(const std::string& model_folder, const std::string& database_path,
 }
 
 Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
-                      const std::string& database_path, const MapBuilderOptions& options) {
+                      const std::string& database_path, const MapBuilderOptions& options,
+                      const SharedCodebooks* shared) {
+  const Vocabulary* vocabulary = shared ? &shared->vocabulary : nullptr;
   std::string error;
   RIGLOC_CHECK_INPUT(options.IsValid(&error), "map build options: ", error);
   RIGLOC_CHECK_INPUT(!model.points3D.empty(), model_folder,
@@ -296,14 +359,16 @@ Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
   const size_t num_points = map.points_in_world.size(), num_descriptors = descriptors.rows();
   spdlog::info("{} points, {} track descriptors used", num_points, num_descriptors);
 
-  const int num_words = options.num_words > 0 ? options.num_words : WordsForMap(num_points, num_descriptors);
-  if (options.num_words == 0)
+  const int num_words = vocabulary ? static_cast<int>(vocabulary->num_words())
+                        : options.num_words > 0 ? options.num_words
+                                                : WordsForMap(num_points, num_descriptors);
+  if (options.num_words == 0 && !vocabulary)
     spdlog::info("vocabulary sized to the map: {} words for {} points (a word per {} points, "
                  "nearest power of two; --words sets it)", num_words, num_points, kPointsPerWord);
-  RIGLOC_CHECK_INPUT(num_descriptors >= static_cast<size_t>(num_words), model_folder, ": ",
+  RIGLOC_CHECK_INPUT(vocabulary || num_descriptors >= static_cast<size_t>(num_words), model_folder, ": ",
                      num_descriptors, " descriptors are too few for ", num_words, " words (use fewer words)");
   std::mt19937_64 rng(options.seed);  // the vocabulary's sample, then the quantizer's
-  map.vocabulary = TrainMapVocabulary(descriptors, num_words, options, rng);
+  map.vocabulary = vocabulary ? *vocabulary : TrainMapVocabulary(descriptors, num_words, options, rng);
   const std::vector<int> words = AssignWords(map.vocabulary, descriptors, options.num_threads);
 
   RowMatrixXf residuals;
@@ -312,17 +377,23 @@ Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
   spdlog::info("{} (word, point) entries, {:.2f} words per point", entries.size(),
                static_cast<double>(entries.size()) / std::max<size_t>(1, num_points));
 
-  // Stage 7: the product quantizer, trained on a sample of the residuals.
-  RIGLOC_CHECK_INPUT(std::min(entries.size(), options.max_pq_training) >= ProductQuantizer::kNumCentroids,
-                     model_folder, ": only ", std::min(entries.size(), options.max_pq_training),
-                     " (word, point) entries, too few to train the product quantizer");
-  const RowMatrixXf pq_training = SampleRows(residuals, options.max_pq_training, rng);
-  spdlog::info("training product quantizer: {} sub-spaces on {} residuals", options.pq_subspaces,
-               pq_training.rows());
-  map.pq = ProductQuantizer::Train(pq_training, options.pq_subspaces, options.seed, options.num_threads);
+  // Stage 7: the product quantizer, trained on a sample of the residuals (or the city's).
+  if (shared) {
+    map.pq = shared->pq;
+  } else {
+    RIGLOC_CHECK_INPUT(std::min(entries.size(), options.max_pq_training) >= ProductQuantizer::kNumCentroids,
+                       model_folder, ": only ", std::min(entries.size(), options.max_pq_training),
+                       " (word, point) entries, too few to train the product quantizer");
+    const RowMatrixXf pq_training = SampleRows(residuals, options.max_pq_training, rng);
+    spdlog::info("training product quantizer: {} sub-spaces on {} residuals", options.pq_subspaces,
+                 pq_training.rows());
+    map.pq = ProductQuantizer::Train(pq_training, options.pq_subspaces, options.seed, options.num_threads);
+  }
 
   BuildInvertedFile(entries, residuals, options.num_threads, &map);
   RecordBuild(model_folder, database_path, num_words, options, &map);
+  if (shared) map.metadata["build.num_words_rule"] = "shared by the city's tiles";
+  if (shared) map.metadata["build.pq"] = "shared by the city's tiles";
   if (options.stored_neighbors > 0) {
     // Stage 8: the co-visible neighbours, stored so that loading the map does not search them.
     const Timer timer;
@@ -345,6 +416,7 @@ TileIndex BuildTiledMap(const std::string& model_folder, const std::string& data
   index.geodetic_origin = options.geodetic_origin;
   index.Check("map build --tile-size/--tile-margin");
   std::vector<std::pair<TileId, ColmapModel>> tiles;
+  SharedCodebooks shared;
   {
     const ColmapModel model = ReadColmapModel(model_folder);
     spdlog::info("read COLMAP model {}: {} images, {} points", model_folder, model.images.size(),
@@ -355,6 +427,20 @@ TileIndex BuildTiledMap(const std::string& model_folder, const std::string& data
     if (uncovered > 0)
       spdlog::warn("{} of {} points are in no tile (their squares hold fewer than {} points and are "
                    "beyond the other tiles' margins)", uncovered, model.points3D.size(), kMinTilePoints);
+    // One vocabulary for every tile, sized to the largest tile (a frame is matched against one
+    // or two tiles, so it is a tile's lists that must stay short), trained once.
+    if (options.shared_tile_codebooks) {
+      size_t largest = 0;
+      for (const auto& [id, tile_model] : tiles) largest = std::max(largest, tile_model.points3D.size());
+      const int num_words =
+          options.num_words > 0 ? options.num_words : WordsForMap(largest, options.max_training_descriptors);
+      const Timer timer;
+      size_t trained_on = 0;
+      shared = TrainSharedCodebooks(model, database_path, num_words, options, &trained_on);
+      spdlog::info("shared vocabulary and quantizer: {} words ({}) on {} descriptors, {:.1f} s", num_words,
+                   options.num_words > 0 ? "given" : "sized to the largest tile, " + std::to_string(largest) + " points",
+                   trained_on, timer.ElapsedMs() / 1000);
+    }
   }
   std::filesystem::create_directories(out_dir);
   for (size_t k = 0; k < tiles.size(); ++k) {
@@ -362,7 +448,8 @@ TileIndex BuildTiledMap(const std::string& model_folder, const std::string& data
     spdlog::info("tile {} ({} of {}): {} points, {} images", id.Name(), k + 1, tiles.size(),
                  tile_model.points3D.size(), tile_model.images.size());
     const Timer timer;
-    Map map = BuildMapFromModel(tile_model, model_folder + " (tile " + id.Name() + ")", database_path, options);
+    Map map = BuildMapFromModel(tile_model, model_folder + " (tile " + id.Name() + ")", database_path, options,
+                                options.shared_tile_codebooks ? &shared : nullptr);
     map.metadata["tile.id"] = id.Name();
     char square[160];
     std::snprintf(square, sizeof(square), "%.17g %.17g %.17g %.17g", index.SquareMin(id).x(),

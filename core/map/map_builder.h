@@ -46,6 +46,8 @@ struct MapBuilderOptions {
   // Co-visible neighbours per point stored in the map (Map::stored_neighbors; the localizer's
   // default num_neighbors), so that a server loading it does not search them; 0: not stored.
   int stored_neighbors = 200;
+  // BuildTiledMap: one vocabulary and quantizer for all tiles (false: each tile trains its own).
+  bool shared_tile_codebooks = true;
 
   bool IsValid(std::string* error) const;
 };
@@ -54,14 +56,26 @@ struct MapBuilderOptions {
 // descriptors that are not 128-D, or too little data to train.
 Map BuildMap(const std::string& model_folder, const std::string& database_path,
              const MapBuilderOptions& options);
-// The same from a model in memory (`model_folder` names it in errors and the map's metadata).
-Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
-                      const std::string& database_path, const MapBuilderOptions& options);
+// A vocabulary and a product quantizer for the residuals to its words, trained once for many
+// maps (the tiles of a city).
+struct SharedCodebooks {
+  Vocabulary vocabulary;
+  ProductQuantizer pq;
+};
 
-// A tiled map (docs/FORMATS.md, "Tile directory"): the model cut into tiles (CutIntoTiles), each
-// built as its own map (its own vocabulary, sized to it) into out_dir/tile_<id>.rlm, tile by
-// tile so that only one tile's features are held at a time, then out_dir/tiles.txt. Returns the
-// index written. Throws InputError as BuildMap does, and for a size or margin out of range.
+// The same from a model in memory (`model_folder` names it in errors and the map's metadata);
+// with `shared`, the map takes its vocabulary (a copy sharing its data) and quantizer instead of
+// training its own.
+Map BuildMapFromModel(const ColmapModel& model, const std::string& model_folder,
+                      const std::string& database_path, const MapBuilderOptions& options,
+                      const SharedCodebooks* shared = nullptr);
+
+// A tiled map (docs/FORMATS.md, "Tile directory"): the model cut into tiles (CutIntoTiles), one
+// vocabulary and one product quantizer trained for all of them (on descriptors drawn from images
+// all over the model; the vocabulary sized to the largest tile unless options.num_words is
+// given), each tile built as its own map with them into out_dir/tile_<id>.rlm, tile by tile so
+// that only one tile's features are held at a time, then out_dir/tiles.txt. Returns the index
+// written. Throws InputError as BuildMap does, and for a size or margin out of range.
 TileIndex BuildTiledMap(const std::string& model_folder, const std::string& database_path,
                         const MapBuilderOptions& options, double tile_size, double margin,
                         const std::string& out_dir);

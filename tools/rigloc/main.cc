@@ -5,6 +5,7 @@
 //   localize   localize a query traversal offline (no server), writing poses and statistics
 //   eval       evaluate estimated poses against ground truth (table, CSV, plot)
 #include <spdlog/spdlog.h>
+#include <sys/resource.h>
 
 #include <cstdio>
 #include <cmath>
@@ -16,6 +17,7 @@
 #include <sstream>
 
 #include "core/util/allocator.h"
+#include "core/util/timer.h"
 #include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/eval/plot.h"
@@ -203,12 +205,19 @@ int MapBuild(const std::vector<std::string>& args) {
   flags.AddDouble("tile-margin", 60,
                   "with --tile-size: metres a tile's points reach beyond its square (at least the "
                   "distance a camera sees, so that a rig in the square needs no other tile)");
+  flags.AddString("tile-codebooks", "shared",
+                  "with --tile-size: shared (one vocabulary and product quantizer trained for the "
+                  "whole model) or own (each tile trains its own: 3-4x the build time)");
   AddBuilderFlags(&flags);
   if (!flags.Parse(args)) {
     std::cout << flags.Help();
     return 0;
   }
-  const MapBuilderOptions options = BuilderOptionsFromFlags(flags);
+  MapBuilderOptions options = BuilderOptionsFromFlags(flags);
+  const std::string codebooks = flags.GetString("tile-codebooks");
+  RIGLOC_CHECK_INPUT(codebooks == "shared" || codebooks == "own", "flag --tile-codebooks: '", codebooks,
+                     "' is neither shared nor own");
+  options.shared_tile_codebooks = codebooks == "shared";
   if (flags.GetDouble("tile-size") != 0) {
     const TileIndex index = BuildTiledMap(flags.GetString("model"), flags.GetString("database"), options,
                                           flags.GetDouble("tile-size"), flags.GetDouble("tile-margin"),
@@ -725,6 +734,20 @@ int TokenNew(const std::vector<std::string>& args) {
   return 0;
 }
 
+// Long work reports what it cost when it ends: wall time and the process's peak resident memory.
+CommandSet::Run ReportingCost(const char* what, CommandSet::Run run) {
+  return [what, run](const std::vector<std::string>& args) {
+    const Timer timer;
+    const int code = run(args);
+    struct rusage usage {};
+    ::getrusage(RUSAGE_SELF, &usage);
+    if (code == 0)
+      spdlog::info("{} done in {:.1f} s, peak resident memory {:.0f} MB", what, timer.ElapsedMs() / 1000,
+                   usage.ru_maxrss / 1024.0);
+    return code;
+  };
+}
+
 }  // namespace
 }  // namespace rigloc
 
@@ -733,8 +756,8 @@ int main(int argc, char** argv) {
   rigloc::LogToStderr();
   using namespace rigloc;
   CommandSet commands("rigloc", "rigloc COMMAND [flags]   (rigloc COMMAND --help for the flags of a command)");
-  commands.Add("sim", "generate a synthetic driving world", Sim);
-  commands.Add("map build", "build a map from a COLMAP model and database.db", MapBuild);
+  commands.Add("sim", "generate a synthetic driving world", ReportingCost("sim", Sim));
+  commands.Add("map build", "build a map from a COLMAP model and database.db", ReportingCost("map build", MapBuild));
   commands.Add("map colmap", "map images with known poses through COLMAP 3.8, then build the map", MapColmap);
   commands.Add("map info", "describe a map file", MapInfo);
   commands.Add("query colmap", "query frames from real images (COLMAP features, a rig description)",
