@@ -49,6 +49,8 @@ struct ServiceOptions {
   std::shared_ptr<SessionStore> store;
   // The region of the tile directory served (--region; not enabled: all of it); a reload keeps it.
   Region region;
+  // When a tile directory's tiles are read (--tile-loading); a reload reads them the same way.
+  TileLoading tile_loading = TileLoading::kAtStart;
 };
 
 using LocalizationServiceBase = v1::Localization::WithRawCallbackMethod_GetMapInfo<

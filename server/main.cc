@@ -302,6 +302,10 @@ Flags ServerFlags() {
                   "with --maps: serve only this region's tiles, rX_Y (docs/FORMATS.md, \"Regions\"); a "
                   "session that drives out of it is told which region to reconnect to");
   flags.AddInt("region-tiles", 0, "with --region: the regions' side in tiles");
+  flags.AddString("tile-loading", "background",
+                  "with --maps: when tiles are read: start (all before serving), background (checked "
+                  "at start, read by a thread of their own while serving; a frame needing a tile not "
+                  "yet read reads it), demand (each when a frame first needs it)");
   flags.AddString("health-listen", "",
                   "also serve grpc.health.v1 alone, plaintext and without credentials, on host:port "
                   "(for container and orchestrator probes, which speak neither TLS nor tokens)");
@@ -394,6 +398,7 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
   if (!flags.GetString("region").empty())
     options.region = Region::Parse(flags.GetString("region"), static_cast<int>(flags.GetInt("region-tiles")),
                                    "flag --region");
+  options.tile_loading = ParseTileLoading(flags.GetString("tile-loading"), "flag --tile-loading");
   options.max_features_per_camera = static_cast<size_t>(flags.GetInt("max-features-per-camera"));
   ApplyLocalizerFlags(flags, &options.localizer);
   options.localizer.mode = ModeFromName(flags.GetString("mode"));
@@ -653,7 +658,7 @@ int main(int argc, char** argv) {
     const std::string map_path = flags.GetString("map").empty() ? flags.GetString("maps") : flags.GetString("map");
     RIGLOC_CHECK_INPUT(flags.GetString("maps").empty() || std::filesystem::is_directory(map_path),
                        "flag --maps ", map_path, ": not a directory (a tile directory, docs/FORMATS.md)");
-    std::shared_ptr<const ServedMap> map = ServedMap::Load(map_path, options.localizer, 1, options.region);
+    std::shared_ptr<const ServedMap> map = ServedMap::Load(map_path, options.localizer, 1, options.region, options.tile_loading);
     spdlog::info("loaded map {} (id {}): {} tile{}, {} points, {} words, {} entries, index built ({}) and "
                  "warmed up ({:.0f} ms), in {:.0f} ms",
                  map_path, map->id(), map->info().num_tiles(), map->info().num_tiles() == 1 ? "" : "s",

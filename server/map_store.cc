@@ -35,7 +35,8 @@ FileStamp StampOfMap(const std::string& path) {
 
 std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& given_path,
                                                  const LocalizerOptions& options,
-                                                 uint64_t generation, const Region& region) {
+                                                 uint64_t generation, const Region& region,
+                                                 TileLoading loading) {
   std::string path = given_path;
   RIGLOC_CHECK_INPUT(!region.enabled() || std::filesystem::is_directory(path), path,
                      ": a region (--region) is a part of a tile directory; this is a map file");
@@ -46,7 +47,7 @@ std::shared_ptr<const ServedMap> ServedMap::Load(const std::string& given_path,
                        " is not a tiled map (docs/FORMATS.md, \"Tile directory\")");
     const FileStamp stamp = StampOfFile(index_path);
     const std::string id = Sha256Hex(ReadFileBytes(index_path)).substr(0, 16);
-    return std::make_shared<const ServedMap>(std::make_unique<TiledLocalizer>(path, options, 2, region), path, id,
+    return std::make_shared<const ServedMap>(std::make_unique<TiledLocalizer>(path, options, 2, region, loading), path, id,
                                              stamp, generation);
   }
   // The stamp before the read: a file replaced during the read is seen as changed next time.
@@ -103,27 +104,10 @@ ServedMap::ServedMap(std::unique_ptr<TiledLocalizer> tiles, std::string path, st
       path_(std::move(path)),
       stamp_(stamp),
       generation_(generation) {
-  uint64_t points = 0, images = 0, words = 0, entries = 0, empty = 0;
-  for (size_t i = 0; i < tiles_->num_tiles(); ++i) {
-    const MapStats stats = ComputeMapStats(tiles_->tile_map(i));
-    points += stats.num_points;
-    images += stats.num_images;
-    words += stats.num_words;
-    entries += stats.num_entries;
-    empty += stats.empty_words;
-    info_.set_list_size_max(std::max<uint64_t>(info_.list_size_max(), stats.list_size_max));
-    info_.set_list_size_median(std::max<uint64_t>(info_.list_size_median(), stats.list_size_median));
-    info_.set_list_size_p99(std::max<uint64_t>(info_.list_size_p99(), stats.list_size_p99));
-    for (const auto& [part, bytes] : stats.bytes) (*info_.mutable_bytes())[part] += bytes;
-  }
-  info_.set_num_points(points);  // points in margins counted per tile
-  info_.set_num_images(images);
-  info_.set_num_words(words);
-  info_.set_num_entries(entries);
-  info_.set_empty_words(empty);
-  info_.set_list_size_mean(words > empty ? static_cast<double>(entries) / (words - empty) : 0);
+  info_.set_num_points(tiles_->num_points());  // points in margins counted per tile
   if (geodetic_origin_) (*info_.mutable_metadata())["geo.origin"] = frame_;
   info_.set_num_tiles(static_cast<uint32_t>(tiles_->num_tiles()));
+  info_.set_tile_loading(TileLoadingName(tiles_->loading()));
   info_.set_tile_size_m(tiles_->index().tile_size);
   info_.set_tile_margin_m(tiles_->index().margin);
   if (tiles_->region().enabled()) {
@@ -136,8 +120,35 @@ ServedMap::ServedMap(std::unique_ptr<TiledLocalizer> tiles, std::string path, st
 bool ServedMap::neighbors_from_file() const {
   if (!tiled()) return localizer_->index()->neighbors_from_map;
   for (size_t i = 0; i < tiles_->num_tiles(); ++i)
-    if (!tiles_->tile_localizer(i).index()->neighbors_from_map) return false;
+    if (const Localizer* tile = tiles_->loaded_localizer(i); tile && !tile->index()->neighbors_from_map) return false;
   return true;
+}
+
+v1::MapInfo ServedMap::info() const {
+  if (!tiled()) return info_;
+  v1::MapInfo info = info_;
+  uint64_t images = 0, words = 0, entries = 0, empty = 0, loaded = 0;
+  for (size_t i = 0; i < tiles_->num_tiles(); ++i) {
+    const MapStats* stats = tiles_->loaded_stats(i);
+    if (!stats) continue;
+    ++loaded;
+    images += stats->num_images;
+    words += stats->num_words;
+    entries += stats->num_entries;
+    empty += stats->empty_words;
+    info.set_list_size_max(std::max<uint64_t>(info.list_size_max(), stats->list_size_max));
+    info.set_list_size_median(std::max<uint64_t>(info.list_size_median(), stats->list_size_median));
+    info.set_list_size_p99(std::max<uint64_t>(info.list_size_p99(), stats->list_size_p99));
+  }
+  for (const auto& [part, bytes] : tiles_->HeldBytes()) (*info.mutable_bytes())[part] = bytes;
+  info.set_num_images(images);
+  info.set_num_words(words);
+  info.set_num_entries(entries);
+  info.set_empty_words(empty);
+  info.set_list_size_mean(words > empty ? static_cast<double>(entries) / (words - empty) : 0);
+  info.set_tiles_loaded(static_cast<uint32_t>(loaded));
+  for (const std::string& error : tiles_->tile_errors()) info.add_tile_errors(error);
+  return info;
 }
 
 ServedResult ServedMap::Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,

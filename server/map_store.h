@@ -55,10 +55,12 @@ class ServedMap {
   // Reads a map file, or a tile directory (docs/FORMATS.md, "Tile directory"; its id and stamp
   // are those of its tiles.txt, which names every tile's size and checksum), and builds its
   // localizer(s). Throws InputError naming the file and what is wrong with it.
-  // With a `region` (a tile directory only), the tiles it holds.
+  // With a `region` (a tile directory only), the tiles it holds; a tile directory's tiles are
+  // read as `loading` says (TileLoading: before Load returns, or after).
   static std::shared_ptr<const ServedMap> Load(const std::string& path,
                                                const LocalizerOptions& options,
-                                               uint64_t generation, const Region& region = {});
+                                               uint64_t generation, const Region& region = {},
+                                               TileLoading loading = TileLoading::kAtStart);
   // A map already in memory (tests, benches); `id` names it.
   // `index`: the map's index built beforehand (Load: from the neighbour lists the file stores,
   // which the map then drops); null: built here.
@@ -95,8 +97,9 @@ class ServedMap {
   const std::string& path() const { return path_; }
   const FileStamp& stamp() const { return stamp_; }
   uint64_t generation() const { return generation_; }
-  // With map_path reduced to the file's name and source.* metadata to file names.
-  const v1::MapInfo& info() const { return info_; }
+  // With map_path reduced to the file's name and source.* metadata to file names; for a tiled
+  // map the counts over the tiles read so far (MapInfo.tiles_loaded). Thread-safe.
+  v1::MapInfo info() const;
   // Localizes a synthetic two-camera frame of the vocabulary's words once (the result does not
   // matter), so that what a first request needs on the calling thread (its scratch buffers,
   // the word assignment's thread pool, the map's pages) is ready. Run once at construction and

@@ -341,6 +341,21 @@ TEST(ServerOpsTest, ATiledMapIsServedAndNamesTheTilesSearched) {
     EXPECT_EQ(info.num_tiles(), index.tiles.size());
     EXPECT_EQ(info.tile_size_m(), 50);
     EXPECT_EQ(info.map_path(), "tiles");
+    // The server's default: the tiles checked at start, read while it serves (MapInfo follows).
+    EXPECT_EQ(info.tile_loading(), "background");
+    EXPECT_EQ(info.num_points(), [&] {
+      uint64_t n = 0;
+      for (const TileEntry& tile : index.tiles) n += tile.num_points;
+      return n;
+    }());
+    v1::MapInfo read = info;
+    for (int i = 0; i < 200 && read.tiles_loaded() < index.tiles.size(); ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      read = MapInfoOf(server.address);
+    }
+    EXPECT_EQ(read.tiles_loaded(), index.tiles.size());
+    EXPECT_TRUE(read.tile_errors().empty());
+    EXPECT_GT(read.num_words(), 0u);
     size_t localized = 0, with_prior = 0;
     for (size_t i = 0; i < 5; ++i) {
       v1::LocalizeRequest request = GoodRequest(i);
@@ -399,6 +414,9 @@ TEST(ServerOpsTest, ATiledMapIsServedAndNamesTheTilesSearched) {
   EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir,
                              &output), 0);
   EXPECT_NE(output.find("without tiles.txt"), std::string::npos) << output;
+  EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir +
+                                 "/tiles --tile-loading lazy", &output), 0);
+  EXPECT_NE(output.find("flag --tile-loading: 'lazy' is not a way to read tiles"), std::string::npos) << output;
   fs::remove(dir + "/tiles/" + index.tiles[0].file);
   EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir +
                                  "/tiles", &output), 0);

@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <fstream>
 #include <set>
+#include <thread>
 
 #include "core/io/binary_io.h"
 #include "core/localizer/tiled_localizer.h"
@@ -255,6 +256,63 @@ TEST(TilesTest, ATraversalAcrossTileBordersLocalizesAsWellAsUntiled) {
   EXPECT_NE(outside.result.reason.find("outside every tile"), std::string::npos) << outside.result.reason;
 }
 
+// The tiles read after the start (in the background, or each when a frame first needs it) give
+// the poses of the tiles read at start, share one vocabulary, and are read once even when
+// several frames need the same tile at once.
+TEST(TilesTest, TilesReadAfterTheStartGiveThePosesOfTilesReadAtStart) {
+  const SmallCity& city = GetSmallCity();
+  LocalizerOptions options;
+  const TiledLocalizer at_start(city.tiles, options, 2);
+  const TiledLocalizer on_demand(city.tiles, options, 2, {}, TileLoading::kOnDemand);
+  EXPECT_EQ(at_start.num_loaded(), at_start.num_tiles());
+  EXPECT_EQ(on_demand.num_loaded(), 0u);
+  EXPECT_EQ(on_demand.loaded_map(0), nullptr);
+  EXPECT_EQ(on_demand.num_points(), at_start.num_points());  // from the index
+  // One vocabulary for the city: built into every tile, held once after the read.
+  for (size_t i = 0; i < at_start.num_tiles(); ++i) {
+    EXPECT_TRUE(at_start.loaded_map(i)->vocabulary.SharesWith(at_start.loaded_map(0)->vocabulary)) << i;
+    EXPECT_EQ(at_start.loaded_map(i)->metadata.at("build.num_words_rule"), "shared by the city's tiles");
+  }
+  const QuerySet& query = city.world.queries[0];
+  // Frames from every part of the traversal, four threads at once on the tiles not yet read.
+  const size_t n = query.traversal.frames.size();
+  std::vector<TiledResult> lazy(n);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t)
+    threads.emplace_back([&, t] {
+      for (size_t i = t; i < n; i += 4) {
+        const PosePrior prior = PriorFromGps(query.traversal.gps[i]);
+        lazy[i] = on_demand.Localize(query.traversal.rig, query.traversal.frames[i], LocalizationMode::kRig, &prior);
+      }
+    });
+  for (auto& thread : threads) thread.join();
+  size_t waited = 0, same = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const PosePrior prior = PriorFromGps(query.traversal.gps[i]);
+    const TiledResult eager = at_start.Localize(query.traversal.rig, query.traversal.frames[i], LocalizationMode::kRig, &prior);
+    waited += lazy[i].read_ms > 0;
+    EXPECT_EQ(eager.result.success(), lazy[i].result.success()) << i;
+    EXPECT_EQ(eager.tile, lazy[i].tile) << i;
+    if (eager.result.success() && lazy[i].result.success() &&
+        (eager.result.world_from_rig().translation - lazy[i].result.world_from_rig().translation).norm() < 1e-9)
+      ++same;
+  }
+  EXPECT_EQ(on_demand.num_loaded(), on_demand.num_tiles());  // the traversal reaches every tile
+  EXPECT_GE(waited, 1u);
+  EXPECT_LE(waited, n / 4);  // the frames that came first to a tile
+  EXPECT_GE(same + n / 20, n) << same << " of " << n << " frames with the same pose";
+  EXPECT_TRUE(on_demand.tile_errors().empty());
+  for (size_t i = 0; i < on_demand.num_tiles(); ++i)
+    EXPECT_TRUE(on_demand.loaded_map(i)->vocabulary.SharesWith(on_demand.loaded_map(0)->vocabulary)) << i;
+  // In the background: every tile read without a frame asking.
+  const TiledLocalizer background(city.tiles, options, 2, {}, TileLoading::kInBackground);
+  EXPECT_TRUE(background.LoadAll());
+  EXPECT_EQ(background.num_loaded(), background.num_tiles());
+  EXPECT_EQ(ParseTileLoading("demand", "x"), TileLoading::kOnDemand);
+  test::ExpectInputError([] { ParseTileLoading("lazy", "flag --tile-loading"); },
+                         {"flag --tile-loading", "'lazy'", "start, background or demand"});
+}
+
 TEST(TilesTest, AMissingTruncatedOrForeignTileIsRefusedAtLoad) {
   const SmallCity& city = GetSmallCity();
   const LocalizerOptions options;
@@ -265,16 +323,20 @@ TEST(TilesTest, AMissingTruncatedOrForeignTileIsRefusedAtLoad) {
   };
   const TileIndex index = ReadTileIndex(city.tiles + "/tiles.txt");
   const std::string victim = index.tiles[1].file;
+  // Every way of reading tiles checks these at start.
+  const TileLoading kAll[] = {TileLoading::kAtStart, TileLoading::kInBackground, TileLoading::kOnDemand};
   {
     const std::string dir = copy("tiles_missing");
     fs::remove(dir + "/" + victim);
-    test::ExpectInputError([&] { TiledLocalizer(dir, options, 1); }, {victim, "is missing"});
+    for (TileLoading loading : kAll)
+      test::ExpectInputError([&] { TiledLocalizer(dir, options, 1, {}, loading); }, {victim, "is missing"});
   }
   {
     const std::string dir = copy("tiles_truncated");
     const std::string bytes = ReadFileBytes(dir + "/" + victim);
     WriteFileAtomically(dir + "/" + victim, bytes.substr(0, bytes.size() / 2));
-    test::ExpectInputError([&] { TiledLocalizer(dir, options, 1); }, {victim, "truncated"});
+    for (TileLoading loading : kAll)
+      test::ExpectInputError([&] { TiledLocalizer(dir, options, 1, {}, loading); }, {victim, "truncated"});
   }
   {
     // Another city's tile: the same map with another geodetic origin, the index updated to it.
@@ -287,7 +349,9 @@ TEST(TilesTest, AMissingTruncatedOrForeignTileIsRefusedAtLoad) {
     changed.tiles[1].bytes = bytes.size();
     changed.tiles[1].crc32 = Crc32(0, bytes.data(), bytes.size());
     WriteTileIndex(dir + "/tiles.txt", changed);
-    test::ExpectInputError([&] { TiledLocalizer(dir, options, 1); }, {victim, "another frame", "another city"});
+    for (TileLoading loading : kAll)
+      test::ExpectInputError([&] { TiledLocalizer(dir, options, 1, {}, loading); },
+                             {victim, "another frame", "another city"});
   }
   {
     // A tile changed after the index was written (same size, other bytes).
@@ -296,6 +360,20 @@ TEST(TilesTest, AMissingTruncatedOrForeignTileIsRefusedAtLoad) {
     bytes[bytes.size() / 2] ^= 0x5a;
     WriteFileAtomically(dir + "/" + victim, bytes);
     test::ExpectInputError([&] { TiledLocalizer(dir, options, 1); }, {victim, "CRC-32"});
+    // Read after the start, it is found at its read: named, not matched against, the others served.
+    const TiledLocalizer lazy(dir, options, 1, {}, TileLoading::kOnDemand);
+    EXPECT_FALSE(lazy.Load(1));
+    EXPECT_FALSE(lazy.Load(1));  // not read again
+    EXPECT_TRUE(lazy.Load(0));
+    EXPECT_FALSE(lazy.LoadAll());
+    ASSERT_EQ(lazy.tile_errors().size(), 1u);
+    EXPECT_NE(lazy.tile_errors()[0].find("tile " + index.tiles[1].id.Name() + ": "), std::string::npos);
+    EXPECT_NE(lazy.tile_errors()[0].find("CRC-32"), std::string::npos) << lazy.tile_errors()[0];
+    EXPECT_EQ(lazy.loaded_map(1), nullptr);
+    const SmallCity& small = GetSmallCity();
+    const QuerySet& query = small.world.queries[0];
+    const TiledResult result = lazy.Localize(query.traversal.rig, query.traversal.frames[0], LocalizationMode::kRig);
+    for (const TileId& id : result.searched) EXPECT_FALSE(id == index.tiles[1].id);
   }
   {
     // Two tiles swapped: each is another tile than the index says.
@@ -306,7 +384,8 @@ TEST(TilesTest, AMissingTruncatedOrForeignTileIsRefusedAtLoad) {
     std::swap(swapped.tiles[0].crc32, swapped.tiles[1].crc32);
     std::swap(swapped.tiles[0].num_points, swapped.tiles[1].num_points);
     WriteTileIndex(dir + "/tiles.txt", swapped);
-    test::ExpectInputError([&] { TiledLocalizer(dir, options, 1); }, {"the index lists it as tile"});
+    for (TileLoading loading : kAll)
+      test::ExpectInputError([&] { TiledLocalizer(dir, options, 1, {}, loading); }, {"the index lists it as tile"});
   }
 }
 

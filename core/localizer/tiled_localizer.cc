@@ -15,62 +15,192 @@
 
 namespace rigloc {
 
+const char* TileLoadingName(TileLoading loading) {
+  switch (loading) {
+    case TileLoading::kAtStart: return "start";
+    case TileLoading::kInBackground: return "background";
+    case TileLoading::kOnDemand: return "demand";
+  }
+  return "?";
+}
+
+TileLoading ParseTileLoading(const std::string& name, const std::string& what) {
+  for (TileLoading loading : {TileLoading::kAtStart, TileLoading::kInBackground, TileLoading::kOnDemand})
+    if (name == TileLoadingName(loading)) return loading;
+  ThrowInputError(what, ": '", name, "' is not a way to read tiles (start, background or demand)");
+}
+
 TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& options, int threads,
-                               const Region& region)
-    : options_(options), region_(region) {
-  const std::string index_path = (std::filesystem::path(dir) / kTileIndexName).string();
-  index_ = ReadTileIndex(index_path);
+                               const Region& region, TileLoading loading)
+    : options_(options), region_(region), loading_(loading), threads_(threads), dir_(dir) {
+  index_path_ = (std::filesystem::path(dir) / kTileIndexName).string();
+  index_ = ReadTileIndex(index_path_);
   city_ = index_;
   if (region.enabled()) {
     const size_t all = index_.tiles.size();
     index_.tiles.erase(std::remove_if(index_.tiles.begin(), index_.tiles.end(),
                                       [&](const TileEntry& entry) { return !region.Holds(entry.id); }),
                        index_.tiles.end());
-    RIGLOC_CHECK_INPUT(!index_.tiles.empty(), index_path, ": region ", region.Name(), " (", region.tiles, " x ",
+    RIGLOC_CHECK_INPUT(!index_.tiles.empty(), index_path_, ": region ", region.Name(), " (", region.tiles, " x ",
                        region.tiles, " tiles of ", index_.tile_size, " m) holds none of its ", all, " tiles");
   }
-  const std::string frame = index_.geodetic_origin ? FormatGeodeticOrigin(*index_.geodetic_origin) : "none";
+  frame_ = index_.geodetic_origin ? FormatGeodeticOrigin(*index_.geodetic_origin) : "none";
   const Timer timer;
-  for (const TileEntry& entry : index_.tiles) {
-    const std::string path = (std::filesystem::path(dir) / entry.file).string();
-    RIGLOC_CHECK_INPUT(std::filesystem::exists(path), path, ": tile ", entry.id.Name(), " listed in ",
-                       index_path, " is missing");
-    const std::string bytes = ReadFileBytes(path);
-    RIGLOC_CHECK_INPUT(bytes.size() == entry.bytes, path, ": tile ", entry.id.Name(), " has ", bytes.size(),
-                       " bytes, the index says ", entry.bytes, " (truncated, or not the file the index was written with)");
-    RIGLOC_CHECK_INPUT(Crc32(0, bytes.data(), bytes.size()) == entry.crc32, path, ": tile ", entry.id.Name(),
-                       " does not have the index's CRC-32 (changed since the index was written)");
-    Tile tile;
-    tile.map = std::make_unique<Map>(DeserializeMap(bytes, path));
-    const auto id = tile.map->metadata.find("tile.id");
-    RIGLOC_CHECK_INPUT(id != tile.map->metadata.end() && id->second == entry.id.Name(), path,
-                       ": the map is ", id == tile.map->metadata.end() ? "not a tile" : "tile " + id->second,
-                       ", the index lists it as tile ", entry.id.Name());
-    const std::optional<Geodetic> origin = MapGeodeticOrigin(*tile.map);
-    const std::string tile_frame = origin ? FormatGeodeticOrigin(*origin) : "none";
-    RIGLOC_CHECK_INPUT(tile_frame == frame, path, ": tile ", entry.id.Name(), " is in another frame (geodetic origin ",
-                       tile_frame, ", the index's: ", frame, "): a tile of another city");
-    auto map_index = BuildIndexReleasingStoredNeighbors(tile.map.get(), options.num_neighbors, threads);
-    tile.localizer = std::make_unique<Localizer>(*tile.map, options, map_index);
-    LocalizerOptions scout = options;
-    scout.ransac.max_iterations = std::min(scout.ransac.max_iterations, kScoutIterations);
-    scout.ransac.min_iterations = std::min(scout.ransac.min_iterations, scout.ransac.max_iterations);
-    tile.scout = std::make_unique<Localizer>(*tile.map, scout, map_index);
-    tiles_.push_back(std::move(tile));
+  for (size_t i = 0; i < index_.tiles.size(); ++i) {
+    tiles_.push_back(std::make_unique<Tile>());
+    if (loading == TileLoading::kAtStart) {
+      Read(i, tiles_.back().get());  // throws: nothing to unwind but the tiles read so far
+    } else {
+      CheckAtStart(index_.tiles[i]);
+    }
   }
-  spdlog::info("tiled map {}{}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, loaded in {:.0f} ms", dir,
+  spdlog::info("tiled map {}{}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, {} in {:.0f} ms", dir,
                region.enabled() ? ", region " + region.Name() : "", tiles_.size(), index_.tile_size, index_.margin,
-               num_points(), timer.ElapsedMs());
+               num_points(), loading == TileLoading::kAtStart ? "read" : "checked (to be read " +
+                   std::string(loading == TileLoading::kInBackground ? "in the background)" : "when first needed)"),
+               timer.ElapsedMs());
+  if (loading == TileLoading::kInBackground) {
+    reader_ = std::thread([this] {
+      const Timer all;
+      for (size_t i = 0; i < tiles_.size() && !stop_.load(); ++i) Load(i);
+      if (!stop_.load())
+        spdlog::info("tiled map {}: {} of {} tiles read in the background in {:.0f} ms", dir_, num_loaded(),
+                     tiles_.size(), all.ElapsedMs());
+    });
+  }
+}
+
+TiledLocalizer::~TiledLocalizer() {
+  stop_.store(true);
+  if (reader_.joinable()) reader_.join();
+}
+
+void TiledLocalizer::CheckAtStart(const TileEntry& entry) const {
+  const std::string path = (std::filesystem::path(dir_) / entry.file).string();
+  RIGLOC_CHECK_INPUT(std::filesystem::exists(path), path, ": tile ", entry.id.Name(), " listed in ", index_path_,
+                     " is missing");
+  const uint64_t size = std::filesystem::file_size(path);
+  RIGLOC_CHECK_INPUT(size == entry.bytes, path, ": tile ", entry.id.Name(), " has ", size, " bytes, the index says ",
+                     entry.bytes, " (truncated, or not the file the index was written with)");
+  const std::map<std::string, std::string> metadata = ReadMapFileMetadata(path);
+  const auto id = metadata.find("tile.id");
+  RIGLOC_CHECK_INPUT(id != metadata.end() && id->second == entry.id.Name(), path, ": the map is ",
+                     id == metadata.end() ? "not a tile" : "tile " + id->second, ", the index lists it as tile ",
+                     entry.id.Name());
+  Map head;  // MapGeodeticOrigin reads the metadata only
+  head.metadata = metadata;
+  const std::optional<Geodetic> origin = MapGeodeticOrigin(head);
+  const std::string tile_frame = origin ? FormatGeodeticOrigin(*origin) : "none";
+  RIGLOC_CHECK_INPUT(tile_frame == frame_, path, ": tile ", entry.id.Name(), " is in another frame (geodetic origin ",
+                     tile_frame, ", the index's: ", frame_, "): a tile of another city");
+}
+
+void TiledLocalizer::Read(size_t i, Tile* tile) const {
+  const TileEntry& entry = index_.tiles[i];
+  CheckAtStart(entry);
+  const std::string path = (std::filesystem::path(dir_) / entry.file).string();
+  const std::string bytes = ReadFileBytes(path);
+  RIGLOC_CHECK_INPUT(bytes.size() == entry.bytes, path, ": tile ", entry.id.Name(), " has ", bytes.size(),
+                     " bytes, the index says ", entry.bytes, " (truncated, or not the file the index was written with)");
+  RIGLOC_CHECK_INPUT(Crc32(0, bytes.data(), bytes.size()) == entry.crc32, path, ": tile ", entry.id.Name(),
+                     " does not have the index's CRC-32 (changed since the index was written)");
+  auto map = std::make_unique<Map>(DeserializeMap(bytes, path, &vocabularies_));
+  RIGLOC_CHECK_INPUT(map->num_points() == entry.num_points, path, ": tile ", entry.id.Name(), " has ",
+                     map->num_points(), " points, the index says ", entry.num_points);
+  auto map_index = BuildIndexReleasingStoredNeighbors(map.get(), options_.num_neighbors, threads_);
+  tile->localizer = std::make_unique<Localizer>(*map, options_, map_index);
+  LocalizerOptions scout = options_;
+  scout.ransac.max_iterations = std::min(scout.ransac.max_iterations, kScoutIterations);
+  scout.ransac.min_iterations = std::min(scout.ransac.min_iterations, scout.ransac.max_iterations);
+  tile->scout = std::make_unique<Localizer>(*map, scout, map_index);
+  tile->stats = ComputeMapStats(*map);
+  tile->map = std::move(map);
+  tile->ready.store(true, std::memory_order_release);
+}
+
+bool TiledLocalizer::Load(size_t i) const {
+  Tile& tile = *tiles_.at(i);
+  if (tile.ready.load(std::memory_order_acquire)) return true;
+  const std::lock_guard<std::mutex> lock(tile.mutex);
+  if (tile.ready.load(std::memory_order_acquire)) return true;
+  if (tile.failed.load(std::memory_order_acquire)) return false;
+  const Timer timer;
+  try {
+    Read(i, &tile);
+  } catch (const InputError& error) {
+    tile.error = error.what();
+    tile.failed.store(true, std::memory_order_release);
+    spdlog::error("tiled map {}: tile {} cannot be read, it is not matched against: {}", dir_,
+                  index_.tiles[i].id.Name(), tile.error);
+    return false;
+  }
+  if (loading_ != TileLoading::kAtStart)
+    spdlog::info("tiled map {}: tile {} read ({} points) in {:.0f} ms", dir_, index_.tiles[i].id.Name(),
+                 index_.tiles[i].num_points, timer.ElapsedMs());
+  return true;
+}
+
+bool TiledLocalizer::LoadAll() const {
+  bool ok = true;
+  for (size_t i = 0; i < tiles_.size(); ++i) ok = Load(i) && ok;
+  return ok;
+}
+
+const Map* TiledLocalizer::loaded_map(size_t i) const {
+  const Tile& tile = *tiles_.at(i);
+  return tile.ready.load(std::memory_order_acquire) ? tile.map.get() : nullptr;
+}
+
+const Localizer* TiledLocalizer::loaded_localizer(size_t i) const {
+  const Tile& tile = *tiles_.at(i);
+  return tile.ready.load(std::memory_order_acquire) ? tile.localizer.get() : nullptr;
+}
+
+const MapStats* TiledLocalizer::loaded_stats(size_t i) const {
+  const Tile& tile = *tiles_.at(i);
+  return tile.ready.load(std::memory_order_acquire) ? &tile.stats : nullptr;
+}
+
+std::map<std::string, uint64_t> TiledLocalizer::HeldBytes() const {
+  std::map<std::string, uint64_t> bytes;
+  std::vector<const Map*> read;
+  for (size_t i = 0; i < tiles_.size(); ++i) {
+    const MapStats* stats = loaded_stats(i);
+    if (!stats) continue;
+    const Map* map = loaded_map(i);
+    const bool shared = std::any_of(read.begin(), read.end(),
+                                    [&](const Map* other) { return other->vocabulary.SharesWith(map->vocabulary); });
+    for (const auto& [part, n] : stats->bytes)
+      if (!(shared && part == "vocabulary")) bytes[part] += n;
+    bytes["index"] += loaded_localizer(i)->index()->MemoryBytes();
+    read.push_back(map);
+  }
+  return bytes;
+}
+
+size_t TiledLocalizer::num_loaded() const {
+  size_t n = 0;
+  for (const auto& tile : tiles_) n += tile->ready.load(std::memory_order_acquire) ? 1 : 0;
+  return n;
+}
+
+std::vector<std::string> TiledLocalizer::tile_errors() const {
+  std::vector<std::string> out;
+  for (size_t i = 0; i < tiles_.size(); ++i)  // no lock: a read in progress must not hold this back
+    if (tiles_[i]->failed.load(std::memory_order_acquire))
+      out.push_back("tile " + index_.tiles[i].id.Name() + ": " + tiles_[i]->error);
+  return out;
 }
 
 size_t TiledLocalizer::num_points() const {
   size_t n = 0;
-  for (const Tile& tile : tiles_) n += tile.map->num_points();
+  for (const TileEntry& entry : index_.tiles) n += entry.num_points;
   return n;
 }
 
 void TiledLocalizer::WarmUp() const {
-  for (const Tile& tile : tiles_) tile.localizer->WarmUp();
+  for (size_t i = 0; i < tiles_.size(); ++i)
+    if (const Localizer* localizer = loaded_localizer(i)) localizer->WarmUp();
 }
 
 TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& frame, LocalizationMode mode,
@@ -105,8 +235,15 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
   std::vector<size_t> scout_inliers(tiles_.size(), 0);
   auto pass = [&](const std::vector<size_t>& order, bool scouting) {
     for (size_t i : order) {
+      if (!loaded_localizer(i)) {  // the frame waits for its tile to be read
+        const Timer read;
+        const bool ok = Load(i);
+        out.read_ms += read.ElapsedMs();
+        total_ms += read.ElapsedMs();
+        if (!ok) continue;  // a tile that cannot be read (logged, in tile_errors)
+      }
       out.searched.push_back(index_.tiles[i].id);
-      const Localizer& localizer = scouting ? *tiles_[i].scout : *tiles_[i].localizer;
+      const Localizer& localizer = scouting ? *tiles_[i]->scout : *tiles_[i]->localizer;
       LocalizationResult result = localizer.Localize(rig, frame, mode, prior, cancelled, ratio_2d3d);
       total_ms += result.stats.time_total_ms;
       comparisons += result.stats.descriptor_comparisons;
