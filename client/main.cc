@@ -118,6 +118,11 @@ int MapInfo(const Flags& flags) {
   if (info.num_tiles() > 1)
     std::cout << "tiles        " << info.num_tiles() << " of " << info.tile_size_m() << " m (margin "
               << info.tile_margin_m() << " m; the counts below are summed over them)\n";
+  if (!info.tile_loading().empty()) {
+    std::cout << "tiles read   " << info.tiles_loaded() << " of " << info.num_tiles() << " (--tile-loading "
+              << info.tile_loading() << "; points count every tile, the other counts the tiles read)\n";
+    for (const std::string& error : info.tile_errors()) std::cout << "tile error   " << error << "\n";
+  }
   if (!info.region().empty())
     std::cout << "region       " << info.region() << " (regions of " << info.region_tiles() << " x "
               << info.region_tiles() << " tiles)\n";

@@ -659,7 +659,16 @@ int main(int argc, char** argv) {
     RIGLOC_CHECK_INPUT(flags.GetString("maps").empty() || std::filesystem::is_directory(map_path),
                        "flag --maps ", map_path, ": not a directory (a tile directory, docs/FORMATS.md)");
     std::shared_ptr<const ServedMap> map = ServedMap::Load(map_path, options.localizer, 1, options.region, options.tile_loading);
-    spdlog::info("loaded map {} (id {}): {} tile{}, {} points, {} words, {} entries, index built ({}) and "
+    const v1::MapInfo loaded = map->info();
+    if (loaded.num_tiles() > 1 && loaded.tiles_loaded() < loaded.num_tiles())
+      spdlog::info("map {} (id {}): {} tiles, {} points, checked in {:.0f} ms; {} of them read so far, the rest "
+                   "read {} (--tile-loading {})",
+                   map_path, map->id(), loaded.num_tiles(), loaded.num_points(), timer.ElapsedMs(),
+                   loaded.tiles_loaded(),
+                   loaded.tile_loading() == "demand" ? "when a frame first needs them" : "in the background",
+                   loaded.tile_loading());
+    else
+      spdlog::info("loaded map {} (id {}): {} tile{}, {} points, {} words, {} entries, index built ({}) and "
                  "warmed up ({:.0f} ms), in {:.0f} ms",
                  map_path, map->id(), map->info().num_tiles(), map->info().num_tiles() == 1 ? "" : "s",
                  map->info().num_points(), map->info().num_words(), map->info().num_entries(),
