@@ -239,7 +239,7 @@ int Run(int argc, char** argv) {
       const std::string path = dir + "/tiles/" + index.tiles[i].file;
       for (const auto& [tag, bytes] : MapFileSections(ReadFileBytes(path), path)) file_part[tag] += bytes;
     }
-    for (const auto& [part, bytes] : tiles.HeldBytes()) held_part[part] = static_cast<double>(bytes);
+    for (const auto& [part, bytes] : tiles.HeldBytes(tiles.loaded_tiles())) held_part[part] = static_cast<double>(bytes);
     parts.push_back({city.name, static_cast<double>(points), file_part, held_part});
     const std::vector<StampedPose> truth = ReadTumFile(dir + "/world/queries/sunny/groundtruth.txt");
     RIGLOC_CHECK_INPUT(truth.size() == traversal.frames.size(), dir, ": ground truth and frames differ in count");

@@ -459,7 +459,7 @@ void LocalizationService::Reload(const std::string& path, bool force, ReloadDone
   std::shared_ptr<const ServedMap> next;
   try {
     next = ServedMap::Load(path, options_.localizer, current->generation() + 1, options_.region,
-                           options_.tile_loading);
+                           TileLoading::kAtStart);  // every tile checked before the swap
   } catch (const InputError& error) {
     // The server's own paths stay out of the answer: the file is named by its name.
     std::string message = error.what();

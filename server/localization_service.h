@@ -49,7 +49,9 @@ struct ServiceOptions {
   std::shared_ptr<SessionStore> store;
   // The region of the tile directory served (--region; not enabled: all of it); a reload keeps it.
   Region region;
-  // When a tile directory's tiles are read (--tile-loading); a reload reads them the same way.
+  // When a tile directory's tiles are read at start (--tile-loading). A reload reads every tile
+  // before it swaps the map in, so that a directory with a bad tile is refused and the served
+  // map stays.
   TileLoading tile_loading = TileLoading::kAtStart;
 };
 

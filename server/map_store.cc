@@ -128,9 +128,9 @@ v1::MapInfo ServedMap::info() const {
   if (!tiled()) return info_;
   v1::MapInfo info = info_;
   uint64_t images = 0, words = 0, entries = 0, empty = 0, loaded = 0;
-  for (size_t i = 0; i < tiles_->num_tiles(); ++i) {
+  const std::vector<size_t> read = tiles_->loaded_tiles();  // one snapshot for every count
+  for (size_t i : read) {
     const MapStats* stats = tiles_->loaded_stats(i);
-    if (!stats) continue;
     ++loaded;
     images += stats->num_images;
     words += stats->num_words;
@@ -140,7 +140,7 @@ v1::MapInfo ServedMap::info() const {
     info.set_list_size_median(std::max<uint64_t>(info.list_size_median(), stats->list_size_median));
     info.set_list_size_p99(std::max<uint64_t>(info.list_size_p99(), stats->list_size_p99));
   }
-  for (const auto& [part, bytes] : tiles_->HeldBytes()) (*info.mutable_bytes())[part] = bytes;
+  for (const auto& [part, bytes] : tiles_->HeldBytes(read)) (*info.mutable_bytes())[part] = bytes;
   info.set_num_images(images);
   info.set_num_words(words);
   info.set_num_entries(entries);

@@ -23,6 +23,7 @@
 #include <mutex>
 #include <thread>
 
+#include "core/io/binary_io.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
 #include "core/map/tiles.h"
@@ -405,6 +406,22 @@ TEST(ServerOpsTest, ATiledMapIsServedAndNamesTheTilesSearched) {
     ASSERT_TRUE(status.ok()) << status.error_message();
     EXPECT_EQ(reloaded.map().num_tiles(), index.tiles.size());
     EXPECT_EQ(reloaded.map().generation(), 2u);
+    // A tile changed in place (same size, other bytes): the reload reads every tile before the
+    // swap, refuses the directory naming the tile, and the served map stays.
+    {
+      const std::string victim = dir + "/tiles/" + index.tiles[1].file;
+      std::string bytes = ReadAll(victim);
+      bytes[bytes.size() / 2] ^= 0x5a;
+      WriteFileAtomically(victim, bytes);
+      v1::ReloadMapResponse refused;
+      const grpc::Status bad = Reload(server.address, "", false, &refused);
+      EXPECT_EQ(bad.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << bad.error_message();
+      EXPECT_NE(bad.error_message().find(index.tiles[1].file), std::string::npos) << bad.error_message();
+      EXPECT_NE(bad.error_message().find("CRC-32"), std::string::npos) << bad.error_message();
+      EXPECT_EQ(MapInfoOf(server.address).generation(), 2u);
+      bytes[bytes.size() / 2] ^= 0x5a;
+      WriteFileAtomically(victim, bytes);
+    }
     StopServer(server);
   }
   std::string output;

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <functional>
 #include <fstream>
 #include <set>
 #include <thread>
@@ -304,6 +305,15 @@ TEST(TilesTest, TilesReadAfterTheStartGiveThePosesOfTilesReadAtStart) {
   EXPECT_TRUE(on_demand.tile_errors().empty());
   for (size_t i = 0; i < on_demand.num_tiles(); ++i)
     EXPECT_TRUE(on_demand.loaded_map(i)->vocabulary.SharesWith(on_demand.loaded_map(0)->vocabulary)) << i;
+  // A frame cancelled before its tile is read reads none.
+  {
+    const TiledLocalizer untouched(city.tiles, options, 2, {}, TileLoading::kOnDemand);
+    const std::function<bool()> cancelled = [] { return true; };
+    const TiledResult result = untouched.Localize(query.traversal.rig, query.traversal.frames[0],
+                                                  LocalizationMode::kRig, nullptr, &cancelled);
+    EXPECT_FALSE(result.result.success());
+    EXPECT_EQ(untouched.num_loaded(), 0u);
+  }
   // In the background: every tile read without a frame asking.
   const TiledLocalizer background(city.tiles, options, 2, {}, TileLoading::kInBackground);
   EXPECT_TRUE(background.LoadAll());

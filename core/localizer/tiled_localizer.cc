@@ -62,7 +62,15 @@ TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& o
   if (loading == TileLoading::kInBackground) {
     reader_ = std::thread([this] {
       const Timer all;
-      for (size_t i = 0; i < tiles_.size() && !stop_.load(); ++i) Load(i);
+      // Load records a failed read (any std::exception) in the tile; nothing may escape this
+      // thread, which would end the process.
+      for (size_t i = 0; i < tiles_.size() && !stop_.load(); ++i) {
+        try {
+          Load(i);
+        } catch (...) {
+          spdlog::error("tiled map {}: reading tile {} failed in an unexpected way", dir_, index_.tiles[i].id.Name());
+        }
+      }
       if (!stop_.load())
         spdlog::info("tiled map {}: {} of {} tiles read in the background in {:.0f} ms", dir_, num_loaded(),
                      tiles_.size(), all.ElapsedMs());
@@ -79,7 +87,9 @@ void TiledLocalizer::CheckAtStart(const TileEntry& entry) const {
   const std::string path = (std::filesystem::path(dir_) / entry.file).string();
   RIGLOC_CHECK_INPUT(std::filesystem::exists(path), path, ": tile ", entry.id.Name(), " listed in ", index_path_,
                      " is missing");
-  const uint64_t size = std::filesystem::file_size(path);
+  std::error_code error;
+  const uint64_t size = std::filesystem::file_size(path, error);
+  RIGLOC_CHECK_INPUT(!error, path, ": tile ", entry.id.Name(), ": cannot read its size (", error.message(), ")");
   RIGLOC_CHECK_INPUT(size == entry.bytes, path, ": tile ", entry.id.Name(), " has ", size, " bytes, the index says ",
                      entry.bytes, " (truncated, or not the file the index was written with)");
   const std::map<std::string, std::string> metadata = ReadMapFileMetadata(path);
@@ -95,7 +105,7 @@ void TiledLocalizer::CheckAtStart(const TileEntry& entry) const {
                      tile_frame, ", the index's: ", frame_, "): a tile of another city");
 }
 
-void TiledLocalizer::Read(size_t i, Tile* tile) const {
+bool TiledLocalizer::Read(size_t i, Tile* tile) const {
   const TileEntry& entry = index_.tiles[i];
   CheckAtStart(entry);
   const std::string path = (std::filesystem::path(dir_) / entry.file).string();
@@ -104,18 +114,26 @@ void TiledLocalizer::Read(size_t i, Tile* tile) const {
                      " bytes, the index says ", entry.bytes, " (truncated, or not the file the index was written with)");
   RIGLOC_CHECK_INPUT(Crc32(0, bytes.data(), bytes.size()) == entry.crc32, path, ": tile ", entry.id.Name(),
                      " does not have the index's CRC-32 (changed since the index was written)");
+  if (stop_.load()) return false;  // being destroyed: no need to finish
   auto map = std::make_unique<Map>(DeserializeMap(bytes, path, &vocabularies_));
   RIGLOC_CHECK_INPUT(map->num_points() == entry.num_points, path, ": tile ", entry.id.Name(), " has ",
                      map->num_points(), " points, the index says ", entry.num_points);
+  if (stop_.load()) return false;
+  // Every part made first, then moved into the tile: a throw leaves the tile as it was.
   auto map_index = BuildIndexReleasingStoredNeighbors(map.get(), options_.num_neighbors, threads_);
-  tile->localizer = std::make_unique<Localizer>(*map, options_, map_index);
-  LocalizerOptions scout = options_;
-  scout.ransac.max_iterations = std::min(scout.ransac.max_iterations, kScoutIterations);
-  scout.ransac.min_iterations = std::min(scout.ransac.min_iterations, scout.ransac.max_iterations);
-  tile->scout = std::make_unique<Localizer>(*map, scout, map_index);
-  tile->stats = ComputeMapStats(*map);
+  auto localizer = std::make_unique<Localizer>(*map, options_, map_index);
+  LocalizerOptions scout_options = options_;
+  scout_options.ransac.max_iterations = std::min(scout_options.ransac.max_iterations, kScoutIterations);
+  scout_options.ransac.min_iterations =
+      std::min(scout_options.ransac.min_iterations, scout_options.ransac.max_iterations);
+  auto scout = std::make_unique<Localizer>(*map, scout_options, map_index);
+  MapStats stats = ComputeMapStats(*map);
+  tile->stats = std::move(stats);
+  tile->localizer = std::move(localizer);
+  tile->scout = std::move(scout);
   tile->map = std::move(map);
   tile->ready.store(true, std::memory_order_release);
+  return true;
 }
 
 bool TiledLocalizer::Load(size_t i) const {
@@ -126,8 +144,8 @@ bool TiledLocalizer::Load(size_t i) const {
   if (tile.failed.load(std::memory_order_acquire)) return false;
   const Timer timer;
   try {
-    Read(i, &tile);
-  } catch (const InputError& error) {
+    if (!Read(i, &tile)) return false;  // abandoned: the localizer is being destroyed
+  } catch (const std::exception& error) {  // InputError for a bad file; bad_alloc, I/O errors
     tile.error = error.what();
     tile.failed.store(true, std::memory_order_release);
     spdlog::error("tiled map {}: tile {} cannot be read, it is not matched against: {}", dir_,
@@ -161,10 +179,17 @@ const MapStats* TiledLocalizer::loaded_stats(size_t i) const {
   return tile.ready.load(std::memory_order_acquire) ? &tile.stats : nullptr;
 }
 
-std::map<std::string, uint64_t> TiledLocalizer::HeldBytes() const {
+std::vector<size_t> TiledLocalizer::loaded_tiles() const {
+  std::vector<size_t> out;
+  for (size_t i = 0; i < tiles_.size(); ++i)
+    if (tiles_[i]->ready.load(std::memory_order_acquire)) out.push_back(i);
+  return out;
+}
+
+std::map<std::string, uint64_t> TiledLocalizer::HeldBytes(const std::vector<size_t>& tiles) const {
   std::map<std::string, uint64_t> bytes;
   std::vector<const Map*> read;
-  for (size_t i = 0; i < tiles_.size(); ++i) {
+  for (size_t i : tiles) {
     const MapStats* stats = loaded_stats(i);
     if (!stats) continue;
     const Map* map = loaded_map(i);
@@ -235,6 +260,7 @@ TiledResult TiledLocalizer::Localize(const RigCalibration& rig, const RigFrame& 
   std::vector<size_t> scout_inliers(tiles_.size(), 0);
   auto pass = [&](const std::vector<size_t>& order, bool scouting) {
     for (size_t i : order) {
+      if (cancelled && (*cancelled)()) return true;  // before a read it could not interrupt
       if (!loaded_localizer(i)) {  // the frame waits for its tile to be read
         const Timer read;
         const bool ok = Load(i);

@@ -94,9 +94,12 @@ class TiledLocalizer {
   const Localizer* loaded_localizer(size_t i) const;
   const MapStats* loaded_stats(size_t i) const;  // ComputeMapStats of its map, as read
   size_t num_loaded() const;
-  // Bytes held per part (MapStats::bytes) summed over the tiles read, a vocabulary shared by
-  // tiles counted once, and "index": their co-visibility indices (MapIndex::MemoryBytes).
-  std::map<std::string, uint64_t> HeldBytes() const;
+  // The indices of the tiles read so far (one snapshot). Thread-safe.
+  std::vector<size_t> loaded_tiles() const;
+  // Bytes held per part (MapStats::bytes) summed over `tiles` (of those read), a vocabulary
+  // shared by tiles counted once, and "index": their co-visibility indices
+  // (MapIndex::MemoryBytes).
+  std::map<std::string, uint64_t> HeldBytes(const std::vector<size_t>& tiles) const;
   // "tile x0_y1: <error>" for every tile whose read failed.
   std::vector<std::string> tile_errors() const;
   size_t num_points() const;  // summed over tiles from the index (points in margins counted per tile)
@@ -114,8 +117,9 @@ class TiledLocalizer {
     MapStats stats;
     std::string error;  // why the read failed (set once, under `mutex`, before `failed`)
   };
-  // Reads tile i (its mutex held); throws InputError for a bad file.
-  void Read(size_t i, Tile* tile) const;
+  // Reads tile i (its mutex held); throws InputError for a bad file. False: abandoned (stop_),
+  // the tile left unread.
+  bool Read(size_t i, Tile* tile) const;
   // The cheap checks at start of tile i's file.
   void CheckAtStart(const TileEntry& entry) const;
   LocalizerOptions options_;
