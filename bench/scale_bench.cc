@@ -21,6 +21,7 @@
 #include <sstream>
 
 #include "bench/json_rows.h"
+#include "core/eval/chart.h"
 #include "core/io/binary_io.h"
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
@@ -138,6 +139,7 @@ int Run(int argc, char** argv) {
   flags.AddInt("words", 0, "vocabulary size per tile (0: sized to the tile)");
   flags.AddInt("frames", 0, "query frames per city (0: all)");
   flags.AddString("json", "", "also write the rows to this file as JSON (docs/BENCHMARKS.md)");
+  flags.AddString("plot", "", "draw latency and comparisons against the points to PATH.png and PATH.svg");
   if (!flags.Parse(std::vector<std::string>(argv + 1, argv + argc))) {
     std::cout << flags.Help();
     return 0;
@@ -154,6 +156,14 @@ int Run(int argc, char** argv) {
     }
   }
   RIGLOC_CHECK_INPUT(!cities.empty(), "flag --cities is empty");
+  if (!flags.GetString("plot").empty()) {
+    const fs::path folder = fs::absolute(flags.GetString("plot")).parent_path();
+    RIGLOC_CHECK_INPUT(fs::is_directory(folder), "flag --plot: folder ", folder.string(), " does not exist");
+  }
+  ChartPanel latency{"ms per frame", true, 0.5, 1000, {{"median, GPS prior", {}}, {"p99, GPS prior", {}},
+                                                            {"median, no prior", {}}, {"p99, no prior", {}}}};
+  ChartPanel compared{"descriptor comparisons per frame", true, 100, 1e7,
+                      {{"GPS prior", {}}, {"no prior", {}}}};
   RIGLOC_CHECK_INPUT(flags.GetInt("frames") >= 0, "flag --frames must be >= 0");
   const std::string rigloc = (fs::canonical("/proc/self/exe").parent_path().parent_path() / "tools/rigloc/rigloc").string();
   RIGLOC_CHECK_INPUT(fs::exists(rigloc), rigloc, ": not found (rigloc-scale-bench runs from the build tree)");
@@ -287,6 +297,15 @@ int Run(int argc, char** argv) {
                 words, list_mean, Percentile(passes[1].prior_ms, 0.5), Percentile(passes[1].words_ms, 0.5),
                 Percentile(passes[1].matching_ms, 0.5), Percentile(passes[1].pose_ms, 0.5));
     std::fflush(stdout);
+    {
+      const double x = static_cast<double>(points);
+      latency.series[0].points.push_back({x, Percentile(passes[1].ms, 0.5)});
+      latency.series[1].points.push_back({x, Percentile(passes[1].ms, 0.99)});
+      latency.series[2].points.push_back({x, Percentile(passes[0].ms, 0.5)});
+      latency.series[3].points.push_back({x, Percentile(passes[0].ms, 0.99)});
+      compared.series[0].points.push_back({x, passes[1].comparisons / frames});
+      compared.series[1].points.push_back({x, passes[0].comparisons / frames});
+    }
     json.Row("scale");
     json.Add("city", city.name);
     json.Add("points", static_cast<size_t>(points));
@@ -334,6 +353,13 @@ int Run(int argc, char** argv) {
     for (const auto& [part, bytes] : row.held) json.Add("held_" + part, bytes / row.points);
   }
   if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
+  if (!flags.GetString("plot").empty()) {
+    PlotChart(flags.GetString("plot"), "rigloc-scale-bench: cities " + flags.GetString("cities") +
+                                           ", sunny traversal, rig mode, tiles of " +
+                                           std::to_string(static_cast<int>(flags.GetDouble("tile-size"))) + " m",
+              "map points (per tile, margins counted; log axis)", /*log_x=*/true, {latency, compared});
+    std::printf("wrote %s.png and .svg\n", flags.GetString("plot").c_str());
+  }
   return 0;
 }
 

@@ -62,7 +62,9 @@ void PlotChart(const std::string& path_without_extension, const std::string& tit
                      {static_cast<double>(width - right), static_cast<double>(y_top + panel_height)}, {}, 1);
     for (double x : xs) {
       const Point2 a = at(x, panel.y_min);
-      canvas.Text(Tick(x), {a.x - 8, a.y + 16}, 11);
+      const std::string label = Tick(x);
+      // Kept inside the figure (at most about 7 px per character at 11 px).
+      canvas.Text(label, {std::min(a.x - 8, width - 7.0 * label.size() - 2), a.y + 16}, 11);
     }
     canvas.Text(panel.y_label + (panel.log_y ? " (log scale)" : ""), {left + 5.0, y_top - 5.0}, 12.5);
     canvas.Text(x_label, {width / 2.0 - 40, y_top + panel_height + 34.0}, 12.5);
