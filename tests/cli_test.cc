@@ -62,6 +62,12 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --tile-size -5", 2, "tile size -5"});
   ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --tile-size 100 --tile-margin 500", 2,
              "tile margin 500"});
+  ExpectCli({"tools/rigloc/rigloc map build --model m --database d --out o --tile-size 500 --tile-codebooks mine", 2,
+             "flag --tile-codebooks: 'mine' is neither shared nor own"});
+  ExpectCli({"server/rigloc-server --maps /tmp --insecure --tile-loading eager", 2,
+             "flag --tile-loading: 'eager' is not a way to read tiles"});
+  ExpectCli({"bench/rigloc-scale-bench --cities 2x2 --plot /nonexistent/plot", 2,
+             "flag --plot: folder /nonexistent does not exist"});
   ExpectCli({"tools/rigloc/rigloc localize --query y --out-poses a --out-stats b", 2, "give one of --map FILE and --maps DIR"});
   ExpectCli({"tools/rigloc/rigloc localize --maps /nonexistent --query y --out-poses a --out-stats b", 2,
              "/nonexistent"});
