@@ -48,11 +48,10 @@ TiledLocalizer::TiledLocalizer(const std::string& dir, const LocalizerOptions& o
   const Timer timer;
   for (size_t i = 0; i < index_.tiles.size(); ++i) {
     tiles_.push_back(std::make_unique<Tile>());
-    if (loading == TileLoading::kAtStart) {
-      Read(i, tiles_.back().get());  // throws: nothing to unwind but the tiles read so far
-    } else {
-      CheckAtStart(index_.tiles[i]);
-    }
+    CheckAtStart(index_.tiles[i]);
+    // A later read needs no second look at the head: the file's CRC-32 against the index's
+    // tells that it is the file checked here.
+    if (loading == TileLoading::kAtStart) Read(i, tiles_.back().get());  // throws: nothing to unwind
   }
   spdlog::info("tiled map {}{}: {} tiles of {:.0f} m (margin {:.0f} m), {} points, {} in {:.0f} ms", dir,
                region.enabled() ? ", region " + region.Name() : "", tiles_.size(), index_.tile_size, index_.margin,
@@ -107,7 +106,6 @@ void TiledLocalizer::CheckAtStart(const TileEntry& entry) const {
 
 bool TiledLocalizer::Read(size_t i, Tile* tile) const {
   const TileEntry& entry = index_.tiles[i];
-  CheckAtStart(entry);
   const std::string path = (std::filesystem::path(dir_) / entry.file).string();
   const std::string bytes = ReadFileBytes(path);
   RIGLOC_CHECK_INPUT(bytes.size() == entry.bytes, path, ": tile ", entry.id.Name(), " has ", bytes.size(),
