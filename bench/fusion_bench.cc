@@ -76,8 +76,13 @@ const StampedPose* TruthAt(const std::vector<StampedPose>& truth, double timesta
 Result RunSession(const MapStore& maps, const Variant& variant, const std::string& query_dir,
                   const std::string& condition, double speed, size_t max_frames,
                   const SlidingWindowOptions& window, const SimOptions& sim,
-                  std::optional<double> vio_noise_scale) {
+                  std::optional<double> vio_noise_scale, bool exposure_timing) {
   QueryTraversal traversal = ReadQueryTraversal(query_dir);
+  if (!exposure_timing)
+    for (RigFrame& frame : traversal.frames) {
+      frame.exposure = {};
+      frame.twist.reset();
+    }
   std::vector<StampedPose> truth = ReadTumFile(query_dir + "/groundtruth_vio.txt");
   if (vio_noise_scale) {
     // The sweep: the same error model with its white noise and bias walk scaled, drawn from one
@@ -224,8 +229,12 @@ void PlotSweep(const Flags& flags, const std::vector<Result>& results) {
 
 int Run(int argc, char** argv) {
   Flags flags(
-      "rigloc-fusion-bench [--work-dir DIR] [--speed X] [--frames N]\n"
-      "Streams the onenorth traversals through sessions in-process; prints one table.");
+      "rigloc-fusion-bench [--work-dir DIR] [--workload NAME] [--speed X] [--frames N]\n"
+      "Streams a workload's traversals (onenorth: the demo world) through sessions in-process; prints one table.");
+  flags.AddString("workload", "onenorth", "the simulated world (rigloc-bench's workloads)");
+  flags.AddBool("exposure-timing", true,
+                "send the traversal's stated exposure timing (exposure_timing.txt) with its frames, "
+                "where it has one");
   flags.AddString("work-dir", "out/bench", "cache for worlds and maps (shared with rigloc-bench)");
   flags.AddDouble("speed", 10, "replay speed, times real time (0 = each frame waits for its result)");
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
@@ -310,16 +319,16 @@ int Run(int argc, char** argv) {
   }
   RIGLOC_CHECK_INPUT(flags.GetString("plot").empty() || vio_noise_scales.front().has_value(),
                      "flag --plot needs a --vio-noise sweep");
-  const Workload workload = MakeWorkload("onenorth");
+  const Workload workload = MakeWorkload(flags.GetString("workload"));
   {
     std::stringstream names(flags.GetString("conditions"));
     std::string name;
     while (std::getline(names, name, ','))
       RIGLOC_CHECK_INPUT(std::find(workload.sim.conditions.begin(), workload.sim.conditions.end(),
                                    name) != workload.sim.conditions.end(),
-                         "flag --conditions: unknown condition '", name, "' (sunny, overcast)");
+                         "flag --conditions: workload ", workload.name, " has no condition '", name, "'");
   }
-  const std::string dir = flags.GetString("work-dir") + "/onenorth";
+  const std::string dir = flags.GetString("work-dir") + "/" + workload.name;
   Prepare(workload, dir);
   const MapStore maps(ServedMap::Load(dir + "/map.rlm", LocalizerOptions(), 1));
   std::vector<Result> results;
@@ -330,7 +339,7 @@ int Run(int argc, char** argv) {
       for (const Variant& variant : variants)
         results.push_back(RunSession(maps, variant, dir + "/world/queries/" + condition,
                                      condition, flags.GetDouble("speed"), flags.GetInt("frames"),
-                                     window, workload.sim, vio_noise_scale));
+                                     window, workload.sim, vio_noise_scale, flags.GetBool("exposure-timing")));
   std::printf("\n%-10s %-9s %5s | %8s %8s %8s %8s | %8s %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
               "variant", "cond", "vio", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "bound", "vioATE",
               "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");

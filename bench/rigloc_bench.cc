@@ -19,6 +19,7 @@
 #include "core/eval/calibration.h"
 #include "core/eval/evaluation.h"
 #include "core/localizer/localizer.h"
+#include "core/pose/exposure_timing.h"
 #include "core/map/map_builder.h"
 #include "core/map/map_file.h"
 #include "core/sim/world.h"
@@ -46,6 +47,9 @@ struct Row {
   // The same against where the rig was when the features were taken (conditions with long
   // exposures: their features are later than the frame's timestamp; groundtruth_at_exposure.txt).
   std::vector<CalibrationSample> calibration_at_exposure;
+  // With the cameras' stated exposure timing (exposure_timing.txt) and the VIO's twist: the pose
+  // moved to the frame's timestamp (core/pose/exposure_timing.h) against the truth there.
+  std::vector<CalibrationSample> calibration_timed;
 };
 
 double Median(const std::vector<double>& v) { return Percentile(v, 0.5); }
@@ -86,6 +90,12 @@ void AddJson(const std::vector<Row>& rows, JsonRows* json) {
       json->Add("within_horizontal68_pct", calibration.within_horizontal_pct);
       json->Add("within_heading68_pct", calibration.within_heading_pct);
       json->Add("nees_mean", calibration.nees_mean);
+    }
+    if (!r.calibration_timed.empty()) {
+      const CalibrationSummary calibration = SummarizeCalibration(r.calibration_timed);
+      json->Add("timed_within_horizontal68_pct", calibration.within_horizontal_pct);
+      json->Add("timed_within_heading68_pct", calibration.within_heading_pct);
+      json->Add("timed_nees_mean", calibration.nees_mean);
     }
   }
 }
@@ -388,6 +398,15 @@ int Run(int argc, char** argv) {
               if (!truth_at_exposure.empty())
                 row.calibration_at_exposure.push_back(SampleCalibration(
                     result.uncertainty, result.world_from_rig(), truth_at_exposure[f].world_from_rig));
+              const RigFrame& frame = traversal.frames[f];
+              if (frame.exposure.stated() && frame.twist) {
+                Rigid3d moved = result.world_from_rig();
+                PoseUncertainty uncertainty = result.uncertainty;
+                MoveToFrameTimestamp(frame.exposure, *frame.twist, &moved, &uncertainty);
+                if (uncertainty.valid)
+                  row.calibration_timed.push_back(
+                      SampleCalibration(uncertainty, moved, truth[f].world_from_rig));
+              }
             }
           }
           row.rays_ms.push_back(s.time_rays_ms);
@@ -434,28 +453,29 @@ int Run(int argc, char** argv) {
   std::printf("\npose uncertainty (issue 22), LOCALIZED frames: share of true errors within the "
               "stated 68 %% bounds (calibrated: 60-76 %%), mean NEES (calibrated: 6), median "
               "stated horizontal radius:\n");
-  for (const auto& r : rows) {
-    if (r.calibration.empty()) continue;
-    const CalibrationSummary calibration = SummarizeCalibration(r.calibration);
-    std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
-                "median %6.2f  h68 %.4f m\n",
-                r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
-                calibration.within_horizontal_pct, calibration.within_heading_pct,
-                calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median);
-  }
-  bool any_exposure = false;
-  for (const auto& r : rows) {
-    if (r.calibration_at_exposure.empty()) continue;
-    if (!any_exposure)
-      std::printf("the same against where the rig was when the features were taken (long exposures):\n");
-    any_exposure = true;
-    const CalibrationSummary calibration = SummarizeCalibration(r.calibration_at_exposure);
-    std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
-                "median %6.2f  at exposure\n",
-                r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
-                calibration.within_horizontal_pct, calibration.within_heading_pct,
-                calibration.nees_mean, calibration.nees_median);
-  }
+  // One line per row of a set of samples, under `header` (printed before the first line).
+  auto print_set = [&](std::vector<CalibrationSample> Row::*samples, const char* header, const char* tag) {
+    bool any = false;
+    for (const auto& r : rows) {
+      if ((r.*samples).empty()) continue;
+      if (!any && header) std::printf("%s\n", header);
+      any = true;
+      const CalibrationSummary calibration = SummarizeCalibration(r.*samples);
+      std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
+                  "median %6.2f  h68 %.4f m%s\n",
+                  r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
+                  calibration.within_horizontal_pct, calibration.within_heading_pct,
+                  calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median, tag);
+    }
+  };
+  print_set(&Row::calibration, nullptr, "");
+  print_set(&Row::calibration_at_exposure,
+            "the same against where the rig was when the features were taken (long exposures):",
+            "  at exposure");
+  print_set(&Row::calibration_timed,
+            "the same with the cameras' stated exposure timing (exposure_timing.txt) and the VIO's "
+            "twist, the pose moved to the timestamp:",
+            "  timed");
   // Ratios against the baselines measured in the same run (medians).
   std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets; of the medians "
               "without the rays and words all modes share), same run:\n");

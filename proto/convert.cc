@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "core/pose/exposure_timing.h"
 #include "core/util/error.h"
 
 namespace rigloc {
@@ -86,6 +87,23 @@ void ToProto(const RigFrame& frame, v1::RigFrame* out) {
     camera->set_descriptors(frame.cameras[c].descriptors.data(),
                             frame.cameras[c].descriptors.size());
   }
+  if (frame.exposure.stated() || frame.twist) {
+    v1::ExposureTiming* exposure = out->mutable_exposure();
+    exposure->set_delay_mean_s(frame.exposure.delay_mean_s);
+    exposure->set_delay_sigma_s(frame.exposure.delay_sigma_s);
+    if (frame.twist) {
+      const Eigen::Vector3d& v = frame.twist->velocity;
+      const Eigen::Vector3d w = frame.twist->angular_velocity * 180 / M_PI;
+      exposure->mutable_velocity_mps()->set_x(v.x());
+      exposure->mutable_velocity_mps()->set_y(v.y());
+      exposure->mutable_velocity_mps()->set_z(v.z());
+      exposure->mutable_angular_velocity_deg_s()->set_x(w.x());
+      exposure->mutable_angular_velocity_deg_s()->set_y(w.y());
+      exposure->mutable_angular_velocity_deg_s()->set_z(w.z());
+      exposure->set_velocity_sigma_mps(frame.twist->sigma_velocity);
+      exposure->set_angular_velocity_sigma_deg_s(frame.twist->sigma_angular_velocity * 180 / M_PI);
+    }
+  }
 }
 
 RigFrame FromProto(const v1::RigFrame& frame, const RigCalibration& rig, const std::string& field,
@@ -121,6 +139,25 @@ RigFrame FromProto(const v1::RigFrame& frame, const RigCalibration& rig, const s
       RIGLOC_CHECK_INPUT(std::isfinite(features.keypoints[k]), where, ".keypoints[", k,
                          "] is not finite");
     features.descriptors.assign(c.descriptors().begin(), c.descriptors().end());
+  }
+  if (frame.has_exposure()) {
+    const v1::ExposureTiming& e = frame.exposure();
+    const std::string where = field + ".exposure";
+    out.exposure.delay_mean_s = e.delay_mean_s();
+    out.exposure.delay_sigma_s = e.delay_sigma_s();
+    RIGLOC_CHECK_INPUT(e.has_velocity_mps() == e.has_angular_velocity_deg_s(), where,
+                       ": set both velocity_mps and angular_velocity_deg_s, or neither");
+    if (e.has_velocity_mps()) {
+      RigTwist twist;
+      twist.velocity = Eigen::Vector3d(e.velocity_mps().x(), e.velocity_mps().y(), e.velocity_mps().z());
+      twist.angular_velocity = Eigen::Vector3d(e.angular_velocity_deg_s().x(), e.angular_velocity_deg_s().y(),
+                                               e.angular_velocity_deg_s().z()) *
+                               M_PI / 180;
+      twist.sigma_velocity = e.velocity_sigma_mps();
+      twist.sigma_angular_velocity = e.angular_velocity_sigma_deg_s() * M_PI / 180;
+      out.twist = twist;
+    }
+    CheckExposureTiming(out.exposure, out.twist, where);
   }
   return out;
 }

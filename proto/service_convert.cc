@@ -33,6 +33,8 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
     ToProto(result.rig_from_world, out->mutable_rig_from_world());
     if (result.uncertainty.valid)
       ToProto(result.uncertainty, out->mutable_covariance(), out->mutable_accuracy());
+    if (result.world_from_rig_at_exposure)
+      ToProto(*result.world_from_rig_at_exposure, out->mutable_world_from_rig_at_exposure());
   }
   if (return_inliers) {
     for (const auto& inlier : result.inliers) {
@@ -139,6 +141,9 @@ LocalizeInput LocalizeInputFromProto(const v1::LocalizeRequest& request,
   LocalizeInput input;
   input.rig = FromProto(request.rig(), "rig");
   input.frame = FromProto(request.frame(), input.rig, "frame", max_features_per_camera);
+  RIGLOC_CHECK_INPUT(!input.frame.exposure.stated() || input.frame.twist,
+                     "frame.exposure: a stated delay needs the rig's twist during it (velocity_mps and "
+                     "angular_velocity_deg_s) to move the pose to the frame's timestamp");
   if (request.has_prior()) input.prior = PriorFromProto(request.prior(), origin, "prior");
   input.mode = ModeFromProto(request.options().mode(), fallback_mode, "options.mode");
   input.return_inliers =

@@ -301,6 +301,8 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
     served_result = served->Localize(input.rig, frame, input.mode, input.prior ? &*input.prior : nullptr,
                                      &cancelled, input.ratio);
   }
+  // With a stated exposure delay, the pose at the frame's timestamp (the request has a twist).
+  if (frame.twist) MoveResultToFrameTimestamp(frame.exposure, *frame.twist, &served_result.result);
   const LocalizationResult& result = served_result.result;
   if (context->IsCancelled()) {
     Answer(reactor, "Localize", grpc::Status(grpc::StatusCode::CANCELLED, result.reason));

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <sstream>
 
+#include "core/pose/exposure_timing.h"
 #include "core/util/logging.h"
 #include "core/util/statistics.h"
 #include "core/util/strings.h"
@@ -419,9 +420,23 @@ void Session::LocalizeNext() {
     return;
   }
   std::optional<FusionFrontEnd::Decision> decision;
+  // A stated exposure delay (frame.exposure): the rays are where the rig was at the exposure, so
+  // the window's node is at the timestamp plus the mean delay, and the gate's covariance has the
+  // delay's spread along the rig's twist (the frame's own, else the VIO's); the reported
+  // localization is moved to the frame's timestamp. The window's own solve does not model the
+  // spread (docs/ARCHITECTURE.md, "Pose uncertainty").
+  std::optional<RigTwist> twist = frame.twist;
+  if (result.success() && frame.exposure.stated() && !twist) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    twist = front_.TwistAt(frame.timestamp + frame.exposure.delay_mean_s);
+  }
   if (result.success()) {
-    Localization localization{frame.timestamp, result.rig_from_world, {}, std::nullopt};
-    if (result.uncertainty.valid) localization.covariance = result.uncertainty.covariance;
+    Localization localization{frame.timestamp + frame.exposure.delay_mean_s, result.rig_from_world, {},
+                              std::nullopt};
+    if (result.uncertainty.valid) {
+      localization.covariance = result.uncertainty.covariance;
+      if (twist) *localization.covariance += ExposureDelayCovariance(frame.exposure, *twist);
+    }
     localization.observations.reserve(result.inliers.size());
     for (const InlierMatch& inlier : result.inliers) {
       const FeatureSet& features = frame.cameras[inlier.camera];
@@ -465,6 +480,7 @@ void Session::LocalizeNext() {
   if (closed_) return;
   v1::SessionResponse response;
   v1::FrameResult* out = response.mutable_frame();
+  if (twist) MoveResultToFrameTimestamp(frame.exposure, *twist, &result);
   ToProto(served_result, frame.timestamp, return_inliers_, out->mutable_localization());
   out->set_prior(!prior ? v1::PRIOR_SOURCE_NONE
                         : predicted ? v1::PRIOR_SOURCE_PREDICTED : v1::PRIOR_SOURCE_GPS);

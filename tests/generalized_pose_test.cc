@@ -1,11 +1,14 @@
 #include <gtest/gtest.h>
 
+#include <limits>
 #include <map>
+#include <optional>
 #include <random>
 
 #include <Eigen/Eigenvalues>
 
 #include "core/pose/calibrated_refinement.h"
+#include "core/pose/exposure_timing.h"
 #include "core/pose/generalized_absolute_pose.h"
 #include "core/pose/pose_uncertainty.h"
 #include "core/pose/ray_jacobian.h"
@@ -572,6 +575,103 @@ TEST(RansacOptionsTest, RejectsBadValues) {
   options = RansacOptions();
   options.confidence = 1.0;
   EXPECT_FALSE(options.IsValid(&error));
+}
+
+// Exposure timing (issue 22): the pose where the features were taken, moved to the frame's
+// timestamp, is calibrated against a Monte-Carlo run of the model it states: the exposure
+// pose's own error (its covariance) and a delay drawn with the stated mean and sigma, the rig
+// turning and driving; its NEES mean is 6, and the delay's spread lies along the twist.
+TEST(ExposureTimingTest, MovedPoseIsCalibratedAgainstAMonteCarloRunOfItsModel) {
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> normal(0, 1);
+  const Rigid3d world_from_rig_exposure(Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d::UnitZ())),
+                                        Eigen::Vector3d(10, -4, 1.5));
+  Matrix6d sigma_exposure = Matrix6d::Zero();
+  sigma_exposure.diagonal() << 1e-6, 1e-6, 4e-6, 1e-4, 1e-4, 2e-4;
+  sigma_exposure(3, 4) = sigma_exposure(4, 3) = 5e-5;
+  PoseUncertainty uncertainty = UncertaintyFromCovariance(sigma_exposure, world_from_rig_exposure);
+  ASSERT_TRUE(uncertainty.valid);
+  RigTwist twist;
+  twist.velocity = Eigen::Vector3d(10, 0.2, 0);
+  twist.angular_velocity = Eigen::Vector3d(0, 0, 0.3);
+  twist.sigma_velocity = 0.05;
+  twist.sigma_angular_velocity = 0.002;
+  ExposureTiming timing;
+  timing.delay_mean_s = 0.03;
+  timing.delay_sigma_s = 0.02;
+  Rigid3d moved = world_from_rig_exposure;
+  MoveToFrameTimestamp(timing, twist, &moved, &uncertainty);
+  ASSERT_TRUE(uncertainty.valid);
+  // Moved back by about mean * speed, along the rig's x axis.
+  const Eigen::Vector3d back = world_from_rig_exposure.rotation.conjugate() *
+                               (moved.translation - world_from_rig_exposure.translation);
+  EXPECT_NEAR(back.x(), -0.3, 0.01);
+  // The stated horizontal accuracy now holds the delay's spread, 0.02 s * 10 m/s = 0.2 m along
+  // one axis (its 68 % radius about 0.2 m; the exposure pose alone states 0.015 m).
+  EXPECT_GT(uncertainty.horizontal_m, 0.15);
+  EXPECT_LT(uncertainty.horizontal_m, 0.4);
+  const Eigen::LLT<Matrix6d> root(sigma_exposure);
+  const Matrix6d L = root.matrixL();
+  double nees = 0;
+  const int n = 4000;
+  for (int k = 0; k < n; ++k) {
+    Eigen::Matrix<double, 6, 1> z;
+    for (int i = 0; i < 6; ++i) z[i] = normal(rng);
+    const Eigen::Matrix<double, 6, 1> e = L * z;  // truth = estimate * (Exp(e_theta), e_p)
+    const Eigen::Vector3d theta = e.head<3>();
+    const Eigen::Quaterniond turn(Eigen::AngleAxisd(theta.norm(), theta.normalized()));
+    const Rigid3d exposure_truth = world_from_rig_exposure * Rigid3d(turn, e.tail<3>());
+    RigTwist true_twist = twist;
+    for (int i = 0; i < 3; ++i) {
+      true_twist.velocity[i] += twist.sigma_velocity * normal(rng);
+      true_twist.angular_velocity[i] += twist.sigma_angular_velocity * normal(rng);
+    }
+    const double delay = timing.delay_mean_s + timing.delay_sigma_s * normal(rng);
+    const Rigid3d truth = exposure_truth * MotionOverDelay(true_twist, delay).Inverse();
+    nees += NormalizedSquaredError(uncertainty, PoseErrorInRig(moved, truth));
+  }
+  EXPECT_NEAR(nees / n, 6.0, 0.4);
+  // Without the moving, the same truths are far outside the exposure pose's covariance.
+  const PoseUncertainty unmoved = UncertaintyFromCovariance(sigma_exposure, world_from_rig_exposure);
+  const Rigid3d truth_at_mean = world_from_rig_exposure * MotionOverDelay(twist, timing.delay_mean_s).Inverse();
+  EXPECT_GT(NormalizedSquaredError(unmoved, PoseErrorInRig(world_from_rig_exposure, truth_at_mean)), 100.0);
+}
+
+TEST(ExposureTimingTest, NothingMovesWithoutAStatedDelayAndBadValuesAreNamed) {
+  const Rigid3d pose(Eigen::Quaterniond::Identity(), Eigen::Vector3d(1, 2, 3));
+  Matrix6d covariance = Matrix6d::Identity() * 1e-4;
+  PoseUncertainty uncertainty = UncertaintyFromCovariance(covariance, pose);
+  RigTwist twist;
+  twist.velocity = Eigen::Vector3d(10, 0, 0);
+  Rigid3d moved = pose;
+  MoveToFrameTimestamp(ExposureTiming{}, twist, &moved, &uncertainty);
+  EXPECT_EQ(moved.translation, pose.translation);
+  EXPECT_EQ(uncertainty.covariance, covariance);
+  // A stated delay with a standing rig moves nothing either, but is still a stated timing.
+  ExposureTiming timing;
+  timing.delay_mean_s = 0.02;
+  MoveToFrameTimestamp(timing, RigTwist{}, &moved, &uncertainty);
+  EXPECT_NEAR((moved.translation - pose.translation).norm(), 0.0, 1e-12);
+
+  auto bad = [](ExposureTiming t, std::optional<RigTwist> w, const std::string& fragment) {
+    test::ExpectInputError([&] { CheckExposureTiming(t, w, "frame.exposure"); }, {"frame.exposure", fragment});
+  };
+  bad({-0.01, 0}, std::nullopt, "delay_mean_s");
+  bad({2.0, 0}, std::nullopt, "delay_mean_s");
+  bad({0.01, std::nan("")}, std::nullopt, "delay_sigma_s");
+  RigTwist fast;
+  fast.velocity = Eigen::Vector3d(200, 0, 0);
+  bad({0.01, 0.01}, fast, "velocity_mps");
+  RigTwist spinning;
+  spinning.angular_velocity = Eigen::Vector3d(0, 0, 10);
+  bad({0.01, 0.01}, spinning, "angular_velocity_deg_s");
+  RigTwist unsure;
+  unsure.sigma_velocity = -1;
+  bad({0.01, 0.01}, unsure, "velocity_sigma_mps");
+  unsure.sigma_velocity = 0;
+  unsure.sigma_angular_velocity = std::numeric_limits<double>::infinity();
+  bad({0.01, 0.01}, unsure, "angular_velocity_sigma_deg_s");
+  EXPECT_NO_THROW(CheckExposureTiming({0.03, 0.02}, twist, "frame.exposure"));
 }
 
 }  // namespace

@@ -12,6 +12,7 @@
 #include "core/io/colmap_model.h"
 #include "core/io/query_format.h"
 #include "core/io/tum.h"
+#include "core/io/vio_twist.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
 
@@ -302,6 +303,70 @@ TEST(TumTest, CovarianceFileRoundTripAndBadLines) {
   std::ofstream(dir + "/nan.txt") << line << "\n";
   ExpectInputError([&] { ReadCovarianceFile(dir + "/nan.txt"); }, {"nan.txt:1"});
   ExpectInputError([&] { ReadCovarianceFile(dir + "/none.txt"); }, {"none.txt", "cannot open"});
+}
+
+// The VIO's twist at an instant (issue 22, exposure timing): a rig turning at a constant rate
+// and speed, its VIO at 30 Hz with white noise, gives back its velocity in its own frame (not
+// the window's first motion's) and its turn rate; the sigmas follow the VIO's; nothing is
+// made up across a gap or far from the motions.
+TEST(VioTwistTest, ConstantTwistIsRecoveredInTheRigsFrameWithItsSigma) {
+  const Eigen::Vector3d v(10, 0.5, 0), w(0, 0, 0.4);
+  const double step = 1.0 / 30;
+  std::mt19937_64 rng(3);
+  std::normal_distribution<double> normal(0, 1);
+  std::vector<VioMotion> motions;
+  for (int k = 0; k < 90; ++k) {
+    // The exact motion of a constant twist over one step, integrated in fine substeps.
+    Rigid3d prev_from_curr;
+    for (int i = 0; i < 100; ++i) {
+      const double h = step / 100;
+      prev_from_curr = prev_from_curr *
+                       Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(w.norm() * h, w.normalized())), h * v);
+    }
+    const double sigma_t = k < 45 ? 0.0 : 0.005;
+    for (int i = 0; i < 3; ++i) prev_from_curr.translation[i] += sigma_t * normal(rng);
+    motions.push_back({k * step, (k + 1) * step, prev_from_curr, sigma_t, 0.0});
+  }
+  const std::optional<RigTwist> exact = VioTwistAt(motions, 0.75);
+  ASSERT_TRUE(exact.has_value());
+  EXPECT_NEAR((exact->velocity - v).norm(), 0.0, 0.02) << exact->velocity.transpose();
+  EXPECT_NEAR((exact->angular_velocity - w).norm(), 0.0, 1e-6);
+  EXPECT_EQ(exact->sigma_velocity, 0.0);
+  const std::optional<RigTwist> noisy = VioTwistAt(motions, 2.2);
+  ASSERT_TRUE(noisy.has_value());
+  EXPECT_NEAR((noisy->velocity - v).norm(), 0.0, 0.15) << noisy->velocity.transpose();
+  // 12-13 motions of 5 mm over ~0.4 s: about 0.04 m/s per axis.
+  EXPECT_GT(noisy->sigma_velocity, 0.02);
+  EXPECT_LT(noisy->sigma_velocity, 0.07);
+  // At the end of the VIO the window is one-sided; still the rig's own velocity.
+  const std::optional<RigTwist> end = VioTwistAt(motions, 1.45);
+  ASSERT_TRUE(end.has_value());
+  EXPECT_NEAR((end->velocity - v).norm(), 0.0, 0.15);
+  EXPECT_FALSE(VioTwistAt(motions, 10.0).has_value());
+  EXPECT_FALSE(VioTwistAt(std::vector<VioMotion>{}, 0.0).has_value());
+  // A gap right after the first motion: only that one motion counts.
+  std::vector<VioMotion> gapped = {motions[0], motions[40]};
+  const std::optional<RigTwist> before_gap = VioTwistAt(gapped, 0.0);
+  ASSERT_TRUE(before_gap.has_value());
+  EXPECT_NEAR(before_gap->velocity.x(), v.x(), 0.2);
+}
+
+TEST(VioTwistTest, ExposureTimingFileRoundTripsAndBadOnesAreNamed) {
+  const std::string dir = test::MakeTempDir("exposure");
+  const std::string path = dir + "/exposure_timing.txt";
+  WriteExposureTiming(path, {0.0335, 0.0253});
+  const ExposureTiming timing = ReadExposureTiming(path);
+  EXPECT_NEAR(timing.delay_mean_s, 0.0335, 1e-9);
+  EXPECT_NEAR(timing.delay_sigma_s, 0.0253, 1e-9);
+  auto bad = [&](const std::string& text, const std::string& fragment) {
+    std::ofstream(path) << text;
+    test::ExpectInputError([&] { ReadExposureTiming(path); }, {"exposure_timing.txt", fragment});
+  };
+  bad("0.01\n", "DELAY_MEAN_S DELAY_SIGMA_S");
+  bad("0.01 0.02\n0.01 0.02\n", "one line");
+  bad("-0.01 0.02\n", "[0, 1] seconds");
+  bad("0.01 5\n", "[0, 1] seconds");
+  bad("0.01 abc\n", "DELAY_SIGMA_S");
 }
 
 }  // namespace

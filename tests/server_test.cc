@@ -209,6 +209,55 @@ TEST_F(ServerTest, LocalizeReturnsPoseAndInliers) {
   EXPECT_LT(response.accuracy().heading_deg(), 5.0);
 }
 
+// Exposure timing (issue 22): with a stated delay and the rig's twist, the pose comes back at
+// the frame's timestamp, moved back along the twist by the mean delay, its covariance holding
+// the delay's spread; the pose the features show comes back beside it. A stated delay without
+// a twist, or an implausible one, is refused naming the field.
+TEST_F(ServerTest, LocalizeMovesThePoseToTheTimestampWithAStatedExposureDelay) {
+  v1::LocalizeResponse plain;
+  ASSERT_TRUE(Call(GoodRequest(1), &plain).ok());
+  ASSERT_EQ(plain.status(), v1::LOCALIZATION_STATUS_LOCALIZED) << plain.reason();
+  EXPECT_FALSE(plain.has_world_from_rig_at_exposure());
+  v1::LocalizeRequest request = GoodRequest(1);
+  v1::ExposureTiming* exposure = request.mutable_frame()->mutable_exposure();
+  exposure->set_delay_mean_s(0.03);
+  exposure->set_delay_sigma_s(0.02);
+  exposure->mutable_velocity_mps()->set_x(10);
+  exposure->mutable_angular_velocity_deg_s()->set_z(0);
+  v1::LocalizeResponse timed;
+  ASSERT_TRUE(Call(request, &timed).ok());
+  ASSERT_EQ(timed.status(), v1::LOCALIZATION_STATUS_LOCALIZED) << timed.reason();
+  ASSERT_TRUE(timed.has_world_from_rig_at_exposure());
+  const Rigid3d at_exposure = FromProto(timed.world_from_rig_at_exposure(), "at_exposure");
+  const Rigid3d at_timestamp = FromProto(timed.world_from_rig(), "world_from_rig");
+  EXPECT_NEAR((at_exposure.translation - FromProto(plain.world_from_rig(), "plain").translation).norm(), 0, 1e-9);
+  const Eigen::Vector3d back =
+      at_exposure.rotation.conjugate() * (at_timestamp.translation - at_exposure.translation);
+  EXPECT_NEAR(back.x(), -0.3, 1e-9);
+  EXPECT_NEAR(back.tail<2>().norm(), 0, 1e-9);
+  // 0.02 s of spread at 10 m/s: 0.2 m along the rig's x, far above the plain pose's accuracy.
+  EXPECT_GT(timed.accuracy().horizontal_m(), 0.15);
+  EXPECT_LT(plain.accuracy().horizontal_m(), 0.1);
+  ASSERT_EQ(timed.covariance_size(), 36);
+  EXPECT_NEAR(timed.covariance(3 * 6 + 3), plain.covariance(3 * 6 + 3) + 0.04, 1e-3);
+
+  v1::LocalizeRequest no_twist = GoodRequest(1);
+  no_twist.mutable_frame()->mutable_exposure()->set_delay_mean_s(0.03);
+  ExpectInvalid(no_twist, "frame.exposure: a stated delay needs the rig's twist");
+  v1::LocalizeRequest half_twist = request;
+  half_twist.mutable_frame()->mutable_exposure()->clear_angular_velocity_deg_s();
+  ExpectInvalid(half_twist, "set both velocity_mps and angular_velocity_deg_s");
+  v1::LocalizeRequest long_delay = request;
+  long_delay.mutable_frame()->mutable_exposure()->set_delay_mean_s(3);
+  ExpectInvalid(long_delay, "frame.exposure.delay_mean_s");
+  v1::LocalizeRequest fast = request;
+  fast.mutable_frame()->mutable_exposure()->mutable_velocity_mps()->set_x(1e6);
+  ExpectInvalid(fast, "frame.exposure.velocity_mps");
+  v1::LocalizeRequest nan_sigma = request;
+  nan_sigma.mutable_frame()->mutable_exposure()->set_velocity_sigma_mps(std::nan(""));
+  ExpectInvalid(nan_sigma, "frame.exposure.velocity_sigma_mps");
+}
+
 // The 2D->3D ratio test is the request's to set (issue 21): a looser one keeps more matches in
 // exhaustive mode; one outside (0, 1] is refused naming the field, in a call and in a session.
 TEST_F(ServerTest, RequestSetsItsOwnRatioTest) {

@@ -6,6 +6,8 @@
 
 #include <Eigen/Eigenvalues>
 
+#include "core/io/vio_twist.h"
+#include "core/pose/exposure_timing.h"
 #include "core/util/error.h"
 
 namespace rigloc {
@@ -308,6 +310,15 @@ std::optional<Localization> FusionFrontEnd::TakeReleasable() {
   std::optional<Localization> released = std::move(deferred_);
   deferred_.reset();
   return released;
+}
+
+std::optional<RigTwist> FusionFrontEnd::TwistAt(double timestamp) const {
+  std::optional<RigTwist> twist = VioTwistAt(vio_.motions(), timestamp);
+  if (!twist) return twist;
+  // The VIO's translations carry its scale error, which the window estimates.
+  twist->velocity *= snapshot_->vio_scale;
+  twist->sigma_velocity *= snapshot_->vio_scale;
+  return twist;
 }
 
 FusionFrontEnd::Decision FusionFrontEnd::Decide(Localization localization) {

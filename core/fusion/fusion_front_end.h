@@ -197,6 +197,11 @@ class FusionFrontEnd {
   void Restore(FrontEndState state, std::shared_ptr<const WindowSnapshot> snapshot);
 
   bool tracking() const { return snapshot_->tracking; }
+  // The rig's twist at `timestamp` from the VIO held (VioTwistAt: the mean over the motions
+  // within 0.2 s of it; velocities corrected by the window's VIO scale); nullopt when the VIO
+  // covers less than 10 ms there.
+  std::optional<RigTwist> TwistAt(double timestamp) const;
+
   // The end of the latest VIO motion held (0: none).
   double latest_vio_time() const { return vio_.latest_time(); }
   const WindowSnapshot& snapshot() const { return *snapshot_; }

@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "core/io/binary_io.h"
+#include "core/io/vio_twist.h"
 #include "core/util/crc32.h"
 #include "core/util/strings.h"
 
@@ -207,6 +208,28 @@ void WriteGpsPriors(const std::string& path, const std::vector<GpsPrior>& priors
   WriteFileAtomically(path, out.str());
 }
 
+ExposureTiming ReadExposureTiming(const std::string& path) {
+  std::vector<int> numbers;
+  const auto lines = ReadDataLines(path, &numbers);
+  RIGLOC_CHECK_INPUT(lines.size() == 1, path, ": expected one line DELAY_MEAN_S DELAY_SIGMA_S, found ",
+                     lines.size());
+  const std::string where = path + ":" + std::to_string(numbers[0]);
+  RIGLOC_CHECK_INPUT(lines[0].size() == 2, where, ": expected DELAY_MEAN_S DELAY_SIGMA_S");
+  ExposureTiming timing;
+  timing.delay_mean_s = ParseDouble(lines[0][0], where + " DELAY_MEAN_S");
+  timing.delay_sigma_s = ParseDouble(lines[0][1], where + " DELAY_SIGMA_S");
+  for (const double value : {timing.delay_mean_s, timing.delay_sigma_s})
+    RIGLOC_CHECK_INPUT(value >= 0 && value <= 1, where, ": delays must be in [0, 1] seconds, got ", value);
+  return timing;
+}
+
+void WriteExposureTiming(const std::string& path, const ExposureTiming& timing) {
+  std::ostringstream out;
+  out << "# the middle of each frame's exposure after its timestamp: DELAY_MEAN_S DELAY_SIGMA_S\n"
+      << Fixed(timing.delay_mean_s, 6) << ' ' << Fixed(timing.delay_sigma_s, 6) << '\n';
+  WriteFileAtomically(path, out.str());
+}
+
 std::vector<VioMotion> ReadVioMotions(const std::string& path) {
   std::vector<int> numbers;
   const auto lines = ReadDataLines(path, &numbers);
@@ -253,6 +276,14 @@ QueryTraversal ReadQueryTraversal(const std::string& folder) {
   if (fs::exists(gps)) traversal.gps = ReadGpsPriors(gps.string());
   const fs::path vio = fs::path(folder) / "vio.txt";
   if (fs::exists(vio)) traversal.vio = ReadVioMotions(vio.string());
+  const fs::path exposure = fs::path(folder) / "exposure_timing.txt";
+  if (fs::exists(exposure)) {
+    const ExposureTiming timing = ReadExposureTiming(exposure.string());
+    for (RigFrame& frame : traversal.frames) {
+      frame.exposure = timing;
+      frame.twist = VioTwistAt(traversal.vio, frame.timestamp + timing.delay_mean_s);
+    }
+  }
   return traversal;
 }
 

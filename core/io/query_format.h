@@ -7,6 +7,8 @@
 //   gps.txt          GPS priors: T X Y Z HEADING_DEG SIGMA_POS_M SIGMA_HEADING_DEG (map frame)
 //   vio.txt          VIO motions: T_PREV T_CURR TX TY TZ QW QX QY QZ SIGMA_T_M SIGMA_R_RAD,
 //                    the pose prev_rig_from_curr_rig
+//   exposure_timing.txt  (optional) the cameras' exposure delay: DELAY_MEAN_S DELAY_SIGMA_S
+//                    (ExposureTiming, core/types/frame.h), for every frame
 #pragma once
 
 #include <cstdint>
@@ -42,7 +44,13 @@ struct QueryTraversal {
   std::vector<GpsPrior> gps;
   std::vector<VioMotion> vio;
 };
-// Reads rig.txt and frames.bin (required) and gps.txt, vio.txt (if present).
+// Reads rig.txt and frames.bin (required) and gps.txt, vio.txt, exposure_timing.txt (if
+// present). With a stated exposure delay and VIO, each frame's twist is the VIO's at its
+// timestamp plus the mean delay (VioTwistAt, core/io/vio_twist.h; as a vehicle's odometry
+// would tell it).
 QueryTraversal ReadQueryTraversal(const std::string& folder);
+
+ExposureTiming ReadExposureTiming(const std::string& path);
+void WriteExposureTiming(const std::string& path, const ExposureTiming& timing);
 
 }  // namespace rigloc

@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "core/localizer/strategies.h"
+#include "core/pose/exposure_timing.h"
 #include "core/util/error.h"
 #include "core/util/timer.h"
 
@@ -472,6 +473,15 @@ StrategyInput Localizer::StrategyInputFor(const RigCalibration& rig, const Prepa
     input.cams_from_rig.push_back(rig.cameras[input.cameras[k]].cam_from_rig);
   }
   return input;
+}
+
+void MoveResultToFrameTimestamp(const ExposureTiming& timing, const RigTwist& twist,
+                                LocalizationResult* result) {
+  if (!timing.stated() || !result->success() || result->world_from_rig_at_exposure) return;
+  Rigid3d world_from_rig = result->world_from_rig();
+  result->world_from_rig_at_exposure = world_from_rig;
+  MoveToFrameTimestamp(timing, twist, &world_from_rig, &result->uncertainty);
+  result->rig_from_world = world_from_rig.Inverse();
 }
 
 void RejectOutsidePrior(const PosePrior& prior, LocalizationResult* result) {

@@ -55,9 +55,18 @@ struct LocalizationResult {
   // How far to trust the pose (core/pose/pose_uncertainty.h), from the final refinement.
   PoseUncertainty uncertainty;
   LocalizationStats stats;
+  // Set by MoveResultToFrameTimestamp: the pose the features show (rig_from_world is then at
+  // the frame's timestamp; the inliers' angular errors stay at this pose).
+  std::optional<Rigid3d> world_from_rig_at_exposure;
   bool success() const { return status == LocalizationStatus::kLocalized; }
   Rigid3d world_from_rig() const { return rig_from_world.Inverse(); }
 };
+
+// With a stated exposure delay, a LOCALIZED result's pose and covariance moved from where the
+// features were taken to the frame's timestamp along `twist` (core/pose/exposure_timing.h).
+// Nothing changes without a stated delay or a pose, or when it was moved already.
+void MoveResultToFrameTimestamp(const ExposureTiming& timing, const RigTwist& twist,
+                                LocalizationResult* result);
 
 // A LOCALIZED result whose pose lies outside the prior's position bound becomes kRejected (the
 // pose contradicts the prior).

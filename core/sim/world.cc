@@ -650,6 +650,14 @@ ConditionOptions ConditionByName(const std::string& name) {
   ThrowInputError("condition '", name, "' is unknown (sunny, overcast, night, dusk)");
 }
 
+ExposureTiming StatedExposureTiming(const ConditionOptions& condition) {
+  ExposureTiming timing;
+  if (!(condition.exposure_delay_sigma_s > 0)) return timing;
+  timing.delay_mean_s = condition.exposure_delay_sigma_s * std::sqrt(2 / M_PI);
+  timing.delay_sigma_s = condition.exposure_delay_sigma_s * std::sqrt(1 - 2 / M_PI);
+  return timing;
+}
+
 void SimOptions::Check() const {
   auto require = [](bool ok, const std::string& name, double value, const std::string& rule) {
     RIGLOC_CHECK_INPUT(ok, name, " = ", value, ". Violated constraint: ", rule);
@@ -859,6 +867,8 @@ void WriteWorld(const SimWorld& world, const std::string& folder, bool text_mode
       WriteTumFile((query_folder / "groundtruth_at_exposure.txt").string(), query.ground_truth_at_exposure);
     WriteGpsPriors((query_folder / "gps.txt").string(), query.traversal.gps);
     WriteVioMotions((query_folder / "vio.txt").string(), query.traversal.vio);
+    const ExposureTiming timing = StatedExposureTiming(query.condition);
+    if (timing.stated()) WriteExposureTiming((query_folder / "exposure_timing.txt").string(), timing);
   }
 }
 

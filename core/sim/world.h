@@ -52,6 +52,11 @@ ConditionOptions DuskCondition();
 // Throws InputError for an unknown name.
 ConditionOptions ConditionByName(const std::string& name);
 
+// What the cameras of a condition state about their exposures (written as the traversal's
+// exposure_timing.txt): the mean and standard deviation of |N(0, exposure_delay_sigma_s)|,
+// sigma sqrt(2 / pi) and sigma sqrt(1 - 2 / pi); not stated without long exposures.
+ExposureTiming StatedExposureTiming(const ConditionOptions& condition);
+
 struct SimOptions {
   uint64_t seed = 42;
   double loop_length = 1000;
