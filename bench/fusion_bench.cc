@@ -170,6 +170,12 @@ Result RunSession(const MapStore& maps, const Variant& variant, const std::strin
         (from_window ? result.fused_calibration : result.gps_calibration)
             .push_back(SampleCalibration(uncertainty, pose, actual->world_from_rig));
     }
+    if (response.has_deferred()) {  // decided once the VIO reached it (a stated exposure delay)
+      const v1::DeferredDecision& deferred = response.deferred();
+      if (deferred.fusion() == v1::FUSION_DECISION_ACCEPTED && deferred.gate_threshold() > 0)
+        result.gate_distances.push_back(deferred.gate_distance());
+      if (deferred.window_solve_ms() > 0) result.solve_ms.push_back(deferred.window_solve_ms());
+    }
     if (!response.has_frame()) continue;
     if (response.frame().fusion() == v1::FUSION_DECISION_ACCEPTED && response.frame().gate_threshold() > 0)
       result.gate_distances.push_back(response.frame().gate_distance());
@@ -326,7 +332,7 @@ int Run(int argc, char** argv) {
     while (std::getline(names, name, ','))
       RIGLOC_CHECK_INPUT(std::find(workload.sim.conditions.begin(), workload.sim.conditions.end(),
                                    name) != workload.sim.conditions.end(),
-                         "flag --conditions: workload ", workload.name, " has no condition '", name, "'");
+                         "flag --conditions: unknown condition '", name, "' for workload ", workload.name);
   }
   const std::string dir = flags.GetString("work-dir") + "/" + workload.name;
   Prepare(workload, dir);

@@ -421,10 +421,10 @@ void Session::LocalizeNext() {
   }
   std::optional<FusionFrontEnd::Decision> decision;
   // A stated exposure delay (frame.exposure): the rays are where the rig was at the exposure, so
-  // the window's node is at the timestamp plus the mean delay, and the gate's covariance has the
-  // delay's spread along the rig's twist (the frame's own, else the VIO's); the reported
-  // localization is moved to the frame's timestamp. The window's own solve does not model the
-  // spread (docs/ARCHITECTURE.md, "Pose uncertainty").
+  // the window's node is at the timestamp plus the mean delay, the window estimates the offset
+  // from it within the stated sigma (NodeExposure), and the gate's covariance has the delay's
+  // spread along the rig's twist (the frame's own, else the VIO's); the reported localization is
+  // moved to the frame's timestamp.
   std::optional<RigTwist> twist = frame.twist;
   if (result.success() && frame.exposure.stated() && !twist) {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -436,6 +436,11 @@ void Session::LocalizeNext() {
     if (result.uncertainty.valid) {
       localization.covariance = result.uncertainty.covariance;
       if (twist) *localization.covariance += ExposureDelayCovariance(frame.exposure, *twist);
+    }
+    localization.exposure.delay_mean_s = frame.exposure.delay_mean_s;
+    if (twist && frame.exposure.delay_sigma_s > 0) {
+      localization.exposure.delay_sigma_s = frame.exposure.delay_sigma_s;
+      localization.exposure.twist = *twist;
     }
     localization.observations.reserve(result.inliers.size());
     for (const InlierMatch& inlier : result.inliers) {
@@ -512,11 +517,13 @@ void Session::ReleaseDeferred() {
 
 void Session::DecideReleased() {
   std::optional<FusionFrontEnd::Decision> decision;
+  double frame_timestamp = 0;  // the localization's less its stated mean exposure delay
   {
     std::lock_guard<std::mutex> lock(mutex_);
     if (closed_) return;
     std::optional<Localization> localization = front_.TakeReleasable();
     if (!localization) return;
+    frame_timestamp = localization->timestamp - localization->exposure.delay_mean_s;
     decision = front_.Decide(std::move(*localization));
   }
   Apply(&*decision);
@@ -532,7 +539,7 @@ void Session::DecideReleased() {
   const FusionUpdate& update = decision->update;
   v1::SessionResponse response;
   v1::DeferredDecision* out = response.mutable_deferred();
-  out->set_timestamp(update.timestamp);
+  out->set_timestamp(frame_timestamp);
   out->set_fusion(ToProto(update.decision));
   out->set_position_deviation_m(update.position_deviation_m);
   out->set_rotation_deviation_deg(update.rotation_deviation_deg);

@@ -1,5 +1,6 @@
 #include "server/session_snapshot.h"
 
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -122,11 +123,42 @@ IntegratedMotion GetIntegrated(const pb::Motion& in, const std::string& what) {
   return motion;
 }
 
+void PutExposure(const NodeExposure& exposure, pb::Exposure* out) {
+  out->set_delay_sigma_s(exposure.delay_sigma_s);
+  out->set_delay_mean_s(exposure.delay_mean_s);
+  const RigTwist& twist = exposure.twist;
+  for (int i = 0; i < 3; ++i) out->add_twist(twist.angular_velocity[i]);
+  for (int i = 0; i < 3; ++i) out->add_twist(twist.velocity[i]);
+  out->add_twist(twist.sigma_angular_velocity);
+  out->add_twist(twist.sigma_velocity);
+}
+
+NodeExposure GetExposure(const pb::Exposure& in, const std::string& what) {
+  NodeExposure exposure;
+  RIGLOC_CHECK_INPUT(in.twist_size() == 8, what, ".twist has ", in.twist_size(), " values, expected 8");
+  for (const double value : in.twist())
+    RIGLOC_CHECK_INPUT(std::isfinite(value), what, ".twist is not finite");
+  RIGLOC_CHECK_INPUT(std::isfinite(in.delay_sigma_s()) && in.delay_sigma_s() >= 0 && in.delay_sigma_s() <= 1 &&
+                         std::isfinite(in.delay_mean_s()) && in.delay_mean_s() >= 0 && in.delay_mean_s() <= 1,
+                     what, ": delays must be in [0, 1] s");
+  exposure.delay_sigma_s = in.delay_sigma_s();
+  exposure.delay_mean_s = in.delay_mean_s();
+  for (int i = 0; i < 3; ++i) {
+    exposure.twist.angular_velocity[i] = in.twist(i);
+    exposure.twist.velocity[i] = in.twist(3 + i);
+  }
+  exposure.twist.sigma_angular_velocity = in.twist(6);
+  exposure.twist.sigma_velocity = in.twist(7);
+  return exposure;
+}
+
 void PutLocalization(const Localization& localization, pb::Localization* out) {
   out->set_timestamp(localization.timestamp);
   PutPose(localization.rig_from_world, out->mutable_rig_from_world());
   PutObservations(localization.observations, out->mutable_observations());
   PutOptional(localization.covariance, out->mutable_covariance());
+  if (localization.exposure.delay_mean_s > 0 || localization.exposure.timed())
+    PutExposure(localization.exposure, out->mutable_exposure());
 }
 
 Localization GetLocalization(const pb::Localization& in, const std::string& what) {
@@ -135,6 +167,7 @@ Localization GetLocalization(const pb::Localization& in, const std::string& what
   localization.rig_from_world = GetPose(in.rig_from_world(), what + ".rig_from_world");
   localization.observations = GetObservations(in.observations(), what + ".observations");
   localization.covariance = GetOptional<6, 6>(in.covariance(), what + ".covariance");
+  if (in.has_exposure()) localization.exposure = GetExposure(in.exposure(), what + ".exposure");
   return localization;
 }
 
@@ -222,6 +255,8 @@ void PutBack(const BackEndState& back, pb::BackEnd* out,
     blobs->emplace_back(id, std::move(blob));
     PutIntegrated(node.motion_from_previous, n->mutable_motion_from_previous());
     n->set_fixed(node.fixed);
+    if (node.exposure.delay_mean_s > 0 || node.exposure.timed()) PutExposure(node.exposure, n->mutable_exposure());
+    n->set_delay_offset_s(node.delay_offset_s);
   }
   out->set_vio_scale(back.window.vio_scale);
   out->set_yaw_rate_bias(back.window.yaw_rate_bias);
@@ -262,6 +297,8 @@ BackEndState GetBack(const pb::BackEnd& in, const std::map<std::string, std::str
     node.observations = GetObservations(observations, "back.nodes.observations");
     node.motion_from_previous = GetIntegrated(n.motion_from_previous(), "back.nodes.motion_from_previous");
     node.fixed = n.fixed();
+    if (n.has_exposure()) node.exposure = GetExposure(n.exposure(), "back.nodes.exposure");
+    node.delay_offset_s = n.delay_offset_s();
     back.window.nodes.push_back(std::move(node));
   }
   back.window.vio_scale = in.vio_scale();

@@ -140,7 +140,8 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"bench/rigloc-bench --batch-size 0", 2, "--batch-size must be >= 1, got 0"});
   ExpectCli({"bench/rigloc-fusion-bench --variants bogus", 2, "unknown variant 'bogus'"});
   ExpectCli({"bench/rigloc-fusion-bench --rays-per-node 2", 2, "--rays-per-node must be >= 3, got 2"});
-  ExpectCli({"bench/rigloc-fusion-bench --conditions rainy", 2, "unknown condition 'rainy'"});
+  ExpectCli({"bench/rigloc-fusion-bench --conditions rainy", 2, "unknown condition 'rainy' for workload onenorth"});
+  ExpectCli({"bench/rigloc-fusion-bench --workload mars", 2, "workload 'mars' is unknown"});
   ExpectCli({"bench/rigloc-fusion-bench --window-blocks some", 2,
              "--window-blocks must be per-node or per-ray, got 'some'"});
   ExpectCli({"bench/rigloc-fusion-bench --oldest-node drop", 2,

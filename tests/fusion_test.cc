@@ -8,6 +8,8 @@
 #include "core/fusion/pose_fusion.h"
 #include "core/fusion/ray_residual.h"
 #include "core/fusion/vio_buffer.h"
+#include "core/io/vio_twist.h"
+#include "core/pose/exposure_timing.h"
 #include "core/pose/pose_uncertainty.h"
 #include "tests/test_rigs.h"
 #include "tests/test_support.h"
@@ -299,6 +301,150 @@ TEST(SlidingWindow, MarginalizingTheOldestNodeApproachesTheFullBatch) {
               fixed.vio_scale(), batch.vio_scale());
   EXPECT_LT(marginalized_gap, 0.3 * fixed_gap);
   EXPECT_NEAR(marginalized.vio_scale(), batch.vio_scale(), 1e-3);
+}
+
+// A timed node's rays (issue 22, exposure timing): TimedRaysCost is the RobustRaysCost of the
+// pose moved by the offset along the twist (M(e)^-1 rig_from_world, MotionOverDelay), and its
+// Jacobians in all three blocks match central differences of its own residuals.
+TEST(RayCostTest, TimedRaysAreTheRaysOfTheMovedPoseWithExactJacobians) {
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> n(0, 1);
+  double max_value_gap = 0, max_jacobian_gap = 0;
+  for (int trial = 0; trial < 50; ++trial) {
+    std::vector<RayResidual> rays;
+    const Rigid3d cam_from_rig(RandomRotation(rng), Eigen::Vector3d(n(rng), n(rng), n(rng)));
+    for (int k = 0; k < 4; ++k)
+      rays.emplace_back(cam_from_rig, Eigen::Vector3d(n(rng), n(rng), 3 + n(rng)).normalized(),
+                        Eigen::Vector3d(10 * n(rng), 10 * n(rng), 10 * n(rng)), 50.0);
+    RigTwist twist;
+    twist.velocity = Eigen::Vector3d(10 * n(rng), n(rng), n(rng));
+    twist.angular_velocity = trial % 5 == 0 ? Eigen::Vector3d::Zero() : Eigen::Vector3d(0.2 * n(rng), 0.2 * n(rng), n(rng));
+    const TimedRaysCost timed(rays, 1.0, twist.angular_velocity, twist.velocity);
+    const RobustRaysCost plain(rays, 1.0);
+    Eigen::Quaterniond q = RandomRotation(rng);
+    Eigen::Vector3d t(n(rng), n(rng), n(rng));
+    double e = 0.05 * n(rng);
+    const int m = timed.num_residuals();
+    std::vector<double> r_timed(m), r_plain(m);
+    const double* timed_parameters[3] = {q.coeffs().data(), t.data(), &e};
+    ASSERT_TRUE(timed.Evaluate(timed_parameters, r_timed.data(), nullptr));
+    const Rigid3d moved = MotionOverDelay(twist, e).Inverse() * Rigid3d(q, t);
+    const double* plain_parameters[2] = {moved.rotation.coeffs().data(), moved.translation.data()};
+    ASSERT_TRUE(plain.Evaluate(plain_parameters, r_plain.data(), nullptr));
+    for (int k = 0; k < m; ++k) max_value_gap = std::max(max_value_gap, std::abs(r_timed[k] - r_plain[k]));
+    std::vector<double> jq(m * 4), jt(m * 3), je(m);
+    double* jacobians[3] = {jq.data(), jt.data(), je.data()};
+    ASSERT_TRUE(timed.Evaluate(timed_parameters, r_timed.data(), jacobians));
+    double* blocks[3] = {q.coeffs().data(), t.data(), &e};
+    const int sizes[3] = {4, 3, 1};
+    for (int b = 0; b < 3; ++b)
+      for (int c = 0; c < sizes[b]; ++c) {
+        const double h = 1e-6, saved = blocks[b][c];
+        std::vector<double> up(m), down(m);
+        blocks[b][c] = saved + h;
+        timed.Evaluate(timed_parameters, up.data(), nullptr);
+        blocks[b][c] = saved - h;
+        timed.Evaluate(timed_parameters, down.data(), nullptr);
+        blocks[b][c] = saved;
+        for (int k = 0; k < m; ++k) {
+          const double numeric = (up[k] - down[k]) / (2 * h);
+          max_jacobian_gap = std::max(max_jacobian_gap, std::abs(numeric - jacobians[b][k * sizes[b] + c]));
+        }
+      }
+  }
+  EXPECT_LT(max_value_gap, 1e-9);
+  EXPECT_LT(max_jacobian_gap, 1e-5);
+}
+
+// Long exposures in the window (issue 22): each frame's rays show the rig |N(0, 42 ms)| after its
+// timestamp. Nodes at the timestamp plus the stated mean delay, with the stated sigma and the
+// VIO's twist, let the window estimate each frame's delay against the VIO links: the newest node
+// is nearer the truth than in a window that takes the rays at the node's time, its covariance
+// is calibrated (NEES mean near 6, against thousands without the delays; over six seeds 5.1-6.4),
+// and the differences between frames' delays are found to a few milliseconds (a delay common
+// to all frames is a clock offset that constant-velocity motion cannot show: only the delays'
+// prior bounds it, which the covariance states).
+TEST(SlidingWindow, EstimatesEachFramesExposureDelay) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  // Cameras looking left and right, which see where along the road the rig is (a forward and a
+  // backward camera see it only through the depth of their points).
+  RigCalibration rig = TwoCameraRig();
+  for (int k = 0; k < 2; ++k) {
+    const double s = k == 0 ? 1 : -1;
+    Eigen::Matrix3d cam_from_rig;
+    cam_from_rig << s, 0, 0, 0, 0, -1, 0, s, 0;
+    rig.cameras[k].cam_from_rig = Rigid3d(Eigen::Quaterniond(cam_from_rig), Eigen::Vector3d::Zero());
+  }
+  const int num_nodes = 25;
+  const Scenario scenario = MakeVio(num_nodes + 1, &rng);
+  VioBuffer buffer;
+  for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+  const double sigma = 0.042;
+  const double mean_delay = sigma * std::sqrt(2 / M_PI), spread = sigma * std::sqrt(1 - 2 / M_PI);
+  SlidingWindowOptions options;
+  SlidingWindow timed(rig, options), untimed(rig, options);
+  double previous = 0, timed_squared = 0, untimed_squared = 0, timed_nees = 0, untimed_nees = 0;
+  double difference_squared = 0;
+  std::vector<double> delays;  // each frame's delay
+  int compared = 0;
+  for (int k = 0; k < num_nodes; ++k) {
+    const double t = k + 0.5, node_time = t + mean_delay;
+    const double delay = std::abs(sigma * normal(rng));
+    delays.push_back(delay);
+    std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t + delay), &rng);
+    for (const RayObservation& more : Observations(rig, TrueWorldFromRig(t + delay), &rng)) rays.push_back(more);
+    IntegratedMotion motion;
+    if (k > 0) {
+      const auto integrated = buffer.Integrate(previous, node_time);
+      ASSERT_TRUE(integrated.has_value());
+      motion = *integrated;
+    }
+    previous = node_time;
+    const std::optional<RigTwist> twist = VioTwistAt(scenario.vio, node_time);
+    ASSERT_TRUE(twist.has_value());
+    NodeExposure exposure;
+    exposure.delay_sigma_s = spread;
+    exposure.delay_mean_s = mean_delay;
+    exposure.twist = *twist;
+    const Rigid3d initial = TrueWorldFromRig(t + delay).Inverse();  // the localization's pose
+    timed.AddNode(node_time, initial, rays, motion, exposure);
+    untimed.AddNode(node_time, initial, rays, motion);
+    ASSERT_TRUE(timed.Optimize().usable);
+    ASSERT_TRUE(untimed.Optimize().usable);
+    if (k < 8) continue;  // once the window is full and the VIO scale settled
+    const Rigid3d truth = TrueWorldFromRig(node_time);
+    const Rigid3d timed_pose = timed.newest().rig_from_world.Inverse();
+    const Rigid3d untimed_pose = untimed.newest().rig_from_world.Inverse();
+    timed_squared += (timed_pose.translation - truth.translation).squaredNorm();
+    untimed_squared += (untimed_pose.translation - truth.translation).squaredNorm();
+    ASSERT_TRUE(timed.newest_covariance().has_value() && untimed.newest_covariance().has_value());
+    timed_nees += NormalizedSquaredError(
+        UncertaintyFromCovariance(timed.newest_covariance()->topLeftCorner<6, 6>(), timed_pose),
+        PoseErrorInRig(timed_pose, truth));
+    untimed_nees += NormalizedSquaredError(
+        UncertaintyFromCovariance(untimed.newest_covariance()->topLeftCorner<6, 6>(), untimed_pose),
+        PoseErrorInRig(untimed_pose, truth));
+    ++compared;
+  }
+  // Differences between the window's offsets (a delay common to all frames is a clock offset
+  // that constant-velocity motion cannot show; only the delays' prior bounds it).
+  for (size_t k = 1; k < timed.size(); ++k) {
+    const size_t frame = delays.size() - timed.size() + k;
+    const double estimated = timed.nodes()[k].delay_offset_s - timed.nodes()[k - 1].delay_offset_s;
+    const double actual = delays[frame] - delays[frame - 1];
+    difference_squared += (estimated - actual) * (estimated - actual);
+  }
+  const double timed_rms = std::sqrt(timed_squared / compared), untimed_rms = std::sqrt(untimed_squared / compared);
+  const double difference_rms = std::sqrt(difference_squared / (timed.size() - 1));
+  std::printf("newest node: %.1f mm RMS from the truth with the delays estimated (NEES mean %.1f), %.1f mm "
+              "without (%.1f); consecutive offsets within %.1f ms RMS (spread %.1f ms)\n",
+              1e3 * timed_rms, timed_nees / compared, 1e3 * untimed_rms, untimed_nees / compared,
+              1e3 * difference_rms, 1e3 * spread);
+  EXPECT_LT(timed_rms, 0.75 * untimed_rms);
+  EXPECT_LT(timed_nees / compared, 12.0);
+  EXPECT_GT(untimed_nees / compared, 10 * timed_nees / compared);
+  EXPECT_LT(difference_rms, 0.25 * std::sqrt(2.0) * spread);
 }
 
 // A VIO whose heading drifts at 1 deg/s (a constant yaw-rate bias plus the random walk): the

@@ -40,6 +40,7 @@ struct Inputs {
     std::vector<RayObservation> observations;
     Rigid3d rig_from_world;
     Matrix6d covariance;
+    NodeExposure exposure;  // every third: a long exposure (its delay estimated by the window)
   };
   std::map<size_t, Fix> localizations;  // after VIO motion k
 };
@@ -81,6 +82,13 @@ Inputs MakeInputs(const RigCalibration& rig, uint64_t seed) {
     }
     fix.rig_from_world = world_from_rig.Inverse();
     fix.covariance = Matrix6d::Identity() * 1e-4;
+    if (n % 3 == 2) {
+      fix.exposure.delay_sigma_s = 0.02;
+      fix.exposure.delay_mean_s = 0.03;
+      fix.exposure.twist.velocity = Eigen::Vector3d(10, 0.1, 0);
+      fix.exposure.twist.angular_velocity = Eigen::Vector3d(0, 0, 0.05);
+      fix.exposure.twist.sigma_velocity = 0.04;
+    }
     inputs.localizations[k - 1] = fix;
   }
   return inputs;
@@ -91,7 +99,7 @@ struct Fusion {
   Fusion(const RigCalibration& rig, const PoseFusionOptions& options)
       : back(rig, options.window), front(rig, options, back.snapshot()) {}
   void Run(Inputs::Fix fix, std::vector<FusionUpdate>* updates) {
-    Localization localization{fix.t, fix.rig_from_world, fix.observations, fix.covariance};
+    Localization localization{fix.t, fix.rig_from_world, fix.observations, fix.covariance, fix.exposure};
     Apply(front.Decide(std::move(localization)), updates);
   }
   void Apply(FusionFrontEnd::Decision decision, std::vector<FusionUpdate>* updates) {
@@ -253,6 +261,16 @@ TEST(SessionSnapshotTest, BadSnapshotsAreRefusedByName) {
     ExpectInputError([&] { back.Restore(RoundTrip(snapshot).back); },
                      {"camera 5 of a rig of 2"});
     EXPECT_FALSE(back.snapshot()->tracking);  // left as it was
+  }
+  // A node's exposure timing out of range, or its delay offset not finite.
+  snapshot = DecodeSessionSnapshot(bytes, blobs);
+  snapshot.back.window.nodes.back().exposure.delay_sigma_s = 5;
+  ExpectInputError([&] { RoundTrip(snapshot); }, {"back.nodes.exposure", "[0, 1] s"});
+  snapshot = DecodeSessionSnapshot(bytes, blobs);
+  snapshot.back.window.nodes.back().delay_offset_s = std::nan("");
+  {
+    WindowBackEnd back(rig, SlidingWindowOptions());
+    ExpectInputError([&] { back.Restore(RoundTrip(snapshot).back); }, {"window: node", "bad exposure timing"});
   }
   snapshot = DecodeSessionSnapshot(bytes, blobs);
   ASSERT_GE(snapshot.front.vio.size(), 2u);

@@ -7,7 +7,9 @@
 #include <condition_variable>
 #include <deque>
 #include <fstream>
+#include <functional>
 #include <mutex>
+#include <set>
 #include <thread>
 
 #include "core/map/map_file.h"
@@ -114,15 +116,19 @@ class SessionTest : public ::testing::Test {
     return request;
   }
   // Streams VIO and frames up to `end_time` (frames after the VIO that reaches them).
+  // `edit`, if given, changes each frame request before it is sent.
   void Stream(SessionRegistry& manager, const Opened& opened, size_t* next_vio,
-              size_t* next_frame, double end_time, bool wait_each_frame) {
+              size_t* next_frame, double end_time, bool wait_each_frame,
+              const std::function<void(v1::SessionRequest*)>& edit = nullptr) {
     const auto& traversal = Traversal();
     for (; *next_vio < traversal.vio.size() && traversal.vio[*next_vio].timestamp_curr <= end_time;
          ++*next_vio) {
       opened.session->Handle(opened.stream, Vio(*next_vio));
       while (*next_frame < traversal.frames.size() &&
              traversal.frames[*next_frame].timestamp <= traversal.vio[*next_vio].timestamp_curr + 1e-9) {
-        opened.session->Handle(opened.stream, Frame((*next_frame)++));
+        v1::SessionRequest request = Frame((*next_frame)++);
+        if (edit) edit(&request);
+        opened.session->Handle(opened.stream, request);
         if (wait_each_frame) manager.WaitIdle();
       }
     }
@@ -379,6 +385,48 @@ TEST_F(SessionTest, ReleasedDeferredFrameIsDecidedOnTheStrandAndReported) {
   EXPECT_GT(deferred[0].deferred().window_solve_ms(), 0);
   EXPECT_EQ(deferred[0].deferred().fused().source(), v1::POSE_SOURCE_FUSED);
   EXPECT_EQ(opened.session->Stats().deferred_released(), 1u);
+}
+
+// A stated exposure delay in a session (issue 22): with no twist in the frame the session takes
+// the VIO's; each localization is moved to its frame's timestamp (the pose at the exposure kept
+// beside it), is decided once the VIO reaches the timestamp plus the mean delay (a deferred
+// decision stamped with the frame's timestamp), and the window tracks with it.
+TEST_F(SessionTest, AStatedExposureDelayUsesTheVioTwistAndIsDecidedAtTheExposure) {
+  SessionOptions options;
+  options.threads = 1;
+  SessionRegistry manager(*maps_, options);
+  auto sink = std::make_shared<RecordingSink>();
+  const auto opened = Open(manager, OpenRequest("exposure"), sink);
+  ASSERT_TRUE(opened.session) << opened.error;
+  std::set<double> frame_times;
+  size_t next_vio = 0, next_frame = 0;
+  Stream(manager, opened, &next_vio, &next_frame, 8.0, /*wait_each_frame=*/true, [&](v1::SessionRequest* request) {
+    request->mutable_frame()->mutable_exposure()->set_delay_mean_s(0.02);
+    request->mutable_frame()->mutable_exposure()->set_delay_sigma_s(0.01);
+    frame_times.insert(request->frame().timestamp());
+  });
+  manager.WaitIdle();
+  size_t moved = 0;
+  for (const auto& response : sink->Of(v1::SessionResponse::kFrame)) {
+    const auto& localization = response.frame().localization();
+    if (localization.status() != v1::LOCALIZATION_STATUS_LOCALIZED) continue;
+    ASSERT_TRUE(localization.has_world_from_rig_at_exposure()) << "t=" << localization.timestamp();
+    const Rigid3d at_exposure = FromProto(localization.world_from_rig_at_exposure(), "at_exposure");
+    const Rigid3d at_timestamp = FromProto(localization.world_from_rig(), "world_from_rig");
+    // Moved back by 20 ms at the world's 10 m/s: about 0.2 m.
+    EXPECT_NEAR((at_exposure.translation - at_timestamp.translation).norm(), 0.2, 0.03);
+    EXPECT_GT(localization.accuracy().horizontal_m(), 0.05);  // 10 ms of spread: 0.1 m
+    ++moved;
+  }
+  EXPECT_GT(moved, 4u);
+  const auto deferred = sink->Of(v1::SessionResponse::kDeferred);
+  ASSERT_FALSE(deferred.empty());
+  for (const auto& decision : deferred) EXPECT_EQ(frame_times.count(decision.deferred().timestamp()), 1u);
+  EXPECT_GT(opened.session->Stats().fusion_accepted(), 2u);
+  const auto fused = sink->Of(v1::SessionResponse::kFused);
+  ASSERT_FALSE(fused.empty());
+  EXPECT_EQ(fused.back().fused().source(), v1::POSE_SOURCE_FUSED);
+  EXPECT_EQ(fused.back().fused().covariance_size(), 36);
 }
 
 // An open that is refused must not have evicted anyone: the victims are chosen first and

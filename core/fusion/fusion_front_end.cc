@@ -405,6 +405,7 @@ void FusionFrontEnd::Restart(std::vector<Localization> localizations, WindowComm
     node.rig_from_world = localizations[k].rig_from_world;
     node.observations = std::move(localizations[k].observations);
     node.covariance = localizations[k].covariance;
+    node.exposure = localizations[k].exposure;
     command->nodes.push_back(std::move(node));
   }
   gated_.clear();
@@ -463,6 +464,7 @@ FusionUpdate FusionFrontEnd::Process(Localization localization, WindowCommand* c
     node.timestamp = localization.timestamp;
     node.rig_from_world = localization.rig_from_world;
     node.covariance = localization.covariance;
+    node.exposure = localization.exposure;
     node.observations = std::move(localization.observations);
     node.motion_from_previous = *motion;
     command->nodes.push_back(std::move(node));

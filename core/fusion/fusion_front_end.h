@@ -121,6 +121,9 @@ struct Localization {
   Rigid3d rig_from_world;
   std::vector<RayObservation> observations;
   std::optional<Matrix6d> covariance;  // its own (LocalizationResult::uncertainty), if known
+  // A long exposure (issue 22): the rays are at the exposure, `timestamp` is the frame's plus
+  // the stated mean delay; the window estimates the offset within delay_sigma_s (NodeExposure).
+  NodeExposure exposure;
 };
 
 // The 1-sigma figures of a GPS fix; 0: a third of the fix's bounds (d, theta).

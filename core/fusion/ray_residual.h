@@ -97,6 +97,26 @@ class RobustRaysCost final : public ceres::CostFunction {
   double b2_;
 };
 
+// A node's rays taken `offset` seconds after the node's time (a long exposure, issue 22): the
+// rays see rig_(t+e)_from_world = M(e)^-1 rig_t_from_world with M(e) = (Exp(e w), e v) the
+// rig's motion over e under its twist [w; v] (rig frame). Parameters: the node's rotation
+// (quaternion coefficients x, y, z, w), its translation and the offset e (1); the rays are a
+// RobustRaysCost's, evaluated at the moved pose, their Jacobians chained through it.
+class TimedRaysCost final : public ceres::CostFunction {
+ public:
+  TimedRaysCost(std::vector<RayResidual> rays, double loss_scale, const Eigen::Vector3d& angular_velocity,
+                const Eigen::Vector3d& velocity)
+      : inner_(std::move(rays), loss_scale), w_(angular_velocity), v_(velocity) {
+    set_num_residuals(inner_.num_residuals());
+    mutable_parameter_block_sizes()->assign({4, 3, 1});
+  }
+  bool Evaluate(double const* const* parameters, double* residuals, double** jacobians) const override;
+
+ private:
+  RobustRaysCost inner_;
+  Eigen::Vector3d w_, v_;
+};
+
 inline bool EvaluateRay(const RayResidual& r, double const* const* parameters, double* residual_out,
                         double* d_coeffs_out, double* d_translation_out) {
   const Eigen::Map<const Eigen::Vector3d> v(parameters[0]);  // x, y, z
@@ -168,6 +188,59 @@ inline bool RobustRaysCost::Evaluate(double const* const* parameters, double* re
     };
     if (want_q) correct(jq, 4, jacobians[0] + 12 * i);
     if (want_t) correct(jt, 3, jacobians[1] + 9 * i);
+  }
+  return true;
+}
+
+inline bool TimedRaysCost::Evaluate(double const* const* parameters, double* residuals,
+                                    double** jacobians) const {
+  const double e = parameters[2][0];
+  const Eigen::Map<const Eigen::Quaterniond> q(parameters[0]);  // coefficients x, y, z, w
+  const Eigen::Map<const Eigen::Vector3d> t(parameters[1]);
+  // p = Exp(-e w) as a quaternion; q' = p q, t' = R(p) (t - e v).
+  const double speed = w_.norm();
+  const double half = -0.5 * e * speed;
+  const Eigen::Vector3d p_vec = speed > 0 ? Eigen::Vector3d(std::sin(half) * w_ / speed)
+                                          : Eigen::Vector3d(-0.5 * e * w_);
+  const Eigen::Quaterniond p(std::cos(half), p_vec.x(), p_vec.y(), p_vec.z());
+  const Eigen::Quaterniond moved_q = p * q;
+  const Eigen::Vector3d moved_t = p * (t - e * v_);
+  const double* moved[2] = {moved_q.coeffs().data(), moved_t.data()};
+  const int m = num_residuals();
+  const bool want = jacobians != nullptr && (jacobians[0] || jacobians[1] || jacobians[2]);
+  std::vector<double> jq, jt;
+  double* inner_jacobians[2] = {nullptr, nullptr};
+  if (want) {
+    jq.resize(static_cast<size_t>(m) * 4);
+    jt.resize(static_cast<size_t>(m) * 3);
+    inner_jacobians[0] = jq.data();
+    inner_jacobians[1] = jt.data();
+  }
+  if (!inner_.Evaluate(moved, residuals, want ? inner_jacobians : nullptr)) return false;
+  if (!want) return true;
+  using RowMajor4 = Eigen::Matrix<double, Eigen::Dynamic, 4, Eigen::RowMajor>;
+  using RowMajor3 = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+  const Eigen::Map<const RowMajor4> d_moved_q(jq.data(), m, 4);
+  const Eigen::Map<const RowMajor3> d_moved_t(jt.data(), m, 3);
+  // d(p q)/dq in coefficients (x, y, z, w): [p_w I + [p_v]x, p_v; -p_v^T, p_w].
+  Eigen::Matrix4d left = Eigen::Matrix4d::Zero();
+  left.topLeftCorner<3, 3>() = p.w() * Eigen::Matrix3d::Identity() + CrossMatrix(p.vec());
+  left.topRightCorner<3, 1>() = p.vec();
+  left.bottomLeftCorner<1, 3>() = -p.vec().transpose();
+  left(3, 3) = p.w();
+  const Eigen::Matrix3d rotation = p.toRotationMatrix();
+  if (jacobians[0]) Eigen::Map<RowMajor4>(jacobians[0], m, 4) = d_moved_q * left;
+  if (jacobians[1]) Eigen::Map<RowMajor3>(jacobians[1], m, 3) = d_moved_t * rotation;
+  if (jacobians[2]) {
+    // dp/de: w' = (|w| / 2) sin(-e |w| / 2), v' = -(1/2) cos(-e |w| / 2) w; then d(p q)/dp.
+    const double dp_w = 0.5 * speed * std::sin(half);
+    const Eigen::Vector3d dp_v = -0.5 * std::cos(half) * w_;
+    Eigen::Vector4d dq;  // (x, y, z, w) of dp q
+    dq.head<3>() = q.w() * dp_v + dp_w * q.vec() + dp_v.cross(q.vec());
+    dq[3] = dp_w * q.w() - dp_v.dot(q.vec());
+    // dt'/de = -w x t' - R(p) v.
+    const Eigen::Vector3d dt = -w_.cross(moved_t) - rotation * v_;
+    Eigen::Map<Eigen::VectorXd>(jacobians[2], m) = d_moved_q * dq + d_moved_t * dt;
   }
   return true;
 }

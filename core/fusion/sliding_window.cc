@@ -118,16 +118,29 @@ namespace {
 void AddRays(ceres::Problem* problem, const WindowNode& node, const std::vector<Rigid3d>& cams_from_rig,
              double ray_inverse_sigma, const SlidingWindowOptions& options, ceres::LossFunction* ray_loss,
              double* rotation, double* translation,
-             std::vector<ceres::ResidualBlockId>* ids = nullptr) {
+             std::vector<ceres::ResidualBlockId>* ids = nullptr, double* delay_offset = nullptr) {
   if (node.observations.empty()) return;
-  if (options.one_block_per_node || ray_loss == nullptr) {
+  // A timed node's rays are one block with its delay offset (TimedRaysCost), in either layout.
+  if (options.one_block_per_node || ray_loss == nullptr || node.exposure.timed()) {
     std::vector<RayResidual> rays;
     rays.reserve(node.observations.size());
     for (const RayObservation& observation : node.observations)
       rays.emplace_back(cams_from_rig[observation.camera], observation.ray_in_cam,
                         observation.point_in_world, ray_inverse_sigma);
-    const ceres::ResidualBlockId id = problem->AddResidualBlock(
-        new RobustRaysCost(std::move(rays), options.ray_loss_scale), nullptr, rotation, translation);
+    const double loss_scale = options.ray_loss_scale;
+    ceres::ResidualBlockId id;
+    if (node.exposure.timed()) {
+      RIGLOC_ASSERT(delay_offset != nullptr);
+      id = problem->AddResidualBlock(new TimedRaysCost(std::move(rays), loss_scale, node.exposure.twist.angular_velocity,
+                                                       node.exposure.twist.velocity),
+                                     nullptr, rotation, translation, delay_offset);
+      problem->AddResidualBlock(new ceres::AutoDiffCostFunction<ScalarPriorResidual, 1, 1>(
+                                    new ScalarPriorResidual(0, node.exposure.delay_sigma_s)),
+                                nullptr, delay_offset);
+    } else {
+      id = problem->AddResidualBlock(new RobustRaysCost(std::move(rays), loss_scale), nullptr, rotation,
+                                     translation);
+    }
     if (ids) ids->push_back(id);
     return;
   }
@@ -304,7 +317,8 @@ SlidingWindow::SlidingWindow(const RigCalibration& rig, SlidingWindowOptions opt
 
 void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
                             std::vector<RayObservation> observations,
-                            const IntegratedMotion& motion_from_previous) {
+                            const IntegratedMotion& motion_from_previous, const NodeExposure& exposure) {
+  RIGLOC_ASSERT(std::isfinite(exposure.delay_sigma_s) && exposure.delay_sigma_s >= 0);
   for (const RayObservation& observation : observations)
     RIGLOC_ASSERT(observation.camera < cams_from_rig_.size());
   const size_t limit = options_.max_observations_per_node;
@@ -319,6 +333,7 @@ void SlidingWindow::AddNode(double timestamp, const Rigid3d& rig_from_world,
   node.rig_from_world = rig_from_world;
   node.observations = std::move(observations);
   node.motion_from_previous = motion_from_previous;
+  node.exposure = exposure;
   nodes_.push_back(std::move(node));
   newest_covariance_.reset();
   if (nodes_.size() > static_cast<size_t>(options_.window_size)) {
@@ -351,6 +366,11 @@ void SlidingWindow::Restore(SlidingWindowState state) {
     RIGLOC_CHECK_INPUT(std::isfinite(node.timestamp) && IsFiniteTransform(node.rig_from_world) &&
                            IsFiniteTransform(node.motion_from_previous.start_from_end),
                        "window: node ", k, " has a non-finite timestamp or pose");
+    RIGLOC_CHECK_INPUT(std::isfinite(node.exposure.delay_sigma_s) && node.exposure.delay_sigma_s >= 0 &&
+                           node.exposure.delay_sigma_s <= 1 && node.exposure.twist.velocity.allFinite() &&
+                           node.exposure.twist.angular_velocity.allFinite() && std::isfinite(node.delay_offset_s),
+                       "window: node ", k, " has a bad exposure timing (delay sigma ", node.exposure.delay_sigma_s,
+                       " s, offset ", node.delay_offset_s, " s)");
     RIGLOC_CHECK_INPUT(k == 0 || node.timestamp > state.nodes[k - 1].timestamp, "window: node ", k,
                        " (t=", node.timestamp, ") is not after the node before it");
     for (const RayObservation& observation : node.observations)
@@ -404,14 +424,19 @@ void SlidingWindow::MarginalizeOldest() {
   problem.AddParameterBlock(t1.data(), 3);
   problem.AddParameterBlock(&scale, 1);
   problem.AddParameterBlock(&bias, 1);
+  // A timed node's delay offset leaves with it (its rays and its prior are all that touch it).
+  double offset = oldest.delay_offset_s;
+  const bool timed = oldest.exposure.timed();
+  if (timed) problem.AddParameterBlock(&offset, 1);
   AddRays(&problem, oldest, cams_from_rig_, ray_inverse_sigma_, options_, nullptr, q0.coeffs().data(),
-          t0.data());
+          t0.data(), nullptr, &offset);
   AddVioLink(&problem, oldest, next, options_, q0.coeffs().data(), t0.data(), q1.coeffs().data(),
              t1.data(), &scale, &bias);
   AddPriors(&problem, prior_, options_, q0.coeffs().data(), t0.data(), &scale, &bias);
   ceres::Problem::EvaluateOptions evaluate;
-  evaluate.parameter_blocks = {q0.coeffs().data(), t0.data(), q1.coeffs().data(), t1.data(),
-                               &scale, &bias};
+  evaluate.parameter_blocks = {q0.coeffs().data(), t0.data()};
+  if (timed) evaluate.parameter_blocks.push_back(&offset);
+  for (double* block : {q1.coeffs().data(), t1.data(), &scale, &bias}) evaluate.parameter_blocks.push_back(block);
   evaluate.num_threads = 1;
   std::vector<double> residuals;
   ceres::CRSMatrix crs;
@@ -419,25 +444,27 @@ void SlidingWindow::MarginalizeOldest() {
     prior_.reset();  // the next node then has no prior: the window loses the past, not the present
     return;
   }
-  // Tangent columns: q0 (3), t0 (3), q1 (3), t1 (3), scale (1), yaw-rate bias (1).
-  RIGLOC_ASSERT(crs.num_cols == 14 && crs.num_rows == static_cast<int>(residuals.size()));
+  // Tangent columns: q0 (3), t0 (3), [offset (1)], then what stays: q1 (3), t1 (3), scale (1),
+  // yaw-rate bias (1).
+  const int m = timed ? 7 : 6;
+  RIGLOC_ASSERT(crs.num_cols == m + 8 && crs.num_rows == static_cast<int>(residuals.size()));
   Eigen::MatrixXd jacobian = Eigen::MatrixXd::Zero(crs.num_rows, crs.num_cols);
   for (int row = 0; row < crs.num_rows; ++row)
     for (int k = crs.rows[row]; k < crs.rows[row + 1]; ++k) jacobian(row, crs.cols[k]) = crs.values[k];
   // Conditioned on what is not estimated.
-  if (!options_.estimate_vio_scale) jacobian.col(12).setZero();
-  if (!options_.estimate_yaw_rate_bias) jacobian.col(13).setZero();
+  if (!options_.estimate_vio_scale) jacobian.col(m + 6).setZero();
+  if (!options_.estimate_yaw_rate_bias) jacobian.col(m + 7).setZero();
   const Eigen::Map<const Eigen::VectorXd> r(residuals.data(), static_cast<Eigen::Index>(residuals.size()));
-  const Eigen::Matrix<double, 14, 14> h = jacobian.transpose() * jacobian;
-  const Eigen::Matrix<double, 14, 1> b = jacobian.transpose() * r;
+  const Eigen::MatrixXd h = jacobian.transpose() * jacobian;
+  const Eigen::VectorXd b = jacobian.transpose() * r;
   // Schur complement onto (q1, t1, scale, bias).
-  const Eigen::Matrix<double, 6, 6> h_mm = h.topLeftCorner<6, 6>();
-  const Eigen::LDLT<Eigen::Matrix<double, 6, 6>> h_mm_ldlt(
-      h_mm + 1e-12 * h_mm.diagonal().cwiseAbs().maxCoeff() * Eigen::Matrix<double, 6, 6>::Identity());
-  const Eigen::Matrix<double, 8, 6> h_km = h.bottomLeftCorner<8, 6>();
+  const Eigen::MatrixXd h_mm = h.topLeftCorner(m, m);
+  const Eigen::LDLT<Eigen::MatrixXd> h_mm_ldlt(
+      h_mm + 1e-12 * h_mm.diagonal().cwiseAbs().maxCoeff() * Eigen::MatrixXd::Identity(m, m));
+  const Eigen::MatrixXd h_km = h.bottomLeftCorner(8, m);
   Eigen::Matrix<double, 8, 8> h_marginal =
       h.bottomRightCorner<8, 8>() - h_km * h_mm_ldlt.solve(h_km.transpose());
-  Eigen::Matrix<double, 8, 1> b_marginal = b.tail<8>() - h_km * h_mm_ldlt.solve(b.head<6>());
+  Eigen::Matrix<double, 8, 1> b_marginal = b.tail<8>() - h_km * h_mm_ldlt.solve(b.head(m));
   // The scale and the bias walk while the window moves on: the variance of each grows by
   // walk^2 dt (Woodbury on the information, H' = (H^-1 + v e e^T)^-1 = H - k H e e^T H with
   // k = 1 / (1/v + e^T H e); the mean is kept, so b' = H' H^-1 b = b - k H e (e^T b)). Without
@@ -497,9 +524,11 @@ WindowSolveSummary SlidingWindow::Optimize() {
   std::vector<Eigen::Vector3d> translations(nodes_.size());
   std::vector<ceres::ResidualBlockId> ray_blocks;
   double scale = vio_scale_, bias = yaw_rate_bias_;
+  std::vector<double> offsets(nodes_.size());  // the timed nodes' delay offsets
   for (size_t k = 0; k < nodes_.size(); ++k) {
     rotations[k] = nodes_[k].rig_from_world.rotation;
     translations[k] = nodes_[k].rig_from_world.translation;
+    offsets[k] = nodes_[k].delay_offset_s;
   }
   // The window's factors over rotations, translations, scale and bias; `robust`: the rays under
   // their Cauchy loss (the solve), else plain least squares (the covariance: the rays are a
@@ -511,7 +540,8 @@ WindowSolveSummary SlidingWindow::Optimize() {
       problem->AddParameterBlock(rotations[k].coeffs().data(), 4, &quaternion_manifold);
       problem->AddParameterBlock(translations[k].data(), 3);
       AddRays(problem, nodes_[k], cams_from_rig_, ray_inverse_sigma_, ray_options,
-              robust ? &ray_loss : nullptr, rotations[k].coeffs().data(), translations[k].data(), rays);
+              robust ? &ray_loss : nullptr, rotations[k].coeffs().data(), translations[k].data(), rays,
+              &offsets[k]);
       if (k > 0)
         AddVioLink(problem, nodes_[k - 1], nodes_[k], options_, rotations[k - 1].coeffs().data(),
                    translations[k - 1].data(), rotations[k].coeffs().data(), translations[k].data(),
@@ -519,6 +549,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
       if (nodes_[k].fixed) {
         problem->SetParameterBlockConstant(rotations[k].coeffs().data());
         problem->SetParameterBlockConstant(translations[k].data());
+        if (problem->HasParameterBlock(&offsets[k])) problem->SetParameterBlockConstant(&offsets[k]);
       }
     }
     if (prior_ || nodes_.size() > 1)
@@ -550,12 +581,15 @@ WindowSolveSummary SlidingWindow::Optimize() {
   summary.final_cost = solver_summary.final_cost;
   bool finite = std::isfinite(scale) && std::isfinite(bias);
   for (size_t k = 0; k < nodes_.size(); ++k)
-    finite = finite && rotations[k].coeffs().allFinite() && translations[k].allFinite();
+    finite = finite && rotations[k].coeffs().allFinite() && translations[k].allFinite() &&
+             std::isfinite(offsets[k]);
   summary.usable = solver_summary.IsSolutionUsable() && finite;
   newest_covariance_.reset();
   if (summary.usable) {
-    for (size_t k = 0; k < nodes_.size(); ++k)
+    for (size_t k = 0; k < nodes_.size(); ++k) {
       nodes_[k].rig_from_world = Rigid3d(rotations[k].normalized(), translations[k]);
+      nodes_[k].delay_offset_s = offsets[k];
+    }
     if (problem.HasParameterBlock(&scale)) vio_scale_ = scale;
     if (problem.HasParameterBlock(&bias)) yaw_rate_bias_ = bias;
     // The estimated blocks, in order, for the newest node's marginal covariance.
@@ -564,6 +598,7 @@ WindowSolveSummary SlidingWindow::Optimize() {
       if (nodes_[k].fixed) continue;
       blocks.push_back(rotations[k].coeffs().data());
       blocks.push_back(translations[k].data());
+      if (nodes_[k].exposure.timed()) blocks.push_back(&offsets[k]);
     }
     const bool scale_estimated = problem.HasParameterBlock(&scale) && options_.estimate_vio_scale;
     const bool bias_estimated = problem.HasParameterBlock(&bias) && options_.estimate_yaw_rate_bias;

@@ -22,6 +22,7 @@
 
 #include "core/fusion/vio_buffer.h"
 #include "core/geometry/rig.h"
+#include "core/types/frame.h"
 
 namespace rigloc {
 
@@ -65,12 +66,26 @@ struct SlidingWindowOptions {
   bool IsValid(std::string* error) const;
 };
 
+// A node's exposure timing (issue 22): its rays show the rig delay_offset_s after the node's
+// time (the node is at the frame's timestamp plus the stated mean delay), an offset with the
+// prior N(0, delay_sigma_s^2), along the rig's twist there. The window estimates the offset
+// with the node: the VIO links say where the rig was at the node's time, the rays where it was
+// at the exposure. delay_sigma_s = 0: the rays are at the node's time.
+struct NodeExposure {
+  double delay_sigma_s = 0;
+  RigTwist twist;
+  double delay_mean_s = 0;  // the node's time less this is the frame's timestamp
+  bool timed() const { return delay_sigma_s > 0; }
+};
+
 struct WindowNode {
   double timestamp = 0;
   Rigid3d rig_from_world;
   std::vector<RayObservation> observations;
   IntegratedMotion motion_from_previous;  // unused for the oldest node
   bool fixed = false;
+  NodeExposure exposure;
+  double delay_offset_s = 0;  // the estimate (timed nodes)
 };
 
 // The marginalized past as a prior on the oldest node, the VIO scale and yaw-rate bias:
@@ -136,7 +151,7 @@ class SlidingWindow {
   // Drops the oldest node if the window is full.
   void AddNode(double timestamp, const Rigid3d& rig_from_world,
                std::vector<RayObservation> observations,
-               const IntegratedMotion& motion_from_previous);
+               const IntegratedMotion& motion_from_previous, const NodeExposure& exposure = {});
   WindowSolveSummary Optimize();
   void Clear();
   // The window's state, and its restoration (the same window, bit for bit). Restore throws

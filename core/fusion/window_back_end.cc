@@ -27,7 +27,7 @@ void WindowBackEnd::Apply(WindowCommand command) {
     case WindowCommand::Kind::kAppend:
       for (NodeToAdd& node : command.nodes) {
         window_.AddNode(node.timestamp, node.rig_from_world, std::move(node.observations),
-                        node.motion_from_previous);
+                        node.motion_from_previous, node.exposure);
         newest_localization_covariance_ = node.covariance;
       }
       break;

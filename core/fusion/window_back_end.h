@@ -41,6 +41,7 @@ struct NodeToAdd {
   std::vector<RayObservation> observations;
   IntegratedMotion motion_from_previous;  // unused for the first node of a restart
   std::optional<Matrix6d> covariance;     // the localization's own (pose_uncertainty.h)
+  NodeExposure exposure;                  // its exposure timing (sliding_window.h)
 };
 
 // What the consistency gate decided to do to the window.

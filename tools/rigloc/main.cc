@@ -532,6 +532,9 @@ int Localize(const std::vector<std::string>& args) {
     if (!result.success() && flags.GetBool("verbose"))
       std::fprintf(stderr, "frame t=%.3f: %s: %s\n", frame.timestamp,
                    StatusName(result.status).c_str(), result.reason.c_str());
+    // A stated exposure timing (exposure_timing.txt): the pose at the frame's timestamp, as the
+    // server returns it.
+    if (frame.twist) MoveResultToFrameTimestamp(frame.exposure, *frame.twist, &result);
     if (result.success()) poses.push_back({frame.timestamp, result.world_from_rig()});
     if (result.success() && result.uncertainty.valid)
       covariances.push_back({frame.timestamp, result.uncertainty.covariance});
