@@ -329,7 +329,8 @@ int Run(int argc, char** argv) {
                        flags.GetString("per-frame"), "'");
     per_frame << "workload,condition,mode,frame,status,total_ms,rays_ms,words_ms,matching_ms,"
                  "ransac_ms,refine_ms,features_matched,matches,back_matches,inliers,"
-                 "ransac_iterations,comparisons,prior_ms,check_ms,exhaustive_retry\n";
+                 "ransac_iterations,comparisons,prior_ms,check_ms,exhaustive_retry,nees,"
+                 "horizontal_error_m,horizontal68_m,heading_error_deg,heading68_deg,nees_at_exposure\n";
   }
   std::vector<Row> rows;
   std::vector<RigVsCameras> rig_vs_cameras;
@@ -427,7 +428,22 @@ int Run(int argc, char** argv) {
                       << s.features_matched << ',' << s.num_matches << ',' << s.back_matches
                       << ',' << s.num_inliers << ',' << s.ransac_iterations << ','
                       << s.descriptor_comparisons << ',' << s.time_prior_ms << ','
-                      << s.time_check_ms << ',' << s.exhaustive_retry << '\n';
+                      << s.time_check_ms << ',' << s.exhaustive_retry << ',';
+          if (per_frame.is_open()) {
+            // The stated uncertainty against the truth (empty without a covariance).
+            if (result.success() && result.uncertainty.valid) {
+              const CalibrationSample sample =
+                  SampleCalibration(result.uncertainty, result.world_from_rig(), truth[f].world_from_rig);
+              per_frame << sample.nees << ',' << sample.horizontal_error_m << ',' << sample.horizontal_m << ','
+                        << sample.heading_error_rad * 180 / M_PI << ',' << sample.heading_rad * 180 / M_PI << ',';
+              if (!truth_at_exposure.empty())
+                per_frame << SampleCalibration(result.uncertainty, result.world_from_rig(),
+                                               truth_at_exposure[f].world_from_rig).nees;
+            } else {
+              per_frame << ",,,,,";
+            }
+            per_frame << '\n';
+          }
         }
         progress.Update(f + 1);
       }
