@@ -667,6 +667,10 @@ TEST(ServerOpsTest, ReadinessIsOffWhileSaturated) {
       while (!stop) {
         grpc::ClientContext context;
         context.set_deadline(In(60));
+        // A connection that failed to open (seen once under CI load, before any call reached the
+        // server) is retried as a client would, within the deadline; every answer of the server
+        // is still judged.
+        context.set_wait_for_ready(true);
         v1::LocalizeResponse response;
         const grpc::Status status = stub->Localize(&context, request, &response);
         if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED &&

@@ -5,7 +5,8 @@
 // and standard deviation (ExposureTiming, core/types/frame.h) and the rig's twist gets the pose
 // at its timestamp, with the delay's uncertainty in its covariance:
 //
-//   rig_t_from_rig_(t+tau) = (Exp(tau w), tau v)           (constant twist over the delay)
+//   rig_t_from_rig_(t+tau) = (Exp(tau w), tau v)   (the twist over the delay, first order: a
+//                                                    turning rig's arc, off by tau^2 |w| |v| / 2)
 //   world_from_rig_t = world_from_rig_exposure * (Exp(mu w), mu v)^-1
 //   Sigma_t = A Sigma_exposure A^T + sigma^2 [w; v] [w; v]^T + (mu^2 + sigma^2) Sigma_twist
 //
@@ -24,14 +25,15 @@
 namespace rigloc {
 
 // Limits of what a client may state: delays in [0, 1] s, speeds up to 100 m/s, turn rates up to
-// 360 deg/s, all finite. Throws InputError naming `field` (e.g. "frame.exposure").
+// 360 deg/s, their sigmas in [0, 100] m/s and [0, 360] deg/s, all finite. Throws InputError
+// naming `field` (e.g. "frame.exposure").
 constexpr double kMaxExposureDelayS = 1.0;
 constexpr double kMaxTwistSpeedMps = 100.0;
 constexpr double kMaxTwistTurnRateRadS = 2 * 3.14159265358979323846;
 void CheckExposureTiming(const ExposureTiming& timing, const std::optional<RigTwist>& twist,
                          const std::string& field);
 
-// rig_t_from_rig_(t+tau) under a constant twist.
+// rig_t_from_rig_(t+tau) under the twist, first order (above).
 Rigid3d MotionOverDelay(const RigTwist& twist, double tau);
 
 // The covariance the delay's spread adds to the pose at the timestamp: sigma^2 [w; v][w; v]^T,
