@@ -130,7 +130,7 @@ std::vector<const ColmapImage*> SortedImages(const ColmapModel& model) {
 std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& work,
                              const ColmapCliOptions& colmap, const MapBuilderOptions& builder,
                              bool run_colmap, bool run_opencv, std::vector<PerturbedRow>* perturbed,
-                             std::vector<double>* opencv_ms) {
+                             std::vector<double>* opencv_ms, bool adapt_refinement_threshold) {
   const std::string scene = fs::path(scene_dir).filename().string();
   const ColmapModel model = ReadColmapModel(scene_dir);
   const std::string image_dir = scene_dir + "/images";
@@ -152,9 +152,11 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
   Matrix6d reference_covariance = Matrix6d::Zero();
   reference_covariance.topLeftCorner<3, 3>().diagonal().setConstant(std::pow(reference.sigma_rotation_rad, 2));
   reference_covariance.bottomRightCorner<3, 3>().diagonal().setConstant(std::pow(reference.sigma_position_m, 2));
-  LocalizerOptions guided_options;
+  LocalizerOptions plain_options;
+  plain_options.adapt_refinement_threshold = adapt_refinement_threshold;
+  LocalizerOptions guided_options = plain_options;
   guided_options.guided_refinement = true;
-  const Localizer plain(map, LocalizerOptions());
+  const Localizer plain(map, plain_options);
   const Localizer guided(map, guided_options);
   plain.WarmUp();  // the first query's time is then a warm one's
   guided.WarmUp();
@@ -326,6 +328,9 @@ int Run(int argc, char** argv) {
   flags.AddBool("keep-freed-memory", true,
                 "fix malloc's thresholds so freed frame buffers are reused (core/util/allocator.h); "
                 "false: glibc's defaults, for an A/B");
+  flags.AddBool("adapt-refinement-threshold", true,
+                "the last refinement and the covariance take the inliers within three measured sigmas "
+                "when that is wider than the threshold (LocalizerOptions::adapt_refinement_threshold)");
   flags.AddBool("perturb", false,
                 "also localize every 2- and 3-image rig with its last camera's calibration made "
                 "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");
@@ -349,7 +354,8 @@ int Run(int argc, char** argv) {
     RIGLOC_CHECK_INPUT(fs::exists(dir + "/images.txt"), dir, ": not a scene (no images.txt)");
     for (auto& errors : RunScene(dir, flags.GetString("work-dir") + "/" + scene, colmap, builder,
                                  flags.GetBool("colmap"), flags.GetBool("opencv"),
-                                 flags.GetBool("perturb") ? &perturbed : nullptr, &opencv_ms))
+                                 flags.GetBool("perturb") ? &perturbed : nullptr, &opencv_ms,
+                                 flags.GetBool("adapt-refinement-threshold")))
       all.push_back(std::move(errors));
   }
   std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s %8s %9s\n", "scene", "method", "queries",

@@ -256,6 +256,9 @@ int Run(int argc, char** argv) {
                   "comma-separated modes");
   flags.AddBool("parallel", false, "rig mode: pose estimation on its own thread");
   flags.AddInt("batch-size", 8, "rig mode: matches per batch handed to pose estimation");
+  flags.AddBool("adapt-refinement-threshold", true,
+                "the last refinement and the covariance take the inliers within three measured sigmas "
+                "when that is wider than the threshold (LocalizerOptions::adapt_refinement_threshold)");
   flags.AddBool("local-optimization", true,
                 "rig mode: local optimization of the best RANSAC hypothesis (beyond the paper)");
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
@@ -318,6 +321,7 @@ int Run(int argc, char** argv) {
   RIGLOC_CHECK_INPUT(flags.GetInt("batch-size") >= 1, "flag --batch-size must be >= 1, got ",
                      flags.GetInt("batch-size"));
   base.batch_size = static_cast<size_t>(flags.GetInt("batch-size"));
+  base.adapt_refinement_threshold = flags.GetBool("adapt-refinement-threshold");
   {
     std::string error;
     RIGLOC_CHECK_INPUT(base.IsValid(&error), "localizer options: ", error);

@@ -1,11 +1,13 @@
 #include <gtest/gtest.h>
 
 #include <functional>
+#include <random>
 
 #include "core/eval/evaluation.h"
 #include "core/eval/rig_perturbation.h"
 #include "core/localizer/localizer.h"
 #include "core/matching/prepared_frame.h"
+#include "core/pose/pose_uncertainty.h"
 #include "core/util/error.h"
 #include "tests/test_support.h"
 #include "tests/test_world.h"
@@ -59,6 +61,43 @@ TEST(LocalizerTest, OvercastIsHarderButNeverConfidentlyWrong) {
     }
   const EvaluationSummary sunny = LocalizeAll(small, 0, LocalizerOptions());
   EXPECT_LE(summary.num_estimates, sunny.num_estimates);
+}
+
+// Keypoints noisier than the inlier threshold allows for (2.5 px against 4 px, cut at 1.6
+// sigma): a pose refined and a covariance taken on the inliers within the threshold are fitted
+// to a truncated sample and overconfident; within three measured sigmas (the default) the NEES
+// comes back towards its 6 (issue 22).
+TEST(LocalizerTest, NoisyKeypointsWidenTheRefinementsInliers) {
+  const auto& small = test::GetSmallWorld();
+  const auto& query = small.world.queries[0];
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> noise(0, 2.5);
+  std::vector<RigFrame> frames = query.traversal.frames;
+  for (RigFrame& frame : frames)
+    for (FeatureSet& camera : frame.cameras)
+      for (float& coordinate : camera.keypoints) coordinate += static_cast<float>(noise(rng));
+  double nees[2] = {0, 0};
+  size_t counted[2] = {0, 0};
+  for (int adapt = 0; adapt < 2; ++adapt) {
+    LocalizerOptions options;
+    options.adapt_refinement_threshold = adapt == 1;
+    const Localizer localizer(small.map, options);
+    for (size_t f = 0; f < frames.size(); ++f) {
+      const LocalizationResult result = localizer.Localize(query.traversal.rig, frames[f]);
+      if (!result.success() || !result.uncertainty.valid) continue;
+      nees[adapt] += NormalizedSquaredError(
+          result.uncertainty, PoseErrorInRig(result.world_from_rig(), query.ground_truth[f].world_from_rig));
+      ++counted[adapt];
+    }
+  }
+  ASSERT_GT(counted[0], 10u);
+  ASSERT_GT(counted[1], 10u);
+  const double fixed = nees[0] / counted[0], adapted = nees[1] / counted[1];
+  std::printf("2.5 px keypoint noise, 4 px threshold: NEES mean %.2f with the threshold's inliers (%zu frames), "
+              "%.2f within three measured sigmas (%zu)\n",
+              fixed, counted[0], adapted, counted[1]);
+  EXPECT_LT(adapted, 0.8 * fixed);
+  EXPECT_LT(adapted, 9.0);
 }
 
 // Guided refinement re-matches every feature near its ray through the accepted pose: more

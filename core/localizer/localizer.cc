@@ -252,12 +252,29 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
         RefineRigPose(cams_from_rig, correspondences, mask, rig_from_world, max_angular_error);
     CountInliers(cams_from_rig, correspondences, rig_from_world, max_angular_error, &mask);
   }
+  // Beyond the paper (issue 22): the inlier threshold is a fixed number of pixels, so features
+  // noisier than it allows for (night: 2 px against 4) are cut at two sigma, dropping one true
+  // inlier in seven and leaving a pose and a covariance fitted to a truncated sample (night's
+  // NEES 8.4 against 6). The final refinement and the covariance take the inliers within three
+  // measured sigmas when that is wider, at most twice the threshold; the reported inliers and
+  // the acceptance stay those of the threshold.
+  const double sigma = ResidualSigma(cams_from_rig, correspondences, mask, rig_from_world, max_angular_error);
+  const double refine_threshold = options_.adapt_refinement_threshold
+                                      ? std::clamp(3 * sigma, max_angular_error, 2 * max_angular_error)
+                                      : max_angular_error;
+  std::vector<char> refine_mask = mask;
+  if (refine_threshold > max_angular_error) {
+    CountInliers(cams_from_rig, correspondences, rig_from_world, refine_threshold, &refine_mask);
+    rig_from_world = RefineRigPose(cams_from_rig, correspondences, refine_mask, rig_from_world, refine_threshold);
+    CountInliers(cams_from_rig, correspondences, rig_from_world, refine_threshold, &refine_mask);
+    CountInliers(cams_from_rig, correspondences, rig_from_world, max_angular_error, &mask);
+  }
   if (options_.calibration_uncertainty.enabled())
     rig_from_world = RefineRigPoseWithCalibrationUncertainty(
-        cams_from_rig, correspondences, mask, rig_from_world, max_angular_error,
+        cams_from_rig, correspondences, refine_mask, rig_from_world, refine_threshold,
         options_.calibration_uncertainty);
-  result.uncertainty = EstimatePoseUncertainty(cams_from_rig, correspondences, mask, rig_from_world,
-                                               CovarianceModel::kClusterWidened, max_angular_error);
+  result.uncertainty = EstimatePoseUncertainty(cams_from_rig, correspondences, refine_mask, rig_from_world,
+                                               CovarianceModel::kClusterWidened, refine_threshold);
   stats.time_refine_ms = timer.ElapsedMs();
   result.rig_from_world = rig_from_world;
   RecordInliers(map_, matches, correspondences, cams_from_rig, rig_from_world, mask, &result);

@@ -17,6 +17,9 @@ void AddLocalizerFlags(Flags* flags) {
                    "--calibration-sigma-deg): the rig pose then also estimates small extrinsic "
                    "corrections under this prior; 0 trusts the calibration");
   flags->AddDouble("calibration-sigma-deg", 0, "the rig calibration's uncertainty, degrees per axis");
+  flags->AddBool("adapt-refinement-threshold", true,
+                 "the last refinement and the covariance take the inliers within three measured sigmas of "
+                 "the residuals when that is wider than the threshold (at most twice it)");
 }
 
 void ApplyLocalizerFlags(const Flags& flags, LocalizerOptions* options) {
@@ -26,6 +29,7 @@ void ApplyLocalizerFlags(const Flags& flags, LocalizerOptions* options) {
   options->guided_refinement = flags.GetBool("guided-refinement");
   options->calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
   options->calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
+  options->adapt_refinement_threshold = flags.GetBool("adapt-refinement-threshold");
 }
 
 }  // namespace rigloc

@@ -55,6 +55,10 @@ struct LocalizerOptions {
   // Inlier threshold in pixels, turned into an angle with the rig's mean focal length.
   double max_reprojection_error_px = 4.0;
   int refinement_rounds = 2;
+  // Beyond the paper (issue 22): the final refinement and the covariance take the inliers within
+  // three measured sigmas of the residuals when that is wider than the threshold (at most twice
+  // it), so that noisier features than the threshold allows for are not fitted truncated.
+  bool adapt_refinement_threshold = true;
   // Beyond the paper: after a pose is accepted, match every feature again against the map points
   // within guided_window (times the inlier angle) of its ray through that pose (ratio test at
   // guided_ratio; a lone candidate is kept), and refine on all of them. The prioritized modes

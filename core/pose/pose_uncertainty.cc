@@ -113,6 +113,26 @@ double TruncatedResidualVariance(double mean_squared_norm, double threshold) {
   return 0.5 * (low + high);
 }
 
+double ResidualSigma(const std::vector<Rigid3d>& cams_from_rig,
+                     const std::vector<RigCorrespondence>& correspondences,
+                     const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world, double threshold) {
+  const Eigen::Matrix3d R = rig_from_world.RotationMatrix();
+  double squared = 0;
+  size_t n = 0;
+  for (size_t i = 0; i < correspondences.size(); ++i) {
+    if (!inlier_mask[i]) continue;
+    const RigCorrespondence& c = correspondences[i];
+    Eigen::Vector3d r;
+    if (!RigPoseRayResidual(cams_from_rig[c.camera].RotationMatrix(), cams_from_rig[c.camera].translation, R,
+                            rig_from_world.translation, c.point_in_world, c.ray_in_cam, &r, nullptr))
+      continue;
+    squared += r.squaredNorm();
+    ++n;
+  }
+  if (n < 4) return 0;
+  return std::sqrt(TruncatedResidualVariance(squared / n, threshold));
+}
+
 PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_rig,
                                         const std::vector<RigCorrespondence>& correspondences,
                                         const std::vector<char>& inlier_mask,

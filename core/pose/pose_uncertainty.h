@@ -56,6 +56,13 @@ PoseUncertainty EstimatePoseUncertainty(const std::vector<Rigid3d>& cams_from_ri
                                         CovarianceModel model = CovarianceModel::kClusterWidened,
                                         double inlier_threshold = 0);
 
+// The per-component standard deviation (radians) of the ray residuals of the masked
+// correspondences at `rig_from_world`, kept within `threshold`: TruncatedResidualVariance of
+// their mean squared norm. 0 with fewer than 4.
+double ResidualSigma(const std::vector<Rigid3d>& cams_from_rig,
+                     const std::vector<RigCorrespondence>& correspondences,
+                     const std::vector<char>& inlier_mask, const Rigid3d& rig_from_world, double threshold);
+
 // The per-component variance of 2-D Gaussian residuals from the mean squared norm of those
 // kept within `threshold` (a truncated sample: the inliers of an angular threshold), solving
 // E[|r|^2 | |r| < a] = 2 s^2 (1 - q e^-q / (1 - e^-q)), q = a^2 / (2 s^2), for s^2. Without a
