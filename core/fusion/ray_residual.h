@@ -208,7 +208,9 @@ inline bool TimedRaysCost::Evaluate(double const* const* parameters, double* res
   const double* moved[2] = {moved_q.coeffs().data(), moved_t.data()};
   const int m = num_residuals();
   const bool want = jacobians != nullptr && (jacobians[0] || jacobians[1] || jacobians[2]);
-  std::vector<double> jq, jt;
+  // The inner Jacobians, reused across evaluations (a window solve evaluates each node's rays
+  // every iteration); per thread, as Ceres may evaluate blocks on several.
+  thread_local std::vector<double> jq, jt;
   double* inner_jacobians[2] = {nullptr, nullptr};
   if (want) {
     jq.resize(static_cast<size_t>(m) * 4);

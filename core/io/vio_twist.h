@@ -5,7 +5,9 @@
 // middle, turned into the rig's frame there).
 #pragma once
 
+#include <algorithm>
 #include <cmath>
+#include <iterator>
 #include <optional>
 
 #include "core/types/frame.h"
@@ -39,8 +41,10 @@ Rigid3d ComposeUntil(Iterator first, Iterator last, double tau) {
 // without a gap lies within `half_window` seconds of `t`, or they span less than 10 ms.
 template <typename Motions>
 std::optional<RigTwist> VioTwistAt(const Motions& motions, double t, double half_window = 0.2) {
-  auto first = motions.begin();
-  while (first != motions.end() && first->timestamp_curr < t - half_window) ++first;
+  // The first motion ending within the window (motions are in time order: a binary search, so
+  // that a traversal's frames cost O(log n) each, not a scan of its VIO).
+  auto first = std::partition_point(motions.begin(), motions.end(),
+                                    [&](const VioMotion& m) { return m.timestamp_curr < t - half_window; });
   if (first == motions.end() || first->timestamp_prev > t + half_window) return std::nullopt;
   auto last = first;
   double variance_t = 0, variance_r = 0;
