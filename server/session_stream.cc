@@ -70,7 +70,15 @@ void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
     writer->StartWrite(&in_flight_);
     return;
   }
-  if (!finish_status_) return;
+  if (!finish_status_ || starting_read_) return;  // (ReadStarted advances)
+  if (read_open_ && !broken_ && !grace_over_) {
+    // Wait for the client's half-close, at most the grace.
+    if (grace_started_) return;
+    grace_started_ = true;
+    lock.unlock();
+    writer->StartFinishGrace();
+    return;
+  }
   finished_ = true;
   const grpc::Status status = *finish_status_;
   lock.unlock();
@@ -80,6 +88,31 @@ void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
 void SessionSink::Detach() {
   std::lock_guard<std::mutex> lock(mutex_);
   writer_ = nullptr;
+}
+
+bool SessionSink::BeginRead() {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (finished_ || !writer_) return false;
+  starting_read_ = true;
+  return true;
+}
+
+void SessionSink::ReadStarted() {
+  std::unique_lock<std::mutex> lock(mutex_);
+  starting_read_ = false;
+  Advance(lock);
+}
+
+void SessionSink::ReadClosed() {
+  std::unique_lock<std::mutex> lock(mutex_);
+  read_open_ = false;
+  Advance(lock);
+}
+
+void SessionSink::GraceOver() {
+  std::unique_lock<std::mutex> lock(mutex_);
+  grace_over_ = true;
+  Advance(lock);
 }
 
 bool SessionSink::finish_requested() const {
@@ -99,24 +132,42 @@ SessionStream::SessionStream(SessionRegistry* registry, std::string peer, size_t
       id_(registry->NewStream()),
       sink_(std::make_shared<SessionSink>(this, max_queued)),
       credential_(std::move(credential)) {
-  if (!auth.ok()) {
-    sink_->RequestFinish(auth);  // nothing is read from an unauthenticated stream
-    return;
-  }
+  // (A read started in the constructor waits for the reactor to be bound: nothing runs
+  // concurrently yet.) An unauthenticated stream's requests are read and discarded.
   StartRead(&request_bytes_);
+  if (!auth.ok()) sink_->RequestFinish(auth);
 }
 
 void SessionStream::OnReadDone(bool ok) {
   if (!ok) {  // the client half-closed, or the call ended
     if (session_) session_->Detach(id_);
+    sink_->ReadClosed();  // (first: a finish already requested keeps its status)
     sink_->RequestFinish(grpc::Status::OK);
     return;
   }
   ++requests_read_;
-  if (Dispatch() && !sink_->finish_requested()) StartRead(&request_bytes_);
+  if (sink_->finish_requested())
+    ++requests_discarded_;
+  else
+    Dispatch();
+  ReadNext();
 }
 
-bool SessionStream::Dispatch() {
+void SessionStream::ReadNext() {
+  if (!sink_->BeginRead()) return;
+  StartRead(&request_bytes_);
+  sink_->ReadStarted();
+}
+
+void SessionStream::StartFinishGrace() {
+  finish_grace_.Set(std::chrono::system_clock::now() +
+                        std::chrono::microseconds(static_cast<long long>(kFinishGraceSeconds * 1e6)),
+                    [sink = sink_](bool expired) {
+                      if (expired) sink->GraceOver();
+                    });
+}
+
+void SessionStream::Dispatch() {
   v1::SessionRequest request;
   if (!grpc::SerializationTraits<v1::SessionRequest>::Deserialize(&request_bytes_, &request).ok()) {
     const std::string message = "request " + std::to_string(requests_read_) +
@@ -127,48 +178,47 @@ bool SessionStream::Dispatch() {
     sink_->Send(std::move(error));
     if (session_) session_->Detach(id_);
     sink_->RequestFinish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, message));
-    return false;
+    return;
   }
   if (!session_) {
     if (request.message_case() != v1::SessionRequest::kOpen) {
       sink_->RequestFinish(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
                                         "the first request of a session must be 'open'"));
-      return false;
+      return;
     }
     if (!credential_.MayActFor(request.open().vehicle_id())) {
       sink_->RequestFinish(grpc::Status(
           grpc::StatusCode::PERMISSION_DENIED,
           "credential '" + credential_.name + "' may not act for vehicle '" +
               EscapeForLog(request.open().vehicle_id()) + "'"));
-      return false;
+      return;
     }
     SessionRegistry::OpenResult opened =
         registry_->Open(request.open(), PeerAddress(peer_), id_, sink_);
     if (!opened.session) {
       sink_->RequestFinish(
           grpc::Status(static_cast<grpc::StatusCode>(opened.error_code), opened.error));
-      return false;
+      return;
     }
     session_ = std::move(opened.session);
-    return true;
+    return;
   }
   if (request.message_case() == v1::SessionRequest::kClose) {
     registry_->Close(session_, id_);
     sink_->RequestFinish(grpc::Status::OK);
-    return false;
+    return;
   }
   if (!session_->Handle(id_, request)) {
     // Taken over (this stream got SessionClosed and is finishing) or ended.
     spdlog::debug("session '{}': a message of a stream that no longer owns it was refused",
                   EscapeForLog(session_->vehicle_id()));
     sink_->RequestFinish(grpc::Status::OK);  // no-op when the session's end already asked
-    return false;
   }
-  return true;
 }
 
 void SessionStream::OnDone() {
-  spdlog::debug("session stream {} of {}: done after {} requests", id_, EscapeForLog(peer_), requests_read_);
+  spdlog::debug("session stream {} of {}: done after {} requests ({} read after its finish was due)", id_,
+                EscapeForLog(peer_), requests_read_, requests_discarded_);
   sink_->Detach();
   if (session_) session_->Detach(id_);
   delete this;

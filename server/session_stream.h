@@ -7,13 +7,21 @@
 //   reading   -- a read is in flight; a request is dispatched when it completes;
 //   finishing -- Finish was requested (client half-close, CloseSession, a protocol error, the
 //                session ended, a failed write): queued responses are still written unless a
-//                write failed, then Finish is called;
+//                write failed; requests still arriving are read and discarded until the client
+//                half-closes, at most kFinishGraceSeconds, then Finish is called;
 //   done      -- OnDone ran: the sink drops whatever is sent to it after.
 // Finish is called exactly once on every path, whatever order a failing read and a failing
-// write complete in, and never while a write is in flight. When the queue is full, the oldest
-// fused pose still queued (never the one being written) is dropped: a newer one supersedes it.
+// write complete in, never while a write is in flight and never while a read is being started.
+// Waiting for the half-close matters behind a proxy: a gRPC server that finishes while the
+// request stream is open resets it (RST_STREAM NO_ERROR); HAProxy logs the stream as aborted
+// by the server (termination state SD) and resets the client's stream with CANCEL, which now
+// and then reached the client before the status (a CI run's session that closed normally
+// failed "Received RST_STREAM with error code 8"; every region handover ended that way).
+// When the queue is full, the oldest fused pose still queued (never the one being written) is
+// dropped: a newer one supersedes it.
 #pragma once
 
+#include <grpcpp/alarm.h>
 #include <grpcpp/grpcpp.h>
 
 #include <cstddef>
@@ -35,7 +43,12 @@ class StreamWriter {
   virtual ~StreamWriter() = default;
   virtual void StartWrite(const grpc::ByteBuffer* message) = 0;
   virtual void Finish(const grpc::Status& status) = 0;
+  // Calls SessionSink::GraceOver after kFinishGraceSeconds (once per stream).
+  virtual void StartFinishGrace() = 0;
 };
+
+// How long a stream whose finish is due waits for the client's half-close.
+inline constexpr double kFinishGraceSeconds = 2.0;
 
 class SessionSink final : public ResponseSink {
  public:
@@ -54,6 +67,15 @@ class SessionSink final : public ResponseSink {
   void Detach();
   bool finish_requested() const;
 
+  // The read side. BeginRead: false once Finish was called (start no read); otherwise Finish
+  // waits until ReadStarted, which the reactor calls right after its StartRead. ReadClosed: the
+  // client half-closed or the call ended (OnReadDone(false)). GraceOver: the half-close did
+  // not come in time; finish anyway.
+  bool BeginRead();
+  void ReadStarted();
+  void ReadClosed();
+  void GraceOver();
+
  private:
   struct Queued {
     bool fused = false;  // a fused pose, superseded by the next one
@@ -71,6 +93,10 @@ class SessionSink final : public ResponseSink {
   bool broken_ = false;            // a write failed: nothing more is written
   std::optional<grpc::Status> finish_status_;
   bool finished_ = false;          // Finish was called
+  bool read_open_ = true;          // the client has not half-closed
+  bool starting_read_ = false;     // between BeginRead and ReadStarted
+  bool grace_started_ = false;     // StartFinishGrace was called
+  bool grace_over_ = false;
   size_t dropped_ = 0;
 };
 
@@ -94,10 +120,13 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     if (ServerMetrics* metrics = registry_->metrics()) metrics->CountCall("Session", status.error_code());
     grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>::Finish(status);
   }
+  void StartFinishGrace() override;
 
  private:
-  // Handles the request just read; false when the stream should read no more.
-  bool Dispatch();
+  // Handles the request just read (a request that ends the stream requests the finish).
+  void Dispatch();
+  // The next read, unless the stream has finished.
+  void ReadNext();
 
   SessionRegistry* registry_;
   const std::string peer_;
@@ -105,6 +134,10 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   const std::shared_ptr<SessionSink> sink_;
   grpc::ByteBuffer request_bytes_;
   uint64_t requests_read_ = 0;
+  uint64_t requests_discarded_ = 0;  // read after the finish was requested
+  // Its callback holds the sink, not the reactor: the reactor may be gone when it runs (a
+  // cancelled alarm's callback runs after ~Alarm).
+  grpc::Alarm finish_grace_;
   const Credential credential_;
   std::shared_ptr<Session> session_;  // set by the first request (open); read-side only
 };

@@ -294,7 +294,10 @@ std::string ProxyConfig(const std::vector<std::pair<std::string, std::string>>& 
       lines += "  server " + name + " " + address + " proto h2 check inter 250ms fall 1 rise 2\n";
     return lines;
   };
+  // The tests' proxy logs every request (info), with its termination state: who ended a stream.
   std::string config = base + server_lines(servers);
+  const std::string notice = "local0 notice";
+  if (config.find(notice) != std::string::npos) config.replace(config.find(notice), notice.size(), "local0 info");
   for (const auto& [region, list] : regions) config += "\nbackend region_" + region + "\n" + body + server_lines(list);
   return config;
 }
@@ -839,6 +842,92 @@ TEST(ServerOpsTest, AVehicleResumesOnAnotherReplicaBehindHAProxyAfterAKill) {
 }
 
 
+// A session stream's status reaches the client through the proxy: the server waits for the
+// client's half-close before it finishes (at most kFinishGraceSeconds), because a gRPC server
+// finishing while the request stream is open resets it, and HAProxy then resets the client's
+// stream with CANCEL, which can overtake the status (server/session_stream.h). A protocol
+// error, a close and a client that never half-closes (finished after the grace, with its
+// status). Before the wait, HAProxy logged both proxied streams SD (aborted by the server).
+TEST(ServerOpsTest, ASessionStreamsStatusReachesTheClientThroughTheProxy) {
+  const std::string dir = test::MakeTempDir("proxy_status");
+  OwnServer server = StartOwnServer({"--log-level", "info"});
+  Cleanup cleanup_server{server.pid};
+  ASSERT_GT(server.port, 0) << ReadAll(server.log);
+  const auto started_proxy = StartProxy(dir, ProxyConfig({{"replica-0", server.address}}));
+  const pid_t proxy = started_proxy.first;
+  const std::string proxy_address = started_proxy.second;
+  Cleanup cleanup_proxy{proxy};
+  ASSERT_FALSE(proxy_address.empty()) << ReadAll(dir + "/haproxy.log");
+  auto stub = Stub(proxy_address);
+  const auto pause = std::chrono::milliseconds(300);  // the server has answered by then
+  {  // The first request is no open: FAILED_PRECONDITION and its message, after the half-close.
+    grpc::ClientContext context;
+    context.set_deadline(In(30));
+    auto stream = stub->Session(&context);
+    v1::SessionRequest request;
+    request.mutable_close();
+    ASSERT_TRUE(stream->Write(request));
+    std::this_thread::sleep_for(pause);
+    stream->WritesDone();
+    v1::SessionResponse response;
+    while (stream->Read(&response)) {
+    }
+    const grpc::Status status = stream->Finish();
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << status.error_message();
+    EXPECT_NE(status.error_message().find("must be 'open'"), std::string::npos) << status.error_message();
+  }
+  {  // Open, close, then (later) the half-close: OK.
+    grpc::ClientContext context;
+    context.set_deadline(In(30));
+    auto stream = stub->Session(&context);
+    v1::SessionRequest request;
+    request.mutable_open()->set_vehicle_id("car-s");
+    ToProto(test::GetSmallWorld().world.queries[0].traversal.rig, request.mutable_open()->mutable_rig());
+    ASSERT_TRUE(stream->Write(request));
+    v1::SessionResponse response;
+    ASSERT_TRUE(stream->Read(&response));
+    ASSERT_TRUE(response.has_opened());
+    request.Clear();
+    request.mutable_close();
+    ASSERT_TRUE(stream->Write(request));
+    std::this_thread::sleep_for(pause);
+    // Requests after the close are read and discarded until the half-close.
+    request.Clear();
+    request.mutable_gps()->set_timestamp(1);
+    stream->Write(request);
+    stream->WritesDone();
+    while (stream->Read(&response)) {
+    }
+    const grpc::Status status = stream->Finish();
+    EXPECT_TRUE(status.ok()) << status.error_code() << " " << status.error_message();
+  }
+  {  // A client that never half-closes, directly on the server: finished after the grace.
+    grpc::ClientContext context;
+    context.set_deadline(In(30));
+    auto direct = Stub(server.address);
+    auto stream = direct->Session(&context);
+    v1::SessionRequest request;
+    request.mutable_close();
+    ASSERT_TRUE(stream->Write(request));
+    const auto start = Clock::now();
+    v1::SessionResponse response;
+    while (stream->Read(&response)) {
+    }
+    const double waited = std::chrono::duration<double>(Clock::now() - start).count();
+    const grpc::Status status = stream->Finish();
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << status.error_message();
+    EXPECT_GT(waited, 1.0);
+    EXPECT_LT(waited, 15.0);
+    std::printf("a stream that never half-closed was finished after %.2f s\n", waited);
+  }
+  // No stream was reset by the server (HAProxy's termination state SD: the server side aborted).
+  const std::string log = ReadAll(dir + "/haproxy.log");
+  EXPECT_EQ(log.find(" SD-- "), std::string::npos) << log;
+  kill(proxy, SIGTERM);
+  WaitForExit(proxy, 10);
+  StopServer(server);
+}
+
 // Regions (issue 19): the tiled small world served by one replica per region (one tile each),
 // behind HAProxy routing by x-rigloc-region, with a shared session store. A vehicle opens in the
 // region of its first GPS fix (--region auto; a square without tiles has no backend, and the
@@ -904,7 +993,12 @@ TEST(ServerOpsTest, AVehicleIsSentOnToTheNextRegionAndResumesThere) {
                                         std::to_string(2.0 / slowdown) + " --reconnects 20 --region auto --out-dir " +
                                         dir + "/session",
                                     &output);
-  ASSERT_EQ(code, 0) << output << ReadAll(dir + "/haproxy.log");
+  auto logs = [&] {
+    std::string all_logs = "haproxy:\n" + ReadAll(dir + "/haproxy.log");
+    for (const auto& [name, server] : replicas) all_logs += "replica " + name + ":\n" + ReadAll(server.log);
+    return all_logs;
+  };
+  ASSERT_EQ(code, 0) << output << logs();
   EXPECT_NE(output.find(", 0 errors,"), std::string::npos) << output;
   EXPECT_NE(output.find("regions: sent on to"), std::string::npos) << output;
   // --region auto: the first GPS fix's region, by the regions GetMapInfo names.
@@ -939,6 +1033,8 @@ TEST(ServerOpsTest, AVehicleIsSentOnToTheNextRegionAndResumesThere) {
   EXPECT_LT(worst, 1.0);
   std::printf("%zu region handovers, %zu resumed from the store; fused error max %.3f m over %zu poses\n", left,
               resumed, worst, matched);
+  // Each stream sent on ended after the client's half-close: none reset by the server (SD).
+  EXPECT_EQ(ReadAll(dir + "/haproxy.log").find(" SD-- "), std::string::npos) << ReadAll(dir + "/haproxy.log");
   kill(proxy, SIGTERM);
   WaitForExit(proxy, 10);
   for (auto& [name, server] : replicas) StopServer(server);

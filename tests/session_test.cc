@@ -812,8 +812,10 @@ class RecordingWriter : public StreamWriter {
     writes.push_back(response);
   }
   void Finish(const grpc::Status& status) override { finishes.push_back(status); }
+  void StartFinishGrace() override { ++graces; }
   std::vector<v1::SessionResponse> writes;
   std::vector<grpc::Status> finishes;
+  int graces = 0;
 };
 
 v1::SessionResponse FusedAt(double t) {
@@ -823,7 +825,7 @@ v1::SessionResponse FusedAt(double t) {
 }
 
 TEST(SessionSinkTest, FinishOnceAfterTheQueueWhateverTheOrder) {
-  {  // Finish requested while writing: after the queued writes, exactly once.
+  {  // Finish requested while writing: after the queued writes and the half-close, exactly once.
     RecordingWriter writer;
     SessionSink sink(&writer, 16);
     sink.Send(FusedAt(1));
@@ -834,6 +836,9 @@ TEST(SessionSinkTest, FinishOnceAfterTheQueueWhateverTheOrder) {
     sink.WriteDone(true);
     sink.WriteDone(true);
     ASSERT_EQ(writer.writes.size(), 2u);
+    EXPECT_TRUE(writer.finishes.empty());  // the client has not half-closed
+    EXPECT_EQ(writer.graces, 1);
+    sink.ReadClosed();
     ASSERT_EQ(writer.finishes.size(), 1u);
     EXPECT_TRUE(writer.finishes[0].ok());
     sink.RequestFinish(grpc::Status(grpc::StatusCode::INTERNAL, "again"));
@@ -863,14 +868,80 @@ TEST(SessionSinkTest, FinishOnceAfterTheQueueWhateverTheOrder) {
     EXPECT_EQ(writer.finishes.size(), 1u);
     EXPECT_EQ(writer.writes.size(), 1u);
   }
-  {  // Nothing in flight: Finish at once; after Detach (OnDone) nothing reaches the writer.
+  {  // Nothing in flight, the client half-closed: Finish at once; after Detach (OnDone)
+     // nothing reaches the writer.
     RecordingWriter writer;
     SessionSink sink(&writer, 16);
+    sink.ReadClosed();
     sink.RequestFinish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "bad"));
     ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.graces, 0);
     sink.Detach();
     sink.Send(FusedAt(1));
     EXPECT_TRUE(writer.writes.empty());
+  }
+}
+
+// A finish due while the client still sends (a protocol error, `close` before the half-close,
+// the session sent on or taken over) waits for the half-close, at most the grace, and keeps
+// its status; a read being started holds the Finish back until it is started; no read starts
+// once finished.
+TEST(SessionSinkTest, AFinishWaitsForTheHalfCloseAtMostTheGrace) {
+  {  // The half-close comes: Finish with the status asked first.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.RequestFinish(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, "first request"));
+    EXPECT_TRUE(writer.finishes.empty());
+    EXPECT_EQ(writer.graces, 1);
+    EXPECT_TRUE(sink.BeginRead());  // requests still arriving are read (and discarded)
+    sink.ReadStarted();
+    sink.RequestFinish(grpc::Status::OK);  // (the half-close's own request)
+    sink.ReadClosed();
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.finishes[0].error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+    EXPECT_EQ(writer.graces, 1);
+    EXPECT_FALSE(sink.BeginRead());
+  }
+  {  // No half-close: Finish when the grace is over.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.End();
+    sink.RequestFinish(grpc::Status::OK);
+    EXPECT_EQ(writer.graces, 1);
+    EXPECT_TRUE(writer.finishes.empty());
+    sink.GraceOver();
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    sink.ReadClosed();  // (the cancelled read's OnReadDone)
+    EXPECT_EQ(writer.finishes.size(), 1u);
+  }
+  {  // The grace ends while a read is being started: Finish after it is started.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.End();
+    ASSERT_TRUE(sink.BeginRead());
+    sink.GraceOver();
+    EXPECT_TRUE(writer.finishes.empty());
+    sink.ReadStarted();
+    EXPECT_EQ(writer.finishes.size(), 1u);
+  }
+  {  // A failed write (the call is cancelled) finishes at once, half-close or not.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.End();
+    sink.WriteDone(false);
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.graces, 0);
+  }
+  {  // The grace starts only when the queue is written.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.End();
+    EXPECT_EQ(writer.graces, 0);
+    sink.WriteDone(true);
+    EXPECT_EQ(writer.graces, 1);
+    EXPECT_TRUE(writer.finishes.empty());
   }
 }
 
@@ -959,10 +1030,11 @@ TEST(SessionSinkTest, ConcurrentSendersAndAsynchronousWriteCompletions) {
       ready.notify_one();
     }
     void Finish(const grpc::Status&) override { ++finishes; }
+    void StartFinishGrace() override { ++graces; }
     std::mutex mutex;
     std::condition_variable ready;
     std::deque<const grpc::ByteBuffer*> pending;
-    std::atomic<int> finishes{0};
+    std::atomic<int> finishes{0}, graces{0};
     std::atomic<size_t> written{0};
   } writer;
   SessionSink sink(&writer, 100000);
@@ -986,8 +1058,10 @@ TEST(SessionSinkTest, ConcurrentSendersAndAsynchronousWriteCompletions) {
     senders.emplace_back([&, t] {
       for (int k = 0; k < 500; ++k) sink.Send(FusedAt(t * 1000 + k));
     });
+  std::thread half_close([&] { sink.ReadClosed(); });  // the client's, at any point
   for (auto& sender : senders) sender.join();
   sink.End();
+  half_close.join();
   done = true;
   completions.join();
   EXPECT_EQ(writer.written, 1500u);
