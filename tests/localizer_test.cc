@@ -361,6 +361,68 @@ TEST(CameraCheckTest, RightCamerasWithUncertainOthersAreTrusted) {
   EXPECT_LT(count_only, off) << "the case no longer exercises the joint test";
 }
 
+// A camera with many matches beside a wrongly calibrated one with a handful (a Strecha rig
+// of 2: 63 and 9 matches, the second camera shifted 0.1 m, LOCALIZED 0.33 m and 2.2 deg off,
+// the rig pose having given up 10 of the first camera's inliers to take 5 of the second's):
+// here a narrow camera 0 of 60 matches and 6 of a camera 1 shifted 0.1 m, the accepted pose
+// their least-squares compromise. The others (camera 1's inliers) are too few for a pose of
+// their own, yet the joint test can judge camera 0 against them: it disagrees. With the
+// right calibration it agrees; with min_others_inliers at min_own_inliers (as before) camera
+// 0 is not judged at all, and neither is camera 1 (too few matches).
+TEST(CameraCheckTest, AFewMatchesOfAWrongCameraCannotPullTheRigPose) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> noise(0, 3e-4);
+  std::uniform_real_distribution<double> across(-0.1, 0.1), depth(9, 11);
+  // Camera 0 looks along the rig's z, camera 1 60 deg to its side, 0.5 m away.
+  const Rigid3d cam0_from_rig;
+  const Rigid3d cam1_from_rig(Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 3, Eigen::Vector3d::UnitY())),
+                              Eigen::Vector3d(0.5, 0, 0));
+  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())),
+                               Eigen::Vector3d(1, -2, 3));
+  std::vector<RigCorrespondence> correspondences;
+  auto observe = [&](uint32_t camera, const Rigid3d& cam_from_rig, size_t count) {
+    for (size_t i = 0; i < count; ++i) {
+      const double z = depth(rng);
+      const Eigen::Vector3d in_cam(across(rng) * z, across(rng) * z, z);
+      RigCorrespondence c;
+      c.camera = camera;
+      c.point_in_world = (cam_from_rig * rig_from_world).Inverse() * in_cam;
+      c.ray_in_cam = (in_cam.normalized() + Eigen::Vector3d(noise(rng), noise(rng), 0)).normalized();
+      correspondences.push_back(c);
+    }
+  };
+  observe(0, cam0_from_rig, 60);
+  observe(1, cam1_from_rig, 6);
+  const double threshold = 4e-3;  // the inlier angle
+  const Rigid3d cam1_shifted(cam1_from_rig.rotation, cam1_from_rig.translation + Eigen::Vector3d(0.1, 0, 0));
+  auto check_first = [&](const Rigid3d& cam1_used, const CameraCheckOptions& options) {
+    const std::vector<Rigid3d> cams_from_rig = {cam0_from_rig, cam1_used};
+    // The accepted pose: refined on every correspondence it explains (a RANSAC's compromise).
+    const std::vector<char> all(correspondences.size(), 1);
+    const Rigid3d accepted = RefineRigPose(cams_from_rig, correspondences, all, rig_from_world, 100 * threshold);
+    std::vector<size_t> per_camera;
+    CountInliersPerCamera(cams_from_rig, correspondences, accepted, threshold, &per_camera, nullptr);
+    EXPECT_GE(per_camera[1], 3u);  // (the compromise: camera 1's matches are inliers)
+    RansacOptions ransac;
+    ransac.seed = 7;
+    return CheckCameras(cams_from_rig, correspondences, accepted, threshold, options, ransac)[0];
+  };
+  const CameraCheck wrong = check_first(cam1_shifted, CameraCheckOptions());
+  std::printf("second camera shifted 0.1 m: the first camera judged %d, %zu of its %zu inliers "
+              "explained by the rig pose, joint F %.1f\n", wrong.judged, wrong.rig_inliers,
+              wrong.own_inliers, wrong.joint_f);
+  EXPECT_TRUE(wrong.judged);
+  EXPECT_FALSE(wrong.consistent);
+  EXPECT_GT(wrong.joint_f, CameraCheckOptions().min_joint_f);
+  const CameraCheck right = check_first(cam1_from_rig, CameraCheckOptions());
+  std::printf("right calibration: judged %d, joint F %.1f\n", right.judged, right.joint_f);
+  EXPECT_TRUE(right.judged);
+  EXPECT_TRUE(right.consistent);
+  CameraCheckOptions before;
+  before.min_others_inliers = before.min_own_inliers;
+  EXPECT_FALSE(check_first(cam1_shifted, before).judged);
+}
+
 TEST(CameraCheckTest, InvalidOptionsAreRejected) {
   LocalizerOptions options;
   options.camera_check.min_explained = 1.5;
@@ -379,6 +441,10 @@ TEST(CameraCheckTest, InvalidOptionsAreRejected) {
   options.camera_check.min_joint_f = -1;
   EXPECT_FALSE(options.IsValid(&error));
   EXPECT_NE(error.find("camera_check.min_joint_f"), std::string::npos) << error;
+  options = LocalizerOptions();
+  options.camera_check.min_others_inliers = 2;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("camera_check.min_others_inliers"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -23,6 +23,11 @@ bool CameraCheckOptions::IsValid(std::string* error) const {
              ". Violated constraint: within [0, 1e6]";
     return false;
   }
+  if (min_others_inliers < 3) {
+    *error = "camera_check.min_others_inliers = " + std::to_string(min_others_inliers) +
+             ". Violated constraint: >= 3 (the rays that determine a pose)";
+    return false;
+  }
   if (min_own_inliers < 4) {
     *error = "camera_check.min_own_inliers = " + std::to_string(min_own_inliers) +
              ". Violated constraint: >= 4 (a P3P sample and one more)";
@@ -125,7 +130,7 @@ std::vector<CameraCheck> CheckCameras(const std::vector<Rigid3d>& cams_from_rig,
       if (correspondences[i].camera == slot) others_mask[i] = 0;
       others += others_mask[i];
     }
-    if (others < options.min_own_inliers) continue;
+    if (others < options.min_others_inliers) continue;
     const Rigid3d others_pose =
         RefineRigPose(cams_from_rig, correspondences, others_mask, rig_from_world, max_angular_error);
     const Rigid3d others_implied = cams_from_rig[slot] * others_pose;

@@ -35,6 +35,16 @@ struct CameraCheckOptions {
   // A camera is judged only with this many matches, and when its own pose explains this many.
   size_t min_matches = 10;
   size_t min_own_inliers = 10;
+  // The other cameras' inliers needed to judge a camera (3: their separate pose in the joint
+  // test is then exactly determined, and the test still counts their rays against one pose).
+  // Fewer than min_own_inliers leave the others' pose weak, so the count test below mostly
+  // fails and the joint test decides (it allows for that weakness). It was min_own_inliers:
+  // a camera with many matches beside a wrongly calibrated one with a handful was then never
+  // judged, and on a Strecha rig of 2 (63 and 9 matches, the second camera shifted 0.1 m) the
+  // rig pose gave up 10 of the first camera's 63 inliers to take 5 of the second's and was
+  // LOCALIZED 0.33 m and 2.2 deg off (docs/BENCHMARKS.md, "Perturbed rigs on the Strecha
+  // scenes": 5 such poses of 600 perturbed queries before, none after).
+  size_t min_others_inliers = 3;
   // The other cameras' pose must explain at least this fraction of the matches the camera's
   // own pose explains; below it the camera is a calibration suspect.
   double min_explained = 0.5;
