@@ -366,7 +366,8 @@ int Run(int argc, char** argv) {
       "(file) or its noise scaled by the factor\n");
   std::printf("\nUncertainty of the camera-rate poses (FusedPose.covariance) against the truth: shares "
               "of true errors within the stated 68 %% bounds (calibrated: 60-76 %%), NEES mean "
-              "(calibrated: 6) and median (5.35), the median stated horizontal radius; gate: "
+              "(calibrated: 6) and median (5.35), the median stated horizontal radius, the NEES means of "
+              "the rotation and the translation alone (rot, trans; calibrated: 3); gate: "
               "median Mahalanobis distance of the accepted localizations\n");
   for (const Result& r : results) {
     const std::string name = r.variant + " " + r.condition + " " + r.vio_noise;
@@ -403,6 +404,8 @@ int Run(int argc, char** argv) {
       json.Add("within_horizontal68_pct", calibration.poses ? calibration.within_horizontal_pct : NAN);
       json.Add("within_heading68_pct", calibration.poses ? calibration.within_heading_pct : NAN);
       json.Add("nees_mean", calibration.poses ? calibration.nees_mean : NAN);
+      json.Add("nees_rotation_mean", calibration.poses ? calibration.nees_rotation_mean : NAN);
+      json.Add("nees_translation_mean", calibration.poses ? calibration.nees_translation_mean : NAN);
       json.Add("gate_distance_med", r.gate_distances.empty() ? NAN : Percentile(r.gate_distances, 0.5));
     }
     json.Write(flags.GetString("json"));

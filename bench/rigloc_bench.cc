@@ -472,7 +472,8 @@ int Run(int argc, char** argv) {
   if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
   std::printf("\npose uncertainty (issue 22), LOCALIZED frames: share of true errors within the "
               "stated 68 %% bounds (calibrated: 60-76 %%), mean NEES (calibrated: 6), median "
-              "stated horizontal radius:\n");
+              "stated horizontal radius, mean NEES of the rotation and the translation alone (rot, "
+              "trans; calibrated: 3):\n");
   // One line per row of a set of samples, under `header` (printed before the first line).
   auto print_set = [&](std::vector<CalibrationSample> Row::*samples, const char* header, const char* tag) {
     bool any = false;
@@ -482,10 +483,11 @@ int Run(int argc, char** argv) {
       any = true;
       const CalibrationSummary calibration = SummarizeCalibration(r.*samples);
       std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
-                  "median %6.2f  h68 %.4f m%s\n",
+                  "median %6.2f  h68 %.4f m  rot %.2f trans %.2f%s\n",
                   r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
                   calibration.within_horizontal_pct, calibration.within_heading_pct,
-                  calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median, tag);
+                  calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median,
+                  calibration.nees_rotation_mean, calibration.nees_translation_mean, tag);
     }
   };
   print_set(&Row::calibration, nullptr, "");

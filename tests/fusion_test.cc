@@ -4,6 +4,7 @@
 #include <Eigen/Eigenvalues>
 #include <random>
 
+#include "core/eval/calibration.h"
 #include "core/eval/trajectory.h"
 #include "core/fusion/pose_fusion.h"
 #include "core/fusion/ray_residual.h"
@@ -932,6 +933,49 @@ TEST(FusionBound, IsTheKalmanFilterOfTheModel) {
   EXPECT_THROW(CausalFusionAteBound(0.005, -1, 30), InputError);
   EXPECT_THROW(CausalFusionAteBound(0.005, 0.015, 0.5), InputError);
   EXPECT_THROW(CausalFusionAteBound(0.005, std::nan(""), 30), InputError);
+}
+
+// The calibration summary's NEES and its rotation and translation parts (issue 22): for errors
+// drawn from the stated covariance (rotation and translation correlated), the means are 6, 3
+// and 3; a covariance whose rotation block is stated 1.5x too small shows in the rotation part
+// alone.
+TEST(CalibrationSummaryTest, NeesSplitsIntoRotationAndTranslation) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  Matrix6d a;
+  for (int r = 0; r < 6; ++r)
+    for (int c = 0; c < 6; ++c) a(r, c) = normal(rng);
+  Matrix6d covariance = 1e-4 * (a * a.transpose() + 0.5 * Matrix6d::Identity());
+  const Eigen::LLT<Matrix6d> factor(covariance);
+  const Rigid3d estimate(Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(1, 2, 3).normalized())),
+                         Eigen::Vector3d(10, -4, 2));
+  Matrix6d understated = covariance;
+  understated.topLeftCorner<3, 3>() /= 1.5;
+  understated.topRightCorner<3, 3>() /= std::sqrt(1.5);
+  understated.bottomLeftCorner<3, 3>() /= std::sqrt(1.5);
+  std::vector<CalibrationSample> stated, wrong;
+  for (int k = 0; k < 4000; ++k) {
+    Eigen::Matrix<double, 6, 1> z;
+    for (int i = 0; i < 6; ++i) z(i) = normal(rng);
+    const Eigen::Matrix<double, 6, 1> e = factor.matrixL() * z;
+    // truth = estimate * (Exp(dtheta), dp) (PoseErrorInRig's convention).
+    const Rigid3d truth(estimate.rotation * Eigen::Quaterniond(Eigen::AngleAxisd(e.head<3>().norm(), e.head<3>().normalized())),
+                        estimate.translation + estimate.rotation * e.tail<3>());
+    stated.push_back(SampleCalibration(UncertaintyFromCovariance(covariance, estimate), estimate, truth));
+    wrong.push_back(SampleCalibration(UncertaintyFromCovariance(understated, estimate), estimate, truth));
+  }
+  const CalibrationSummary calibrated = SummarizeCalibration(stated);
+  const CalibrationSummary overconfident = SummarizeCalibration(wrong);
+  std::printf("4000 draws: NEES %.2f, rotation %.2f, translation %.2f; rotation stated 1.5x too small: "
+              "%.2f, %.2f, %.2f\n", calibrated.nees_mean, calibrated.nees_rotation_mean,
+              calibrated.nees_translation_mean, overconfident.nees_mean, overconfident.nees_rotation_mean,
+              overconfident.nees_translation_mean);
+  EXPECT_NEAR(calibrated.nees_mean, 6, 0.3);
+  EXPECT_NEAR(calibrated.nees_rotation_mean, 3, 0.2);
+  EXPECT_NEAR(calibrated.nees_translation_mean, 3, 0.2);
+  EXPECT_NEAR(overconfident.nees_rotation_mean, 4.5, 0.3);
+  EXPECT_NEAR(overconfident.nees_translation_mean, 3, 0.2);
+  EXPECT_NE(FormatCalibration("x", calibrated).find(" rot "), std::string::npos);
 }
 
 }  // namespace

@@ -16,7 +16,14 @@ CalibrationSample SampleCalibration(const PoseUncertainty& uncertainty, const Ri
   sample.horizontal_m = uncertainty.horizontal_m;
   sample.heading_error_rad = std::abs(HeadingError(estimate, truth));
   sample.heading_rad = uncertainty.heading_rad;
-  sample.nees = NormalizedSquaredError(uncertainty, PoseErrorInRig(estimate, truth));
+  const Eigen::Matrix<double, 6, 1> error = PoseErrorInRig(estimate, truth);
+  sample.nees = NormalizedSquaredError(uncertainty, error);
+  if (uncertainty.valid) {
+    const Eigen::Matrix3d rotation = uncertainty.covariance.topLeftCorner<3, 3>();
+    const Eigen::Matrix3d translation = uncertainty.covariance.bottomRightCorner<3, 3>();
+    sample.nees_rotation = error.head<3>().dot(rotation.ldlt().solve(error.head<3>()));
+    sample.nees_translation = error.tail<3>().dot(translation.ldlt().solve(error.tail<3>()));
+  }
   return sample;
 }
 
@@ -64,6 +71,8 @@ CalibrationSummary SummarizeCalibration(const std::vector<CalibrationSample>& sa
     nees.push_back(sample.nees);
     stated.push_back(sample.horizontal_m);
     summary.nees_mean += sample.nees / samples.size();
+    summary.nees_rotation_mean += sample.nees_rotation / samples.size();
+    summary.nees_translation_mean += sample.nees_translation / samples.size();
   }
   summary.within_horizontal_pct = 100.0 * horizontal / samples.size();
   summary.within_heading_pct = 100.0 * heading / samples.size();
@@ -75,9 +84,10 @@ CalibrationSummary SummarizeCalibration(const std::vector<CalibrationSample>& sa
 std::string FormatCalibration(const std::string& name, const CalibrationSummary& s) {
   char line[256];
   std::snprintf(line, sizeof(line),
-                "%-28s poses %5zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f  h68 %.4f m\n",
+                "%-28s poses %5zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f  h68 %.4f m"
+                "  rot %.2f trans %.2f\n",
                 name.c_str(), s.poses, s.within_horizontal_pct, s.within_heading_pct, s.nees_mean,
-                s.nees_median, s.horizontal_m_median);
+                s.nees_median, s.horizontal_m_median, s.nees_rotation_mean, s.nees_translation_mean);
   return line;
 }
 

@@ -21,6 +21,10 @@ struct CalibrationSample {
   double heading_error_rad = 0;
   double heading_rad = 0;   // the stated 68 % bound
   double nees = 0;
+  // The same for the rotation's and the translation's 3 x 3 blocks alone (3 when calibrated):
+  // which part of a NEES off 6 is wrong.
+  double nees_rotation = 0;
+  double nees_translation = 0;
 };
 
 // For a valid uncertainty of `estimate` (world_from_rig).
@@ -39,12 +43,14 @@ struct CalibrationSummary {
   double within_heading_pct = 0;
   double nees_mean = 0;
   double nees_median = 0;
+  double nees_rotation_mean = 0;     // 3 when calibrated
+  double nees_translation_mean = 0;  // 3 when calibrated
   double horizontal_m_median = 0;  // the stated radius
 };
 CalibrationSummary SummarizeCalibration(const std::vector<CalibrationSample>& samples);
 
-// "poses N  horizontal X %  heading Y %  NEES mean M median D  h68 R m" and, with `header`, a
-// line saying what the columns mean first.
+// "poses N  horizontal X %  heading Y %  NEES mean M median D  h68 R m  rot A trans B" (the
+// blocks' NEES means) and, with `header`, a line saying what the columns mean first.
 std::string FormatCalibration(const std::string& name, const CalibrationSummary& summary);
 
 // Writes <path>.png and .svg: per named set of samples, the share of poses whose horizontal

@@ -561,7 +561,8 @@ int Localize(const std::vector<std::string>& args) {
 
 constexpr const char* kCalibrationLegend =
     "uncertainty: true errors within the stated 68 % horizontal radius and heading bound "
-    "(calibrated: 60-76 %), NEES mean (6) and median (5.35), the median stated radius\n";
+    "(calibrated: 60-76 %), NEES mean (6) and median (5.35), the median stated radius, the NEES "
+    "means of the rotation and the translation alone (3 each)\n";
 
 int EvalFusion(const std::vector<std::string>& args) {
   Flags flags(
