@@ -442,8 +442,12 @@ void Session::LocalizeNext() {
       localization.exposure.delay_sigma_s = frame.exposure.delay_sigma_s;
       localization.exposure.twist = *twist;
     }
-    localization.observations.reserve(result.inliers.size());
-    for (const InlierMatch& inlier : result.inliers) {
+    // The rays the pose and its covariance came from (wider than the inliers when the
+    // features are noisier than the threshold allows for: a window fitted to the truncated
+    // inliers understates its uncertainty).
+    const std::vector<InlierMatch>& rays = result.refinement_inliers.empty() ? result.inliers : result.refinement_inliers;
+    localization.observations.reserve(rays.size());
+    for (const InlierMatch& inlier : rays) {
       const FeatureSet& features = frame.cameras[inlier.camera];
       RayObservation observation;
       observation.camera = inlier.camera;

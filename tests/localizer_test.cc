@@ -77,7 +77,7 @@ TEST(LocalizerTest, NoisyKeypointsWidenTheRefinementsInliers) {
     for (FeatureSet& camera : frame.cameras)
       for (float& coordinate : camera.keypoints) coordinate += static_cast<float>(noise(rng));
   double nees[2] = {0, 0};
-  size_t counted[2] = {0, 0};
+  size_t counted[2] = {0, 0}, widened = 0;
   for (int adapt = 0; adapt < 2; ++adapt) {
     LocalizerOptions options;
     options.adapt_refinement_threshold = adapt == 1;
@@ -85,6 +85,12 @@ TEST(LocalizerTest, NoisyKeypointsWidenTheRefinementsInliers) {
     for (size_t f = 0; f < frames.size(); ++f) {
       const LocalizationResult result = localizer.Localize(query.traversal.rig, frames[f]);
       if (!result.success() || !result.uncertainty.valid) continue;
+      // The wider set is handed on (a session's window takes it): a superset of the inliers.
+      if (adapt == 0) EXPECT_TRUE(result.refinement_inliers.empty());
+      if (!result.refinement_inliers.empty()) {
+        ++widened;
+        EXPECT_GE(result.refinement_inliers.size(), result.inliers.size());
+      }
       nees[adapt] += NormalizedSquaredError(
           result.uncertainty, PoseErrorInRig(result.world_from_rig(), query.ground_truth[f].world_from_rig));
       ++counted[adapt];
@@ -98,6 +104,13 @@ TEST(LocalizerTest, NoisyKeypointsWidenTheRefinementsInliers) {
               fixed, counted[0], adapted, counted[1]);
   EXPECT_LT(adapted, 0.8 * fixed);
   EXPECT_LT(adapted, 9.0);
+  EXPECT_GT(widened, counted[1] / 2);
+  // Clean keypoints: the refinement keeps the threshold's inliers, nothing more is handed on.
+  const Localizer clean(small.map, LocalizerOptions());
+  size_t clean_widened = 0;
+  for (const RigFrame& frame : query.traversal.frames)
+    clean_widened += !clean.Localize(query.traversal.rig, frame).refinement_inliers.empty();
+  EXPECT_LE(clean_widened, query.traversal.frames.size() / 5);
 }
 
 // Guided refinement re-matches every feature near its ray through the accepted pose: more

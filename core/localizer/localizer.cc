@@ -150,7 +150,8 @@ double AngularThreshold(const RigCalibration& rig, const std::vector<uint32_t>& 
 void RecordInliers(const Map& map, const std::vector<Match2D3D>& matches,
                    const std::vector<RigCorrespondence>& correspondences,
                    const std::vector<Rigid3d>& cams_from_rig, const Rigid3d& rig_from_world,
-                   const std::vector<char>& mask, LocalizationResult* result) {
+                   const std::vector<char>& mask, std::vector<InlierMatch>* inliers,
+                   std::vector<size_t>* per_camera) {
   for (size_t i = 0; i < matches.size(); ++i) {
     if (!mask[i]) continue;
     InlierMatch inlier;
@@ -160,8 +161,8 @@ void RecordInliers(const Map& map, const std::vector<Match2D3D>& matches,
     inlier.point_in_world = correspondences[i].point_in_world;
     inlier.angular_error = AngularError(cams_from_rig[correspondences[i].camera], rig_from_world,
                                         correspondences[i]);
-    result->inliers.push_back(inlier);
-    ++result->inliers_per_camera[inlier.camera];
+    inliers->push_back(inlier);
+    if (per_camera) ++(*per_camera)[inlier.camera];
   }
 }
 
@@ -277,7 +278,11 @@ LocalizationResult Localizer::Finish(const RigCalibration& rig, const PreparedFr
                                                CovarianceModel::kClusterWidened, refine_threshold);
   stats.time_refine_ms = timer.ElapsedMs();
   result.rig_from_world = rig_from_world;
-  RecordInliers(map_, matches, correspondences, cams_from_rig, rig_from_world, mask, &result);
+  RecordInliers(map_, matches, correspondences, cams_from_rig, rig_from_world, mask, &result.inliers,
+                &result.inliers_per_camera);
+  if (refine_threshold > max_angular_error)
+    RecordInliers(map_, matches, correspondences, cams_from_rig, rig_from_world, refine_mask,
+                  &result.refinement_inliers, nullptr);
   Accept(options_.acceptance, matches.size(), cameras.size(), &result);
   if (!result.success() || !options_.camera_check.enabled || cameras.size() < 2) return result;
 

@@ -46,6 +46,11 @@ struct LocalizationResult {
   std::string reason;
   Rigid3d rig_from_world;
   std::vector<InlierMatch> inliers;
+  // The matches within the final refinement's threshold when it was wider than the inlier
+  // threshold (adapt_refinement_threshold: the residuals said the features are noisier than
+  // the threshold allows for), else empty (the same as `inliers`): what the pose and its
+  // covariance were estimated from, and so what a session's window takes.
+  std::vector<InlierMatch> refinement_inliers;
   std::vector<size_t> inliers_per_camera;
   // Per camera of the rig (empty when the check did not run: no accepted pose, one camera).
   std::vector<CameraCheck> camera_checks;
