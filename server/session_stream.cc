@@ -70,13 +70,18 @@ void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
     writer->StartWrite(&in_flight_);
     return;
   }
-  if (!finish_status_ || starting_read_) return;  // (ReadStarted advances)
+  // (ReadStarted, and the arming below, advance when done: the reactor is in use until then.)
+  if (!finish_status_ || starting_read_ || arming_grace_) return;
   if (read_open_ && !broken_ && !grace_over_) {
     // Wait for the client's half-close, at most the grace.
     if (grace_started_) return;
     grace_started_ = true;
+    arming_grace_ = true;
     lock.unlock();
     writer->StartFinishGrace();
+    lock.lock();
+    arming_grace_ = false;
+    Advance(lock);  // (the half-close may have come meanwhile)
     return;
   }
   finished_ = true;

@@ -96,6 +96,7 @@ class SessionSink final : public ResponseSink {
   bool read_open_ = true;          // the client has not half-closed
   bool starting_read_ = false;     // between BeginRead and ReadStarted
   bool grace_started_ = false;     // StartFinishGrace was called
+  bool arming_grace_ = false;      // StartFinishGrace is running: no Finish until it returned
   bool grace_over_ = false;
   size_t dropped_ = 0;
 };
@@ -103,7 +104,8 @@ class SessionSink final : public ResponseSink {
 class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>,
                             public StreamWriter {
  public:
-  // `auth`: the call's authentication (not OK: the stream is finished with it at once);
+  // `auth`: the call's authentication (not OK: the stream is finished with it, after the
+  // client's half-close or the grace, its requests read and discarded meanwhile);
   // `credential`: whom it authenticated, checked against the vehicle of `open`.
   SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued,
                 const grpc::Status& auth, Credential credential);

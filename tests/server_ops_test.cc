@@ -297,6 +297,7 @@ std::string ProxyConfig(const std::vector<std::pair<std::string, std::string>>& 
   // The tests' proxy logs every request (info), with its termination state: who ended a stream.
   std::string config = base + server_lines(servers);
   const std::string notice = "local0 notice";
+  EXPECT_NE(config.find(notice), std::string::npos) << "deploy/haproxy.cfg's log line changed";
   if (config.find(notice) != std::string::npos) config.replace(config.find(notice), notice.size(), "local0 info");
   for (const auto& [region, list] : regions) config += "\nbackend region_" + region + "\n" + body + server_lines(list);
   return config;
@@ -869,12 +870,15 @@ TEST(ServerOpsTest, ASessionStreamsStatusReachesTheClientThroughTheProxy) {
     ASSERT_TRUE(stream->Write(request));
     std::this_thread::sleep_for(pause);
     stream->WritesDone();
+    const auto half_closed = Clock::now();
     v1::SessionResponse response;
     while (stream->Read(&response)) {
     }
     const grpc::Status status = stream->Finish();
     EXPECT_EQ(status.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << status.error_message();
     EXPECT_NE(status.error_message().find("must be 'open'"), std::string::npos) << status.error_message();
+    // Finished at the half-close, not at the grace (the server still reads while finishing).
+    EXPECT_LT(std::chrono::duration<double>(Clock::now() - half_closed).count(), 1.5);
   }
   {  // Open, close, then (later) the half-close: OK.
     grpc::ClientContext context;
@@ -896,10 +900,12 @@ TEST(ServerOpsTest, ASessionStreamsStatusReachesTheClientThroughTheProxy) {
     request.mutable_gps()->set_timestamp(1);
     stream->Write(request);
     stream->WritesDone();
+    const auto half_closed = Clock::now();
     while (stream->Read(&response)) {
     }
     const grpc::Status status = stream->Finish();
     EXPECT_TRUE(status.ok()) << status.error_code() << " " << status.error_message();
+    EXPECT_LT(std::chrono::duration<double>(Clock::now() - half_closed).count(), 1.5);
   }
   {  // A client that never half-closes, directly on the server: finished after the grace.
     grpc::ClientContext context;
@@ -920,11 +926,15 @@ TEST(ServerOpsTest, ASessionStreamsStatusReachesTheClientThroughTheProxy) {
     EXPECT_LT(waited, 15.0);
     std::printf("a stream that never half-closed was finished after %.2f s\n", waited);
   }
-  // No stream was reset by the server (HAProxy's termination state SD: the server side aborted).
-  const std::string log = ReadAll(dir + "/haproxy.log");
-  EXPECT_EQ(log.find(" SD-- "), std::string::npos) << log;
+  // No stream was reset by the server (HAProxy's termination state SD: the server side aborted),
+  // read once HAProxy has exited (its log complete); both proxied streams were logged.
   kill(proxy, SIGTERM);
   WaitForExit(proxy, 10);
+  const std::string log = ReadAll(dir + "/haproxy.log");
+  EXPECT_EQ(log.find(" SD-- "), std::string::npos) << log;
+  size_t sessions_logged = 0;
+  for (size_t at = 0; (at = log.find("/rigloc.v1.Localization/Session ", at)) != std::string::npos; ++at) ++sessions_logged;
+  EXPECT_EQ(sessions_logged, 2u) << log;
   StopServer(server);
 }
 
@@ -1033,10 +1043,12 @@ TEST(ServerOpsTest, AVehicleIsSentOnToTheNextRegionAndResumesThere) {
   EXPECT_LT(worst, 1.0);
   std::printf("%zu region handovers, %zu resumed from the store; fused error max %.3f m over %zu poses\n", left,
               resumed, worst, matched);
-  // Each stream sent on ended after the client's half-close: none reset by the server (SD).
-  EXPECT_EQ(ReadAll(dir + "/haproxy.log").find(" SD-- "), std::string::npos) << ReadAll(dir + "/haproxy.log");
   kill(proxy, SIGTERM);
   WaitForExit(proxy, 10);
+  // Each stream sent on ended after the client's half-close: none reset by the server (SD).
+  const std::string proxy_log = ReadAll(dir + "/haproxy.log");
+  EXPECT_EQ(proxy_log.find(" SD-- "), std::string::npos) << proxy_log;
+  EXPECT_NE(proxy_log.find("/rigloc.v1.Localization/Session "), std::string::npos) << proxy_log;
   for (auto& [name, server] : replicas) StopServer(server);
 
   EXPECT_NE(test::RunCommand(test::BinDir() + "/server/rigloc-server --insecure --listen 127.0.0.1:0 --maps " + dir +

@@ -812,10 +812,16 @@ class RecordingWriter : public StreamWriter {
     writes.push_back(response);
   }
   void Finish(const grpc::Status& status) override { finishes.push_back(status); }
-  void StartFinishGrace() override { ++graces; }
+  void StartFinishGrace() override {
+    ++graces;
+    if (during_grace) during_grace();
+    finishes_during_grace += finishes.size();
+  }
   std::vector<v1::SessionResponse> writes;
   std::vector<grpc::Status> finishes;
   int graces = 0;
+  std::function<void()> during_grace;  // e.g. the half-close arriving on another thread
+  size_t finishes_during_grace = 0;
 };
 
 v1::SessionResponse FusedAt(double t) {
@@ -932,6 +938,15 @@ TEST(SessionSinkTest, AFinishWaitsForTheHalfCloseAtMostTheGrace) {
     sink.WriteDone(false);
     ASSERT_EQ(writer.finishes.size(), 1u);
     EXPECT_EQ(writer.graces, 0);
+  }
+  {  // The half-close while the grace is being armed: Finish after the arming returned (the
+     // reactor is in use until then; Finish may end it at once).
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    writer.during_grace = [&] { sink.ReadClosed(); };
+    sink.End();
+    EXPECT_EQ(writer.finishes_during_grace, 0u);
+    ASSERT_EQ(writer.finishes.size(), 1u);
   }
   {  // The grace starts only when the queue is written.
     RecordingWriter writer;
