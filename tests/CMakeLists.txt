@@ -8,7 +8,8 @@ target_link_libraries(rigloc_test_support PUBLIC rigloc::util GTest::gtest)
 add_library(rigloc_test_world test_world.cc)
 target_link_libraries(rigloc_test_world PUBLIC rigloc_test_support rigloc::sim rigloc::map)
 
-# The small test world is built once into ${PROJECT_BINARY_DIR}/test_cache and shared by the test
+# The small test world (and data made from it: test::CachedFolder) is built once into
+# ${PROJECT_BINARY_DIR}/test_cache and shared by the test
 # processes (tests/test_world.cc). It is made with the libraries below: when one of them (or the
 # world's own code) is rebuilt, this target empties the cache before any test is built.
 set(RIGLOC_TEST_CACHE ${PROJECT_BINARY_DIR}/test_cache)

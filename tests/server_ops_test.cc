@@ -266,14 +266,20 @@ TEST(ServerOpsTest, ReloadMapSwapsUnderLoadWithoutAFailedCall) {
   StopServer(server);
 }
 
-// The small world's map cut into tiles of 50 m with 50 m margins (two tiles), in `out`.
+// The small world's map cut into tiles of 50 m with 50 m margins (two tiles), copied into `out`
+// (a test may change its copy) from the test cache, where the first test that asks builds it
+// (under ThreadSanitizer the build's quantizer training alone took 160 s).
 TileIndex BuildSmallTiledMap(const std::string& out) {
-  MapBuilderOptions builder;
-  builder.num_words = 256;
-  builder.kmeans_iterations = 8;
-  builder.max_training_descriptors = 30000;
-  return BuildTiledMap(test::GetSmallWorld().folder + "/map/sparse", test::GetSmallWorld().folder + "/map/database.db",
-                       builder, 50, 50, out);
+  const std::string cached = test::CachedFolder("small_tiles", [](const std::string& dir) {
+    MapBuilderOptions builder;
+    builder.num_words = 256;
+    builder.kmeans_iterations = 8;
+    builder.max_training_descriptors = 30000;
+    BuildTiledMap(test::GetSmallWorld().folder + "/map/sparse", test::GetSmallWorld().folder + "/map/database.db",
+                  builder, 50, 50, dir + "/tiles");
+  });
+  fs::copy(cached + "/tiles", out, fs::copy_options::recursive);
+  return ReadTileIndex(out + "/" + kTileIndexName);
 }
 
 // The deployment's proxy configuration (deploy/haproxy.cfg), its default backend holding

@@ -4,6 +4,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <mutex>
 
 #include <fcntl.h>
@@ -75,37 +76,49 @@ void LoadSmallWorld(const std::string& folder, SmallWorld* small) {
 
 }  // namespace
 
+std::string CachedFolder(const std::string& name, const std::function<void(const std::string&)>& build) {
+  // Under CTest (RIGLOC_BIN_DIR set) in the build's test_cache folder, shared by the test
+  // processes and emptied whenever a core library is rebuilt: the first process builds it
+  // there, the others read it. RIGLOC_TEST_CACHE: another build's cache (the ThreadSanitizer
+  // build reads the release build's data rather than making it again, slowly, under TSan).
+  const char* bin_dir = std::getenv("RIGLOC_BIN_DIR");
+  if (!bin_dir || !*bin_dir) {
+    const std::string folder = MakeTempDir(name);
+    build(folder);
+    return folder;
+  }
+  const char* cache_dir = std::getenv("RIGLOC_TEST_CACHE");
+  const std::string cache =
+      cache_dir && *cache_dir ? std::string(cache_dir) : std::string(bin_dir) + "/test_cache";
+  fs::create_directories(cache);
+  const std::string folder = cache + "/" + name;
+  const int lock = ::open((cache + "/" + name + ".lock").c_str(), O_CREAT | O_RDWR, 0644);
+  if (lock < 0 || ::flock(lock, LOCK_EX) != 0) std::abort();
+  if (!fs::exists(folder + "/complete")) {
+    // Built in place (a map records its source paths) under the lock; the marker comes last,
+    // so a half-built folder is rebuilt.
+    fs::remove_all(folder);
+    fs::create_directories(folder);
+    build(folder);
+    std::ofstream(folder + "/complete") << "ok\n";
+  }
+  ::flock(lock, LOCK_UN);
+  ::close(lock);
+  return folder;
+}
+
 const SmallWorld& GetSmallWorld() {
   static std::once_flag once;
   static SmallWorld small;
   std::call_once(once, [] {
-    // Under CTest (RIGLOC_BIN_DIR set) the world lives in the build's test_cache folder, shared
-    // by the test processes and emptied whenever a core library is rebuilt: the first process
-    // builds it there, the others read it.
-    const char* bin_dir = std::getenv("RIGLOC_BIN_DIR");
-    if (!bin_dir || !*bin_dir) {
+    if (!std::getenv("RIGLOC_BIN_DIR") || !*std::getenv("RIGLOC_BIN_DIR")) {
       BuildSmallWorld(MakeTempDir("world"), &small);
       return;
     }
-    // RIGLOC_TEST_CACHE: another build's cache (the ThreadSanitizer build reads the release
-    // build's world rather than simulating and mapping it again, slowly, under TSan).
-    const char* cache_dir = std::getenv("RIGLOC_TEST_CACHE");
-    const std::string cache =
-        cache_dir && *cache_dir ? std::string(cache_dir) : std::string(bin_dir) + "/test_cache";
-    fs::create_directories(cache);
-    const std::string folder = cache + "/small_world";
-    const int lock = ::open((cache + "/small_world.lock").c_str(), O_CREAT | O_RDWR, 0644);
-    if (lock < 0 || ::flock(lock, LOCK_EX) != 0) std::abort();
-    if (!fs::exists(folder + "/complete")) {
-      // Built in place (the map records its source paths) under the lock; the marker comes last,
-      // so a half-built folder is rebuilt.
-      fs::remove_all(folder);
-      fs::create_directories(folder);
-      BuildSmallWorld(folder, &small);
-      std::ofstream(folder + "/complete") << "ok\n";
-    }
-    ::flock(lock, LOCK_UN);
-    ::close(lock);
+    const std::string folder = CachedFolder("small_world", [](const std::string& dir) {
+      SmallWorld built;
+      BuildSmallWorld(dir, &built);
+    });
     small = SmallWorld();
     LoadSmallWorld(folder, &small);
   });

@@ -3,6 +3,7 @@
 // tests/CMakeLists.txt when a library the data is made with changes).
 #pragma once
 
+#include <functional>
 #include <string>
 
 #include "core/map/map.h"
@@ -22,5 +23,11 @@ struct SmallWorld {
 // Simulated, written and mapped once; under CTest (RIGLOC_BIN_DIR set) once per build for all
 // test processes, which read it from <build>/test_cache.
 const SmallWorld& GetSmallWorld();
+
+// A folder `build` fills once (called with the empty folder), shared like the small world:
+// under CTest in <build>/test_cache/NAME (or RIGLOC_TEST_CACHE's), built under a lock by the
+// first process that asks and marked complete last; otherwise a temporary folder. Read it, or
+// copy it before changing it.
+std::string CachedFolder(const std::string& name, const std::function<void(const std::string&)>& build);
 
 }  // namespace rigloc::test
