@@ -445,7 +445,8 @@ void Session::LocalizeNext() {
     // The rays the pose and its covariance came from (wider than the inliers when the
     // features are noisier than the threshold allows for: a window fitted to the truncated
     // inliers understates its uncertainty).
-    const std::vector<InlierMatch>& rays = result.refinement_inliers.empty() ? result.inliers : result.refinement_inliers;
+    const std::vector<InlierMatch>& rays =
+        result.refinement_inliers.empty() ? result.inliers : result.refinement_inliers;
     localization.observations.reserve(rays.size());
     for (const InlierMatch& inlier : rays) {
       const FeatureSet& features = frame.cameras[inlier.camera];

@@ -111,15 +111,10 @@ const SmallWorld& GetSmallWorld() {
   static std::once_flag once;
   static SmallWorld small;
   std::call_once(once, [] {
-    if (!std::getenv("RIGLOC_BIN_DIR") || !*std::getenv("RIGLOC_BIN_DIR")) {
-      BuildSmallWorld(MakeTempDir("world"), &small);
-      return;
-    }
     const std::string folder = CachedFolder("small_world", [](const std::string& dir) {
       SmallWorld built;
       BuildSmallWorld(dir, &built);
     });
-    small = SmallWorld();
     LoadSmallWorld(folder, &small);
   });
   return small;
