@@ -284,6 +284,40 @@ TEST(IterativeRansacTest, SingleCameraAcceptsEarlyOnlyAfterOneHundredMatches) {
   EXPECT_TRUE(few.Finish());
 }
 
+// A pose filter (a pose prior's bounds): the iterative RANSAC never keeps, optimizes into or
+// accepts a refused pose; the allowed one of two consistent groups is accepted instead.
+TEST(IterativeRansacTest, NeverAcceptsAPoseItsFilterRefuses) {
+  std::mt19937_64 rng(test::TestSeed());
+  const std::vector<Rigid3d> cams_from_rig = {Rigid3d()};
+  std::vector<RigCorrespondence> correspondences =
+      OneCameraCorrespondences(rng, kOneCameraPose, 150, [](int) { return false; });
+  const Rigid3d moved(Eigen::Quaterniond(Eigen::AngleAxisd(0.8, Eigen::Vector3d::UnitY())), {6, 0, 1});
+  for (size_t i = 90; i < correspondences.size(); ++i)
+    correspondences[i].point_in_world = moved * correspondences[i].point_in_world;
+  const Rigid3d other = kOneCameraPose * moved.Inverse();
+  const auto centre_distance = [](const Rigid3d& a, const Rigid3d& b) {
+    return (a.Inverse().translation - b.Inverse().translation).norm();
+  };
+  IterativeRansacOptions options;
+  RansacOptions ransac_options;
+  ransac_options.max_angular_error = 0.01;
+  for (const bool filtered : {false, true}) {
+    if (filtered)
+      ransac_options.pose_allowed = [&](const Rigid3d& rig_from_world) {
+        return centre_distance(rig_from_world, kOneCameraPose) > 2;
+      };
+    IterativeRansac ransac(cams_from_rig, AcceptanceRule(), ransac_options, options, {});
+    for (size_t added = 0; added < correspondences.size(); added += 10) {
+      ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
+      if (ransac.Step()) break;
+    }
+    ASSERT_TRUE(ransac.accepted() || ransac.Finish()) << filtered;
+    for (const Hypothesis& kept : ransac.hypotheses())
+      EXPECT_TRUE(!filtered || centre_distance(kept.rig_from_world, kOneCameraPose) > 2);
+    EXPECT_LT(centre_distance(ransac.best().rig_from_world, filtered ? other : kOneCameraPose), 0.05) << filtered;
+  }
+}
+
 TEST(IterativeRansacTest, KeepsTheBestFiveHypothesesAndAcceptsEarly) {
   std::mt19937_64 rng(test::TestSeed());
   std::uniform_real_distribution<double> u(-1, 1);

@@ -177,6 +177,46 @@ TEST(RigRansacTest, AStartingPoseShortensTheSearchOnlyWhenItIsGood) {
   EXPECT_EQ(misled.iterations, plain.iterations);
 }
 
+// Two poses each explain a group of the correspondences (as the first matches of a planar patch
+// seen nearly affinely fit a true and a flipped pose): RANSAC takes the better-supported one,
+// and with a filter that refuses it (a pose prior's bounds) the other, never a refused pose.
+TEST(RigRansacTest, APoseFilterKeepsOnlyTheAllowedOfTwoConsistentPoses) {
+  std::mt19937_64 rng(test::TestSeed());
+  Problem problem = MakeProblem(2, 200, 0.0, 0.0005, rng);
+  // The last 80 correspondences: their points moved by a world transform, so that they fit
+  // rig_from_world * moved^-1, 8 m and 40 deg from the truth.
+  const Rigid3d moved(Eigen::Quaterniond(Eigen::AngleAxisd(40 * M_PI / 180, Eigen::Vector3d::UnitZ())),
+                      Eigen::Vector3d(8, 0, 0));
+  for (size_t i = 120; i < problem.correspondences.size(); ++i)
+    problem.correspondences[i].point_in_world = moved * problem.correspondences[i].point_in_world;
+  const Rigid3d other = problem.rig_from_world * moved.Inverse();
+  RansacOptions options;
+  options.max_angular_error = 0.003;
+  const auto near = [](const Rigid3d& a, const Rigid3d& b) {
+    return (a.Inverse().translation - b.Inverse().translation).norm() < 0.1;
+  };
+  const RansacResult plain = EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences, options);
+  ASSERT_TRUE(plain.success);
+  EXPECT_TRUE(near(plain.rig_from_world, problem.rig_from_world));
+  EXPECT_GE(plain.num_inliers, 110u);
+  size_t refused = 0;
+  options.pose_allowed = [&](const Rigid3d& rig_from_world) {
+    const bool allowed = (rig_from_world.Inverse().translation - problem.rig_from_world.Inverse().translation).norm() > 2;
+    refused += !allowed;
+    return allowed;
+  };
+  const RansacResult filtered = EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences, options,
+                                                      &problem.rig_from_world);  // a refused start too
+  ASSERT_TRUE(filtered.success);
+  EXPECT_TRUE(near(filtered.rig_from_world, other));
+  EXPECT_GE(filtered.num_inliers, 70u);
+  EXPECT_LE(filtered.num_inliers, 85u);
+  EXPECT_GT(refused, 0u);
+  // Nothing allowed: no pose.
+  options.pose_allowed = [](const Rigid3d&) { return false; };
+  EXPECT_FALSE(EstimateRigPoseRansac(problem.cams_from_rig, problem.correspondences, options).success);
+}
+
 TEST(RigRansacTest, FailsGracefullyOnTooFewCorrespondences) {
   std::mt19937_64 rng(test::TestSeed());
   const Problem problem = MakeProblem(2, 2, 0.0, 0.0, rng);

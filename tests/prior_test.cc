@@ -133,6 +133,40 @@ TEST(PriorTest, CheckNamesBadValues) {
   test::ExpectInputError([&] { prior.Check("prior"); }, {"prior.position_in_world", "10,000 km"});
 }
 
+// A pose agrees with a prior within its position bound (horizontally) and within twice its
+// heading uncertainty of its orientation (level at the heading, or the whole rotation).
+TEST(PriorTest, PoseWithinPriorBoundsPositionAndRotation) {
+  PosePrior prior;
+  prior.position_in_world = {10, 20, 0};
+  prior.heading = 0.5;
+  prior.position_uncertainty = 5;
+  prior.heading_uncertainty = 10 * M_PI / 180;
+  const auto pose = [&](double yaw, const Eigen::Vector3d& offset) {
+    return Rigid3d(YawRotation(prior.heading + yaw), prior.position_in_world + offset);
+  };
+  std::string why;
+  EXPECT_TRUE(PoseWithinPrior(prior, pose(0, {4, 0, 30}), &why)) << why;  // height is not bounded
+  EXPECT_FALSE(PoseWithinPrior(prior, pose(0, {4, 3.1, 0}), &why));
+  EXPECT_NE(why.find("m from the prior"), std::string::npos) << why;
+  EXPECT_TRUE(PoseWithinPrior(prior, pose(19 * M_PI / 180, {0, 0, 0})));
+  EXPECT_FALSE(PoseWithinPrior(prior, pose(-21 * M_PI / 180, {0, 0, 0}), &why));
+  EXPECT_NE(why.find("rotated 21"), std::string::npos) << why;
+  // The whole orientation: a rig tilted 30 deg agrees with a prior tilted so, not with a level one.
+  Rigid3d tilted = pose(0, {0, 0, 0});
+  tilted.rotation = tilted.rotation * Eigen::Quaterniond(Eigen::AngleAxisd(30 * M_PI / 180, Eigen::Vector3d::UnitX()));
+  EXPECT_FALSE(PoseWithinPrior(prior, tilted));
+  prior.rotation = tilted.rotation;
+  EXPECT_TRUE(PoseWithinPrior(prior, tilted));
+  EXPECT_FALSE(PoseWithinPrior(prior, pose(0, {0, 0, 0})));
+  // RejectOutsidePrior rejects with the reason.
+  LocalizationResult result;
+  result.status = LocalizationStatus::kLocalized;
+  result.rig_from_world = pose(0, {0, 0, 0}).Inverse();
+  RejectOutsidePrior(prior, &result);
+  EXPECT_EQ(result.status, LocalizationStatus::kRejected);
+  EXPECT_NE(result.reason.find("rotated 30"), std::string::npos) << result.reason;
+}
+
 TEST(PointGridTest, FindsExactlyThePointsInRange) {
   std::mt19937_64 rng(test::TestSeed());
   std::uniform_real_distribution<double> u(-500, 500);

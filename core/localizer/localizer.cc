@@ -441,6 +441,7 @@ LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const 
     stats.prior_candidates = prior_filter->num_candidates();
     stats.time_prior_ms = prior_timer.ElapsedMs();
     input.filter = &filter;
+    input.prior = prior;
   }
 
   // Match and estimate (the mode's strategy), then decide (refinement, acceptance, cameras).
@@ -508,11 +509,10 @@ void MoveResultToFrameTimestamp(const ExposureTiming& timing, const RigTwist& tw
 
 void RejectOutsidePrior(const PosePrior& prior, LocalizationResult* result) {
   // A pose outside the prior's bounds contradicts the prior: report it, do not accept it.
-  const double offset = (result->world_from_rig().translation - prior.position_in_world).head<2>().norm();
-  if (offset <= prior.position_uncertainty) return;
+  std::string why;
+  if (PoseWithinPrior(prior, result->world_from_rig(), &why)) return;
   result->status = LocalizationStatus::kRejected;
-  result->reason = "pose is " + std::to_string(offset) + " m from the prior, beyond its position uncertainty of " +
-                   std::to_string(prior.position_uncertainty) + " m";
+  result->reason = why;
 }
 
 // Two pinhole cameras back to back, each with up to 300 features: the vocabulary's centroids

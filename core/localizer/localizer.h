@@ -73,8 +73,9 @@ struct LocalizationResult {
 void MoveResultToFrameTimestamp(const ExposureTiming& timing, const RigTwist& twist,
                                 LocalizationResult* result);
 
-// A LOCALIZED result whose pose lies outside the prior's position bound becomes kRejected (the
-// pose contradicts the prior).
+// A LOCALIZED result whose pose lies outside the prior's bounds (PoseWithinPrior: position, and
+// rotation within twice the heading uncertainty) becomes kRejected (the pose contradicts the
+// prior).
 void RejectOutsidePrior(const PosePrior& prior, LocalizationResult* result);
 
 class Localizer {

@@ -19,6 +19,17 @@ std::vector<RigCorrespondence> ToCorrespondences(const Map& map, const PreparedF
 
 namespace {
 
+// RANSAC's options for one call: the rig's inlier threshold, and the prior's bounds on the pose.
+RansacOptions RansacFor(const LocalizerOptions& options, const StrategyInput& input) {
+  RansacOptions ransac = options.ransac;
+  ransac.max_angular_error = input.max_angular_error;
+  if (const PosePrior* prior = input.prior)
+    ransac.pose_allowed = [prior](const Rigid3d& rig_from_world) {
+      return PoseWithinPrior(*prior, rig_from_world.Inverse());
+    };
+  return ransac;
+}
+
 // The batch modes: match, then one RANSAC over all matches.
 class BatchStrategy : public LocalizationStrategy {
  public:
@@ -30,8 +41,7 @@ class BatchStrategy : public LocalizationStrategy {
     out.matches = Match(input, stats);
     stats->time_matching_ms = timer.ElapsedMs();
     if (out.matches.size() < options_.acceptance.min_inliers) return out;
-    RansacOptions ransac = options_.ransac;
-    ransac.max_angular_error = input.max_angular_error;
+    const RansacOptions ransac = RansacFor(options_, input);
     timer.Restart();
     const RansacResult result = EstimateRigPoseRansac(
         input.cams_from_rig, ToCorrespondences(map_, *input.prepared, out.matches, input.camera_slot), ransac);
@@ -100,8 +110,7 @@ class RigStrategy final : public LocalizationStrategy {
     const PreparedFrame& prepared = *input.prepared;
     ActiveSearchMatcher matcher(map_, index_, prepared, input.cameras, options_.matching,
                                 options_.active_search, input.filter);
-    RansacOptions ransac_options = options_.ransac;
-    ransac_options.max_angular_error = input.max_angular_error;
+    const RansacOptions ransac_options = RansacFor(options_, input);
     // Co-visibility of matches through their mapping images (owned by the consumer).
     std::vector<uint32_t> match_points;
     auto covisible = [&](size_t a, size_t b) { return Covisible(map_, match_points[a], match_points[b]); };

@@ -19,6 +19,7 @@
 #include "core/localizer/localizer_types.h"
 #include "core/map/map_index.h"
 #include "core/matching/prepared_frame.h"
+#include "core/prior/pose_prior.h"
 
 namespace rigloc {
 
@@ -33,6 +34,8 @@ struct StrategyInput {
   std::vector<int> camera_slot;
   double max_angular_error = 0;
   const CandidateFilter* filter = nullptr;
+  // The pose prior, if any: RANSAC keeps no pose outside its bounds (PoseWithinPrior).
+  const PosePrior* prior = nullptr;
   std::function<bool()> cancelled;
 };
 

@@ -165,7 +165,8 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
                                   options.max_iterations);
     }
   };
-  if (initial) {
+  const auto allowed = [&](const Rigid3d& pose) { return !options.pose_allowed || options.pose_allowed(pose); };
+  if (initial && allowed(*initial)) {
     const size_t inliers = CountInliersPerCamera(cams_from_rig, correspondences, *initial,
                                                  options.max_angular_error, nullptr, nullptr);
     if (inliers >= 3) adopt(*initial, inliers);
@@ -184,6 +185,7 @@ RansacResult EstimateRigPoseRansac(const std::vector<Rigid3d>& cams_from_rig,
     ++result.solver_calls;
     for (const Rigid3d& candidate :
          SolveMinimal(cams_from_rig, sample, options.central_for_one_camera_samples)) {
+      if (!allowed(candidate)) continue;
       // Only a pose with more inliers than the best counts: its count may stop short of that.
       const size_t inliers =
           CountInliersPerCamera(cams_from_rig, correspondences, candidate,

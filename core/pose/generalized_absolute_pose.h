@@ -10,6 +10,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -34,6 +35,10 @@ struct RansacOptions {
   int max_iterations = 5000;
   double confidence = 0.9999;
   uint64_t seed = 1;
+  // When set, a candidate pose it refuses is never scored nor kept (a pose prior's bounds,
+  // PoseWithinPrior): a frame whose first matches fit two poses (a planar patch seen nearly
+  // affinely) cannot be accepted at the one the prior rules out.
+  std::function<bool(const Rigid3d& rig_from_world)> pose_allowed;
 
   bool IsValid(std::string* error) const;
 };

@@ -80,6 +80,7 @@ Hypothesis IterativeRansac::Score(const Rigid3d& rig_from_world, size_t needed) 
 }
 
 void IterativeRansac::Consider(const Rigid3d& rig_from_world) {
+  if (ransac_.pose_allowed && !ransac_.pose_allowed(rig_from_world)) return;
   // Kept only with at least 3 inliers and, with the set full, more than its worst.
   const bool full = !hypotheses_.empty() && hypotheses_.size() >= options_.num_hypotheses;
   const size_t needed = std::max<size_t>(3, full ? hypotheses_.back().num_inliers + 1 : 3);
@@ -123,7 +124,8 @@ bool IterativeRansac::OptimizeBest() {
   Hypothesis refined =
       Score(RefineRigPose(cams_from_rig_, correspondences_, mask_scratch_, best.rig_from_world,
                           ransac_.max_angular_error));
-  if (refined.num_inliers >= best.num_inliers) {
+  if (refined.num_inliers >= best.num_inliers &&
+      (!ransac_.pose_allowed || ransac_.pose_allowed(refined.rig_from_world))) {
     ++local_improvements_;
     refined.optimized_at = refined.num_inliers;
     best = refined;

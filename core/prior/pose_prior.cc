@@ -165,6 +165,25 @@ bool PriorFilter::Allows(uint32_t camera, const Eigen::Vector3d& ray_in_cam, uin
                      map_.points_in_world[point], alpha_, position_uncertainty_);
 }
 
+bool PoseWithinPrior(const PosePrior& prior, const Rigid3d& world_from_rig, std::string* why) {
+  const double offset = (world_from_rig.translation - prior.position_in_world).head<2>().norm();
+  if (offset > prior.position_uncertainty) {
+    if (why)
+      *why = "pose is " + std::to_string(offset) + " m from the prior, beyond its position uncertainty of " +
+             std::to_string(prior.position_uncertainty) + " m";
+    return false;
+  }
+  const Eigen::Quaterniond expected = prior.rotation ? *prior.rotation : YawRotation(prior.heading);
+  const double angle = world_from_rig.rotation.angularDistance(expected);
+  if (angle > 2 * prior.heading_uncertainty) {
+    if (why)
+      *why = "pose is rotated " + std::to_string(angle * 180 / M_PI) + " deg from the prior, beyond twice its heading uncertainty of " +
+             std::to_string(prior.heading_uncertainty * 180 / M_PI) + " deg";
+    return false;
+  }
+  return true;
+}
+
 PosePrior PriorFromGps(const GpsPrior& gps, PosePrior bounds) {
   bounds.position_in_world = gps.position_in_world;
   bounds.heading = gps.heading;

@@ -36,6 +36,12 @@ struct PosePrior {
   void Check(const std::string& what) const;
 };
 
+// Whether a pose agrees with the prior's bounds: its rig origin within the position
+// uncertainty d of the prior's (horizontally), its rotation within 2 theta of the prior's (the
+// whole orientation when known, else level at the heading): the widening the candidate filter
+// allows for. Otherwise false, and `why` (if given) says which bound and by how much.
+bool PoseWithinPrior(const PosePrior& prior, const Rigid3d& world_from_rig, std::string* why = nullptr);
+
 // The prior of a GPS fix: `bounds` (its position and heading uncertainties, d and theta) at the
 // fix's position and heading. The fix's own sigmas are not used: callers choose the bounds.
 PosePrior PriorFromGps(const GpsPrior& gps, PosePrior bounds = PosePrior());
