@@ -198,7 +198,7 @@ grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* LocalizationService
     grpc::CallbackServerContext* context) {
   Credential credential;
   const grpc::Status status = Authorize(context, "Session", /*operator_rpc=*/false, &credential);
-  return new SessionStream(sessions_.get(), context->peer(), options_.max_queued_responses,
+  return new SessionStream(sessions_.get(), context, options_.max_queued_responses,
                            status, std::move(credential));
 }
 

@@ -60,8 +60,22 @@ void SessionSink::WriteDone(bool ok) {
 }
 
 void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
-  if (!writer_ || writing_ || finished_) return;
+  if (!writer_ || finished_) return;
   StreamWriter* writer = writer_;
+  if (writing_) {
+    // A finish due while a write is in flight: bound how long a client that does not read can
+    // hold the stream.
+    if (finish_status_ && !broken_ && !stall_started_) {
+      stall_started_ = true;
+      ++calling_writer_;
+      lock.unlock();
+      writer->StartStallTimer();
+      lock.lock();
+      --calling_writer_;
+      Advance(lock);
+    }
+    return;
+  }
   if (!queue_.empty() && !broken_) {
     in_flight_.Swap(&queue_.front().bytes);  // (a ByteBuffer has no move assignment)
     queue_.pop_front();
@@ -71,7 +85,7 @@ void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
     return;
   }
   // (ReadStarted, and the arming below, advance when done: the reactor is in use until then.)
-  if (!finish_status_ || starting_read_ || arming_grace_) return;
+  if (!finish_status_ || starting_read_ || arming_grace_ || calling_writer_ > 0) return;
   if (read_open_ && !broken_ && !grace_over_) {
     // Wait for the client's half-close, at most the grace.
     if (grace_started_) return;
@@ -120,6 +134,18 @@ void SessionSink::GraceOver() {
   Advance(lock);
 }
 
+void SessionSink::WriteStalled() {
+  std::unique_lock<std::mutex> lock(mutex_);
+  if (!writer_ || finished_ || !writing_ || broken_) return;
+  StreamWriter* writer = writer_;
+  ++calling_writer_;
+  lock.unlock();
+  writer->Cancel();
+  lock.lock();
+  --calling_writer_;
+  Advance(lock);
+}
+
 bool SessionSink::finish_requested() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return finish_status_.has_value();
@@ -130,10 +156,11 @@ size_t SessionSink::dropped() const {
   return dropped_;
 }
 
-SessionStream::SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued,
-                             const grpc::Status& auth, Credential credential)
+SessionStream::SessionStream(SessionRegistry* registry, grpc::CallbackServerContext* context,
+                             size_t max_queued, const grpc::Status& auth, Credential credential)
     : registry_(registry),
-      peer_(std::move(peer)),
+      context_(context),
+      peer_(context->peer()),
       id_(registry->NewStream()),
       sink_(std::make_shared<SessionSink>(this, max_queued)),
       credential_(std::move(credential)) {
@@ -170,6 +197,14 @@ void SessionStream::StartFinishGrace() {
                     [sink = sink_](bool expired) {
                       if (expired) sink->GraceOver();
                     });
+}
+
+void SessionStream::StartStallTimer() {
+  write_stall_.Set(std::chrono::system_clock::now() +
+                       std::chrono::microseconds(static_cast<long long>(kStalledWriteSeconds * 1e6)),
+                   [sink = sink_](bool expired) {
+                     if (expired) sink->WriteStalled();
+                   });
 }
 
 void SessionStream::Dispatch() {

@@ -8,7 +8,9 @@
 //   finishing -- Finish was requested (client half-close, CloseSession, a protocol error, the
 //                session ended, a failed write): queued responses are still written unless a
 //                write failed; requests still arriving are read and discarded until the client
-//                half-closes, at most kFinishGraceSeconds, then Finish is called;
+//                half-closes, at most kFinishGraceSeconds after the queue is written, then
+//                Finish is called; a client that does not read (a write still in flight
+//                kStalledWriteSeconds after the finish became due) has its call cancelled;
 //   done      -- OnDone ran: the sink drops whatever is sent to it after.
 // Finish is called exactly once on every path, whatever order a failing read and a failing
 // write complete in, never while a write is in flight and never while a read is being started.
@@ -45,10 +47,18 @@ class StreamWriter {
   virtual void Finish(const grpc::Status& status) = 0;
   // Calls SessionSink::GraceOver after kFinishGraceSeconds (once per stream).
   virtual void StartFinishGrace() = 0;
+  // Calls SessionSink::WriteStalled after kStalledWriteSeconds (once per stream).
+  virtual void StartStallTimer() = 0;
+  // Cancels the call: the write in flight completes failed (WriteDone(false)).
+  virtual void Cancel() = 0;
 };
 
 // How long a stream whose finish is due waits for the client's half-close.
 inline constexpr double kFinishGraceSeconds = 2.0;
+// How long a stream whose finish is due waits for a client that does not read its responses
+// (a write still in flight): then the call is cancelled. Without it, a client that stopped
+// reading kept its stream (and its queued responses) until its connection closed.
+inline constexpr double kStalledWriteSeconds = 10.0;
 
 class SessionSink final : public ResponseSink {
  public:
@@ -75,6 +85,9 @@ class SessionSink final : public ResponseSink {
   void ReadStarted();
   void ReadClosed();
   void GraceOver();
+  // The stall timer, armed when the finish became due with a write in flight, is over: if a
+  // write is still in flight the client is not reading; cancel the call.
+  void WriteStalled();
 
  private:
   struct Queued {
@@ -98,6 +111,8 @@ class SessionSink final : public ResponseSink {
   bool grace_started_ = false;     // StartFinishGrace was called
   bool arming_grace_ = false;      // StartFinishGrace is running: no Finish until it returned
   bool grace_over_ = false;
+  bool stall_started_ = false;     // StartStallTimer was called
+  int calling_writer_ = 0;         // StartStallTimer or Cancel running: no Finish until they return
   size_t dropped_ = 0;
 };
 
@@ -107,7 +122,7 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   // `auth`: the call's authentication (not OK: the stream is finished with it, after the
   // client's half-close or the grace, its requests read and discarded meanwhile);
   // `credential`: whom it authenticated, checked against the vehicle of `open`.
-  SessionStream(SessionRegistry* registry, std::string peer, size_t max_queued,
+  SessionStream(SessionRegistry* registry, grpc::CallbackServerContext* context, size_t max_queued,
                 const grpc::Status& auth, Credential credential);
 
   void OnReadDone(bool ok) override;
@@ -123,6 +138,8 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>::Finish(status);
   }
   void StartFinishGrace() override;
+  void StartStallTimer() override;
+  void Cancel() override { context_->TryCancel(); }
 
  private:
   // Handles the request just read (a request that ends the stream requests the finish).
@@ -131,6 +148,7 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   void ReadNext();
 
   SessionRegistry* registry_;
+  grpc::CallbackServerContext* const context_;  // valid until OnDone
   const std::string peer_;
   const StreamId id_;
   const std::shared_ptr<SessionSink> sink_;
@@ -140,6 +158,7 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   // Its callback holds the sink, not the reactor: the reactor may be gone when it runs (a
   // cancelled alarm's callback runs after ~Alarm).
   grpc::Alarm finish_grace_;
+  grpc::Alarm write_stall_;  // (the same)
   const Credential credential_;
   std::shared_ptr<Session> session_;  // set by the first request (open); read-side only
 };

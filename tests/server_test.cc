@@ -32,6 +32,7 @@
 #include "proto/convert.h"
 #include "rigloc/v1/rigloc.grpc.pb.h"
 #include "server/credentials.h"
+#include "server/session_stream.h"
 #include "tests/server_process.h"
 #include "tests/test_support.h"
 #include "tests/test_world.h"
@@ -858,6 +859,52 @@ TEST_F(ServerTest, StuckClientDoesNotHangShutdown) {
   double seconds = 0;
   EXPECT_EQ(WaitForExit(server.pid, 15, &seconds), 0) << ReadAll(server.log);
   EXPECT_LT(seconds, 3 + 2.0) << ReadAll(server.log);
+}
+
+// A client that stops reading its responses and closes its session: the server's writes stall
+// on flow control with the finish due; after kStalledWriteSeconds the call is cancelled rather
+// than held until the connection closes (before, the client found every response waiting and
+// an OK status whenever it came back).
+TEST_F(ServerTest, AClientThatStopsReadingIsCancelledAfterItsSessionEnds) {
+  OwnServer server = StartOwnServer({"--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  grpc::ChannelArguments arguments;
+  arguments.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 1024);
+  arguments.SetInt(GRPC_ARG_HTTP2_BDP_PROBE, 0);
+  auto stub = v1::Localization::NewStub(
+      grpc::CreateCustomChannel(server.address, grpc::InsecureChannelCredentials(), arguments));
+  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  grpc::ClientContext context;
+  auto stream = stub->Session(&context);
+  v1::SessionRequest request;
+  request.mutable_open()->set_vehicle_id("not-reading");
+  ToProto(traversal.rig, request.mutable_open()->mutable_rig());
+  ASSERT_TRUE(stream->Write(request));
+  for (size_t k = 0; k < 3000; ++k) {  // a fused pose each: far more than the window
+    request.Clear();
+    VioMotion motion = traversal.vio[k % traversal.vio.size()];
+    motion.timestamp_prev = k * 0.01;
+    motion.timestamp_curr = (k + 1) * 0.01;
+    ToProto(motion, request.mutable_vio());
+    ASSERT_TRUE(stream->Write(request));
+  }
+  request.Clear();
+  request.mutable_close();
+  ASSERT_TRUE(stream->Write(request));
+  stream->WritesDone();
+  std::this_thread::sleep_for(std::chrono::duration<double>(kStalledWriteSeconds + 2));
+  v1::SessionResponse response;
+  size_t read = 0, closed = 0;
+  while (stream->Read(&response)) {
+    ++read;
+    closed += response.has_closed();
+  }
+  const grpc::Status status = stream->Finish();
+  EXPECT_EQ(status.error_code(), grpc::StatusCode::CANCELLED) << status.error_message() << "; read " << read;
+  EXPECT_EQ(closed, 0u) << read;  // the SessionClosed was still queued behind the stalled write
+  EXPECT_LT(read, 3000u);
+  kill(server.pid, SIGTERM);
+  EXPECT_EQ(WaitForExit(server.pid, 15), 0) << ReadAll(server.log);
 }
 
 // SIGTERM drains: the open session is closed with DRAINING (reconnect), the server exits 0, and

@@ -817,9 +817,19 @@ class RecordingWriter : public StreamWriter {
     if (during_grace) during_grace();
     finishes_during_grace += finishes.size();
   }
+  void StartStallTimer() override { ++stall_timers; }
+  void Cancel() override {
+    ++cancels;
+    if (during_cancel) during_cancel();
+    finishes_during_cancel += finishes.size();
+  }
   std::vector<v1::SessionResponse> writes;
   std::vector<grpc::Status> finishes;
   int graces = 0;
+  int stall_timers = 0;
+  int cancels = 0;
+  std::function<void()> during_cancel;  // e.g. the failed write's completion, inline
+  size_t finishes_during_cancel = 0;
   std::function<void()> during_grace;  // e.g. the half-close arriving on another thread
   size_t finishes_during_grace = 0;
 };
@@ -960,6 +970,59 @@ TEST(SessionSinkTest, AFinishWaitsForTheHalfCloseAtMostTheGrace) {
   }
 }
 
+// A client that does not read its responses: once the finish is due with a write in flight, the
+// stall timer runs; when it is over with the write still in flight, the call is cancelled and
+// finished when the write fails. A client that reads is never cancelled.
+TEST(SessionSinkTest, AClientThatDoesNotReadIsCancelledAfterTheStallTimer) {
+  {
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));  // in flight, never completed: the client does not read
+    sink.Send(FusedAt(2));
+    EXPECT_EQ(writer.stall_timers, 0);  // no finish due yet: a slow client is not timed
+    sink.End();
+    EXPECT_EQ(writer.stall_timers, 1);
+    EXPECT_EQ(writer.graces, 0);
+    sink.RequestFinish(grpc::Status::OK);
+    EXPECT_EQ(writer.stall_timers, 1);  // once per stream
+    // The failed write's completion inline in the cancel (gRPC may run it on this thread):
+    // Finish only after Cancel returned.
+    writer.during_cancel = [&] { sink.WriteDone(false); };
+    sink.WriteStalled();
+    EXPECT_EQ(writer.cancels, 1);
+    EXPECT_EQ(writer.finishes_during_cancel, 0u);
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.writes.size(), 1u);
+    sink.WriteStalled();  // (late: nothing more)
+    EXPECT_EQ(writer.cancels, 1);
+  }
+  {  // The client reads: its writes complete, the stall timer's end changes nothing.
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.End();
+    EXPECT_EQ(writer.stall_timers, 1);
+    sink.WriteDone(true);
+    sink.ReadClosed();
+    ASSERT_EQ(writer.finishes.size(), 1u);
+    sink.WriteStalled();
+    EXPECT_EQ(writer.cancels, 0);
+  }
+  {  // Reading, but the half-close not yet come when the timer ends: not cancelled (the grace
+     // bounds that).
+    RecordingWriter writer;
+    SessionSink sink(&writer, 16);
+    sink.Send(FusedAt(1));
+    sink.End();
+    sink.WriteDone(true);
+    EXPECT_EQ(writer.graces, 1);
+    sink.WriteStalled();
+    EXPECT_EQ(writer.cancels, 0);
+    sink.GraceOver();
+    EXPECT_EQ(writer.finishes.size(), 1u);
+  }
+}
+
 TEST(SessionSinkTest, FullQueueDropsTheOldestQueuedFusedPoseNeverTheOneInFlight) {
   RecordingWriter writer;
   SessionSink sink(&writer, 3);
@@ -1046,6 +1109,8 @@ TEST(SessionSinkTest, ConcurrentSendersAndAsynchronousWriteCompletions) {
     }
     void Finish(const grpc::Status&) override { ++finishes; }
     void StartFinishGrace() override { ++graces; }
+    void StartStallTimer() override {}
+    void Cancel() override {}
     std::mutex mutex;
     std::condition_variable ready;
     std::deque<const grpc::ByteBuffer*> pending;
