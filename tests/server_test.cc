@@ -822,6 +822,36 @@ TEST_F(ServerTest, MalformedProtobufIsInvalidArgument) {
   ExpectHealthy();
 }
 
+// A stub whose channel reads ahead only 1 KB per stream (no BDP growth): a client that does not
+// read stalls the server's writes after a few responses.
+std::unique_ptr<v1::Localization::Stub> SmallWindowStub(const std::string& address) {
+  grpc::ChannelArguments arguments;
+  arguments.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 1024);
+  arguments.SetInt(GRPC_ARG_HTTP2_BDP_PROBE, 0);
+  return v1::Localization::NewStub(
+      grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), arguments));
+}
+
+// Opens `vehicle`'s session on `stream` and sends `motions` VIO motions (a fused pose each);
+// false as soon as a write fails.
+template <typename Stream>
+bool OpenAndSendVio(Stream* stream, const std::string& vehicle, size_t motions) {
+  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  v1::SessionRequest request;
+  request.mutable_open()->set_vehicle_id(vehicle);
+  ToProto(traversal.rig, request.mutable_open()->mutable_rig());
+  if (!stream->Write(request)) return false;
+  for (size_t k = 0; k < motions; ++k) {
+    request.Clear();
+    VioMotion motion = traversal.vio[k % traversal.vio.size()];
+    motion.timestamp_prev = k * 0.01;
+    motion.timestamp_curr = (k + 1) * 0.01;
+    ToProto(motion, request.mutable_vio());
+    if (!stream->Write(request)) return false;
+  }
+  return true;
+}
+
 // A client with a 1 KiB receive window that sends thousands of VIO motions without reading, then
 // cancels: the write in flight fails after the read side ended. The server used to skip Finish
 // there, and SIGTERM then waited forever; now it exits 0 within its drain timeout (gRPC's
@@ -829,28 +859,12 @@ TEST_F(ServerTest, MalformedProtobufIsInvalidArgument) {
 TEST_F(ServerTest, StuckClientDoesNotHangShutdown) {
   OwnServer server = StartOwnServer({"--drain-timeout", "3", "--log-level", "warn"});
   ASSERT_GT(server.port, 0);
-  grpc::ChannelArguments arguments;
-  arguments.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 1024);
-  arguments.SetInt(GRPC_ARG_HTTP2_BDP_PROBE, 0);
-  auto stub = v1::Localization::NewStub(
-      grpc::CreateCustomChannel(server.address, grpc::InsecureChannelCredentials(), arguments));
-  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  auto stub = SmallWindowStub(server.address);
   std::vector<std::unique_ptr<grpc::ClientContext>> contexts;
   for (int vehicle = 0; vehicle < 3; ++vehicle) {
     contexts.push_back(std::make_unique<grpc::ClientContext>());
     auto stream = stub->Session(contexts.back().get());
-    v1::SessionRequest request;
-    request.mutable_open()->set_vehicle_id("stuck-" + std::to_string(vehicle));
-    ToProto(traversal.rig, request.mutable_open()->mutable_rig());
-    ASSERT_TRUE(stream->Write(request));
-    for (size_t k = 0; k < 3000; ++k) {
-      request.Clear();
-      VioMotion motion = traversal.vio[k % traversal.vio.size()];
-      motion.timestamp_prev = k * 0.01;
-      motion.timestamp_curr = (k + 1) * 0.01;
-      ToProto(motion, request.mutable_vio());
-      if (!stream->Write(request)) break;
-    }
+    OpenAndSendVio(stream.get(), "stuck-" + std::to_string(vehicle), 3000);
     if (vehicle == 0) stream->WritesDone();  // one half-closes first, as in the report
     contexts.back()->TryCancel();
   }
@@ -868,26 +882,11 @@ TEST_F(ServerTest, StuckClientDoesNotHangShutdown) {
 TEST_F(ServerTest, AClientThatStopsReadingIsCancelledAfterItsSessionEnds) {
   OwnServer server = StartOwnServer({"--log-level", "warn"});
   ASSERT_GT(server.port, 0);
-  grpc::ChannelArguments arguments;
-  arguments.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 1024);
-  arguments.SetInt(GRPC_ARG_HTTP2_BDP_PROBE, 0);
-  auto stub = v1::Localization::NewStub(
-      grpc::CreateCustomChannel(server.address, grpc::InsecureChannelCredentials(), arguments));
-  const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
+  auto stub = SmallWindowStub(server.address);
   grpc::ClientContext context;
   auto stream = stub->Session(&context);
+  ASSERT_TRUE(OpenAndSendVio(stream.get(), "not-reading", 3000));  // far more than the window
   v1::SessionRequest request;
-  request.mutable_open()->set_vehicle_id("not-reading");
-  ToProto(traversal.rig, request.mutable_open()->mutable_rig());
-  ASSERT_TRUE(stream->Write(request));
-  for (size_t k = 0; k < 3000; ++k) {  // a fused pose each: far more than the window
-    request.Clear();
-    VioMotion motion = traversal.vio[k % traversal.vio.size()];
-    motion.timestamp_prev = k * 0.01;
-    motion.timestamp_curr = (k + 1) * 0.01;
-    ToProto(motion, request.mutable_vio());
-    ASSERT_TRUE(stream->Write(request));
-  }
   request.Clear();
   request.mutable_close();
   ASSERT_TRUE(stream->Write(request));
