@@ -138,6 +138,12 @@ void SessionSink::WriteStalled() {
   std::unique_lock<std::mutex> lock(mutex_);
   if (!writer_ || finished_ || !writing_ || broken_) return;
   StreamWriter* writer = writer_;
+  // The status a cancelled call must be finished with (TryCancel's contract), and the one the
+  // metrics count.
+  finish_status_ = grpc::Status(grpc::StatusCode::CANCELLED,
+                                "the client did not take its responses within " +
+                                    std::to_string(static_cast<int>(kStalledWriteSeconds)) +
+                                    " s of the stream's end");
   ++calling_writer_;
   lock.unlock();
   writer->Cancel();

@@ -55,9 +55,11 @@ class StreamWriter {
 
 // How long a stream whose finish is due waits for the client's half-close.
 inline constexpr double kFinishGraceSeconds = 2.0;
-// How long a stream whose finish is due waits for a client that does not read its responses
-// (a write still in flight): then the call is cancelled. Without it, a client that stopped
-// reading kept its stream (and its queued responses) until its connection closed.
+// How long a stream whose finish is due waits for the client to take the responses still
+// queued (a hard bound on that drain, not a per-write timeout): a write still in flight then
+// (the client stopped reading, or reads too slowly) has the call cancelled, CANCELLED. Without
+// it, a client that stopped reading kept its stream and queued responses until its connection
+// closed.
 inline constexpr double kStalledWriteSeconds = 10.0;
 
 class SessionSink final : public ResponseSink {
@@ -86,7 +88,7 @@ class SessionSink final : public ResponseSink {
   void ReadClosed();
   void GraceOver();
   // The stall timer, armed when the finish became due with a write in flight, is over: if a
-  // write is still in flight the client is not reading; cancel the call.
+  // write is still in flight the client has not taken its responses; cancel the call.
   void WriteStalled();
 
  private:

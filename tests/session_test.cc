@@ -971,8 +971,8 @@ TEST(SessionSinkTest, AFinishWaitsForTheHalfCloseAtMostTheGrace) {
 }
 
 // A client that does not read its responses: once the finish is due with a write in flight, the
-// stall timer runs; when it is over with the write still in flight, the call is cancelled and
-// finished when the write fails. A client that reads is never cancelled.
+// stall timer runs; when it is over with a write still in flight, the call is cancelled and
+// finished CANCELLED when the write fails. A client that took its responses is not cancelled.
 TEST(SessionSinkTest, AClientThatDoesNotReadIsCancelledAfterTheStallTimer) {
   {
     RecordingWriter writer;
@@ -992,6 +992,8 @@ TEST(SessionSinkTest, AClientThatDoesNotReadIsCancelledAfterTheStallTimer) {
     EXPECT_EQ(writer.cancels, 1);
     EXPECT_EQ(writer.finishes_during_cancel, 0u);
     ASSERT_EQ(writer.finishes.size(), 1u);
+    EXPECT_EQ(writer.finishes[0].error_code(), grpc::StatusCode::CANCELLED);
+    EXPECT_NE(writer.finishes[0].error_message().find("did not take its responses"), std::string::npos);
     EXPECT_EQ(writer.writes.size(), 1u);
     sink.WriteStalled();  // (late: nothing more)
     EXPECT_EQ(writer.cancels, 1);
