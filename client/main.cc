@@ -272,6 +272,7 @@ int Replay(const Flags& flags) {
     frame_stats.num_inliers = response.stats().num_inliers();
     frame_stats.inliers_per_camera = JoinSemicolons(response.stats().inliers_per_camera());
     frame_stats.calibration_suspects = JoinSemicolons(response.calibration_suspects());
+    frame_stats.reason = response.reason();
     stats.push_back(frame_stats);
     if (response.status() == v1::LOCALIZATION_STATUS_LOCALIZED) {
       ++localized;

@@ -253,6 +253,9 @@ class Replayer {
     stats.num_features = localization.stats().num_features();
     stats.num_matches = localization.stats().num_matches();
     stats.num_inliers = localization.stats().num_inliers();
+    stats.inliers_per_camera = JoinSemicolons(localization.stats().inliers_per_camera());
+    stats.calibration_suspects = JoinSemicolons(localization.calibration_suspects());
+    stats.reason = localization.reason();
     report_.frame_stats.push_back(stats);
     ++report_.decisions[v1::FusionDecision_Name(frame.fusion())];
     if (options_.verbose)

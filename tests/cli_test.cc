@@ -405,6 +405,19 @@ TEST(CliTest, LocalizeMarksAColdFirstFrame) {
                                      "num_inliers,inliers_per_camera,calibration_suspects,cold\n"
                                      "0,localized,1.0,10,5,5,5,,yes\n";
   test::ExpectInputError([&] { ReadFrameStatsCsv(dir + "/bad.csv"); }, {"bad.csv:2", "cold"});
+  // The reason column: commas and quotes survive the round trip; an unclosed quote is named.
+  FrameStats with_reason;
+  with_reason.status = "rejected";
+  with_reason.reason = "pose is 5.7 m from the prior, beyond \"d\"";
+  WriteFrameStatsCsv(dir + "/reason.csv", {with_reason});
+  const std::vector<FrameStats> read_back = ReadFrameStatsCsv(dir + "/reason.csv");
+  ASSERT_EQ(read_back.size(), 1u);
+  EXPECT_EQ(read_back[0].reason, with_reason.reason);
+  EXPECT_EQ(read_back[0].status, "rejected");
+  std::ofstream(dir + "/open_quote.csv") << "timestamp,status,runtime_ms,num_features,num_matches,"
+                                            "num_inliers,inliers_per_camera,calibration_suspects,cold,reason\n"
+                                            "0,rejected,1.0,10,5,5,5,,0,\"no end\n";
+  test::ExpectInputError([&] { ReadFrameStatsCsv(dir + "/open_quote.csv"); }, {"open_quote.csv:2", "quoted field"});
 }
 
 }  // namespace

@@ -144,6 +144,40 @@ constexpr const char* kStatsHeader =
     "timestamp,status,runtime_ms,num_features,num_matches,num_inliers";
 }
 
+namespace {
+// One CSV line's fields: commas separate, a field in double quotes may hold commas, and "" in it
+// is a quote. Throws InputError naming `where` for an unterminated quote.
+std::vector<std::string> SplitCsvLine(const std::string& line, const std::string& where) {
+  std::vector<std::string> fields(1);
+  bool quoted = false;
+  for (size_t i = 0; i < line.size(); ++i) {
+    const char c = line[i];
+    if (quoted) {
+      if (c != '"') fields.back() += c;
+      else if (i + 1 < line.size() && line[i + 1] == '"') fields.back() += line[++i];
+      else quoted = false;
+    } else if (c == '"') {
+      quoted = true;
+    } else if (c == ',') {
+      fields.emplace_back();
+    } else {
+      fields.back() += c;
+    }
+  }
+  RIGLOC_CHECK_INPUT(!quoted, where, ": a quoted field is not closed");
+  return fields;
+}
+
+std::string QuoteCsv(const std::string& text) {
+  std::string out = "\"";
+  for (char c : text) {
+    if (c == '"') out += '"';
+    out += (c == '\n' || c == '\r') ? ' ' : c;
+  }
+  return out + "\"";
+}
+}  // namespace
+
 std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
   std::ifstream file(path);
   RIGLOC_CHECK_INPUT(file.good(), path, ": cannot open statistics");
@@ -156,10 +190,7 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
     ++number;
     if (line.empty()) continue;
     const std::string where = path + ":" + std::to_string(number);
-    std::vector<std::string> fields;
-    std::stringstream stream(line);
-    std::string field;
-    while (std::getline(stream, field, ',')) fields.push_back(field);
+    const std::vector<std::string> fields = SplitCsvLine(line, where);
     RIGLOC_CHECK_INPUT(fields.size() >= 6, where, ": expected at least 6 comma-separated fields");
     FrameStats s;
     s.timestamp = ParseDouble(fields[0], where + " timestamp");
@@ -175,6 +206,7 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
                          fields[8], "'");
       s.cold = fields[8] == "1";
     }
+    if (fields.size() > 9) s.reason = fields[9];
     stats.push_back(s);
   }
   return stats;
@@ -182,13 +214,13 @@ std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
 
 void WriteFrameStatsCsv(const std::string& path, const std::vector<FrameStats>& stats) {
   std::ostringstream out;
-  out << kStatsHeader << ",inliers_per_camera,calibration_suspects,cold\n";
+  out << kStatsHeader << ",inliers_per_camera,calibration_suspects,cold,reason\n";
   for (const auto& s : stats) {
     char buffer[256];
     std::snprintf(buffer, sizeof(buffer), "%.6f,%s,%.3f,%zu,%zu,%zu,", s.timestamp,
                   s.status.c_str(), s.runtime_ms, s.num_features, s.num_matches, s.num_inliers);
     out << buffer << s.inliers_per_camera << "," << s.calibration_suspects << "," << (s.cold ? 1 : 0)
-        << "\n";
+        << "," << QuoteCsv(s.reason) << "\n";
   }
   WriteFileAtomically(path, out.str());
 }

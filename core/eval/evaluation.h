@@ -38,6 +38,8 @@ struct FrameStats {
   // The first frame of a process that did not warm up first (Localizer::WarmUp): its runtime
   // includes first-touch costs (3-4x a warm frame's).
   bool cold = false;
+  // Why localization stopped or failed (LocalizeResponse.reason), for people; empty when unknown.
+  std::string reason;
 };
 // "a;b;c" of a list of counts or indices.
 template <typename List>

@@ -541,7 +541,7 @@ int Localize(const std::vector<std::string>& args) {
     stats.push_back({frame.timestamp, StatusName(result.status), result.stats.time_total_ms,
                      result.stats.num_features, result.stats.num_matches,
                      result.stats.num_inliers, JoinSemicolons(result.inliers_per_camera),
-                     JoinSemicolons(result.calibration_suspects), !warm && i == 0});
+                     JoinSemicolons(result.calibration_suspects), !warm && i == 0, result.reason});
     if (!result.calibration_suspects.empty())
       std::fprintf(stderr, "frame t=%.3f: calibration suspect: %s\n", frame.timestamp, result.reason.c_str());
     progress.Update(i + 1);
