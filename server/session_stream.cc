@@ -85,16 +85,16 @@ void SessionSink::Advance(std::unique_lock<std::mutex>& lock) {
     return;
   }
   // (ReadStarted, and the arming below, advance when done: the reactor is in use until then.)
-  if (!finish_status_ || starting_read_ || arming_grace_ || calling_writer_ > 0) return;
+  if (!finish_status_ || starting_read_ || calling_writer_ > 0) return;
   if (read_open_ && !broken_ && !grace_over_) {
     // Wait for the client's half-close, at most the grace.
     if (grace_started_) return;
     grace_started_ = true;
-    arming_grace_ = true;
+    ++calling_writer_;
     lock.unlock();
     writer->StartFinishGrace();
     lock.lock();
-    arming_grace_ = false;
+    --calling_writer_;
     Advance(lock);  // (the half-close may have come meanwhile)
     return;
   }

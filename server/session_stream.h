@@ -111,10 +111,11 @@ class SessionSink final : public ResponseSink {
   bool read_open_ = true;          // the client has not half-closed
   bool starting_read_ = false;     // between BeginRead and ReadStarted
   bool grace_started_ = false;     // StartFinishGrace was called
-  bool arming_grace_ = false;      // StartFinishGrace is running: no Finish until it returned
   bool grace_over_ = false;
   bool stall_started_ = false;     // StartStallTimer was called
-  int calling_writer_ = 0;         // StartStallTimer or Cancel running: no Finish until they return
+  // StartFinishGrace, StartStallTimer or Cancel running (the reactor is in use): no Finish
+  // until they returned.
+  int calling_writer_ = 0;
   size_t dropped_ = 0;
 };
 
