@@ -7,6 +7,7 @@
 #include "core/cluster/kmeans.h"
 #include "core/fusion/sliding_window.h"
 #include "core/pose/generalized_absolute_pose.h"
+#include "core/pose/pose_ambiguity.h"
 #include "core/prior/pose_prior.h"
 #include "core/sim/world.h"
 #include "core/pq/product_quantizer.h"
@@ -149,36 +150,65 @@ void BM_MinimalSolver(benchmark::State& state) {
 }
 BENCHMARK(BM_MinimalSolver)->Arg(1)->Arg(0)->ArgNames({"central"});
 
-// Pose refinement on N inlier rays of a 3-camera rig (0.05 deg noise), from a pose 1 deg and
-// 0.2 m off, as the localizer runs it after RANSAC.
-void BM_RefineRigPose(benchmark::State& state) {
-  const size_t n = static_cast<size_t>(state.range(0));
+// N inlier rays of a 3-camera rig (0.05 deg noise) at a known pose.
+struct RigRaysProblem {
+  std::vector<Rigid3d> cams_from_rig;
+  Rigid3d rig_from_world;
+  std::vector<RigCorrespondence> correspondences;
+};
+
+RigRaysProblem MakeRigRaysProblem(size_t n) {
+  RigRaysProblem problem;
   std::mt19937_64 rng(5);
   std::uniform_real_distribution<double> u(-1, 1), depth(3, 40);
   std::normal_distribution<double> noise(0, 0.05 * M_PI / 180);
-  std::vector<Rigid3d> cams_from_rig;
   for (int c = 0; c < 3; ++c)
-    cams_from_rig.push_back(
+    problem.cams_from_rig.push_back(
         Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(2 * M_PI * c / 3, Eigen::Vector3d::UnitY())),
                 Eigen::Vector3d(0.3 * c, 0, 0)));
-  const Rigid3d rig_from_world(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())),
-                               Eigen::Vector3d(2, -1, 5));
-  std::vector<RigCorrespondence> correspondences(n);
+  problem.rig_from_world = Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())),
+                                   Eigen::Vector3d(2, -1, 5));
+  problem.correspondences.resize(n);
   for (size_t i = 0; i < n; ++i) {
-    RigCorrespondence& c = correspondences[i];
+    RigCorrespondence& c = problem.correspondences[i];
     c.camera = static_cast<uint32_t>(i % 3);
     const Eigen::Vector3d ray = Eigen::Vector3d(0.5 * u(rng), 0.5 * u(rng), 1).normalized();
-    c.point_in_world = (cams_from_rig[c.camera] * rig_from_world).Inverse() * (depth(rng) * ray);
+    c.point_in_world =
+        (problem.cams_from_rig[c.camera] * problem.rig_from_world).Inverse() * (depth(rng) * ray);
     c.ray_in_cam = (ray + Eigen::Vector3d(noise(rng), noise(rng), noise(rng))).normalized();
   }
+  return problem;
+}
+
+// Pose refinement on N inlier rays of that rig, from a pose 1 deg and 0.2 m off, as the
+// localizer runs it after RANSAC.
+void BM_RefineRigPose(benchmark::State& state) {
+  const size_t n = static_cast<size_t>(state.range(0));
+  const RigRaysProblem problem = MakeRigRaysProblem(n);
   const Rigid3d start(Eigen::Quaterniond(Eigen::AngleAxisd(M_PI / 180, Eigen::Vector3d::UnitX())) *
-                          rig_from_world.rotation,
-                      rig_from_world.translation + Eigen::Vector3d(0.2, 0, 0));
+                          problem.rig_from_world.rotation,
+                      problem.rig_from_world.translation + Eigen::Vector3d(0.2, 0, 0));
   const std::vector<char> mask(n, 1);
   for (auto _ : state)
-    benchmark::DoNotOptimize(RefineRigPose(cams_from_rig, correspondences, mask, start, 0.005));
+    benchmark::DoNotOptimize(RefineRigPose(problem.cams_from_rig, problem.correspondences, mask, start, 0.005));
 }
 BENCHMARK(BM_RefineRigPose)->Arg(50)->Arg(200)->Arg(1000)->Unit(benchmark::kMicrosecond);
+
+// The ambiguity probe (core/pose/pose_ambiguity.h) on N inliers of the same rig and noise, at
+// a refined pose (the localizer's final check) and at a hypothesis to refine first (rig mode's
+// early acceptance).
+void BM_AmbiguityProbe(benchmark::State& state) {
+  const size_t n = static_cast<size_t>(state.range(0));
+  const bool refine_estimate = state.range(1) != 0;
+  const RigRaysProblem problem = MakeRigRaysProblem(n);
+  const std::vector<char> mask(n, 1);
+  const AmbiguityOptions options;
+  for (auto _ : state)
+    benchmark::DoNotOptimize(ProbePoseAmbiguity(problem.cams_from_rig, problem.correspondences, mask,
+                                                problem.rig_from_world, 0.005, refine_estimate, options));
+}
+BENCHMARK(BM_AmbiguityProbe)->ArgNames({"n", "refine"})->Args({50, 0})->Args({200, 0})->Args({200, 1})
+    ->Args({1000, 0})->Unit(benchmark::kMicrosecond);
 
 // A sliding-window solve as a session runs it: 10 nodes 1 s apart on a 10 m/s straight, each
 // with 200 rays over 3 cameras, VIO links between them; with and without the newest node's

@@ -130,7 +130,8 @@ std::vector<const ColmapImage*> SortedImages(const ColmapModel& model) {
 std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& work,
                              const ColmapCliOptions& colmap, const MapBuilderOptions& builder,
                              bool run_colmap, bool run_opencv, std::vector<PerturbedRow>* perturbed,
-                             std::vector<double>* opencv_ms, bool adapt_refinement_threshold) {
+                             std::vector<double>* opencv_ms, bool adapt_refinement_threshold,
+                             bool ambiguity_check) {
   const std::string scene = fs::path(scene_dir).filename().string();
   const ColmapModel model = ReadColmapModel(scene_dir);
   const std::string image_dir = scene_dir + "/images";
@@ -154,6 +155,10 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
   reference_covariance.bottomRightCorner<3, 3>().diagonal().setConstant(std::pow(reference.sigma_position_m, 2));
   LocalizerOptions plain_options;
   plain_options.adapt_refinement_threshold = adapt_refinement_threshold;
+  if (!ambiguity_check) {
+    plain_options.ambiguity.samples = 0;
+    plain_options.iterative_ransac.ambiguity.samples = 0;
+  }
   LocalizerOptions guided_options = plain_options;
   guided_options.guided_refinement = true;
   const Localizer plain(map, plain_options);
@@ -331,6 +336,9 @@ int Run(int argc, char** argv) {
   flags.AddBool("adapt-refinement-threshold", true,
                 "the last refinement and the covariance take the inliers within three measured sigmas "
                 "when that is wider than the threshold (LocalizerOptions::adapt_refinement_threshold)");
+  flags.AddBool("ambiguity-check", true,
+                "reject a pose that a distinct pose fits as well, and put off early acceptance of one "
+                "in rig mode (LocalizerOptions::ambiguity)");
   flags.AddBool("perturb", false,
                 "also localize every 2- and 3-image rig with its last camera's calibration made "
                 "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");
@@ -355,7 +363,8 @@ int Run(int argc, char** argv) {
     for (auto& errors : RunScene(dir, flags.GetString("work-dir") + "/" + scene, colmap, builder,
                                  flags.GetBool("colmap"), flags.GetBool("opencv"),
                                  flags.GetBool("perturb") ? &perturbed : nullptr, &opencv_ms,
-                                 flags.GetBool("adapt-refinement-threshold")))
+                                 flags.GetBool("adapt-refinement-threshold"),
+                                 flags.GetBool("ambiguity-check")))
       all.push_back(std::move(errors));
   }
   std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s %8s %9s\n", "scene", "method", "queries",

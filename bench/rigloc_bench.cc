@@ -259,6 +259,9 @@ int Run(int argc, char** argv) {
   flags.AddBool("adapt-refinement-threshold", true,
                 "the last refinement and the covariance take the inliers within three measured sigmas "
                 "when that is wider than the threshold (LocalizerOptions::adapt_refinement_threshold)");
+  flags.AddBool("ambiguity-check", true,
+                "reject a pose that a distinct pose fits as well, and put off early acceptance of one "
+                "in rig mode (LocalizerOptions::ambiguity)");
   flags.AddBool("local-optimization", true,
                 "rig mode: local optimization of the best RANSAC hypothesis (beyond the paper)");
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
@@ -322,6 +325,10 @@ int Run(int argc, char** argv) {
                      flags.GetInt("batch-size"));
   base.batch_size = static_cast<size_t>(flags.GetInt("batch-size"));
   base.adapt_refinement_threshold = flags.GetBool("adapt-refinement-threshold");
+  if (!flags.GetBool("ambiguity-check")) {
+    base.ambiguity.samples = 0;
+    base.iterative_ransac.ambiguity.samples = 0;
+  }
   {
     std::string error;
     RIGLOC_CHECK_INPUT(base.IsValid(&error), "localizer options: ", error);
@@ -334,7 +341,8 @@ int Run(int argc, char** argv) {
     per_frame << "workload,condition,mode,frame,status,total_ms,rays_ms,words_ms,matching_ms,"
                  "ransac_ms,refine_ms,features_matched,matches,back_matches,inliers,"
                  "ransac_iterations,comparisons,prior_ms,check_ms,exhaustive_retry,nees,"
-                 "horizontal_error_m,horizontal68_m,heading_error_deg,heading68_deg,nees_at_exposure\n";
+                 "horizontal_error_m,horizontal68_m,heading_error_deg,heading68_deg,nees_at_exposure,"
+                 "ambiguity_deferrals,reason\n";
   }
   std::vector<Row> rows;
   std::vector<RigVsCameras> rig_vs_cameras;
@@ -446,7 +454,7 @@ int Run(int argc, char** argv) {
             } else {
               per_frame << ",,,,,";
             }
-            per_frame << '\n';
+            per_frame << ',' << s.ambiguity_deferrals << ',' << QuoteCsv(result.reason) << '\n';
           }
         }
         progress.Update(f + 1);

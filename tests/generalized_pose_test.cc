@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <functional>
 #include <limits>
 #include <map>
 #include <optional>
@@ -712,6 +713,184 @@ TEST(ExposureTimingTest, NothingMovesWithoutAStatedDelayAndBadValuesAreNamed) {
   unsure.sigma_angular_velocity = std::numeric_limits<double>::infinity();
   bad({0.01, 0.01}, unsure, "angular_velocity_sigma_deg_s");
   EXPECT_NO_THROW(CheckExposureTiming({0.03, 0.02}, twist, "frame.exposure"));
+}
+
+}  // namespace
+}  // namespace rigloc
+
+#include "core/pose/iterative_ransac.h"
+#include "core/pose/pose_ambiguity.h"
+
+namespace rigloc {
+namespace {
+
+// `n` points drawn by `point_in_cam` (in the camera's frame), observed by a camera with
+// f = 1000 px and `noise_px` of noise.
+std::vector<RigCorrespondence> ObservedCorrespondences(const Rigid3d& cam_from_world, int n, double noise_px,
+                                                       std::mt19937_64& rng,
+                                                       const std::function<Eigen::Vector3d()>& point_in_cam) {
+  std::normal_distribution<double> noise(0, noise_px / 1000);
+  std::vector<RigCorrespondence> correspondences;
+  for (int i = 0; i < n; ++i) {
+    const Eigen::Vector3d in_cam = point_in_cam();
+    RigCorrespondence correspondence;
+    correspondence.point_in_world = cam_from_world.Inverse() * in_cam;
+    correspondence.ray_in_cam =
+        (in_cam.normalized() + Eigen::Vector3d(noise(rng), noise(rng), noise(rng))).normalized();
+    correspondences.push_back(correspondence);
+  }
+  return correspondences;
+}
+
+// The planar pose ambiguity: `n` points on a square patch of `size` metres, 10 m ahead and
+// turned `tilt` about the camera's x axis.
+std::vector<RigCorrespondence> PatchCorrespondences(const Rigid3d& cam_from_world, double size,
+                                                    double tilt, int n, double noise_px,
+                                                    std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(-0.5, 0.5);
+  const Eigen::Matrix3d turn = Eigen::AngleAxisd(tilt, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  return ObservedCorrespondences(cam_from_world, n, noise_px, rng, [&] {
+    const double x = size * u(rng);
+    return Eigen::Vector3d(Eigen::Vector3d(0, 0, 10) + turn * Eigen::Vector3d(x, size * u(rng), 0));
+  });
+}
+
+// Points over the whole field of view at 4-30 m.
+std::vector<RigCorrespondence> SpreadCorrespondences(const Rigid3d& cam_from_world, int n,
+                                                     double noise_px, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> u(-0.8, 0.8), depth(4, 30);
+  return ObservedCorrespondences(cam_from_world, n, noise_px, rng, [&] {
+    const double z = depth(rng);
+    const double x = u(rng) * z;
+    return Eigen::Vector3d(x, u(rng) * z, z);
+  });
+}
+
+const Rigid3d kPatchCamFromWorld(Eigen::Quaterniond(Eigen::AngleAxisd(0.2, Eigen::Vector3d::UnitY())),
+                                 Eigen::Vector3d(0.5, -0.2, 1));
+constexpr double kPatchThreshold = 0.004;  // 4 px at f = 1000
+
+double CentreDistance(const Rigid3d& a, const Rigid3d& b) {
+  return (a.Inverse().translation - b.Inverse().translation).norm();
+}
+
+// A 30 px patch turned 52 deg, seen with 1 px noise: the pose flipped about the patch (turned
+// about twice the tilt, 15 m away) fits its points as well as the true one. The probe finds it
+// from the true pose, and the true pose from it (as when the flipped one was accepted: fountain-P11).
+TEST(PoseAmbiguityTest, ATiltedPatchHasAMirrorPoseThatFitsAsWell) {
+  const double tilt = 0.9;
+  for (int trial = 0; trial < 10; ++trial) {
+    std::mt19937_64 rng(test::TestSeed() + trial);
+    const auto patch = PatchCorrespondences(kPatchCamFromWorld, 0.3, tilt, 60, 1.0, rng);
+    const std::vector<char> all(patch.size(), 1);
+    const Rigid3d truth = RefineRigPose({Rigid3d()}, patch, all, kPatchCamFromWorld, kPatchThreshold);
+    const PoseAmbiguity at_truth =
+        ProbePoseAmbiguity({Rigid3d()}, patch, all, truth, kPatchThreshold, false, AmbiguityOptions());
+    ASSERT_TRUE(at_truth.ambiguous) << trial << ": " << at_truth.Describe();
+    EXPECT_GT(at_truth.rotation_rad, 1.5 * tilt) << at_truth.Describe();
+    EXPECT_GT(at_truth.offset_m, 5) << at_truth.Describe();
+    EXPECT_GE(at_truth.explained, 0.8 * patch.size());
+    EXPECT_EQ(at_truth.inliers, patch.size());
+    // From the mirror pose, as a RANSAC hypothesis (refined first): the truth is the other one.
+    const PoseAmbiguity at_mirror = ProbePoseAmbiguity({Rigid3d()}, patch, all, at_truth.rig_from_world,
+                                                       kPatchThreshold, true, AmbiguityOptions());
+    ASSERT_TRUE(at_mirror.ambiguous) << trial << ": " << at_mirror.Describe();
+    EXPECT_LT(CentreDistance(at_mirror.rig_from_world, truth), 0.3) << at_mirror.Describe();
+    EXPECT_NE(at_truth.Describe().find("fits the 60 inliers as well"), std::string::npos);
+  }
+}
+
+// The same number of points over the whole image at many depths pin the pose down: every
+// distinct pose fits them far worse; and the patch's points with them too.
+TEST(PoseAmbiguityTest, PointsOverTheWholeImageAreNotAmbiguous) {
+  for (int trial = 0; trial < 10; ++trial) {
+    std::mt19937_64 rng(test::TestSeed() + trial);
+    auto correspondences = SpreadCorrespondences(kPatchCamFromWorld, 60, 1.0, rng);
+    std::vector<char> all(correspondences.size(), 1);
+    Rigid3d pose = RefineRigPose({Rigid3d()}, correspondences, all, kPatchCamFromWorld, kPatchThreshold);
+    PoseAmbiguity probe =
+        ProbePoseAmbiguity({Rigid3d()}, correspondences, all, pose, kPatchThreshold, false, AmbiguityOptions());
+    EXPECT_FALSE(probe.ambiguous) << trial << ": " << probe.Describe();
+    // Usually no distinct pose explains even half of a few of them; when one does, far worse.
+    EXPECT_TRUE(!probe.have_alternative || probe.cost_increase > 100) << probe.Describe();
+    // 60 on a patch and 20 elsewhere: the mirror of the patch misses the 20.
+    const auto patch = PatchCorrespondences(kPatchCamFromWorld, 0.3, 0.9, 60, 1.0, rng);
+    correspondences.resize(20);
+    correspondences.insert(correspondences.end(), patch.begin(), patch.end());
+    all.assign(correspondences.size(), 1);
+    pose = RefineRigPose({Rigid3d()}, correspondences, all, kPatchCamFromWorld, kPatchThreshold);
+    probe = ProbePoseAmbiguity({Rigid3d()}, correspondences, all, pose, kPatchThreshold, false, AmbiguityOptions());
+    EXPECT_FALSE(probe.ambiguous) << trial << ": " << probe.Describe();
+  }
+  // Too few inliers to probe, or no probe asked for: nothing is claimed.
+  std::mt19937_64 rng(test::TestSeed());
+  const auto three = SpreadCorrespondences(kPatchCamFromWorld, 3, 1.0, rng);
+  EXPECT_FALSE(ProbePoseAmbiguity({Rigid3d()}, three, std::vector<char>(3, 1), kPatchCamFromWorld,
+                                  kPatchThreshold, false, AmbiguityOptions()).have_alternative);
+  AmbiguityOptions off;
+  off.samples = 0;
+  const auto patch = PatchCorrespondences(kPatchCamFromWorld, 0.3, 0.9, 60, 1.0, rng);
+  EXPECT_FALSE(ProbePoseAmbiguity({Rigid3d()}, patch, std::vector<char>(patch.size(), 1),
+                                  kPatchCamFromWorld, kPatchThreshold, false, off).ambiguous);
+}
+
+TEST(PoseAmbiguityTest, BadOptionsAreNamed) {
+  const auto refused = [](const AmbiguityOptions& options, const std::string& field) {
+    std::string error;
+    EXPECT_FALSE(options.IsValid(&error)) << field;
+    EXPECT_NE(error.find(field), std::string::npos) << error;
+  };
+  AmbiguityOptions options;
+  std::string error;
+  EXPECT_TRUE(options.IsValid(&error)) << error;
+  options.samples = -1;
+  refused(options, "samples");
+  options = AmbiguityOptions();
+  options.max_inliers = 3;
+  refused(options, "max_inliers");
+  options = AmbiguityOptions();
+  options.min_rotation = std::nan("");
+  refused(options, "min_rotation");
+  options = AmbiguityOptions();
+  options.min_explained_share = 1.5;
+  refused(options, "min_explained_share");
+  options = AmbiguityOptions();
+  options.max_cost_increase = -1;
+  refused(options, "max_cost_increase");
+}
+
+// One camera whose first 120 matches lie on a tilted patch, then 100 from the rest of the
+// image: with the probe the iterative RANSAC puts off accepting a pose on the patch alone and
+// accepts the true one once the other matches arrive; without it it accepts on the patch.
+TEST(IterativeRansacTest, PutsOffAcceptingAnAmbiguousPatchUntilMatchesFromElsewhere) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::vector<RigCorrespondence> correspondences =
+      PatchCorrespondences(kPatchCamFromWorld, 0.3, 0.9, 120, 1.0, rng);
+  const auto spread = SpreadCorrespondences(kPatchCamFromWorld, 100, 1.0, rng);
+  correspondences.insert(correspondences.end(), spread.begin(), spread.end());
+  RansacOptions ransac_options;
+  ransac_options.max_angular_error = kPatchThreshold;
+  for (const bool probe : {true, false}) {
+    IterativeRansacOptions options;
+    if (!probe) options.ambiguity.samples = 0;
+    IterativeRansac ransac({Rigid3d()}, AcceptanceRule(), ransac_options, options, {});
+    for (size_t added = 0; added < correspondences.size() && !ransac.accepted(); added += 10) {
+      ransac.Add({correspondences.begin() + added, correspondences.begin() + added + 10});
+      ransac.Step();
+    }
+    ASSERT_TRUE(ransac.accepted()) << probe;
+    if (probe) {
+      EXPECT_GT(ransac.correspondences().size(), 120u);
+      EXPECT_GE(ransac.ambiguity_deferrals(), 1);
+      EXPECT_NE(ransac.last_ambiguity().find("fits the"), std::string::npos) << ransac.last_ambiguity();
+      EXPECT_TRUE(ransac.accepted_after_probe());
+      // The true pose, not the mirror 15 m away (a RANSAC hypothesis: unrefined, within a metre).
+      EXPECT_LT(CentreDistance(ransac.best().rig_from_world, kPatchCamFromWorld), 2);
+    } else {
+      EXPECT_LE(ransac.correspondences().size(), 120u);
+      EXPECT_EQ(ransac.ambiguity_deferrals(), 0);
+    }
+  }
 }
 
 }  // namespace

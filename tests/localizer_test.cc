@@ -458,6 +458,14 @@ TEST(CameraCheckTest, InvalidOptionsAreRejected) {
   options.camera_check.min_others_inliers = 2;
   EXPECT_FALSE(options.IsValid(&error));
   EXPECT_NE(error.find("camera_check.min_others_inliers"), std::string::npos) << error;
+  options = LocalizerOptions();
+  options.ambiguity.max_cost_increase = -1;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("ambiguity.max_cost_increase"), std::string::npos) << error;
+  options = LocalizerOptions();
+  options.iterative_ransac.ambiguity.min_explained_share = 2;
+  EXPECT_FALSE(options.IsValid(&error));
+  EXPECT_NE(error.find("iterative_ransac.ambiguity.min_explained_share"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -168,6 +168,8 @@ std::vector<std::string> SplitCsvLine(const std::string& line, const std::string
   return fields;
 }
 
+}  // namespace
+
 std::string QuoteCsv(const std::string& text) {
   std::string out = "\"";
   for (char c : text) {
@@ -176,7 +178,6 @@ std::string QuoteCsv(const std::string& text) {
   }
   return out + "\"";
 }
-}  // namespace
 
 std::vector<FrameStats> ReadFrameStatsCsv(const std::string& path) {
   std::ifstream file(path);

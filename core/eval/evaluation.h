@@ -16,6 +16,10 @@
 
 namespace rigloc {
 
+// A CSV field in double quotes (quotes doubled, line breaks as spaces): for free text such as a
+// localization's reason, which may hold commas.
+std::string QuoteCsv(const std::string& text);
+
 struct ErrorClass {
   double max_rotation_deg;
   double max_position_m;

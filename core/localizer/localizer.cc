@@ -39,6 +39,14 @@ bool LocalizerOptions::IsValid(std::string* error) const {
   if (!active_search.IsValid(error)) return false;
   if (!acceptance.IsValid(error)) return false;
   if (!camera_check.IsValid(error)) return false;
+  if (!ambiguity.IsValid(error)) {
+    *error = "ambiguity." + *error;
+    return false;
+  }
+  if (!iterative_ransac.ambiguity.IsValid(error)) {
+    *error = "iterative_ransac.ambiguity." + *error;
+    return false;
+  }
   if (!(calibration_uncertainty.translation_m >= 0 && calibration_uncertainty.translation_m <= 1 &&
         calibration_uncertainty.rotation_rad >= 0 && calibration_uncertainty.rotation_rad <= 0.2) ||
       (calibration_uncertainty.translation_m > 0) != (calibration_uncertainty.rotation_rad > 0)) {
@@ -136,6 +144,23 @@ LocalizationResult Localizer::Localize(const RigCalibration& rig, const RigFrame
 }
 
 namespace {
+
+// Every camera's cam_from_rig, by rig camera index.
+std::vector<Rigid3d> CamsFromRig(const RigCalibration& rig) {
+  std::vector<Rigid3d> cams_from_rig;
+  for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+  return cams_from_rig;
+}
+
+// A result's inliers as correspondences (rig camera indices, the frame's rays).
+std::vector<RigCorrespondence> InlierCorrespondences(const PreparedFrame& prepared,
+                                                     const std::vector<InlierMatch>& inliers) {
+  std::vector<RigCorrespondence> correspondences;
+  for (const InlierMatch& inlier : inliers)
+    correspondences.push_back({inlier.camera, prepared.cameras[inlier.camera].rays_in_cam[inlier.keypoint],
+                               inlier.point_in_world});
+  return correspondences;
+}
 
 double AngularThreshold(const RigCalibration& rig, const std::vector<uint32_t>& cameras,
                         double pixels) {
@@ -359,13 +384,8 @@ bool Localizer::RefineGuided(const RigCalibration& rig, const PreparedFrame& pre
     // The refined pose must keep the evidence that got the pose accepted: on a repetitive or
     // ambiguous view the guided matches can mix two clusters and pull the refinement away
     // (fountain-P11: 6 m). Otherwise the accepted pose stands.
-    std::vector<Rigid3d> cams_from_rig;
-    for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
-    std::vector<RigCorrespondence> accepted;
-    for (const InlierMatch& inlier : result->inliers)
-      accepted.push_back({inlier.camera, prepared.cameras[inlier.camera].rays_in_cam[inlier.keypoint],
-                          inlier.point_in_world});
-    const size_t kept = CountInliers(cams_from_rig, accepted, refined.rig_from_world,
+    const std::vector<RigCorrespondence> accepted = InlierCorrespondences(prepared, result->inliers);
+    const size_t kept = CountInliers(CamsFromRig(rig), accepted, refined.rig_from_world,
                                      max_angular_error, nullptr);
     if (refined.success() && refined.inliers.size() > result->inliers.size() &&
         kept >= options_.guided_min_kept * accepted.size()) {
@@ -473,9 +493,28 @@ LocalizationResult Localizer::LocalizePrepared(const RigCalibration& rig, const 
       result = std::move(plain);
     }
   }
+  // Probed already when rig mode's estimator accepted this pose early, unless the pose has
+  // changed since beyond its refinement (without calibration suspects, or by guided matches).
+  const bool probed = estimate.ambiguity_probed && result.calibration_suspects.empty() &&
+                      result.stats.pose_refinement == LocalizationStats::PoseRefinement::kPlain;
+  if (result.success() && options_.ambiguity.enabled() && !probed)
+    RejectAmbiguous(rig, prepared, input.max_angular_error, &result);
   if (prior && result.success()) RejectOutsidePrior(*prior, &result);
   result.stats.time_total_ms = total.ElapsedMs();
   return result;
+}
+
+void Localizer::RejectAmbiguous(const RigCalibration& rig, const PreparedFrame& prepared,
+                                double max_angular_error, LocalizationResult* result) const {
+  const Timer timer;
+  const std::vector<RigCorrespondence> inliers = InlierCorrespondences(prepared, result->inliers);
+  const PoseAmbiguity ambiguity =
+      ProbePoseAmbiguity(CamsFromRig(rig), inliers, std::vector<char>(inliers.size(), 1),
+                         result->rig_from_world, max_angular_error, false, options_.ambiguity);
+  result->stats.time_check_ms += timer.ElapsedMs();
+  if (!ambiguity.ambiguous) return;
+  result->status = LocalizationStatus::kRejected;
+  result->reason = "ambiguous: " + ambiguity.Describe() + "; " + result->reason;
 }
 
 StrategyInput Localizer::StrategyInputFor(const RigCalibration& rig, const PreparedFrame& prepared,

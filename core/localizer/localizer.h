@@ -115,6 +115,10 @@ class Localizer {
                             const std::vector<uint32_t>& cameras, bool have_pose,
                             const Rigid3d& rig_from_world, double max_angular_error,
                             LocalizationResult result) const;
+  // The final pose's inliers probed for a distinct pose that fits them as well
+  // (core/pose/pose_ambiguity.h): if there is one, the result is rejected and says why.
+  void RejectAmbiguous(const RigCalibration& rig, const PreparedFrame& prepared,
+                       double max_angular_error, LocalizationResult* result) const;
   // Localize after the frame's preparation (the exhaustive retry reuses it); `total` runs from
   // the start of the localization.
   // `call`: the options of this call (the localizer's, with the request's own ratio).

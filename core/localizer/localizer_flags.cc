@@ -17,6 +17,9 @@ void AddLocalizerFlags(Flags* flags) {
                    "--calibration-sigma-deg): the rig pose then also estimates small extrinsic "
                    "corrections under this prior; 0 trusts the calibration");
   flags->AddDouble("calibration-sigma-deg", 0, "the rig calibration's uncertainty, degrees per axis");
+  flags->AddBool("ambiguity-check", true,
+                 "reject a pose when a distinct pose (5 deg or a tenth of the scene's distance away) fits "
+                 "its inliers as well, and put off early acceptance of one in rig mode");
   flags->AddBool("adapt-refinement-threshold", true,
                  "the last refinement and the covariance take the inliers within three measured sigmas of "
                  "the residuals when that is wider than the threshold (at most twice it)");
@@ -30,6 +33,10 @@ void ApplyLocalizerFlags(const Flags& flags, LocalizerOptions* options) {
   options->calibration_uncertainty.translation_m = flags.GetDouble("calibration-sigma-m");
   options->calibration_uncertainty.rotation_rad = flags.GetDouble("calibration-sigma-deg") * M_PI / 180;
   options->adapt_refinement_threshold = flags.GetBool("adapt-refinement-threshold");
+  if (!flags.GetBool("ambiguity-check")) {
+    options->ambiguity.samples = 0;
+    options->iterative_ransac.ambiguity.samples = 0;
+  }
 }
 
 }  // namespace rigloc

@@ -87,6 +87,12 @@ struct LocalizerOptions {
   // refinement of a rig pose also estimates a small correction of every camera's extrinsic
   // under this prior, so that a camera slightly off does not pull the rig pose (0: trusted).
   CalibrationUncertainty calibration_uncertainty;
+  // Beyond the paper: the final pose of every mode is rejected when a distinct pose fits its
+  // inliers as well (core/pose/pose_ambiguity.h): the matches then do not say which of the two
+  // the rig is at, and a covariance around one of them would be a confident wrong answer. Rig
+  // mode's iterative RANSAC also puts off early acceptance of such a pose
+  // (IterativeRansacOptions::ambiguity). samples = 0: off.
+  AmbiguityOptions ambiguity;
 
   bool IsValid(std::string* error) const;
 };
@@ -120,12 +126,14 @@ struct LocalizationStats {
   enum class PoseRefinement { kPlain, kGuided, kPlainVerificationFailed };
   PoseRefinement pose_refinement = PoseRefinement::kPlain;
   int ransac_iterations = 0;
+  // Early acceptances put off because the passing pose was ambiguous (rig mode).
+  int ambiguity_deferrals = 0;
   double time_rays_ms = 0;
   double time_words_ms = 0;
   double time_matching_ms = 0;
   double time_ransac_ms = 0;
   double time_refine_ms = 0;  // including the guided refinement
-  double time_check_ms = 0;   // the calibration consistency check (camera_check.h)
+  double time_check_ms = 0;   // the calibration consistency check (camera_check.h) and the ambiguity probe
   // The rig mode's early pose failed the guided verification and the frame was decided again
   // in exhaustive mode (its matching and RANSAC times are then the retry's).
   bool exhaustive_retry = false;

@@ -156,9 +156,14 @@ class RigStrategy final : public LocalizationStrategy {
     }
     stats->time_ransac_ms = ransac_ms + finish.ElapsedMs();
     stats->ransac_iterations = ransac.iterations();
+    stats->ambiguity_deferrals = ransac.ambiguity_deferrals();
     out.have_pose = ransac.has_hypothesis();
     if (out.have_pose) out.rig_from_world = ransac.best().rig_from_world;
     if (ransac.accepted()) out.reason = "accepted after " + std::to_string(out.matches.size()) + " matches";
+    if (ransac.ambiguity_deferrals() > 0)
+      out.reason += " (early acceptance put off " + std::to_string(ransac.ambiguity_deferrals()) +
+                    " times, last: " + ransac.last_ambiguity() + ")";
+    out.ambiguity_probed = ransac.accepted_after_probe();
     return out;
   }
 

@@ -45,6 +45,9 @@ struct StrategyOutput {
   Rigid3d rig_from_world;
   std::string reason;  // why it was accepted or rejected, when the estimator says
   bool cancelled = false;
+  // The estimator accepted the pose after probing its inliers for ambiguity (rig mode's early
+  // acceptance): the localizer need not probe the refined pose again.
+  bool ambiguity_probed = false;
 };
 
 class LocalizationStrategy {

@@ -107,9 +107,12 @@ void IterativeRansac::RescoreAll() {
   SortHypotheses();
 }
 
-bool IterativeRansac::CheckBestOptimizing() {
+bool IterativeRansac::CheckBestOptimizing(bool probe) {
   // Only a pose that does not pass as it is gets locally optimized (it costs a refinement).
-  return CheckBest() || (OptimizeBest() && CheckBest());
+  if (CheckBest(probe)) return true;
+  // A deferral stands until the next batch.
+  if (deferred_at_ == correspondences_.size() && probe) return false;
+  return OptimizeBest() && CheckBest(probe);
 }
 
 bool IterativeRansac::OptimizeBest() {
@@ -136,11 +139,28 @@ bool IterativeRansac::OptimizeBest() {
   return true;
 }
 
-bool IterativeRansac::CheckBest() {
+bool IterativeRansac::CheckBest(bool probe) {
   for (const auto& hypothesis : hypotheses_) {
     const std::string failed =
         rule_.Check(hypothesis.num_inliers, correspondences_.size(),
                     hypothesis.cameras_with_inliers, cams_from_rig_.size());
+    if (failed.empty() && probe && options_.ambiguity.enabled()) {
+      CountInliers(cams_from_rig_, correspondences_, hypothesis.rig_from_world,
+                   ransac_.max_angular_error, &mask_scratch_);
+      const PoseAmbiguity ambiguity =
+          ProbePoseAmbiguity(cams_from_rig_, correspondences_, mask_scratch_,
+                             hypothesis.rig_from_world, ransac_.max_angular_error, true, options_.ambiguity);
+      if (ambiguity.ambiguous) {
+        // Not yet: the distinct pose competes on the next batches' matches.
+        ++ambiguity_deferrals_;
+        deferred_at_ = correspondences_.size();
+        last_ambiguity_ = ambiguity.Describe();
+        rejection_ = "ambiguous: " + last_ambiguity_;
+        Consider(ambiguity.rig_from_world);  // may reorder hypotheses_: return at once
+        return false;
+      }
+      accepted_after_probe_ = true;
+    }
     if (failed.empty()) {
       // Move the accepted hypothesis to the front.
       const Hypothesis accepted = hypothesis;
@@ -160,7 +180,7 @@ bool IterativeRansac::Step() {
   if (accepted_) return true;
   // Re-score the kept hypotheses on all correspondences (new ones included) first.
   RescoreAll();
-  if (EarlyAcceptanceAllowed() && CheckBestOptimizing()) return true;
+  if (EarlyAcceptanceAllowed() && CheckBestOptimizing(true)) return true;
   const size_t n = correspondences_.size();
   if (!AcceptancePossible()) return false;
   for (int k = 0; k < options_.iterations_per_batch && iterations_ < ransac_.max_iterations; ++k) {
@@ -198,7 +218,7 @@ bool IterativeRansac::Step() {
             .empty())
       break;
   }
-  return EarlyAcceptanceAllowed() && CheckBestOptimizing();
+  return EarlyAcceptanceAllowed() && CheckBestOptimizing(true);
 }
 
 bool IterativeRansac::PickCovisible(size_t first, size_t* second, size_t* third) {
@@ -241,7 +261,7 @@ bool IterativeRansac::Finish() {
     if (result.success) Consider(result.rig_from_world);
   }
   RescoreAll();
-  return CheckBestOptimizing();
+  return CheckBestOptimizing(false);
 }
 
 }  // namespace rigloc

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "core/pose/generalized_absolute_pose.h"
+#include "core/pose/pose_ambiguity.h"
 
 namespace rigloc {
 
@@ -59,6 +60,13 @@ struct IterativeRansacOptions {
   bool local_optimization = true;
   size_t lo_min_inliers = 8;
   double lo_growth = 1.5;
+  // Beyond the paper: before a hypothesis is accepted early, whether its inliers pin it down
+  // (core/pose/pose_ambiguity.h). The first matches of a frame can lie on one small patch that a
+  // distinct pose fits as well (fountain-P11: accepted 8 m and 51 deg off); then the distinct
+  // pose joins the hypotheses and early acceptance waits for the next batch's matches, which
+  // come from elsewhere in the images. Finish() decides without it (the localizer's own check
+  // of the final pose rejects a pose still ambiguous then). samples = 0: off.
+  AmbiguityOptions ambiguity;
 };
 
 struct Hypothesis {
@@ -97,9 +105,15 @@ class IterativeRansac {
   int local_optimizations() const { return local_optimizations_; }
   int local_improvements() const { return local_improvements_; }
   const std::string& rejection() const { return rejection_; }
+  // Early acceptances put off because the passing pose was ambiguous, and the last such reason.
+  int ambiguity_deferrals() const { return ambiguity_deferrals_; }
+  const std::string& last_ambiguity() const { return last_ambiguity_; }
+  // Accepted early after the ambiguity probe found the pose unambiguous.
+  bool accepted_after_probe() const { return accepted_after_probe_; }
 
  private:
   bool EarlyAcceptanceAllowed() const {
+    if (deferred_at_ != 0 && correspondences_.size() == deferred_at_) return false;
     return cams_from_rig_.size() > 1 ||
            (correspondences_.size() >= options_.min_correspondences_single_camera &&
             iterations_ >= options_.min_iterations_single_camera);
@@ -110,14 +124,15 @@ class IterativeRansac {
   // Step() samples only then.
   bool AcceptancePossible() const;
   void Consider(const Rigid3d& rig_from_world);
-  bool CheckBest();
+  // `probe`: a passing hypothesis is first probed for ambiguity (early acceptance only).
+  bool CheckBest(bool probe);
   // Local optimization of the best hypothesis when it is due (see the options); whether it ran.
   bool OptimizeBest();
   void SortHypotheses();
   // Re-scores the kept hypotheses on all correspondences (keeping when each was optimized).
   void RescoreAll();
   // CheckBest(); if nothing passes, the best is locally optimized (when due) and checked again.
-  bool CheckBestOptimizing();
+  bool CheckBestOptimizing(bool probe);
   // Two distinct correspondences co-visible with `first`, uniformly among those that are, or
   // false if there are fewer than two.
   bool PickCovisible(size_t first, size_t* second, size_t* third);
@@ -140,6 +155,10 @@ class IterativeRansac {
   std::vector<char> mask_scratch_;
   bool accepted_ = false;
   std::string rejection_;
+  size_t deferred_at_ = 0;  // correspondences when an early acceptance was last put off
+  int ambiguity_deferrals_ = 0;
+  std::string last_ambiguity_;
+  bool accepted_after_probe_ = false;
 };
 
 }  // namespace rigloc
