@@ -104,6 +104,16 @@ struct PerturbedRow {
   std::vector<double> position_m;
 };
 
+// Windows of the query images (--patches): per scene, window size, mode and ambiguity check,
+// each query's features within a square window of the image localized alone, as if the
+// frame's first matches lay on one patch (the ambiguity the check is for).
+struct PatchRow {
+  std::string scene, mode;
+  int window = 0;
+  bool check = false;
+  size_t windows = 0, right = 0, wrong = 0, far = 0, ambiguous = 0, ambiguous_right = 0, other = 0;
+};
+
 // Every k-subset of {0..n-1}, in lexicographic order.
 std::vector<std::vector<size_t>> Combinations(size_t n, size_t k) {
   std::vector<std::vector<size_t>> all;
@@ -131,7 +141,7 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
                              const ColmapCliOptions& colmap, const MapBuilderOptions& builder,
                              bool run_colmap, bool run_opencv, std::vector<PerturbedRow>* perturbed,
                              std::vector<double>* opencv_ms, bool adapt_refinement_threshold,
-                             bool ambiguity_check) {
+                             bool ambiguity_check, std::vector<PatchRow>* patches) {
   const std::string scene = fs::path(scene_dir).filename().string();
   const ColmapModel model = ReadColmapModel(scene_dir);
   const std::string image_dir = scene_dir + "/images";
@@ -280,6 +290,62 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
         }
       }
   }
+  if (patches) {
+    LocalizerOptions without = plain_options;
+    without.ambiguity.samples = 0;
+    without.iterative_ransac.ambiguity.samples = 0;
+    LocalizerOptions with = plain_options;
+    with.ambiguity = AmbiguityOptions();
+    with.iterative_ransac.ambiguity = AmbiguityOptions();
+    const Localizer unchecked(map, without), checked(map, with);
+    for (const int window : {150, 200, 300})
+      for (const LocalizationMode mode : {LocalizationMode::kExhaustive, LocalizationMode::kRig})
+        for (const bool check : {false, true}) {
+          PatchRow row;
+          row.scene = scene;
+          row.mode = ModeName(mode);
+          row.window = window;
+          row.check = check;
+          for (const ColmapImage* query : queries) {
+            const RigCalibration rig = VirtualRig(model, {query});
+            const Rigid3d truth = query->cam_from_world.Inverse();
+            const Camera& camera = model.cameras.at(query->camera_id);
+            const FeatureSet all = FramesFromDatabase(query_db, {{0.0, {query->name}}}).front().cameras.front();
+            for (int x0 = 0; x0 + window <= static_cast<int>(camera.width); x0 += window / 2)
+              for (int y0 = 0; y0 + window <= static_cast<int>(camera.height); y0 += window / 2) {
+                RigFrame frame;
+                frame.cameras.resize(1);
+                FeatureSet& inside = frame.cameras.front();
+                for (size_t i = 0; i < all.size(); ++i) {
+                  const float x = all.keypoints[2 * i], y = all.keypoints[2 * i + 1];
+                  if (x < x0 || x >= x0 + window || y < y0 || y >= y0 + window) continue;
+                  inside.keypoints.insert(inside.keypoints.end(), {x, y});
+                  inside.descriptors.insert(inside.descriptors.end(), all.descriptors.begin() + kDescriptorDim * i,
+                                            all.descriptors.begin() + kDescriptorDim * (i + 1));
+                }
+                if (inside.size() < 40) continue;
+                ++row.windows;
+                const LocalizationResult result = (check ? checked : unchecked).Localize(rig, frame, mode);
+                const double error = (result.world_from_rig().translation - truth.translation).norm();
+                const double angle = RotationAngle(result.world_from_rig().rotation, truth.rotation);
+                const bool off = error > 0.25 || angle > 2 * M_PI / 180;
+                if (result.success()) {
+                  ++(off ? row.wrong : row.right);
+                  row.far += error > 1 || angle > 5 * M_PI / 180;
+                } else if (result.reason.rfind("ambiguous", 0) == 0) {
+                  ++row.ambiguous;
+                  row.ambiguous_right += !off;
+                } else {
+                  ++row.other;
+                }
+              }
+          }
+          spdlog::info("{} windows of {} px, {}, ambiguity check {}: {} of {} LOCALIZED right, {} wrong, "
+                       "{} rejected as ambiguous", scene, window, row.mode, check ? "on" : "off",
+                       row.right, row.windows, row.wrong, row.ambiguous);
+          patches->push_back(row);
+        }
+  }
   if (!run_colmap) return results;
 
   // COLMAP: the same single images, matched to every map image, then image_registrator.
@@ -339,6 +405,10 @@ int Run(int argc, char** argv) {
   flags.AddBool("ambiguity-check", true,
                 "reject a pose that a distinct pose fits as well, and put off early acceptance of one "
                 "in rig mode (LocalizerOptions::ambiguity)");
+  flags.AddBool("patches", false,
+                "also localize each query's features within square windows of 150, 200 and 300 px "
+                "alone (stride half a window; at least 40 features), with and without the "
+                "ambiguity check, and print that table");
   flags.AddBool("perturb", false,
                 "also localize every 2- and 3-image rig with its last camera's calibration made "
                 "wrong (shifted 0.1/0.5/2 m, rotated 1/5 deg, swapped) and print that table");
@@ -354,6 +424,7 @@ int Run(int argc, char** argv) {
   builder.num_words = static_cast<int>(flags.GetInt("words"));
   std::vector<Errors> all;
   std::vector<PerturbedRow> perturbed;
+  std::vector<PatchRow> patches;
   std::vector<double> opencv_ms;
   std::stringstream scenes(flags.GetString("scenes"));
   std::string scene;
@@ -364,7 +435,8 @@ int Run(int argc, char** argv) {
                                  flags.GetBool("colmap"), flags.GetBool("opencv"),
                                  flags.GetBool("perturb") ? &perturbed : nullptr, &opencv_ms,
                                  flags.GetBool("adapt-refinement-threshold"),
-                                 flags.GetBool("ambiguity-check")))
+                                 flags.GetBool("ambiguity-check"),
+                                 flags.GetBool("patches") ? &patches : nullptr))
       all.push_back(std::move(errors));
   }
   std::printf("\n%-14s %-19s %7s %8s %8s %8s %9s %10s %10s %8s %8s %9s %8s %9s\n", "scene", "method", "queries",
@@ -512,6 +584,31 @@ int Run(int argc, char** argv) {
                   r.max_error_m);
     std::printf("suspected: queries naming a calibration suspect; named: names of the perturbed "
                 "camera(s); wrong: LOCALIZED more than 0.25 m (3D) or 2 deg off\n");
+  }
+  if (!patches.empty()) {
+    std::printf("\nimage windows: each query's features within a square window localized alone\n"
+                "%-14s %6s %-11s %5s %8s %6s %6s %6s %9s %10s %6s\n", "scene", "window", "mode",
+                "check", "windows", "right", "wrong", "far", "ambiguous", "amb_right", "other");
+    for (const PatchRow& r : patches) {
+      json.Row("image_windows");
+      json.Add("scene", r.scene);
+      json.Add("window_px", static_cast<size_t>(r.window));
+      json.Add("mode", r.mode);
+      json.Add("ambiguity_check", r.check ? "on" : "off");
+      json.Add("windows", r.windows);
+      json.Add("right", r.right);
+      json.Add("wrong", r.wrong);
+      json.Add("far", r.far);
+      json.Add("ambiguous", r.ambiguous);
+      json.Add("ambiguous_right", r.ambiguous_right);
+      json.Add("other", r.other);
+      std::printf("%-14s %6d %-11s %5s %8zu %6zu %6zu %6zu %9zu %10zu %6zu\n", r.scene.c_str(), r.window,
+                  r.mode.c_str(), r.check ? "on" : "off", r.windows, r.right, r.wrong, r.far, r.ambiguous,
+                  r.ambiguous_right, r.other);
+    }
+    std::printf("right / wrong: LOCALIZED within / beyond 0.25 m (3D) and 2 deg; far: LOCALIZED beyond 1 m or "
+                "5 deg; ambiguous: REJECTED as ambiguous (amb_right: of them, the pose was within 0.25 m "
+                "and 2 deg); other: every other failure\n");
   }
   if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
   return 0;
