@@ -514,7 +514,8 @@ void Localizer::RejectAmbiguous(const RigCalibration& rig, const PreparedFrame& 
   result->stats.time_check_ms += timer.ElapsedMs();
   if (!ambiguity.ambiguous) return;
   result->status = LocalizationStatus::kRejected;
-  result->reason = "ambiguous: " + ambiguity.Describe() + "; " + result->reason;
+  result->reason = "ambiguous: " + ambiguity.Describe() +
+                   (result->reason.empty() ? "" : " (the estimator: " + result->reason + ")");
 }
 
 StrategyInput Localizer::StrategyInputFor(const RigCalibration& rig, const PreparedFrame& prepared,
