@@ -81,6 +81,8 @@ void ToProto(const LocalizationResult& result, double timestamp, bool return_inl
   stats->set_back_matches(static_cast<uint32_t>(s.back_matches));
   stats->set_prior_candidates(static_cast<uint32_t>(s.prior_candidates));
   stats->set_guided_matches(static_cast<uint32_t>(s.guided_matches));
+  stats->set_time_check_ms(s.time_check_ms);
+  stats->set_ambiguity_deferrals(static_cast<uint32_t>(s.ambiguity_deferrals));
   switch (s.pose_refinement) {
     case LocalizationStats::PoseRefinement::kPlain:
       stats->set_pose_refinement(v1::POSE_REFINEMENT_PLAIN);

@@ -194,6 +194,10 @@ TEST_F(ServerTest, LocalizeReturnsPoseAndInliers) {
   const Rigid3d estimate = FromProto(response.world_from_rig(), "response");
   EXPECT_LT((estimate.translation - truth.translation).norm(), 0.25);
   EXPECT_GT(response.stats().time_total_ms(), 0.0);
+  // The checks ran (four cameras: the calibration consistency check) and put nothing off.
+  EXPECT_GT(response.stats().time_check_ms(), 0.0);
+  EXPECT_LT(response.stats().time_check_ms(), response.stats().time_total_ms());
+  EXPECT_EQ(response.stats().ambiguity_deferrals(), 0u);
   // How far to trust it (issue 22): a symmetric 6x6 covariance and 68 % accuracies.
   ASSERT_EQ(response.covariance_size(), 36);
   for (int r = 0; r < 6; ++r) {
