@@ -298,6 +298,9 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
     with.ambiguity = AmbiguityOptions();
     with.iterative_ransac.ambiguity = AmbiguityOptions();
     const Localizer unchecked(map, without), checked(map, with);
+    std::map<const ColmapImage*, FeatureSet> features;  // each query's, read once
+    for (const ColmapImage* query : queries)
+      features[query] = FramesFromDatabase(query_db, {{0.0, {query->name}}}).front().cameras.front();
     for (const int window : {150, 200, 300})
       for (const LocalizationMode mode : {LocalizationMode::kExhaustive, LocalizationMode::kRig})
         for (const bool check : {false, true}) {
@@ -310,7 +313,7 @@ std::vector<Errors> RunScene(const std::string& scene_dir, const std::string& wo
             const RigCalibration rig = VirtualRig(model, {query});
             const Rigid3d truth = query->cam_from_world.Inverse();
             const Camera& camera = model.cameras.at(query->camera_id);
-            const FeatureSet all = FramesFromDatabase(query_db, {{0.0, {query->name}}}).front().cameras.front();
+            const FeatureSet& all = features.at(query);
             for (int x0 = 0; x0 + window <= static_cast<int>(camera.width); x0 += window / 2)
               for (int y0 = 0; y0 + window <= static_cast<int>(camera.height); y0 += window / 2) {
                 RigFrame frame;

@@ -94,10 +94,11 @@ PoseAmbiguity ProbeInliers(const std::vector<Rigid3d>& cams_from_rig,
     distances.push_back((inlier.point_in_world - world_from_rig.translation).norm());
   std::nth_element(distances.begin(), distances.begin() + distances.size() / 2, distances.end());
   const double min_offset = options.min_relative_offset * distances[distances.size() / 2];
-  const auto distinct = [&](const Rigid3d& candidate) {
-    return (candidate.Inverse().translation - world_from_rig.translation).norm() > min_offset ||
-           RotationAngle(candidate.rotation, estimate.rotation) > options.min_rotation;
+  const auto distinct_from = [&](const Rigid3d& a, const Rigid3d& b) {
+    return (a.Inverse().translation - b.Inverse().translation).norm() > min_offset ||
+           RotationAngle(a.rotation, b.rotation) > options.min_rotation;
   };
+  const auto distinct = [&](const Rigid3d& candidate) { return distinct_from(candidate, estimate); };
 
   // MSAC's cost, stopping once it exceeds `bound` (the caller only wants costs below it).
   const double tau2 = max_angular_error * max_angular_error;
@@ -149,10 +150,6 @@ PoseAmbiguity ProbeInliers(const std::vector<Rigid3d>& cams_from_rig,
   };
   std::vector<Candidate> kept;  // cheapest first, at most kCandidates
   constexpr size_t kCandidates = 3;
-  const auto distinct_from = [&](const Rigid3d& a, const Rigid3d& b) {
-    return (a.Inverse().translation - b.Inverse().translation).norm() > min_offset ||
-           RotationAngle(a.rotation, b.rotation) > options.min_rotation;
-  };
   const auto keep = [&](const Rigid3d& pose, double pose_cost) {
     for (auto it = kept.begin(); it != kept.end(); ++it) {
       if (distinct_from(pose, it->pose)) continue;
