@@ -246,6 +246,10 @@ int Run(int argc, char** argv) {
   flags.AddInt("frames", 0, "frames per condition (0 = all)");
   flags.AddString("conditions", "sunny,overcast", "comma-separated conditions");
   flags.AddString("variants", "fusion,no-scale,gps-prior,no-prior", "comma-separated variants");
+  flags.AddInt("repeats", 1,
+               "traversals per condition: with N > 1 each condition is also driven as NAME-2 .. NAME-N "
+               "(new draws of its noise, GPS and VIO; a world cached as <workload>-xN, rigloc-bench's) "
+               "and the fused poses' calibration is also summarized over all N");
   flags.AddString("window-blocks", "per-node",
                   "window rays as one Ceres block per node (per-node) or one per ray (per-ray)");
   flags.AddInt("rays-per-node", SlidingWindowOptions().max_observations_per_node,
@@ -325,27 +329,31 @@ int Run(int argc, char** argv) {
   }
   RIGLOC_CHECK_INPUT(flags.GetString("plot").empty() || vio_noise_scales.front().has_value(),
                      "flag --plot needs a --vio-noise sweep");
-  const Workload workload = MakeWorkload(flags.GetString("workload"));
+  const int repeats = static_cast<int>(flags.GetInt("repeats"));
+  const Workload workload = MakeWorkload(flags.GetString("workload"), repeats);
   {
     std::stringstream names(flags.GetString("conditions"));
     std::string name;
+    const std::vector<std::string> own = MakeWorkload(workload.name).sim.conditions;
     while (std::getline(names, name, ','))
-      RIGLOC_CHECK_INPUT(std::find(workload.sim.conditions.begin(), workload.sim.conditions.end(),
-                                   name) != workload.sim.conditions.end(),
+      RIGLOC_CHECK_INPUT(std::find(own.begin(), own.end(), name) != own.end(),
                          "flag --conditions: unknown condition '", name, "' for workload ", workload.name);
   }
-  const std::string dir = flags.GetString("work-dir") + "/" + workload.name;
+  const std::string dir = WorkloadDir(flags.GetString("work-dir"), workload.name, repeats);
   Prepare(workload, dir);
   const MapStore maps(ServedMap::Load(dir + "/map.rlm", LocalizerOptions(), 1));
   std::vector<Result> results;
   std::stringstream conditions(flags.GetString("conditions"));
   std::string condition;
   while (std::getline(conditions, condition, ','))
-    for (const auto& vio_noise_scale : vio_noise_scales)
-      for (const Variant& variant : variants)
-        results.push_back(RunSession(maps, variant, dir + "/world/queries/" + condition,
-                                     condition, flags.GetDouble("speed"), flags.GetInt("frames"),
-                                     window, workload.sim, vio_noise_scale, flags.GetBool("exposure-timing")));
+    for (int k = 1; k <= repeats; ++k) {
+      const std::string traversal = k == 1 ? condition : condition + "-" + std::to_string(k);
+      for (const auto& vio_noise_scale : vio_noise_scales)
+        for (const Variant& variant : variants)
+          results.push_back(RunSession(maps, variant, dir + "/world/queries/" + traversal, traversal,
+                                       flags.GetDouble("speed"), flags.GetInt("frames"), window,
+                                       workload.sim, vio_noise_scale, flags.GetBool("exposure-timing")));
+    }
   std::printf("\n%-10s %-9s %5s | %8s %8s %8s %8s | %8s %8s %8s | %6s %7s %8s | %7s %7s | %7s %7s\n",
               "variant", "cond", "vio", "fusedATE", "1st1/4", "last1/4", "RPE_t", "locATE", "bound", "vioATE",
               "loc%", "loc_ms", "compars", "solve50", "solve99", "vio50", "vio99");
@@ -379,8 +387,33 @@ int Run(int argc, char** argv) {
                   Percentile(r.gate_distances, 0.5), Percentile(r.gate_distances, 0.9),
                   std::sqrt(PoseFusionOptions().gate_chi_square));
   }
+  // Over all traversals of each condition.
+  std::vector<std::pair<std::string, std::vector<CalibrationSample>>> pooled;
+  if (repeats > 1) {
+    for (const Result& r : results) {
+      const std::string name = r.variant + " " + BaseCondition(r.condition) + " x" + std::to_string(repeats) +
+                               " " + r.vio_noise;
+      auto it = std::find_if(pooled.begin(), pooled.end(), [&](const auto& p) { return p.first == name; });
+      if (it == pooled.end()) it = pooled.insert(pooled.end(), {name, {}});
+      it->second.insert(it->second.end(), r.fused_calibration.begin(), r.fused_calibration.end());
+    }
+    std::printf("over the %d traversals of each condition:\n", repeats);
+    for (const auto& [name, samples] : pooled)
+      std::printf("  %s", FormatCalibration(name + " fused", SummarizeCalibration(samples)).c_str());
+  }
   if (!flags.GetString("json").empty()) {
     JsonRows json;
+    for (const auto& [name, samples] : pooled) {
+      const CalibrationSummary calibration = SummarizeCalibration(samples);
+      json.Row("fusion_calibration");
+      json.Add("name", name);
+      json.Add("poses", static_cast<double>(calibration.poses));
+      json.Add("within_horizontal68_pct", calibration.within_horizontal_pct);
+      json.Add("within_heading68_pct", calibration.within_heading_pct);
+      json.Add("nees_mean", calibration.nees_mean);
+      json.Add("effective_poses", std::min({calibration.effective_horizontal, calibration.effective_heading,
+                                            calibration.effective_nees}));
+    }
     for (const Result& r : results) {
       json.Row("fusion");
       json.Add("variant", r.variant);

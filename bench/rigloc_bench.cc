@@ -267,6 +267,10 @@ int Run(int argc, char** argv) {
   flags.AddInt("word-threads", 2, "threads assigning features to words (every mode)");
   flags.AddBool("prior", true, "also run every mode with the traversal's GPS priors (+prior rows)");
   flags.AddString("conditions", "", "comma-separated conditions to run (default: all of each workload's)");
+  flags.AddInt("repeats", 1,
+               "traversals per condition: with N > 1 each condition is also driven as NAME-2 .. NAME-N "
+               "(new draws of its noise, GPS and VIO; a world cached as <workload>-xN) and the "
+               "calibration is also summarized over all N");
   flags.AddString("per-frame", "", "also write one CSV line per (mode, frame) to this file");
   flags.AddString("json", "", "also write every printed row to this file as JSON (docs/BENCHMARKS.md)");
   flags.AddDouble("calibration-error-m", 0,
@@ -296,6 +300,8 @@ int Run(int argc, char** argv) {
     while (std::getline(stream, name, ',')) modes.push_back(ModeFromName(name));
   }
   RIGLOC_CHECK_INPUT(!modes.empty(), "flag --modes is empty");
+  const int repeats = static_cast<int>(flags.GetInt("repeats"));
+  for (const auto& workload : workloads) MakeWorkload(workload, repeats);  // names a bad --repeats
   std::vector<std::string> only_conditions;
   {
     std::stringstream stream(flags.GetString("conditions"));
@@ -347,8 +353,8 @@ int Run(int argc, char** argv) {
   std::vector<Row> rows;
   std::vector<RigVsCameras> rig_vs_cameras;
   for (const auto& name : workloads) {
-    const Workload workload = MakeWorkload(name);
-    const std::string dir = flags.GetString("work-dir") + "/" + name;
+    const Workload workload = MakeWorkload(name, repeats);
+    const std::string dir = WorkloadDir(flags.GetString("work-dir"), name, repeats);
     Prepare(workload, dir);
     Map map = ReadMapFile(dir + "/map.rlm");
     Timer index_timer;
@@ -357,7 +363,8 @@ int Run(int argc, char** argv) {
                  map.num_entries(), index_timer.ElapsedMs());
     for (const auto& condition : workload.sim.conditions) {
       if (!only_conditions.empty() &&
-          std::find(only_conditions.begin(), only_conditions.end(), condition) == only_conditions.end())
+          std::find(only_conditions.begin(), only_conditions.end(), BaseCondition(condition)) ==
+              only_conditions.end())
         continue;
       const std::string query_dir = dir + "/world/queries/" + condition;
       const QueryTraversal traversal = ReadQueryTraversal(query_dir);
@@ -477,11 +484,21 @@ int Run(int argc, char** argv) {
   }
   PrintTable(rows);
   AddJson(rows, &json);
-  if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
   std::printf("\npose uncertainty (issue 22), LOCALIZED frames: share of true errors within the "
               "stated 68 %% bounds (calibrated: 60-76 %%), mean NEES (calibrated: 6), median "
               "stated horizontal radius, mean NEES of the rotation and the translation alone (rot, "
-              "trans; calibrated: 3):\n");
+              "trans; calibrated: 3); in brackets, where a calibrated estimator's shares fall 95 %% "
+              "of the time with this many frames (binomial, their effective number):\n");
+  auto print_line = [](const std::string& workload, const std::string& condition, const std::string& mode,
+                       const CalibrationSummary& calibration, const char* tag) {
+    const double effective = std::min(calibration.effective_horizontal, calibration.effective_heading);
+    std::printf("  %-9s %-11s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
+                "median %6.2f  h68 %.4f m  rot %.2f trans %.2f  (68+-%.1f)%s\n",
+                workload.c_str(), condition.c_str(), mode.c_str(), calibration.poses,
+                calibration.within_horizontal_pct, calibration.within_heading_pct, calibration.nees_mean,
+                calibration.nees_median, calibration.horizontal_m_median, calibration.nees_rotation_mean,
+                calibration.nees_translation_mean, CalibratedShareHalfWidthPct(effective), tag);
+  };
   // One line per row of a set of samples, under `header` (printed before the first line).
   auto print_set = [&](std::vector<CalibrationSample> Row::*samples, const char* header, const char* tag) {
     bool any = false;
@@ -489,13 +506,35 @@ int Run(int argc, char** argv) {
       if ((r.*samples).empty()) continue;
       if (!any && header) std::printf("%s\n", header);
       any = true;
-      const CalibrationSummary calibration = SummarizeCalibration(r.*samples);
-      std::printf("  %-9s %-9s %-18s frames %4zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %7.2f "
-                  "median %6.2f  h68 %.4f m  rot %.2f trans %.2f%s\n",
-                  r.summary.name.c_str(), r.condition.c_str(), r.mode.c_str(), calibration.poses,
-                  calibration.within_horizontal_pct, calibration.within_heading_pct,
-                  calibration.nees_mean, calibration.nees_median, calibration.horizontal_m_median,
-                  calibration.nees_rotation_mean, calibration.nees_translation_mean, tag);
+      print_line(r.summary.name, r.condition, r.mode, SummarizeCalibration(r.*samples), tag);
+    }
+    if (repeats <= 1 || !any) return;
+    // The same over all traversals of each condition.
+    std::vector<std::string> done;
+    for (const auto& r : rows) {
+      const std::string key = r.summary.name + " " + BaseCondition(r.condition) + " " + r.mode;
+      if (std::find(done.begin(), done.end(), key) != done.end()) continue;
+      done.push_back(key);
+      std::vector<CalibrationSample> pooled;
+      for (const auto& other : rows)
+        if (other.summary.name == r.summary.name && other.mode == r.mode &&
+            BaseCondition(other.condition) == BaseCondition(r.condition))
+          pooled.insert(pooled.end(), (other.*samples).begin(), (other.*samples).end());
+      if (pooled.empty()) continue;
+      const CalibrationSummary calibration = SummarizeCalibration(pooled);
+      print_line(r.summary.name, BaseCondition(r.condition) + " x" + std::to_string(repeats), r.mode,
+                 calibration, tag);
+      json.Row("calibration");
+      json.Add("workload", r.summary.name);
+      json.Add("condition", BaseCondition(r.condition));
+      json.Add("traversals", static_cast<double>(repeats));
+      json.Add("mode", r.mode);
+      json.Add("set", std::string(*tag ? tag + 2 : "timestamp"));
+      json.Add("poses", static_cast<double>(calibration.poses));
+      json.Add("within_horizontal68_pct", calibration.within_horizontal_pct);
+      json.Add("within_heading68_pct", calibration.within_heading_pct);
+      json.Add("nees_mean", calibration.nees_mean);
+      json.Add("effective_poses", std::min(calibration.effective_horizontal, calibration.effective_heading));
     }
   };
   print_set(&Row::calibration, nullptr, "");
@@ -506,6 +545,7 @@ int Run(int argc, char** argv) {
             "the same with the cameras' stated exposure timing (exposure_timing.txt) and the VIO's "
             "twist, the pose moved to the timestamp:",
             "  timed");
+  if (!flags.GetString("json").empty()) json.Write(flags.GetString("json"));
   // Ratios against the baselines measured in the same run (medians).
   std::printf("\nmedian-latency ratios (baseline / rig; of the means in brackets; of the medians "
               "without the rays and words all modes share), same run:\n");
@@ -515,7 +555,7 @@ int Run(int argc, char** argv) {
     for (const auto& b : rows) {
       if (b.summary.name != r.summary.name || b.condition != r.condition || b.mode == r.mode) continue;
       if ((b.mode.find("+prior") != std::string::npos) != prior) continue;
-      std::printf("  %-9s %-9s %-18s %6.2fx (%5.2fx; unshared %5.2fx)   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
+      std::printf("  %-9s %-11s %-18s %6.2fx (%5.2fx; unshared %5.2fx)   within 10deg/5m: rig %5.1f%% vs %5.1f%%\n",
                   r.summary.name.c_str(), r.condition.c_str(), b.mode.c_str(),
                   Median(b.latency_ms) / std::max(1e-9, Median(r.latency_ms)),
                   Mean(b.latency_ms) / std::max(1e-9, Mean(r.latency_ms)),
@@ -529,7 +569,7 @@ int Run(int argc, char** argv) {
     const std::string base_mode = r.mode.substr(0, r.mode.size() - 6);
     for (const auto& b : rows) {
       if (b.summary.name != r.summary.name || b.condition != r.condition || b.mode != base_mode) continue;
-      std::printf("  %-9s %-9s %-18s comparisons %8.0f -> %8.0f (%5.1fx fewer)   20deg/20m %5.1f%% -> %5.1f%% (%+.1f points)\n",
+      std::printf("  %-9s %-11s %-18s comparisons %8.0f -> %8.0f (%5.1fx fewer)   20deg/20m %5.1f%% -> %5.1f%% (%+.1f points)\n",
                   r.summary.name.c_str(), r.condition.c_str(), base_mode.c_str(), Median(b.comparisons),
                   Median(r.comparisons), Median(b.comparisons) / std::max(1.0, Median(r.comparisons)),
                   b.summary.class_percentages[4], r.summary.class_percentages[4],

@@ -31,9 +31,36 @@ std::string Stamp(const Workload& w) {
   return out.str();
 }
 
+Workload OwnWorkload(const std::string& name);
+
 }  // namespace
 
-Workload MakeWorkload(const std::string& name) {
+Workload MakeWorkload(const std::string& name, int repeats) {
+  RIGLOC_CHECK_INPUT(repeats >= 1 && repeats <= 99, "repeats = ", repeats,
+                     ". Violated constraint: 1 <= repeats <= 99 (traversals per condition)");
+  Workload workload = OwnWorkload(name);
+  const std::vector<std::string> own = workload.sim.conditions;
+  for (int k = 2; k <= repeats; ++k)
+    for (const auto& condition : own) workload.sim.conditions.push_back(condition + "-" + std::to_string(k));
+  return workload;
+}
+
+std::string WorkloadDir(const std::string& work_dir, const std::string& name, int repeats) {
+  return work_dir + "/" + name + (repeats > 1 ? "-x" + std::to_string(repeats) : "");
+}
+
+std::string BaseCondition(const std::string& condition) {
+  const size_t dash = condition.rfind('-');
+  if (dash == std::string::npos || dash + 1 >= condition.size()) return condition;
+  for (size_t i = dash + 1; i < condition.size(); ++i)
+    if (condition[i] < '0' || condition[i] > '9') return condition;
+  return condition.substr(0, dash);
+}
+
+namespace {
+
+// The workload with its own conditions, one traversal each.
+Workload OwnWorkload(const std::string& name) {
   Workload workload;
   workload.name = name;
   if (name == "onenorth") {
@@ -82,6 +109,8 @@ Workload MakeWorkload(const std::string& name) {
   }
   return workload;
 }
+
+}  // namespace
 
 // Simulates and maps the workload unless the cache in `dir` matches.
 void Prepare(const Workload& workload, const std::string& dir) {

@@ -17,8 +17,16 @@ struct Workload {
 
 // onenorth: 4 cameras (front, left, rear, right), a few hundred features each, sunny + overcast
 // (the demo world); robotcar: 3 cameras (left, rear, right), ~4000 features each, overcast.
-// Throws InputError for another name.
-Workload MakeWorkload(const std::string& name);
+// Throws InputError for another name. With `repeats` > 1 each condition also gets traversals
+// NAME-2 .. NAME-<repeats> (ConditionByName), after all of the workload's own.
+Workload MakeWorkload(const std::string& name, int repeats = 1);
+
+// Where a workload is cached under a work folder: <work_dir>/<name>, or with repeats
+// <work_dir>/<name>-x<repeats> (so that the one-traversal cache stays as it is).
+std::string WorkloadDir(const std::string& work_dir, const std::string& name, int repeats = 1);
+
+// The condition a traversal is a repeat of ("night-3" -> "night"; "night" -> "night").
+std::string BaseCondition(const std::string& condition);
 
 // Simulates and maps the workload into `dir` (world/, map.rlm) unless its cache matches.
 void Prepare(const Workload& workload, const std::string& dir);

@@ -976,6 +976,36 @@ TEST(CalibrationSummaryTest, NeesSplitsIntoRotationAndTranslation) {
   EXPECT_NEAR(overconfident.nees_rotation_mean, 4.5, 0.3);
   EXPECT_NEAR(overconfident.nees_translation_mean, 3, 0.2);
   EXPECT_NE(FormatCalibration("x", calibrated).find(" rot "), std::string::npos);
+  EXPECT_NE(FormatCalibration("x", calibrated).find(" n_eff "), std::string::npos);
+  // Independent draws are worth about as many poses as there are.
+  EXPECT_GT(calibrated.effective_horizontal, 3000);
+  EXPECT_GT(calibrated.effective_nees, 3000);
+}
+
+// The effective sample size: n for independent values, about n / 10 when each value is held
+// for 10 samples (a camera-rate pose between localizations), and the bands a calibrated
+// estimator's results fall in shrink with it as 1 / sqrt(n).
+TEST(CalibrationSummaryTest, EffectiveSampleSizeCountsIndependentPoses) {
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> normal(0, 1);
+  std::vector<double> independent, held;
+  for (int k = 0; k < 2000; ++k) independent.push_back(normal(rng));
+  for (int k = 0; k < 200; ++k) {
+    const double value = normal(rng);
+    for (int j = 0; j < 10; ++j) held.push_back(value);
+  }
+  const double n_independent = EffectiveSampleSize(independent);
+  const double n_held = EffectiveSampleSize(held);
+  std::printf("effective sample sizes: independent %.0f of 2000, held x10 %.0f of 2000\n", n_independent, n_held);
+  EXPECT_GT(n_independent, 1600);
+  EXPECT_GT(n_held, 120);
+  EXPECT_LT(n_held, 320);
+  EXPECT_EQ(EffectiveSampleSize(std::vector<double>(50, 1.0)), 50);
+  EXPECT_EQ(EffectiveSampleSize({}), 0);
+  // 101 frames: 68 +- 9 %; 4 x 101: +- 4.5 %.
+  EXPECT_NEAR(CalibratedShareHalfWidthPct(101), 9.1, 0.1);
+  EXPECT_NEAR(CalibratedShareHalfWidthPct(404), 4.5, 0.1);
+  EXPECT_NEAR(CalibratedNeesHalfWidth(48), 0.98, 0.01);
 }
 
 }  // namespace

@@ -124,6 +124,38 @@ TEST(SimTest, NightIsHarderAndLeavesTheOtherConditionsAlone) {
   test::ExpectInputError([] { ConditionByName("dawn"); }, {"condition 'dawn'", "night", "dusk"});
 }
 
+// A repeat traversal ("sunny-2") has its condition's parameters and draws of its own, and
+// leaves the conditions before it alone; bad names and a condition listed twice are named.
+TEST(SimTest, ARepeatTraversalDrawsAnewUnderTheSameCondition) {
+  const ConditionOptions repeat = ConditionByName("night-2");
+  EXPECT_EQ(repeat.name, "night-2");
+  EXPECT_EQ(repeat.descriptor_noise, NightCondition().descriptor_noise);
+  EXPECT_EQ(repeat.exposure_delay_sigma_s, NightCondition().exposure_delay_sigma_s);
+  EXPECT_EQ(ConditionByName("sunny-99").name, "sunny-99");
+  for (const char* bad : {"sunny-1", "sunny-0", "sunny-100", "sunny-", "-2", "dawn-2", "sunny-2-2", "sunny-x"})
+    test::ExpectInputError([bad] { ConditionByName(bad); }, {std::string("condition '") + bad + "'", "NAME-K"});
+  SimOptions options;
+  options.loop_length = 300;
+  options.conditions = {"sunny", "sunny"};
+  test::ExpectInputError([&] { options.Check(); }, {"'sunny' is listed twice", "sunny-2"});
+  options.conditions = {"sunny"};
+  const SimWorld one = SimulateWorld(options);
+  options.conditions = {"sunny", "sunny-2"};
+  const SimWorld two = SimulateWorld(options);
+  ASSERT_EQ(two.queries.size(), 2u);
+  EXPECT_EQ(two.queries[1].condition.name, "sunny-2");
+  const auto& first = one.queries[0].traversal.frames;
+  ASSERT_EQ(first.size(), two.queries[0].traversal.frames.size());
+  for (size_t f = 0; f < first.size(); ++f)
+    EXPECT_EQ(first[f].cameras[0].keypoints, two.queries[0].traversal.frames[f].cameras[0].keypoints);
+  // Drawn anew: another start on the loop, other GPS fixes.
+  const auto& second = two.queries[1];
+  ASSERT_FALSE(second.ground_truth.empty());
+  EXPECT_GT((second.ground_truth[0].world_from_rig.translation -
+             one.queries[0].ground_truth[0].world_from_rig.translation).norm(), 1.0);
+  EXPECT_NE(second.traversal.gps[0].position_in_world, one.queries[0].traversal.gps[0].position_in_world);
+}
+
 // The route drives every street (each stretch's quarter points lie on it), closes without a
 // U-turn, and its length is the streets plus the serpentines' connecting legs.
 TEST(CityTest, TheRouteDrivesEveryStreet) {

@@ -78,16 +78,56 @@ CalibrationSummary SummarizeCalibration(const std::vector<CalibrationSample>& sa
   summary.within_heading_pct = 100.0 * heading / samples.size();
   summary.nees_median = Percentile(nees, 0.5);
   summary.horizontal_m_median = Percentile(stated, 0.5);
+  std::vector<double> within_horizontal, within_heading;
+  for (const CalibrationSample& sample : samples) {
+    within_horizontal.push_back(sample.horizontal_error_m <= sample.horizontal_m ? 1.0 : 0.0);
+    within_heading.push_back(sample.heading_error_rad <= sample.heading_rad ? 1.0 : 0.0);
+  }
+  summary.effective_horizontal = EffectiveSampleSize(within_horizontal);
+  summary.effective_heading = EffectiveSampleSize(within_heading);
+  summary.effective_nees = EffectiveSampleSize(nees);
   return summary;
 }
 
+double EffectiveSampleSize(const std::vector<double>& series) {
+  const size_t n = series.size();
+  if (n < 2) return static_cast<double>(n);
+  double mean = 0;
+  for (double x : series) mean += x;
+  mean /= n;
+  double variance = 0;
+  for (double x : series) variance += (x - mean) * (x - mean) / n;
+  // Constant (up to rounding): nothing to correlate.
+  if (!(variance > 1e-24 * (1 + mean * mean))) return static_cast<double>(n);
+  double sum = 0;
+  // At most 2000 lags (67 s of camera-rate poses): bounded work on long sessions.
+  for (size_t lag = 1; lag < std::min<size_t>(n / 2, 2000); ++lag) {
+    double covariance = 0;
+    for (size_t i = 0; i + lag < n; ++i) covariance += (series[i] - mean) * (series[i + lag] - mean);
+    const double rho = covariance / (n * variance);
+    if (rho < 0.05) break;
+    sum += rho;
+  }
+  return std::clamp(n / (1 + 2 * sum), 1.0, static_cast<double>(n));
+}
+
+double CalibratedShareHalfWidthPct(double effective) {
+  return 100 * 1.96 * std::sqrt(0.6827 * (1 - 0.6827) / std::max(effective, 1.0));
+}
+
+double CalibratedNeesHalfWidth(double effective) {
+  return 1.96 * std::sqrt(2.0 * 6 / std::max(effective, 1.0));  // chi-square(6): variance 12
+}
+
 std::string FormatCalibration(const std::string& name, const CalibrationSummary& s) {
-  char line[256];
+  char line[320];
+  const double effective = std::min({s.effective_horizontal, s.effective_heading, s.effective_nees});
   std::snprintf(line, sizeof(line),
                 "%-28s poses %5zu  horizontal %5.1f %%  heading %5.1f %%  NEES mean %8.2f median %7.2f  h68 %.4f m"
-                "  rot %.2f trans %.2f\n",
+                "  rot %.2f trans %.2f  n_eff %.0f: 68+-%.0f %% / 6+-%.1f\n",
                 name.c_str(), s.poses, s.within_horizontal_pct, s.within_heading_pct, s.nees_mean,
-                s.nees_median, s.horizontal_m_median, s.nees_rotation_mean, s.nees_translation_mean);
+                s.nees_median, s.horizontal_m_median, s.nees_rotation_mean, s.nees_translation_mean,
+                effective, CalibratedShareHalfWidthPct(effective), CalibratedNeesHalfWidth(effective));
   return line;
 }
 

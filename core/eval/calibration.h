@@ -46,11 +46,27 @@ struct CalibrationSummary {
   double nees_rotation_mean = 0;     // 3 when calibrated
   double nees_translation_mean = 0;  // 3 when calibrated
   double horizontal_m_median = 0;  // the stated radius
+  // How many independent poses the shares and the NEES mean are worth (EffectiveSampleSize of
+  // the within-bound indicators and of the NEES, in the samples' order): camera-rate poses of
+  // a session are strongly correlated, localizations of frames metres apart hardly.
+  double effective_horizontal = 0, effective_heading = 0, effective_nees = 0;
 };
+// `samples` in time order (per traversal) for the effective sample sizes.
 CalibrationSummary SummarizeCalibration(const std::vector<CalibrationSample>& samples);
 
+// n / (1 + 2 sum_k rho_k) of a series, its autocorrelations rho_k summed from lag 1 while they
+// are above 0.05, up to lag 2000 (n for a constant series; within [1, n]).
+double EffectiveSampleSize(const std::vector<double>& series);
+
+// Where a calibrated estimator's results fall 95 % of the time for `effective` independent
+// poses (normal approximations): the share within its 68 % bound, 68 +- this many percentage
+// points; the NEES mean of a 6-dof pose, 6 +- this much.
+double CalibratedShareHalfWidthPct(double effective);
+double CalibratedNeesHalfWidth(double effective);
+
 // "poses N  horizontal X %  heading Y %  NEES mean M median D  h68 R m  rot A trans B" (the
-// blocks' NEES means) and, with `header`, a line saying what the columns mean first.
+// blocks' NEES means) and "n_eff E: 68+-W % / 6+-V" (the least effective sample size of the
+// three and the bands a calibrated estimator's results would fall in with it).
 std::string FormatCalibration(const std::string& name, const CalibrationSummary& summary);
 
 // Writes <path>.png and .svg: per named set of samples, the share of poses whose horizontal

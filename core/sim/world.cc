@@ -647,7 +647,22 @@ ConditionOptions ConditionByName(const std::string& name) {
   if (name == "overcast") return OvercastCondition();
   if (name == "night") return NightCondition();
   if (name == "dusk") return DuskCondition();
-  ThrowInputError("condition '", name, "' is unknown (sunny, overcast, night, dusk)");
+  // A repeat traversal: NAME-K. It takes its draws from its own place in the world's list of
+  // conditions, like any other condition.
+  const size_t dash = name.rfind('-');
+  if (dash != std::string::npos && dash > 0 && dash + 1 < name.size() && name.size() - dash <= 3 &&
+      std::all_of(name.begin() + dash + 1, name.end(), [](char ch) { return ch >= '0' && ch <= '9'; })) {
+    const int k = std::stoi(name.substr(dash + 1));
+    const std::string base = name.substr(0, dash);
+    if (k >= 2 && (base == "sunny" || base == "overcast" || base == "night" || base == "dusk")) {
+      ConditionOptions condition = ConditionByName(base);
+      condition.name = name;
+      return condition;
+    }
+  }
+  ThrowInputError("condition '", name,
+                  "' is unknown (sunny, overcast, night, dusk, or one of them as NAME-K with K = 2..99 "
+                  "for its K-th traversal)");
 }
 
 ExposureTiming StatedExposureTiming(const ConditionOptions& condition) {
@@ -682,7 +697,12 @@ void SimOptions::Check() const {
   RIGLOC_CHECK_INPUT(camera_model == "PINHOLE" || camera_model == "OPENCV_FISHEYE",
                      "camera_model = ", camera_model,
                      ". Violated constraint: PINHOLE or OPENCV_FISHEYE");
-  for (const auto& name : conditions) ConditionByName(name);
+  for (size_t c = 0; c < conditions.size(); ++c) {
+    ConditionByName(conditions[c]);
+    for (size_t d = 0; d < c; ++d)
+      RIGLOC_CHECK_INPUT(conditions[d] != conditions[c], "conditions: '", conditions[c],
+                         "' is listed twice (a second traversal under it is '", conditions[c], "-2')");
+  }
   RIGLOC_CHECK_INPUT(rig_layout == "front-left-rear-right" || rig_layout == "left-rear-right" ||
                          rig_layout == "car6",
                      "rig_layout = ", rig_layout,

@@ -49,7 +49,11 @@ ConditionOptions OvercastCondition();
 ConditionOptions NightCondition();
 // The dense One North loop's hard condition: night's kinds of change, milder (docs/SIMULATION.md).
 ConditionOptions DuskCondition();
-// Throws InputError for an unknown name.
+// "sunny", "overcast", "night", "dusk", or one of them with "-K" (K = 2..99): the K-th
+// traversal under that condition ("night-2"), the same kinds of change drawn anew (its start,
+// noise, clutter, GPS, VIO, exposure delays and appearance gains), so that a condition's
+// statistics can be measured over more frames than one traversal has. Throws InputError for
+// another name.
 ConditionOptions ConditionByName(const std::string& name);
 
 // What the cameras of a condition state about their exposures (written as the traversal's

@@ -72,7 +72,7 @@ int Sim(const std::vector<std::string>& args) {
   flags.AddDouble("facade-density", defaults.facade_density, "points per m^2 of facade");
   flags.AddInt("features-per-camera", defaults.max_features_per_camera, "maximum query features per camera");
   flags.AddDouble("query-spacing", defaults.query_frame_spacing, "metres between query frames");
-  flags.AddString("conditions", "sunny,overcast", "comma-separated query conditions (sunny, overcast, night)");
+  flags.AddString("conditions", "sunny,overcast", "comma-separated query conditions (sunny, overcast, night, dusk; NAME-K: the K-th traversal under NAME)");
   flags.AddBool("text-model", false, "write the COLMAP model as text instead of binary");
   flags.AddInt("threads", defaults.num_threads, "worker threads");
   if (!flags.Parse(args)) {
