@@ -260,6 +260,9 @@ int Run(int argc, char** argv) {
                   "VIO factor translation sigma floor, metres per metre travelled");
   flags.AddDouble("vio-floor-per-second", SlidingWindowOptions().vio_sigma_rotation_per_second,
                   "VIO factor rotation sigma floor, radians per second");
+  flags.AddBool("translation-floor-in-covariance", SlidingWindowOptions().translation_floor_in_covariance,
+                "the VIO translation floor also in the window's covariance and marginal prior, not only "
+                "in its solve (SlidingWindowOptions::translation_floor_in_covariance)");
   flags.AddString("plot", "",
                   "with --vio-noise: write the fused and localization ATE against the noise factor "
                   "to PATH.png and PATH.svg");
@@ -292,6 +295,7 @@ int Run(int argc, char** argv) {
   window.one_block_per_node = flags.GetString("window-blocks") == "per-node";
   window.vio_sigma_translation_per_metre = flags.GetDouble("vio-floor-per-metre");
   window.vio_sigma_rotation_per_second = flags.GetDouble("vio-floor-per-second");
+  window.translation_floor_in_covariance = flags.GetBool("translation-floor-in-covariance");
   {
     std::string error;
     RIGLOC_CHECK_INPUT(window.IsValid(&error), "flags --vio-floor-per-metre / --vio-floor-per-second: ",

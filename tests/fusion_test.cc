@@ -361,7 +361,7 @@ TEST(RayCostTest, TimedRaysAreTheRaysOfTheMovedPoseWithExactJacobians) {
 // timestamp. Nodes at the timestamp plus the stated mean delay, with the stated sigma and the
 // VIO's twist, let the window estimate each frame's delay against the VIO links: the newest node
 // is nearer the truth than in a window that takes the rays at the node's time, its covariance
-// is calibrated (NEES mean near 6, against thousands without the delays; over six seeds 5.1-6.4),
+// is calibrated (NEES mean near 6, against thousands without the delays; 6.6 on this seed),
 // and the differences between frames' delays are found to a few milliseconds (a delay common
 // to all frames is a clock offset that constant-velocity motion cannot show: only the delays'
 // prior bounds it, which the covariance states).
@@ -446,6 +446,93 @@ TEST(SlidingWindow, EstimatesEachFramesExposureDelay) {
   EXPECT_LT(timed_nees / compared, 12.0);
   EXPECT_GT(untimed_nees / compared, 10 * timed_nees / compared);
   EXPECT_LT(difference_rms, 0.25 * std::sqrt(2.0) * spread);
+}
+
+// The VIO translation floor weights the window's solve, not its covariance: with long
+// exposures a node's place along the road comes from the VIO links to the other nodes (its own
+// rays see it only up to its delay), and links stated at the VIO's sigma plus the floor made
+// the newest node's covariance conservative along the road. Over six seeds, the same frames
+// through a window that states the links at the VIO's sigma in its covariance and marginal
+// prior (the default) and one that floors them there too.
+TEST(SlidingWindow, TheTranslationFloorWeightsTheSolveNotTheCovariance) {
+  RigCalibration rig = TwoCameraRig();
+  for (int k = 0; k < 2; ++k) {
+    const double s = k == 0 ? 1 : -1;
+    Eigen::Matrix3d cam_from_rig;
+    cam_from_rig << s, 0, 0, 0, 0, -1, 0, s, 0;
+    rig.cameras[k].cam_from_rig = Rigid3d(Eigen::Quaterniond(cam_from_rig), Eigen::Vector3d::Zero());
+  }
+  const double sigma = 0.042;
+  const double mean_delay = sigma * std::sqrt(2 / M_PI), spread = sigma * std::sqrt(1 - 2 / M_PI);
+  double nees_stated = 0, nees_floored = 0, position_gap = 0, along_stated = 0, along_floored = 0;
+  int compared = 0;
+  for (int seed = 0; seed < 6; ++seed) {
+    std::mt19937_64 rng(test::TestSeed() + seed);
+    std::normal_distribution<double> normal(0, 1);
+    const int num_nodes = 40;
+    const Scenario scenario = MakeVio(num_nodes + 1, &rng);
+    VioBuffer buffer;
+    for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+    SlidingWindowOptions floored_options;
+    floored_options.translation_floor_in_covariance = true;
+    SlidingWindow stated(rig, SlidingWindowOptions()), floored(rig, floored_options);
+    double previous = 0;
+    for (int k = 0; k < num_nodes; ++k) {
+      const double t = k + 0.5, node_time = t + mean_delay;
+      const double delay = std::abs(sigma * normal(rng));
+      std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t + delay), &rng);
+      IntegratedMotion motion;
+      if (k > 0) {
+        const auto integrated = buffer.Integrate(previous, node_time);
+        ASSERT_TRUE(integrated.has_value());
+        motion = *integrated;
+      }
+      previous = node_time;
+      const std::optional<RigTwist> twist = VioTwistAt(scenario.vio, node_time);
+      ASSERT_TRUE(twist.has_value());
+      NodeExposure exposure;
+      exposure.delay_sigma_s = spread;
+      exposure.delay_mean_s = mean_delay;
+      exposure.twist = *twist;
+      const Rigid3d initial = TrueWorldFromRig(t + delay).Inverse();
+      stated.AddNode(node_time, initial, rays, motion, exposure);
+      floored.AddNode(node_time, initial, rays, motion, exposure);
+      ASSERT_TRUE(stated.Optimize().usable);
+      ASSERT_TRUE(floored.Optimize().usable);
+      if (k < 8) continue;
+      const Rigid3d truth = TrueWorldFromRig(node_time);
+      const Rigid3d pose = stated.newest().rig_from_world.Inverse();
+      const Rigid3d floored_pose = floored.newest().rig_from_world.Inverse();
+      position_gap = std::max(position_gap, (pose.translation - floored_pose.translation).norm());
+      ASSERT_TRUE(stated.newest_covariance().has_value() && floored.newest_covariance().has_value());
+      nees_stated += NormalizedSquaredError(
+          UncertaintyFromCovariance(stated.newest_covariance()->topLeftCorner<6, 6>(), pose),
+          PoseErrorInRig(pose, truth));
+      nees_floored += NormalizedSquaredError(
+          UncertaintyFromCovariance(floored.newest_covariance()->topLeftCorner<6, 6>(), floored_pose),
+          PoseErrorInRig(floored_pose, truth));
+      // Along the direction of travel (the rig's x): e^2 / sigma^2, 1 when calibrated.
+      along_stated += std::pow(PoseErrorInRig(pose, truth)(3), 2) / (*stated.newest_covariance())(3, 3);
+      along_floored += std::pow(PoseErrorInRig(floored_pose, truth)(3), 2) / (*floored.newest_covariance())(3, 3);
+      ++compared;
+    }
+  }
+  nees_stated /= compared;
+  nees_floored /= compared;
+  along_stated /= compared;
+  along_floored /= compared;
+  std::printf("newest node over %d windows: NEES mean %.2f with the links at the VIO's sigma, %.2f floored "
+              "(6 when calibrated); along the road e^2 / sigma^2 %.2f and %.2f (1); the poses differ by "
+              "at most %.1f mm\n",
+              compared, nees_stated, nees_floored, along_stated, along_floored, 1e3 * position_gap);
+  // Measured: NEES 5.69 against 5.28, along the road 0.97 against 0.77, poses 27 mm apart at
+  // most (the marginal prior, which the solve uses, differs too).
+  EXPECT_GT(nees_stated, 4.5);
+  EXPECT_LT(nees_stated, 8.0);
+  EXPECT_GT(along_stated, 0.6);
+  EXPECT_LT(along_stated, 1.5);
+  EXPECT_LT(along_floored, 0.9 * along_stated);
+  EXPECT_LT(nees_floored, nees_stated);
 }
 
 // A VIO whose heading drifts at 1 deg/s (a constant yaw-rate bias plus the random walk): the

@@ -152,14 +152,15 @@ void AddRays(ceres::Problem* problem, const WindowNode& node, const std::vector<
   }
 }
 
-// The VIO factor between `previous` and `node` (node.motion_from_previous), its sigmas floored.
+// The VIO factor between `previous` and `node` (node.motion_from_previous), its sigmas floored
+// (the translation's only with `translation_floor`).
 void AddVioLink(ceres::Problem* problem, const WindowNode& previous, const WindowNode& node,
-                const SlidingWindowOptions& options, double* rotation_previous,
+                const SlidingWindowOptions& options, bool translation_floor, double* rotation_previous,
                 double* translation_previous, double* rotation, double* translation, double* scale,
                 double* yaw_rate_bias) {
   const IntegratedMotion& motion = node.motion_from_previous;
   const double dt = node.timestamp - previous.timestamp;
-  const double floor_t = options.vio_sigma_translation_per_metre * motion.distance;
+  const double floor_t = translation_floor ? options.vio_sigma_translation_per_metre * motion.distance : 0.0;
   const double floor_r = options.vio_sigma_rotation_per_second * dt;
   const double sigma_t =
       std::sqrt(motion.sigma_translation * motion.sigma_translation + floor_t * floor_t + 1e-8);
@@ -430,8 +431,8 @@ void SlidingWindow::MarginalizeOldest() {
   if (timed) problem.AddParameterBlock(&offset, 1);
   AddRays(&problem, oldest, cams_from_rig_, ray_inverse_sigma_, options_, nullptr, q0.coeffs().data(),
           t0.data(), nullptr, &offset);
-  AddVioLink(&problem, oldest, next, options_, q0.coeffs().data(), t0.data(), q1.coeffs().data(),
-             t1.data(), &scale, &bias);
+  AddVioLink(&problem, oldest, next, options_, options_.translation_floor_in_covariance, q0.coeffs().data(),
+             t0.data(), q1.coeffs().data(), t1.data(), &scale, &bias);
   AddPriors(&problem, prior_, options_, q0.coeffs().data(), t0.data(), &scale, &bias);
   ceres::Problem::EvaluateOptions evaluate;
   evaluate.parameter_blocks = {q0.coeffs().data(), t0.data()};
@@ -532,7 +533,8 @@ WindowSolveSummary SlidingWindow::Optimize() {
   }
   // The window's factors over rotations, translations, scale and bias; `robust`: the rays under
   // their Cauchy loss (the solve), else plain least squares (the covariance: the rays are a
-  // localization's inliers, and the loss would bias the residuals' scale).
+  // localization's inliers, and the loss would bias the residuals' scale) and the VIO links
+  // without their translation floor (translation_floor_in_covariance).
   auto build = [&](ceres::Problem* problem, bool robust, std::vector<ceres::ResidualBlockId>* rays) {
     SlidingWindowOptions ray_options = options_;
     if (!robust) ray_options.ray_loss_scale = 1e6;  // rho(s) = s to 1e-12
@@ -543,7 +545,8 @@ WindowSolveSummary SlidingWindow::Optimize() {
               robust ? &ray_loss : nullptr, rotations[k].coeffs().data(), translations[k].data(), rays,
               &offsets[k]);
       if (k > 0)
-        AddVioLink(problem, nodes_[k - 1], nodes_[k], options_, rotations[k - 1].coeffs().data(),
+        AddVioLink(problem, nodes_[k - 1], nodes_[k], options_,
+                   robust || options_.translation_floor_in_covariance, rotations[k - 1].coeffs().data(),
                    translations[k - 1].data(), rotations[k].coeffs().data(), translations[k].data(),
                    &scale, &bias);
       if (nodes_[k].fixed) {

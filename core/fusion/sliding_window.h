@@ -41,6 +41,14 @@ struct SlidingWindowOptions {
   // Floors added (in quadrature) to the VIO's own sigmas: VIO noise is rarely white.
   double vio_sigma_translation_per_metre = 0.005;
   double vio_sigma_rotation_per_second = 0.002;  // radians per second
+  // Where the translation floor applies: the solve's VIO links only (false), or also those of
+  // the newest node's covariance and of a leaving node's marginal prior (true, as before
+  // 2026-12-25). The floor guards the solve against VIO error that is not white; as a stated
+  // noise it made the fused bounds conservative (docs/BENCHMARKS.md, "Fused poses over five
+  // traversals"): the VIO's non-white translation error is its scale, which the window
+  // estimates. The rotation floor applies everywhere (without it the fused heading is
+  // overconfident: yaw drifts beyond a bias constant over the window).
+  bool translation_floor_in_covariance = false;
   bool estimate_vio_scale = true;
   double vio_scale_sigma = 0.05;
   double vio_scale_walk = 2e-4;  // per sqrt(s), applied as nodes are marginalized
