@@ -357,6 +357,59 @@ TEST(RayCostTest, TimedRaysAreTheRaysOfTheMovedPoseWithExactJacobians) {
   EXPECT_LT(max_jacobian_gap, 1e-5);
 }
 
+// Cameras looking left and right, which see where along the road the rig is (a forward and a
+// backward camera see it only through the depth of their points).
+RigCalibration SideLookingRig() {
+  RigCalibration rig = TwoCameraRig();
+  for (int k = 0; k < 2; ++k) {
+    const double s = k == 0 ? 1 : -1;
+    Eigen::Matrix3d cam_from_rig;
+    cam_from_rig << s, 0, 0, 0, 0, -1, 0, s, 0;
+    rig.cameras[k].cam_from_rig = Rigid3d(Eigen::Quaterniond(cam_from_rig), Eigen::Vector3d::Zero());
+  }
+  return rig;
+}
+
+// Frames with long exposures (|N(0, 42 ms)| after the timestamp) as window nodes at the
+// timestamp plus the stated mean delay, with the stated sigma and the VIO's twist: one a second
+// for num_nodes seconds, each with ray_sets sets of Observations where the rig was at exposure.
+struct TimedFrame {
+  double timestamp = 0, node_time = 0, delay = 0;
+  Rigid3d initial;  // the localization's rig_from_world (where the rig was at exposure)
+  std::vector<RayObservation> rays;
+  IntegratedMotion motion;  // from the previous node
+  NodeExposure exposure;
+};
+std::vector<TimedFrame> TimedFrames(const RigCalibration& rig, int num_nodes, int ray_sets, std::mt19937_64* rng) {
+  std::normal_distribution<double> normal(0, 1);
+  const Scenario scenario = MakeVio(num_nodes + 1, rng);
+  VioBuffer buffer;
+  for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+  const double sigma = 0.042;
+  std::vector<TimedFrame> frames(num_nodes);
+  for (int k = 0; k < num_nodes; ++k) {
+    TimedFrame& frame = frames[k];
+    frame.timestamp = k + 0.5;
+    frame.exposure.delay_mean_s = sigma * std::sqrt(2 / M_PI);
+    frame.exposure.delay_sigma_s = sigma * std::sqrt(1 - 2 / M_PI);
+    frame.node_time = frame.timestamp + frame.exposure.delay_mean_s;
+    frame.delay = std::abs(sigma * normal(*rng));
+    const Rigid3d at_exposure = TrueWorldFromRig(frame.timestamp + frame.delay);
+    for (int set = 0; set < ray_sets; ++set)
+      for (const RayObservation& ray : Observations(rig, at_exposure, rng)) frame.rays.push_back(ray);
+    frame.initial = at_exposure.Inverse();
+    if (k > 0) {
+      const auto integrated = buffer.Integrate(frames[k - 1].node_time, frame.node_time);
+      RIGLOC_ASSERT(integrated.has_value());
+      frame.motion = *integrated;
+    }
+    const std::optional<RigTwist> twist = VioTwistAt(scenario.vio, frame.node_time);
+    RIGLOC_ASSERT(twist.has_value());
+    frame.exposure.twist = *twist;
+  }
+  return frames;
+}
+
 // Long exposures in the window (issue 22): each frame's rays show the rig |N(0, 42 ms)| after its
 // timestamp. Nodes at the timestamp plus the stated mean delay, with the stated sigma and the
 // VIO's twist, let the window estimate each frame's delay against the VIO links: the newest node
@@ -367,54 +420,24 @@ TEST(RayCostTest, TimedRaysAreTheRaysOfTheMovedPoseWithExactJacobians) {
 // prior bounds it, which the covariance states).
 TEST(SlidingWindow, EstimatesEachFramesExposureDelay) {
   std::mt19937_64 rng(test::TestSeed());
-  std::normal_distribution<double> normal(0, 1);
-  // Cameras looking left and right, which see where along the road the rig is (a forward and a
-  // backward camera see it only through the depth of their points).
-  RigCalibration rig = TwoCameraRig();
-  for (int k = 0; k < 2; ++k) {
-    const double s = k == 0 ? 1 : -1;
-    Eigen::Matrix3d cam_from_rig;
-    cam_from_rig << s, 0, 0, 0, 0, -1, 0, s, 0;
-    rig.cameras[k].cam_from_rig = Rigid3d(Eigen::Quaterniond(cam_from_rig), Eigen::Vector3d::Zero());
-  }
-  const int num_nodes = 25;
-  const Scenario scenario = MakeVio(num_nodes + 1, &rng);
-  VioBuffer buffer;
-  for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
-  const double sigma = 0.042;
-  const double mean_delay = sigma * std::sqrt(2 / M_PI), spread = sigma * std::sqrt(1 - 2 / M_PI);
+  const RigCalibration rig = SideLookingRig();
+  const std::vector<TimedFrame> frames = TimedFrames(rig, 25, 2, &rng);
   SlidingWindowOptions options;
   SlidingWindow timed(rig, options), untimed(rig, options);
-  double previous = 0, timed_squared = 0, untimed_squared = 0, timed_nees = 0, untimed_nees = 0;
+  double timed_squared = 0, untimed_squared = 0, timed_nees = 0, untimed_nees = 0;
   double difference_squared = 0;
   std::vector<double> delays;  // each frame's delay
+  const double spread = frames.front().exposure.delay_sigma_s;
   int compared = 0;
-  for (int k = 0; k < num_nodes; ++k) {
-    const double t = k + 0.5, node_time = t + mean_delay;
-    const double delay = std::abs(sigma * normal(rng));
-    delays.push_back(delay);
-    std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t + delay), &rng);
-    for (const RayObservation& more : Observations(rig, TrueWorldFromRig(t + delay), &rng)) rays.push_back(more);
-    IntegratedMotion motion;
-    if (k > 0) {
-      const auto integrated = buffer.Integrate(previous, node_time);
-      ASSERT_TRUE(integrated.has_value());
-      motion = *integrated;
-    }
-    previous = node_time;
-    const std::optional<RigTwist> twist = VioTwistAt(scenario.vio, node_time);
-    ASSERT_TRUE(twist.has_value());
-    NodeExposure exposure;
-    exposure.delay_sigma_s = spread;
-    exposure.delay_mean_s = mean_delay;
-    exposure.twist = *twist;
-    const Rigid3d initial = TrueWorldFromRig(t + delay).Inverse();  // the localization's pose
-    timed.AddNode(node_time, initial, rays, motion, exposure);
-    untimed.AddNode(node_time, initial, rays, motion);
+  for (size_t k = 0; k < frames.size(); ++k) {
+    const TimedFrame& frame = frames[k];
+    delays.push_back(frame.delay);
+    timed.AddNode(frame.node_time, frame.initial, frame.rays, frame.motion, frame.exposure);
+    untimed.AddNode(frame.node_time, frame.initial, frame.rays, frame.motion);
     ASSERT_TRUE(timed.Optimize().usable);
     ASSERT_TRUE(untimed.Optimize().usable);
     if (k < 8) continue;  // once the window is full and the VIO scale settled
-    const Rigid3d truth = TrueWorldFromRig(node_time);
+    const Rigid3d truth = TrueWorldFromRig(frame.node_time);
     const Rigid3d timed_pose = timed.newest().rig_from_world.Inverse();
     const Rigid3d untimed_pose = untimed.newest().rig_from_world.Inverse();
     timed_squared += (timed_pose.translation - truth.translation).squaredNorm();
@@ -455,52 +478,23 @@ TEST(SlidingWindow, EstimatesEachFramesExposureDelay) {
 // through a window that states the links at the VIO's sigma in its covariance and marginal
 // prior (the default) and one that floors them there too.
 TEST(SlidingWindow, TheTranslationFloorWeightsTheSolveNotTheCovariance) {
-  RigCalibration rig = TwoCameraRig();
-  for (int k = 0; k < 2; ++k) {
-    const double s = k == 0 ? 1 : -1;
-    Eigen::Matrix3d cam_from_rig;
-    cam_from_rig << s, 0, 0, 0, 0, -1, 0, s, 0;
-    rig.cameras[k].cam_from_rig = Rigid3d(Eigen::Quaterniond(cam_from_rig), Eigen::Vector3d::Zero());
-  }
-  const double sigma = 0.042;
-  const double mean_delay = sigma * std::sqrt(2 / M_PI), spread = sigma * std::sqrt(1 - 2 / M_PI);
+  const RigCalibration rig = SideLookingRig();
   double nees_stated = 0, nees_floored = 0, position_gap = 0, along_stated = 0, along_floored = 0;
   int compared = 0;
   for (int seed = 0; seed < 6; ++seed) {
     std::mt19937_64 rng(test::TestSeed() + seed);
-    std::normal_distribution<double> normal(0, 1);
-    const int num_nodes = 40;
-    const Scenario scenario = MakeVio(num_nodes + 1, &rng);
-    VioBuffer buffer;
-    for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+    const std::vector<TimedFrame> frames = TimedFrames(rig, 40, 1, &rng);
     SlidingWindowOptions floored_options;
     floored_options.translation_floor_in_covariance = true;
     SlidingWindow stated(rig, SlidingWindowOptions()), floored(rig, floored_options);
-    double previous = 0;
-    for (int k = 0; k < num_nodes; ++k) {
-      const double t = k + 0.5, node_time = t + mean_delay;
-      const double delay = std::abs(sigma * normal(rng));
-      std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t + delay), &rng);
-      IntegratedMotion motion;
-      if (k > 0) {
-        const auto integrated = buffer.Integrate(previous, node_time);
-        ASSERT_TRUE(integrated.has_value());
-        motion = *integrated;
-      }
-      previous = node_time;
-      const std::optional<RigTwist> twist = VioTwistAt(scenario.vio, node_time);
-      ASSERT_TRUE(twist.has_value());
-      NodeExposure exposure;
-      exposure.delay_sigma_s = spread;
-      exposure.delay_mean_s = mean_delay;
-      exposure.twist = *twist;
-      const Rigid3d initial = TrueWorldFromRig(t + delay).Inverse();
-      stated.AddNode(node_time, initial, rays, motion, exposure);
-      floored.AddNode(node_time, initial, rays, motion, exposure);
+    for (size_t k = 0; k < frames.size(); ++k) {
+      const TimedFrame& frame = frames[k];
+      stated.AddNode(frame.node_time, frame.initial, frame.rays, frame.motion, frame.exposure);
+      floored.AddNode(frame.node_time, frame.initial, frame.rays, frame.motion, frame.exposure);
       ASSERT_TRUE(stated.Optimize().usable);
       ASSERT_TRUE(floored.Optimize().usable);
       if (k < 8) continue;
-      const Rigid3d truth = TrueWorldFromRig(node_time);
+      const Rigid3d truth = TrueWorldFromRig(frame.node_time);
       const Rigid3d pose = stated.newest().rig_from_world.Inverse();
       const Rigid3d floored_pose = floored.newest().rig_from_world.Inverse();
       position_gap = std::max(position_gap, (pose.translation - floored_pose.translation).norm());
