@@ -337,6 +337,9 @@ Flags ServerFlags() {
                "nice value of the localization workers, 0-19 (> 0: VIO answers go first, "
                "workers starve under competing load)");
   flags.AddInt("fusion-window", 10, "sliding-window nodes per session");
+  flags.AddDouble("vio-yaw-bias-walk", SlidingWindowOptions().yaw_rate_bias_walk * 180 / M_PI,
+                  "random walk of the VIO's yaw-rate bias, deg/s per sqrt(s) (the fusion's model of "
+                  "its heading drift; the default is the simulated VIO's)");
   flags.AddString("session-store", "",
                   "redis://HOST:PORT: keep sessions' snapshots and ownership leases in Redis, so "
                   "that a vehicle resumes on any replica (default: sessions in memory only)");
@@ -425,6 +428,11 @@ ServiceOptions OptionsFromFlags(const Flags& flags) {
                      "flag --session-worker-nice must be within 0-19, got ", flags.GetInt("session-worker-nice"));
   options.sessions.worker_nice = static_cast<int>(flags.GetInt("session-worker-nice"));
   options.sessions.fusion.window.window_size = static_cast<int>(flags.GetInt("fusion-window"));
+  RIGLOC_CHECK_INPUT(std::isfinite(flags.GetDouble("vio-yaw-bias-walk")) && flags.GetDouble("vio-yaw-bias-walk") >= 0 &&
+                         flags.GetDouble("vio-yaw-bias-walk") <= 10,
+                     "flag --vio-yaw-bias-walk must be within 0-10 deg/s per sqrt(s), got ",
+                     flags.GetDouble("vio-yaw-bias-walk"));
+  options.sessions.fusion.window.yaw_rate_bias_walk = flags.GetDouble("vio-yaw-bias-walk") * M_PI / 180;
   RIGLOC_CHECK_INPUT(options.sessions.IsValid(&error), "session options: ", error);
   if (!flags.GetString("session-store").empty()) {
     SessionStoreOptions store;

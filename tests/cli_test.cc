@@ -185,6 +185,7 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"server/rigloc-server --map x --session-worker-nice 20", 2, "--session-worker-nice must be within 0-19, got 20"});
   ExpectCli({"server/rigloc-server --map x --session-idle-timeout -1", 2, "idle_timeout_s = -1"});
   ExpectCli({"server/rigloc-server --map x --fusion-window 1", 2, "window_size = 1"});
+  ExpectCli({"server/rigloc-server --map x --vio-yaw-bias-walk -0.1", 2, "--vio-yaw-bias-walk must be within 0-10"});
   ExpectCli({"server/rigloc-server --map x --word-threads 0", 2, "word_threads = 0"});
   ExpectCli({"server/rigloc-server --map x --pose-thread maybe", 2, "flag --pose-thread: 'maybe' is not true or false"});
   ExpectCli({"client/rigloc-client session --query q --out-dir o --speed -1", 2, "--speed"});

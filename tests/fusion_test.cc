@@ -770,55 +770,92 @@ StateCovariance RandomCovariance(const Eigen::Matrix<double, 8, 1>& sigmas, std:
   return sigmas.asDiagonal() * correlation * sigmas.asDiagonal();
 }
 
-// The propagation of a state's covariance over VIO motions (with the scale's and the yaw-rate
-// bias' uncertainty and the motions' white noise) against a Monte-Carlo run of the same model.
-TEST(FusionUncertainty, PropagationMatchesMonteCarlo) {
-  std::mt19937_64 rng(test::TestSeed());
+// The pose error of `samples` Monte-Carlo runs of the VIO model over the scenario's motions: a
+// start drawn from `start` (its scale and bias parts added to `scale` and `bias`), each motion
+// with white noise of sigma_t and sigma_r, and the scale and bias walking by `walks` per motion.
+// Also the first-order propagation of `start` over the same motions (`propagated`).
+Matrix6d MonteCarloPropagation(const Scenario& scenario, const StateCovariance& start, double scale,
+                               double bias, double sigma_t, double sigma_r, const VioWalks& walks,
+                               int samples, std::mt19937_64* rng, StateCovariance* propagated) {
   std::normal_distribution<double> normal(0, 1);
-  const Scenario scenario = MakeVio(1.0, &rng);  // 30 motions, 10 m along a curve
-  Eigen::Matrix<double, 8, 1> sigmas;
-  sigmas << 0.01, 0.01, 0.02, 0.1, 0.1, 0.05, 0.02, 0.005;
-  const StateCovariance start = RandomCovariance(sigmas, &rng);
-  const double scale = 0.98, bias = 0.003, sigma_t = 0.005, sigma_r = 2e-4;
   const Rigid3d world_from_start = TrueWorldFromRig(0);
-  StateCovariance propagated = start;
+  *propagated = start;
   Rigid3d nominal = world_from_start;
   for (const VioMotion& motion : scenario.vio) {
     const double dt = motion.timestamp_curr - motion.timestamp_prev;
     const Rigid3d step = CorrectedVio(motion.prev_rig_from_curr_rig, dt, scale, bias);
-    propagated = PropagateStateCovariance(propagated, step, scale, dt, sigma_t, sigma_r);
+    *propagated = PropagateStateCovariance(*propagated, step, scale, dt, sigma_t, sigma_r, walks);
     nominal = nominal * step;
   }
   const Eigen::LLT<StateCovariance> root(start);
-  ASSERT_EQ(root.info(), Eigen::Success);
-  const int samples = 20000;
+  RIGLOC_ASSERT(root.info() == Eigen::Success);
   Matrix6d empirical = Matrix6d::Zero();
   for (int n = 0; n < samples; ++n) {
     Eigen::Matrix<double, 8, 1> z;
-    for (int i = 0; i < 8; ++i) z[i] = normal(rng);
+    for (int i = 0; i < 8; ++i) z[i] = normal(*rng);
     const Eigen::Matrix<double, 8, 1> delta = root.matrixL() * z;
     const Eigen::Vector3d dtheta = delta.head<3>();
     Rigid3d pose = world_from_start * Rigid3d(Eigen::Quaterniond(Eigen::AngleAxisd(
                                                   dtheta.norm(), dtheta.normalized())),
                                               delta.segment<3>(3));
+    double sample_scale = scale + delta[6], sample_bias = bias + delta[7];
     for (const VioMotion& motion : scenario.vio) {
       const double dt = motion.timestamp_curr - motion.timestamp_prev;
-      const Eigen::Vector3d n_r = sigma_r * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
-      const Eigen::Vector3d n_t = sigma_t * Eigen::Vector3d(normal(rng), normal(rng), normal(rng));
+      const Eigen::Vector3d n_r = sigma_r * Eigen::Vector3d(normal(*rng), normal(*rng), normal(*rng));
+      const Eigen::Vector3d n_t = sigma_t * Eigen::Vector3d(normal(*rng), normal(*rng), normal(*rng));
       const Rigid3d noisy(motion.prev_rig_from_curr_rig.rotation *
                               Eigen::Quaterniond(Eigen::AngleAxisd(n_r.norm(), n_r.normalized())),
                           motion.prev_rig_from_curr_rig.translation + n_t);
-      pose = pose * CorrectedVio(noisy, dt, scale + delta[6], bias + delta[7]);
+      pose = pose * CorrectedVio(noisy, dt, sample_scale, sample_bias);
+      sample_scale += walks.scale * std::sqrt(dt) * normal(*rng);
+      sample_bias += walks.yaw_rate_bias * std::sqrt(dt) * normal(*rng);
     }
     const Eigen::Matrix<double, 6, 1> error = PoseErrorInRig(nominal, pose);
     empirical += error * error.transpose() / samples;
   }
-  const Matrix6d expected = propagated.topLeftCorner<6, 6>();
-  // Each entry within 10 % of the diagonal scale (20000 samples: ~1-2 % sampling error).
+  return empirical;
+}
+
+// Each entry within `fraction` of the diagonal scale.
+void ExpectCovarianceNear(const Matrix6d& empirical, const Matrix6d& expected, double fraction) {
   for (int i = 0; i < 6; ++i)
     for (int j = 0; j < 6; ++j)
-      EXPECT_NEAR(empirical(i, j), expected(i, j), 0.1 * std::sqrt(expected(i, i) * expected(j, j)))
+      EXPECT_NEAR(empirical(i, j), expected(i, j), fraction * std::sqrt(expected(i, i) * expected(j, j)))
           << "entry (" << i << ", " << j << ")";
+}
+
+// The propagation of a state's covariance over VIO motions (with the scale's and the yaw-rate
+// bias' uncertainty and the motions' white noise) against a Monte-Carlo run of the same model.
+TEST(FusionUncertainty, PropagationMatchesMonteCarlo) {
+  std::mt19937_64 rng(test::TestSeed());
+  const Scenario scenario = MakeVio(1.0, &rng);  // 30 motions, 10 m along a curve
+  Eigen::Matrix<double, 8, 1> sigmas;
+  sigmas << 0.01, 0.01, 0.02, 0.1, 0.1, 0.05, 0.02, 0.005;
+  const StateCovariance start = RandomCovariance(sigmas, &rng);
+  StateCovariance propagated;
+  const Matrix6d empirical = MonteCarloPropagation(scenario, start, 0.98, 0.003, 0.005, 2e-4, {}, 20000, &rng,
+                                                   &propagated);
+  // 20000 samples: ~1-2 % sampling error.
+  ExpectCovarianceNear(empirical, propagated.topLeftCorner<6, 6>(), 0.1);
+}
+
+// The same over 5 s with the scale and the bias walking (as the window's model has them): the
+// propagation takes the walks, and without them its heading variance falls short.
+TEST(FusionUncertainty, PropagationTakesTheScaleAndBiasWalks) {
+  std::mt19937_64 rng(test::TestSeed());
+  const Scenario scenario = MakeVio(5.0, &rng);  // 150 motions, 50 m
+  Eigen::Matrix<double, 8, 1> sigmas;
+  sigmas << 0.005, 0.005, 0.01, 0.05, 0.05, 0.05, 0.005, 0.001;
+  const StateCovariance start = RandomCovariance(sigmas, &rng);
+  const VioWalks walks{2e-3, 3e-3};
+  StateCovariance propagated, without;
+  const Matrix6d empirical =
+      MonteCarloPropagation(scenario, start, 1.0, 0.0, 0.005, 2e-4, walks, 8000, &rng, &propagated);
+  MonteCarloPropagation(scenario, start, 1.0, 0.0, 0.005, 2e-4, {}, 1, &rng, &without);
+  std::printf("heading variance after 5 s: Monte Carlo %.3g, propagated %.3g, without the walks %.3g\n",
+              empirical(2, 2), propagated(2, 2), without(2, 2));
+  ExpectCovarianceNear(empirical, propagated.topLeftCorner<6, 6>(), 0.12);
+  EXPECT_LT(without(2, 2), 0.8 * empirical(2, 2));
 }
 
 // A window of one node has no VIO, only its rays: its covariance is the localization's from the
@@ -851,6 +888,20 @@ TEST(FusionUncertainty, OneNodeWindowHasTheLocalizationsCovariance) {
           << "entry (" << i << ", " << j << ")";
 }
 
+// A localization at t from rays of the true pose, its covariance the rays' own estimate.
+void AddTrueLocalization(const RigCalibration& rig, double t, std::mt19937_64* rng, PoseFusion* fusion) {
+  std::vector<Rigid3d> cams_from_rig;
+  for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+  std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t), rng);
+  std::vector<RigCorrespondence> correspondences;
+  for (const RayObservation& o : rays) correspondences.push_back({o.camera, o.ray_in_cam, o.point_in_world});
+  const Rigid3d rig_from_world = TrueWorldFromRig(t).Inverse();
+  const PoseUncertainty own = EstimatePoseUncertainty(
+      cams_from_rig, correspondences, std::vector<char>(correspondences.size(), 1), rig_from_world);
+  RIGLOC_ASSERT(own.valid);
+  fusion->AddLocalization(t, rig_from_world, std::move(rays), own.covariance);
+}
+
 // Every fused pose states a valid covariance (finite, symmetric, positive definite), the true
 // errors are consistent with it (NEES about 6), and the predicted prior's bounds follow it.
 TEST(FusionUncertainty, FusedPosesStateAConsistentCovariance) {
@@ -858,8 +909,6 @@ TEST(FusionUncertainty, FusedPosesStateAConsistentCovariance) {
   const RigCalibration rig = TwoCameraRig();
   const Scenario scenario = MakeVio(60, &rng);
   PoseFusion fusion(rig, PoseFusionOptions());
-  std::vector<Rigid3d> cams_from_rig;
-  for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
   double nees_sum = 0;
   size_t poses = 0, within_horizontal = 0;
   for (size_t k = 0; k < scenario.vio.size(); ++k) {
@@ -882,15 +931,7 @@ TEST(FusionUncertainty, FusedPosesStateAConsistentCovariance) {
       EXPECT_GE(prior->position_uncertainty, PoseFusionOptions().prior_sigmas * u.horizontal_m / 1.5096 - 1e-9);
     }
     if ((k + 1) % 30 != 0) continue;
-    // A localization from rays of the true pose; its pose the rays' own estimate.
-    std::vector<RayObservation> rays = Observations(rig, TrueWorldFromRig(t), &rng);
-    std::vector<RigCorrespondence> correspondences;
-    for (const RayObservation& o : rays) correspondences.push_back({o.camera, o.ray_in_cam, o.point_in_world});
-    const Rigid3d rig_from_world = TrueWorldFromRig(t).Inverse();
-    const PoseUncertainty own = EstimatePoseUncertainty(
-        cams_from_rig, correspondences, std::vector<char>(correspondences.size(), 1), rig_from_world);
-    ASSERT_TRUE(own.valid);
-    fusion.AddLocalization(t, rig_from_world, std::move(rays), own.covariance);
+    AddTrueLocalization(rig, t, &rng, &fusion);
   }
   ASSERT_GT(poses, 1000u);
   const double nees_mean = nees_sum / poses;
@@ -903,6 +944,48 @@ TEST(FusionUncertainty, FusedPosesStateAConsistentCovariance) {
   EXPECT_LT(nees_mean, 18.0);
   EXPECT_GT(within, 35.0);
   EXPECT_LT(within, 95.0);
+}
+
+// Localizations 5 s apart with a VIO whose yaw-rate bias walks (MakeVio's, the simulator's
+// 2e-6 rad per step^2): between them the heading drifts by the bias' error, and its stated
+// bound holds only if the window's model walks the bias as the VIO does, within its span and
+// after its newest node. The heading error squared over its stated variance, averaged over the
+// camera-rate poses (1 when calibrated), with the default walk and with a third of it (the
+// default before 2026-12-25: 1e-4 rad/s per sqrt(s)).
+TEST(FusionUncertainty, SparseLocalizationsKeepTheHeadingBound) {
+  const RigCalibration rig = TwoCameraRig();
+  auto heading_ratio = [&](double walk, int seed) {
+    std::mt19937_64 rng(test::TestSeed() + seed);
+    const Scenario scenario = MakeVio(240, &rng);
+    PoseFusionOptions options;
+    options.window.yaw_rate_bias_walk = walk;
+    PoseFusion fusion(rig, options);
+    double sum = 0;
+    size_t poses = 0;
+    for (size_t k = 0; k < scenario.vio.size(); ++k) {
+      const FusedPose fused = fusion.AddVio(scenario.vio[k]);
+      const double t = scenario.vio[k].timestamp_curr;
+      if (fused.source == PoseSource::kFused && t > 60) {
+        const Eigen::Matrix<double, 6, 1> e = PoseErrorInRig(fused.world_from_rig, TrueWorldFromRig(t));
+        sum += e(2) * e(2) / fused.uncertainty.covariance(2, 2);
+        ++poses;
+      }
+      if ((k + 1) % 150 == 0) AddTrueLocalization(rig, t, &rng, &fusion);
+    }
+    RIGLOC_ASSERT(poses > 1000);
+    return sum / poses;
+  };
+  const double walk = SlidingWindowOptions().yaw_rate_bias_walk;
+  double ratio = 0, understated = 0;
+  for (int seed = 0; seed < 3; ++seed) {  // one run's poses are correlated: 0.66-1.63 over six seeds
+    ratio += heading_ratio(walk, seed) / 3;
+    understated += heading_ratio(walk / 3, seed) / 3;
+  }
+  std::printf("heading e^2 / sigma^2 between localizations 5 s apart: %.2f with the VIO's bias walk, %.2f "
+              "with a third of it (1 when calibrated; three seeds)\n", ratio, understated);
+  EXPECT_GT(ratio, 0.5);
+  EXPECT_LT(ratio, 1.8);
+  EXPECT_GT(understated, 2 * ratio);
 }
 
 // Before tracking the pose's uncertainty is the GPS fix's stated sigmas (a third of its bounds

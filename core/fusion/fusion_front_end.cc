@@ -125,7 +125,7 @@ FusedPose FusionFrontEnd::AddVio(const VioMotion& motion, const std::string& fie
     if (current_covariance_)
       current_covariance_ = PropagateStateCovariance(*current_covariance_, step, snapshot_->vio_scale,
                                                      motion.timestamp_curr - motion.timestamp_prev,
-                                                     motion.sigma_translation, motion.sigma_rotation);
+                                                     motion.sigma_translation, motion.sigma_rotation, Walks());
   } else {
     current_ = FusedPose();
     current_.timestamp = t;
@@ -139,7 +139,7 @@ FusedPose FusionFrontEnd::AddVio(const VioMotion& motion, const std::string& fie
       if (since_fix)
         current_covariance_ = PropagateStateCovariance(*current_covariance_, since_fix->start_from_end, 1,
                                                        std::abs(t - gps_->first), since_fix->sigma_translation,
-                                                       since_fix->sigma_rotation);
+                                                       since_fix->sigma_rotation, Walks());
     }
   }
   UpdateCurrentUncertainty();
@@ -149,7 +149,7 @@ FusedPose FusionFrontEnd::AddVio(const VioMotion& motion, const std::string& fie
 
 StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rigid3d& corrected,
                                          double scale, double dt, double sigma_translation,
-                                         double sigma_rotation) {
+                                         double sigma_rotation, const VioWalks& walks) {
   // [dtheta; dp]_end = A [dtheta; dp]_start + (the scale's and bias' effect on the motion) +
   // the motion's own noise (per axis, isotropic, so in any frame).
   Eigen::Matrix<double, 8, 8> F = Eigen::Matrix<double, 8, 8>::Identity();
@@ -163,6 +163,9 @@ StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rig
   F.block<3, 1>(0, 7) = -dt * z;
   F.block<3, 1>(3, 7) = Rt * (-0.5 * dt * z.cross(corrected.translation));
   StateCovariance propagated = F * start * F.transpose();
+  // The scale and bias walk on while no node comes (the window widens them the same way).
+  propagated(6, 6) += walks.scale * walks.scale * std::abs(dt);
+  propagated(7, 7) += walks.yaw_rate_bias * walks.yaw_rate_bias * std::abs(dt);
   for (int i = 0; i < 3; ++i) {
     propagated(i, i) += sigma_rotation * sigma_rotation;
     propagated(3 + i, 3 + i) += sigma_translation * sigma_translation;
@@ -179,6 +182,13 @@ void FusionFrontEnd::UpdateCurrentUncertainty() {
   if (!current_covariance_ || current_.source == PoseSource::kNone) return;
   current_.uncertainty =
       UncertaintyFromCovariance(current_covariance_->topLeftCorner<6, 6>(), current_.world_from_rig);
+}
+
+VioWalks FusionFrontEnd::Walks() const {
+  VioWalks walks;
+  if (options_.window.estimate_vio_scale) walks.scale = options_.window.vio_scale_walk;
+  if (options_.window.estimate_yaw_rate_bias) walks.yaw_rate_bias = options_.window.yaw_rate_bias_walk;
+  return walks;
 }
 
 StateCovariance FusionFrontEnd::GpsCovariance() const {
@@ -384,7 +394,7 @@ bool FusionFrontEnd::Consistent(const Localization& earlier, const Localization&
     if (options_.window.estimate_yaw_rate_bias)
       start(7, 7) = std::pow(options_.window.yaw_rate_bias_sigma, 2);
     predicted = PropagateStateCovariance(start, motion->start_from_end, 1, later.timestamp - earlier.timestamp,
-                                         motion->sigma_translation, motion->sigma_rotation);
+                                         motion->sigma_translation, motion->sigma_rotation, Walks());
   }
   return Consistent(earlier.rig_from_world.Inverse() * motion->start_from_end, predicted, *motion,
                     later, update);
@@ -450,7 +460,7 @@ FusionUpdate FusionFrontEnd::Process(Localization localization, WindowCommand* c
   std::optional<StateCovariance> predicted_covariance;
   if (newest.newest_covariance) {
     predicted_covariance = PropagateStateCovariance(*newest.newest_covariance, corrected, newest.vio_scale, dt,
-                                                    motion->sigma_translation, motion->sigma_rotation);
+                                                    motion->sigma_translation, motion->sigma_rotation, Walks());
     const double floor_t = options_.window.vio_sigma_translation_per_metre * newest.vio_scale * motion->distance;
     const double floor_r = options_.window.vio_sigma_rotation_per_second * dt;
     for (int i = 0; i < 3; ++i) {
@@ -508,7 +518,7 @@ void FusionFrontEnd::Publish(std::shared_ptr<const WindowSnapshot> snapshot) {
     current_.metres_since_node = newest.vio_scale * since->distance;
     if (current_covariance_)
       current_covariance_ = PropagateStateCovariance(*current_covariance_, corrected, newest.vio_scale, dt,
-                                                     since->sigma_translation, since->sigma_rotation);
+                                                     since->sigma_translation, since->sigma_rotation, Walks());
   }
   current_.seconds_since_node = dt;
   UpdateCurrentUncertainty();
@@ -536,7 +546,7 @@ std::optional<PosePrior> FusionFrontEnd::PriorFor(double timestamp, bool* predic
         seconds = dt;
         if (newest.newest_covariance) {
           covariance = PropagateStateCovariance(*newest.newest_covariance, corrected, newest.vio_scale, dt,
-                                                since->sigma_translation, since->sigma_rotation)
+                                                since->sigma_translation, since->sigma_rotation, Walks())
                            .topLeftCorner<6, 6>();
         }
       }

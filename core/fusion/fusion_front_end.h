@@ -132,13 +132,20 @@ struct GpsSigmas {
   double heading_rad = 0;
 };
 
+// The random walks of the VIO scale (per sqrt(s)) and yaw-rate bias (rad/s per sqrt(s)), as the
+// window applies them when it marginalizes (SlidingWindowOptions; 0 for a state not estimated).
+struct VioWalks {
+  double scale = 0;
+  double yaw_rate_bias = 0;
+};
+
 // The covariance of [dtheta; dp; s; b] (StateCovariance) of a pose propagated from `start`
 // over a VIO motion: `corrected` = the motion start_from_end corrected by `scale` and the
 // yaw-rate bias (CorrectVioMotion) over `dt` seconds, with its own per-axis white-noise sigmas
-// (first order; the scale and bias are constant over the motion).
+// (first order; the scale and bias are constant over the motion, and walk by `walks` after it).
 StateCovariance PropagateStateCovariance(const StateCovariance& start, const Rigid3d& corrected,
                                          double scale, double dt, double sigma_translation,
-                                         double sigma_rotation);
+                                         double sigma_rotation, const VioWalks& walks = {});
 
 // Everything a FusionFrontEnd holds besides its options (a session snapshot's): the VIO it
 // keeps, the localizations it holds, the GPS fix, the camera-rate pose and its covariance.
@@ -218,9 +225,11 @@ class FusionFrontEnd {
                   const std::optional<StateCovariance>& predicted_covariance,
                   const IntegratedMotion& motion, const Localization& localization,
                   FusionUpdate* update) const;
-  // The uncertainty of current_ from current_covariance_ and the VIO's drift floors since.
+  // The uncertainty of current_ from current_covariance_ (the VIO's own sigmas since, not the
+  // window's drift floors).
   void UpdateCurrentUncertainty();
   StateCovariance GpsCovariance() const;
+  VioWalks Walks() const;  // the window's walks of the states it estimates
   void Restart(std::vector<Localization> localizations, WindowCommand* command);
   void CheckPlausible(const VioMotion& motion, const std::string& field) const;
   void TrimVio();

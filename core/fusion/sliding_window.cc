@@ -615,6 +615,14 @@ WindowSolveSummary SlidingWindow::Optimize() {
           {rotations.back().coeffs().data(), translations.back().data(),
            scale_estimated ? &scale : nullptr, bias_estimated ? &bias : nullptr},
           nodes_.back().rig_from_world);
+    // The window holds the scale and the bias constant over its span, so its estimates are
+    // their averages there; at the newest node they have walked away from that average, by a
+    // variance of walk^2 span / 3 for a random walk. Poses propagated beyond the node take it.
+    if (newest_covariance_) {
+      const double span = std::max(0.0, nodes_.back().timestamp - nodes_.front().timestamp);
+      if (scale_estimated) (*newest_covariance_)(6, 6) += std::pow(options_.vio_scale_walk, 2) * span / 3;
+      if (bias_estimated) (*newest_covariance_)(7, 7) += std::pow(options_.yaw_rate_bias_walk, 2) * span / 3;
+    }
   }
   summary.time_ms = timer.ElapsedMs();
   return summary;

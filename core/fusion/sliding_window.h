@@ -54,10 +54,16 @@ struct SlidingWindowOptions {
   double vio_scale_walk = 2e-4;  // per sqrt(s), applied as nodes are marginalized
   // A yaw-rate bias of the VIO (rad/s about the rig's z; VIO yaw drifts, a gyro's bias is the
   // usual cause): one per window, prior 0 +- yaw_rate_bias_sigma, random walk
-  // yaw_rate_bias_walk (rad/s per sqrt(s)) applied as nodes are marginalized.
+  // yaw_rate_bias_walk (rad/s per sqrt(s)) applied as nodes are marginalized, and in the
+  // newest node's covariance (as the scale's) the walk over the window's span, walk^2 span / 3:
+  // the estimate is the bias' average over the window, not its value at the newest node.
   bool estimate_yaw_rate_bias = true;
   double yaw_rate_bias_sigma = 0.01;
-  double yaw_rate_bias_walk = 1e-4;
+  // 3.3e-4: the simulated VIO's (2e-6 rad per step^2 at 30 Hz, docs/SIMULATION.md); set it to
+  // your VIO's (rigloc-server --vio-yaw-bias-walk). The 1e-4 used until 2026-12-25 made the
+  // bias' covariance, and so the heading after a stretch without localizations, overconfident
+  // (docs/BENCHMARKS.md, "Fused poses over five traversals").
+  double yaw_rate_bias_walk = 3.3e-4;
   int max_iterations = 10;
   // All of a node's rays in one residual block with the loss inside it (RobustRaysCost: the
   // same cost and gradient), instead of one Ceres block per ray.
