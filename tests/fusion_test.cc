@@ -9,6 +9,7 @@
 #include "core/fusion/pose_fusion.h"
 #include "core/fusion/ray_residual.h"
 #include "core/fusion/vio_buffer.h"
+#include "core/fusion/window_back_end.h"
 #include "core/io/vio_twist.h"
 #include "core/pose/exposure_timing.h"
 #include "core/pose/pose_uncertainty.h"
@@ -986,6 +987,56 @@ TEST(FusionUncertainty, SparseLocalizationsKeepTheHeadingBound) {
   EXPECT_GT(ratio, 0.5);
   EXPECT_LT(ratio, 1.8);
   EXPECT_GT(understated, 2 * ratio);
+}
+
+// Between a node's arrival and its solve (a few milliseconds, or until a solve succeeds) the
+// published covariance is the localization's; the scale's and bias' rows are what the last
+// solve said of them, or their priors after the window was cleared, never zero (a pose
+// propagated from there would state its heading drift as none).
+TEST(FusionUncertainty, ANodeNotYetSolvedKeepsTheDriftsCovariance) {
+  std::mt19937_64 rng(test::TestSeed());
+  const RigCalibration rig = TwoCameraRig();
+  const Scenario scenario = MakeVio(3, &rng);
+  VioBuffer buffer;
+  for (const VioMotion& motion : scenario.vio) buffer.Add(motion, "vio");
+  std::vector<Rigid3d> cams_from_rig;
+  for (const RigCamera& camera : rig.cameras) cams_from_rig.push_back(camera.cam_from_rig);
+  auto node = [&](double t, double previous) {
+    NodeToAdd add;
+    add.timestamp = t;
+    add.rig_from_world = TrueWorldFromRig(t).Inverse();
+    add.observations = Observations(rig, TrueWorldFromRig(t), &rng);
+    std::vector<RigCorrespondence> correspondences;
+    for (const RayObservation& o : add.observations)
+      correspondences.push_back({o.camera, o.ray_in_cam, o.point_in_world});
+    add.covariance = EstimatePoseUncertainty(cams_from_rig, correspondences,
+                                             std::vector<char>(correspondences.size(), 1), add.rig_from_world)
+                         .covariance;
+    if (previous >= 0) add.motion_from_previous = *buffer.Integrate(previous, t);
+    return add;
+  };
+  const SlidingWindowOptions options;
+  WindowBackEnd back(rig, options);
+  auto drift = [&] { return back.snapshot()->newest_covariance->bottomRightCorner<2, 2>().eval(); };
+  WindowCommand restart{WindowCommand::Kind::kRestart, {}};
+  restart.nodes.push_back(node(0.5, -1));
+  back.Apply(restart);
+  ASSERT_TRUE(back.snapshot()->newest_covariance.has_value());
+  EXPECT_DOUBLE_EQ(drift()(0, 0), options.vio_scale_sigma * options.vio_scale_sigma);
+  EXPECT_DOUBLE_EQ(drift()(1, 1), options.yaw_rate_bias_sigma * options.yaw_rate_bias_sigma);
+  WindowCommand append{WindowCommand::Kind::kAppend, {}};
+  append.nodes.push_back(node(1.5, 0.5));
+  back.Apply(append);
+  ASSERT_TRUE(back.Optimize().usable);
+  const Eigen::Matrix2d solved = drift();
+  EXPECT_GT(solved(1, 1), 0);
+  append.nodes = {node(2.5, 1.5)};
+  back.Apply(append);  // not yet solved
+  EXPECT_EQ(drift(), solved);
+  back.Apply(WindowCommand{WindowCommand::Kind::kClear, {}});
+  restart.nodes = {node(2.5, -1)};
+  back.Apply(restart);
+  EXPECT_DOUBLE_EQ(drift()(1, 1), options.yaw_rate_bias_sigma * options.yaw_rate_bias_sigma);
 }
 
 // Before tracking the pose's uncertainty is the GPS fix's stated sigmas (a third of its bounds

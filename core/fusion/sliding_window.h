@@ -190,6 +190,7 @@ class SlidingWindow {
   // equations at the solution (the rays through their loss). Rows and columns of what is not
   // estimated are zero. nullopt before a solve, after a change, or when singular.
   const std::optional<StateCovariance>& newest_covariance() const { return newest_covariance_; }
+  const SlidingWindowOptions& options() const { return options_; }
 
  private:
   // Folds the oldest node's factors into prior_ on the second oldest (see MarginalPrior).

@@ -1,5 +1,7 @@
 #include "core/fusion/window_back_end.h"
 
+#include <cmath>
+
 #include "core/util/error.h"
 
 namespace rigloc {
@@ -14,15 +16,19 @@ WindowBackEnd::WindowBackEnd(const RigCalibration& rig, SlidingWindowOptions opt
 }
 
 void WindowBackEnd::Apply(WindowCommand command) {
+  std::optional<Eigen::Matrix2d> drift;
+  if (snapshot_ && snapshot_->newest_covariance) drift = snapshot_->newest_covariance->bottomRightCorner<2, 2>();
   switch (command.kind) {
     case WindowCommand::Kind::kNone:
       return;
     case WindowCommand::Kind::kClear:
       window_.Clear();
       newest_localization_covariance_.reset();
+      drift.reset();
       break;
     case WindowCommand::Kind::kRestart:
       window_.Clear();
+      drift.reset();
       [[fallthrough]];
     case WindowCommand::Kind::kAppend:
       for (NodeToAdd& node : command.nodes) {
@@ -32,7 +38,7 @@ void WindowBackEnd::Apply(WindowCommand command) {
       }
       break;
   }
-  Publish();
+  Publish(drift);
 }
 
 WindowSolveSummary WindowBackEnd::Optimize() {
@@ -50,7 +56,7 @@ void WindowBackEnd::Restore(BackEndState state) {
   Publish();
 }
 
-void WindowBackEnd::Publish() {
+void WindowBackEnd::Publish(const std::optional<Eigen::Matrix2d>& drift) {
   auto snapshot = std::make_shared<WindowSnapshot>();
   snapshot->tracking = !window_.empty();
   if (!window_.empty()) {
@@ -59,8 +65,18 @@ void WindowBackEnd::Publish() {
     if (window_.newest_covariance()) {
       snapshot->newest_covariance = *window_.newest_covariance();
     } else if (newest_localization_covariance_) {
+      // A node not yet solved (or whose solve failed): its localization's covariance, and for
+      // the scale and the bias what the last solve said of them, else their priors (never
+      // exact: a pose propagated from here would state its heading drift as none).
       snapshot->newest_covariance = StateCovariance::Zero();
       snapshot->newest_covariance->topLeftCorner<6, 6>() = *newest_localization_covariance_;
+      const SlidingWindowOptions& options = window_.options();
+      snapshot->newest_covariance->bottomRightCorner<2, 2>() =
+          drift ? *drift
+                : Eigen::Matrix2d(Eigen::Vector2d(options.estimate_vio_scale ? std::pow(options.vio_scale_sigma, 2) : 0.0,
+                                                  options.estimate_yaw_rate_bias ? std::pow(options.yaw_rate_bias_sigma, 2)
+                                                                                 : 0.0)
+                                      .asDiagonal());
     }
   }
   snapshot->vio_scale = window_.vio_scale();

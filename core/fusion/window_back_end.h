@@ -82,7 +82,9 @@ class WindowBackEnd {
   const SlidingWindow& window() const { return window_; }
 
  private:
-  void Publish();
+  // `drift`: the scale's and bias' covariance to state for a node not yet solved (the last
+  // solve's, unless the window was cleared; their priors when none).
+  void Publish(const std::optional<Eigen::Matrix2d>& drift = std::nullopt);
 
   SlidingWindow window_;
   std::shared_ptr<const WindowSnapshot> snapshot_;
