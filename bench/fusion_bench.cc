@@ -333,6 +333,8 @@ int Run(int argc, char** argv) {
   }
   RIGLOC_CHECK_INPUT(flags.GetString("plot").empty() || vio_noise_scales.front().has_value(),
                      "flag --plot needs a --vio-noise sweep");
+  RIGLOC_CHECK_INPUT(flags.GetInt("repeats") >= 1 && flags.GetInt("repeats") <= 99,
+                     "flag --repeats must be within 1-99 (traversals per condition), got ", flags.GetInt("repeats"));
   const int repeats = static_cast<int>(flags.GetInt("repeats"));
   const Workload workload = MakeWorkload(flags.GetString("workload"), repeats);
   {

@@ -300,8 +300,9 @@ int Run(int argc, char** argv) {
     while (std::getline(stream, name, ',')) modes.push_back(ModeFromName(name));
   }
   RIGLOC_CHECK_INPUT(!modes.empty(), "flag --modes is empty");
+  RIGLOC_CHECK_INPUT(flags.GetInt("repeats") >= 1 && flags.GetInt("repeats") <= 99,
+                     "flag --repeats must be within 1-99 (traversals per condition), got ", flags.GetInt("repeats"));
   const int repeats = static_cast<int>(flags.GetInt("repeats"));
-  for (const auto& workload : workloads) MakeWorkload(workload, repeats);  // names a bad --repeats
   std::vector<std::string> only_conditions;
   {
     std::stringstream stream(flags.GetString("conditions"));

@@ -138,6 +138,10 @@ TEST(CliTest, BadFlagsGiveOneLineErrors) {
   ExpectCli({"bench/rigloc-bench --modes fast", 2, "mode 'fast' is unknown"});
   ExpectCli({"bench/rigloc-bench --word-threads 0", 2, "word_threads = 0"});
   ExpectCli({"bench/rigloc-bench --batch-size 0", 2, "--batch-size must be >= 1, got 0"});
+  ExpectCli({"bench/rigloc-bench --repeats 0", 2, "--repeats must be within 1-99 (traversals per condition), got 0"});
+  ExpectCli({"bench/rigloc-fusion-bench --repeats 100", 2, "--repeats must be within 1-99"});
+  ExpectCli({"bench/rigloc-fusion-bench --conditions sunny-2 --repeats 2", 2,
+             "unknown condition 'sunny-2' for workload onenorth"});
   ExpectCli({"bench/rigloc-fusion-bench --variants bogus", 2, "unknown variant 'bogus'"});
   ExpectCli({"bench/rigloc-fusion-bench --rays-per-node 2", 2, "--rays-per-node must be >= 3, got 2"});
   ExpectCli({"bench/rigloc-fusion-bench --conditions rainy", 2, "unknown condition 'rainy' for workload onenorth"});
