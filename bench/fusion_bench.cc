@@ -397,7 +397,7 @@ int Run(int argc, char** argv) {
   std::vector<std::pair<std::string, std::vector<CalibrationSample>>> pooled;
   if (repeats > 1) {
     for (const Result& r : results) {
-      const std::string name = r.variant + " " + BaseCondition(r.condition) + " x" + std::to_string(repeats) +
+      const std::string name = r.variant + " " + RepeatedCondition(r.condition) + " x" + std::to_string(repeats) +
                                " " + r.vio_noise;
       auto it = std::find_if(pooled.begin(), pooled.end(), [&](const auto& p) { return p.first == name; });
       if (it == pooled.end()) it = pooled.insert(pooled.end(), {name, {}});

@@ -364,7 +364,7 @@ int Run(int argc, char** argv) {
                  map.num_entries(), index_timer.ElapsedMs());
     for (const auto& condition : workload.sim.conditions) {
       if (!only_conditions.empty() &&
-          std::find(only_conditions.begin(), only_conditions.end(), BaseCondition(condition)) ==
+          std::find(only_conditions.begin(), only_conditions.end(), RepeatedCondition(condition)) ==
               only_conditions.end())
         continue;
       const std::string query_dir = dir + "/world/queries/" + condition;
@@ -513,21 +513,21 @@ int Run(int argc, char** argv) {
     // The same over all traversals of each condition.
     std::vector<std::string> done;
     for (const auto& r : rows) {
-      const std::string key = r.summary.name + " " + BaseCondition(r.condition) + " " + r.mode;
+      const std::string key = r.summary.name + " " + RepeatedCondition(r.condition) + " " + r.mode;
       if (std::find(done.begin(), done.end(), key) != done.end()) continue;
       done.push_back(key);
       std::vector<CalibrationSample> pooled;
       for (const auto& other : rows)
         if (other.summary.name == r.summary.name && other.mode == r.mode &&
-            BaseCondition(other.condition) == BaseCondition(r.condition))
+            RepeatedCondition(other.condition) == RepeatedCondition(r.condition))
           pooled.insert(pooled.end(), (other.*samples).begin(), (other.*samples).end());
       if (pooled.empty()) continue;
       const CalibrationSummary calibration = SummarizeCalibration(pooled);
-      print_line(r.summary.name, BaseCondition(r.condition) + " x" + std::to_string(repeats), r.mode,
+      print_line(r.summary.name, RepeatedCondition(r.condition) + " x" + std::to_string(repeats), r.mode,
                  calibration, tag);
       json.Row("calibration");
       json.Add("workload", r.summary.name);
-      json.Add("condition", BaseCondition(r.condition));
+      json.Add("condition", RepeatedCondition(r.condition));
       json.Add("traversals", static_cast<double>(repeats));
       json.Add("mode", r.mode);
       json.Add("set", std::string(*tag ? tag + 2 : "timestamp"));

@@ -49,13 +49,6 @@ std::string WorkloadDir(const std::string& work_dir, const std::string& name, in
   return work_dir + "/" + name + (repeats > 1 ? "-x" + std::to_string(repeats) : "");
 }
 
-std::string BaseCondition(const std::string& condition) {
-  const size_t dash = condition.rfind('-');
-  if (dash == std::string::npos || dash + 1 >= condition.size()) return condition;
-  for (size_t i = dash + 1; i < condition.size(); ++i)
-    if (condition[i] < '0' || condition[i] > '9') return condition;
-  return condition.substr(0, dash);
-}
 
 namespace {
 

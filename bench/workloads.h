@@ -25,8 +25,6 @@ Workload MakeWorkload(const std::string& name, int repeats = 1);
 // <work_dir>/<name>-x<repeats> (so that the one-traversal cache stays as it is).
 std::string WorkloadDir(const std::string& work_dir, const std::string& name, int repeats = 1);
 
-// The condition a traversal is a repeat of ("night-3" -> "night"; "night" -> "night").
-std::string BaseCondition(const std::string& condition);
 
 // Simulates and maps the workload into `dir` (world/, map.rlm) unless its cache matches.
 void Prepare(const Workload& workload, const std::string& dir);

@@ -132,6 +132,10 @@ TEST(SimTest, ARepeatTraversalDrawsAnewUnderTheSameCondition) {
   EXPECT_EQ(repeat.descriptor_noise, NightCondition().descriptor_noise);
   EXPECT_EQ(repeat.exposure_delay_sigma_s, NightCondition().exposure_delay_sigma_s);
   EXPECT_EQ(ConditionByName("sunny-99").name, "sunny-99");
+  EXPECT_EQ(RepeatedCondition("night-3"), "night");
+  EXPECT_EQ(RepeatedCondition("night"), "night");
+  EXPECT_EQ(RepeatedCondition("night-1"), "night-1");
+  EXPECT_EQ(RepeatedCondition("night-100"), "night-100");
   for (const char* bad : {"sunny-1", "sunny-0", "sunny-100", "sunny-", "-2", "dawn-2", "sunny-2-2", "sunny-x"})
     test::ExpectInputError([bad] { ConditionByName(bad); }, {std::string("condition '") + bad + "'", "NAME-K"});
   SimOptions options;

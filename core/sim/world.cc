@@ -642,6 +642,14 @@ ConditionOptions DuskCondition() {
   return condition;
 }
 
+std::string RepeatedCondition(const std::string& name) {
+  const size_t dash = name.rfind('-');
+  if (dash == std::string::npos || dash == 0 || dash + 1 >= name.size() || name.size() - dash > 3 ||
+      !std::all_of(name.begin() + dash + 1, name.end(), [](char ch) { return ch >= '0' && ch <= '9'; }))
+    return name;
+  return std::stoi(name.substr(dash + 1)) >= 2 ? name.substr(0, dash) : name;
+}
+
 ConditionOptions ConditionByName(const std::string& name) {
   if (name == "sunny") return SunnyCondition();
   if (name == "overcast") return OvercastCondition();
@@ -649,16 +657,11 @@ ConditionOptions ConditionByName(const std::string& name) {
   if (name == "dusk") return DuskCondition();
   // A repeat traversal: NAME-K. It takes its draws from its own place in the world's list of
   // conditions, like any other condition.
-  const size_t dash = name.rfind('-');
-  if (dash != std::string::npos && dash > 0 && dash + 1 < name.size() && name.size() - dash <= 3 &&
-      std::all_of(name.begin() + dash + 1, name.end(), [](char ch) { return ch >= '0' && ch <= '9'; })) {
-    const int k = std::stoi(name.substr(dash + 1));
-    const std::string base = name.substr(0, dash);
-    if (k >= 2 && (base == "sunny" || base == "overcast" || base == "night" || base == "dusk")) {
-      ConditionOptions condition = ConditionByName(base);
-      condition.name = name;
-      return condition;
-    }
+  const std::string base = RepeatedCondition(name);
+  if (base != name && (base == "sunny" || base == "overcast" || base == "night" || base == "dusk")) {
+    ConditionOptions condition = ConditionByName(base);
+    condition.name = name;
+    return condition;
   }
   ThrowInputError("condition '", name,
                   "' is unknown (sunny, overcast, night, dusk, or one of them as NAME-K with K = 2..99 "

@@ -56,6 +56,10 @@ ConditionOptions DuskCondition();
 // another name.
 ConditionOptions ConditionByName(const std::string& name);
 
+// The condition a traversal name repeats: "night-3" -> "night" (the NAME-K form, K = 2..99,
+// whatever NAME is); any other name unchanged.
+std::string RepeatedCondition(const std::string& name);
+
 // What the cameras of a condition state about their exposures (written as the traversal's
 // exposure_timing.txt): the mean and standard deviation of |N(0, exposure_delay_sigma_s)|,
 // sigma sqrt(2 / pi) and sigma sqrt(1 - 2 / pi); not stated without long exposures.
