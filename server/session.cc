@@ -432,7 +432,7 @@ void Session::LocalizeNext() {
   }
   if (result.success()) {
     Localization localization{frame.timestamp + frame.exposure.delay_mean_s, result.rig_from_world, {},
-                              std::nullopt};
+                              std::nullopt, {}};
     if (result.uncertainty.valid) {
       localization.covariance = result.uncertainty.covariance;
       if (twist) *localization.covariance += ExposureDelayCovariance(frame.exposure, *twist);

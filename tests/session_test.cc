@@ -8,7 +8,9 @@
 #include <deque>
 #include <fstream>
 #include <functional>
+#include <map>
 #include <mutex>
+#include <random>
 #include <set>
 #include <thread>
 
@@ -427,6 +429,45 @@ TEST_F(SessionTest, AStatedExposureDelayUsesTheVioTwistAndIsDecidedAtTheExposure
   ASSERT_FALSE(fused.empty());
   EXPECT_EQ(fused.back().fused().source(), v1::POSE_SOURCE_FUSED);
   EXPECT_EQ(fused.back().fused().covariance_size(), 36);
+}
+
+// Keypoints noisier than the inlier threshold allows for (2.5 px against 4 px): the localizer
+// widens its refinement's inliers (LocalizerTest.NoisyKeypointsWidenTheRefinementsInliers), and
+// the window node of an accepted frame takes that wider set, not the truncated inliers the
+// response reports (a window fitted to those would understate its uncertainty, issue 22).
+TEST_F(SessionTest, TheWindowTakesTheRefinementsWiderInliers) {
+  SessionOptions options;
+  options.threads = 1;
+  options.fusion.window.max_observations_per_node = 100000;  // no subsampling: counts compare
+  SessionRegistry manager(*maps_, options);
+  auto sink = std::make_shared<RecordingSink>();
+  const auto opened = Open(manager, OpenRequest("noisy"), sink);
+  ASSERT_TRUE(opened.session) << opened.error;
+  std::mt19937_64 rng(test::TestSeed());
+  std::normal_distribution<double> noise(0, 2.5);
+  size_t next_vio = 0, next_frame = 0;
+  Stream(manager, opened, &next_vio, &next_frame, 10.0, /*wait_each_frame=*/true, [&](v1::SessionRequest* request) {
+    for (auto& camera : *request->mutable_frame()->mutable_cameras())
+      for (float& coordinate : *camera.mutable_keypoints()) coordinate += static_cast<float>(noise(rng));
+  });
+  manager.WaitIdle();
+  std::map<double, uint32_t> inliers_at;  // an accepted frame's reported inliers, by timestamp
+  for (const auto& response : sink->Of(v1::SessionResponse::kFrame))
+    if (response.frame().fusion() == v1::FUSION_DECISION_ACCEPTED)
+      inliers_at[response.frame().localization().timestamp()] = response.frame().localization().stats().num_inliers();
+  const SessionSnapshot snapshot = opened.session->Snapshot();
+  size_t compared = 0, wider = 0;
+  for (const WindowNode& node : snapshot.back.window.nodes) {
+    const auto it = inliers_at.find(node.timestamp);
+    if (it == inliers_at.end()) continue;  // a node from a restart's gated localizations
+    ++compared;
+    EXPECT_GE(node.observations.size(), it->second) << "node t=" << node.timestamp;
+    wider += node.observations.size() > it->second;
+  }
+  std::printf("%zu window nodes of accepted frames, %zu with more rays than the reported inliers\n", compared,
+              wider);
+  ASSERT_GE(compared, 3u);
+  EXPECT_GT(wider, compared / 2);
 }
 
 // An open that is refused must not have evicted anyone: the victims are chosen first and
