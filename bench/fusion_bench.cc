@@ -269,7 +269,8 @@ int Run(int argc, char** argv) {
   flags.AddString("json", "", "also write every printed row to this file as JSON (docs/BENCHMARKS.md)");
   flags.AddString("calibration-plot", "",
                   "write the share of fused poses within k times their stated 68 % bounds against "
-                  "k (horizontal, heading) to PATH.png and PATH.svg");
+                  "k (horizontal, heading) to PATH.png and PATH.svg (with --repeats, one curve per "
+                  "condition and variant over all its traversals)");
   flags.AddString("vio-noise", "",
                   "comma-separated factors on the world's VIO white noise and yaw-bias walk; the "
                   "VIO is simulated again from the ground truth for each (empty = the world's own)");
@@ -451,9 +452,10 @@ int Run(int argc, char** argv) {
     std::printf("wrote %s\n", flags.GetString("json").c_str());
   }
   if (!flags.GetString("calibration-plot").empty()) {
-    std::vector<std::pair<std::string, std::vector<CalibrationSample>>> sets;
-    for (const Result& r : results)
-      sets.push_back({r.variant + " " + r.condition, r.fused_calibration});
+    // Over several traversals, one curve per condition and variant (all its traversals).
+    std::vector<std::pair<std::string, std::vector<CalibrationSample>>> sets = pooled;
+    if (repeats == 1)
+      for (const Result& r : results) sets.push_back({r.variant + " " + r.condition, r.fused_calibration});
     PlotCalibration(flags.GetString("calibration-plot"), "rigloc-fusion-bench: fused pose uncertainty", sets);
     std::printf("wrote %s.png and .svg\n", flags.GetString("calibration-plot").c_str());
   }

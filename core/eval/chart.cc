@@ -9,8 +9,10 @@
 namespace rigloc {
 namespace {
 
+// Distinct up to eight series (then they repeat).
 const Rgb kColors[] = {Rgb::Hex(0x0050c8), Rgb::Hex(0xdc0000), Rgb::Hex(0x009600), Rgb::Hex(0xff8c00),
-                       Rgb::Hex(0xa000a0)};
+                       Rgb::Hex(0xa000a0), Rgb::Hex(0x00a0a0), Rgb::Hex(0x804000), Rgb::Hex(0x606060)};
+constexpr size_t kNumColors = sizeof(kColors) / sizeof(kColors[0]);
 
 std::string Tick(double value) {
   char text[32];
@@ -68,19 +70,25 @@ void PlotChart(const std::string& path_without_extension, const std::string& tit
     }
     canvas.Text(panel.y_label + (panel.log_y ? " (log scale)" : ""), {left + 5.0, y_top - 5.0}, 12.5);
     canvas.Text(x_label, {width / 2.0 - 40, y_top + panel_height + 34.0}, 12.5);
-    double legend_x = left + 10;
+    // The legend in rows inside the panel (about 8 px per character at 11 px).
+    double legend_x = left + 10, legend_y = y_top + 18.0;
     for (size_t s = 0; s < panel.series.size(); ++s) {
       const ChartSeries& series = panel.series[s];
-      const Rgb color = kColors[s % 5];
+      const Rgb color = kColors[s % kNumColors];
       std::vector<Point2> points;
       for (const auto& [x, y] : series.points)
         if (std::isfinite(y)) points.push_back(at(x, y));
       canvas.Polyline(points, color, 2);
       for (const Point2& point : points) canvas.Dot(point, 3, color);
-      const Point2 legend{legend_x, y_top + 18.0};
+      const double entry = 30 + 8 * static_cast<double>(series.name.size());
+      if (legend_x > left + 10 && legend_x + entry > width - right) {
+        legend_x = left + 10;
+        legend_y += 16;
+      }
+      const Point2 legend{legend_x, legend_y};
       canvas.Line(legend, {legend.x + 20, legend.y}, color, 2);
       canvas.Text(series.name, {legend.x + 25, legend.y + 4}, 11, color);
-      legend_x += 30 + 8 * static_cast<double>(series.name.size());
+      legend_x += entry;
     }
   }
   canvas.Write(path_without_extension);
