@@ -23,10 +23,15 @@ add_custom_command(
   COMMENT "Test data: a library it is made with changed, emptying ${RIGLOC_TEST_CACHE}")
 add_custom_target(rigloc_test_cache ALL DEPENDS ${RIGLOC_TEST_CACHE_STAMP})
 
-# rigloc_test(name [WORLD] DEPS libs...): a test links the helpers, the libraries it tests, and
-# the small world only when it says WORLD.
+# rigloc_test(name [WORLD] [COST seconds] DEPS libs...): a test links the helpers, the libraries
+# it tests, and the small world only when it says WORLD. COST: about how long its longest tests
+# take; without a previous run's timings (a fresh clone) ctest starts the costliest first, so a
+# long test does not run alone at the end while the other core idles.
 function(rigloc_test name)
-  cmake_parse_arguments(ARG "WORLD" "" "DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "WORLD" "COST" "DEPS" ${ARGN})
+  if(NOT ARG_COST)
+    set(ARG_COST 0)
+  endif()
   add_executable(${name} ${name}.cc)
   target_link_libraries(${name} PRIVATE rigloc_test_support GTest::gtest_main ${ARG_DEPS})
   if(ARG_WORLD)
@@ -35,7 +40,7 @@ function(rigloc_test name)
   endif()
   target_compile_definitions(${name} PRIVATE RIGLOC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60
-                       PROPERTIES ENVIRONMENT "RIGLOC_BIN_DIR=${PROJECT_BINARY_DIR}")
+                       PROPERTIES ENVIRONMENT "RIGLOC_BIN_DIR=${PROJECT_BINARY_DIR}" COST ${ARG_COST})
 endfunction()
 
 rigloc_test(camera_test DEPS rigloc::geometry)
@@ -63,7 +68,7 @@ rigloc_test(batch_pipeline_test DEPS rigloc::localizer)
 rigloc_test(localizer_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(active_search_test WORLD DEPS rigloc::localizer rigloc::eval)
 rigloc_test(prior_test WORLD DEPS rigloc::localizer rigloc::eval)
-rigloc_test(tiles_test DEPS rigloc::localizer rigloc::sim)
+rigloc_test(tiles_test COST 15 DEPS rigloc::localizer rigloc::sim)
 # Constructed rigs (tests/test_rigs.h).
 add_library(rigloc_test_rigs test_rigs.cc)
 target_include_directories(rigloc_test_rigs PUBLIC ${PROJECT_SOURCE_DIR})
@@ -77,12 +82,12 @@ rigloc_test(session_store_test DEPS rigloc::service rigloc_redis_process rigloc_
 # Server processes of a test's own (tests/server_process.h).
 add_library(rigloc_server_process server_process.cc)
 target_link_libraries(rigloc_server_process PUBLIC rigloc_test_world)
-rigloc_test(real_images_test WORLD DEPS rigloc::mapping rigloc::localizer rigloc::eval rigloc_server_process)
+rigloc_test(real_images_test WORLD COST 50 DEPS rigloc::mapping rigloc::localizer rigloc::eval rigloc_server_process)
 add_dependencies(real_images_test rigloc rigloc-server rigloc-client)
-rigloc_test(server_test WORLD DEPS rigloc::api rigloc::eval rigloc::credentials rigloc_reflection_proto
+rigloc_test(server_test WORLD COST 20 DEPS rigloc::api rigloc::eval rigloc::credentials rigloc_reflection_proto
             rigloc_server_process)
 add_dependencies(server_test rigloc-server rigloc-client)
-rigloc_test(server_ops_test WORLD DEPS rigloc::api rigloc::map rigloc_server_process rigloc_redis_process)
+rigloc_test(server_ops_test WORLD COST 30 DEPS rigloc::api rigloc::map rigloc_server_process rigloc_redis_process)
 add_dependencies(server_ops_test rigloc-server rigloc-client rigloc-health)
 rigloc_test(cli_test WORLD DEPS rigloc::eval)
 add_dependencies(cli_test rigloc rigloc-server rigloc-client rigloc-health)

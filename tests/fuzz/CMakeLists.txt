@@ -21,6 +21,10 @@ foreach(entry ${RIGLOC_FUZZ_TARGETS})
   # Inputs the fuzzer once crashed on (regressions/<target>/) are replayed too.
   file(GLOB regressions ${CMAKE_CURRENT_SOURCE_DIR}/regressions/${name}/*)
   add_test(NAME ${name}_replay COMMAND ${name}_replay ${regressions})
+  # The session target's 3000 mutations take about a minute: started first (rigloc_test's COST).
+  if(name STREQUAL "fuzz_session")
+    set_tests_properties(${name}_replay PROPERTIES COST 60)
+  endif()
   if(RIGLOC_FUZZ)
     add_executable(${name} ${name}.cc)
     target_link_libraries(${name} PRIVATE rigloc_fuzz_support ${deps})
