@@ -194,18 +194,38 @@ bool LocalizationService::Saturated() const {
   return inflight_calls_ * 4 >= capacity * 3 || inflight_bytes_ * 4 >= options_.max_inflight_bytes * 3;
 }
 
+namespace {
+
+// A unary call's reactor that counts itself live until gRPC is done with the call (its answer
+// sent, or the call cancelled): the drain's measure of work left (live_calls()).
+class LiveUnaryReactor final : public grpc::ServerUnaryReactor {
+ public:
+  explicit LiveUnaryReactor(std::atomic<int64_t>* live) : live_(live) { ++*live_; }
+  void OnDone() override {
+    --*live_;
+    delete this;
+  }
+
+ private:
+  std::atomic<int64_t>* const live_;
+};
+
+}  // namespace
+
+grpc::ServerUnaryReactor* LocalizationService::NewUnaryReactor() { return new LiveUnaryReactor(&live_calls_); }
+
 grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* LocalizationService::Session(
     grpc::CallbackServerContext* context) {
   Credential credential;
   const grpc::Status status = Authorize(context, "Session", /*operator_rpc=*/false, &credential);
   return new SessionStream(sessions_.get(), context, options_.max_queued_responses,
-                           status, std::move(credential));
+                           status, std::move(credential), &live_calls_);
 }
 
 grpc::ServerUnaryReactor* LocalizationService::GetMapInfo(grpc::CallbackServerContext* context,
                                                           const grpc::ByteBuffer* request,
                                                           grpc::ByteBuffer* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  grpc::ServerUnaryReactor* reactor = NewUnaryReactor();
   Credential credential;
   v1::GetMapInfoRequest parsed;
   if (!Admit(context, reactor, "GetMapInfo", false, request, &parsed, &credential)) return reactor;
@@ -217,7 +237,7 @@ grpc::ServerUnaryReactor* LocalizationService::GetMapInfo(grpc::CallbackServerCo
 grpc::ServerUnaryReactor* LocalizationService::Localize(grpc::CallbackServerContext* context,
                                                         const grpc::ByteBuffer* request,
                                                         grpc::ByteBuffer* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  grpc::ServerUnaryReactor* reactor = NewUnaryReactor();
   Credential credential;
   if (grpc::Status status = Authorize(context, "Localize", false, &credential); !status.ok()) {
     Answer(reactor, "Localize", status);
@@ -326,7 +346,7 @@ void LocalizationService::RunLocalize(grpc::CallbackServerContext* context,
 grpc::ServerUnaryReactor* LocalizationService::GetServerStats(grpc::CallbackServerContext* context,
                                                               const grpc::ByteBuffer* request,
                                                               grpc::ByteBuffer* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  grpc::ServerUnaryReactor* reactor = NewUnaryReactor();
   Credential credential;
   v1::GetServerStatsRequest parsed;
   if (!Admit(context, reactor, "GetServerStats", true, request, &parsed, &credential)) return reactor;
@@ -368,7 +388,7 @@ v1::ServerStats LocalizationService::CollectStats() const {
 grpc::ServerUnaryReactor* LocalizationService::ReloadMap(grpc::CallbackServerContext* context,
                                                          const grpc::ByteBuffer* request,
                                                          grpc::ByteBuffer* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  grpc::ServerUnaryReactor* reactor = NewUnaryReactor();
   Credential credential;
   v1::ReloadMapRequest parsed;
   if (!Admit(context, reactor, "ReloadMap", true, request, &parsed, &credential)) return reactor;

@@ -104,6 +104,12 @@ class LocalizationService final : public LocalizationServiceBase {
   v1::ServerStats CollectStats() const;
   // Shutdown, step 1: no new sessions, open ones told to reconnect after their frames in flight.
   void StartDrain() { sessions_->StartDrain(); }
+  // Calls of this service not yet done (unary calls until their answer is sent, session
+  // streams until their reactor's OnDone). At 0 during a shutdown nothing of the service's is
+  // left to finish: what still holds the gRPC server is connections without calls, health
+  // watches and reflection streams, which the drain then cancels instead of waiting for its
+  // deadline.
+  int64_t live_calls() const { return live_calls_; }
   // Step 2 (after the server's Shutdown, which cancels the calls still open at its deadline):
   // the workers finish what is queued (a cancelled call is answered without localizing) and
   // stop.
@@ -123,6 +129,8 @@ class LocalizationService final : public LocalizationServiceBase {
                    const v1::LocalizeRequest& request, grpc::ByteBuffer* response);
   void Reload(const std::string& path, bool force, ReloadDone done);  // on reload_thread_
   void CountRefused();
+  // The reactor of a unary call, counted in live_calls_ until it is done.
+  grpc::ServerUnaryReactor* NewUnaryReactor();
   // Finishes a unary call and counts it (rigloc_rpc_calls_total).
   void Answer(grpc::ServerUnaryReactor* reactor, const char* rpc, const grpc::Status& status);
 
@@ -145,6 +153,7 @@ class LocalizationService final : public LocalizationServiceBase {
   std::atomic<size_t> inflight_bytes_{0};
   std::atomic<uint64_t> inflight_calls_{0};
   std::atomic<int64_t> last_refusal_ns_{0};  // steady clock; 0: never
+  std::atomic<int64_t> live_calls_{0};       // see live_calls()
 
   std::mutex reload_mutex_;  // guards reloading_, reload_thread_, stopping_
   bool reloading_ = false, stopping_ = false;

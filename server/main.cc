@@ -4,6 +4,7 @@
 // sessions closed with CLOSE_CODE_DRAINING after their frames in flight, exit 0 within
 // --drain-timeout. SIGHUP reloads the --tokens file and the map file when it changed on disk
 // (ReloadMap's rules). --metrics-listen serves Prometheus metrics over HTTP.
+#include <grpc/grpc.h>
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
@@ -586,7 +587,10 @@ void ServeUntilStopped(SignalWatcher& signals, const Flags& flags, const Securit
 }
 
 // Drains within --drain-timeout: health NOT_SERVING, sessions closed after their frames in
-// flight, then the calls still open cancelled and the workers stopped.
+// flight, then the calls still open cancelled and the workers stopped. The gRPC server's
+// Shutdown waits for every connection to close, even one that never made a call (a raw TCP
+// connection held it for the whole --drain-timeout): once the service's own calls are all done
+// (live_calls() == 0), what is left is cancelled at once.
 // `health_server` (--health-listen) answers NOT_SERVING until the main server is down, then goes
 // within 0.5 s (an idle probe connection held it for 10 s in its destructor's unbounded
 // shutdown).
@@ -599,10 +603,27 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
   const bool drained = service.sessions().WaitDrained(
       deadline - std::chrono::milliseconds(static_cast<long long>(flags.GetDouble("drain-timeout") * 200)));
   spdlog::info("sessions {}; shutting down", drained ? "drained" : "not all drained in time");
-  if (server)
+  if (server) {
+    // Checks every 50 ms while Shutdown waits (Shutdown refuses new calls, so the count only
+    // falls); grpc_server_cancel_all_calls closes the connections left, and may be repeated.
+    std::mutex mutex;
+    std::condition_variable shut;
+    bool done = false;
+    std::thread canceller([&] {
+      std::unique_lock<std::mutex> lock(mutex);
+      while (!shut.wait_for(lock, std::chrono::milliseconds(50), [&] { return done; }))
+        if (service.live_calls() == 0) grpc_server_cancel_all_calls(server->c_server());
+    });
     server->Shutdown(std::chrono::system_clock::now() +
                      std::chrono::duration_cast<std::chrono::system_clock::duration>(
                          deadline - std::chrono::steady_clock::now()));
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      done = true;
+    }
+    shut.notify_one();
+    canceller.join();
+  }
   if (health_server) health_server->Shutdown(std::chrono::system_clock::now() + std::chrono::milliseconds(500));
   service.StopWorkers();
 }

@@ -163,13 +163,16 @@ size_t SessionSink::dropped() const {
 }
 
 SessionStream::SessionStream(SessionRegistry* registry, grpc::CallbackServerContext* context,
-                             size_t max_queued, const grpc::Status& auth, Credential credential)
+                             size_t max_queued, const grpc::Status& auth, Credential credential,
+                             std::atomic<int64_t>* live)
     : registry_(registry),
+      live_(live),
       context_(context),
       peer_(context->peer()),
       id_(registry->NewStream()),
       sink_(std::make_shared<SessionSink>(this, max_queued)),
       credential_(std::move(credential)) {
+  ++*live_;
   // (A read started in the constructor waits for the reactor to be bound: nothing runs
   // concurrently yet.) An unauthenticated stream's requests are read and discarded.
   StartRead(&request_bytes_);
@@ -267,7 +270,9 @@ void SessionStream::OnDone() {
                 EscapeForLog(peer_), requests_read_, requests_discarded_);
   sink_->Detach();
   if (session_) session_->Detach(id_);
+  std::atomic<int64_t>* const live = live_;
   delete this;
+  --*live;  // last: the stream is gone
 }
 
 }  // namespace rigloc

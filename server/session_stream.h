@@ -23,6 +23,8 @@
 // dropped: a newer one supersedes it.
 #pragma once
 
+#include <atomic>
+
 #include <grpcpp/alarm.h>
 #include <grpcpp/grpcpp.h>
 
@@ -125,8 +127,9 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   // `auth`: the call's authentication (not OK: the stream is finished with it, after the
   // client's half-close or the grace, its requests read and discarded meanwhile);
   // `credential`: whom it authenticated, checked against the vehicle of `open`.
+  // `live`: counts the stream until its OnDone (LocalizationService::live_calls()).
   SessionStream(SessionRegistry* registry, grpc::CallbackServerContext* context, size_t max_queued,
-                const grpc::Status& auth, Credential credential);
+                const grpc::Status& auth, Credential credential, std::atomic<int64_t>* live);
 
   void OnReadDone(bool ok) override;
   void OnWriteDone(bool ok) override { sink_->WriteDone(ok); }
@@ -151,6 +154,7 @@ class SessionStream final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   void ReadNext();
 
   SessionRegistry* registry_;
+  std::atomic<int64_t>* const live_;
   grpc::CallbackServerContext* const context_;  // valid until OnDone
   const std::string peer_;
   const StreamId id_;

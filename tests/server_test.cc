@@ -879,6 +879,68 @@ TEST_F(ServerTest, StuckClientDoesNotHangShutdown) {
   EXPECT_LT(seconds, 3 + 2.0) << ReadAll(server.log);
 }
 
+// Connections without a call in flight do not hold a shutdown: gRPC's Shutdown waits for every
+// connection to close, so a raw TCP connection that never sent a byte, or a client's idle
+// channel, held the server for its whole --drain-timeout. Calls still in flight at the SIGTERM
+// are answered first (Localize calls queued on one worker).
+TEST_F(ServerTest, ConnectionsWithoutCallsDoNotHoldShutdown) {
+  const double drain_timeout = 20;
+  OwnServer server = StartOwnServer(
+      {"--drain-timeout", std::to_string(drain_timeout), "--threads", "1", "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  const int raw = socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(raw, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_port = htons(static_cast<uint16_t>(server.port));
+  inet_pton(AF_INET, "127.0.0.1", &address.sin_addr);
+  ASSERT_EQ(connect(raw, reinterpret_cast<sockaddr*>(&address), sizeof(address)), 0);
+  grpc::ChannelArguments arguments;
+  arguments.SetMaxSendMessageSize(64 << 20);
+  auto stub = v1::Localization::NewStub(
+      grpc::CreateCustomChannel(server.address, grpc::InsecureChannelCredentials(), arguments));
+  {
+    grpc::ClientContext context;
+    v1::MapInfo info;
+    ASSERT_TRUE(stub->GetMapInfo(&context, v1::GetMapInfoRequest(), &info).ok());
+  }
+  // Exhaustive matching, queued behind each other on the one worker.
+  const int calls = 6;
+  std::vector<std::future<grpc::Status>> answers;
+  for (int i = 0; i < calls; ++i)
+    answers.push_back(std::async(std::launch::async, [&, i] {
+      v1::LocalizeRequest request = GoodRequest(static_cast<size_t>(i));
+      request.mutable_options()->set_mode(v1::LOCALIZATION_MODE_EXHAUSTIVE);
+      grpc::ClientContext context;
+      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+      v1::LocalizeResponse response;
+      return stub->Localize(&context, request, &response);
+    }));
+  uint32_t inflight = 0;
+  for (int poll = 0; poll < 400 && inflight < 2; ++poll) {
+    grpc::ClientContext context;
+    v1::ServerStats stats;
+    if (stub->GetServerStats(&context, v1::GetServerStatsRequest(), &stats).ok()) inflight = stats.localize_inflight();
+    if (inflight < 2) std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  ASSERT_GE(inflight, 2u) << "the Localize calls were not in flight together";
+  kill(server.pid, SIGTERM);
+  double seconds = 0;
+  EXPECT_EQ(WaitForExit(server.pid, drain_timeout + 10, &seconds), 0) << ReadAll(server.log);
+  std::printf("shutdown with a raw and an idle connection and %u calls in flight: %.2f s\n", inflight, seconds);
+  EXPECT_LT(seconds, drain_timeout / 2) << ReadAll(server.log);
+  size_t answered = 0;
+  for (auto& answer : answers) {
+    const grpc::Status status = answer.get();
+    // Answered, or (not yet received when the shutdown began) refused as unavailable; never cut.
+    EXPECT_TRUE(status.ok() || status.error_code() == grpc::StatusCode::UNAVAILABLE)
+        << status.error_code() << ": " << status.error_message();
+    answered += status.ok();
+  }
+  EXPECT_GE(answered, inflight);  // every call in flight at the SIGTERM was answered
+  close(raw);
+}
+
 // A client that stops reading its responses and closes its session: the server's writes stall
 // on flow control with the finish due; after kStalledWriteSeconds the call is cancelled rather
 // than held until the connection closes (before, the client found every response waiting and
