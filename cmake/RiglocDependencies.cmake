@@ -19,7 +19,7 @@ find_package(CLI11 CONFIG REQUIRED)  # command-line flags and subcommands (core/
 find_package(TBB CONFIG REQUIRED)  # data-parallel loops (core/util/parallel.h)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(Cairo REQUIRED IMPORTED_TARGET cairo)  # plots as PNG and SVG (core/eval/canvas.h)
-find_package(prometheus-cpp CONFIG REQUIRED)  # metrics (server/metrics.h): core, and pull (civetweb) to serve them
+find_package(prometheus-cpp CONFIG REQUIRED)  # metrics (server/metrics.h): core only (served by server/metrics_http.h)
 if(RIGLOC_BUILD_TESTS)
   find_package(GTest REQUIRED)
 endif()

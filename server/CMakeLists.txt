@@ -6,11 +6,11 @@ target_link_libraries(rigloc_credentials PUBLIC rigloc::util OpenSSL::Crypto)
 
 add_library(rigloc_service localization_service.cc session.cc session_registry.cc session_stream.cc
             session_snapshot.cc session_store.cc
-            watchdog.cc map_store.cc metrics.cc)
+            watchdog.cc map_store.cc metrics.cc metrics_http.cc)
 add_library(rigloc::service ALIAS rigloc_service)
 target_include_directories(rigloc_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rigloc_service PUBLIC rigloc::api_service rigloc::localizer rigloc::fusion rigloc::map
-                      rigloc::credentials prometheus-cpp::core prometheus-cpp::pull ${HIREDIS_LIBRARIES})
+                      rigloc::credentials prometheus-cpp::core ${HIREDIS_LIBRARIES})
 
 add_executable(rigloc-server main.cc)
 target_link_libraries(rigloc-server PRIVATE rigloc::service gRPC::grpc++_reflection)

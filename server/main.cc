@@ -9,7 +9,6 @@
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <unistd.h>
-#include <prometheus/exposer.h>
 #include <pthread.h>
 #include <sys/resource.h>
 #include <spdlog/spdlog.h>
@@ -37,6 +36,7 @@
 #include "core/util/logging.h"
 #include "grpc/health/v1/health.pb.h"
 #include "server/localization_service.h"
+#include "server/metrics_http.h"
 
 namespace {
 
@@ -501,24 +501,18 @@ Security SecurityFromFlags(const Flags& flags) {
 }
 
 // --metrics-listen: Prometheus metrics over HTTP (null when off).
-std::unique_ptr<prometheus::Exposer> ServeMetrics(const Flags& flags, LocalizationService& service) {
-  std::unique_ptr<prometheus::Exposer> exposer;
-  if (!flags.GetString("metrics-listen").empty()) {
-    try {
-      exposer = std::make_unique<prometheus::Exposer>(flags.GetString("metrics-listen"), 2);
-    } catch (const std::exception& error) {
-      ThrowInputError("cannot serve metrics on --metrics-listen ", flags.GetString("metrics-listen"),
-                      " (address in use or invalid): ", error.what());
-    }
-    service.metrics().Expose(*exposer);
-    const std::vector<int> ports = exposer->GetListeningPorts();
-    RIGLOC_CHECK_INPUT(!ports.empty(), "cannot serve metrics on --metrics-listen ",
-                       flags.GetString("metrics-listen"));
-    spdlog::info("metrics at http://{}/metrics (port {})", flags.GetString("metrics-listen"), ports.front());
-    if (!flags.GetString("metrics-port-file").empty())
-      WriteFileAtomically(flags.GetString("metrics-port-file"), std::to_string(ports.front()) + "\n");
+std::unique_ptr<MetricsHttpServer> ServeMetrics(const Flags& flags, LocalizationService& service) {
+  if (flags.GetString("metrics-listen").empty()) return nullptr;
+  std::unique_ptr<MetricsHttpServer> exposer;
+  try {
+    exposer = std::make_unique<MetricsHttpServer>(flags.GetString("metrics-listen"),
+                                                  [&service] { return service.metrics().Render(); });
+  } catch (const InputError& error) {
+    ThrowInputError("flag --metrics-listen: ", error.what());
   }
-
+  spdlog::info("metrics at http://{}/metrics (port {})", flags.GetString("metrics-listen"), exposer->port());
+  if (!flags.GetString("metrics-port-file").empty())
+    WriteFileAtomically(flags.GetString("metrics-port-file"), std::to_string(exposer->port()) + "\n");
   return exposer;
 }
 
@@ -733,7 +727,7 @@ int main(int argc, char** argv) {
       ~HangupReset() { signals.SetHangupHandler(nullptr); }
     } reset_hangup{signals};
     // Destroyed before `service`: no scrape outlives it.
-    const std::unique_ptr<prometheus::Exposer> exposer = ServeMetrics(flags, service);
+    const std::unique_ptr<MetricsHttpServer> exposer = ServeMetrics(flags, service);
 
     grpc::EnableDefaultHealthCheckService(true);
     // gRPC's built-in health service encodes its messages itself and registers no descriptors,

@@ -2,7 +2,6 @@
 
 #include <grpcpp/support/status.h>
 #include <prometheus/collectable.h>
-#include <prometheus/exposer.h>
 #include <prometheus/text_serializer.h>
 
 #include <sstream>
@@ -227,11 +226,6 @@ std::string ServerMetrics::Render() const {
   std::ostringstream out;
   prometheus::TextSerializer().Serialize(out, families);
   return out.str();
-}
-
-void ServerMetrics::Expose(prometheus::Exposer& exposer) const {
-  exposer.RegisterCollectable(stats_);
-  exposer.RegisterCollectable(registry_);
 }
 
 }  // namespace rigloc

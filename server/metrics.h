@@ -1,5 +1,5 @@
 // The server's metrics in Prometheus's text format (docs/API.md, "Metrics"), served over HTTP on
-// --metrics-listen by prometheus-cpp's exposer (civetweb, from Debian's packages).
+// --metrics-listen by MetricsHttpServer (server/metrics_http.h).
 //
 // Two kinds, so that nothing is counted twice: events the server observes as they happen
 // (calls by RPC and status code, localizations by status, latency histograms per stage and per
@@ -21,10 +21,6 @@
 #include "core/localizer/localizer.h"
 #include "rigloc/v1/rigloc.pb.h"
 
-namespace prometheus {
-class Exposer;
-}
-
 namespace rigloc {
 
 class ServerMetrics {
@@ -45,8 +41,6 @@ class ServerMetrics {
 
   // The text exposition of everything (tests; what a scrape returns).
   std::string Render() const;
-  // Serves the metrics on `exposer` at /metrics.
-  void Expose(prometheus::Exposer& exposer) const;
 
  private:
   class StatsCollectable;

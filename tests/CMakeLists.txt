@@ -77,6 +77,7 @@ rigloc_test(fusion_test DEPS rigloc::fusion rigloc::eval rigloc_test_rigs)
 # A redis-server of a test's own (tests/redis_process.h), for the session store's tests.
 add_library(rigloc_redis_process redis_process.cc)
 target_link_libraries(rigloc_redis_process PUBLIC rigloc_test_support GTest::gtest ${HIREDIS_LIBRARIES})
+rigloc_test(metrics_http_test DEPS rigloc::service)
 rigloc_test(session_test WORLD DEPS rigloc::service rigloc_redis_process)
 rigloc_test(session_store_test DEPS rigloc::service rigloc_redis_process rigloc_test_rigs)
 # Server processes of a test's own (tests/server_process.h).

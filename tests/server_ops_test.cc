@@ -10,6 +10,7 @@
 #include <spawn.h>
 #include <sys/resource.h>
 #include <sys/socket.h>
+#include <sys/wait.h>
 #include <unistd.h>
 #include <fcntl.h>
 
@@ -89,18 +90,11 @@ void WriteVariant(const std::string& path, const std::function<void(Map&)>& chan
   WriteMapFile(path, map);
 }
 
-// An HTTP GET on loopback: the status code (0 when nothing answered) and the body.
-int HttpGet(int port, const std::string& target, std::string* body) {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_port = htons(static_cast<uint16_t>(port));
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  if (connect(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0) {
-    close(fd);
-    return 0;
-  }
-  const std::string request = "GET " + target + " HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n";
+// An HTTP request (the whole of it, as sent) on loopback: the status code (0 when nothing
+// answered) and the body.
+int HttpRequest(int port, const std::string& request, std::string* body) {
+  const int fd = test::ConnectLoopback(port);
+  if (fd < 0) return 0;
   if (send(fd, request.data(), request.size(), 0) != static_cast<ssize_t>(request.size())) {
     close(fd);
     return 0;
@@ -114,6 +108,11 @@ int HttpGet(int port, const std::string& target, std::string* body) {
   const size_t end = response.find("\r\n\r\n");
   *body = end == std::string::npos ? "" : response.substr(end + 4);
   return code;
+}
+
+// An HTTP GET on loopback (HttpRequest).
+int HttpGet(int port, const std::string& target, std::string* body) {
+  return HttpRequest(port, "GET " + target + " HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n", body);
 }
 
 int FreePort() {
@@ -550,6 +549,13 @@ TEST(ServerOpsTest, PrometheusScrapesTheMetrics) {
   std::ifstream(dir + "/metrics-port") >> metrics_port;
   ASSERT_GT(metrics_port, 0);
   std::string body;
+  // What a browser or a scanner sends is answered, and the server stays up: civetweb's error
+  // pages overflowed its worker stack and one GET of /favicon.ico killed the server (SIGSEGV).
+  EXPECT_EQ(HttpGet(metrics_port, "/favicon.ico", &body), 404);
+  EXPECT_EQ(HttpGet(metrics_port, "/", &body), 404);
+  EXPECT_EQ(HttpRequest(metrics_port, "POST /metrics HTTP/1.1\r\nContent-Length: 3\r\n\r\nabc", &body), 405);
+  EXPECT_EQ(HttpRequest(metrics_port, "NOT HTTP\r\n\r\n", &body), 400);
+  ASSERT_EQ(waitpid(server.pid, nullptr, WNOHANG), 0) << "the server died on a bad HTTP request: " << ReadAll(server.log);
   ASSERT_EQ(HttpGet(metrics_port, "/metrics", &body), 200);
   EXPECT_NE(body.find("rigloc_map_generation 1"), std::string::npos) << body;
 

@@ -888,13 +888,8 @@ TEST_F(ServerTest, ConnectionsWithoutCallsDoNotHoldShutdown) {
   OwnServer server = StartOwnServer(
       {"--drain-timeout", std::to_string(drain_timeout), "--threads", "1", "--log-level", "warn"});
   ASSERT_GT(server.port, 0);
-  const int raw = socket(AF_INET, SOCK_STREAM, 0);
+  const int raw = test::ConnectLoopback(server.port);  // never sends a byte
   ASSERT_GE(raw, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_port = htons(static_cast<uint16_t>(server.port));
-  inet_pton(AF_INET, "127.0.0.1", &address.sin_addr);
-  ASSERT_EQ(connect(raw, reinterpret_cast<sockaddr*>(&address), sizeof(address)), 0);
   grpc::ChannelArguments arguments;
   arguments.SetMaxSendMessageSize(64 << 20);
   auto stub = v1::Localization::NewStub(

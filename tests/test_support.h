@@ -27,6 +27,9 @@ std::string BinDir();
 // so that their accuracy bounds hold for the same work per frame.
 double Slowdown();
 
+// A TCP connection to 127.0.0.1:port: its socket, or -1 when it cannot connect.
+int ConnectLoopback(int port);
+
 // Runs a shell command; returns its exit code, stdout+stderr in *output.
 int RunCommand(const std::string& command, std::string* output);
 
