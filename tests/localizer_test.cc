@@ -86,7 +86,9 @@ TEST(LocalizerTest, NoisyKeypointsWidenTheRefinementsInliers) {
       const LocalizationResult result = localizer.Localize(query.traversal.rig, frames[f]);
       if (!result.success() || !result.uncertainty.valid) continue;
       // The wider set is handed on (a session's window takes it): a superset of the inliers.
-      if (adapt == 0) EXPECT_TRUE(result.refinement_inliers.empty());
+      if (adapt == 0) {
+        EXPECT_TRUE(result.refinement_inliers.empty());
+      }
       if (!result.refinement_inliers.empty()) {
         ++widened;
         EXPECT_GE(result.refinement_inliers.size(), result.inliers.size());

@@ -345,8 +345,9 @@ TEST(SessionStoreTest, TwoReplicasRaceForAVehicleAndExactlyOneOwnsIt) {
     const auto stored = a.Load(vehicle, &error);
     ASSERT_TRUE(stored) << error;
     EXPECT_EQ(*stored, *generation_a > *generation_b ? "from a" : "from b") << "round " << round;
-    if (round == 0 && *generation_b > *generation_a)
+    if (round == 0 && *generation_b > *generation_a) {
       EXPECT_NE(owner_seen_by_a.find("replica-b"), std::string::npos) << owner_seen_by_a;
+    }
   }
   v1::SessionStoreStats stats_a, stats_b;
   a.AddStats(&stats_a);

@@ -250,10 +250,11 @@ TEST(CityTest, ASmallCityWorld) {
   for (const auto& [id, image] : world.model.images) {
     const Eigen::Vector3d centre = image.cam_from_world.Inverse().translation;
     for (const auto& point2D : image.points2D)
-      if (point2D.point3D_id != kInvalidPoint3DId)
+      if (point2D.point3D_id != kInvalidPoint3DId) {
         ASSERT_FALSE(world.city->Occluded(centre.head<2>(),
                                           world.model.points3D.at(point2D.point3D_id).xyz.head<2>()))
             << image.name;
+      }
     if (id > 40) break;
   }
 }
