@@ -17,6 +17,7 @@
 #include <condition_variable>
 #include <chrono>
 #include <csignal>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -603,10 +604,24 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
     std::mutex mutex;
     std::condition_variable shut;
     bool done = false;
+    // The bound: gRPC cancels the calls left at the deadline, but a stream whose connection
+    // stopped taking bytes (a client or a network that stopped reading; found through a proxy
+    // that stopped forwarding) kept Shutdown waiting for 13-16 s whatever --drain-timeout said.
+    // A second past the deadline the server flushes the session store and exits without it.
+    const auto hard_stop = deadline + std::chrono::seconds(1);
     std::thread canceller([&] {
       std::unique_lock<std::mutex> lock(mutex);
-      while (!shut.wait_for(lock, std::chrono::milliseconds(50), [&] { return done; }))
+      while (!shut.wait_for(lock, std::chrono::milliseconds(50), [&] { return done; })) {
         if (service.live_calls() == 0) grpc_server_cancel_all_calls(server->c_server());
+        if (std::chrono::steady_clock::now() < hard_stop) continue;
+        spdlog::error("shutdown: {} calls still open 1 s after --drain-timeout (a client or a network that "
+                      "stopped reading); exiting without waiting for them",
+                      service.live_calls());
+        if (service.store() && !service.store()->Flush(std::chrono::steady_clock::now() + std::chrono::seconds(2)))
+          spdlog::error("shutdown: the session store did not take every snapshot within 2 s");
+        spdlog::default_logger()->flush();
+        std::_Exit(0);
+      }
     });
     server->Shutdown(std::chrono::system_clock::now() +
                      std::chrono::duration_cast<std::chrono::system_clock::duration>(

@@ -836,15 +836,16 @@ std::unique_ptr<v1::Localization::Stub> SmallWindowStub(const std::string& addre
       grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), arguments));
 }
 
-// Opens `vehicle`'s session on `stream` and sends `motions` VIO motions (a fused pose each);
+// Opens `vehicle`'s session on `stream` (unless !open: it is open) and sends `motions` VIO
+// motions (a fused pose each);
 // false as soon as a write fails.
 template <typename Stream>
-bool OpenAndSendVio(Stream* stream, const std::string& vehicle, size_t motions) {
+bool OpenAndSendVio(Stream* stream, const std::string& vehicle, size_t motions, bool open = true) {
   const auto& traversal = test::GetSmallWorld().world.queries[0].traversal;
   v1::SessionRequest request;
   request.mutable_open()->set_vehicle_id(vehicle);
   ToProto(traversal.rig, request.mutable_open()->mutable_rig());
-  if (!stream->Write(request)) return false;
+  if (open && !stream->Write(request)) return false;
   for (size_t k = 0; k < motions; ++k) {
     request.Clear();
     VioMotion motion = traversal.vio[k % traversal.vio.size()];
@@ -934,6 +935,96 @@ TEST_F(ServerTest, ConnectionsWithoutCallsDoNotHoldShutdown) {
   }
   EXPECT_GE(answered, inflight);  // every call in flight at the SIGTERM was answered
   close(raw);
+}
+
+// A client that stops reading while its session is open and goes on sending (behind a proxy
+// that stopped forwarding the server's bytes: its socket buffers fill, not only its HTTP/2
+// window): SIGTERM still ends the server within its drain timeout and a second. An outside
+// Python client in this setup held gRPC's Shutdown for 13-16 s whatever --drain-timeout said
+// (now 4.0 s with --drain-timeout 3: the drain's hard stop in server/main.cc); this C++ client
+// has not reproduced that hold (2.1 s without the hard stop), so the test guards the bound.
+// A TCP proxy on loopback to `target_port` whose server-to-client direction stops while
+// `paused` (a client, or a network, that stopped taking the server's bytes: the server's socket
+// buffer fills, not only its HTTP/2 window).
+class PausableProxy {
+ public:
+  explicit PausableProxy(int target_port) : target_port_(target_port) {
+    listener_ = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in address{};
+    address.sin_family = AF_INET;
+    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    bind(listener_, reinterpret_cast<sockaddr*>(&address), sizeof(address));
+    listen(listener_, 4);
+    socklen_t length = sizeof(address);
+    getsockname(listener_, reinterpret_cast<sockaddr*>(&address), &length);
+    port_ = ntohs(address.sin_port);
+    accepter_ = std::thread([this] {
+      const int client = accept(listener_, nullptr, nullptr);
+      if (client < 0) return;
+      const int server = test::ConnectLoopback(target_port_);
+      fds_ = {client, server};
+      const int small = 65536;
+      for (const int fd : fds_) setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &small, sizeof(small));
+      pumps_.emplace_back([this, client, server] { Pump(client, server, false); });
+      pumps_.emplace_back([this, client, server] { Pump(server, client, true); });
+    });
+  }
+  ~PausableProxy() {
+    stop_ = true;
+    shutdown(listener_, SHUT_RDWR);
+    close(listener_);
+    accepter_.join();
+    for (const int fd : fds_) shutdown(fd, SHUT_RDWR);
+    for (std::thread& pump : pumps_) pump.join();
+    for (const int fd : fds_) close(fd);
+  }
+  int port() const { return port_; }
+  std::atomic<bool> paused{false};
+
+ private:
+  void Pump(int from, int to, bool pausable) {
+    char buffer[65536];
+    while (!stop_) {
+      if (pausable && paused) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(20));
+        continue;
+      }
+      const ssize_t n = recv(from, buffer, sizeof(buffer), 0);
+      if (n <= 0 || send(to, buffer, static_cast<size_t>(n), MSG_NOSIGNAL) != n) break;
+    }
+  }
+  const int target_port_;
+  int listener_ = -1, port_ = 0;
+  std::vector<int> fds_;
+  std::atomic<bool> stop_{false};
+  std::thread accepter_;
+  std::vector<std::thread> pumps_;
+};
+
+TEST_F(ServerTest, AClientThatStoppedReadingDoesNotHoldShutdownPastTheDrainTimeout) {
+  const double drain_timeout = 2;
+  OwnServer server = StartOwnServer({"--drain-timeout", std::to_string(drain_timeout), "--log-level", "warn"});
+  ASSERT_GT(server.port, 0);
+  PausableProxy proxy(server.port);
+  auto stub = v1::Localization::NewStub(grpc::CreateChannel("127.0.0.1:" + std::to_string(proxy.port()),
+                                                            grpc::InsecureChannelCredentials()));
+  grpc::ClientContext context;
+  auto stream = stub->Session(&context);
+  ASSERT_TRUE(OpenAndSendVio(stream.get(), "stopped-reading", 0));
+  v1::SessionResponse response;
+  ASSERT_TRUE(stream->Read(&response));  // opened
+  proxy.paused = true;
+  // The client goes on writing (it stopped reading, not sending) through the SIGTERM.
+  std::thread writer([&] { OpenAndSendVio(stream.get(), "stopped-reading", 100000, /*open=*/false); });
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  kill(server.pid, SIGTERM);
+  double seconds = 0;
+  EXPECT_EQ(WaitForExit(server.pid, 60, &seconds), 0) << ReadAll(server.log);
+  std::printf("shutdown with a session whose client stopped reading: %.2f s (--drain-timeout %.0f)\n", seconds,
+              drain_timeout);
+  EXPECT_LT(seconds, drain_timeout + 2.0) << ReadAll(server.log);
+  context.TryCancel();
+  writer.join();
 }
 
 // A client that stops reading its responses and closes its session: the server's writes stall
