@@ -241,7 +241,23 @@ TEST(VioBuffer, BadMotionsNameTheProblem) {
   ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"not a finite"});
   motion.prev_rig_from_curr_rig = Rigid3d();
   motion.sigma_rotation = -1;
-  ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"sigmas"});
+  ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"vio 7", "sigma_rotation_rad = -1"});
+  for (const double huge : {4.0, 1e6, 1e300}) {  // a non-finite covariance downstream, until 2026-12-25
+    motion.sigma_rotation = huge;
+    ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"sigma_rotation_rad", "must be within [0, pi]"});
+  }
+  motion.sigma_rotation = 0;
+  for (const double huge : {1001.0, 1e160, 1e300}) {
+    motion.sigma_translation = huge;
+    ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"sigma_translation_m", "must be within [0, 1000] m"});
+  }
+  motion.sigma_translation = NAN;
+  ExpectInputError([&] { buffer.Add(motion, "vio 7"); }, {"sigma_translation_m = nan"});
+  motion.sigma_translation = 1000;
+  motion.sigma_rotation = 3.14;
+  buffer.Add(motion, "vio 7");  // the bounds themselves are accepted
+  buffer = VioBuffer();
+  motion.sigma_translation = 0;
   motion.sigma_rotation = 0;
   buffer.Add(motion, "vio 7");
   motion.timestamp_prev = 0.5;

@@ -35,7 +35,7 @@ FusedPose PoseFusion::AddVio(const VioMotion& motion, std::vector<FusionUpdate>*
 FusionUpdate PoseFusion::AddLocalization(double timestamp, const Rigid3d& rig_from_world,
                                          std::vector<RayObservation> observations,
                                          std::optional<Matrix6d> covariance) {
-  return Run(front_.Decide(Localization{timestamp, rig_from_world, std::move(observations), covariance}));
+  return Run(front_.Decide(Localization{timestamp, rig_from_world, std::move(observations), covariance, {}}));
 }
 
 }  // namespace rigloc

@@ -20,9 +20,16 @@ void VioBuffer::Check(const VioMotion& motion, const std::string& what) const {
                      motion.timestamp_prev);
   RIGLOC_CHECK_INPUT(IsFiniteTransform(motion.prev_rig_from_curr_rig), what,
                      ": prev_rig_from_curr_rig is not a finite rigid transform");
+  // Bounded: a sigma of 1e300 (or a rotation sigma of 1e6 rad) made the propagated covariance
+  // non-finite, and the session's fused poses lost their covariance and its gate its distance
+  // (NaN) until the window restarted. Beyond these a motion says nothing anyway.
   RIGLOC_CHECK_INPUT(std::isfinite(motion.sigma_translation) && motion.sigma_translation >= 0 &&
-                         std::isfinite(motion.sigma_rotation) && motion.sigma_rotation >= 0,
-                     what, ": sigmas must be finite and >= 0");
+                         motion.sigma_translation <= kMaxVioSigmaTranslation,
+                     what, ": sigma_translation_m = ", motion.sigma_translation, " must be within [0, ",
+                     kMaxVioSigmaTranslation, "] m");
+  RIGLOC_CHECK_INPUT(std::isfinite(motion.sigma_rotation) && motion.sigma_rotation >= 0 &&
+                         motion.sigma_rotation <= kMaxVioSigmaRotation,
+                     what, ": sigma_rotation_rad = ", motion.sigma_rotation, " must be within [0, pi]");
   if (!motions_.empty()) {
     const double latest = motions_.back().timestamp_curr;
     RIGLOC_CHECK_INPUT(motion.timestamp_prev >= latest - 1e-6, what, ": timestamp_prev = ",

@@ -23,10 +23,15 @@ struct IntegratedMotion {
   double distance = 0;           // path length, metres
 };
 
+// The largest white-noise sigmas a VIO motion may state (per axis): 1 km and pi rad.
+inline constexpr double kMaxVioSigmaTranslation = 1000;
+inline constexpr double kMaxVioSigmaRotation = 3.14159265358979323846;
+
 class VioBuffer {
  public:
-  // Throws InputError (naming `what`) for a non-finite or non-positive interval, a non-finite
-  // motion or sigma, or a motion that starts before the previous one ended (out of order).
+  // Throws InputError (naming `what` and the field) for a non-finite or non-positive interval,
+  // a non-finite motion, a sigma that is not finite or outside [0, kMaxVioSigma*], or a motion
+  // that starts before the previous one ended (out of order).
   // A motion starting after the previous one ended leaves a gap, across which nothing integrates.
   void Add(const VioMotion& motion, const std::string& what);
 
