@@ -322,10 +322,14 @@ SessionRegistry::OpenResult SessionRegistry::Open(const v1::OpenSession& request
           if (!open.rig) rig.reset();
         }
       }
-      if (!rig)
-        return refuse(grpc::StatusCode::INVALID_ARGUMENT,
-                      "open.rig is missing (required for a new session)" +
-                          (info.note.empty() ? std::string() : " (" + info.note + ")"));
+      if (!rig) {
+        std::ostringstream message;
+        message << "open.rig is missing (required for a new session): vehicle '" << EscapeForLog(id)
+                << "' has no session to resume (a detached one is kept " << options_.detached_timeout_s
+                << " s, --session-detached-timeout)";
+        if (!info.note.empty()) message << " (" << info.note << ")";
+        return refuse(grpc::StatusCode::INVALID_ARGUMENT, message.str());
+      }
       if (const std::optional<std::string> full = AdmitLocked(peer, &evicted))
         return refuse(grpc::StatusCode::RESOURCE_EXHAUSTED, *full);
       try {

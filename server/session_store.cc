@@ -317,7 +317,7 @@ void SessionStore::Release(const std::string& vehicle, uint64_t generation) {
     std::lock_guard<std::mutex> lock(mutex_);
     auto [it, inserted] = queue_.try_emplace(vehicle);
     if (inserted) order_.push_back(vehicle);
-    it->second = Pending{generation, {}, true};
+    it->second = Pending{generation, {}, true, {}, {}};
   }
   wake_.notify_one();
 }

@@ -1093,6 +1093,19 @@ TEST(PoseFusion, BadLocalizationAndGpsInput) {
   gps.position_uncertainty = 10;
   fusion.AddGps(2, gps);
   ExpectInputError([&] { fusion.AddGps(1.5, gps); }, {"gps fix.timestamp = 1.5", "before the previous fix's 2"});
+  // A fix far in the future is refused once there is VIO to compare with; one that came before
+  // any VIO does not lock the real fixes out (it was accepted: they used to be "before" it).
+  fusion.AddGps(1e9, gps);
+  VioMotion motion;
+  motion.timestamp_prev = 2;
+  motion.timestamp_curr = 2.1;
+  fusion.AddVio(motion);
+  fusion.AddGps(2.1, gps);
+  ExpectInputError([&] { fusion.AddGps(1e9, gps); },
+                   {"gps fix.timestamp = 1e+09", "after the latest VIO (t = 2.1)", "at most 60 s"});
+  ExpectInputError([&] { fusion.AddGps(1e300, gps); }, {"gps fix.timestamp = 1e+300"});
+  fusion.AddGps(2.2, gps);
+  ExpectInputError([&] { fusion.AddGps(2.15, gps); }, {"before the previous fix's 2.2"});
 }
 
 // What a client sends cannot make the fusion's work unbounded: implausible VIO motions are

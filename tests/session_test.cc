@@ -335,6 +335,8 @@ TEST_F(SessionTest, BadOpenRequestsAndTheSessionLimit) {
   open.clear_rig();
   result = Open(manager, open, std::make_shared<RecordingSink>());
   EXPECT_NE(result.error.find("open.rig is missing"), std::string::npos) << result.error;
+  EXPECT_NE(result.error.find("has no session to resume (a detached one is kept 10 s"), std::string::npos)
+      << result.error;
   open = OpenRequest("x");
   open.mutable_rig()->mutable_cameras(0)->set_model("NOPE");
   result = Open(manager, open, std::make_shared<RecordingSink>());
