@@ -108,14 +108,19 @@ PosePrior PriorFromProto(const v1::PosePrior& p, const std::optional<Geodetic>& 
                        ".geodetic: the map has no geodetic origin (build it with "
                        "'rigloc map build --geo-origin'); send position_in_world instead");
     const auto& g = p.geodetic();
+    // (Altitude as the map points' coordinates are: within 10,000 km; a larger one was reported
+    // as position_in_world, a field the client had not sent.)
     RIGLOC_CHECK_INPUT(std::abs(g.latitude_deg()) <= 90 && std::abs(g.longitude_deg()) <= 180 &&
-                           std::isfinite(g.altitude_m()),
-                       field, ".geodetic: latitude must be within +-90, longitude within +-180 "
-                       "degrees, altitude finite");
+                           std::abs(g.altitude_m()) <= 1e7,
+                       field, ".geodetic (", g.latitude_deg(), ", ", g.longitude_deg(), ", ", g.altitude_m(),
+                       "): latitude must be within +-90, longitude within +-180 degrees, altitude within "
+                       "+-10,000 km");
     parsed.position_in_world = GeodeticToEnu(
         Geodetic{g.latitude_deg() * M_PI / 180, g.longitude_deg() * M_PI / 180, g.altitude_m()},
         *origin);
   }
+  RIGLOC_CHECK_INPUT(!(std::abs(p.heading_deg()) > 360), field, ".heading_deg = ", p.heading_deg(),
+                     " must be within +-360");  // (NaN: "not finite", below)
   parsed.heading = p.heading_deg() * M_PI / 180;
   if (p.has_world_from_rig_rotation()) {
     RIGLOC_CHECK_INPUT(p.heading_deg() == 0, field,

@@ -360,8 +360,17 @@ TEST_F(ServerTest, MalformedRequestsGetInvalidArgumentAndServerStaysUp) {
   ExpectInvalid(request, "set either heading_deg or world_from_rig_rotation");
 
   request = GoodRequest();
+  request.mutable_prior()->set_heading_deg(1e300);  // was accepted (and localized)
+  ExpectInvalid(request, "prior.heading_deg = 1e+300 must be within +-360");
+
+  request = GoodRequest();
   request.mutable_prior()->mutable_geodetic()->set_latitude_deg(95);
-  ExpectInvalid(request, "prior.geodetic: latitude");
+  ExpectInvalid(request, "prior.geodetic (95, 0, 0): latitude must be within +-90");
+
+  // Named as the geodetic field the client sent (it was reported as position_in_world).
+  request = GoodRequest();
+  request.mutable_prior()->mutable_geodetic()->set_altitude_m(1e300);
+  ExpectInvalid(request, "altitude within +-10,000 km");
 
   request = GoodRequest();
   request.mutable_prior()->mutable_geodetic()->set_latitude_deg(1);
