@@ -15,7 +15,7 @@ namespace {
 
 std::string Stamp(const Workload& w) {
   std::ostringstream out;
-  out << "v11 " << static_cast<int>(w.map.assignment) << " " << w.sim.clutter_scale << ' ' << w.sim.seed << ' ' << w.sim.loop_length << ' ' << w.sim.rig_layout << ' '
+  out << "v12 " << static_cast<int>(w.map.assignment) << " " << w.sim.clutter_scale << ' ' << w.sim.seed << ' ' << w.sim.loop_length << ' ' << w.sim.rig_layout << ' '
       << w.sim.facade_density << ' ' << w.sim.ground_density << ' ' << w.sim.map_frame_spacing
       << ' ' << w.sim.map_detect_probability << ' ' << w.sim.max_features_per_camera << ' '
       << w.map.num_words << ' ' << w.map.max_descriptors_per_point << ' ' << w.sim.map_points

@@ -582,7 +582,11 @@ QuerySet GenerateQueries(const SimWorld& world, const RoadLoop& road, const Poin
                               offset * Eigen::Vector3d(std::cos(direction), std::sin(direction), 0);
       gps.heading = YawOf(world_from_rig.rotation) +
                     options.gps_sigma_heading_deg * M_PI / 180 * gps_normal(gps_rng);
-      gps.sigma_position = options.gps_sigma_position;
+      // What the fix states is the offset's per-axis sigma: along a uniform direction, an
+      // offset of sigma N(0, 1) has sigma / sqrt(2) in each horizontal axis (its second moment).
+      // Stating sigma made the fused pose before tracking 2x too wide in variance (90.7 % of its
+      // errors within the 68 % radius over 20 robotcar traversals; docs/BENCHMARKS.md).
+      gps.sigma_position = options.gps_sigma_position / std::sqrt(2.0);
       gps.sigma_heading = options.gps_sigma_heading_deg * M_PI / 180;
     }
   });

@@ -119,7 +119,8 @@ struct SimOptions {
   double vio_rotation_noise = 2e-4;      // radians per step
   double vio_yaw_bias_walk = 2e-6;       // radians per step^2 (bias random walk)
   double vio_scale_error = 0.01;
-  double gps_sigma_position = 10;        // metres
+  double gps_sigma_position = 10;        // metres, along the offset's uniform direction (a fix
+                                         // states sigma / sqrt(2) per axis)
   double gps_sigma_heading_deg = 5;
   std::vector<std::string> conditions = {"sunny", "overcast"};
   int max_features_per_camera = 600;  // cap on query features per camera (all conditions)
