@@ -71,6 +71,9 @@ RigCalibration FromProto(const v1::RigCalibration& rig, const std::string& field
     camera.camera.Check(where);
     RIGLOC_CHECK_INPUT(c.has_cam_from_rig(), where, ".cam_from_rig is missing");
     camera.cam_from_rig = FromProto(c.cam_from_rig(), where + ".cam_from_rig");
+    const double distance = camera.cam_from_rig.Inverse().translation.stableNorm();
+    RIGLOC_CHECK_INPUT(distance <= kMaxRigCameraDistance, where, ".cam_from_rig puts the camera ", distance,
+                       " m from the rig's origin (at most ", kMaxRigCameraDistance, " m)");
     out.cameras.push_back(std::move(camera));
   }
   return out;

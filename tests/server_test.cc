@@ -321,6 +321,10 @@ TEST_F(ServerTest, MalformedRequestsGetInvalidArgumentAndServerStaysUp) {
   request.mutable_rig()->mutable_cameras(3)->mutable_cam_from_rig()->mutable_rotation()->set_w(7);
   ExpectInvalid(request, "rig.cameras[3].cam_from_rig.rotation has norm");
 
+  request = GoodRequest();  // was accepted, and every frame rejected after a full matching
+  request.mutable_rig()->mutable_cameras(2)->mutable_cam_from_rig()->mutable_translation()->set_x(1e300);
+  ExpectInvalid(request, "rig.cameras[2].cam_from_rig puts the camera 1e+300 m from the rig's origin (at most 100 m)");
+
   request = GoodRequest();
   request.mutable_frame()->mutable_cameras(0)->set_camera_index(9);
   ExpectInvalid(request, "camera_index 9 is out of range");

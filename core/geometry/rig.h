@@ -17,11 +17,15 @@ struct RigCamera {
   Rigid3d cam_from_rig;
 };
 
+// How far a camera may be from the rig's origin (a vehicle's cameras are metres apart; 1e300
+// was accepted, and every frame of the session was then rejected after a full matching).
+inline constexpr double kMaxRigCameraDistance = 100;  // metres
+
 struct RigCalibration {
   std::vector<RigCamera> cameras;
 
-  // Throws InputError naming the camera and field for an empty rig, bad intrinsics or a
-  // non-finite extrinsic.
+  // Throws InputError naming the camera and field for an empty rig, bad intrinsics, a
+  // non-finite extrinsic or a camera more than kMaxRigCameraDistance from the rig's origin.
   void Check(const std::string& what) const;
 };
 
@@ -32,6 +36,9 @@ inline void RigCalibration::Check(const std::string& what) const {
     cameras[i].camera.Check(camera_what);
     RIGLOC_CHECK_INPUT(IsFiniteTransform(cameras[i].cam_from_rig), camera_what,
                        ": cam_from_rig is not a finite rigid transform");
+    const double distance = cameras[i].cam_from_rig.Inverse().translation.stableNorm();
+    RIGLOC_CHECK_INPUT(distance <= kMaxRigCameraDistance, camera_what, ": cam_from_rig puts the camera ", distance,
+                       " m from the rig's origin (at most ", kMaxRigCameraDistance, " m)");
   }
 }
 
