@@ -18,6 +18,7 @@
 #include <chrono>
 #include <csignal>
 #include <cstdlib>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -25,6 +26,7 @@
 #include <iostream>
 #include <sstream>
 #include <mutex>
+#include <optional>
 #include <thread>
 
 #include "core/util/allocator.h"
@@ -599,8 +601,11 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
       deadline - std::chrono::milliseconds(static_cast<long long>(flags.GetDouble("drain-timeout") * 200)));
   spdlog::info("sessions {}; shutting down", drained ? "drained" : "not all drained in time");
   if (server) {
-    // Checks every 50 ms while Shutdown waits (Shutdown refuses new calls, so the count only
-    // falls); grpc_server_cancel_all_calls closes the connections left, and may be repeated.
+    // Checks every 50 ms while Shutdown waits; grpc_server_cancel_all_calls closes the
+    // connections left, and may be repeated. Only once the count has been 0 for a second: a
+    // call is counted from its handler on, so one matched just before Shutdown may not be yet,
+    // and a call's OnDone comes when its last bytes are in the transport's buffer, not yet on
+    // the wire (a concurrency review's findings).
     std::mutex mutex;
     std::condition_variable shut;
     bool done = false;
@@ -611,14 +616,19 @@ void Drain(const Flags& flags, LocalizationService& service, Health& health, grp
     const auto hard_stop = deadline + std::chrono::seconds(1);
     std::thread canceller([&] {
       std::unique_lock<std::mutex> lock(mutex);
+      std::optional<std::chrono::steady_clock::time_point> idle_since;
       while (!shut.wait_for(lock, std::chrono::milliseconds(50), [&] { return done; })) {
-        if (service.live_calls() == 0) grpc_server_cancel_all_calls(server->c_server());
-        if (std::chrono::steady_clock::now() < hard_stop) continue;
+        const auto now = std::chrono::steady_clock::now();
+        if (service.live_calls() != 0) idle_since.reset();
+        else if (!idle_since) idle_since = now;
+        else if (now - *idle_since >= std::chrono::seconds(1)) grpc_server_cancel_all_calls(server->c_server());
+        if (now < hard_stop) continue;
         spdlog::error("shutdown: {} calls still open 1 s after --drain-timeout (a client or a network that "
                       "stopped reading); exiting without waiting for them",
                       service.live_calls());
         if (service.store() && !service.store()->Flush(std::chrono::steady_clock::now() + std::chrono::seconds(2)))
           spdlog::error("shutdown: the session store did not take every snapshot within 2 s");
+        if (!flags.GetString("health-file").empty()) std::remove(flags.GetString("health-file").c_str());
         spdlog::default_logger()->flush();
         std::_Exit(0);
       }

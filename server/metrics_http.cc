@@ -15,6 +15,10 @@
 #include <sstream>
 #include <vector>
 
+#include <spdlog/spdlog.h>
+
+#include <thread>
+
 #include "core/util/error.h"
 
 namespace rigloc {
@@ -126,7 +130,19 @@ MetricsHttpServer::MetricsHttpServer(const std::string& address, std::function<s
     CloseFd(&listener_);
     ThrowInputError("cannot serve metrics on ", address, ": pipe: ", std::strerror(errno));
   }
-  thread_ = std::thread([this] { Run(); });
+  thread_ = std::thread([this] {
+    // An exception (out of memory) must not end the process: the loop starts again, its
+    // connections closed.
+    while (true) {
+      try {
+        Run();
+        return;
+      } catch (const std::exception& error) {
+        spdlog::error("metrics: {}; serving again in 0.1 s", error.what());
+        std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      }
+    }
+  });
 }
 
 MetricsHttpServer::~MetricsHttpServer() {
@@ -151,15 +167,20 @@ void MetricsHttpServer::Run() {
   } close_all{&connections};
   std::vector<pollfd> polled;
   std::vector<Connection*> polled_connections;
+  Clock::time_point listener_rests_until;
   const auto timeout = std::chrono::duration_cast<Clock::duration>(
       std::chrono::duration<double>(options_.connection_timeout_s));
   while (true) {
     polled.clear();
     polled_connections.clear();
     polled.push_back({wake_[0], POLLIN, 0});
-    const bool room = static_cast<int>(connections.size()) < options_.max_connections;
+    // The listener rests after accept failed for want of files or memory (its queue stays
+    // readable: polled at once again, the thread would spin a core).
+    const bool room = static_cast<int>(connections.size()) < options_.max_connections &&
+                      Clock::now() >= listener_rests_until;
     polled.push_back({room ? listener_ : -1, POLLIN, 0});
     Clock::time_point nearest = Clock::now() + std::chrono::seconds(1);
+    if (!room) nearest = std::min(nearest, listener_rests_until);
     for (Connection& connection : connections) {
       const bool writing = connection.state == Connection::State::kWriting;
       polled.push_back({connection.fd, static_cast<short>(writing ? POLLOUT : POLLIN), 0});
@@ -168,12 +189,21 @@ void MetricsHttpServer::Run() {
     }
     const auto wait = std::chrono::duration_cast<std::chrono::milliseconds>(nearest - Clock::now()).count();
     const int ready = poll(polled.data(), polled.size(), static_cast<int>(std::clamp<long long>(wait, 0, 1000)));
-    if (ready < 0 && errno != EINTR) return;  // not expected; the metrics stop, the server goes on
-    if (polled[0].revents != 0) return;        // the destructor
+    if (ready < 0) {  // EINTR, or ENOMEM: try again shortly
+      if (errno != EINTR) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      continue;
+    }
+    if (polled[0].revents != 0) return;  // the destructor
     if (polled[1].revents & POLLIN) {
       while (static_cast<int>(connections.size()) < options_.max_connections) {
         const int fd = accept4(listener_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
-        if (fd < 0) break;  // EAGAIN, or out of files: the next poll tries again
+        if (fd < 0) {
+          if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
+            listener_rests_until = Clock::now() + std::chrono::milliseconds(200);
+            spdlog::warn("metrics: cannot accept a scrape ({}); retrying in 0.2 s", std::strerror(errno));
+          }
+          break;  // EAGAIN: nothing more queued
+        }
         Connection connection;
         connection.fd = fd;
         connection.deadline = Clock::now() + timeout;

@@ -8,6 +8,8 @@
 #include <chrono>
 #include <cstdio>
 #include <stdexcept>
+#include <thread>
+#include <ctime>
 #include <string>
 #include <vector>
 
@@ -116,6 +118,38 @@ TEST(MetricsHttpTest, SilentBadAndTooManyClientsDelayNoScrapePastTheirTimeout) {
               closed_after, crowd.size(), waited);
   for (const int fd : crowd) close(fd);
   EXPECT_EQ(StatusLine(Exchange(server.port(), "GET /metrics HTTP/1.1\r\n\r\n")), "HTTP/1.1 200 OK");
+}
+
+// Out of open files, accept fails and the connection stays queued: the listener rests instead
+// of being polled again at once (the thread spun a core: a concurrency review's finding), and
+// the queued scrape is answered once files are free again.
+TEST(MetricsHttpTest, OutOfFilesTheListenerRestsAndServesAfter) {
+  // (Not under ThreadSanitizer, whose runtime may need a file of its own.)
+  if (test::Slowdown() > 1) GTEST_SKIP() << "a release build's test (RIGLOC_TEST_SLOWDOWN set)";
+  MetricsHttpServer server("127.0.0.1:0", [] { return std::string("rigloc_up 1\n"); });
+  std::vector<int> spare;
+  for (int fd; (fd = dup(0)) >= 0;) spare.push_back(fd);  // every file this process may open
+  ASSERT_FALSE(spare.empty());
+  close(spare.back());  // one for the client's socket
+  spare.pop_back();
+  const int client = test::ConnectLoopback(server.port());
+  ASSERT_GE(client, 0);
+  const std::string request = "GET /metrics HTTP/1.1\r\n\r\n";
+  send(client, request.data(), request.size(), MSG_NOSIGNAL);
+  const auto cpu_seconds = [] {
+    timespec t{};
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+    return static_cast<double>(t.tv_sec) + 1e-9 * static_cast<double>(t.tv_nsec);
+  };
+  const double before = cpu_seconds();
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  const double spent = cpu_seconds() - before;
+  for (const int fd : spare) close(fd);
+  const std::string answer = ReadToClose(client);
+  close(client);
+  std::printf("1 s out of files: %.3f s of CPU\n", spent);
+  EXPECT_LT(spent, 0.3 * test::Slowdown());
+  EXPECT_EQ(StatusLine(answer), "HTTP/1.1 200 OK");
 }
 
 TEST(MetricsHttpTest, AnAddressItCannotListenOnIsNamed) {
