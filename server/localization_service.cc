@@ -197,7 +197,8 @@ bool LocalizationService::Saturated() const {
 namespace {
 
 // A unary call's reactor that counts itself live until gRPC is done with the call (its answer
-// sent, or the call cancelled): the drain's measure of work left (live_calls()).
+// handed to the transport, or the call cancelled): the drain's measure of work left
+// (live_calls()).
 class LiveUnaryReactor final : public grpc::ServerUnaryReactor {
  public:
   explicit LiveUnaryReactor(std::atomic<int64_t>* live) : live_(live) { ++*live_; }

@@ -2,7 +2,7 @@
 // reflection (for grpcurl) on one address. SIGTERM or SIGINT, at any time from the process's
 // first instant, drains it (docs/API.md, "Shutdown"): health NOT_SERVING, no new sessions, open
 // sessions closed with CLOSE_CODE_DRAINING after their frames in flight, exit 0 within
-// --drain-timeout. SIGHUP reloads the --tokens file and the map file when it changed on disk
+// --drain-timeout (and at most 1 s after it). SIGHUP reloads the --tokens file and the map file when it changed on disk
 // (ReloadMap's rules). --metrics-listen serves Prometheus metrics over HTTP.
 #include <grpc/grpc.h>
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
@@ -586,8 +586,9 @@ void ServeUntilStopped(SignalWatcher& signals, const Flags& flags, const Securit
 // Drains within --drain-timeout: health NOT_SERVING, sessions closed after their frames in
 // flight, then the calls still open cancelled and the workers stopped. The gRPC server's
 // Shutdown waits for every connection to close, even one that never made a call (a raw TCP
-// connection held it for the whole --drain-timeout): once the service's own calls are all done
-// (live_calls() == 0), what is left is cancelled at once.
+// connection held it for the whole --drain-timeout): once the service's own calls have all been
+// done for a second (live_calls() == 0), what is left is cancelled; 1 s past the deadline the
+// server exits whatever still holds it.
 // `health_server` (--health-listen) answers NOT_SERVING until the main server is down, then goes
 // within 0.5 s (an idle probe connection held it for 10 s in its destructor's unbounded
 // shutdown).

@@ -300,10 +300,10 @@ void FusionFrontEnd::AddGps(double timestamp, const PosePrior& gps, const std::s
   // are "before the previous fix") for the rest of the session. One that came before any VIO
   // and turns out far ahead of it is replaced by the next fix instead.
   const double lead = options_.max_vio_interval_s;
-  RIGLOC_CHECK_INPUT(vio_.empty() || timestamp <= vio_.latest_time() + lead, field, ".timestamp = ", timestamp,
-                     " is ", vio_.empty() ? 0.0 : timestamp - vio_.latest_time(), " s after the latest VIO (t = ",
-                     vio_.empty() ? 0.0 : vio_.latest_time(), "); a fix may lead the VIO by at most ", lead,
-                     " s (max_vio_interval_s)");
+  if (!vio_.empty())
+    RIGLOC_CHECK_INPUT(timestamp <= vio_.latest_time() + lead, field, ".timestamp = ", timestamp, " is ",
+                       timestamp - vio_.latest_time(), " s after the latest VIO (t = ", vio_.latest_time(),
+                       "); a fix may lead the VIO by at most ", lead, " s (max_vio_interval_s)");
   const bool previous_implausible = gps_ && !vio_.empty() && gps_->first > vio_.latest_time() + lead;
   RIGLOC_CHECK_INPUT(!gps_ || previous_implausible || timestamp >= gps_->first, field, ".timestamp = ", timestamp,
                      " is before the previous fix's ", gps_ ? gps_->first : 0.0,
